@@ -1,0 +1,829 @@
+//! The TOML configuration (DESIGN §7): serde types, validation, and the build of a
+//! [`Problem`] the solver runs. No file I/O here except the table fields a config names.
+//!
+//! Every error names the key (dotted path, `time.dt`), the value, and what would be
+//! valid; [`locate_key`] turns the key into a byte span of the source so drivers can
+//! print its line and column.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{FpError, Result};
+use crate::grid::{Dofs, Grid};
+use crate::model::linear::LinearModel;
+use crate::model::single_link::SingleLinkModel;
+use crate::model::table::TableModel;
+use crate::model::two_link::{Hip, Knee, Preset, Segment, TwoLinkModel};
+use crate::model::{Model, VelDiffusion};
+use crate::operator::limiter::Limiter;
+use crate::scheme::{SchemeParams, Splitting};
+
+/// The whole config file.
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    pub grid: GridConfig,
+    pub model: ModelConfig,
+    #[serde(default)]
+    pub noise: NoiseConfig,
+    pub initial: InitialConfig,
+    pub time: TimeConfig,
+    #[serde(default)]
+    pub output: OutputConfig,
+    #[serde(default)]
+    pub analysis: AnalysisConfig,
+}
+
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct GridConfig {
+    /// `[nh, nk, nwh, nwk]` (2 DOF) or `[ntheta, nomega]` (1 DOF).
+    pub n: Vec<usize>,
+    pub omega_h: Option<[f64; 2]>,
+    pub omega_k: Option<[f64; 2]>,
+    /// 1 DOF only.
+    pub omega: Option<[f64; 2]>,
+}
+
+#[derive(Debug, Clone, Copy, Deserialize, Serialize, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+pub enum ModelKind {
+    TwoLink,
+    SingleLink,
+    Linear,
+    Table,
+}
+
+#[derive(Debug, Clone, Default, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct SegmentConfig {
+    pub mass: Option<f64>,
+    pub length: Option<f64>,
+    pub com: Option<f64>,
+    pub inertia: Option<f64>,
+}
+
+#[derive(Debug, Clone, Default, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct HipConfig {
+    pub damping: Option<f64>,
+    pub stiffness: Option<f64>,
+    pub rest_angle: Option<f64>,
+}
+
+#[derive(Debug, Clone, Default, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct KneeConfig {
+    pub valve: Option<f64>,
+    pub flexion_damping: Option<[f64; 2]>,
+    pub extension_damping: Option<[f64; 2]>,
+    pub blend_speed: Option<f64>,
+}
+
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct ModelConfig {
+    pub kind: ModelKind,
+    /// `two_link` / `single_link`: `"adult"` (default) or `"prosthetic"`.
+    pub preset: Option<String>,
+    /// Body mass (kg) and height (m) for the Winter preset; defaults 75 kg, 1.75 m.
+    pub body_mass: Option<f64>,
+    pub height: Option<f64>,
+    pub gravity: Option<f64>,
+    pub thigh: Option<SegmentConfig>,
+    pub shank: Option<SegmentConfig>,
+    pub hip: Option<HipConfig>,
+    pub knee: Option<KneeConfig>,
+    /// `linear`: `[k1, k2]` (2 DOF) or `[k]` (1 DOF), 1/s².
+    pub stiffness: Option<Vec<f64>>,
+    /// `linear`: `[g1, g2]` or `[g]`, 1/s.
+    pub damping: Option<Vec<f64>>,
+    /// `table`: one `.npz` with the fields, relative to the config file.
+    pub file: Option<String>,
+    /// `table`: one `.npy` per field, `{ a3 = "a3.npy", ... }`.
+    pub files: Option<BTreeMap<String, String>>,
+}
+
+#[derive(Debug, Clone, Copy, Default, Deserialize, Serialize, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+pub enum NoiseKind {
+    #[default]
+    White,
+}
+
+/// `noise.diffusion`: a number (1 DOF) or the 2x2 velocity block.
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
+#[serde(untagged)]
+pub enum DiffusionSpec {
+    Scalar(f64),
+    Matrix(Vec<Vec<f64>>),
+}
+
+#[derive(Debug, Clone, Default, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct NoiseConfig {
+    #[serde(default)]
+    pub kind: NoiseKind,
+    pub diffusion: Option<DiffusionSpec>,
+    /// `[sigma_h, sigma_k]` (two_link) or `[sigma]` (single_link), N m s^(1/2).
+    pub torque_std: Option<Vec<f64>>,
+}
+
+#[derive(Debug, Clone, Copy, Default, Deserialize, Serialize, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+pub enum InitialKind {
+    #[default]
+    Gaussian,
+}
+
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct InitialConfig {
+    #[serde(default)]
+    pub kind: InitialKind,
+    /// SI: rad and rad/s, 4 values (2 DOF) or 2 (1 DOF).
+    pub mean: Vec<f64>,
+    pub std: Vec<f64>,
+}
+
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct TimeConfig {
+    /// End time (s).
+    pub t_end: f64,
+    /// Step (s).
+    pub dt: f64,
+    /// Interval between saved frames (s); a multiple of `dt`. Default: 10 frames.
+    pub save_every: Option<f64>,
+    #[serde(default)]
+    pub splitting: Splitting,
+    /// Largest advection sub-step Courant number, `(0, 1]`; default 0.8.
+    pub cfl: Option<f64>,
+    /// `"van_leer"` (default, the paper), `"minmod"`, `"superbee"`, `"mc"`.
+    pub limiter: Option<String>,
+}
+
+#[derive(Debug, Clone, Default, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct OutputConfig {
+    /// Also store the full 4D density at every saved time.
+    #[serde(default)]
+    pub full_density: bool,
+}
+
+#[derive(Debug, Clone, Default, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct AnalysisConfig {
+    pub limit_state: Option<LimitStateConfig>,
+}
+
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct LimitStateConfig {
+    /// Safe knee band in degrees; default `[45, 65]`.
+    pub band_deg: Option<[f64; 2]>,
+    /// Largest acceptable probability outside the band; default 0.05.
+    pub threshold: Option<f64>,
+}
+
+/// Everything a solve needs, validated.
+#[derive(Clone)]
+pub struct Problem {
+    pub grid: Grid,
+    pub model: Arc<dyn Model>,
+    pub scheme: SchemeParams,
+    pub initial_mean: [f64; 4],
+    pub initial_std: [f64; 4],
+    pub dt: f64,
+    pub n_steps: usize,
+    pub save_every_steps: usize,
+    pub full_density: bool,
+    pub limit_state: Option<LimitState>,
+    /// The config it came from.
+    pub config: Config,
+}
+
+/// Limit-state settings (DESIGN §7 `[analysis.limit_state]`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct LimitState {
+    pub band_deg: [f64; 2],
+    pub threshold: f64,
+}
+
+impl Config {
+    /// Parse TOML text. Syntax errors, unknown keys and wrong types become
+    /// [`FpError::ConfigSyntax`] with the byte span of the offending text.
+    pub fn from_toml_str(src: &str) -> Result<Self> {
+        toml::from_str::<Config>(src).map_err(|e| FpError::ConfigSyntax {
+            message: e.message().to_string(),
+            span: e.span(),
+        })
+    }
+
+    /// Validate and build the problem; `base_dir` resolves relative table paths.
+    pub fn build(&self, base_dir: &Path) -> Result<Problem> {
+        build_problem(self, base_dir)
+    }
+}
+
+fn finite(key: &str, v: f64) -> Result<f64> {
+    if v.is_finite() {
+        Ok(v)
+    } else {
+        Err(FpError::config(key, v, "a finite number"))
+    }
+}
+fn positive(key: &str, v: f64, unit: &str) -> Result<f64> {
+    if v.is_finite() && v > 0.0 {
+        Ok(v)
+    } else {
+        Err(FpError::config(
+            key,
+            v,
+            format!("a finite number > 0 ({unit})"),
+        ))
+    }
+}
+fn non_negative(key: &str, v: f64, unit: &str) -> Result<f64> {
+    if v.is_finite() && v >= 0.0 {
+        Ok(v)
+    } else {
+        Err(FpError::config(
+            key,
+            v,
+            format!("a finite number >= 0 ({unit})"),
+        ))
+    }
+}
+fn fmt_vec(v: &[f64]) -> String {
+    format!("{v:?}")
+}
+
+fn build_grid(g: &GridConfig) -> Result<Grid> {
+    match g.n.len() {
+        4 => {
+            if g.omega.is_some() {
+                return Err(FpError::config(
+                    "grid.omega",
+                    "set",
+                    "`grid.omega` is for 1-DOF grids; a 4-axis grid takes `grid.omega_h` and `grid.omega_k`",
+                ));
+            }
+            let oh = g.omega_h.ok_or_else(|| {
+                FpError::config(
+                    "grid.omega_h",
+                    "missing",
+                    "an interval [lo, hi] in rad/s for a 4-axis grid",
+                )
+            })?;
+            let ok = g.omega_k.ok_or_else(|| {
+                FpError::config(
+                    "grid.omega_k",
+                    "missing",
+                    "an interval [lo, hi] in rad/s for a 4-axis grid",
+                )
+            })?;
+            Grid::two_dof([g.n[0], g.n[1], g.n[2], g.n[3]], oh, ok)
+        }
+        2 => {
+            if g.omega_h.is_some() || g.omega_k.is_some() {
+                return Err(FpError::config(
+                    "grid.omega_h",
+                    "set",
+                    "a 2-axis (1-DOF) grid takes `grid.omega`, not `omega_h`/`omega_k`",
+                ));
+            }
+            let o = g.omega.ok_or_else(|| {
+                FpError::config(
+                    "grid.omega",
+                    "missing",
+                    "an interval [lo, hi] in rad/s for a 2-axis grid",
+                )
+            })?;
+            Grid::one_dof(g.n[0], g.n[1], o)
+        }
+        _ => Err(FpError::config(
+            "grid.n",
+            format!("{:?}", g.n),
+            "4 cell counts [n_theta_h, n_theta_k, n_omega_h, n_omega_k] or 2 [n_theta, n_omega]",
+        )),
+    }
+}
+
+fn segment(key: &str, base: Segment, c: &Option<SegmentConfig>) -> Result<Segment> {
+    let mut s = base;
+    if let Some(c) = c {
+        if let Some(v) = c.mass {
+            s.mass = positive(&format!("{key}.mass"), v, "kg")?;
+        }
+        if let Some(v) = c.length {
+            s.length = positive(&format!("{key}.length"), v, "m")?;
+        }
+        if let Some(v) = c.com {
+            s.com = non_negative(&format!("{key}.com"), v, "m from the proximal joint")?;
+        }
+        if let Some(v) = c.inertia {
+            s.inertia = non_negative(&format!("{key}.inertia"), v, "kg m^2 about the COM")?;
+        }
+    }
+    Ok(s)
+}
+
+fn hip(base: Hip, c: &Option<HipConfig>) -> Result<Hip> {
+    let mut h = base;
+    if let Some(c) = c {
+        if let Some(v) = c.damping {
+            h.damping = non_negative("model.hip.damping", v, "N m s/rad")?;
+        }
+        if let Some(v) = c.stiffness {
+            h.stiffness = non_negative("model.hip.stiffness", v, "N m/rad")?;
+        }
+        if let Some(v) = c.rest_angle {
+            h.rest_angle = finite("model.hip.rest_angle", v)?;
+        }
+    }
+    Ok(h)
+}
+
+fn knee(base: Knee, c: &Option<KneeConfig>) -> Result<Knee> {
+    let mut k = base;
+    if let Some(c) = c {
+        if let Some(v) = c.valve {
+            if !(0.0..=1.0).contains(&v) {
+                return Err(FpError::config(
+                    "model.knee.valve",
+                    v,
+                    "a valve setting in [0, 1]",
+                ));
+            }
+            k.valve = v;
+        }
+        for (key, val, slot) in [
+            (
+                "model.knee.flexion_damping",
+                c.flexion_damping,
+                &mut k.flexion_damping,
+            ),
+            (
+                "model.knee.extension_damping",
+                c.extension_damping,
+                &mut k.extension_damping,
+            ),
+        ] {
+            if let Some(v) = val {
+                if !(v[0].is_finite() && v[1].is_finite() && v[0] >= 0.0 && v[1] >= 0.0) {
+                    return Err(FpError::config(
+                        key,
+                        fmt_vec(&v),
+                        "two damping values >= 0 (N m s/rad) at valve u = 0 and u = 1",
+                    ));
+                }
+                *slot = v;
+            }
+        }
+        if let Some(v) = c.blend_speed {
+            k.blend_speed = positive("model.knee.blend_speed", v, "rad/s")?;
+        }
+    }
+    Ok(k)
+}
+
+fn preset(m: &ModelConfig) -> Result<Preset> {
+    match m.preset.as_deref() {
+        None | Some("adult") => Ok(Preset::Adult),
+        Some("prosthetic") => Ok(Preset::Prosthetic),
+        Some(other) => Err(FpError::config(
+            "model.preset",
+            format!("\"{other}\""),
+            "one of \"adult\" (Winter 2009 anthropometry) or \"prosthetic\"",
+        )),
+    }
+}
+
+fn forbid(m: &ModelConfig, kind: &str, keys: &[(&str, bool)]) -> Result<()> {
+    for (k, set) in keys {
+        if *set {
+            return Err(FpError::config(
+                &format!("model.{k}"),
+                "set",
+                format!("`model.{k}` does not apply to `model.kind = \"{kind}\"`"),
+            ));
+        }
+    }
+    let _ = m;
+    Ok(())
+}
+
+fn diffusion_block(key: &str, spec: &DiffusionSpec, dofs: Dofs) -> Result<VelDiffusion> {
+    let bad = |v: String| {
+        FpError::config(
+            key,
+            v,
+            match dofs {
+                Dofs::Two => "a symmetric positive semi-definite 2x2 matrix [[D33, D34], [D34, D44]] (rad^2/s^3)",
+                Dofs::One => "a number D >= 0 (rad^2/s^3)",
+            },
+        )
+    };
+    let d = match (spec, dofs) {
+        (DiffusionSpec::Scalar(v), Dofs::One) => VelDiffusion {
+            d33: *v,
+            d34: 0.0,
+            d44: 0.0,
+        },
+        (DiffusionSpec::Matrix(m), Dofs::One) if m.len() == 1 && m[0].len() == 1 => VelDiffusion {
+            d33: m[0][0],
+            d34: 0.0,
+            d44: 0.0,
+        },
+        (DiffusionSpec::Matrix(m), Dofs::Two) if m.len() == 2 && m.iter().all(|r| r.len() == 2) => {
+            if m[0][1] != m[1][0] {
+                return Err(bad(format!("{m:?}")));
+            }
+            VelDiffusion {
+                d33: m[0][0],
+                d34: m[0][1],
+                d44: m[1][1],
+            }
+        }
+        (s, _) => return Err(bad(format!("{s:?}"))),
+    };
+    let ok = [d.d33, d.d34, d.d44].iter().all(|v| v.is_finite())
+        && d.d33 >= 0.0
+        && d.d44 >= 0.0
+        && d.d34 * d.d34 <= d.d33 * d.d44;
+    if !ok {
+        return Err(bad(format!("{spec:?}")));
+    }
+    Ok(d)
+}
+
+fn build_model(c: &Config, grid: &Grid, base_dir: &Path) -> Result<Arc<dyn Model>> {
+    let m = &c.model;
+    let dofs = grid.dofs;
+    let need_dofs = |want: Dofs, kind: &str| -> Result<()> {
+        if dofs != want {
+            return Err(FpError::config(
+                "model.kind",
+                format!("\"{kind}\""),
+                match want {
+                    Dofs::Two => "a 4-axis grid (`grid.n` with 4 values) for this model",
+                    Dofs::One => "a 2-axis grid (`grid.n = [n_theta, n_omega]`) for this model",
+                },
+            ));
+        }
+        Ok(())
+    };
+    let body_mass = positive("model.body_mass", m.body_mass.unwrap_or(75.0), "kg")?;
+    let height = positive("model.height", m.height.unwrap_or(1.75), "m")?;
+    let gravity = non_negative("model.gravity", m.gravity.unwrap_or(9.81), "m/s^2")?;
+    match m.kind {
+        ModelKind::TwoLink => {
+            need_dofs(Dofs::Two, "two_link")?;
+            forbid(
+                m,
+                "two_link",
+                &[
+                    ("stiffness", m.stiffness.is_some()),
+                    ("damping", m.damping.is_some()),
+                    ("file", m.file.is_some()),
+                    ("files", m.files.is_some()),
+                ],
+            )?;
+            let mut tl = TwoLinkModel::preset(preset(m)?, body_mass, height);
+            tl.gravity = gravity;
+            tl.thigh = segment("model.thigh", tl.thigh, &m.thigh)?;
+            tl.shank = segment("model.shank", tl.shank, &m.shank)?;
+            tl.hip = hip(tl.hip, &m.hip)?;
+            tl.knee = knee(tl.knee, &m.knee)?;
+            if c.noise.diffusion.is_some() {
+                return Err(FpError::config(
+                    "noise.diffusion",
+                    "set",
+                    "`two_link` takes its noise as generalized torques: `noise.torque_std = [sigma_h, sigma_k]`",
+                ));
+            }
+            if let Some(s) = &c.noise.torque_std {
+                if s.len() != 2 || !s.iter().all(|v| v.is_finite() && *v >= 0.0) {
+                    return Err(FpError::config(
+                        "noise.torque_std",
+                        fmt_vec(s),
+                        "[sigma_h, sigma_k], each >= 0 (N m s^(1/2))",
+                    ));
+                }
+                tl.torque_std = [s[0], s[1]];
+            }
+            Ok(Arc::new(tl))
+        }
+        ModelKind::SingleLink => {
+            need_dofs(Dofs::One, "single_link")?;
+            forbid(
+                m,
+                "single_link",
+                &[
+                    ("shank", m.shank.is_some()),
+                    ("knee", m.knee.is_some()),
+                    ("stiffness", m.stiffness.is_some()),
+                    ("damping", m.damping.is_some()),
+                    ("file", m.file.is_some()),
+                    ("files", m.files.is_some()),
+                ],
+            )?;
+            let tl = TwoLinkModel::preset(preset(m)?, body_mass, height);
+            let mut sl = SingleLinkModel {
+                gravity,
+                thigh: segment("model.thigh", tl.thigh, &m.thigh)?,
+                hip: hip(tl.hip, &m.hip)?,
+                torque_std: 1.0,
+            };
+            if c.noise.diffusion.is_some() {
+                return Err(FpError::config(
+                    "noise.diffusion",
+                    "set",
+                    "`single_link` takes `noise.torque_std = [sigma]`",
+                ));
+            }
+            if let Some(s) = &c.noise.torque_std {
+                if s.len() != 1 || !(s[0].is_finite() && s[0] >= 0.0) {
+                    return Err(FpError::config(
+                        "noise.torque_std",
+                        fmt_vec(s),
+                        "[sigma] with sigma >= 0 (N m s^(1/2))",
+                    ));
+                }
+                sl.torque_std = s[0];
+            }
+            Ok(Arc::new(sl))
+        }
+        ModelKind::Linear => {
+            forbid(
+                m,
+                "linear",
+                &[
+                    ("preset", m.preset.is_some()),
+                    ("thigh", m.thigh.is_some()),
+                    ("shank", m.shank.is_some()),
+                    ("hip", m.hip.is_some()),
+                    ("knee", m.knee.is_some()),
+                    ("file", m.file.is_some()),
+                    ("files", m.files.is_some()),
+                ],
+            )?;
+            let n = if dofs == Dofs::Two { 2 } else { 1 };
+            let vec_of = |key: &str, v: &Option<Vec<f64>>| -> Result<Vec<f64>> {
+                let v = v
+                    .clone()
+                    .ok_or_else(|| FpError::config(key, "missing", format!("{n} values >= 0")))?;
+                if v.len() != n || !v.iter().all(|x| x.is_finite() && *x >= 0.0) {
+                    return Err(FpError::config(
+                        key,
+                        fmt_vec(&v),
+                        format!("{n} finite values >= 0"),
+                    ));
+                }
+                Ok(v)
+            };
+            let k = vec_of("model.stiffness", &m.stiffness)?;
+            let g = vec_of("model.damping", &m.damping)?;
+            if c.noise.torque_std.is_some() {
+                return Err(FpError::config(
+                    "noise.torque_std",
+                    "set",
+                    "`linear` takes `noise.diffusion`",
+                ));
+            }
+            let spec = c.noise.diffusion.as_ref().ok_or_else(|| {
+                FpError::config(
+                    "noise.diffusion",
+                    "missing",
+                    "the velocity diffusion block for `model.kind = \"linear\"`",
+                )
+            })?;
+            let d = diffusion_block("noise.diffusion", spec, dofs)?;
+            let (stiffness, damping) = if n == 2 {
+                ([k[0], k[1]], [g[0], g[1]])
+            } else {
+                ([k[0], 0.0], [g[0], 0.0])
+            };
+            Ok(Arc::new(LinearModel {
+                stiffness,
+                damping,
+                diffusion: d,
+            }))
+        }
+        ModelKind::Table => {
+            if c.noise.diffusion.is_some() || c.noise.torque_std.is_some() {
+                return Err(FpError::config(
+                    "noise.diffusion",
+                    "set",
+                    "a `table` model carries its diffusion fields in the table file",
+                ));
+            }
+            match (&m.file, &m.files) {
+                (Some(f), None) => Ok(Arc::new(TableModel::from_npz(grid, &base_dir.join(f))?)),
+                (None, Some(files)) => {
+                    let files: BTreeMap<String, PathBuf> = files.iter().map(|(k, v)| (k.clone(), base_dir.join(v))).collect();
+                    Ok(Arc::new(TableModel::from_npy_files(grid, &|name| files.get(name).cloned())?))
+                }
+                _ => Err(FpError::config(
+                    "model.file",
+                    "missing",
+                    "exactly one of `model.file = \"fields.npz\"` or `model.files = { a3 = \"a3.npy\", ... }`",
+                )),
+            }
+        }
+    }
+}
+
+fn build_problem(c: &Config, base_dir: &Path) -> Result<Problem> {
+    let grid = build_grid(&c.grid)?;
+    let model = build_model(c, &grid, base_dir)?;
+    let nv = if grid.dofs == Dofs::Two { 4 } else { 2 };
+    let expand = |v: &[f64]| -> [f64; 4] {
+        if nv == 4 {
+            [v[0], v[1], v[2], v[3]]
+        } else {
+            [v[0], 0.0, v[1], 0.0]
+        }
+    };
+    let ic = &c.initial;
+    if ic.mean.len() != nv || !ic.mean.iter().all(|v| v.is_finite()) {
+        return Err(FpError::config(
+            "initial.mean",
+            fmt_vec(&ic.mean),
+            format!("{nv} finite values (rad, rad/s)"),
+        ));
+    }
+    if ic.std.len() != nv || !ic.std.iter().all(|v| v.is_finite() && *v > 0.0) {
+        return Err(FpError::config(
+            "initial.std",
+            fmt_vec(&ic.std),
+            format!("{nv} values > 0 (rad, rad/s)"),
+        ));
+    }
+    let mean = expand(&ic.mean);
+    let std = expand(&ic.std);
+    for (a, key) in [(2usize, "omega_h"), (3, "omega_k")] {
+        if grid.n[a] > 1 {
+            let ax = if a == 2 {
+                crate::grid::Axis::OmegaH
+            } else {
+                crate::grid::Axis::OmegaK
+            };
+            let (lo, hi) = (grid.lo[a], grid.hi(ax));
+            if mean[a] - 3.0 * std[a] < lo || mean[a] + 3.0 * std[a] > hi {
+                return Err(FpError::config(
+                    "initial.mean",
+                    fmt_vec(&ic.mean),
+                    format!(
+                        "the initial Gaussian to lie inside the velocity domain: mean +- 3 std along {key} is \
+                         [{:.3}, {:.3}] but `grid.{}` is [{lo}, {hi}]",
+                        mean[a] - 3.0 * std[a],
+                        mean[a] + 3.0 * std[a],
+                        if nv == 4 { key } else { "omega" }
+                    ),
+                ));
+            }
+        }
+    }
+    let t = &c.time;
+    let dt = positive("time.dt", t.dt, "s")?;
+    let t_end = positive("time.t_end", t.t_end, "s")?;
+    let n_steps = (t_end / dt).round() as usize;
+    if n_steps == 0 || ((n_steps as f64) * dt - t_end).abs() > 1e-9 * t_end.max(1.0) {
+        return Err(FpError::config(
+            "time.t_end",
+            t_end,
+            format!(
+                "a whole multiple of `time.dt` = {dt} (nearest: {})",
+                (n_steps.max(1) as f64) * dt
+            ),
+        ));
+    }
+    let save_every_steps = match t.save_every {
+        None => (n_steps / 10).max(1),
+        Some(s) => {
+            let s = positive("time.save_every", s, "s")?;
+            let k = (s / dt).round() as usize;
+            if k == 0 || ((k as f64) * dt - s).abs() > 1e-9 * s.max(1.0) {
+                return Err(FpError::config(
+                    "time.save_every",
+                    s,
+                    format!("a whole multiple of `time.dt` = {dt} (s)"),
+                ));
+            }
+            k
+        }
+    };
+    let cfl_max = t.cfl.unwrap_or(0.8);
+    if !(cfl_max > 0.0 && cfl_max <= 1.0) {
+        return Err(FpError::config(
+            "time.cfl",
+            cfl_max,
+            "a Courant limit in (0, 1]",
+        ));
+    }
+    let limiter = match t.limiter.as_deref() {
+        None | Some("van_leer") => Limiter::VanLeer,
+        Some("minmod") => Limiter::Minmod,
+        Some("superbee") => Limiter::Superbee,
+        Some("mc") => Limiter::Mc,
+        Some(o) => {
+            return Err(FpError::config(
+                "time.limiter",
+                format!("\"{o}\""),
+                "one of \"van_leer\", \"minmod\", \"superbee\", \"mc\"",
+            ))
+        }
+    };
+    let limit_state = match &c.analysis.limit_state {
+        None => None,
+        Some(ls) => {
+            let band = ls.band_deg.unwrap_or([45.0, 65.0]);
+            if !(band[0].is_finite() && band[1].is_finite() && band[0] < band[1]) {
+                return Err(FpError::config(
+                    "analysis.limit_state.band_deg",
+                    fmt_vec(&band),
+                    "[lo, hi] in degrees with lo < hi",
+                ));
+            }
+            let thr = ls.threshold.unwrap_or(0.05);
+            if !(thr > 0.0 && thr < 1.0) {
+                return Err(FpError::config(
+                    "analysis.limit_state.threshold",
+                    thr,
+                    "a probability in (0, 1)",
+                ));
+            }
+            if grid.dofs != Dofs::Two {
+                return Err(FpError::config(
+                    "analysis.limit_state",
+                    "set",
+                    "the knee limit state needs a 2-DOF (4-axis) grid",
+                ));
+            }
+            Some(LimitState {
+                band_deg: band,
+                threshold: thr,
+            })
+        }
+    };
+    Ok(Problem {
+        grid,
+        model,
+        scheme: SchemeParams {
+            splitting: t.splitting,
+            cfl_max,
+            limiter,
+        },
+        initial_mean: mean,
+        initial_std: std,
+        dt,
+        n_steps,
+        save_every_steps,
+        full_density: c.output.full_density,
+        limit_state,
+        config: c.clone(),
+    })
+}
+
+/// Byte span of the value of dotted `key` (`time.dt`, `model.knee.valve`) in `src`, or of
+/// the closest existing parent table when the key itself is absent.
+pub fn locate_key(src: &str, key: &str) -> Option<std::ops::Range<usize>> {
+    let doc = toml::de::DeTable::parse(src).ok()?;
+    let mut table = doc.get_ref();
+    let mut best: Option<std::ops::Range<usize>> = None;
+    let parts: Vec<&str> = key.split('.').collect();
+    for (i, part) in parts.iter().enumerate() {
+        let Some((k, v)) = table.iter().find(|(k, _)| k.get_ref().as_ref() == *part) else {
+            return best;
+        };
+        let span = if i + 1 == parts.len() {
+            v.span()
+        } else {
+            k.span()
+        };
+        best = Some(span);
+        match v.get_ref() {
+            toml::de::DeValue::Table(t) if i + 1 < parts.len() => table = t,
+            _ => return best,
+        }
+    }
+    best
+}
+
+/// 1-based line and column of byte `offset` in `src`.
+pub fn line_col(src: &str, offset: usize) -> (usize, usize) {
+    let before = &src[..offset.min(src.len())];
+    let line = before.matches('\n').count() + 1;
+    let col = before
+        .rsplit('\n')
+        .next()
+        .map(|s| s.chars().count())
+        .unwrap_or(0)
+        + 1;
+    (line, col)
+}

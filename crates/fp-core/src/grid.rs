@@ -1,0 +1,221 @@
+//! The cell-centred phase-space grid.
+//!
+//! Every grid is stored as four axes in the user-visible C order
+//! `(theta_h, theta_k, omega_h, omega_k)`. Angles are periodic on `[-pi, pi)`; velocities
+//! are bounded intervals with zero-flux walls. Cell `j` of an axis has centre
+//! `lo + (j + 1/2) d`. A one-degree-of-freedom problem `(theta, omega)` is the same grid
+//! with the knee axes reduced to a single dummy cell of unit width centred at 0, so the
+//! operators need no second code path: advection along a one-cell axis and Chang–Cooper
+//! along a one-cell axis are identities and are skipped.
+
+use std::f64::consts::PI;
+
+use crate::error::{FpError, Result};
+
+/// One of the four phase-space axes, in storage order.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Axis {
+    ThetaH = 0,
+    ThetaK = 1,
+    OmegaH = 2,
+    OmegaK = 3,
+}
+
+/// Number of mechanical degrees of freedom.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+pub enum Dofs {
+    /// Single-link hip approximation: state `(theta, omega)`.
+    One,
+    /// Two-link swing leg: state `(theta_h, theta_k, omega_h, omega_k)`.
+    Two,
+}
+
+/// A uniform cell-centred grid over the 4D phase space.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Grid {
+    /// Cells per axis, C order `(theta_h, theta_k, omega_h, omega_k)`.
+    pub n: [usize; 4],
+    /// Lower edge of each axis.
+    pub lo: [f64; 4],
+    /// Cell width of each axis.
+    pub d: [f64; 4],
+    pub dofs: Dofs,
+}
+
+impl Grid {
+    /// Two-DOF grid: full circles in both angles, `omega_h`, `omega_k` velocity ranges.
+    pub fn two_dof(n: [usize; 4], omega_h: [f64; 2], omega_k: [f64; 2]) -> Result<Self> {
+        for (i, &ni) in n.iter().enumerate() {
+            if ni < 3 {
+                return Err(FpError::config(
+                    "grid.n",
+                    format!("{n:?}"),
+                    format!("at least 3 cells per axis (axis {i} has {ni})"),
+                ));
+            }
+        }
+        check_range("grid.omega_h", omega_h)?;
+        check_range("grid.omega_k", omega_k)?;
+        Ok(Grid {
+            n,
+            lo: [-PI, -PI, omega_h[0], omega_k[0]],
+            d: [
+                2.0 * PI / n[0] as f64,
+                2.0 * PI / n[1] as f64,
+                (omega_h[1] - omega_h[0]) / n[2] as f64,
+                (omega_k[1] - omega_k[0]) / n[3] as f64,
+            ],
+            dofs: Dofs::Two,
+        })
+    }
+
+    /// One-DOF grid `(theta, omega)`, stored as `[n_theta, 1, n_omega, 1]`.
+    pub fn one_dof(n_theta: usize, n_omega: usize, omega: [f64; 2]) -> Result<Self> {
+        if n_theta < 3 || n_omega < 3 {
+            return Err(FpError::config(
+                "grid.n",
+                format!("[{n_theta}, {n_omega}]"),
+                "at least 3 cells per axis",
+            ));
+        }
+        check_range("grid.omega", omega)?;
+        Ok(Grid {
+            n: [n_theta, 1, n_omega, 1],
+            lo: [-PI, -0.5, omega[0], -0.5],
+            d: [
+                2.0 * PI / n_theta as f64,
+                1.0,
+                (omega[1] - omega[0]) / n_omega as f64,
+                1.0,
+            ],
+            dofs: Dofs::One,
+        })
+    }
+
+    /// Total number of cells.
+    pub fn cells(&self) -> usize {
+        self.n.iter().product()
+    }
+
+    /// Cells in one `(omega_h, omega_k)` plane.
+    pub fn plane_len(&self) -> usize {
+        self.n[2] * self.n[3]
+    }
+
+    /// Number of `(omega_h, omega_k)` planes, i.e. angle cells.
+    pub fn n_planes(&self) -> usize {
+        self.n[0] * self.n[1]
+    }
+
+    /// Phase volume of one cell.
+    pub fn dv(&self) -> f64 {
+        self.d.iter().product()
+    }
+
+    /// Centre of cell `j` along `axis`.
+    #[inline]
+    pub fn centre(&self, axis: Axis, j: usize) -> f64 {
+        let a = axis as usize;
+        self.lo[a] + (j as f64 + 0.5) * self.d[a]
+    }
+
+    /// Position of face `f` (between cells `f-1` and `f`) along `axis`.
+    #[inline]
+    pub fn face(&self, axis: Axis, f: usize) -> f64 {
+        let a = axis as usize;
+        self.lo[a] + f as f64 * self.d[a]
+    }
+
+    /// Upper edge of `axis`.
+    pub fn hi(&self, axis: Axis) -> f64 {
+        let a = axis as usize;
+        self.lo[a] + self.n[a] as f64 * self.d[a]
+    }
+
+    /// Cell centres along `axis`.
+    pub fn centres(&self, axis: Axis) -> Vec<f64> {
+        (0..self.n[axis as usize])
+            .map(|j| self.centre(axis, j))
+            .collect()
+    }
+
+    /// Flat C-order index of cell `(i0, i1, i2, i3)`.
+    #[inline]
+    pub fn index(&self, i: [usize; 4]) -> usize {
+        ((i[0] * self.n[1] + i[1]) * self.n[2] + i[2]) * self.n[3] + i[3]
+    }
+
+    /// Whether an axis is a real axis (not the one-cell dummy of a 1-DOF grid).
+    pub fn is_active(&self, axis: Axis) -> bool {
+        self.n[axis as usize] > 1
+    }
+
+    /// Bytes the solver needs for this grid on `threads` threads: the density itself,
+    /// per-thread tiles and plane workspaces, and the marginal accumulators. This is what
+    /// [`check_memory`](Self::check_memory) compares against the machine's memory.
+    pub fn memory_bytes(&self, threads: usize) -> u64 {
+        let cells = self.cells() as u64;
+        let density = 8 * cells;
+        let tile = 8 * (self.n[0] * self.n[1]) as u64 * (crate::scheme::TILE_WIDTH as u64 + 4)
+            + 8 * 4 * (self.n[0].max(self.n[1]) as u64 + 4);
+        let plane = 8 * 16 * (self.n[2] + 1) as u64 * (self.n[3] + 1) as u64;
+        let marg = 8
+            * (self.n[0] * self.n[1] + self.n[2] * self.n[3]) as u64
+            * crate::solver::N_REDUCTION_BLOCKS as u64;
+        density + threads.max(1) as u64 * (tile + plane) + marg
+    }
+
+    /// Refuse a grid whose solver memory exceeds what the machine has available. Called
+    /// by drivers before anything large is allocated.
+    pub fn check_memory(&self, threads: usize) -> Result<()> {
+        let need = self.memory_bytes(threads);
+        if let Some(avail) = available_memory_bytes() {
+            if need > avail {
+                return Err(FpError::GridTooLarge {
+                    cells: self.cells(),
+                    bytes: need,
+                    available: avail,
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
+fn check_range(key: &str, r: [f64; 2]) -> Result<()> {
+    if !(r[0].is_finite() && r[1].is_finite()) || r[1] <= r[0] {
+        return Err(FpError::config(
+            key,
+            format!("[{}, {}]", r[0], r[1]),
+            "an interval [lo, hi] of finite numbers with lo < hi",
+        ));
+    }
+    Ok(())
+}
+
+/// Memory available to this process: `MemAvailable` from `/proc/meminfo`, or `None`
+/// where that cannot be read (then no limit is enforced).
+pub fn available_memory_bytes() -> Option<u64> {
+    if let Ok(v) = std::env::var("FPGAIT_MEMORY_LIMIT_BYTES") {
+        return v.trim().parse().ok();
+    }
+    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
+    for line in text.lines() {
+        if let Some(rest) = line.strip_prefix("MemAvailable:") {
+            let kb: u64 = rest.trim().trim_end_matches("kB").trim().parse().ok()?;
+            return Some(kb * 1024);
+        }
+    }
+    None
+}
+
+/// Wrap an angle to `[-pi, pi)`.
+#[inline]
+pub fn wrap_angle(x: f64) -> f64 {
+    let y = (x + PI).rem_euclid(2.0 * PI) - PI;
+    if y >= PI {
+        -PI
+    } else {
+        y
+    }
+}

@@ -1,0 +1,50 @@
+//! Linear oscillator: `a_3 = -k_1 theta_h - g_1 omega_h`, `a_4 = -k_2 theta_k - g_2 omega_k`,
+//! constant velocity diffusion. Its Fokker–Planck solution from a Gaussian start is a
+//! Gaussian with `m' = A m`, `S' = A S + S A^T + 2 D` (DESIGN §6), which is what the
+//! solver is tested against.
+
+use super::{Model, VelDiffusion};
+
+/// The linear test model (DESIGN §7 `model.kind = "linear"`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct LinearModel {
+    /// `[k1, k2]` in 1/s².
+    pub stiffness: [f64; 2],
+    /// `[g1, g2]` in 1/s.
+    pub damping: [f64; 2],
+    /// Constant velocity diffusion.
+    pub diffusion: VelDiffusion,
+}
+
+impl LinearModel {
+    /// The 4x4 drift matrix `A` with `a(x) = A x`.
+    pub fn drift_matrix(&self) -> [[f64; 4]; 4] {
+        let [k1, k2] = self.stiffness;
+        let [g1, g2] = self.damping;
+        [
+            [0.0, 0.0, 1.0, 0.0],
+            [0.0, 0.0, 0.0, 1.0],
+            [-k1, 0.0, -g1, 0.0],
+            [0.0, -k2, 0.0, -g2],
+        ]
+    }
+}
+
+impl Model for LinearModel {
+    fn name(&self) -> &str {
+        "linear"
+    }
+    #[inline]
+    fn accel(&self, x: [f64; 4]) -> [f64; 2] {
+        [
+            -self.stiffness[0] * x[0] - self.damping[0] * x[2],
+            -self.stiffness[1] * x[1] - self.damping[1] * x[3],
+        ]
+    }
+    fn diffusion(&self, _x: [f64; 4]) -> VelDiffusion {
+        self.diffusion
+    }
+    fn diffusion_varies_with_velocity(&self) -> bool {
+        false
+    }
+}

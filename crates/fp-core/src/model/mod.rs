@@ -1,0 +1,158 @@
+//! Drift and diffusion sources.
+//!
+//! The solver sees a model only through the [`Model`] trait: the velocity drift
+//! `(a_3, a_4)` (the angle drift is kinematics, `a_1 = omega_h`, `a_2 = omega_k`) and the
+//! velocity block of the diffusion matrix `D = 1/2 b b^T`. A model fills the
+//! coefficients of one `(omega_h, omega_k)` plane at a time
+//! ([`Model::fill_velocity_plane`]), so trigonometry and mass-matrix inverses are computed
+//! once per plane rather than streamed from 4D tables. The default implementation
+//! evaluates the pointwise methods; fast models override it.
+//!
+//! | kind | file | use |
+//! |---|---|---|
+//! | `two_link` | [`two_link`] | thigh–shank swing leg (DESIGN §3) |
+//! | `single_link` | [`single_link`] | 1-DOF hip pendulum |
+//! | `linear` | [`linear`] | exact-solution test model (DESIGN §6) |
+//! | `table` | [`table`] | fields tabulated on the grid (`.npy`/`.npz`) |
+
+pub mod linear;
+pub mod single_link;
+pub mod table;
+pub mod two_link;
+
+use crate::grid::{Axis, Grid};
+
+/// Velocity block of the diffusion matrix, `D = 1/2 b b^T` restricted to
+/// `(omega_h, omega_k)`.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct VelDiffusion {
+    pub d33: f64,
+    pub d34: f64,
+    pub d44: f64,
+}
+
+/// Coefficients of the velocity stages on one `(omega_h, omega_k)` plane at fixed
+/// angles. Layouts are "advected axis outer, lanes inner" so the batched tridiagonal
+/// solver reads them directly:
+///
+/// * `bh[f * nwk + l]`, `dh[..]`: effective drift `a_3 - d D33/d omega_h` and `D33` at
+///   `omega_h` face `f` (`0..=nwh`, faces `0` and `nwh` are walls), `omega_k` cell `l`;
+/// * `bk[f * nwh + l]`, `dk[..]`: the same for `a_4`, `D44` at `omega_k` face `f`
+///   (`0..=nwk`), `omega_h` cell `l`;
+/// * `d34[i * nwk + j]`: `D34` at the cell centres.
+///
+/// Wall entries are never read.
+#[derive(Debug, Clone, Default)]
+pub struct PlaneCoeffs {
+    pub bh: Vec<f64>,
+    pub dh: Vec<f64>,
+    pub bk: Vec<f64>,
+    pub dk: Vec<f64>,
+    pub d34: Vec<f64>,
+}
+
+impl PlaneCoeffs {
+    /// Buffers sized for `grid`.
+    pub fn new(grid: &Grid) -> Self {
+        let (nwh, nwk) = (grid.n[2], grid.n[3]);
+        PlaneCoeffs {
+            bh: vec![0.0; (nwh + 1) * nwk],
+            dh: vec![0.0; (nwh + 1) * nwk],
+            bk: vec![0.0; (nwk + 1) * nwh],
+            dk: vec![0.0; (nwk + 1) * nwh],
+            d34: vec![0.0; nwh * nwk],
+        }
+    }
+}
+
+/// A drift/diffusion source for the Itô SDE
+/// `d theta = omega dt`, `d omega = a(x) dt + b(x) dW` (velocity block only).
+pub trait Model: Sync + Send {
+    /// Short name for logs and outputs (`"two_link"`).
+    fn name(&self) -> &str;
+
+    /// Velocity drift `(a_3, a_4)` at state `x = (theta_h, theta_k, omega_h, omega_k)`,
+    /// in rad/s².
+    fn accel(&self, x: [f64; 4]) -> [f64; 2];
+
+    /// Velocity diffusion block at `x`, in rad²/s³.
+    fn diffusion(&self, x: [f64; 4]) -> VelDiffusion;
+
+    /// `false` when `D` depends on the angles only; then the default plane routine
+    /// evaluates it once per plane and the `-dD/d omega` drift correction vanishes.
+    fn diffusion_varies_with_velocity(&self) -> bool {
+        true
+    }
+
+    /// Fill the velocity-stage coefficients for angle cell `(ih, ik)`.
+    ///
+    /// The default evaluates [`accel`](Self::accel) at the face points and, for
+    /// velocity-dependent `D`, averages `D` of the two neighbouring centres and forms the
+    /// Itô correction `-(D_{j+1} - D_j)/d omega` (flux `F = (a - dD/dw) p - D dp/dw`).
+    fn fill_velocity_plane(&self, grid: &Grid, ih: usize, ik: usize, out: &mut PlaneCoeffs) {
+        fill_plane_pointwise(self, grid, ih, ik, out)
+    }
+}
+
+/// The default [`Model::fill_velocity_plane`], usable by implementors that override it
+/// only partly.
+pub fn fill_plane_pointwise<M: Model + ?Sized>(
+    m: &M,
+    grid: &Grid,
+    ih: usize,
+    ik: usize,
+    out: &mut PlaneCoeffs,
+) {
+    let (nwh, nwk) = (grid.n[2], grid.n[3]);
+    let th = grid.centre(Axis::ThetaH, ih);
+    let tk = grid.centre(Axis::ThetaK, ik);
+    let vary = m.diffusion_varies_with_velocity();
+    let d_plane = if vary {
+        VelDiffusion::default()
+    } else {
+        m.diffusion([th, tk, 0.0, 0.0])
+    };
+    let dcell = |i: usize, j: usize| -> VelDiffusion {
+        if vary {
+            m.diffusion([
+                th,
+                tk,
+                grid.centre(Axis::OmegaH, i),
+                grid.centre(Axis::OmegaK, j),
+            ])
+        } else {
+            d_plane
+        }
+    };
+    for i in 0..nwh {
+        for j in 0..nwk {
+            out.d34[i * nwk + j] = dcell(i, j).d34;
+        }
+    }
+    if nwh > 1 {
+        let dwh = grid.d[2];
+        for f in 1..nwh {
+            let wh = grid.face(Axis::OmegaH, f);
+            for l in 0..nwk {
+                let wk = grid.centre(Axis::OmegaK, l);
+                let a = m.accel([th, tk, wh, wk])[0];
+                let (dm, dp) = (dcell(f - 1, l).d33, dcell(f, l).d33);
+                out.bh[f * nwk + l] = a - (dp - dm) / dwh;
+                out.dh[f * nwk + l] = 0.5 * (dm + dp);
+            }
+        }
+    }
+    if nwk > 1 {
+        let dwk = grid.d[3];
+        for f in 1..nwk {
+            let wk = grid.face(Axis::OmegaK, f);
+            for l in 0..nwh {
+                let wh = grid.centre(Axis::OmegaH, l);
+                let a = m.accel([th, tk, wh, wk])[1];
+                let (dm, dp) = (dcell(l, f - 1).d44, dcell(l, f).d44);
+                out.bk[f * nwh + l] = a - (dp - dm) / dwk;
+                out.dk[f * nwh + l] = 0.5 * (dm + dp);
+            }
+        }
+    }
+}

@@ -1,0 +1,289 @@
+//! Two-link (thigh–shank) swing leg, hip pivot fixed, relative coordinates
+//! (DESIGN §3).
+//!
+//! **Equation.** `M(theta) theta'' + h(theta, omega) + G(theta) = Q`, with
+//!
+//! ```text
+//! M11 = I1 + I2 + m1 c1^2 + m2 (L1^2 + c2^2 + 2 L1 c2 cos theta_k)
+//! M12 = M21 = -(I2 + m2 c2^2 + m2 L1 c2 cos theta_k)
+//! M22 = I2 + m2 c2^2
+//! h1  = m2 L1 c2 sin(theta_k) omega_k (omega_k - 2 omega_h)
+//! h2  = m2 L1 c2 sin(theta_k) omega_h^2
+//! G1  = g [ (m1 c1 + m2 L1) sin theta_h + m2 c2 sin(theta_h - theta_k) ]
+//! G2  = -g m2 c2 sin(theta_h - theta_k)
+//! Q   = ( -c_h omega_h - k_h (theta_h - theta_h0) + sigma_h xi_h,
+//!         -c_k(u, omega_k) omega_k + sigma_k xi_k )
+//! ```
+//!
+//! derived from the Lagrangian `T - V`, `T = 1/2 omega^T M omega`,
+//! `V = -g [(m1 c1 + m2 L1) cos theta_h + m2 c2 cos(theta_h - theta_k)]`.
+//! The knee damping of a hydraulic valve at setting `u in [0, 1]` is
+//! `c = c(u=0) + u (c(u=1) - c(u=0))`, separately for flexion (`omega_k > 0`) and
+//! extension, blended across `omega_k = 0` by `1/2 (1 + tanh(omega_k / w_b))` so the drift
+//! stays Lipschitz. Generalized-torque white noise gives the degenerate diffusion
+//! `D_vel = 1/2 M^-1 diag(sigma_h^2, sigma_k^2) M^-T`, which depends on `theta_k` only.
+//!
+//! **Presets.** `adult`: segment parameters from the anthropometric table of
+//! D. A. Winter, *Biomechanics and Motor Control of Human Movement*, 4th ed., Wiley 2009,
+//! Table 4.1 (thigh: mass 0.100 M, COM 0.433 L from the hip, radius of gyration about the
+//! COM 0.323 L; leg and foot: mass 0.061 M, COM 0.606 L from the knee, radius of gyration
+//! 0.416 L) with segment lengths 0.245 H (thigh) and 0.246 H (leg) from the same chapter,
+//! for body mass M = 75 kg and height H = 1.75 m. `prosthetic`: the same thigh with a light
+//! pylon-and-foot shank (1.5 kg, COM 0.20 m from the knee, 0.045 kg m² about the COM):
+//! illustrative values of a transfemoral prosthesis, to be replaced by the device's own.
+
+use super::{Model, PlaneCoeffs, VelDiffusion};
+use crate::grid::{Axis, Grid};
+
+/// A rigid segment: mass (kg), length (m), COM distance from the proximal joint (m),
+/// inertia about the COM (kg m²).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Segment {
+    pub mass: f64,
+    pub length: f64,
+    pub com: f64,
+    pub inertia: f64,
+}
+
+/// Winter (2009) segment fractions: (mass / body mass, length / height,
+/// COM / length from proximal, radius of gyration about COM / length).
+pub const WINTER_THIGH: [f64; 4] = [0.100, 0.245, 0.433, 0.323];
+/// Winter (2009) "foot and leg" segment, knee to ankle length.
+pub const WINTER_LEG_AND_FOOT: [f64; 4] = [0.061, 0.246, 0.606, 0.416];
+
+impl Segment {
+    /// A segment from Winter's fractions for a body of `body_mass` kg and `height` m.
+    pub fn from_fractions(f: [f64; 4], body_mass: f64, height: f64) -> Self {
+        let mass = f[0] * body_mass;
+        let length = f[1] * height;
+        let rg = f[3] * length;
+        Segment {
+            mass,
+            length,
+            com: f[2] * length,
+            inertia: mass * rg * rg,
+        }
+    }
+}
+
+/// Hip joint: viscous damping (N m s/rad), passive stiffness (N m/rad) about `rest_angle`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Hip {
+    pub damping: f64,
+    pub stiffness: f64,
+    pub rest_angle: f64,
+}
+
+/// Hydraulic knee: valve setting `u in [0, 1]` and damping ranges (N m s/rad) at `u = 0`
+/// and `u = 1` for flexion and extension; `blend_speed` (rad/s) is the width of the
+/// smooth switch between them at `omega_k = 0`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Knee {
+    pub valve: f64,
+    pub flexion_damping: [f64; 2],
+    pub extension_damping: [f64; 2],
+    pub blend_speed: f64,
+}
+
+impl Knee {
+    /// Damping coefficient `c_k(u, omega_k)`.
+    #[inline]
+    pub fn damping(&self, omega_k: f64) -> f64 {
+        let u = self.valve;
+        let cf = self.flexion_damping[0] + u * (self.flexion_damping[1] - self.flexion_damping[0]);
+        let ce =
+            self.extension_damping[0] + u * (self.extension_damping[1] - self.extension_damping[0]);
+        let s = 0.5 * (1.0 + (omega_k / self.blend_speed).tanh());
+        ce + s * (cf - ce)
+    }
+}
+
+/// The two-link swing-leg model.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TwoLinkModel {
+    pub gravity: f64,
+    pub thigh: Segment,
+    /// Shank and foot together; `length` is not used by the dynamics.
+    pub shank: Segment,
+    pub hip: Hip,
+    pub knee: Knee,
+    /// Generalized-torque noise intensities `[sigma_h, sigma_k]` in N m s^(1/2).
+    pub torque_std: [f64; 2],
+}
+
+/// Named parameter sets.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Preset {
+    Adult,
+    Prosthetic,
+}
+
+impl TwoLinkModel {
+    /// Parameters of a preset, for a body of `body_mass` kg and `height` m (Winter's
+    /// table is per body mass and height; the defaults are 75 kg and 1.75 m).
+    pub fn preset(p: Preset, body_mass: f64, height: f64) -> Self {
+        let thigh = Segment::from_fractions(WINTER_THIGH, body_mass, height);
+        let shank = match p {
+            Preset::Adult => Segment::from_fractions(WINTER_LEG_AND_FOOT, body_mass, height),
+            Preset::Prosthetic => Segment {
+                mass: 1.5,
+                length: WINTER_LEG_AND_FOOT[1] * height,
+                com: 0.20,
+                inertia: 0.045,
+            },
+        };
+        TwoLinkModel {
+            gravity: 9.81,
+            thigh,
+            shank,
+            hip: Hip {
+                damping: 0.5,
+                stiffness: 0.0,
+                rest_angle: 0.0,
+            },
+            knee: Knee {
+                valve: 0.5,
+                flexion_damping: [0.05, 1.5],
+                extension_damping: [0.05, 1.5],
+                blend_speed: 0.2,
+            },
+            torque_std: [1.0, 0.5],
+        }
+    }
+
+    #[inline]
+    fn beta(&self) -> f64 {
+        self.shank.mass * self.thigh.length * self.shank.com
+    }
+
+    /// Mass matrix `M(theta_k)` (symmetric).
+    #[inline]
+    pub fn mass_matrix(&self, theta_k: f64) -> [[f64; 2]; 2] {
+        let (t, s) = (&self.thigh, &self.shank);
+        let cb = self.beta() * theta_k.cos();
+        let m22 = s.inertia + s.mass * s.com * s.com;
+        let m11 =
+            t.inertia + t.mass * t.com * t.com + s.mass * t.length * t.length + m22 + 2.0 * cb;
+        let m12 = -(m22 + cb);
+        [[m11, m12], [m12, m22]]
+    }
+
+    #[inline]
+    fn inverse_mass(&self, theta_k: f64) -> [[f64; 2]; 2] {
+        let m = self.mass_matrix(theta_k);
+        let det = m[0][0] * m[1][1] - m[0][1] * m[1][0];
+        let inv = 1.0 / det;
+        [
+            [m[1][1] * inv, -m[0][1] * inv],
+            [-m[1][0] * inv, m[0][0] * inv],
+        ]
+    }
+
+    #[inline]
+    fn gravity_torque(&self, theta_h: f64, theta_k: f64) -> [f64; 2] {
+        let (t, s, g) = (&self.thigh, &self.shank, self.gravity);
+        let sa = (theta_h - theta_k).sin();
+        [
+            g * ((t.mass * t.com + s.mass * t.length) * theta_h.sin() + s.mass * s.com * sa),
+            -g * s.mass * s.com * sa,
+        ]
+    }
+
+    /// Deterministic generalized torques minus Coriolis and gravity:
+    /// `R = Q_det - h - G`, so `theta'' = M^-1 R`.
+    #[inline]
+    fn residual_torque(&self, x: [f64; 4], grav: [f64; 2], sin_k: f64, tau_k: f64) -> [f64; 2] {
+        let [th, _, wh, wk] = x;
+        let bs = self.beta() * sin_k;
+        let q1 = -self.hip.damping * wh - self.hip.stiffness * (th - self.hip.rest_angle);
+        let h1 = bs * wk * (wk - 2.0 * wh);
+        let h2 = bs * wh * wh;
+        [q1 - h1 - grav[0], tau_k - h2 - grav[1]]
+    }
+
+    /// Mechanical energy `T + V` (J); conserved when damping and stiffness are zero.
+    pub fn energy(&self, x: [f64; 4]) -> f64 {
+        let m = self.mass_matrix(x[1]);
+        let w = [x[2], x[3]];
+        let t = 0.5 * (m[0][0] * w[0] * w[0] + 2.0 * m[0][1] * w[0] * w[1] + m[1][1] * w[1] * w[1]);
+        let (th, tk) = (x[0], x[1]);
+        let v = -self.gravity
+            * ((self.thigh.mass * self.thigh.com + self.shank.mass * self.thigh.length) * th.cos()
+                + self.shank.mass * self.shank.com * (th - tk).cos());
+        t + v
+    }
+
+    #[inline]
+    fn diffusion_at(&self, theta_k: f64) -> VelDiffusion {
+        let mi = self.inverse_mass(theta_k);
+        let (sh2, sk2) = (
+            self.torque_std[0] * self.torque_std[0],
+            self.torque_std[1] * self.torque_std[1],
+        );
+        VelDiffusion {
+            d33: 0.5 * (mi[0][0] * mi[0][0] * sh2 + mi[0][1] * mi[0][1] * sk2),
+            d34: 0.5 * (mi[0][0] * mi[1][0] * sh2 + mi[0][1] * mi[1][1] * sk2),
+            d44: 0.5 * (mi[1][0] * mi[1][0] * sh2 + mi[1][1] * mi[1][1] * sk2),
+        }
+    }
+}
+
+impl Model for TwoLinkModel {
+    fn name(&self) -> &str {
+        "two_link"
+    }
+
+    fn accel(&self, x: [f64; 4]) -> [f64; 2] {
+        let mi = self.inverse_mass(x[1]);
+        let grav = self.gravity_torque(x[0], x[1]);
+        let tau_k = -self.knee.damping(x[3]) * x[3];
+        let r = self.residual_torque(x, grav, x[1].sin(), tau_k);
+        [
+            mi[0][0] * r[0] + mi[0][1] * r[1],
+            mi[1][0] * r[0] + mi[1][1] * r[1],
+        ]
+    }
+
+    fn diffusion(&self, x: [f64; 4]) -> VelDiffusion {
+        self.diffusion_at(x[1])
+    }
+
+    fn diffusion_varies_with_velocity(&self) -> bool {
+        false
+    }
+
+    /// Per plane: `M^-1`, `G`, `sin theta_k` once; the knee torque `-c_k omega_k` once per
+    /// `omega_k` value; then a few multiply-adds per face.
+    fn fill_velocity_plane(&self, grid: &Grid, ih: usize, ik: usize, out: &mut PlaneCoeffs) {
+        let (nwh, nwk) = (grid.n[2], grid.n[3]);
+        let th = grid.centre(Axis::ThetaH, ih);
+        let tk = grid.centre(Axis::ThetaK, ik);
+        let mi = self.inverse_mass(tk);
+        let grav = self.gravity_torque(th, tk);
+        let sk = tk.sin();
+        let d = self.diffusion_at(tk);
+        out.d34.fill(d.d34);
+        out.dh.fill(d.d33);
+        out.dk.fill(d.d44);
+        for f in 1..nwh {
+            let wh = grid.face(Axis::OmegaH, f);
+            let row = &mut out.bh[f * nwk..(f + 1) * nwk];
+            for (l, b) in row.iter_mut().enumerate() {
+                let wk = grid.centre(Axis::OmegaK, l);
+                let tau = -self.knee.damping(wk) * wk;
+                let r = self.residual_torque([th, tk, wh, wk], grav, sk, tau);
+                *b = mi[0][0] * r[0] + mi[0][1] * r[1];
+            }
+        }
+        for f in 1..nwk {
+            let wk = grid.face(Axis::OmegaK, f);
+            let tau = -self.knee.damping(wk) * wk;
+            let row = &mut out.bk[f * nwh..(f + 1) * nwh];
+            for (l, b) in row.iter_mut().enumerate() {
+                let wh = grid.centre(Axis::OmegaH, l);
+                let r = self.residual_torque([th, tk, wh, wk], grav, sk, tau);
+                *b = mi[1][0] * r[0] + mi[1][1] * r[1];
+            }
+        }
+    }
+}

@@ -1,0 +1,180 @@
+//! What the user reads off a density: marginals, moments, quantiles.
+//!
+//! All reductions are taken in a fixed order (per plane, then over planes or fixed
+//! blocks of planes in index order), so they are bitwise reproducible on any number of
+//! threads.
+
+use rayon::prelude::*;
+
+use crate::grid::{Axis, Grid};
+
+/// Number of fixed blocks the `p_omega` reduction is split into (independent of the
+/// thread count, for determinism).
+pub const N_REDUCTION_BLOCKS: usize = 32;
+
+/// Marginals and moments of a density at one time.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Observables {
+    /// `p_theta(theta_h, theta_k) = int p d omega_h d omega_k`, C order.
+    pub p_theta: Vec<f64>,
+    /// `p_theta_h = int p_theta d theta_k`.
+    pub p_theta_h: Vec<f64>,
+    /// `p_theta_k = int p_theta d theta_h`.
+    pub p_theta_k: Vec<f64>,
+    /// `p_omega(omega_h, omega_k) = int p d theta_h d theta_k`, C order.
+    pub p_omega: Vec<f64>,
+    /// `sum p dV`.
+    pub mass: f64,
+    /// Mean of `(theta_h, theta_k, omega_h, omega_k)` (angles as linear coordinates
+    /// on `[-pi, pi)`).
+    pub mean: [f64; 4],
+    /// Covariance matrix of the same coordinates.
+    pub cov: [[f64; 4]; 4],
+}
+
+impl Observables {
+    /// Compute everything from the density `p` times `scale`.
+    pub fn compute(grid: &Grid, p: &[f64], scale: f64) -> Self {
+        assert_eq!(p.len(), grid.cells());
+        let [nh, nk, nwh, nwk] = grid.n;
+        let pl = nwh * nwk;
+        let wh = grid.centres(Axis::OmegaH);
+        let wk = grid.centres(Axis::OmegaK);
+        // Per plane: [s0, s_wh, s_wk, s_whwh, s_whwk, s_wkwk].
+        let per_plane: Vec<[f64; 6]> = p
+            .par_chunks(pl)
+            .map(|plane| {
+                let mut s = [0.0; 6];
+                for i in 0..nwh {
+                    let row = &plane[i * nwk..(i + 1) * nwk];
+                    let (mut r0, mut r1) = (0.0, 0.0);
+                    let mut r2 = 0.0;
+                    for (j, &v) in row.iter().enumerate() {
+                        r0 += v;
+                        r1 += v * wk[j];
+                        r2 += v * wk[j] * wk[j];
+                    }
+                    s[0] += r0;
+                    s[1] += r0 * wh[i];
+                    s[2] += r1;
+                    s[3] += r0 * wh[i] * wh[i];
+                    s[4] += r1 * wh[i];
+                    s[5] += r2;
+                }
+                s
+            })
+            .collect();
+        let n_planes = nh * nk;
+        let block = n_planes.div_ceil(N_REDUCTION_BLOCKS).max(1);
+        let partial: Vec<Vec<f64>> = p
+            .par_chunks(pl * block)
+            .map(|blk| {
+                let mut acc = vec![0.0; pl];
+                for plane in blk.chunks_exact(pl) {
+                    for (a, &v) in acc.iter_mut().zip(plane) {
+                        *a += v;
+                    }
+                }
+                acc
+            })
+            .collect();
+        let mut p_omega = vec![0.0; pl];
+        for part in &partial {
+            for (a, v) in p_omega.iter_mut().zip(part) {
+                *a += v;
+            }
+        }
+        let dv = grid.dv();
+        let (dth, dtk, dwh, dwk) = (grid.d[0], grid.d[1], grid.d[2], grid.d[3]);
+        let f = scale * dv;
+        p_omega.iter_mut().for_each(|v| *v *= scale * dth * dtk);
+        let p_theta: Vec<f64> = per_plane.iter().map(|s| s[0] * scale * dwh * dwk).collect();
+        let mut p_theta_h = vec![0.0; nh];
+        let mut p_theta_k = vec![0.0; nk];
+        for a in 0..nh {
+            for b in 0..nk {
+                p_theta_h[a] += p_theta[a * nk + b] * dtk;
+                p_theta_k[b] += p_theta[a * nk + b] * dth;
+            }
+        }
+        // Raw moments E[x_a x_b] from per-plane sums.
+        let th = grid.centres(Axis::ThetaH);
+        let tk = grid.centres(Axis::ThetaK);
+        let mut m1 = [0.0; 4];
+        let mut m2 = [[0.0; 4]; 4];
+        let mut mass = 0.0;
+        for a in 0..nh {
+            for b in 0..nk {
+                let s = per_plane[a * nk + b];
+                let (x, y) = (th[a], tk[b]);
+                mass += s[0];
+                m1[0] += x * s[0];
+                m1[1] += y * s[0];
+                m1[2] += s[1];
+                m1[3] += s[2];
+                m2[0][0] += x * x * s[0];
+                m2[0][1] += x * y * s[0];
+                m2[1][1] += y * y * s[0];
+                m2[0][2] += x * s[1];
+                m2[0][3] += x * s[2];
+                m2[1][2] += y * s[1];
+                m2[1][3] += y * s[2];
+                m2[2][2] += s[3];
+                m2[2][3] += s[4];
+                m2[3][3] += s[5];
+            }
+        }
+        let mass = mass * f;
+        let mut mean = [0.0; 4];
+        for i in 0..4 {
+            mean[i] = m1[i] * f / mass;
+        }
+        let mut cov = [[0.0; 4]; 4];
+        for i in 0..4 {
+            for j in i..4 {
+                let c = m2[i][j] * f / mass - mean[i] * mean[j];
+                cov[i][j] = c;
+                cov[j][i] = c;
+            }
+        }
+        Observables {
+            p_theta,
+            p_theta_h,
+            p_theta_k,
+            p_omega,
+            mass,
+            mean,
+            cov,
+        }
+    }
+}
+
+/// Quantile `q` of a 1D marginal density given per cell on a uniform grid starting at
+/// `lo` with width `d`. The density is taken as constant in each cell, so the CDF is
+/// piecewise linear and the quantile is exact for that reconstruction.
+pub fn quantile(marginal: &[f64], lo: f64, d: f64, q: f64) -> f64 {
+    let total: f64 = marginal.iter().sum::<f64>() * d;
+    let target = q * total;
+    let mut c = 0.0;
+    for (j, &m) in marginal.iter().enumerate() {
+        let mass = m * d;
+        if c + mass >= target && mass > 0.0 {
+            return lo + (j as f64 + (target - c) / mass) * d;
+        }
+        c += mass;
+    }
+    lo + marginal.len() as f64 * d
+}
+
+/// Mass of a 1D marginal outside `[a, b]`, with partial cells counted by overlap.
+pub fn mass_outside(marginal: &[f64], lo: f64, d: f64, a: f64, b: f64) -> f64 {
+    let mut inside = 0.0;
+    let mut total = 0.0;
+    for (j, &m) in marginal.iter().enumerate() {
+        let (x0, x1) = (lo + j as f64 * d, lo + (j + 1) as f64 * d);
+        let ov = (x1.min(b) - x0.max(a)).max(0.0);
+        inside += m * ov;
+        total += m * d;
+    }
+    (total - inside).max(0.0)
+}

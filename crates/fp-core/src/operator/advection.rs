@@ -1,0 +1,133 @@
+//! Periodic TVD advection along an angle (stages 1 and 2 of DESIGN §5).
+//!
+//! **Equation.** `p_t + u p_theta = 0` on `[-pi, pi)` with `u` constant along the line
+//! (`u = omega_h` for `theta_h`, `omega_k` for `theta_k`, sampled at the cell centre of the
+//! velocity grid).
+//!
+//! **Discretization.** Finite volume, `p_j <- p_j - (G_{j+1/2} - G_{j-1/2})` with
+//! `G = F dt / dtheta` and Courant number `c = u dt / dtheta`:
+//!
+//! ```text
+//! F = F_low + phi(r) F_corr
+//! F_low  = max(u, 0) p_j + min(u, 0) p_{j+1}                 (first-order upwind)
+//! F_corr = 1/2 |u| (1 - |c|) (p_{j+1} - p_j)                  (Lax–Wendroff minus upwind)
+//! r      = (p_j - p_{j-1}) / (p_{j+1} - p_j)   for u > 0,
+//!          (p_{j+2} - p_{j+1}) / (p_{j+1} - p_j) for u < 0
+//! ```
+//!
+//! The correction carries the same sign for both directions of `u` (the paper's extra
+//! factor `sign(u)` would make it anti-limited diffusion for `u < 0`; DESIGN §5). Indices
+//! wrap modulo `N`, so the support stays on the circle.
+//!
+//! **Stability.** TVD, hence free of new extrema and positive, for `|c| <= 1` with any
+//! limiter in Sweby's region. The stage sub-cycles each line into
+//! `n = ceil(|c| / cfl_max)` equal steps (`cfl_max = 0.8` as in the paper), so slow lines
+//! take one step and fast lines a few. At `|c| = 1` the scheme is the exact shift.
+//!
+//! **Conservation.** Fluxes telescope on the periodic ring: mass is conserved to
+//! round-off.
+//!
+//! **Order.** Second order where smooth and away from extrema; first order at extrema,
+//! where every TVD limiter clips.
+//!
+//! References: A. Harten, J. Comput. Phys. 49 (1983) 357–393; P. K. Sweby, SIAM J.
+//! Numer. Anal. 21 (1984) 995–1011; R. J. LeVeque, *Finite Volume Methods for Hyperbolic
+//! Problems*, CUP 2002, §6.
+
+use super::limiter::Limiter;
+
+/// Scratch buffers of the advection kernel (grown on demand, reused across calls).
+#[derive(Debug, Default, Clone)]
+pub struct AdvectionWork {
+    ext: Vec<f64>,
+    flux: Vec<f64>,
+}
+
+/// Number of equal sub-steps that keep `|c| <= cfl_max` on a line of total Courant
+/// number `c`.
+#[inline]
+pub fn n_substeps(c: f64, cfl_max: f64) -> usize {
+    ((c.abs() / cfl_max).ceil() as usize).max(1)
+}
+
+/// Advect an `(n x nb)` block along its outer, periodic axis by total Courant number `c`
+/// (sub-cycled to `|c_sub| <= cfl_max`). Lanes (`nb`, contiguous) are independent lines
+/// with the same speed. Returns the number of sub-steps.
+///
+/// # Panics
+/// If `p.len() != n * nb` or `n < 2`.
+#[track_caller]
+pub fn advect_periodic(
+    p: &mut [f64],
+    n: usize,
+    nb: usize,
+    c: f64,
+    cfl_max: f64,
+    limiter: Limiter,
+    work: &mut AdvectionWork,
+) -> usize {
+    if c == 0.0 {
+        return 0;
+    }
+    let ns = n_substeps(c, cfl_max);
+    let cs = c / ns as f64;
+    for _ in 0..ns {
+        advect_periodic_step(p, n, nb, cs, limiter, work);
+    }
+    ns
+}
+
+/// One step at Courant number `c`, `|c| <= 1`. See the module docs for the scheme.
+///
+/// # Panics
+/// If `p.len() != n * nb`, `n < 2` or `|c| > 1`.
+#[track_caller]
+pub fn advect_periodic_step(
+    p: &mut [f64],
+    n: usize,
+    nb: usize,
+    c: f64,
+    limiter: Limiter,
+    work: &mut AdvectionWork,
+) {
+    assert_eq!(p.len(), n * nb, "advection: block length");
+    assert!(n >= 2, "advection: need at least 2 cells");
+    assert!(c.abs() <= 1.0 + 1e-12, "advection: |c| = {} > 1", c.abs());
+    let len = n * nb;
+    work.ext.resize((n + 4) * nb, 0.0);
+    work.flux.resize(len, 0.0);
+    let ext = &mut work.ext;
+    // Ghost rows: ext row r holds cell r - 2 (mod n).
+    ext[..nb].copy_from_slice(&p[(n - 2) * nb..(n - 1) * nb]);
+    ext[nb..2 * nb].copy_from_slice(&p[(n - 1) * nb..]);
+    ext[2 * nb..(n + 2) * nb].copy_from_slice(p);
+    ext[(n + 2) * nb..(n + 3) * nb].copy_from_slice(&p[..nb]);
+    ext[(n + 3) * nb..].copy_from_slice(&p[nb..2 * nb]);
+    let flux = &mut work.flux;
+    // G_f for face f (between cells f-1 and f), f = 0..n; G_n = G_0.
+    let ac = c.abs();
+    let corr = 0.5 * ac * (1.0 - ac);
+    let ext = &*ext;
+    if c > 0.0 {
+        for i in 0..len {
+            let pm2 = ext[i];
+            let pm1 = ext[i + nb];
+            let p0 = ext[i + 2 * nb];
+            flux[i] = c * pm1 + corr * limiter.limited(pm1 - pm2, p0 - pm1);
+        }
+    } else {
+        for i in 0..len {
+            let pm1 = ext[i + nb];
+            let p0 = ext[i + 2 * nb];
+            let pp1 = ext[i + 3 * nb];
+            flux[i] = c * p0 + corr * limiter.limited(pp1 - p0, p0 - pm1);
+        }
+    }
+    for i in 0..(n - 1) * nb {
+        p[i] -= flux[i + nb] - flux[i];
+    }
+    for l in 0..nb {
+        let i = (n - 1) * nb + l;
+        p[i] -= flux[l] - flux[i];
+    }
+}

@@ -1,0 +1,250 @@
+//! The solve driver shared by the CLI and the Python bindings: initial density, time
+//! loop, frames at the save times, noiseless trajectory, limit state, summary.
+
+use std::ops::ControlFlow;
+
+use serde::Serialize;
+
+use crate::config::{LimitState, Problem};
+use crate::error::Result;
+use crate::grid::{Axis, Dofs, Grid};
+use crate::noiseless::noiseless_trajectory;
+use crate::observables::{mass_outside, quantile, Observables};
+use crate::solver::{gaussian_density, Diagnostics, Solver, StepInfo};
+
+/// One saved time.
+pub struct Frame<'a> {
+    pub index: usize,
+    pub t: f64,
+    pub obs: &'a Observables,
+    /// The full normalized density (C order), present when the problem asks for it.
+    pub density: Option<&'a [f64]>,
+}
+
+/// `p05, p50, p95` over time, in degrees.
+#[derive(Debug, Clone, Default, Serialize, PartialEq)]
+pub struct Band {
+    pub p05: Vec<f64>,
+    pub p50: Vec<f64>,
+    pub p95: Vec<f64>,
+}
+
+/// Limit-state result (DESIGN §7).
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct LimitStateResult {
+    /// Time of the maximum of the knee median (s).
+    pub t_star: f64,
+    pub band_deg: [f64; 2],
+    pub threshold: f64,
+    /// `P(theta_k(t*) outside band)` from the FP knee marginal.
+    pub probability_outside: f64,
+    /// Largest `P(theta_k(t) outside band)` over the saved times.
+    pub max_probability: f64,
+    /// `probability_outside > threshold`.
+    pub reached: bool,
+}
+
+/// Everything a solve returns besides the per-frame data already handed to the sink.
+#[derive(Debug, Clone, Serialize)]
+pub struct SolveSummary {
+    pub version: String,
+    pub model: String,
+    pub dofs: Dofs,
+    pub times: Vec<f64>,
+    pub moments: Moments,
+    pub quantiles: std::collections::BTreeMap<String, Band>,
+    pub noiseless: Noiseless,
+    pub mass: MassReport,
+    pub min_density: f64,
+    pub diagnostics: Diagnostics,
+    pub timing: Timing,
+    pub threads: usize,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub limit_state: Option<LimitStateResult>,
+    pub warnings: Vec<String>,
+}
+
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct Moments {
+    pub mean: Vec<[f64; 4]>,
+    pub cov: Vec<[[f64; 4]; 4]>,
+}
+
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct Noiseless {
+    pub t: Vec<f64>,
+    pub state: Vec<[f64; 4]>,
+}
+
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct MassReport {
+    pub max_abs_error_before_renorm: f64,
+    pub advection_max_abs_change: f64,
+    pub chang_cooper_max_abs_change: f64,
+    pub cross_max_abs_change: f64,
+}
+
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct Timing {
+    pub wall_s: f64,
+    pub steps: usize,
+    pub cells: usize,
+    pub cell_updates_per_s: f64,
+}
+
+/// Solve `problem`, handing each saved frame to `on_frame` (to stream it to disk) and
+/// each step's record to `on_step` (progress; `Break` interrupts the run).
+pub fn solve(
+    problem: &Problem,
+    on_frame: &mut dyn FnMut(&Frame) -> Result<()>,
+    on_step: &mut dyn FnMut(&StepInfo) -> ControlFlow<()>,
+) -> Result<SolveSummary> {
+    let grid = problem.grid.clone();
+    let p0 = gaussian_density(&grid, problem.initial_mean, problem.initial_std);
+    let mut solver = Solver::new(
+        grid.clone(),
+        problem.model.clone(),
+        problem.scheme,
+        problem.dt,
+        p0,
+    );
+    let mut times = Vec::new();
+    let mut moments = Moments::default();
+    let mut marg_h: Vec<Vec<f64>> = Vec::new();
+    let mut marg_k: Vec<Vec<f64>> = Vec::new();
+    let full = problem.full_density;
+    let mut on_save = |s: &mut Solver| -> Result<()> {
+        let obs = s.observables();
+        let t = s.time();
+        let density = if full { Some(s.density()) } else { None };
+        on_frame(&Frame {
+            index: times.len(),
+            t,
+            obs: &obs,
+            density,
+        })?;
+        times.push(t);
+        moments.mean.push(obs.mean);
+        moments.cov.push(obs.cov);
+        marg_h.push(obs.p_theta_h.clone());
+        marg_k.push(obs.p_theta_k.clone());
+        Ok(())
+    };
+    let wall = solver.run(
+        problem.n_steps,
+        problem.save_every_steps,
+        &mut on_save,
+        on_step,
+    )?;
+    let diag = *solver.diagnostics();
+    let noiseless_state = noiseless_trajectory(
+        &*problem.model,
+        problem.initial_mean,
+        &times,
+        problem.dt / 4.0,
+    );
+    let mut quantiles = std::collections::BTreeMap::new();
+    let band_of = |m: &Vec<Vec<f64>>, axis: Axis| -> Band {
+        let (lo, d) = (grid.lo[axis as usize], grid.d[axis as usize]);
+        let q = |qq: f64| {
+            m.iter()
+                .map(|mm| quantile(mm, lo, d, qq).to_degrees())
+                .collect()
+        };
+        Band {
+            p05: q(0.05),
+            p50: q(0.5),
+            p95: q(0.95),
+        }
+    };
+    match grid.dofs {
+        Dofs::Two => {
+            quantiles.insert("theta_h_deg".to_string(), band_of(&marg_h, Axis::ThetaH));
+            quantiles.insert("theta_k_deg".to_string(), band_of(&marg_k, Axis::ThetaK));
+        }
+        Dofs::One => {
+            quantiles.insert("theta_deg".to_string(), band_of(&marg_h, Axis::ThetaH));
+        }
+    }
+    let limit_state = problem
+        .limit_state
+        .map(|ls| limit_state(&grid, &ls, &times, &marg_k, &quantiles["theta_k_deg"]));
+    let mut warnings = Vec::new();
+    if let Some(step) = diag.wall_warning_step {
+        warnings.push(format!(
+            "mass {:.2e} reached the outermost velocity cells (first at step {step}): the velocity \
+             domain is too small; widen `grid.omega_h` / `grid.omega_k`",
+            diag.max_wall_mass
+        ));
+    }
+    if diag.min_density < 0.0 {
+        warnings.push(format!(
+            "the explicit cross-diffusion stage produced negative density values (min {:.3e})",
+            diag.min_density
+        ));
+    }
+    let cells = grid.cells();
+    Ok(SolveSummary {
+        version: crate::VERSION.to_string(),
+        model: problem.model.name().to_string(),
+        dofs: grid.dofs,
+        noiseless: Noiseless {
+            t: times.clone(),
+            state: noiseless_state,
+        },
+        times,
+        moments,
+        quantiles,
+        mass: MassReport {
+            max_abs_error_before_renorm: diag.max_abs_error_before_renorm,
+            advection_max_abs_change: diag.advection_max_abs_change,
+            chang_cooper_max_abs_change: diag.chang_cooper_max_abs_change,
+            cross_max_abs_change: diag.cross_max_abs_change,
+        },
+        min_density: diag.min_density,
+        diagnostics: diag,
+        timing: Timing {
+            wall_s: wall,
+            steps: diag.steps,
+            cells,
+            cell_updates_per_s: if wall > 0.0 {
+                diag.steps as f64 * cells as f64 / wall
+            } else {
+                0.0
+            },
+        },
+        threads: rayon::current_num_threads(),
+        limit_state,
+        warnings,
+    })
+}
+
+fn limit_state(
+    grid: &Grid,
+    ls: &LimitState,
+    times: &[f64],
+    marg_k: &[Vec<f64>],
+    band: &Band,
+) -> LimitStateResult {
+    let (lo, d) = (grid.lo[1], grid.d[1]);
+    let (a, b) = (ls.band_deg[0].to_radians(), ls.band_deg[1].to_radians());
+    let probs: Vec<f64> = marg_k
+        .iter()
+        .map(|m| mass_outside(m, lo, d, a, b))
+        .collect();
+    let mut i_star = 0;
+    for (i, &v) in band.p50.iter().enumerate() {
+        if v > band.p50[i_star] {
+            i_star = i;
+        }
+    }
+    let p = probs[i_star];
+    LimitStateResult {
+        t_star: times[i_star],
+        band_deg: ls.band_deg,
+        threshold: ls.threshold,
+        probability_outside: p,
+        max_probability: probs.iter().cloned().fold(0.0, f64::max),
+        reached: p > ls.threshold,
+    }
+}

@@ -1,0 +1,338 @@
+//! The time loop: initial density, steps, renormalization, diagnostics, save times.
+
+use std::ops::ControlFlow;
+use std::sync::Arc;
+use std::time::Instant;
+
+use rayon::prelude::*;
+
+use crate::error::{FpError, Result};
+use crate::grid::{wrap_angle, Axis, Grid};
+use crate::model::Model;
+use crate::observables::Observables;
+use crate::scheme::{angle_pass, velocity_pass, AngleOrder, SchemeParams, Splitting};
+
+pub use crate::observables::N_REDUCTION_BLOCKS;
+
+/// Mass in the outermost velocity cells above which the domain is reported too small.
+pub const WALL_MASS_WARNING: f64 = 1e-3;
+
+/// What one step did (DESIGN §5: mass per stage before renormalization, minimum density,
+/// largest Courant number, sub-cycle counts).
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct StepInfo {
+    pub step: usize,
+    pub t: f64,
+    pub mass_in: f64,
+    pub mass_after_advection: f64,
+    pub mass_after_chang_cooper: f64,
+    pub mass_before_renorm: f64,
+    pub min_p: f64,
+    pub max_courant: f64,
+    pub max_advection_substeps: usize,
+    pub cross_substeps: usize,
+    pub wall_mass: f64,
+}
+
+/// Aggregates of [`StepInfo`] over a run.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Diagnostics {
+    pub steps: usize,
+    /// `max |M_before_renorm - 1|` over steps.
+    pub max_abs_error_before_renorm: f64,
+    /// Largest mass change of an advection pass (round-off: the stage conserves).
+    pub advection_max_abs_change: f64,
+    /// Largest mass change of the Chang–Cooper stages (round-off).
+    pub chang_cooper_max_abs_change: f64,
+    /// Largest mass change of the cross-diffusion stage (its wall leak).
+    pub cross_max_abs_change: f64,
+    /// Smallest density value seen after any step (negative: cross-stage undershoot).
+    pub min_density: f64,
+    pub max_courant: f64,
+    pub max_advection_substeps: usize,
+    pub max_cross_substeps: usize,
+    /// Largest mass in the outermost velocity cells.
+    pub max_wall_mass: f64,
+    /// First step at which the wall mass exceeded [`WALL_MASS_WARNING`].
+    pub wall_warning_step: Option<usize>,
+}
+
+impl Default for Diagnostics {
+    fn default() -> Self {
+        Diagnostics {
+            steps: 0,
+            max_abs_error_before_renorm: 0.0,
+            advection_max_abs_change: 0.0,
+            chang_cooper_max_abs_change: 0.0,
+            cross_max_abs_change: 0.0,
+            min_density: f64::INFINITY,
+            max_courant: 0.0,
+            max_advection_substeps: 0,
+            max_cross_substeps: 0,
+            max_wall_mass: 0.0,
+            wall_warning_step: None,
+        }
+    }
+}
+
+impl Diagnostics {
+    fn record(&mut self, s: &StepInfo) {
+        self.steps += 1;
+        let upd = |m: &mut f64, v: f64| *m = m.max(v);
+        upd(
+            &mut self.max_abs_error_before_renorm,
+            (s.mass_before_renorm - 1.0).abs(),
+        );
+        upd(
+            &mut self.advection_max_abs_change,
+            (s.mass_after_advection - s.mass_in).abs(),
+        );
+        upd(
+            &mut self.chang_cooper_max_abs_change,
+            (s.mass_after_chang_cooper - s.mass_after_advection).abs(),
+        );
+        upd(
+            &mut self.cross_max_abs_change,
+            (s.mass_before_renorm - s.mass_after_chang_cooper).abs(),
+        );
+        self.min_density = self.min_density.min(s.min_p);
+        upd(&mut self.max_courant, s.max_courant);
+        self.max_advection_substeps = self.max_advection_substeps.max(s.max_advection_substeps);
+        self.max_cross_substeps = self.max_cross_substeps.max(s.cross_substeps);
+        upd(&mut self.max_wall_mass, s.wall_mass);
+        if s.wall_mass > WALL_MASS_WARNING && self.wall_warning_step.is_none() {
+            self.wall_warning_step = Some(s.step);
+        }
+    }
+}
+
+/// A Gaussian with diagonal covariance sampled at the cell centres (angles by their
+/// nearest periodic image of the mean), normalized so `sum p dV = 1`.
+pub fn gaussian_density(grid: &Grid, mean: [f64; 4], std: [f64; 4]) -> Vec<f64> {
+    let [_nh, nk, nwh, nwk] = grid.n;
+    let pl = nwh * nwk;
+    let axis_vals = |ax: Axis| -> Vec<f64> {
+        let a = ax as usize;
+        (0..grid.n[a])
+            .map(|j| {
+                if grid.n[a] == 1 {
+                    return 1.0;
+                }
+                let mut dx = grid.centre(ax, j) - mean[a];
+                if a < 2 {
+                    dx = wrap_angle(dx);
+                }
+                (-0.5 * (dx / std[a]).powi(2)).exp()
+            })
+            .collect()
+    };
+    let g: Vec<Vec<f64>> = [Axis::ThetaH, Axis::ThetaK, Axis::OmegaH, Axis::OmegaK]
+        .into_iter()
+        .map(axis_vals)
+        .collect();
+    let mut p = vec![0.0; grid.cells()];
+    p.par_chunks_mut(pl).enumerate().for_each(|(ip, plane)| {
+        let (a, b) = (ip / nk, ip % nk);
+        let ab = g[0][a] * g[1][b];
+        for i in 0..nwh {
+            for j in 0..nwk {
+                plane[i * nwk + j] = ab * g[2][i] * g[3][j];
+            }
+        }
+    });
+    let s: f64 = p
+        .par_chunks(pl)
+        .map(|c| c.iter().sum::<f64>())
+        .collect::<Vec<_>>()
+        .iter()
+        .sum();
+    let f = 1.0 / (s * grid.dv());
+    p.par_iter_mut().for_each(|v| *v *= f);
+    p
+}
+
+/// The splitting solver for one problem: owns the density and advances it.
+pub struct Solver {
+    grid: Grid,
+    model: Arc<dyn Model>,
+    params: SchemeParams,
+    dt: f64,
+    p: Vec<f64>,
+    /// Pending renormalization factor, applied on the next read of `p`.
+    scale: f64,
+    t: f64,
+    steps: usize,
+    diag: Diagnostics,
+}
+
+impl Solver {
+    /// A solver starting from density `p0` (C order, `grid.cells()` values) at `t = 0`.
+    ///
+    /// # Panics
+    /// If `p0` has the wrong length or `dt <= 0`.
+    #[track_caller]
+    pub fn new(
+        grid: Grid,
+        model: Arc<dyn Model>,
+        params: SchemeParams,
+        dt: f64,
+        p0: Vec<f64>,
+    ) -> Self {
+        assert_eq!(p0.len(), grid.cells(), "initial density length");
+        assert!(dt > 0.0 && dt.is_finite(), "dt must be > 0");
+        Solver {
+            grid,
+            model,
+            params,
+            dt,
+            p: p0,
+            scale: 1.0,
+            t: 0.0,
+            steps: 0,
+            diag: Diagnostics::default(),
+        }
+    }
+
+    pub fn grid(&self) -> &Grid {
+        &self.grid
+    }
+    pub fn model(&self) -> &dyn Model {
+        &*self.model
+    }
+    pub fn time(&self) -> f64 {
+        self.t
+    }
+    pub fn steps(&self) -> usize {
+        self.steps
+    }
+    pub fn dt(&self) -> f64 {
+        self.dt
+    }
+    pub fn diagnostics(&self) -> &Diagnostics {
+        &self.diag
+    }
+
+    /// The normalized density (`sum p dV = 1`), applying any pending renormalization.
+    pub fn density(&mut self) -> &[f64] {
+        self.apply_scale();
+        &self.p
+    }
+
+    fn apply_scale(&mut self) {
+        if self.scale != 1.0 {
+            let s = self.scale;
+            self.p.par_iter_mut().for_each(|v| *v *= s);
+            self.scale = 1.0;
+        }
+    }
+
+    /// Marginals and moments of the current (normalized) density.
+    pub fn observables(&self) -> Observables {
+        Observables::compute(&self.grid, &self.p, self.scale)
+    }
+
+    /// Advance one step `dt`.
+    ///
+    /// # Errors
+    /// [`FpError::NonFiniteDensity`] if the density stops being finite.
+    pub fn step(&mut self) -> Result<StepInfo> {
+        let dt = self.dt;
+        let (a, v) = match self.params.splitting {
+            Splitting::Lie => {
+                let a = angle_pass(
+                    &self.grid,
+                    &mut self.p,
+                    dt,
+                    AngleOrder::Forward,
+                    self.scale,
+                    &self.params,
+                );
+                let v = velocity_pass(&self.grid, &*self.model, &mut self.p, dt, dt, false);
+                (a, v)
+            }
+            Splitting::Strang => {
+                let h = 0.5 * dt;
+                let a = angle_pass(
+                    &self.grid,
+                    &mut self.p,
+                    h,
+                    AngleOrder::Forward,
+                    self.scale,
+                    &self.params,
+                );
+                let v = velocity_pass(&self.grid, &*self.model, &mut self.p, h, dt, true);
+                let a2 = angle_pass(
+                    &self.grid,
+                    &mut self.p,
+                    h,
+                    AngleOrder::Reverse,
+                    1.0,
+                    &self.params,
+                );
+                // Fold the second angle pass's own change into the advection record.
+                let mut a = a;
+                a.mass_out += a2.mass_out - a2.mass_in;
+                a.max_courant = a.max_courant.max(a2.max_courant);
+                a.max_substeps = a.max_substeps.max(a2.max_substeps);
+                let mut v = v;
+                v.mass_out = a2.mass_out;
+                (a, v)
+            }
+        };
+        self.steps += 1;
+        self.t = self.steps as f64 * dt;
+        let info = StepInfo {
+            step: self.steps,
+            t: self.t,
+            mass_in: a.mass_in,
+            mass_after_advection: a.mass_out,
+            mass_after_chang_cooper: v.mass_after_drift_diffusion,
+            mass_before_renorm: v.mass_out,
+            min_p: v.min_p,
+            max_courant: a.max_courant,
+            max_advection_substeps: a.max_substeps,
+            cross_substeps: v.cross_substeps,
+            wall_mass: v.wall_mass,
+        };
+        if !(v.mass_out.is_finite() && v.mass_out > 0.0) {
+            return Err(FpError::NonFiniteDensity {
+                step: self.steps,
+                t: self.t,
+                detail: format!("mass before renormalization = {}", v.mass_out),
+            });
+        }
+        self.scale = 1.0 / v.mass_out;
+        self.diag.record(&info);
+        Ok(info)
+    }
+
+    /// Run `n_steps`, calling `on_save` at step 0 and every `save_every` steps (and at the
+    /// last step), and `on_step` after every step; either may stop the run by returning
+    /// `ControlFlow::Break`, which gives [`FpError::Interrupted`].
+    pub fn run(
+        &mut self,
+        n_steps: usize,
+        save_every: usize,
+        on_save: &mut dyn FnMut(&mut Solver) -> Result<()>,
+        on_step: &mut dyn FnMut(&StepInfo) -> ControlFlow<()>,
+    ) -> Result<f64> {
+        let start = Instant::now();
+        if self.steps == 0 {
+            on_save(self)?;
+        }
+        let save_every = save_every.max(1);
+        for k in 1..=n_steps {
+            let info = self.step()?;
+            if on_step(&info).is_break() {
+                return Err(FpError::Interrupted {
+                    t: self.t,
+                    steps: self.steps,
+                });
+            }
+            if k % save_every == 0 || k == n_steps {
+                on_save(self)?;
+            }
+        }
+        Ok(start.elapsed().as_secs_f64())
+    }
+}
