@@ -1,1 +1,180 @@
+//! The solver against exact answers (DESIGN §6): Gaussian moments of the linear
+//! oscillator with observed convergence orders (Lie and Strang separately), and bitwise
+//! determinism across thread counts.
 
+use std::sync::Arc;
+
+use fp_core::exact::linear_moments;
+use fp_core::model::linear::LinearModel;
+use fp_core::model::VelDiffusion;
+use fp_core::scheme::{SchemeParams, Splitting};
+use fp_core::solver::{gaussian_density, Solver};
+use fp_core::Grid;
+
+struct Case {
+    model: LinearModel,
+    mean: [f64; 4],
+    std: [f64; 4],
+    t_end: f64,
+}
+
+fn case_4d() -> Case {
+    Case {
+        model: LinearModel {
+            stiffness: [4.0, 2.25],
+            damping: [0.8, 0.5],
+            diffusion: VelDiffusion { d33: 0.4, d34: 0.1, d44: 0.3 },
+        },
+        mean: [0.3, -0.2, 0.0, 0.5],
+        std: [0.45, 0.4, 0.6, 0.5],
+        t_end: 0.5,
+    }
+}
+
+fn case_1dof() -> Case {
+    Case {
+        model: LinearModel {
+            stiffness: [4.0, 0.0],
+            damping: [0.8, 0.0],
+            diffusion: VelDiffusion { d33: 0.4, d34: 0.0, d44: 0.0 },
+        },
+        mean: [0.4, 0.0, -0.5, 0.0],
+        std: [0.25, 1.0, 0.8, 1.0],
+        t_end: 1.0,
+    }
+}
+
+/// (max relative variance error, max absolute mean error) at `t_end`.
+fn run(case: &Case, grid: Grid, dt: f64, splitting: Splitting) -> (f64, f64) {
+    let p0 = gaussian_density(&grid, case.mean, case.std);
+    let params = SchemeParams { splitting, ..Default::default() };
+    let mut s = Solver::new(grid.clone(), Arc::new(case.model.clone()), params, dt, p0);
+    let n = (case.t_end / dt).round() as usize;
+    for _ in 0..n {
+        s.step().unwrap();
+    }
+    let obs = s.observables();
+    let active = [grid.is_active(fp_core::Axis::ThetaH), grid.is_active(fp_core::Axis::ThetaK), true, grid.is_active(fp_core::Axis::OmegaK)];
+    let mut s0 = [[0.0; 4]; 4];
+    let mut d = [[0.0; 4]; 4];
+    let m0 = case.mean;
+    for i in 0..4 {
+        s0[i][i] = case.std[i] * case.std[i];
+    }
+    let dd = case.model.diffusion;
+    d[2][2] = dd.d33;
+    d[2][3] = dd.d34;
+    d[3][2] = dd.d34;
+    d[3][3] = dd.d44;
+    let (m, c) = linear_moments(case.model.drift_matrix(), d, m0, s0, case.t_end);
+    let mut ev: f64 = 0.0;
+    let mut em: f64 = 0.0;
+    for i in 0..4 {
+        if active[i] {
+            ev = ev.max(((obs.cov[i][i] - c[i][i]) / c[i][i]).abs());
+            em = em.max((obs.mean[i] - m[i]).abs());
+        }
+    }
+    (ev, em)
+}
+
+/// Declared convergence order of the paper scheme in combined grid-and-dt refinement:
+/// first order (Lie in time; the limiter at extrema and Chang–Cooper at large Péclet in
+/// space). Strang improves the time error only, so the combined order stays 1.
+const DECLARED_ORDER: f64 = 1.0;
+/// Margin below the declared order an observed slope may fall (pre-asymptotic range).
+const ORDER_MARGIN: f64 = 0.2;
+
+fn observed_orders(errs: &[f64]) -> Vec<f64> {
+    errs.windows(2).map(|w| (w[0] / w[1]).log2()).collect()
+}
+
+#[test]
+fn linear_1dof_moments_converge_at_declared_order() {
+    let case = case_1dof();
+    for splitting in [Splitting::Lie, Splitting::Strang] {
+        let mut ev = Vec::new();
+        let mut em = Vec::new();
+        for (n, dt) in [(32usize, 0.02), (64, 0.01), (128, 0.005), (256, 0.0025)] {
+            let g = Grid::one_dof(n, n, [-8.0, 8.0]).unwrap();
+            let (v, m) = run(&case, g, dt, splitting);
+            ev.push(v);
+            em.push(m);
+        }
+        let ov = observed_orders(&ev);
+        eprintln!("1-DOF {splitting:?}: variance errors {ev:?} orders {ov:?}; mean errors {em:?}");
+        for o in &ov[1..] {
+            assert!(*o >= DECLARED_ORDER - ORDER_MARGIN, "{splitting:?}: observed order {o} < {DECLARED_ORDER} - {ORDER_MARGIN} ({ev:?})");
+        }
+        assert!(ev[3] < 0.08, "{splitting:?}: 256-cell variance error {}", ev[3]);
+        assert!(em[3] < 0.01, "{splitting:?}: 256-cell mean error {}", em[3]);
+    }
+}
+
+#[test]
+fn linear_4d_moments_converge_at_declared_order() {
+    let case = case_4d();
+    for splitting in [Splitting::Lie, Splitting::Strang] {
+        let mut ev = Vec::new();
+        let mut em = Vec::new();
+        for (n, dt) in [(10usize, 0.04), (20, 0.02), (40, 0.01)] {
+            let g = Grid::two_dof([n; 4], [-5.0, 5.0], [-5.0, 5.0]).unwrap();
+            let (v, m) = run(&case, g, dt, splitting);
+            ev.push(v);
+            em.push(m);
+        }
+        let ov = observed_orders(&ev);
+        eprintln!("4D {splitting:?}: variance errors {ev:?} orders {ov:?}; mean errors {em:?}");
+        assert!(ov[1] >= DECLARED_ORDER - ORDER_MARGIN, "{splitting:?}: observed order {ov:?} ({ev:?})");
+        assert!(ev[2] < 0.1, "{splitting:?}: 40^4 variance error {}", ev[2]);
+    }
+}
+
+#[test]
+fn results_are_bitwise_identical_on_1_and_2_threads() {
+    let case = case_4d();
+    let grid = Grid::two_dof([12, 10, 14, 9], [-5.0, 5.0], [-4.0, 6.0]).unwrap();
+    let run_on = |threads: usize, splitting: Splitting| -> Vec<f64> {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        pool.install(|| {
+            let p0 = gaussian_density(&grid, case.mean, case.std);
+            let params = SchemeParams { splitting, ..Default::default() };
+            let mut s = Solver::new(grid.clone(), Arc::new(case.model.clone()), params, 0.02, p0);
+            for _ in 0..10 {
+                s.step().unwrap();
+            }
+            let obs = s.observables();
+            let mut out = s.density().to_vec();
+            out.extend_from_slice(&obs.p_omega);
+            out.extend(obs.cov.iter().flatten());
+            out
+        })
+    };
+    for splitting in [Splitting::Lie, Splitting::Strang] {
+        let a = run_on(1, splitting);
+        let b = run_on(2, splitting);
+        let c = run_on(3, splitting);
+        assert!(a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()), "{splitting:?}: 1 vs 2 threads differ");
+        assert!(a.iter().zip(&c).all(|(x, y)| x.to_bits() == y.to_bits()), "{splitting:?}: 1 vs 3 threads differ");
+    }
+}
+
+#[test]
+fn advection_and_chang_cooper_conserve_mass_in_the_full_solver() {
+    let case = case_4d();
+    let grid = Grid::two_dof([16; 4], [-5.0, 5.0], [-5.0, 5.0]).unwrap();
+    let p0 = gaussian_density(&grid, case.mean, case.std);
+    let mut s = Solver::new(grid, Arc::new(case.model.clone()), SchemeParams::default(), 0.02, p0);
+    for _ in 0..20 {
+        let info = s.step().unwrap();
+        assert!((info.mass_after_advection - info.mass_in).abs() < 1e-13, "{info:?}");
+        assert!((info.mass_after_chang_cooper - info.mass_after_advection).abs() < 1e-13, "{info:?}");
+    }
+    let d = s.diagnostics();
+    // The cross stage leaks at the walls and undershoots; both are measured, not hidden.
+    assert!(d.cross_max_abs_change >= 0.0 && d.min_density.is_finite());
+    let dv = s.grid().dv();
+    let p = s.density();
+    let mass: f64 = p.iter().sum::<f64>() * dv;
+    assert!((mass - 1.0).abs() < 1e-13);
+}

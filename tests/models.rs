@@ -1,1 +1,223 @@
+//! Model tests: two-link mechanics (energy, mass matrix, the fast plane path against the
+//! pointwise definition), diffusion from generalized torques, table validation.
 
+use std::sync::Arc;
+
+use fp_core::grid::{Axis, Grid};
+use fp_core::model::linear::LinearModel;
+use fp_core::model::table::TableModel;
+use fp_core::model::two_link::{Preset, TwoLinkModel};
+use fp_core::model::{fill_plane_pointwise, Model, PlaneCoeffs, VelDiffusion};
+use fp_core::noiseless::rk4_step;
+use fp_core::scheme::SchemeParams;
+use fp_core::solver::{gaussian_density, Solver};
+use fp_core::FpError;
+use ndarray::{ArrayD, IxDyn};
+
+fn frictionless() -> TwoLinkModel {
+    let mut m = TwoLinkModel::preset(Preset::Adult, 75.0, 1.75);
+    m.hip.damping = 0.0;
+    m.hip.stiffness = 0.0;
+    m.knee.flexion_damping = [0.0, 0.0];
+    m.knee.extension_damping = [0.0, 0.0];
+    m
+}
+
+#[test]
+fn winter_preset_matches_the_published_fractions() {
+    let m = TwoLinkModel::preset(Preset::Adult, 75.0, 1.75);
+    assert!((m.thigh.mass - 7.5).abs() < 1e-12);
+    assert!((m.shank.mass - 4.575).abs() < 1e-12);
+    assert!((m.thigh.length - 0.42875).abs() < 1e-12);
+    assert!((m.shank.com - 0.606 * 0.246 * 1.75).abs() < 1e-12);
+    let rg = 0.416 * 0.246 * 1.75;
+    assert!((m.shank.inertia - 4.575 * rg * rg).abs() < 1e-12);
+    let p = TwoLinkModel::preset(Preset::Prosthetic, 75.0, 1.75);
+    assert!(p.shank.mass < m.shank.mass && p.thigh == m.thigh);
+}
+
+#[test]
+fn noiseless_two_link_conserves_energy_without_damping() {
+    let m = frictionless();
+    let mut x = [0.4, 0.9, 2.0, -3.0];
+    let e0 = m.energy(x);
+    let h = 1e-4;
+    let mut max_rel: f64 = 0.0;
+    for _ in 0..20000 {
+        x = rk4_step(&m, x, h);
+        max_rel = max_rel.max(((m.energy(x) - e0) / e0.abs()).abs());
+    }
+    assert!(max_rel < 1e-9, "relative energy drift {max_rel}");
+    // With damping the energy decreases.
+    let md = TwoLinkModel::preset(Preset::Adult, 75.0, 1.75);
+    let mut y = [0.4, 0.9, 2.0, -3.0];
+    let f0 = md.energy(y);
+    for _ in 0..5000 {
+        y = rk4_step(&md, y, h);
+    }
+    assert!(md.energy(y) < f0);
+}
+
+#[test]
+fn mass_matrix_is_symmetric_positive_definite_on_the_grid() {
+    for preset in [Preset::Adult, Preset::Prosthetic] {
+        let m = TwoLinkModel::preset(preset, 75.0, 1.75);
+        let grid = Grid::two_dof([8, 720, 4, 4], [-1.0, 1.0], [-1.0, 1.0]).unwrap();
+        for k in 0..grid.n[1] {
+            let mm = m.mass_matrix(grid.centre(Axis::ThetaK, k));
+            assert_eq!(mm[0][1], mm[1][0]);
+            let det = mm[0][0] * mm[1][1] - mm[0][1] * mm[1][0];
+            assert!(mm[0][0] > 0.0 && det > 0.0, "{preset:?} theta_k #{k}: M = {mm:?}");
+            let d = m.diffusion([0.0, grid.centre(Axis::ThetaK, k), 0.0, 0.0]);
+            assert!(d.d33 > 0.0 && d.d44 > 0.0 && d.d34 * d.d34 <= d.d33 * d.d44 * (1.0 + 1e-12));
+        }
+    }
+}
+
+#[test]
+fn diffusion_is_half_m_inverse_sigma_m_inverse_transpose() {
+    let m = TwoLinkModel::preset(Preset::Adult, 75.0, 1.75);
+    let tk = 0.8;
+    let mm = m.mass_matrix(tk);
+    let det = mm[0][0] * mm[1][1] - mm[0][1] * mm[1][0];
+    let mi = [[mm[1][1] / det, -mm[0][1] / det], [-mm[1][0] / det, mm[0][0] / det]];
+    let s = [m.torque_std[0].powi(2), m.torque_std[1].powi(2)];
+    let mut d = [[0.0; 2]; 2];
+    for i in 0..2 {
+        for j in 0..2 {
+            for k in 0..2 {
+                d[i][j] += 0.5 * mi[i][k] * s[k] * mi[j][k];
+            }
+        }
+    }
+    let got = m.diffusion([0.1, tk, 1.0, -1.0]);
+    for (a, b) in [(got.d33, d[0][0]), (got.d34, d[0][1]), (got.d44, d[1][1])] {
+        assert!((a - b).abs() <= 1e-14 * b.abs().max(1e-300), "{a} vs {b}");
+    }
+}
+
+#[test]
+fn fast_plane_path_equals_pointwise_definition() {
+    let m = TwoLinkModel::preset(Preset::Adult, 75.0, 1.75);
+    let grid = Grid::two_dof([6, 7, 9, 11], [-6.0, 9.0], [-10.0, 12.0]).unwrap();
+    let mut fast = PlaneCoeffs::new(&grid);
+    let mut slow = PlaneCoeffs::new(&grid);
+    for ih in 0..6 {
+        for ik in 0..7 {
+            m.fill_velocity_plane(&grid, ih, ik, &mut fast);
+            fill_plane_pointwise(&m, &grid, ih, ik, &mut slow);
+            for (name, a, b) in [("bh", &fast.bh, &slow.bh), ("dh", &fast.dh, &slow.dh), ("bk", &fast.bk, &slow.bk), ("dk", &fast.dk, &slow.dk), ("d34", &fast.d34, &slow.d34)] {
+                let (nwh, nwk) = (grid.n[2], grid.n[3]);
+                for (i, (x, y)) in a.iter().zip(b.iter()).enumerate() {
+                    // Wall faces are never read and may differ.
+                    let wall = match name {
+                        "bh" | "dh" => i / nwk == 0 || i / nwk == nwh,
+                        "bk" | "dk" => i / nwh == 0 || i / nwh == nwk,
+                        _ => false,
+                    };
+                    if !wall {
+                        assert!((x - y).abs() <= 1e-12 * (1.0 + y.abs()), "{name}[{i}] plane ({ih},{ik}): {x} vs {y}");
+                    }
+                }
+            }
+        }
+    }
+}
+
+fn linear_table_fields(grid: &Grid, lin: &LinearModel) -> Vec<(&'static str, ArrayD<f64>)> {
+    let shape = IxDyn(&grid.n);
+    let mut a3 = ArrayD::zeros(shape.clone());
+    let mut a4 = ArrayD::zeros(shape.clone());
+    for (idx, v) in a3.indexed_iter_mut() {
+        let x = [grid.centre(Axis::ThetaH, idx[0]), grid.centre(Axis::ThetaK, idx[1]), grid.centre(Axis::OmegaH, idx[2]), grid.centre(Axis::OmegaK, idx[3])];
+        *v = lin.accel(x)[0];
+    }
+    for (idx, v) in a4.indexed_iter_mut() {
+        let x = [grid.centre(Axis::ThetaH, idx[0]), grid.centre(Axis::ThetaK, idx[1]), grid.centre(Axis::OmegaH, idx[2]), grid.centre(Axis::OmegaK, idx[3])];
+        *v = lin.accel(x)[1];
+    }
+    let d = lin.diffusion;
+    vec![
+        ("a3", a3),
+        ("a4", a4),
+        ("d33", ArrayD::from_elem(shape.clone(), d.d33)),
+        ("d34", ArrayD::from_elem(shape.clone(), d.d34)),
+        ("d44", ArrayD::from_elem(shape, d.d44)),
+    ]
+}
+
+#[test]
+fn table_of_a_linear_model_reproduces_the_linear_solve() {
+    let lin = LinearModel { stiffness: [4.0, 2.0], damping: [0.5, 0.3], diffusion: VelDiffusion { d33: 0.3, d34: 0.05, d44: 0.2 } };
+    let grid = Grid::two_dof([10, 10, 12, 12], [-5.0, 5.0], [-5.0, 5.0]).unwrap();
+    let fields = linear_table_fields(&grid, &lin);
+    let dir = std::env::temp_dir().join(format!("fpgait-table-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("fields.npz");
+    {
+        let mut w = ndarray_npy::NpzWriter::new(std::fs::File::create(&path).unwrap());
+        for (name, a) in &fields {
+            w.add_array(*name, a).unwrap();
+        }
+        w.finish().unwrap();
+    }
+    let table = TableModel::from_npz(&grid, &path).unwrap();
+    let run = |m: Arc<dyn Model>| {
+        let p0 = gaussian_density(&grid, [0.2, 0.0, 0.5, 0.0], [0.5, 0.5, 0.6, 0.6]);
+        let mut s = Solver::new(grid.clone(), m, SchemeParams::default(), 0.02, p0);
+        for _ in 0..10 {
+            s.step().unwrap();
+        }
+        s.density().to_vec()
+    };
+    let a = run(Arc::new(lin.clone()));
+    let b = run(Arc::new(table));
+    let peak = a.iter().cloned().fold(0.0, f64::max);
+    let diff = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
+    assert!(diff <= 1e-12 * peak, "table vs linear differ by {diff} (peak {peak})");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn table_validation_names_field_and_index() {
+    let lin = LinearModel { stiffness: [1.0, 1.0], damping: [0.1, 0.1], diffusion: VelDiffusion { d33: 0.3, d34: 0.1, d44: 0.2 } };
+    let grid = Grid::two_dof([4, 4, 5, 5], [-2.0, 2.0], [-2.0, 2.0]).unwrap();
+    let build = |edit: &dyn Fn(&str, &mut ArrayD<f64>)| {
+        let mut fields = linear_table_fields(&grid, &lin);
+        for (n, a) in fields.iter_mut() {
+            edit(n, a);
+        }
+        TableModel::from_fields(&grid, |name| Ok(fields.iter().find(|(n, _)| *n == name).unwrap().1.clone()))
+    };
+    assert!(build(&|_, _| {}).is_ok());
+    match build(&|n, a| if n == "a3" { a[[1, 2, 3, 4]] = f64::NAN }) {
+        Err(FpError::NonFiniteCoefficient { field, index, .. }) => assert_eq!((field.as_str(), index), ("a3", vec![1, 2, 3, 4])),
+        other => panic!("{other:?}"),
+    }
+    match build(&|n, a| if n == "d44" { a[[0, 1, 2, 3]] = -1e-3 }) {
+        Err(FpError::NegativeDiffusion { field, index, .. }) => assert_eq!((field.as_str(), index), ("d44", vec![0, 1, 2, 3])),
+        other => panic!("{other:?}"),
+    }
+    match build(&|n, a| if n == "d34" { a[[3, 3, 0, 0]] = 0.5 }) {
+        Err(FpError::NegativeDiffusion { field, .. }) => assert_eq!(field, "d34"),
+        other => panic!("{other:?}"),
+    }
+    let wrong = TableModel::from_fields(&grid, |_| Ok(ArrayD::zeros(IxDyn(&[4, 4, 5]))));
+    assert!(matches!(wrong, Err(FpError::TableFile { .. })), "{wrong:?}");
+}
+
+#[test]
+fn gaussian_initial_density_has_unit_mass_and_the_right_moments() {
+    let grid = Grid::two_dof([40, 40, 40, 40], [-4.0, 4.0], [-4.0, 4.0]).unwrap();
+    let mean = [0.3, -0.5, 0.5, -0.25];
+    let std = [0.4, 0.3, 0.6, 0.5];
+    let p = gaussian_density(&grid, mean, std);
+    let obs = fp_core::observables::Observables::compute(&grid, &p, 1.0);
+    assert!((obs.mass - 1.0).abs() < 1e-13);
+    for i in 0..4 {
+        assert!((obs.mean[i] - mean[i]).abs() < 1e-6, "mean {i}: {}", obs.mean[i]);
+        // Point sampling of a Gaussian on a grid of width h: variance error ~ h^2/12 at most.
+        let h = grid.d[i];
+        assert!((obs.cov[i][i] - std[i] * std[i]).abs() < h * h / 12.0 + 1e-6, "var {i}: {}", obs.cov[i][i]);
+    }
+}

@@ -1,1 +1,4 @@
-fn main() {}
+//! The `fpgait` binary: see [`fp_cli`].
+fn main() -> std::process::ExitCode {
+    fp_cli::main_with_args(std::env::args_os())
+}

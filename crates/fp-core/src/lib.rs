@@ -42,6 +42,7 @@ pub mod model;
 pub mod noiseless;
 pub mod observables;
 pub mod operator;
+pub mod preflight;
 pub mod run;
 pub mod scheme;
 pub mod solver;

@@ -1,0 +1,76 @@
+//! `fpgait`, the command-line driver of `fp-core`.
+//!
+//! `main.rs` only dispatches here, so the Python wheel's console script can run exactly
+//! the same code path. One module per subcommand: [`check`] and [`solve`].
+
+pub mod args;
+pub mod check;
+pub mod diagnostics;
+pub mod output;
+pub mod solve;
+
+use std::ffi::OsString;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use clap::Parser;
+use fp_core::config::{Config, Problem};
+
+use crate::args::{Cli, Command};
+
+/// Parse `args` and run the subcommand; errors are printed to stderr.
+pub fn main_with_args<I, T>(args: I) -> ExitCode
+where
+    I: IntoIterator<Item = T>,
+    T: Into<OsString> + Clone,
+{
+    let _ = miette::set_hook(Box::new(|_| Box::new(miette::MietteHandlerOpts::new().wrap_lines(false).build())));
+    let cli = match Cli::try_parse_from(args) {
+        Ok(c) => c,
+        Err(e) => {
+            let _ = e.print();
+            return if e.use_stderr() { ExitCode::from(2) } else { ExitCode::SUCCESS };
+        }
+    };
+    let res = match cli.command {
+        Command::Check { config, threads } => check::run(&config, threads),
+        Command::Solve { config, out, threads, quiet } => solve::run(&config, &out, threads, quiet),
+    };
+    match res {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(report) => {
+            eprintln!("{report:?}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+/// A config read from disk, with its source kept for error messages.
+pub struct LoadedConfig {
+    pub path: PathBuf,
+    pub source: String,
+    pub config: Config,
+    pub problem: Problem,
+}
+
+/// Read, parse, validate and build a config; any error points at its line.
+pub fn load_config(path: &Path) -> miette::Result<LoadedConfig> {
+    let source = std::fs::read_to_string(path)
+        .map_err(|e| miette::miette!("cannot read config `{}`: {e}", path.display()))?;
+    let config = Config::from_toml_str(&source).map_err(|e| diagnostics::config_diagnostic(path, &source, &e))?;
+    let base = path.parent().map(Path::to_path_buf).unwrap_or_default();
+    let problem = config.build(&base).map_err(|e| diagnostics::config_diagnostic(path, &source, &e))?;
+    Ok(LoadedConfig { path: path.to_path_buf(), source, config, problem })
+}
+
+/// Set up the global rayon pool (`--threads`), defaulting to all cores.
+pub fn init_threads(threads: Option<usize>) -> miette::Result<usize> {
+    if let Some(n) = threads {
+        if n == 0 {
+            return Err(miette::miette!("`--threads` = 0: expected a thread count >= 1"));
+        }
+        // A second initialisation (in-process callers) keeps the existing pool.
+        let _ = rayon::ThreadPoolBuilder::new().num_threads(n).build_global();
+    }
+    Ok(rayon::current_num_threads())
+}

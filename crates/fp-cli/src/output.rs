@@ -1,0 +1,222 @@
+//! Writing `solution.zarr` (Zarr v3, layout of DESIGN §7) and `summary.json`, atomically:
+//! everything is written under a temporary name in the output directory and renamed into
+//! place only when complete, so a failed or interrupted run never replaces a good result
+//! with a half-written one.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use fp_core::grid::{Axis, Dofs, Grid};
+use fp_core::run::Frame;
+use serde_json::{json, Map, Value};
+use zarrs::array::{Array, ArrayBuilder};
+use zarrs::filesystem::FilesystemStore;
+use zarrs::group::GroupBuilder;
+
+type Store = FilesystemStore;
+
+/// A temporary path beside `final_path`, unique to this process.
+pub fn temp_path(final_path: &Path) -> PathBuf {
+    let name = final_path.file_name().map(|s| s.to_string_lossy().to_string()).unwrap_or_default();
+    final_path.with_file_name(format!(".{name}.tmp-{}", std::process::id()))
+}
+
+/// Move `tmp` to `dst`, replacing any previous `dst` (directory or file).
+pub fn commit(tmp: &Path, dst: &Path) -> std::io::Result<()> {
+    if dst.exists() {
+        let old = dst.with_file_name(format!(
+            ".{}.old-{}",
+            dst.file_name().unwrap().to_string_lossy(),
+            std::process::id()
+        ));
+        std::fs::rename(dst, &old)?;
+        std::fs::rename(tmp, dst)?;
+        if old.is_dir() {
+            std::fs::remove_dir_all(&old)?;
+        } else {
+            std::fs::remove_file(&old)?;
+        }
+        Ok(())
+    } else {
+        std::fs::rename(tmp, dst)
+    }
+}
+
+/// Write `value` as pretty JSON to `path` atomically.
+pub fn write_json_atomic(path: &Path, value: &Value) -> std::io::Result<()> {
+    let tmp = temp_path(path);
+    std::fs::write(&tmp, serde_json::to_string_pretty(value)? + "\n")?;
+    commit(&tmp, path)
+}
+
+/// Names of the dimensions for a grid.
+pub fn dims(grid: &Grid) -> Vec<&'static str> {
+    match grid.dofs {
+        Dofs::Two => vec!["theta_h", "theta_k", "omega_h", "omega_k"],
+        Dofs::One => vec!["theta", "omega"],
+    }
+}
+
+fn err<E: std::fmt::Display>(e: E) -> std::io::Error {
+    std::io::Error::other(e.to_string())
+}
+
+/// Streams frames into a Zarr v3 store under a temporary name.
+pub struct ZarrWriter {
+    store: Arc<Store>,
+    tmp: PathBuf,
+    dst: PathBuf,
+    grid: Grid,
+    full: bool,
+    arrays: Vec<(String, Array<Store>)>,
+}
+
+impl ZarrWriter {
+    /// Create the store with all arrays for `n_frames` frames at `times`.
+    pub fn create(
+        dst: &Path,
+        grid: &Grid,
+        times: &[f64],
+        full_density: bool,
+        attrs: Map<String, Value>,
+    ) -> std::io::Result<Self> {
+        let tmp = temp_path(dst);
+        if tmp.exists() {
+            std::fs::remove_dir_all(&tmp)?;
+        }
+        std::fs::create_dir_all(&tmp)?;
+        let store = Arc::new(FilesystemStore::new(&tmp).map_err(err)?);
+        GroupBuilder::new()
+            .attributes(attrs)
+            .build(store.clone(), "/")
+            .map_err(err)?
+            .store_metadata()
+            .map_err(err)?;
+        let nt = times.len() as u64;
+        let d = dims(grid);
+        let full = full_density || grid.dofs == Dofs::One;
+        let mut w = ZarrWriter { store, tmp, dst: dst.to_path_buf(), grid: grid.clone(), full, arrays: Vec::new() };
+        // Coordinates.
+        w.coord("time", &["time"], times, "s", "time")?;
+        let axes: Vec<Axis> = match grid.dofs {
+            Dofs::Two => vec![Axis::ThetaH, Axis::ThetaK, Axis::OmegaH, Axis::OmegaK],
+            Dofs::One => vec![Axis::ThetaH, Axis::OmegaH],
+        };
+        let mut deg_names = Vec::new();
+        for (name, ax) in d.iter().zip(&axes) {
+            let c = grid.centres(*ax);
+            let is_angle = name.starts_with("theta");
+            let (unit, unit_deg) = if is_angle { ("rad", "deg") } else { ("rad/s", "deg/s") };
+            w.coord(name, &[name], &c, unit, name)?;
+            let cd: Vec<f64> = c.iter().map(|v| v.to_degrees()).collect();
+            let dn = format!("{name}_deg");
+            w.coord(&dn, &[name], &cd, unit_deg, &format!("{name} in degrees"))?;
+            deg_names.push(dn);
+        }
+        let n = |ax: Axis| grid.n[ax as usize] as u64;
+        let mut vars: Vec<(String, Vec<&str>, Vec<u64>, &str)> = Vec::new();
+        match grid.dofs {
+            Dofs::Two => {
+                vars.push(("p_theta".into(), vec!["time", "theta_h", "theta_k"], vec![nt, n(Axis::ThetaH), n(Axis::ThetaK)], "1/rad^2"));
+                vars.push(("p_theta_h".into(), vec!["time", "theta_h"], vec![nt, n(Axis::ThetaH)], "1/rad"));
+                vars.push(("p_theta_k".into(), vec!["time", "theta_k"], vec![nt, n(Axis::ThetaK)], "1/rad"));
+                vars.push(("p_omega".into(), vec!["time", "omega_h", "omega_k"], vec![nt, n(Axis::OmegaH), n(Axis::OmegaK)], "s^2/rad^2"));
+                if full {
+                    vars.push(("p".into(), vec!["time", "theta_h", "theta_k", "omega_h", "omega_k"], vec![nt, n(Axis::ThetaH), n(Axis::ThetaK), n(Axis::OmegaH), n(Axis::OmegaK)], "s^2/rad^4"));
+                }
+            }
+            Dofs::One => {
+                vars.push(("p_theta".into(), vec!["time", "theta"], vec![nt, n(Axis::ThetaH)], "1/rad"));
+                vars.push(("p_omega".into(), vec!["time", "omega"], vec![nt, n(Axis::OmegaH)], "s/rad"));
+                vars.push(("p".into(), vec!["time", "theta", "omega"], vec![nt, n(Axis::ThetaH), n(Axis::OmegaH)], "s/rad^2"));
+            }
+        }
+        for (name, vd, shape, unit) in vars {
+            let mut chunk = shape.clone();
+            chunk[0] = 1;
+            let coords: Vec<&str> = deg_names
+                .iter()
+                .filter(|dn| vd.iter().any(|d| dn.trim_end_matches("_deg") == *d))
+                .map(|s| s.as_str())
+                .collect();
+            let attrs = json!({
+                "units": unit,
+                "long_name": format!("probability density {name}"),
+                "coordinates": coords.join(" "),
+            });
+            let a = ArrayBuilder::new(shape, chunk, zarrs::array::data_type::float64(), f64::NAN)
+                .dimension_names(Some(vd))
+                .attributes(attrs.as_object().unwrap().clone())
+                .build(w.store.clone(), &format!("/{name}"))
+                .map_err(err)?;
+            a.store_metadata().map_err(err)?;
+            w.arrays.push((name, a));
+        }
+        Ok(w)
+    }
+
+    fn coord(&mut self, name: &str, d: &[&str], values: &[f64], unit: &str, long: &str) -> std::io::Result<()> {
+        let n = values.len() as u64;
+        let attrs = json!({"units": unit, "long_name": long});
+        let a = ArrayBuilder::new(vec![n], vec![n.max(1)], zarrs::array::data_type::float64(), f64::NAN)
+            .dimension_names(Some(d.to_vec()))
+            .attributes(attrs.as_object().unwrap().clone())
+            .build(self.store.clone(), &format!("/{name}"))
+            .map_err(err)?;
+        a.store_metadata().map_err(err)?;
+        a.store_chunk(&[0], values).map_err(err)?;
+        Ok(())
+    }
+
+    /// Store one frame.
+    pub fn write_frame(&mut self, f: &Frame) -> std::io::Result<()> {
+        let i = f.index as u64;
+        for (name, a) in &self.arrays {
+            let data: &[f64] = match (name.as_str(), self.grid.dofs) {
+                ("p_theta", Dofs::Two) => &f.obs.p_theta,
+                ("p_theta", Dofs::One) => &f.obs.p_theta_h,
+                ("p_theta_h", _) => &f.obs.p_theta_h,
+                ("p_theta_k", _) => &f.obs.p_theta_k,
+                ("p_omega", _) => &f.obs.p_omega,
+                ("p", _) => match f.density {
+                    Some(p) => p,
+                    None => return Err(err("full density requested but not provided")),
+                },
+                _ => continue,
+            };
+            let mut idx = vec![0u64; a.dimensionality()];
+            idx[0] = i;
+            a.store_chunk(&idx, data).map_err(err)?;
+        }
+        Ok(())
+    }
+
+    /// Whether the writer needs the full density in each frame.
+    pub fn needs_density(&self) -> bool {
+        self.full
+    }
+
+    /// Add consolidated metadata (so `xarray.open_zarr` needs no extra listing) and move
+    /// the store into place.
+    pub fn finish(self) -> std::io::Result<()> {
+        let root = self.tmp.join("zarr.json");
+        let mut meta: Value = serde_json::from_str(&std::fs::read_to_string(&root)?)?;
+        let mut entries = Map::new();
+        for entry in std::fs::read_dir(&self.tmp)? {
+            let entry = entry?;
+            let p = entry.path().join("zarr.json");
+            if p.exists() {
+                let v: Value = serde_json::from_str(&std::fs::read_to_string(&p)?)?;
+                entries.insert(entry.file_name().to_string_lossy().to_string(), v);
+            }
+        }
+        meta["consolidated_metadata"] = json!({"kind": "inline", "must_understand": false, "metadata": entries});
+        std::fs::write(&root, serde_json::to_string_pretty(&meta)?)?;
+        commit(&self.tmp, &self.dst)
+    }
+
+    /// Remove the temporary store (after an error or an interrupt).
+    pub fn abandon(self) {
+        let _ = std::fs::remove_dir_all(&self.tmp);
+    }
+}

@@ -1,0 +1,93 @@
+//! What `fpgait check` reports before a solve: stability numbers of the chosen `dt` and
+//! the local Péclet range of the model on the grid. Nothing large is allocated.
+
+use rayon::prelude::*;
+
+use crate::config::Problem;
+use crate::model::PlaneCoeffs;
+use crate::operator::cross_diffusion::cross_substeps;
+use crate::scheme::angle_substeps;
+
+/// Stability and regime numbers of a problem.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Preflight {
+    pub cells: usize,
+    pub memory_bytes: u64,
+    /// Largest advection sub-step Courant number.
+    pub max_courant: f64,
+    /// Most advection sub-steps on any line.
+    pub max_advection_substeps: usize,
+    /// Largest `|D34|` on the grid and the cross-diffusion sub-steps it needs.
+    pub max_abs_d34: f64,
+    pub max_cross_substeps: usize,
+    /// Range of `|w| = |b| d omega / D` over interior velocity faces with `D > 0`.
+    pub peclet_min: f64,
+    pub peclet_max: f64,
+    /// Fraction of those faces with `|w| > 1` (Chang–Cooper close to upwind).
+    pub peclet_fraction_above_1: f64,
+}
+
+/// Compute the [`Preflight`] numbers for `problem` on `threads` threads.
+pub fn preflight(problem: &Problem, threads: usize) -> Preflight {
+    let g = &problem.grid;
+    let (c, ns) = angle_substeps(g, problem.dt, problem.scheme.cfl_max);
+    let [nh, nk, nwh, nwk] = g.n;
+    let per_plane: Vec<(f64, f64, f64, usize, usize)> = (0..nh * nk)
+        .into_par_iter()
+        .map_init(
+            || PlaneCoeffs::new(g),
+            |co, ip| {
+                problem.model.fill_velocity_plane(g, ip / nk, ip % nk, co);
+                let d34 = co.d34.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+                let (mut lo, mut hi, mut above, mut count) = (f64::INFINITY, 0.0f64, 0usize, 0usize);
+                let mut visit = |b: f64, d: f64, dw: f64| {
+                    if d > 0.0 {
+                        let w = (b * dw / d).abs();
+                        lo = lo.min(w);
+                        hi = hi.max(w);
+                        count += 1;
+                        if w > 1.0 {
+                            above += 1;
+                        }
+                    }
+                };
+                for f in 1..nwh {
+                    for l in 0..nwk {
+                        visit(co.bh[f * nwk + l], co.dh[f * nwk + l], g.d[2]);
+                    }
+                }
+                for f in 1..nwk {
+                    for l in 0..nwh {
+                        visit(co.bk[f * nwh + l], co.dk[f * nwh + l], g.d[3]);
+                    }
+                }
+                (d34, lo, hi, above, count)
+            },
+        )
+        .collect();
+    let mut d34 = 0.0f64;
+    let (mut lo, mut hi, mut above, mut count) = (f64::INFINITY, 0.0f64, 0usize, 0usize);
+    for (a, b, c, d, e) in per_plane {
+        d34 = d34.max(a);
+        lo = lo.min(b);
+        hi = hi.max(c);
+        above += d;
+        count += e;
+    }
+    let nx = if d34 > 0.0 && nwh > 1 && nwk > 1 {
+        cross_substeps(d34, problem.dt, g.d[2], g.d[3])
+    } else {
+        0
+    };
+    Preflight {
+        cells: g.cells(),
+        memory_bytes: g.memory_bytes(threads),
+        max_courant: c,
+        max_advection_substeps: ns,
+        max_abs_d34: d34,
+        max_cross_substeps: nx,
+        peclet_min: if count > 0 { lo } else { 0.0 },
+        peclet_max: hi,
+        peclet_fraction_above_1: if count > 0 { above as f64 / count as f64 } else { 0.0 },
+    }
+}
