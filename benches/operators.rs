@@ -1,1 +1,289 @@
-fn main() {}
+//! Criterion benchmarks: each operator pass and a full step at 32^4, 48^4, 64^4 (f64),
+//! on 1 and N threads, with cell updates per second (Throughput::Elements) and effective
+//! GB/s (bytes the pass must move: 16 per cell for one read and one write of the density).
+//! In the same run: a STREAM-style triad for this machine's memory bandwidth, and the
+//! NumPy implementation of the same scheme (`benches/numpy_scheme.py`), reported as a
+//! ratio in `target/bench-report.md`.
+//!
+//! Sizes: `FPGAIT_BENCH_SIZES=32,48,64` (default). NumPy: `FPGAIT_PYTHON` (default
+//! `.venv/bin/python`, then `python3`); set `FPGAIT_BENCH_NUMPY=0` to skip it.
+
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
+use fp_core::model::linear::LinearModel;
+use fp_core::model::two_link::{Preset, TwoLinkModel};
+use fp_core::model::{Model, VelDiffusion};
+use fp_core::scheme::{angle_pass, velocity_pass, AngleOrder, SchemeParams};
+use fp_core::solver::{gaussian_density, Solver};
+use fp_core::Grid;
+
+fn sizes() -> Vec<usize> {
+    std::env::var("FPGAIT_BENCH_SIZES")
+        .ok()
+        .map(|s| s.split(',').filter_map(|x| x.trim().parse().ok()).collect())
+        .unwrap_or_else(|| vec![32, 48, 64])
+}
+
+fn linear() -> LinearModel {
+    LinearModel {
+        stiffness: [4.0, 2.25],
+        damping: [0.8, 0.5],
+        diffusion: VelDiffusion {
+            d33: 0.4,
+            d34: 0.1,
+            d44: 0.3,
+        },
+    }
+}
+
+fn grid(n: usize) -> Grid {
+    Grid::two_dof([n; 4], [-5.0, 5.0], [-5.0, 5.0]).unwrap()
+}
+
+fn thread_counts() -> Vec<usize> {
+    let n = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1);
+    if n > 1 {
+        vec![1, n]
+    } else {
+        vec![1]
+    }
+}
+
+fn pool(t: usize) -> rayon::ThreadPool {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(t)
+        .build()
+        .unwrap()
+}
+
+const DT: f64 = 0.01;
+
+fn bench_passes(c: &mut Criterion) {
+    let params = SchemeParams::default();
+    for n in sizes() {
+        let g = grid(n);
+        let cells = g.cells() as u64;
+        let model: Arc<dyn Model> = Arc::new(linear());
+        let mut p = gaussian_density(&g, [0.3, -0.2, 0.0, 0.5], [0.45, 0.4, 0.6, 0.5]);
+        let mut group = c.benchmark_group(format!("pass/{n}^4"));
+        group
+            .throughput(Throughput::Elements(cells))
+            .sample_size(10)
+            .measurement_time(Duration::from_secs(4))
+            .warm_up_time(Duration::from_millis(500));
+        for t in thread_counts() {
+            let pl = pool(t);
+            group.bench_function(
+                BenchmarkId::new("advection_theta_h_theta_k", format!("{t}t")),
+                |b| {
+                    b.iter(|| {
+                        pl.install(|| angle_pass(&g, &mut p, DT, AngleOrder::Forward, 1.0, &params))
+                    })
+                },
+            );
+            group.bench_function(
+                BenchmarkId::new("chang_cooper_and_cross", format!("{t}t")),
+                |b| b.iter(|| pl.install(|| velocity_pass(&g, &*model, &mut p, DT, DT, false))),
+            );
+        }
+        group.finish();
+    }
+}
+
+fn bench_full_step(c: &mut Criterion) {
+    for n in sizes() {
+        let g = grid(n);
+        let cells = g.cells() as u64;
+        let mut group = c.benchmark_group(format!("full_step/{n}^4"));
+        group
+            .throughput(Throughput::Elements(cells))
+            .sample_size(10)
+            .measurement_time(Duration::from_secs(5))
+            .warm_up_time(Duration::from_millis(500));
+        for (name, model) in [
+            ("linear", Arc::new(linear()) as Arc<dyn Model>),
+            (
+                "two_link",
+                Arc::new(TwoLinkModel::preset(Preset::Adult, 75.0, 1.75)) as Arc<dyn Model>,
+            ),
+        ] {
+            for t in thread_counts() {
+                let pl = pool(t);
+                let g2 = if name == "two_link" {
+                    Grid::two_dof([n; 4], [-6.0, 10.0], [-12.0, 12.0]).unwrap()
+                } else {
+                    g.clone()
+                };
+                let mean = if name == "two_link" {
+                    [-0.17, 0.7, 3.5, 6.0]
+                } else {
+                    [0.3, -0.2, 0.0, 0.5]
+                };
+                let p0 = gaussian_density(&g2, mean, [0.3, 0.3, 0.6, 0.6]);
+                let mut s = Solver::new(
+                    g2,
+                    model.clone(),
+                    SchemeParams::default(),
+                    if name == "two_link" { 0.005 } else { DT },
+                    p0,
+                );
+                group.bench_function(
+                    BenchmarkId::new(format!("lie_{name}"), format!("{t}t")),
+                    |b| b.iter(|| pl.install(|| s.step().unwrap())),
+                );
+            }
+        }
+        group.finish();
+    }
+}
+
+/// STREAM triad `a = b + s c` over three arrays of `len` f64 (24 bytes per element).
+fn triad_gbs(len: usize, threads: usize) -> f64 {
+    use rayon::prelude::*;
+    let pl = pool(threads);
+    let mut a = vec![0.0f64; len];
+    let b = vec![1.0f64; len];
+    let c2 = vec![2.0f64; len];
+    let mut best = f64::INFINITY;
+    for _ in 0..5 {
+        let t0 = Instant::now();
+        pl.install(|| {
+            a.par_chunks_mut(1 << 16)
+                .zip(b.par_chunks(1 << 16))
+                .zip(c2.par_chunks(1 << 16))
+                .for_each(|((a, b), c)| {
+                    for i in 0..a.len() {
+                        a[i] = b[i] + 3.0 * c[i];
+                    }
+                })
+        });
+        best = best.min(t0.elapsed().as_secs_f64());
+    }
+    std::hint::black_box(&a);
+    24.0 * len as f64 / best / 1e9
+}
+
+fn time_step(
+    n: usize,
+    threads: usize,
+    model: Arc<dyn Model>,
+    g: Grid,
+    mean: [f64; 4],
+    dt: f64,
+) -> f64 {
+    let pl = pool(threads);
+    let p0 = gaussian_density(&g, mean, [0.3, 0.3, 0.6, 0.6]);
+    let mut s = Solver::new(g, model, SchemeParams::default(), dt, p0);
+    pl.install(|| s.step().unwrap());
+    let reps = if n >= 64 { 5 } else { 10 };
+    let mut best = f64::INFINITY;
+    for _ in 0..reps {
+        let t0 = Instant::now();
+        pl.install(|| s.step().unwrap());
+        best = best.min(t0.elapsed().as_secs_f64());
+    }
+    best
+}
+
+fn numpy_times(ns: &[usize]) -> Option<(String, Vec<f64>)> {
+    if std::env::var("FPGAIT_BENCH_NUMPY").as_deref() == Ok("0") {
+        return None;
+    }
+    let root = concat!(env!("CARGO_MANIFEST_DIR"), "/../..");
+    let venv = format!("{root}/.venv/bin/python");
+    let py = std::env::var("FPGAIT_PYTHON").unwrap_or_else(|_| {
+        if std::path::Path::new(&venv).exists() {
+            venv
+        } else {
+            "python3".into()
+        }
+    });
+    let mut cmd = std::process::Command::new(py);
+    cmd.arg(format!("{root}/benches/numpy_scheme.py"))
+        .arg("--json")
+        .arg("--steps")
+        .arg("2");
+    for n in ns {
+        cmd.arg(n.to_string());
+    }
+    let out = cmd.output().ok()?;
+    if !out.status.success() {
+        eprintln!(
+            "numpy reference failed: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        return None;
+    }
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).ok()?;
+    let t = v["results"]
+        .as_array()?
+        .iter()
+        .map(|r| r["seconds_per_step"].as_f64().unwrap())
+        .collect();
+    Some((v["numpy"].as_str().unwrap_or("?").to_string(), t))
+}
+
+/// The side-by-side table: Rust full Lie step vs the NumPy scheme, the triad, the floor.
+fn report(_c: &mut Criterion) {
+    let ns = sizes();
+    let tmax = *thread_counts().last().unwrap();
+    let big = ns.iter().copied().max().unwrap_or(64);
+    let gbs = triad_gbs(big.pow(4), tmax);
+    let np = numpy_times(&ns);
+    let mut md = String::new();
+    md.push_str(&format!(
+        "# fpgait benchmark report\n\nMachine: {} threads available; STREAM triad {:.1} GB/s ({} threads, {}^4 f64 arrays).\n\
+         Floor of a Lie step: two passes over the density, 32 bytes per cell at the triad bandwidth.\n\n\
+         | grid | model | threads | Rust s/step | cell updates/s | effective GB/s | floor s/step | x floor | NumPy s/step | NumPy / Rust |\n|---|---|---|---|---|---|---|---|---|---|\n",
+        tmax, gbs, tmax, big
+    ));
+    for (i, &n) in ns.iter().enumerate() {
+        for (name, model, g, mean, dt) in [
+            (
+                "linear",
+                Arc::new(linear()) as Arc<dyn Model>,
+                grid(n),
+                [0.3, -0.2, 0.0, 0.5],
+                DT,
+            ),
+            (
+                "two_link",
+                Arc::new(TwoLinkModel::preset(Preset::Adult, 75.0, 1.75)) as Arc<dyn Model>,
+                Grid::two_dof([n; 4], [-6.0, 10.0], [-12.0, 12.0]).unwrap(),
+                [-0.17, 0.7, 3.5, 6.0],
+                0.005,
+            ),
+        ] {
+            for t in thread_counts() {
+                let s = time_step(n, t, model.clone(), g.clone(), mean, dt);
+                let cells = (n as f64).powi(4);
+                let floor = 32.0 * cells / (gbs * 1e9);
+                let (nps, ratio) = match (&np, name) {
+                    (Some((_, v)), "linear") => {
+                        (format!("{:.3}", v[i]), format!("{:.1}", v[i] / s))
+                    }
+                    _ => ("".into(), "".into()),
+                };
+                md.push_str(&format!(
+                    "| {n}^4 | {name} | {t} | {s:.4} | {:.3e} | {:.1} | {floor:.4} | {:.1} | {nps} | {ratio} |\n",
+                    cells / s,
+                    32.0 * cells / s / 1e9,
+                    s / floor
+                ));
+            }
+        }
+    }
+    if let Some((ver, _)) = &np {
+        md.push_str(&format!("\nNumPy {ver}, same scheme and linear model, all lines batched (`benches/numpy_scheme.py`), run in this same benchmark run.\n"));
+    }
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../target/bench-report.md");
+    let _ = std::fs::write(path, &md);
+    println!("\n{md}");
+}
+
+criterion_group!(benches, report, bench_passes, bench_full_step);
+criterion_main!(benches);

@@ -10,7 +10,9 @@ fn bin() -> Command {
 }
 
 fn data(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/data").join(name)
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../tests/data")
+        .join(name)
 }
 
 fn tmpdir(tag: &str) -> PathBuf {
@@ -22,10 +24,25 @@ fn tmpdir(tag: &str) -> PathBuf {
 
 #[test]
 fn check_reports_and_succeeds() {
-    let out = bin().args(["check"]).arg(data("small_swing.toml")).output().unwrap();
+    let out = bin()
+        .args(["check"])
+        .arg(data("small_swing.toml"))
+        .output()
+        .unwrap();
     let so = String::from_utf8_lossy(&out.stdout);
-    assert!(out.status.success(), "{so}\n{}", String::from_utf8_lossy(&out.stderr));
-    for needle in ["16 x 16 x 10 x 10 = 25600 cells", "memory", "Courant", "sub-steps", "peclet", "ok"] {
+    assert!(
+        out.status.success(),
+        "{so}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for needle in [
+        "16 x 16 x 10 x 10 = 25600 cells",
+        "memory",
+        "Courant",
+        "sub-steps",
+        "peclet",
+        "ok",
+    ] {
         assert!(so.contains(needle), "missing `{needle}` in:\n{so}");
     }
 }
@@ -33,36 +50,91 @@ fn check_reports_and_succeeds() {
 #[test]
 fn solve_writes_zarr_and_summary_with_design_keys() {
     let dir = tmpdir("solve");
-    let out = bin().args(["solve"]).arg(data("small_swing.toml")).arg("--out").arg(&dir).arg("--quiet").output().unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let s: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
-    for k in ["times", "moments", "quantiles", "noiseless", "mass", "min_density", "timing", "threads", "limit_state"] {
+    let out = bin()
+        .args(["solve"])
+        .arg(data("small_swing.toml"))
+        .arg("--out")
+        .arg(&dir)
+        .arg("--quiet")
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    for k in [
+        "times",
+        "moments",
+        "quantiles",
+        "noiseless",
+        "mass",
+        "min_density",
+        "timing",
+        "threads",
+        "limit_state",
+    ] {
         assert!(s.get(k).is_some(), "summary.json lacks `{k}`");
     }
     let nt = s["times"].as_array().unwrap().len();
     assert_eq!(s["moments"]["mean"].as_array().unwrap().len(), nt);
     assert_eq!(s["moments"]["cov"][0].as_array().unwrap().len(), 4);
     for q in ["p05", "p50", "p95"] {
-        assert_eq!(s["quantiles"]["theta_k_deg"][q].as_array().unwrap().len(), nt);
-        assert_eq!(s["quantiles"]["theta_h_deg"][q].as_array().unwrap().len(), nt);
+        assert_eq!(
+            s["quantiles"]["theta_k_deg"][q].as_array().unwrap().len(),
+            nt
+        );
+        assert_eq!(
+            s["quantiles"]["theta_h_deg"][q].as_array().unwrap().len(),
+            nt
+        );
     }
     assert_eq!(s["noiseless"]["state"].as_array().unwrap().len(), nt);
     assert!(s["mass"]["max_abs_error_before_renorm"].is_number());
     for k in ["wall_s", "steps", "cells", "cell_updates_per_s"] {
         assert!(s["timing"][k].is_number(), "timing.{k}");
     }
-    for k in ["t_star", "band_deg", "probability_outside", "max_probability", "reached"] {
+    for k in [
+        "t_star",
+        "band_deg",
+        "probability_outside",
+        "max_probability",
+        "reached",
+    ] {
         assert!(s["limit_state"].get(k).is_some(), "limit_state.{k}");
     }
     let z = dir.join("solution.zarr");
-    for v in ["p_theta", "p_theta_h", "p_theta_k", "p_omega", "time", "theta_h", "theta_h_deg", "omega_k_deg"] {
-        assert!(z.join(v).join("zarr.json").exists(), "solution.zarr/{v} missing");
+    for v in [
+        "p_theta",
+        "p_theta_h",
+        "p_theta_k",
+        "p_omega",
+        "time",
+        "theta_h",
+        "theta_h_deg",
+        "omega_k_deg",
+    ] {
+        assert!(
+            z.join(v).join("zarr.json").exists(),
+            "solution.zarr/{v} missing"
+        );
     }
-    let meta: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(z.join("p_theta/zarr.json")).unwrap()).unwrap();
+    let meta: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(z.join("p_theta/zarr.json")).unwrap())
+            .unwrap();
     assert_eq!(meta["zarr_format"], 3);
-    assert_eq!(meta["dimension_names"], serde_json::json!(["time", "theta_h", "theta_k"]));
+    assert_eq!(
+        meta["dimension_names"],
+        serde_json::json!(["time", "theta_h", "theta_k"])
+    );
     // No temporary files left behind.
-    let leftovers: Vec<_> = std::fs::read_dir(&dir).unwrap().filter_map(|e| e.ok()).filter(|e| e.file_name().to_string_lossy().starts_with('.')).collect();
+    let leftovers: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter(|e| e.file_name().to_string_lossy().starts_with('.'))
+        .collect();
     assert!(leftovers.is_empty(), "{leftovers:?}");
 }
 
@@ -75,7 +147,10 @@ fn files_bytes(root: &Path) -> Vec<(String, Vec<u8>)> {
             if p.is_dir() {
                 stack.push(p);
             } else if !p.ends_with("zarr.json") {
-                out.push((p.strip_prefix(root).unwrap().display().to_string(), std::fs::read(&p).unwrap()));
+                out.push((
+                    p.strip_prefix(root).unwrap().display().to_string(),
+                    std::fs::read(&p).unwrap(),
+                ));
             }
         }
     }
@@ -88,12 +163,27 @@ fn one_and_two_threads_write_bitwise_identical_chunks() {
     let a = tmpdir("t1");
     let b = tmpdir("t2");
     for (d, n) in [(&a, "1"), (&b, "2")] {
-        let out = bin().args(["solve"]).arg(data("small_linear.toml")).arg("--out").arg(d).args(["--quiet", "--threads", n]).output().unwrap();
-        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let out = bin()
+            .args(["solve"])
+            .arg(data("small_linear.toml"))
+            .arg("--out")
+            .arg(d)
+            .args(["--quiet", "--threads", n])
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
     }
     let fa = files_bytes(&a.join("solution.zarr"));
     let fb = files_bytes(&b.join("solution.zarr"));
-    assert!(fa.len() > 10 && fa.iter().any(|(n, _)| n.starts_with("p/")), "{:?}", fa.iter().map(|x| &x.0).collect::<Vec<_>>());
+    assert!(
+        fa.len() > 10 && fa.iter().any(|(n, _)| n.starts_with("p/")),
+        "{:?}",
+        fa.iter().map(|x| &x.0).collect::<Vec<_>>()
+    );
     assert_eq!(fa, fb);
 }
 
@@ -103,11 +193,23 @@ fn bad(tag: &str, text: &str) -> String {
     let dir = tmpdir(tag);
     let cfg = dir.join("bad.toml");
     std::fs::write(&cfg, text).unwrap();
-    let out = bin().arg("check").arg(&cfg).env("NO_COLOR", "1").output().unwrap();
+    let out = bin()
+        .arg("check")
+        .arg(&cfg)
+        .env("NO_COLOR", "1")
+        .output()
+        .unwrap();
     assert!(!out.status.success(), "{tag}: check accepted a bad config");
     let err = String::from_utf8_lossy(&out.stderr).to_string();
     let res = dir.join("out");
-    let out2 = bin().arg("solve").arg(&cfg).arg("--out").arg(&res).env("NO_COLOR", "1").output().unwrap();
+    let out2 = bin()
+        .arg("solve")
+        .arg(&cfg)
+        .arg("--out")
+        .arg(&res)
+        .env("NO_COLOR", "1")
+        .output()
+        .unwrap();
     assert!(!out2.status.success(), "{tag}: solve accepted a bad config");
     assert!(!res.exists(), "{tag}: solve wrote output for a bad config");
     err
@@ -129,19 +231,43 @@ fn bad_configs_name_key_value_line_and_what_is_valid() {
     let m = bad("dt", &g.replace("dt = 0.02", "dt = -0.02"));
     assert_has(&m, &["time.dt", "-0.02", "line 23", "> 0"]);
     let m = bad("unknown", &g.replace("[time]", "[time]\ndtt = 3"));
-    assert_has(&m, &["unknown field `dtt`", "line 22", "expected one of", "`dt`"]);
-    let m = bad("interval", &g.replace("omega_h = [-5.0, 5.0]", "omega_h = [5.0, -5.0]"));
+    assert_has(
+        &m,
+        &["unknown field `dtt`", "line 22", "expected one of", "`dt`"],
+    );
+    let m = bad(
+        "interval",
+        &g.replace("omega_h = [-5.0, 5.0]", "omega_h = [5.0, -5.0]"),
+    );
     assert_has(&m, &["grid.omega_h", "[5, -5]", "line 4", "lo < hi"]);
     let m = bad("type", &g.replace("t_end = 0.2", "t_end = \"long\""));
-    assert_has(&m, &["time.t_end", "line 22", "invalid type", "expected a number"]);
-    let m = bad("psd", &g.replace("[[0.4, 0.1], [0.1, 0.3]]", "[[0.4, 0.9], [0.9, 0.3]]"));
-    assert_has(&m, &["noise.diffusion", "line 14", "positive semi-definite"]);
-    let m = bad("cells", &g.replace("n = [12, 12, 10, 10]", "n = [12, 12, 10]"));
+    assert_has(
+        &m,
+        &["time.t_end", "line 22", "invalid type", "expected a number"],
+    );
+    let m = bad(
+        "psd",
+        &g.replace("[[0.4, 0.1], [0.1, 0.3]]", "[[0.4, 0.9], [0.9, 0.3]]"),
+    );
+    assert_has(
+        &m,
+        &["noise.diffusion", "line 14", "positive semi-definite"],
+    );
+    let m = bad(
+        "cells",
+        &g.replace("n = [12, 12, 10, 10]", "n = [12, 12, 10]"),
+    );
     assert_has(&m, &["grid.n", "[12, 12, 10]", "line 3"]);
     let m = bad("syntax", &g.replace("[model]", "[model"));
     assert_has(&m, &["line 7"]);
     let sw = std::fs::read_to_string(data("small_swing.toml")).unwrap();
-    let m = bad("mass", &sw.replace("knee = { valve = 0.5 }", "knee = { valve = 0.5 }\nthigh = { mass = -7.5 }"));
+    let m = bad(
+        "mass",
+        &sw.replace(
+            "knee = { valve = 0.5 }",
+            "knee = { valve = 0.5 }\nthigh = { mass = -7.5 }",
+        ),
+    );
     assert_has(&m, &["model.thigh.mass", "-7.5", "line 11", "> 0 (kg)"]);
     let m = bad("valve", &sw.replace("valve = 0.5", "valve = 1.5"));
     assert_has(&m, &["model.knee.valve", "1.5", "line 10", "[0, 1]"]);

@@ -23,7 +23,11 @@ fn case_4d() -> Case {
         model: LinearModel {
             stiffness: [4.0, 2.25],
             damping: [0.8, 0.5],
-            diffusion: VelDiffusion { d33: 0.4, d34: 0.1, d44: 0.3 },
+            diffusion: VelDiffusion {
+                d33: 0.4,
+                d34: 0.1,
+                d44: 0.3,
+            },
         },
         mean: [0.3, -0.2, 0.0, 0.5],
         std: [0.45, 0.4, 0.6, 0.5],
@@ -36,7 +40,11 @@ fn case_1dof() -> Case {
         model: LinearModel {
             stiffness: [4.0, 0.0],
             damping: [0.8, 0.0],
-            diffusion: VelDiffusion { d33: 0.4, d34: 0.0, d44: 0.0 },
+            diffusion: VelDiffusion {
+                d33: 0.4,
+                d34: 0.0,
+                d44: 0.0,
+            },
         },
         mean: [0.4, 0.0, -0.5, 0.0],
         std: [0.25, 1.0, 0.8, 1.0],
@@ -47,14 +55,22 @@ fn case_1dof() -> Case {
 /// (max relative variance error, max absolute mean error) at `t_end`.
 fn run(case: &Case, grid: Grid, dt: f64, splitting: Splitting) -> (f64, f64) {
     let p0 = gaussian_density(&grid, case.mean, case.std);
-    let params = SchemeParams { splitting, ..Default::default() };
+    let params = SchemeParams {
+        splitting,
+        ..Default::default()
+    };
     let mut s = Solver::new(grid.clone(), Arc::new(case.model.clone()), params, dt, p0);
     let n = (case.t_end / dt).round() as usize;
     for _ in 0..n {
         s.step().unwrap();
     }
     let obs = s.observables();
-    let active = [grid.is_active(fp_core::Axis::ThetaH), grid.is_active(fp_core::Axis::ThetaK), true, grid.is_active(fp_core::Axis::OmegaK)];
+    let active = [
+        grid.is_active(fp_core::Axis::ThetaH),
+        grid.is_active(fp_core::Axis::ThetaK),
+        true,
+        grid.is_active(fp_core::Axis::OmegaK),
+    ];
     let mut s0 = [[0.0; 4]; 4];
     let mut d = [[0.0; 4]; 4];
     let m0 = case.mean;
@@ -104,9 +120,16 @@ fn linear_1dof_moments_converge_at_declared_order() {
         let ov = observed_orders(&ev);
         eprintln!("1-DOF {splitting:?}: variance errors {ev:?} orders {ov:?}; mean errors {em:?}");
         for o in &ov[1..] {
-            assert!(*o >= DECLARED_ORDER - ORDER_MARGIN, "{splitting:?}: observed order {o} < {DECLARED_ORDER} - {ORDER_MARGIN} ({ev:?})");
+            assert!(
+                *o >= DECLARED_ORDER - ORDER_MARGIN,
+                "{splitting:?}: observed order {o} < {DECLARED_ORDER} - {ORDER_MARGIN} ({ev:?})"
+            );
         }
-        assert!(ev[3] < 0.08, "{splitting:?}: 256-cell variance error {}", ev[3]);
+        assert!(
+            ev[3] < 0.08,
+            "{splitting:?}: 256-cell variance error {}",
+            ev[3]
+        );
         assert!(em[3] < 0.01, "{splitting:?}: 256-cell mean error {}", em[3]);
     }
 }
@@ -125,7 +148,10 @@ fn linear_4d_moments_converge_at_declared_order() {
         }
         let ov = observed_orders(&ev);
         eprintln!("4D {splitting:?}: variance errors {ev:?} orders {ov:?}; mean errors {em:?}");
-        assert!(ov[1] >= DECLARED_ORDER - ORDER_MARGIN, "{splitting:?}: observed order {ov:?} ({ev:?})");
+        assert!(
+            ov[1] >= DECLARED_ORDER - ORDER_MARGIN,
+            "{splitting:?}: observed order {ov:?} ({ev:?})"
+        );
         assert!(ev[2] < 0.1, "{splitting:?}: 40^4 variance error {}", ev[2]);
     }
 }
@@ -135,10 +161,16 @@ fn results_are_bitwise_identical_on_1_and_2_threads() {
     let case = case_4d();
     let grid = Grid::two_dof([12, 10, 14, 9], [-5.0, 5.0], [-4.0, 6.0]).unwrap();
     let run_on = |threads: usize, splitting: Splitting| -> Vec<f64> {
-        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
         pool.install(|| {
             let p0 = gaussian_density(&grid, case.mean, case.std);
-            let params = SchemeParams { splitting, ..Default::default() };
+            let params = SchemeParams {
+                splitting,
+                ..Default::default()
+            };
             let mut s = Solver::new(grid.clone(), Arc::new(case.model.clone()), params, 0.02, p0);
             for _ in 0..10 {
                 s.step().unwrap();
@@ -154,8 +186,14 @@ fn results_are_bitwise_identical_on_1_and_2_threads() {
         let a = run_on(1, splitting);
         let b = run_on(2, splitting);
         let c = run_on(3, splitting);
-        assert!(a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()), "{splitting:?}: 1 vs 2 threads differ");
-        assert!(a.iter().zip(&c).all(|(x, y)| x.to_bits() == y.to_bits()), "{splitting:?}: 1 vs 3 threads differ");
+        assert!(
+            a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()),
+            "{splitting:?}: 1 vs 2 threads differ"
+        );
+        assert!(
+            a.iter().zip(&c).all(|(x, y)| x.to_bits() == y.to_bits()),
+            "{splitting:?}: 1 vs 3 threads differ"
+        );
     }
 }
 
@@ -164,11 +202,23 @@ fn advection_and_chang_cooper_conserve_mass_in_the_full_solver() {
     let case = case_4d();
     let grid = Grid::two_dof([16; 4], [-5.0, 5.0], [-5.0, 5.0]).unwrap();
     let p0 = gaussian_density(&grid, case.mean, case.std);
-    let mut s = Solver::new(grid, Arc::new(case.model.clone()), SchemeParams::default(), 0.02, p0);
+    let mut s = Solver::new(
+        grid,
+        Arc::new(case.model.clone()),
+        SchemeParams::default(),
+        0.02,
+        p0,
+    );
     for _ in 0..20 {
         let info = s.step().unwrap();
-        assert!((info.mass_after_advection - info.mass_in).abs() < 1e-13, "{info:?}");
-        assert!((info.mass_after_chang_cooper - info.mass_after_advection).abs() < 1e-13, "{info:?}");
+        assert!(
+            (info.mass_after_advection - info.mass_in).abs() < 1e-13,
+            "{info:?}"
+        );
+        assert!(
+            (info.mass_after_chang_cooper - info.mass_after_advection).abs() < 1e-13,
+            "{info:?}"
+        );
     }
     let d = s.diagnostics();
     // The cross stage leaks at the walls and undershoots; both are measured, not hidden.

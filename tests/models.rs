@@ -67,7 +67,10 @@ fn mass_matrix_is_symmetric_positive_definite_on_the_grid() {
             let mm = m.mass_matrix(grid.centre(Axis::ThetaK, k));
             assert_eq!(mm[0][1], mm[1][0]);
             let det = mm[0][0] * mm[1][1] - mm[0][1] * mm[1][0];
-            assert!(mm[0][0] > 0.0 && det > 0.0, "{preset:?} theta_k #{k}: M = {mm:?}");
+            assert!(
+                mm[0][0] > 0.0 && det > 0.0,
+                "{preset:?} theta_k #{k}: M = {mm:?}"
+            );
             let d = m.diffusion([0.0, grid.centre(Axis::ThetaK, k), 0.0, 0.0]);
             assert!(d.d33 > 0.0 && d.d44 > 0.0 && d.d34 * d.d34 <= d.d33 * d.d44 * (1.0 + 1e-12));
         }
@@ -80,7 +83,10 @@ fn diffusion_is_half_m_inverse_sigma_m_inverse_transpose() {
     let tk = 0.8;
     let mm = m.mass_matrix(tk);
     let det = mm[0][0] * mm[1][1] - mm[0][1] * mm[1][0];
-    let mi = [[mm[1][1] / det, -mm[0][1] / det], [-mm[1][0] / det, mm[0][0] / det]];
+    let mi = [
+        [mm[1][1] / det, -mm[0][1] / det],
+        [-mm[1][0] / det, mm[0][0] / det],
+    ];
     let s = [m.torque_std[0].powi(2), m.torque_std[1].powi(2)];
     let mut d = [[0.0; 2]; 2];
     for i in 0..2 {
@@ -106,7 +112,13 @@ fn fast_plane_path_equals_pointwise_definition() {
         for ik in 0..7 {
             m.fill_velocity_plane(&grid, ih, ik, &mut fast);
             fill_plane_pointwise(&m, &grid, ih, ik, &mut slow);
-            for (name, a, b) in [("bh", &fast.bh, &slow.bh), ("dh", &fast.dh, &slow.dh), ("bk", &fast.bk, &slow.bk), ("dk", &fast.dk, &slow.dk), ("d34", &fast.d34, &slow.d34)] {
+            for (name, a, b) in [
+                ("bh", &fast.bh, &slow.bh),
+                ("dh", &fast.dh, &slow.dh),
+                ("bk", &fast.bk, &slow.bk),
+                ("dk", &fast.dk, &slow.dk),
+                ("d34", &fast.d34, &slow.d34),
+            ] {
                 let (nwh, nwk) = (grid.n[2], grid.n[3]);
                 for (i, (x, y)) in a.iter().zip(b.iter()).enumerate() {
                     // Wall faces are never read and may differ.
@@ -116,7 +128,10 @@ fn fast_plane_path_equals_pointwise_definition() {
                         _ => false,
                     };
                     if !wall {
-                        assert!((x - y).abs() <= 1e-12 * (1.0 + y.abs()), "{name}[{i}] plane ({ih},{ik}): {x} vs {y}");
+                        assert!(
+                            (x - y).abs() <= 1e-12 * (1.0 + y.abs()),
+                            "{name}[{i}] plane ({ih},{ik}): {x} vs {y}"
+                        );
                     }
                 }
             }
@@ -129,11 +144,21 @@ fn linear_table_fields(grid: &Grid, lin: &LinearModel) -> Vec<(&'static str, Arr
     let mut a3 = ArrayD::zeros(shape.clone());
     let mut a4 = ArrayD::zeros(shape.clone());
     for (idx, v) in a3.indexed_iter_mut() {
-        let x = [grid.centre(Axis::ThetaH, idx[0]), grid.centre(Axis::ThetaK, idx[1]), grid.centre(Axis::OmegaH, idx[2]), grid.centre(Axis::OmegaK, idx[3])];
+        let x = [
+            grid.centre(Axis::ThetaH, idx[0]),
+            grid.centre(Axis::ThetaK, idx[1]),
+            grid.centre(Axis::OmegaH, idx[2]),
+            grid.centre(Axis::OmegaK, idx[3]),
+        ];
         *v = lin.accel(x)[0];
     }
     for (idx, v) in a4.indexed_iter_mut() {
-        let x = [grid.centre(Axis::ThetaH, idx[0]), grid.centre(Axis::ThetaK, idx[1]), grid.centre(Axis::OmegaH, idx[2]), grid.centre(Axis::OmegaK, idx[3])];
+        let x = [
+            grid.centre(Axis::ThetaH, idx[0]),
+            grid.centre(Axis::ThetaK, idx[1]),
+            grid.centre(Axis::OmegaH, idx[2]),
+            grid.centre(Axis::OmegaK, idx[3]),
+        ];
         *v = lin.accel(x)[1];
     }
     let d = lin.diffusion;
@@ -148,7 +173,15 @@ fn linear_table_fields(grid: &Grid, lin: &LinearModel) -> Vec<(&'static str, Arr
 
 #[test]
 fn table_of_a_linear_model_reproduces_the_linear_solve() {
-    let lin = LinearModel { stiffness: [4.0, 2.0], damping: [0.5, 0.3], diffusion: VelDiffusion { d33: 0.3, d34: 0.05, d44: 0.2 } };
+    let lin = LinearModel {
+        stiffness: [4.0, 2.0],
+        damping: [0.5, 0.3],
+        diffusion: VelDiffusion {
+            d33: 0.3,
+            d34: 0.05,
+            d44: 0.2,
+        },
+    };
     let grid = Grid::two_dof([10, 10, 12, 12], [-5.0, 5.0], [-5.0, 5.0]).unwrap();
     let fields = linear_table_fields(&grid, &lin);
     let dir = std::env::temp_dir().join(format!("fpgait-table-{}", std::process::id()));
@@ -173,32 +206,65 @@ fn table_of_a_linear_model_reproduces_the_linear_solve() {
     let a = run(Arc::new(lin.clone()));
     let b = run(Arc::new(table));
     let peak = a.iter().cloned().fold(0.0, f64::max);
-    let diff = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
-    assert!(diff <= 1e-12 * peak, "table vs linear differ by {diff} (peak {peak})");
+    let diff = a
+        .iter()
+        .zip(&b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max);
+    assert!(
+        diff <= 1e-12 * peak,
+        "table vs linear differ by {diff} (peak {peak})"
+    );
     std::fs::remove_dir_all(&dir).ok();
 }
 
 #[test]
 fn table_validation_names_field_and_index() {
-    let lin = LinearModel { stiffness: [1.0, 1.0], damping: [0.1, 0.1], diffusion: VelDiffusion { d33: 0.3, d34: 0.1, d44: 0.2 } };
+    let lin = LinearModel {
+        stiffness: [1.0, 1.0],
+        damping: [0.1, 0.1],
+        diffusion: VelDiffusion {
+            d33: 0.3,
+            d34: 0.1,
+            d44: 0.2,
+        },
+    };
     let grid = Grid::two_dof([4, 4, 5, 5], [-2.0, 2.0], [-2.0, 2.0]).unwrap();
     let build = |edit: &dyn Fn(&str, &mut ArrayD<f64>)| {
         let mut fields = linear_table_fields(&grid, &lin);
         for (n, a) in fields.iter_mut() {
             edit(n, a);
         }
-        TableModel::from_fields(&grid, |name| Ok(fields.iter().find(|(n, _)| *n == name).unwrap().1.clone()))
+        TableModel::from_fields(&grid, |name| {
+            Ok(fields.iter().find(|(n, _)| *n == name).unwrap().1.clone())
+        })
     };
     assert!(build(&|_, _| {}).is_ok());
-    match build(&|n, a| if n == "a3" { a[[1, 2, 3, 4]] = f64::NAN }) {
-        Err(FpError::NonFiniteCoefficient { field, index, .. }) => assert_eq!((field.as_str(), index), ("a3", vec![1, 2, 3, 4])),
+    match build(&|n, a| {
+        if n == "a3" {
+            a[[1, 2, 3, 4]] = f64::NAN
+        }
+    }) {
+        Err(FpError::NonFiniteCoefficient { field, index, .. }) => {
+            assert_eq!((field.as_str(), index), ("a3", vec![1, 2, 3, 4]))
+        }
         other => panic!("{other:?}"),
     }
-    match build(&|n, a| if n == "d44" { a[[0, 1, 2, 3]] = -1e-3 }) {
-        Err(FpError::NegativeDiffusion { field, index, .. }) => assert_eq!((field.as_str(), index), ("d44", vec![0, 1, 2, 3])),
+    match build(&|n, a| {
+        if n == "d44" {
+            a[[0, 1, 2, 3]] = -1e-3
+        }
+    }) {
+        Err(FpError::NegativeDiffusion { field, index, .. }) => {
+            assert_eq!((field.as_str(), index), ("d44", vec![0, 1, 2, 3]))
+        }
         other => panic!("{other:?}"),
     }
-    match build(&|n, a| if n == "d34" { a[[3, 3, 0, 0]] = 0.5 }) {
+    match build(&|n, a| {
+        if n == "d34" {
+            a[[3, 3, 0, 0]] = 0.5
+        }
+    }) {
         Err(FpError::NegativeDiffusion { field, .. }) => assert_eq!(field, "d34"),
         other => panic!("{other:?}"),
     }
@@ -215,9 +281,17 @@ fn gaussian_initial_density_has_unit_mass_and_the_right_moments() {
     let obs = fp_core::observables::Observables::compute(&grid, &p, 1.0);
     assert!((obs.mass - 1.0).abs() < 1e-13);
     for i in 0..4 {
-        assert!((obs.mean[i] - mean[i]).abs() < 1e-6, "mean {i}: {}", obs.mean[i]);
+        assert!(
+            (obs.mean[i] - mean[i]).abs() < 1e-6,
+            "mean {i}: {}",
+            obs.mean[i]
+        );
         // Point sampling of a Gaussian on a grid of width h: variance error ~ h^2/12 at most.
         let h = grid.d[i];
-        assert!((obs.cov[i][i] - std[i] * std[i]).abs() < h * h / 12.0 + 1e-6, "var {i}: {}", obs.cov[i][i]);
+        assert!(
+            (obs.cov[i][i] - std[i] * std[i]).abs() < h * h / 12.0 + 1e-6,
+            "var {i}: {}",
+            obs.cov[i][i]
+        );
     }
 }

@@ -2,14 +2,21 @@
 //! equilibrium, exactness of special cases. Seeded random inputs, sizes swept.
 
 use fp_core::operator::advection::{advect_periodic, advect_periodic_step, AdvectionWork};
-use fp_core::operator::chang_cooper::{chang_cooper_implicit, chang_cooper_weights, ChangCooperWork};
+use fp_core::operator::chang_cooper::{
+    chang_cooper_implicit, chang_cooper_weights, ChangCooperWork,
+};
 use fp_core::operator::cross_diffusion::{cross_diffusion_explicit, cross_substeps};
 use fp_core::operator::limiter::Limiter;
 use fp_core::operator::thomas::solve_tridiagonal_batched;
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
-const LIMITERS: [Limiter; 4] = [Limiter::VanLeer, Limiter::Minmod, Limiter::Superbee, Limiter::Mc];
+const LIMITERS: [Limiter; 4] = [
+    Limiter::VanLeer,
+    Limiter::Minmod,
+    Limiter::Superbee,
+    Limiter::Mc,
+];
 
 fn sum(v: &[f64]) -> f64 {
     v.iter().sum()
@@ -18,19 +25,30 @@ fn sum(v: &[f64]) -> f64 {
 #[test]
 fn limiters_lie_in_sweby_region_and_pass_through_one() {
     for lim in LIMITERS {
-        assert!((lim.phi(1.0) - 1.0).abs() < 1e-15, "{lim:?}: phi(1) = {}", lim.phi(1.0));
+        assert!(
+            (lim.phi(1.0) - 1.0).abs() < 1e-15,
+            "{lim:?}: phi(1) = {}",
+            lim.phi(1.0)
+        );
         for k in -400..=400 {
             let r = k as f64 * 0.025;
             let phi = lim.phi(r);
             if r <= 0.0 {
                 assert_eq!(phi, 0.0, "{lim:?} at r = {r}");
             } else {
-                assert!(phi >= 0.0 && phi <= 2.0 * r + 1e-15 && phi <= 2.0 + 1e-15, "{lim:?}: phi({r}) = {phi}");
+                assert!(
+                    phi >= 0.0 && phi <= 2.0 * r + 1e-15 && phi <= 2.0 + 1e-15,
+                    "{lim:?}: phi({r}) = {phi}"
+                );
             }
             // limited(up, delta) == phi(up/delta) * delta
             let delta = 0.7;
             let lv = lim.limited(r * delta, delta);
-            assert!((lv - phi * delta).abs() < 1e-14, "{lim:?} r = {r}: {lv} vs {}", phi * delta);
+            assert!(
+                (lv - phi * delta).abs() < 1e-14,
+                "{lim:?} r = {r}: {lv} vs {}",
+                phi * delta
+            );
         }
         assert_eq!(lim.limited(1.0, 0.0), 0.0);
         assert_eq!(lim.limited(0.0, 0.0), 0.0);
@@ -52,8 +70,14 @@ fn advection_conserves_mass_and_positivity() {
                 let ns = advect_periodic(&mut p, n, nb, c, 0.8, lim, &mut work);
                 assert_eq!(ns, ((c as f64).abs() / 0.8).ceil() as usize);
                 let m1 = sum(&p);
-                assert!((m1 - m0).abs() <= 1e-13 * m0, "n={n} c={c} {lim:?}: mass {m0} -> {m1}");
-                assert!(p.iter().all(|&v| v >= 0.0), "n={n} c={c} {lim:?}: negative value");
+                assert!(
+                    (m1 - m0).abs() <= 1e-13 * m0,
+                    "n={n} c={c} {lim:?}: mass {m0} -> {m1}"
+                );
+                assert!(
+                    p.iter().all(|&v| v >= 0.0),
+                    "n={n} c={c} {lim:?}: negative value"
+                );
             }
         }
     }
@@ -65,16 +89,28 @@ fn square_wave_once_around_creates_no_new_extrema() {
     let mut work = AdvectionWork::default();
     for lim in LIMITERS {
         for &c in &[0.8f64, -0.8, 0.37] {
-            let mut p: Vec<f64> = (0..n).map(|j| if (20..45).contains(&j) { 1.0 } else { 0.2 }).collect();
+            let mut p: Vec<f64> = (0..n)
+                .map(|j| if (20..45).contains(&j) { 1.0 } else { 0.2 })
+                .collect();
             let steps = (n as f64 / c.abs()).round() as usize;
             for _ in 0..steps {
                 advect_periodic_step(&mut p, n, 1, c, lim, &mut work);
-                let (mn, mx) = p.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
-                assert!(mn >= 0.2 - 1e-14 && mx <= 1.0 + 1e-14, "{lim:?} c={c}: range [{mn}, {mx}]");
+                let (mn, mx) = p
+                    .iter()
+                    .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| {
+                        (a.min(v), b.max(v))
+                    });
+                assert!(
+                    mn >= 0.2 - 1e-14 && mx <= 1.0 + 1e-14,
+                    "{lim:?} c={c}: range [{mn}, {mx}]"
+                );
             }
             // Mass is that of the initial wave.
             let m: f64 = p.iter().sum();
-            assert!((m - (25.0 + 0.2 * 75.0)).abs() < 1e-11, "{lim:?} c={c}: mass {m}");
+            assert!(
+                (m - (25.0 + 0.2 * 75.0)).abs() < 1e-11,
+                "{lim:?} c={c}: mass {m}"
+            );
         }
     }
 }
@@ -94,7 +130,11 @@ fn courant_one_is_the_exact_periodic_shift() {
             for j in 0..n {
                 let src = (j as i64 - 5 * shift).rem_euclid(n as i64) as usize;
                 for l in 0..nb {
-                    assert_eq!(p[j * nb + l], p0[src * nb + l], "{lim:?} c={c} cell {j} lane {l}");
+                    assert_eq!(
+                        p[j * nb + l],
+                        p0[src * nb + l],
+                        "{lim:?} c={c} cell {j} lane {l}"
+                    );
                 }
             }
         }
@@ -119,7 +159,9 @@ fn mass_wraps_across_plus_minus_pi() {
 fn dense_solve(a: &mut [Vec<f64>], b: &mut [f64]) -> Vec<f64> {
     let n = b.len();
     for k in 0..n {
-        let piv = (k..n).max_by(|&i, &j| a[i][k].abs().partial_cmp(&a[j][k].abs()).unwrap()).unwrap();
+        let piv = (k..n)
+            .max_by(|&i, &j| a[i][k].abs().partial_cmp(&a[j][k].abs()).unwrap())
+            .unwrap();
         a.swap(k, piv);
         b.swap(k, piv);
         for i in k + 1..n {
@@ -173,7 +215,11 @@ fn thomas_matches_dense_solve() {
             let tol = f64::EPSILON * 16.0 * n as f64;
             for j in 0..n {
                 let xt = rhs[j * nb + l];
-                assert!((xt - x[j]).abs() <= tol * (1.0 + x[j].abs()), "n={n} lane {l} row {j}: {xt} vs {}", x[j]);
+                assert!(
+                    (xt - x[j]).abs() <= tol * (1.0 + x[j].abs()),
+                    "n={n} lane {l} row {j}: {xt} vs {}",
+                    x[j]
+                );
             }
             // Residual of the Thomas solution itself.
             for j in 0..n {
@@ -208,9 +254,16 @@ fn chang_cooper_weights_are_safe_at_the_limits() {
         (0.0, 0.0),
     ] {
         let (a, bw) = chang_cooper_weights(b, d, dw);
-        assert!(a.is_finite() && bw.is_finite() && a >= 0.0 && bw >= 0.0, "b={b} D={d}: A={a} B={bw}");
+        assert!(
+            a.is_finite() && bw.is_finite() && a >= 0.0 && bw >= 0.0,
+            "b={b} D={d}: A={a} B={bw}"
+        );
         // A - B = b (flux of a uniform density is b p), to round-off.
-        assert!((a - bw - b).abs() <= 1e-12 * (1.0 + b.abs() + d / dw), "b={b} D={d}: A-B={} vs {b}", a - bw);
+        assert!(
+            (a - bw - b).abs() <= 1e-12 * (1.0 + b.abs() + d / dw),
+            "b={b} D={d}: A-B={} vs {b}",
+            a - bw
+        );
     }
     // w -> 0 gives central weights D/dw.
     let (a, b) = chang_cooper_weights(1e-14, 2.0, 0.5);
@@ -237,7 +290,9 @@ fn chang_cooper_conserves_mass_and_positivity() {
     let mut work = ChangCooperWork::default();
     for &(n, nb) in &[(3usize, 1usize), (40, 7), (128, 4)] {
         for &dt in &[1e-3, 0.1, 10.0] {
-            let b: Vec<f64> = (0..(n + 1) * nb).map(|_| rng.random_range(-50.0..50.0)).collect();
+            let b: Vec<f64> = (0..(n + 1) * nb)
+                .map(|_| rng.random_range(-50.0..50.0))
+                .collect();
             let d: Vec<f64> = (0..(n + 1) * nb)
                 .map(|i| match i % 4 {
                     0 => 0.0,
@@ -249,7 +304,10 @@ fn chang_cooper_conserves_mass_and_positivity() {
             let m0 = sum(&p);
             chang_cooper_implicit(&mut p, n, nb, &b, &d, 0.2, dt, &mut work);
             let m1 = sum(&p);
-            assert!((m1 - m0).abs() <= 1e-13 * m0, "n={n} dt={dt}: mass {m0} -> {m1}");
+            assert!(
+                (m1 - m0).abs() <= 1e-13 * m0,
+                "n={n} dt={dt}: mass {m0} -> {m1}"
+            );
             assert!(p.iter().all(|&v| v >= 0.0), "n={n} dt={dt}: negative");
         }
     }
@@ -274,7 +332,11 @@ fn chang_cooper_keeps_discrete_maxwell_boltzmann_and_relaxes_to_it() {
     for j in 0..n - 1 {
         let (a, bw) = chang_cooper_weights(b[(j + 1) * nb], d, dw);
         let ratio = mb[(j + 1) * nb] / mb[j * nb];
-        assert!((ratio - a / bw).abs() <= 1e-12 * ratio, "face {j}: {ratio} vs {}", a / bw);
+        assert!(
+            (ratio - a / bw).abs() <= 1e-12 * ratio,
+            "face {j}: {ratio} vs {}",
+            a / bw
+        );
     }
     let mut work = ChangCooperWork::default();
     let mut p = mb.clone();
@@ -282,7 +344,12 @@ fn chang_cooper_keeps_discrete_maxwell_boltzmann_and_relaxes_to_it() {
         chang_cooper_implicit(&mut p, n, nb, &b, &dd, dw, 0.05, &mut work);
     }
     for i in 0..n * nb {
-        assert!((p[i] - mb[i]).abs() <= 1e-12 * mb.iter().cloned().fold(0.0, f64::max), "cell {i}: {} vs {}", p[i], mb[i]);
+        assert!(
+            (p[i] - mb[i]).abs() <= 1e-12 * mb.iter().cloned().fold(0.0, f64::max),
+            "cell {i}: {} vs {}",
+            p[i],
+            mb[i]
+        );
     }
     // From a uniform start it relaxes to the same state (normalized).
     let mut q = vec![1.0; n * nb];
@@ -293,7 +360,12 @@ fn chang_cooper_keeps_discrete_maxwell_boltzmann_and_relaxes_to_it() {
     let scale = mq / sum(&mb);
     let peak = mb.iter().cloned().fold(0.0, f64::max) * scale;
     for i in 0..n * nb {
-        assert!((q[i] - mb[i] * scale).abs() <= 1e-10 * peak, "cell {i}: {} vs {}", q[i], mb[i] * scale);
+        assert!(
+            (q[i] - mb[i] * scale).abs() <= 1e-10 * peak,
+            "cell {i}: {} vs {}",
+            q[i],
+            mb[i] * scale
+        );
     }
 }
 
@@ -303,7 +375,10 @@ fn cross_diffusion_substeps_and_interior_conservation() {
     let (dwh, dwk) = (0.25, 0.3);
     let dt = 0.05;
     let d34 = vec![0.6; nwh * nwk];
-    assert_eq!(cross_substeps(0.6, dt, dwh, dwk), (2.0f64 * 0.6 * dt / (dwh * dwk)).ceil() as usize);
+    assert_eq!(
+        cross_substeps(0.6, dt, dwh, dwk),
+        (2.0f64 * 0.6 * dt / (dwh * dwk)).ceil() as usize
+    );
     // Compactly supported density away from the walls: mass is conserved to round-off.
     let gauss = |cx: f64, cy: f64, s: f64| -> Vec<f64> {
         let mut p = vec![0.0; nwh * nwk];
@@ -335,7 +410,19 @@ fn cross_diffusion_substeps_and_interior_conservation() {
     // Zero D34 is the identity.
     let mut z = gauss(10.0, 10.0, 3.0);
     let z0 = z.clone();
-    assert_eq!(cross_diffusion_explicit(&mut z, nwh, nwk, &vec![0.0; nwh * nwk], dwh, dwk, dt, &mut q), 0);
+    assert_eq!(
+        cross_diffusion_explicit(
+            &mut z,
+            nwh,
+            nwk,
+            &vec![0.0; nwh * nwk],
+            dwh,
+            dwk,
+            dt,
+            &mut q
+        ),
+        0
+    );
     assert_eq!(z, z0);
 }
 
@@ -375,4 +462,22 @@ fn cross_diffusion_is_second_order_in_space() {
     }
     let order = (errs[1] / errs[2]).log2();
     assert!(order > 1.8, "observed order {order} ({errs:?})");
+}
+
+#[test]
+fn fast_expm1_matches_the_c_library_to_a_few_ulp() {
+    use fp_core::operator::chang_cooper::expm1_nonpositive;
+    let mut worst: f64 = 0.0;
+    let mut x = -1e-300f64;
+    while x > -750.0 {
+        let want = x.exp_m1();
+        let got = expm1_nonpositive(x);
+        let ulp = f64::EPSILON * want.abs().max(f64::MIN_POSITIVE);
+        worst = worst.max((got - want).abs() / ulp);
+        x *= 1.013;
+    }
+    assert!(worst <= 4.0, "worst error {worst} ulp");
+    assert_eq!(expm1_nonpositive(0.0), 0.0);
+    assert_eq!(expm1_nonpositive(f64::NEG_INFINITY), -1.0);
+    assert_eq!(expm1_nonpositive(-800.0), -1.0);
 }

@@ -13,23 +13,54 @@ pub fn run(path: &Path, threads: Option<usize>) -> miette::Result<()> {
     let lc = load_config(path)?;
     let p = &lc.problem;
     let g = &p.grid;
-    g.check_memory(threads).map_err(|e| miette::miette!("{e}"))?;
+    g.check_memory(threads)
+        .map_err(|e| miette::miette!("{e}"))?;
     let pf = preflight(p, threads);
     let axes: Vec<(Axis, &str)> = match g.dofs {
-        Dofs::Two => vec![(Axis::ThetaH, "theta_h"), (Axis::ThetaK, "theta_k"), (Axis::OmegaH, "omega_h"), (Axis::OmegaK, "omega_k")],
+        Dofs::Two => vec![
+            (Axis::ThetaH, "theta_h"),
+            (Axis::ThetaK, "theta_k"),
+            (Axis::OmegaH, "omega_h"),
+            (Axis::OmegaK, "omega_k"),
+        ],
         Dofs::One => vec![(Axis::ThetaH, "theta"), (Axis::OmegaH, "omega")],
     };
-    println!("config   {} (model {}, {} DOF)", path.display(), p.model.name(), if g.dofs == Dofs::Two { 2 } else { 1 });
-    let ns: Vec<String> = axes.iter().map(|(a, _)| g.n[*a as usize].to_string()).collect();
+    println!(
+        "config   {} (model {}, {} DOF)",
+        path.display(),
+        p.model.name(),
+        if g.dofs == Dofs::Two { 2 } else { 1 }
+    );
+    let ns: Vec<String> = axes
+        .iter()
+        .map(|(a, _)| g.n[*a as usize].to_string())
+        .collect();
     println!("grid     {} = {} cells", ns.join(" x "), pf.cells);
     for (a, name) in &axes {
         let i = *a as usize;
-        let unit = if name.starts_with("theta") { "deg" } else { "rad/s" };
-        let dd = if unit == "deg" { g.d[i].to_degrees() } else { g.d[i] };
-        println!("  {name:<8} [{:.4}, {:.4}]  d = {dd:.4} {unit}", g.lo[i], g.hi(*a));
+        let unit = if name.starts_with("theta") {
+            "deg"
+        } else {
+            "rad/s"
+        };
+        let dd = if unit == "deg" {
+            g.d[i].to_degrees()
+        } else {
+            g.d[i]
+        };
+        println!(
+            "  {name:<8} [{:.4}, {:.4}]  d = {dd:.4} {unit}",
+            g.lo[i],
+            g.hi(*a)
+        );
     }
-    let avail = available_memory_bytes().map(human_bytes).unwrap_or_else(|| "unknown".into());
-    println!("memory   {} needed on {threads} threads ({avail} available)", human_bytes(pf.memory_bytes));
+    let avail = available_memory_bytes()
+        .map(human_bytes)
+        .unwrap_or_else(|| "unknown".into());
+    println!(
+        "memory   {} needed on {threads} threads ({avail} available)",
+        human_bytes(pf.memory_bytes)
+    );
     println!(
         "time     dt = {} s, {} steps to t = {} s, a frame every {} steps, {:?} splitting",
         p.dt,
@@ -43,7 +74,10 @@ pub fn run(path: &Path, threads: Option<usize>) -> miette::Result<()> {
         pf.max_courant, p.scheme.cfl_max, pf.max_advection_substeps
     );
     if pf.max_cross_substeps > 0 {
-        println!("cross    max |D34| = {:.4e} rad^2/s^3, {} explicit sub-steps", pf.max_abs_d34, pf.max_cross_substeps);
+        println!(
+            "cross    max |D34| = {:.4e} rad^2/s^3, {} explicit sub-steps",
+            pf.max_abs_d34, pf.max_cross_substeps
+        );
     } else {
         println!("cross    D34 = 0: no cross-diffusion stage");
     }

@@ -38,15 +38,29 @@ pub fn config_diagnostic(path: &Path, src: &str, err: &FpError) -> miette::Repor
                 _ => msg,
             };
             let loc = span.clone().map(|s| line_col(src, s.start));
-            let at = loc.map(|(l, c)| format!(" at line {l}, column {c}")).unwrap_or_default();
+            let at = loc
+                .map(|(l, c)| format!(" at line {l}, column {c}"))
+                .unwrap_or_default();
             let help = if msg.contains("unknown field") {
-                Some("remove the key or fix its spelling; the valid keys are listed above".to_string())
+                Some(
+                    "remove the key or fix its spelling; the valid keys are listed above"
+                        .to_string(),
+                )
             } else {
                 None
             };
-            (format!("invalid config {shown}{at}: {msg}"), span.clone(), "here".to_string(), help)
+            (
+                format!("invalid config {shown}{at}: {msg}"),
+                span.clone(),
+                "here".to_string(),
+                help,
+            )
         }
-        FpError::InvalidConfig { key, value, expected } => {
+        FpError::InvalidConfig {
+            key,
+            value,
+            expected,
+        } => {
             let span = locate_key(src, key);
             let at = span
                 .clone()

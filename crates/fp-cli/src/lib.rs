@@ -24,17 +24,28 @@ where
     I: IntoIterator<Item = T>,
     T: Into<OsString> + Clone,
 {
-    let _ = miette::set_hook(Box::new(|_| Box::new(miette::MietteHandlerOpts::new().wrap_lines(false).build())));
+    let _ = miette::set_hook(Box::new(|_| {
+        Box::new(miette::MietteHandlerOpts::new().wrap_lines(false).build())
+    }));
     let cli = match Cli::try_parse_from(args) {
         Ok(c) => c,
         Err(e) => {
             let _ = e.print();
-            return if e.use_stderr() { ExitCode::from(2) } else { ExitCode::SUCCESS };
+            return if e.use_stderr() {
+                ExitCode::from(2)
+            } else {
+                ExitCode::SUCCESS
+            };
         }
     };
     let res = match cli.command {
         Command::Check { config, threads } => check::run(&config, threads),
-        Command::Solve { config, out, threads, quiet } => solve::run(&config, &out, threads, quiet),
+        Command::Solve {
+            config,
+            out,
+            threads,
+            quiet,
+        } => solve::run(&config, &out, threads, quiet),
     };
     match res {
         Ok(()) => ExitCode::SUCCESS,
@@ -57,20 +68,32 @@ pub struct LoadedConfig {
 pub fn load_config(path: &Path) -> miette::Result<LoadedConfig> {
     let source = std::fs::read_to_string(path)
         .map_err(|e| miette::miette!("cannot read config `{}`: {e}", path.display()))?;
-    let config = Config::from_toml_str(&source).map_err(|e| diagnostics::config_diagnostic(path, &source, &e))?;
+    let config = Config::from_toml_str(&source)
+        .map_err(|e| diagnostics::config_diagnostic(path, &source, &e))?;
     let base = path.parent().map(Path::to_path_buf).unwrap_or_default();
-    let problem = config.build(&base).map_err(|e| diagnostics::config_diagnostic(path, &source, &e))?;
-    Ok(LoadedConfig { path: path.to_path_buf(), source, config, problem })
+    let problem = config
+        .build(&base)
+        .map_err(|e| diagnostics::config_diagnostic(path, &source, &e))?;
+    Ok(LoadedConfig {
+        path: path.to_path_buf(),
+        source,
+        config,
+        problem,
+    })
 }
 
 /// Set up the global rayon pool (`--threads`), defaulting to all cores.
 pub fn init_threads(threads: Option<usize>) -> miette::Result<usize> {
     if let Some(n) = threads {
         if n == 0 {
-            return Err(miette::miette!("`--threads` = 0: expected a thread count >= 1"));
+            return Err(miette::miette!(
+                "`--threads` = 0: expected a thread count >= 1"
+            ));
         }
         // A second initialisation (in-process callers) keeps the existing pool.
-        let _ = rayon::ThreadPoolBuilder::new().num_threads(n).build_global();
+        let _ = rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build_global();
     }
     Ok(rayon::current_num_threads())
 }

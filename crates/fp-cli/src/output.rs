@@ -17,7 +17,10 @@ type Store = FilesystemStore;
 
 /// A temporary path beside `final_path`, unique to this process.
 pub fn temp_path(final_path: &Path) -> PathBuf {
-    let name = final_path.file_name().map(|s| s.to_string_lossy().to_string()).unwrap_or_default();
+    let name = final_path
+        .file_name()
+        .map(|s| s.to_string_lossy().to_string())
+        .unwrap_or_default();
     final_path.with_file_name(format!(".{name}.tmp-{}", std::process::id()))
 }
 
@@ -95,7 +98,14 @@ impl ZarrWriter {
         let nt = times.len() as u64;
         let d = dims(grid);
         let full = full_density || grid.dofs == Dofs::One;
-        let mut w = ZarrWriter { store, tmp, dst: dst.to_path_buf(), grid: grid.clone(), full, arrays: Vec::new() };
+        let mut w = ZarrWriter {
+            store,
+            tmp,
+            dst: dst.to_path_buf(),
+            grid: grid.clone(),
+            full,
+            arrays: Vec::new(),
+        };
         // Coordinates.
         w.coord("time", &["time"], times, "s", "time")?;
         let axes: Vec<Axis> = match grid.dofs {
@@ -106,7 +116,11 @@ impl ZarrWriter {
         for (name, ax) in d.iter().zip(&axes) {
             let c = grid.centres(*ax);
             let is_angle = name.starts_with("theta");
-            let (unit, unit_deg) = if is_angle { ("rad", "deg") } else { ("rad/s", "deg/s") };
+            let (unit, unit_deg) = if is_angle {
+                ("rad", "deg")
+            } else {
+                ("rad/s", "deg/s")
+            };
             w.coord(name, &[name], &c, unit, name)?;
             let cd: Vec<f64> = c.iter().map(|v| v.to_degrees()).collect();
             let dn = format!("{name}_deg");
@@ -117,18 +131,64 @@ impl ZarrWriter {
         let mut vars: Vec<(String, Vec<&str>, Vec<u64>, &str)> = Vec::new();
         match grid.dofs {
             Dofs::Two => {
-                vars.push(("p_theta".into(), vec!["time", "theta_h", "theta_k"], vec![nt, n(Axis::ThetaH), n(Axis::ThetaK)], "1/rad^2"));
-                vars.push(("p_theta_h".into(), vec!["time", "theta_h"], vec![nt, n(Axis::ThetaH)], "1/rad"));
-                vars.push(("p_theta_k".into(), vec!["time", "theta_k"], vec![nt, n(Axis::ThetaK)], "1/rad"));
-                vars.push(("p_omega".into(), vec!["time", "omega_h", "omega_k"], vec![nt, n(Axis::OmegaH), n(Axis::OmegaK)], "s^2/rad^2"));
+                vars.push((
+                    "p_theta".into(),
+                    vec!["time", "theta_h", "theta_k"],
+                    vec![nt, n(Axis::ThetaH), n(Axis::ThetaK)],
+                    "1/rad^2",
+                ));
+                vars.push((
+                    "p_theta_h".into(),
+                    vec!["time", "theta_h"],
+                    vec![nt, n(Axis::ThetaH)],
+                    "1/rad",
+                ));
+                vars.push((
+                    "p_theta_k".into(),
+                    vec!["time", "theta_k"],
+                    vec![nt, n(Axis::ThetaK)],
+                    "1/rad",
+                ));
+                vars.push((
+                    "p_omega".into(),
+                    vec!["time", "omega_h", "omega_k"],
+                    vec![nt, n(Axis::OmegaH), n(Axis::OmegaK)],
+                    "s^2/rad^2",
+                ));
                 if full {
-                    vars.push(("p".into(), vec!["time", "theta_h", "theta_k", "omega_h", "omega_k"], vec![nt, n(Axis::ThetaH), n(Axis::ThetaK), n(Axis::OmegaH), n(Axis::OmegaK)], "s^2/rad^4"));
+                    vars.push((
+                        "p".into(),
+                        vec!["time", "theta_h", "theta_k", "omega_h", "omega_k"],
+                        vec![
+                            nt,
+                            n(Axis::ThetaH),
+                            n(Axis::ThetaK),
+                            n(Axis::OmegaH),
+                            n(Axis::OmegaK),
+                        ],
+                        "s^2/rad^4",
+                    ));
                 }
             }
             Dofs::One => {
-                vars.push(("p_theta".into(), vec!["time", "theta"], vec![nt, n(Axis::ThetaH)], "1/rad"));
-                vars.push(("p_omega".into(), vec!["time", "omega"], vec![nt, n(Axis::OmegaH)], "s/rad"));
-                vars.push(("p".into(), vec!["time", "theta", "omega"], vec![nt, n(Axis::ThetaH), n(Axis::OmegaH)], "s/rad^2"));
+                vars.push((
+                    "p_theta".into(),
+                    vec!["time", "theta"],
+                    vec![nt, n(Axis::ThetaH)],
+                    "1/rad",
+                ));
+                vars.push((
+                    "p_omega".into(),
+                    vec!["time", "omega"],
+                    vec![nt, n(Axis::OmegaH)],
+                    "s/rad",
+                ));
+                vars.push((
+                    "p".into(),
+                    vec!["time", "theta", "omega"],
+                    vec![nt, n(Axis::ThetaH), n(Axis::OmegaH)],
+                    "s/rad^2",
+                ));
             }
         }
         for (name, vd, shape, unit) in vars {
@@ -155,14 +215,26 @@ impl ZarrWriter {
         Ok(w)
     }
 
-    fn coord(&mut self, name: &str, d: &[&str], values: &[f64], unit: &str, long: &str) -> std::io::Result<()> {
+    fn coord(
+        &mut self,
+        name: &str,
+        d: &[&str],
+        values: &[f64],
+        unit: &str,
+        long: &str,
+    ) -> std::io::Result<()> {
         let n = values.len() as u64;
         let attrs = json!({"units": unit, "long_name": long});
-        let a = ArrayBuilder::new(vec![n], vec![n.max(1)], zarrs::array::data_type::float64(), f64::NAN)
-            .dimension_names(Some(d.to_vec()))
-            .attributes(attrs.as_object().unwrap().clone())
-            .build(self.store.clone(), &format!("/{name}"))
-            .map_err(err)?;
+        let a = ArrayBuilder::new(
+            vec![n],
+            vec![n.max(1)],
+            zarrs::array::data_type::float64(),
+            f64::NAN,
+        )
+        .dimension_names(Some(d.to_vec()))
+        .attributes(attrs.as_object().unwrap().clone())
+        .build(self.store.clone(), &format!("/{name}"))
+        .map_err(err)?;
         a.store_metadata().map_err(err)?;
         a.store_chunk(&[0], values).map_err(err)?;
         Ok(())
@@ -210,7 +282,8 @@ impl ZarrWriter {
                 entries.insert(entry.file_name().to_string_lossy().to_string(), v);
             }
         }
-        meta["consolidated_metadata"] = json!({"kind": "inline", "must_understand": false, "metadata": entries});
+        meta["consolidated_metadata"] =
+            json!({"kind": "inline", "must_understand": false, "metadata": entries});
         std::fs::write(&root, serde_json::to_string_pretty(&meta)?)?;
         commit(&self.tmp, &self.dst)
     }

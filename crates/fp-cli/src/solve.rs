@@ -33,19 +33,25 @@ pub fn run(path: &Path, out: &Path, threads: Option<usize>, quiet: bool) -> miet
     let mut attrs = serde_json::Map::new();
     attrs.insert("fpgait_version".into(), json!(fp_core::VERSION));
     attrs.insert("config_toml".into(), json!(lc.source));
-    attrs.insert("config".into(), serde_json::to_value(&lc.config).into_diagnostic()?);
+    attrs.insert(
+        "config".into(),
+        serde_json::to_value(&lc.config).into_diagnostic()?,
+    );
     attrs.insert("model".into(), json!(p.model.name()));
     attrs.insert("scheme".into(), json!({"name": "paper", "splitting": p.scheme.splitting, "cfl": p.scheme.cfl_max, "limiter": p.scheme.limiter}));
     let zpath = out.join("solution.zarr");
-    let mut writer = ZarrWriter::create(&zpath, &p.grid, &times, p.full_density, attrs).into_diagnostic()?;
+    let mut writer =
+        ZarrWriter::create(&zpath, &p.grid, &times, p.full_density, attrs).into_diagnostic()?;
     let bar = if quiet {
         ProgressBar::hidden()
     } else {
         let b = ProgressBar::with_draw_target(Some(p.n_steps as u64), ProgressDrawTarget::stderr());
         b.set_style(
-            ProgressStyle::with_template("{spinner} {msg} [{bar:30}] {pos}/{len} steps  {elapsed_precise} ETA {eta_precise}")
-                .unwrap()
-                .progress_chars("=> "),
+            ProgressStyle::with_template(
+                "{spinner} {msg} [{bar:30}] {pos}/{len} steps  {elapsed_precise} ETA {eta_precise}",
+            )
+            .unwrap()
+            .progress_chars("=> "),
         );
         b.set_message("solving");
         b
@@ -53,7 +59,12 @@ pub fn run(path: &Path, out: &Path, threads: Option<usize>, quiet: bool) -> miet
     let mut problem = p.clone();
     problem.full_density = writer.needs_density();
     let mut on_frame = |f: &Frame| -> fp_core::Result<()> {
-        writer.write_frame(f).map_err(|e| fp_core::FpError::TableFile { path: zpath.display().to_string(), detail: e.to_string() })
+        writer
+            .write_frame(f)
+            .map_err(|e| fp_core::FpError::TableFile {
+                path: zpath.display().to_string(),
+                detail: e.to_string(),
+            })
     };
     let mut on_step = |s: &fp_core::solver::StepInfo| {
         bar.set_position(s.step as u64);
@@ -74,7 +85,10 @@ pub fn run(path: &Path, out: &Path, threads: Option<usize>, quiet: bool) -> miet
     if !quiet {
         eprintln!(
             "solved {} steps of {} cells in {:.2} s ({:.3e} cell updates/s, {threads} threads)",
-            summary.timing.steps, summary.timing.cells, summary.timing.wall_s, summary.timing.cell_updates_per_s
+            summary.timing.steps,
+            summary.timing.cells,
+            summary.timing.wall_s,
+            summary.timing.cell_updates_per_s
         );
         eprintln!(
             "mass error before renormalization <= {:.2e}; min density {:.3e}",
@@ -85,17 +99,28 @@ pub fn run(path: &Path, out: &Path, threads: Option<usize>, quiet: bool) -> miet
         }
         if let Some(q) = summary.quantiles.get("theta_k_deg") {
             let i = q.p50.len() - 1;
-            eprintln!("knee at t = {:.3} s: median {:.1} deg, 90 % band [{:.1}, {:.1}] deg", summary.times[i], q.p50[i], q.p05[i], q.p95[i]);
+            eprintln!(
+                "knee at t = {:.3} s: median {:.1} deg, 90 % band [{:.1}, {:.1}] deg",
+                summary.times[i], q.p50[i], q.p05[i], q.p95[i]
+            );
         }
         if let Some(ls) = &summary.limit_state {
-            let verdict = if ls.reached { "limit state reached" } else { "limit state not reached" };
+            let verdict = if ls.reached {
+                "limit state reached"
+            } else {
+                "limit state not reached"
+            };
             let cmp = if ls.reached { ">" } else { "<=" };
             eprintln!(
                 "{verdict}: P(knee outside {}-{} deg at t* = {:.3} s) = {:.3} {cmp} {}",
                 ls.band_deg[0], ls.band_deg[1], ls.t_star, ls.probability_outside, ls.threshold
             );
         }
-        eprintln!("wrote {} and {}", zpath.display(), out.join("summary.json").display());
+        eprintln!(
+            "wrote {} and {}",
+            zpath.display(),
+            out.join("summary.json").display()
+        );
     }
     Ok(())
 }

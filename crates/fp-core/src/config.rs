@@ -830,12 +830,22 @@ pub fn line_col(src: &str, offset: usize) -> (usize, usize) {
 
 /// Dotted key whose value contains byte `offset` of `src` (the innermost one), if any.
 pub fn key_at(src: &str, offset: usize) -> Option<String> {
-    fn walk(t: &toml::de::DeTable, prefix: &str, offset: usize, best: &mut Option<(String, usize)>) {
+    fn walk(
+        t: &toml::de::DeTable,
+        prefix: &str,
+        offset: usize,
+        best: &mut Option<(String, usize)>,
+    ) {
         for (k, v) in t.iter() {
-            let path = if prefix.is_empty() { k.get_ref().to_string() } else { format!("{prefix}.{}", k.get_ref()) };
+            let path = if prefix.is_empty() {
+                k.get_ref().to_string()
+            } else {
+                format!("{prefix}.{}", k.get_ref())
+            };
             let span = v.span();
             let kspan = k.span();
-            let hit = (span.start <= offset && offset < span.end.max(span.start + 1)) || (kspan.start <= offset && offset < kspan.end);
+            let hit = (span.start <= offset && offset < span.end.max(span.start + 1))
+                || (kspan.start <= offset && offset < kspan.end);
             if hit {
                 let len = span.end - span.start;
                 if best.as_ref().is_none_or(|(_, l)| len <= *l) {

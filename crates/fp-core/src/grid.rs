@@ -219,3 +219,26 @@ pub fn wrap_angle(x: f64) -> f64 {
         y
     }
 }
+
+/// A zeroed density buffer of `len` values. On Linux the pages are advised as huge pages
+/// (`madvise(MADV_HUGEPAGE)`): the angle pass reads the density with a stride of one
+/// velocity plane, and 4 KiB pages would cost one TLB miss per cache line.
+pub fn alloc_density(len: usize) -> Vec<f64> {
+    let v = vec![0.0f64; len];
+    #[cfg(target_os = "linux")]
+    {
+        let bytes = len * std::mem::size_of::<f64>();
+        if bytes >= 1 << 22 {
+            let page = 1usize << 21;
+            let start = (v.as_ptr() as usize).div_ceil(page) * page;
+            let end = (v.as_ptr() as usize + bytes) / page * page;
+            if end > start {
+                // SAFETY: the range lies inside `v`'s allocation; the advice changes no data.
+                unsafe {
+                    libc::madvise(start as *mut libc::c_void, end - start, libc::MADV_HUGEPAGE);
+                }
+            }
+        }
+    }
+    v
+}

@@ -39,7 +39,8 @@ pub fn preflight(problem: &Problem, threads: usize) -> Preflight {
             |co, ip| {
                 problem.model.fill_velocity_plane(g, ip / nk, ip % nk, co);
                 let d34 = co.d34.iter().fold(0.0f64, |m, v| m.max(v.abs()));
-                let (mut lo, mut hi, mut above, mut count) = (f64::INFINITY, 0.0f64, 0usize, 0usize);
+                let (mut lo, mut hi, mut above, mut count) =
+                    (f64::INFINITY, 0.0f64, 0usize, 0usize);
                 let mut visit = |b: f64, d: f64, dw: f64| {
                     if d > 0.0 {
                         let w = (b * dw / d).abs();
@@ -88,6 +89,10 @@ pub fn preflight(problem: &Problem, threads: usize) -> Preflight {
         max_cross_substeps: nx,
         peclet_min: if count > 0 { lo } else { 0.0 },
         peclet_max: hi,
-        peclet_fraction_above_1: if count > 0 { above as f64 / count as f64 } else { 0.0 },
+        peclet_fraction_above_1: if count > 0 {
+            above as f64 / count as f64
+        } else {
+            0.0
+        },
     }
 }

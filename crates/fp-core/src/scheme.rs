@@ -16,8 +16,9 @@
 //! **Passes.** Stages 1–2 only move mass within `(theta_h, theta_k)` planes at fixed
 //! velocities; stages 3–5 only within `(omega_h, omega_k)` planes at fixed angles. The
 //! *angle pass* gathers a tile of [`TILE_WIDTH`] `omega_k` values at one `omega_h`
-//! (`W x n_theta_h x n_theta_k`, a few hundred KiB), runs stages 1–2 on it in cache and
-//! writes it back; the *velocity pass* runs stages 3–5 on each contiguous velocity plane,
+//! (`n_theta_h x n_theta_k x W`, a few hundred KiB: the gather copies contiguous runs and
+//! both advection stages vectorize over the innermost lanes), runs stages 1–2 on it in
+//! cache and writes it back; the *velocity pass* runs stages 3–5 on each contiguous velocity plane,
 //! with coefficients computed per plane by the model. A Lie step therefore reads and
 //! writes the density twice (32 bytes per cell). Renormalization (stage 6) is folded into
 //! the next read of the density: the factor `1/M` is applied while gathering.
@@ -34,7 +35,9 @@ use rayon::prelude::*;
 
 use crate::grid::{Axis, Grid};
 use crate::model::{Model, PlaneCoeffs};
-use crate::operator::advection::{advect_periodic, n_substeps, AdvectionWork};
+use crate::operator::advection::{
+    advect_periodic, advect_periodic_lanes, n_substeps, AdvectionWork,
+};
 use crate::operator::chang_cooper::{chang_cooper_implicit, ChangCooperWork};
 use crate::operator::cross_diffusion::cross_diffusion_explicit;
 use crate::operator::limiter::Limiter;
@@ -110,6 +113,7 @@ unsafe impl Sync for SyncPtr {}
 #[derive(Default)]
 struct TileWork {
     tile: Vec<f64>,
+    ck: Vec<f64>,
     adv: AdvectionWork,
 }
 
@@ -136,107 +140,106 @@ pub fn angle_pass(
     let [nh, nk, nwh, nwk] = grid.n;
     let chunks = nwk.div_ceil(TILE_WIDTH);
     let units = nwh * chunks;
+    let len = p.len();
     let ptr = SyncPtr(p.as_mut_ptr());
     let plane = nh * nk;
     let dv = grid.dv();
     let results: Vec<(f64, f64, f64, usize)> = (0..units)
         .into_par_iter()
-        .map_init(TileWork::default, |wk, u| {
-            let ptr = ptr;
-            let (ih, ch) = (u / chunks, u % chunks);
-            let k0 = ch * TILE_WIDTH;
-            let w = TILE_WIDTH.min(nwk - k0);
-            wk.tile.resize(w * plane, 0.0);
-            let tile = &mut wk.tile;
-            // Gather tile[l][th][tk] = scale * p[th, tk, ih, k0 + l].
-            let mut m_in = 0.0;
-            for a in 0..nh {
-                for b in 0..nk {
-                    let base = ((a * nk + b) * nwh + ih) * nwk + k0;
-                    for l in 0..w {
-                        // SAFETY: base + l < cells and belongs to this unit only.
-                        let v = unsafe { *ptr.0.add(base + l) } * scale;
-                        tile[l * plane + a * nk + b] = v;
+        .map(|u| {
+            TILE_WORK.with_borrow_mut(|wk| {
+                let ptr = ptr;
+                let (ih, ch) = (u / chunks, u % chunks);
+                let k0 = ch * TILE_WIDTH;
+                let w = TILE_WIDTH.min(nwk - k0);
+                wk.tile.resize(w * plane, 0.0);
+                let tile = &mut wk.tile;
+                // Gather tile[th][tk][l] = scale * p[th, tk, ih, k0 + l] (runs of w values).
+                let stride = nwh * nwk;
+                for (ab, run) in tile.chunks_exact_mut(w).enumerate() {
+                    let base = (ab * nwh + ih) * nwk + k0;
+                    prefetch(ptr.0, base + PREFETCH_AHEAD * stride, len);
+                    // SAFETY: base..base + w lies in p and belongs to this unit only.
+                    let src = unsafe { std::slice::from_raw_parts(ptr.0.add(base), w) };
+                    for (t, &v) in run.iter_mut().zip(src) {
+                        *t = v * scale;
                     }
                 }
-            }
-            for l in 0..w {
-                m_in += tile[l * plane..(l + 1) * plane].iter().sum::<f64>();
-            }
-            let wh = grid.centre(Axis::OmegaH, ih);
-            let ch_h = wh * dt / grid.d[0];
-            let mut maxc: f64 = 0.0;
-            let mut maxn = 0usize;
-            let mut stage_h = |tile: &mut [f64], adv: &mut AdvectionWork| {
-                if nh > 1 {
-                    for l in 0..w {
+                let m_in: f64 = tile.iter().sum();
+                let wh = grid.centre(Axis::OmegaH, ih);
+                let ch_h = wh * dt / grid.d[0];
+                wk.ck.clear();
+                wk.ck
+                    .extend((0..w).map(|l| grid.centre(Axis::OmegaK, k0 + l) * dt / grid.d[1]));
+                let (mut maxc, mut maxn) = (0.0f64, 0usize);
+                let stage_h = |tile: &mut [f64],
+                               adv: &mut AdvectionWork,
+                               maxc: &mut f64,
+                               maxn: &mut usize| {
+                    if nh > 1 {
                         let n = advect_periodic(
-                            &mut tile[l * plane..(l + 1) * plane],
+                            tile,
                             nh,
-                            nk,
+                            nk * w,
                             ch_h,
                             params.cfl_max,
                             params.limiter,
                             adv,
                         );
                         if n > 0 {
-                            maxc = maxc.max(ch_h.abs() / n as f64);
-                            maxn = maxn.max(n);
+                            *maxc = maxc.max(ch_h.abs() / n as f64);
+                            *maxn = (*maxn).max(n);
                         }
                     }
-                }
-            };
-            let mut maxc_k: f64 = 0.0;
-            let mut maxn_k = 0usize;
-            let mut stage_k = |tile: &mut [f64], adv: &mut AdvectionWork| {
-                if nk > 1 {
-                    for l in 0..w {
-                        let wkv = grid.centre(Axis::OmegaK, k0 + l);
-                        let ck = wkv * dt / grid.d[1];
-                        let pl = &mut tile[l * plane..(l + 1) * plane];
+                };
+                let stage_k = |tile: &mut [f64],
+                               adv: &mut AdvectionWork,
+                               ck: &[f64],
+                               maxc: &mut f64,
+                               maxn: &mut usize| {
+                    if nk > 1 {
                         let mut n = 0;
-                        for row in pl.chunks_exact_mut(nk) {
-                            n = advect_periodic(
-                                row,
+                        for rows in tile.chunks_exact_mut(nk * w) {
+                            n = advect_periodic_lanes(
+                                rows,
                                 nk,
-                                1,
+                                w,
                                 ck,
                                 params.cfl_max,
                                 params.limiter,
                                 adv,
                             );
                         }
-                        if n > 0 {
-                            maxc_k = maxc_k.max(ck.abs() / n as f64);
-                            maxn_k = maxn_k.max(n);
+                        for &c in ck {
+                            if c != 0.0 {
+                                *maxc = maxc.max(c.abs() / n_substeps(c, params.cfl_max) as f64);
+                            }
                         }
+                        *maxn = (*maxn).max(n);
+                    }
+                };
+                match order {
+                    AngleOrder::Forward => {
+                        stage_h(tile, &mut wk.adv, &mut maxc, &mut maxn);
+                        stage_k(tile, &mut wk.adv, &wk.ck, &mut maxc, &mut maxn);
+                    }
+                    AngleOrder::Reverse => {
+                        stage_k(tile, &mut wk.adv, &wk.ck, &mut maxc, &mut maxn);
+                        stage_h(tile, &mut wk.adv, &mut maxc, &mut maxn);
                     }
                 }
-            };
-            match order {
-                AngleOrder::Forward => {
-                    stage_h(tile, &mut wk.adv);
-                    stage_k(tile, &mut wk.adv);
-                }
-                AngleOrder::Reverse => {
-                    stage_k(tile, &mut wk.adv);
-                    stage_h(tile, &mut wk.adv);
-                }
-            }
-            let mut m_out = 0.0;
-            for l in 0..w {
-                m_out += tile[l * plane..(l + 1) * plane].iter().sum::<f64>();
-            }
-            for a in 0..nh {
-                for b in 0..nk {
-                    let base = ((a * nk + b) * nwh + ih) * nwk + k0;
-                    for l in 0..w {
-                        // SAFETY: as for the gather.
-                        unsafe { *ptr.0.add(base + l) = tile[l * plane + a * nk + b] };
+                let m_out: f64 = tile.iter().sum();
+                for (ab, run) in tile.chunks_exact(w).enumerate() {
+                    let base = (ab * nwh + ih) * nwk + k0;
+                    prefetch(ptr.0, base + PREFETCH_AHEAD * stride, len);
+                    // SAFETY: as for the gather.
+                    let dst = unsafe { std::slice::from_raw_parts_mut(ptr.0.add(base), w) };
+                    for (d, &v) in dst.iter_mut().zip(run) {
+                        *d = v;
                     }
                 }
-            }
-            (m_in, m_out, maxc.max(maxc_k), maxn.max(maxn_k))
+                (m_in, m_out, maxc, maxn)
+            })
         })
         .collect();
     let mut info = AnglePassInfo::default();
@@ -249,6 +252,26 @@ pub fn angle_pass(
     info.mass_in *= dv;
     info.mass_out *= dv;
     info
+}
+
+/// How many strided runs ahead the angle pass prefetches (its reads jump by one
+/// velocity plane, which hardware prefetchers do not follow).
+const PREFETCH_AHEAD: usize = 64;
+
+#[inline(always)]
+fn prefetch(p: *const f64, idx: usize, len: usize) {
+    #[cfg(target_arch = "x86_64")]
+    if idx < len {
+        // SAFETY: a prefetch of an in-bounds address has no architectural effect.
+        unsafe {
+            std::arch::x86_64::_mm_prefetch(
+                p.add(idx) as *const i8,
+                std::arch::x86_64::_MM_HINT_T0,
+            );
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = (p, idx, len);
 }
 
 /// Largest sub-step Courant number and sub-step count the angle stages will use for a
@@ -270,9 +293,17 @@ pub fn angle_substeps(grid: &Grid, dt: f64, cfl_max: f64) -> (f64, usize) {
     (c, n)
 }
 
+thread_local! {
+    // Per-thread workspaces, kept across passes so no pass allocates (and page-faults)
+    // fresh buffers. Their contents never influence results.
+    static TILE_WORK: std::cell::RefCell<TileWork> = std::cell::RefCell::new(TileWork::default());
+    static PLANE_WORK: std::cell::RefCell<PlaneWork> = std::cell::RefCell::new(PlaneWork::default());
+}
+
 #[derive(Default)]
 struct PlaneWork {
-    coeffs: Option<PlaneCoeffs>,
+    grid_n: [usize; 4],
+    coeffs: PlaneCoeffs,
     cc: ChangCooperWork,
     trans: Vec<f64>,
     q: Vec<f64>,
@@ -297,42 +328,48 @@ pub fn velocity_pass(
     let results: Vec<(f64, f64, f64, f64, usize)> = p
         .par_chunks_mut(pl)
         .enumerate()
-        .map_init(PlaneWork::default, |wk, (ip, plane)| {
-            let coeffs = wk.coeffs.get_or_insert_with(|| PlaneCoeffs::new(grid));
-            model.fill_velocity_plane(grid, ip / nk, ip % nk, coeffs);
-            let coeffs = &*coeffs;
-            drift_diffusion(grid, coeffs, plane, dt_dd, false, &mut wk.cc, &mut wk.trans);
-            let m_dd: f64 = plane.iter().sum();
-            let nx = cross_diffusion_explicit(
-                plane,
-                nwh,
-                nwk,
-                &coeffs.d34,
-                dwh,
-                dwk,
-                dt_cross,
-                &mut wk.q,
-            );
-            if symmetric {
-                drift_diffusion(grid, coeffs, plane, dt_dd, true, &mut wk.cc, &mut wk.trans);
-            }
-            let mut m_out = 0.0;
-            let mut mn = f64::INFINITY;
-            for &v in plane.iter() {
-                m_out += v;
-                mn = mn.min(v);
-            }
-            let mut wall = 0.0;
-            if nwh > 1 {
-                wall +=
-                    plane[..nwk].iter().sum::<f64>() + plane[(nwh - 1) * nwk..].iter().sum::<f64>();
-            }
-            if nwk > 1 {
-                for i in 0..nwh {
-                    wall += plane[i * nwk] + plane[i * nwk + nwk - 1];
+        .map(|(ip, plane)| {
+            PLANE_WORK.with_borrow_mut(|wk| {
+                if wk.grid_n != grid.n {
+                    wk.coeffs = PlaneCoeffs::new(grid);
+                    wk.grid_n = grid.n;
                 }
-            }
-            (m_dd, m_out, mn, wall, nx)
+                let coeffs = &mut wk.coeffs;
+                model.fill_velocity_plane(grid, ip / nk, ip % nk, coeffs);
+                let coeffs = &*coeffs;
+                drift_diffusion(grid, coeffs, plane, dt_dd, false, &mut wk.cc, &mut wk.trans);
+                let m_dd: f64 = plane.iter().sum();
+                let nx = cross_diffusion_explicit(
+                    plane,
+                    nwh,
+                    nwk,
+                    &coeffs.d34,
+                    dwh,
+                    dwk,
+                    dt_cross,
+                    &mut wk.q,
+                );
+                if symmetric {
+                    drift_diffusion(grid, coeffs, plane, dt_dd, true, &mut wk.cc, &mut wk.trans);
+                }
+                let mut m_out = 0.0;
+                let mut mn = f64::INFINITY;
+                for &v in plane.iter() {
+                    m_out += v;
+                    mn = mn.min(v);
+                }
+                let mut wall = 0.0;
+                if nwh > 1 {
+                    wall += plane[..nwk].iter().sum::<f64>()
+                        + plane[(nwh - 1) * nwk..].iter().sum::<f64>();
+                }
+                if nwk > 1 {
+                    for i in 0..nwh {
+                        wall += plane[i * nwk] + plane[i * nwk + nwk - 1];
+                    }
+                }
+                (m_dd, m_out, mn, wall, nx)
+            })
         })
         .collect();
     let mut info = VelocityPassInfo {

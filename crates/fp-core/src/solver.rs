@@ -7,7 +7,7 @@ use std::time::Instant;
 use rayon::prelude::*;
 
 use crate::error::{FpError, Result};
-use crate::grid::{wrap_angle, Axis, Grid};
+use crate::grid::{alloc_density, wrap_angle, Axis, Grid};
 use crate::model::Model;
 use crate::observables::Observables;
 use crate::scheme::{angle_pass, velocity_pass, AngleOrder, SchemeParams, Splitting};
@@ -130,7 +130,7 @@ pub fn gaussian_density(grid: &Grid, mean: [f64; 4], std: [f64; 4]) -> Vec<f64> 
         .into_iter()
         .map(axis_vals)
         .collect();
-    let mut p = vec![0.0; grid.cells()];
+    let mut p = alloc_density(grid.cells());
     p.par_chunks_mut(pl).enumerate().for_each(|(ip, plane)| {
         let (a, b) = (ip / nk, ip % nk);
         let ab = g[0][a] * g[1][b];

@@ -49,6 +49,8 @@ pub struct PlaneCoeffs {
     pub bk: Vec<f64>,
     pub dk: Vec<f64>,
     pub d34: Vec<f64>,
+    /// Free scratch space for a model's own per-plane precomputation.
+    pub scratch: Vec<f64>,
 }
 
 impl PlaneCoeffs {
@@ -61,6 +63,7 @@ impl PlaneCoeffs {
             bk: vec![0.0; (nwk + 1) * nwh],
             dk: vec![0.0; (nwk + 1) * nwh],
             d34: vec![0.0; nwh * nwk],
+            scratch: Vec::new(),
         }
     }
 }

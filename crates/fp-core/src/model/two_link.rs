@@ -265,13 +265,18 @@ impl Model for TwoLinkModel {
         out.d34.fill(d.d34);
         out.dh.fill(d.d33);
         out.dk.fill(d.d44);
+        // Knee torque at the omega_k centres, once per plane.
+        out.scratch.clear();
+        out.scratch.extend((0..nwk).map(|l| {
+            let wk = grid.centre(Axis::OmegaK, l);
+            -self.knee.damping(wk) * wk
+        }));
         for f in 1..nwh {
             let wh = grid.face(Axis::OmegaH, f);
             let row = &mut out.bh[f * nwk..(f + 1) * nwk];
             for (l, b) in row.iter_mut().enumerate() {
                 let wk = grid.centre(Axis::OmegaK, l);
-                let tau = -self.knee.damping(wk) * wk;
-                let r = self.residual_torque([th, tk, wh, wk], grav, sk, tau);
+                let r = self.residual_torque([th, tk, wh, wk], grav, sk, out.scratch[l]);
                 *b = mi[0][0] * r[0] + mi[0][1] * r[1];
             }
         }

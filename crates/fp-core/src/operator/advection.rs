@@ -41,6 +41,7 @@ use super::limiter::Limiter;
 pub struct AdvectionWork {
     ext: Vec<f64>,
     flux: Vec<f64>,
+    courant: Vec<f64>,
 }
 
 /// Number of equal sub-steps that keep `|c| <= cfl_max` on a line of total Courant
@@ -71,13 +72,63 @@ pub fn advect_periodic(
     }
     let ns = n_substeps(c, cfl_max);
     let cs = c / ns as f64;
+    work.courant.clear();
+    work.courant.resize(nb, cs);
     for _ in 0..ns {
-        advect_periodic_step(p, n, nb, cs, limiter, work);
+        step_dispatch(p, n, nb, limiter, work);
     }
     ns
 }
 
-/// One step at Courant number `c`, `|c| <= 1`. See the module docs for the scheme.
+/// As [`advect_periodic`], but lane `l` has its own total Courant number `c[l]` and its
+/// own sub-step count `n_l = ceil(|c_l| / cfl_max)`: sub-step `s` advances lane `l` by
+/// `c_l / n_l` while `s < n_l` and leaves it untouched afterwards (zero Courant number
+/// gives zero flux, exactly). Returns the largest sub-step count.
+///
+/// # Panics
+/// If `p.len() != n * nb`, `c.len() != nb` or `n < 2`.
+#[track_caller]
+pub fn advect_periodic_lanes(
+    p: &mut [f64],
+    n: usize,
+    nb: usize,
+    c: &[f64],
+    cfl_max: f64,
+    limiter: Limiter,
+    work: &mut AdvectionWork,
+) -> usize {
+    assert_eq!(c.len(), nb, "advection: one Courant number per lane");
+    let n_max = c
+        .iter()
+        .map(|&ci| {
+            if ci == 0.0 {
+                0
+            } else {
+                n_substeps(ci, cfl_max)
+            }
+        })
+        .max()
+        .unwrap_or(0);
+    for s in 0..n_max {
+        work.courant.clear();
+        work.courant.extend(c.iter().map(|&ci| {
+            let nl = if ci == 0.0 {
+                0
+            } else {
+                n_substeps(ci, cfl_max)
+            };
+            if s < nl {
+                ci / nl as f64
+            } else {
+                0.0
+            }
+        }));
+        step_dispatch(p, n, nb, limiter, work);
+    }
+    n_max
+}
+
+/// One step at Courant number `c`, `|c| <= 1`, on every lane. See the module docs.
 ///
 /// # Panics
 /// If `p.len() != n * nb`, `n < 2` or `|c| > 1`.
@@ -90,37 +141,75 @@ pub fn advect_periodic_step(
     limiter: Limiter,
     work: &mut AdvectionWork,
 ) {
+    work.courant.clear();
+    work.courant.resize(nb, c);
+    step_dispatch(p, n, nb, limiter, work);
+}
+
+trait LimitFn {
+    fn limited(up: f64, delta: f64) -> f64;
+}
+macro_rules! limit_fn {
+    ($name:ident, $variant:ident) => {
+        struct $name;
+        impl LimitFn for $name {
+            #[inline(always)]
+            fn limited(up: f64, delta: f64) -> f64 {
+                Limiter::$variant.limited(up, delta)
+            }
+        }
+    };
+}
+limit_fn!(VanLeerFn, VanLeer);
+limit_fn!(MinmodFn, Minmod);
+limit_fn!(SuperbeeFn, Superbee);
+limit_fn!(McFn, Mc);
+
+fn step_dispatch(p: &mut [f64], n: usize, nb: usize, limiter: Limiter, work: &mut AdvectionWork) {
     assert_eq!(p.len(), n * nb, "advection: block length");
     assert!(n >= 2, "advection: need at least 2 cells");
-    assert!(c.abs() <= 1.0 + 1e-12, "advection: |c| = {} > 1", c.abs());
+    assert!(
+        work.courant.iter().all(|c| c.abs() <= 1.0 + 1e-12),
+        "advection: |c| > 1"
+    );
+    match limiter {
+        Limiter::VanLeer => step_impl::<VanLeerFn>(p, n, nb, work),
+        Limiter::Minmod => step_impl::<MinmodFn>(p, n, nb, work),
+        Limiter::Superbee => step_impl::<SuperbeeFn>(p, n, nb, work),
+        Limiter::Mc => step_impl::<McFn>(p, n, nb, work),
+    }
+}
+
+#[inline(always)]
+fn step_impl<L: LimitFn>(p: &mut [f64], n: usize, nb: usize, work: &mut AdvectionWork) {
     let len = n * nb;
     work.ext.resize((n + 4) * nb, 0.0);
     work.flux.resize(len, 0.0);
-    let ext = &mut work.ext;
+    let AdvectionWork { ext, flux, courant } = work;
     // Ghost rows: ext row r holds cell r - 2 (mod n).
     ext[..nb].copy_from_slice(&p[(n - 2) * nb..(n - 1) * nb]);
     ext[nb..2 * nb].copy_from_slice(&p[(n - 1) * nb..]);
     ext[2 * nb..(n + 2) * nb].copy_from_slice(p);
     ext[(n + 2) * nb..(n + 3) * nb].copy_from_slice(&p[..nb]);
     ext[(n + 3) * nb..].copy_from_slice(&p[nb..2 * nb]);
-    let flux = &mut work.flux;
     // G_f for face f (between cells f-1 and f), f = 0..n; G_n = G_0.
-    let ac = c.abs();
-    let corr = 0.5 * ac * (1.0 - ac);
-    let ext = &*ext;
-    if c > 0.0 {
-        for i in 0..len {
-            let pm2 = ext[i];
-            let pm1 = ext[i + nb];
-            let p0 = ext[i + 2 * nb];
-            flux[i] = c * pm1 + corr * limiter.limited(pm1 - pm2, p0 - pm1);
-        }
-    } else {
-        for i in 0..len {
-            let pm1 = ext[i + nb];
-            let p0 = ext[i + 2 * nb];
-            let pp1 = ext[i + 3 * nb];
-            flux[i] = c * p0 + corr * limiter.limited(pp1 - p0, p0 - pm1);
+    for f in 0..n {
+        let e = &ext[f * nb..(f + 4) * nb];
+        let (pm2, rest) = e.split_at(nb);
+        let (pm1, rest) = rest.split_at(nb);
+        let (p0, pp1) = rest.split_at(nb);
+        let g = &mut flux[f * nb..(f + 1) * nb];
+        for l in 0..nb {
+            let c = courant[l];
+            let ac = c.abs();
+            let corr = 0.5 * ac * (1.0 - ac);
+            let up = if c > 0.0 {
+                pm1[l] - pm2[l]
+            } else {
+                pp1[l] - p0[l]
+            };
+            let donor = if c > 0.0 { pm1[l] } else { p0[l] };
+            g[l] = c * donor + corr * L::limited(up, p0[l] - pm1[l]);
         }
     }
     for i in 0..(n - 1) * nb {

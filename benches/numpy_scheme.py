@@ -1,0 +1,161 @@
+"""NumPy reference of the paper scheme (DESIGN §5), Lie splitting, linear model.
+
+The same scheme as fp-core, written the way a careful scientist would vectorize it:
+every stage batched over all lines at once, the (time-independent) Chang–Cooper
+tridiagonal coefficients precomputed once, the Thomas sweeps vectorized over all lines.
+It is the baseline of the criterion benchmark (`benches/operators.rs` runs it in the same
+run and reports the ratio) and doubles as a parity check (`--check`).
+
+Usage: python benches/numpy_scheme.py N [N ...] [--steps S] [--json]
+"""
+
+import argparse
+import json
+import math
+import sys
+import time
+
+import numpy as np
+
+K = (4.0, 2.25)
+G = (0.8, 0.5)
+D33, D34, D44 = 0.4, 0.1, 0.3
+W_RANGE = (-5.0, 5.0)
+
+
+def van_leer_times_delta(up, delta):
+    prod = up * delta
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = np.where(prod > 0.0, 2.0 * prod / (up + delta), 0.0)
+    return out
+
+
+def advect(p, axis, c, cfl=0.8):
+    """Periodic TVD (van Leer) advection along `axis`; `c` broadcasts against p."""
+    n_sub = np.maximum(1, np.ceil(np.abs(c) / cfl)).astype(int)
+    for s in range(int(n_sub.max())):
+        active = n_sub > s
+        cs = np.where(active, c / n_sub, 0.0)
+        ac = np.abs(cs)
+        corr = 0.5 * ac * (1.0 - ac)
+        pm2 = np.roll(p, 2, axis)
+        pm1 = np.roll(p, 1, axis)
+        pp1 = np.roll(p, -1, axis)
+        # flux at face f (between f-1 and f)
+        g_pos = cs * pm1 + corr * van_leer_times_delta(pm1 - pm2, p - pm1)
+        g_neg = cs * p + corr * van_leer_times_delta(pp1 - p, p - pm1)
+        g = np.where(cs > 0.0, g_pos, g_neg)
+        p = p - (np.roll(g, -1, axis) - g)
+    return p
+
+
+def cc_weights(b, d, dw):
+    ab = np.abs(b)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = ab * dw / d
+        e = np.expm1(-s)
+        big = np.where(b == 0.0, d / dw, ab / (-e))
+        small = np.where(b == 0.0, d / dw, big * (1.0 + e))
+    return np.where(b > 0, big, small), np.where(b > 0, small, big)
+
+
+def cc_matrix(b_faces, d, dw, dt, axis_len):
+    """Tridiagonal coefficients (sub, diag, sup) along the last axis; b_faces has
+    axis_len - 1 interior faces on the last axis."""
+    a, bb = cc_weights(b_faces, d, dw)
+    lam = dt / dw
+    shape = b_faces.shape[:-1] + (axis_len,)
+    sub = np.zeros(shape)
+    sup = np.zeros(shape)
+    diag = np.ones(shape)
+    diag[..., :-1] += lam * a
+    sup[..., :-1] = -lam * bb
+    diag[..., 1:] += lam * bb
+    sub[..., 1:] = -lam * a
+    return sub, diag, sup
+
+
+def thomas_last_axis(sub, diag, sup, rhs):
+    n = rhs.shape[-1]
+    cp = np.empty_like(rhs)
+    dp = np.empty_like(rhs)
+    inv = 1.0 / diag[..., 0]
+    cp[..., 0] = sup[..., 0] * inv
+    dp[..., 0] = rhs[..., 0] * inv
+    for j in range(1, n):
+        inv = 1.0 / (diag[..., j] - sub[..., j] * cp[..., j - 1])
+        cp[..., j] = sup[..., j] * inv
+        dp[..., j] = (rhs[..., j] - sub[..., j] * dp[..., j - 1]) * inv
+    x = dp
+    for j in range(n - 2, -1, -1):
+        x[..., j] -= cp[..., j] * x[..., j + 1]
+    return x
+
+
+class Scheme:
+    def __init__(self, n, dt):
+        self.n, self.dt = n, dt
+        self.dth = 2 * math.pi / n
+        self.dw = (W_RANGE[1] - W_RANGE[0]) / n
+        th = -math.pi + (np.arange(n) + 0.5) * self.dth
+        w = W_RANGE[0] + (np.arange(n) + 0.5) * self.dw
+        wf = W_RANGE[0] + np.arange(1, n) * self.dw
+        self.th, self.w = th, w
+        # Chang–Cooper coefficients, omega_h along the last axis of (th_h, th_k, w_k, w_h).
+        b3 = -K[0] * th[:, None, None, None] - G[0] * wf[None, None, None, :] + 0.0 * w[None, None, :, None]
+        self.m3 = cc_matrix(np.broadcast_to(b3, (n, n, n, n - 1)).copy(), D33, self.dw, dt, n)
+        b4 = -K[1] * th[None, :, None, None] - G[1] * wf[None, None, None, :] + 0.0 * w[None, None, :, None]
+        self.m4 = cc_matrix(np.broadcast_to(b4, (n, n, n, n - 1)).copy(), D44, self.dw, dt, n)
+        self.ch = (w * dt / self.dth)[None, None, :, None]
+        self.ck = (w * dt / self.dth)[None, None, None, :]
+        self.n_cross = max(1, math.ceil(2 * abs(D34) * dt / (self.dw * self.dw)))
+
+    def initial(self, mean, std):
+        g = [np.exp(-0.5 * ((ax - m) / s) ** 2) for ax, m, s in zip((self.th, self.th, self.w, self.w), mean, std)]
+        p = g[0][:, None, None, None] * g[1][None, :, None, None] * g[2][None, None, :, None] * g[3][None, None, None, :]
+        return p / (p.sum() * self.dth**2 * self.dw**2)
+
+    def step(self, p):
+        p = advect(p, 0, self.ch)
+        p = advect(p, 1, self.ck)
+        # omega_h: move axis 2 last
+        q = np.moveaxis(p, 2, 3)
+        q = thomas_last_axis(*self.m3, np.ascontiguousarray(q))
+        p = np.moveaxis(q, 3, 2)
+        p = thomas_last_axis(*self.m4, np.ascontiguousarray(p))
+        k = 2.0 * (self.dt / self.n_cross) / (4.0 * self.dw * self.dw)
+        for _ in range(self.n_cross):
+            q = np.pad(D34 * p, ((0, 0), (0, 0), (1, 1), (1, 1)))
+            p = p + k * (q[:, :, 2:, 2:] - q[:, :, 2:, :-2] - q[:, :, :-2, 2:] + q[:, :, :-2, :-2])
+        return p / (p.sum() * self.dth**2 * self.dw**2)
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("sizes", type=int, nargs="+")
+    ap.add_argument("--steps", type=int, default=3)
+    ap.add_argument("--dt", type=float, default=0.01)
+    ap.add_argument("--json", action="store_true")
+    ap.add_argument("--dump", help="write the density after --steps steps to this .npy (parity check)")
+    a = ap.parse_args()
+    results = []
+    for n in a.sizes:
+        s = Scheme(n, a.dt)
+        p = s.initial((0.3, -0.2, 0.0, 0.5), (0.45, 0.4, 0.6, 0.5))
+        p = s.step(p)  # warm-up
+        t0 = time.perf_counter()
+        for _ in range(a.steps):
+            p = s.step(p)
+        el = (time.perf_counter() - t0) / a.steps
+        results.append({"n": n, "cells": n**4, "seconds_per_step": el, "cell_updates_per_s": n**4 / el})
+        if a.dump:
+            np.save(a.dump, p)
+    if a.json:
+        print(json.dumps({"numpy": np.__version__, "results": results}))
+    else:
+        for r in results:
+            print(f"n={r['n']}: {r['seconds_per_step']:.3f} s/step, {r['cell_updates_per_s']:.3e} cell updates/s")
+
+
+if __name__ == "__main__":
+    sys.exit(main())
