@@ -59,36 +59,41 @@ def cc_weights(b, d, dw):
     return np.where(b > 0, big, small), np.where(b > 0, small, big)
 
 
-def cc_matrix(b_faces, d, dw, dt, axis_len):
-    """Tridiagonal coefficients (sub, diag, sup) along the last axis; b_faces has
-    axis_len - 1 interior faces on the last axis."""
+def cc_matrix(b_faces, d, dw, dt):
+    """Tridiagonal coefficients (sub, diag, sup) along axis 0; b_faces holds the n - 1
+    interior faces on axis 0."""
     a, bb = cc_weights(b_faces, d, dw)
     lam = dt / dw
-    shape = b_faces.shape[:-1] + (axis_len,)
+    n = b_faces.shape[0] + 1
+    shape = (n,) + b_faces.shape[1:]
     sub = np.zeros(shape)
     sup = np.zeros(shape)
     diag = np.ones(shape)
-    diag[..., :-1] += lam * a
-    sup[..., :-1] = -lam * bb
-    diag[..., 1:] += lam * bb
-    sub[..., 1:] = -lam * a
+    diag[:-1] += lam * a
+    sup[:-1] = -lam * bb
+    diag[1:] += lam * bb
+    sub[1:] = -lam * a
     return sub, diag, sup
 
 
-def thomas_last_axis(sub, diag, sup, rhs):
-    n = rhs.shape[-1]
+def thomas_axis0(sub, diag, sup, rhs):
+    """Thomas algorithm along axis 0, vectorized over all other axes (contiguous slices)."""
+    n = rhs.shape[0]
     cp = np.empty_like(rhs)
-    dp = np.empty_like(rhs)
-    inv = 1.0 / diag[..., 0]
-    cp[..., 0] = sup[..., 0] * inv
-    dp[..., 0] = rhs[..., 0] * inv
+    x = rhs
+    inv = 1.0 / diag[0]
+    cp[0] = sup[0] * inv
+    x[0] *= inv
+    tmp = np.empty_like(rhs[0])
     for j in range(1, n):
-        inv = 1.0 / (diag[..., j] - sub[..., j] * cp[..., j - 1])
-        cp[..., j] = sup[..., j] * inv
-        dp[..., j] = (rhs[..., j] - sub[..., j] * dp[..., j - 1]) * inv
-    x = dp
+        np.multiply(sub[j], cp[j - 1], out=tmp)
+        np.subtract(diag[j], tmp, out=tmp)
+        np.divide(1.0, tmp, out=tmp)
+        np.multiply(sup[j], tmp, out=cp[j])
+        x[j] -= sub[j] * x[j - 1]
+        x[j] *= tmp
     for j in range(n - 2, -1, -1):
-        x[..., j] -= cp[..., j] * x[..., j + 1]
+        x[j] -= cp[j] * x[j + 1]
     return x
 
 
@@ -101,11 +106,12 @@ class Scheme:
         w = W_RANGE[0] + (np.arange(n) + 0.5) * self.dw
         wf = W_RANGE[0] + np.arange(1, n) * self.dw
         self.th, self.w = th, w
-        # Chang–Cooper coefficients, omega_h along the last axis of (th_h, th_k, w_k, w_h).
-        b3 = -K[0] * th[:, None, None, None] - G[0] * wf[None, None, None, :] + 0.0 * w[None, None, :, None]
-        self.m3 = cc_matrix(np.broadcast_to(b3, (n, n, n, n - 1)).copy(), D33, self.dw, dt, n)
-        b4 = -K[1] * th[None, :, None, None] - G[1] * wf[None, None, None, :] + 0.0 * w[None, None, :, None]
-        self.m4 = cc_matrix(np.broadcast_to(b4, (n, n, n, n - 1)).copy(), D44, self.dw, dt, n)
+        # Chang–Cooper coefficients with the solved axis first: omega_h in a
+        # (w_h, th_h, th_k, w_k) layout, omega_k in a (w_k, th_h, th_k, w_h) layout.
+        b3 = -K[0] * th[None, :, None, None] - G[0] * wf[:, None, None, None]
+        self.m3 = cc_matrix(np.ascontiguousarray(np.broadcast_to(b3, (n - 1, n, n, n))), D33, self.dw, dt)
+        b4 = -K[1] * th[None, None, :, None] - G[1] * wf[:, None, None, None]
+        self.m4 = cc_matrix(np.ascontiguousarray(np.broadcast_to(b4, (n - 1, n, n, n))), D44, self.dw, dt)
         self.ch = (w * dt / self.dth)[None, None, :, None]
         self.ck = (w * dt / self.dth)[None, None, None, :]
         self.n_cross = max(1, math.ceil(2 * abs(D34) * dt / (self.dw * self.dw)))
@@ -118,11 +124,13 @@ class Scheme:
     def step(self, p):
         p = advect(p, 0, self.ch)
         p = advect(p, 1, self.ck)
-        # omega_h: move axis 2 last
-        q = np.moveaxis(p, 2, 3)
-        q = thomas_last_axis(*self.m3, np.ascontiguousarray(q))
-        p = np.moveaxis(q, 3, 2)
-        p = thomas_last_axis(*self.m4, np.ascontiguousarray(p))
+        # omega_h: solved axis first, then back
+        q = np.ascontiguousarray(np.moveaxis(p, 2, 0))
+        q = thomas_axis0(*self.m3, q)
+        q = np.moveaxis(q, 0, 2)
+        q = np.ascontiguousarray(np.moveaxis(q, 3, 0))
+        q = thomas_axis0(*self.m4, q)
+        p = np.ascontiguousarray(np.moveaxis(q, 0, 3))
         k = 2.0 * (self.dt / self.n_cross) / (4.0 * self.dw * self.dw)
         for _ in range(self.n_cross):
             q = np.pad(D34 * p, ((0, 0), (0, 0), (1, 1), (1, 1)))

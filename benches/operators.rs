@@ -68,6 +68,7 @@ fn bench_passes(c: &mut Criterion) {
         let g = grid(n);
         let cells = g.cells() as u64;
         let model: Arc<dyn Model> = Arc::new(linear());
+        let blk = fp_core::layout::Blocking::new(g.n);
         let mut p = gaussian_density(&g, [0.3, -0.2, 0.0, 0.5], [0.45, 0.4, 0.6, 0.5]);
         let mut group = c.benchmark_group(format!("pass/{n}^4"));
         group
@@ -81,13 +82,19 @@ fn bench_passes(c: &mut Criterion) {
                 BenchmarkId::new("advection_theta_h_theta_k", format!("{t}t")),
                 |b| {
                     b.iter(|| {
-                        pl.install(|| angle_pass(&g, &mut p, DT, AngleOrder::Forward, 1.0, &params))
+                        pl.install(|| {
+                            angle_pass(&g, &blk, &mut p, DT, AngleOrder::Forward, 1.0, &params)
+                        })
                     })
                 },
             );
             group.bench_function(
                 BenchmarkId::new("chang_cooper_and_cross", format!("{t}t")),
-                |b| b.iter(|| pl.install(|| velocity_pass(&g, &*model, &mut p, DT, DT, false))),
+                |b| {
+                    b.iter(|| {
+                        pl.install(|| velocity_pass(&g, &blk, &*model, &mut p, DT, DT, false))
+                    })
+                },
             );
         }
         group.finish();

@@ -176,7 +176,7 @@ fn results_are_bitwise_identical_on_1_and_2_threads() {
                 s.step().unwrap();
             }
             let obs = s.observables();
-            let mut out = s.density().to_vec();
+            let mut out = s.density();
             out.extend_from_slice(&obs.p_omega);
             out.extend(obs.cov.iter().flatten());
             out

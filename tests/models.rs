@@ -201,7 +201,7 @@ fn table_of_a_linear_model_reproduces_the_linear_solve() {
         for _ in 0..10 {
             s.step().unwrap();
         }
-        s.density().to_vec()
+        s.density()
     };
     let a = run(Arc::new(lin.clone()));
     let b = run(Arc::new(table));
@@ -278,7 +278,12 @@ fn gaussian_initial_density_has_unit_mass_and_the_right_moments() {
     let mean = [0.3, -0.5, 0.5, -0.25];
     let std = [0.4, 0.3, 0.6, 0.5];
     let p = gaussian_density(&grid, mean, std);
-    let obs = fp_core::observables::Observables::compute(&grid, &p, 1.0);
+    let obs = fp_core::observables::Observables::compute(
+        &grid,
+        &fp_core::layout::Blocking::c_order(grid.n),
+        &p,
+        1.0,
+    );
     assert!((obs.mass - 1.0).abs() < 1e-13);
     for i in 0..4 {
         assert!(

@@ -73,16 +73,17 @@ fn main() {
             0.005,
         ),
     ] {
+        let blk = fp_core::layout::Blocking::new(g.n);
         let mut p = gaussian_density(&g, [0.0, 0.5, 0.0, 0.0], [0.5, 0.5, 1.0, 1.0]);
         let params = SchemeParams::default();
         let mut ta = f64::INFINITY;
         let mut tv = f64::INFINITY;
         for _ in 0..4 {
             let t0 = Instant::now();
-            angle_pass(&g, &mut p, dt, AngleOrder::Forward, 1.0, &params);
+            angle_pass(&g, &blk, &mut p, dt, AngleOrder::Forward, 1.0, &params);
             ta = ta.min(t0.elapsed().as_secs_f64());
             let t0 = Instant::now();
-            velocity_pass(&g, &*m, &mut p, dt, dt, false);
+            velocity_pass(&g, &blk, &*m, &mut p, dt, dt, false);
             tv = tv.min(t0.elapsed().as_secs_f64());
         }
         let mut tg = f64::INFINITY;
@@ -98,10 +99,10 @@ fn main() {
         });
         for _ in 0..3 {
             let t0 = Instant::now();
-            angle_pass(&g, &mut p, 0.0, AngleOrder::Forward, 1.0, &params);
+            angle_pass(&g, &blk, &mut p, 0.0, AngleOrder::Forward, 1.0, &params);
             tg = tg.min(t0.elapsed().as_secs_f64());
             let t0 = Instant::now();
-            velocity_pass(&g, &*zero, &mut p, 0.0, 0.0, false);
+            velocity_pass(&g, &blk, &*zero, &mut p, 0.0, 0.0, false);
             tv0 = tv0.min(t0.elapsed().as_secs_f64());
         }
         println!("  gather/scatter only {tg:.4} s; velocity pass with dt = 0: {tv0:.4} s");

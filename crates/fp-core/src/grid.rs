@@ -156,13 +156,15 @@ impl Grid {
     pub fn memory_bytes(&self, threads: usize) -> u64 {
         let cells = self.cells() as u64;
         let density = 8 * cells;
-        let tile = 8 * (self.n[0] * self.n[1]) as u64 * (crate::scheme::TILE_WIDTH as u64 + 4)
-            + 8 * 4 * (self.n[0].max(self.n[1]) as u64 + 4);
-        let plane = 8 * 16 * (self.n[2] + 1) as u64 * (self.n[3] + 1) as u64;
-        let marg = 8
-            * (self.n[0] * self.n[1] + self.n[2] * self.n[3]) as u64
-            * crate::solver::N_REDUCTION_BLOCKS as u64;
-        density + threads.max(1) as u64 * (tile + plane) + marg
+        let b = crate::layout::BLOCK.map(|x| x as u64);
+        // Angle-pass scratch (tile, ghosted copy, fluxes) and velocity-pass scratch
+        // (planes of one angle block, coefficients, transposes) per thread.
+        let tile = 8 * 3 * (self.n[0] as u64 + 4) * self.n[1] as u64 * b[2] * b[3];
+        let plane = 8 * (b[0] * b[1] + 12) * (self.n[2] + 1) as u64 * (self.n[3] + 1) as u64;
+        let marg = 8 * (self.n[0] * self.n[1] * 7) as u64;
+        // The initial density is built in C order and copied into blocked order once,
+        // and a full-density frame is copied back: two density-sized buffers at peak.
+        2 * density + threads.max(1) as u64 * (tile + plane) + marg
     }
 
     /// Refuse a grid whose solver memory exceeds what the machine has available. Called

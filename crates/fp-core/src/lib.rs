@@ -38,6 +38,7 @@ pub mod config;
 pub mod error;
 pub mod exact;
 pub mod grid;
+pub mod layout;
 pub mod model;
 pub mod noiseless;
 pub mod observables;

@@ -1,16 +1,14 @@
 //! What the user reads off a density: marginals, moments, quantiles.
 //!
-//! All reductions are taken in a fixed order (per plane, then over planes or fixed
-//! blocks of planes in index order), so they are bitwise reproducible on any number of
+//! All reductions are taken in a fixed order (per plane, then over angle blocks in index
+//! order), so they are bitwise reproducible on any number of
 //! threads.
 
 use rayon::prelude::*;
 
 use crate::grid::{Axis, Grid};
-
-/// Number of fixed blocks the `p_omega` reduction is split into (independent of the
-/// thread count, for determinism).
-pub const N_REDUCTION_BLOCKS: usize = 32;
+use crate::layout::{Blocking, SyncPtr};
+use crate::scheme::copy_angle_block;
 
 /// Marginals and moments of a density at one time.
 #[derive(Debug, Clone, PartialEq)]
@@ -33,54 +31,63 @@ pub struct Observables {
 }
 
 impl Observables {
-    /// Compute everything from the density `p` times `scale`.
-    pub fn compute(grid: &Grid, p: &[f64], scale: f64) -> Self {
+    /// Compute everything from the density `p` (stored with blocking `blk`; use
+    /// [`Blocking::c_order`] for a C-order array) times `scale`.
+    pub fn compute(grid: &Grid, blk: &Blocking, p: &[f64], scale: f64) -> Self {
         assert_eq!(p.len(), grid.cells());
         let [nh, nk, nwh, nwk] = grid.n;
         let pl = nwh * nwk;
         let wh = grid.centres(Axis::OmegaH);
         let wk = grid.centres(Axis::OmegaK);
-        // Per plane: [s0, s_wh, s_wk, s_whwh, s_whwk, s_wkwk].
-        let per_plane: Vec<[f64; 6]> = p
-            .par_chunks(pl)
-            .map(|plane| {
-                let mut s = [0.0; 6];
-                for i in 0..nwh {
-                    let row = &plane[i * nwk..(i + 1) * nwk];
-                    let (mut r0, mut r1) = (0.0, 0.0);
-                    let mut r2 = 0.0;
-                    for (j, &v) in row.iter().enumerate() {
-                        r0 += v;
-                        r1 += v * wk[j];
-                        r2 += v * wk[j] * wk[j];
-                    }
-                    s[0] += r0;
-                    s[1] += r0 * wh[i];
-                    s[2] += r1;
-                    s[3] += r0 * wh[i] * wh[i];
-                    s[4] += r1 * wh[i];
-                    s[5] += r2;
-                }
-                s
-            })
-            .collect();
-        let n_planes = nh * nk;
-        let block = n_planes.div_ceil(N_REDUCTION_BLOCKS).max(1);
-        let partial: Vec<Vec<f64>> = p
-            .par_chunks(pl * block)
-            .map(|blk| {
+        let nbk = blk.n_blocks(1);
+        let ptr = SyncPtr(p.as_ptr() as *mut f64);
+        // Per angle block: per-plane sums [s0, s_wh, s_wk, s_whwh, s_whwk, s_wkwk] and the
+        // block's contribution to p_omega.
+        let per_unit: Vec<(Vec<(usize, [f64; 6])>, Vec<f64>)> = (0..blk.n_blocks(0) * nbk)
+            .into_par_iter()
+            .map(|u| {
+                let ptr = ptr;
+                let (ib, jb) = (u / nbk, u % nbk);
+                let (e0, e1) = (blk.ext(0, ib), blk.ext(1, jb));
+                let mut planes = vec![0.0; e0 * e1 * pl];
+                // SAFETY: read-only copy out of the tiles of this angle block.
+                unsafe { copy_angle_block(blk, ptr.0, ib, jb, &mut planes, false) };
                 let mut acc = vec![0.0; pl];
-                for plane in blk.chunks_exact(pl) {
+                let mut sums = Vec::with_capacity(e0 * e1);
+                for r01 in 0..e0 * e1 {
+                    let plane = &planes[r01 * pl..(r01 + 1) * pl];
+                    let mut s = [0.0; 6];
+                    for i in 0..nwh {
+                        let row = &plane[i * nwk..(i + 1) * nwk];
+                        let (mut r0, mut r1, mut r2) = (0.0, 0.0, 0.0);
+                        for (j, &v) in row.iter().enumerate() {
+                            r0 += v;
+                            r1 += v * wk[j];
+                            r2 += v * wk[j] * wk[j];
+                        }
+                        s[0] += r0;
+                        s[1] += r0 * wh[i];
+                        s[2] += r1;
+                        s[3] += r0 * wh[i] * wh[i];
+                        s[4] += r1 * wh[i];
+                        s[5] += r2;
+                    }
                     for (a, &v) in acc.iter_mut().zip(plane) {
                         *a += v;
                     }
+                    let (ih, ik) = (ib * blk.b[0] + r01 / e1, jb * blk.b[1] + r01 % e1);
+                    sums.push((ih * nk + ik, s));
                 }
-                acc
+                (sums, acc)
             })
             .collect();
+        let mut per_plane = vec![[0.0; 6]; nh * nk];
         let mut p_omega = vec![0.0; pl];
-        for part in &partial {
-            for (a, v) in p_omega.iter_mut().zip(part) {
+        for (sums, acc) in &per_unit {
+            for &(ip, s) in sums {
+                per_plane[ip] = s;
+            }
+            for (a, v) in p_omega.iter_mut().zip(acc) {
                 *a += v;
             }
         }

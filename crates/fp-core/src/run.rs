@@ -121,7 +121,7 @@ pub fn solve(
             index: times.len(),
             t,
             obs: &obs,
-            density,
+            density: density.as_deref(),
         })?;
         times.push(t);
         moments.mean.push(obs.mean);

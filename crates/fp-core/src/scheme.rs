@@ -15,13 +15,15 @@
 //!
 //! **Passes.** Stages 1–2 only move mass within `(theta_h, theta_k)` planes at fixed
 //! velocities; stages 3–5 only within `(omega_h, omega_k)` planes at fixed angles. The
-//! *angle pass* gathers a tile of [`TILE_WIDTH`] `omega_k` values at one `omega_h`
-//! (`n_theta_h x n_theta_k x W`, a few hundred KiB: the gather copies contiguous runs and
-//! both advection stages vectorize over the innermost lanes), runs stages 1–2 on it in
-//! cache and writes it back; the *velocity pass* runs stages 3–5 on each contiguous velocity plane,
-//! with coefficients computed per plane by the model. A Lie step therefore reads and
-//! writes the density twice (32 bytes per cell). Renormalization (stage 6) is folded into
-//! the next read of the density: the factor `1/M` is applied while gathering.
+//! density is stored in 4D tiles ([`crate::layout`]), so both passes read whole,
+//! contiguous tiles: the *angle pass* takes all tiles of one velocity block (the
+//! `theta_h x theta_k` planes of up to 16 velocity cells, a few hundred KiB), runs stages
+//! 1–2 on them in cache with every line vectorized over the block's lanes, and writes
+//! them back; the *velocity pass* takes all tiles of one angle block and runs stages 3–5
+//! on each of its velocity planes, with coefficients computed per plane by the model. A
+//! Lie step therefore reads and writes the density twice (32 bytes per cell).
+//! Renormalization (stage 6) is folded into the next read of the density: the factor
+//! `1/M` is applied while the angle pass copies the tiles in.
 //!
 //! Every line is processed with the same arithmetic regardless of which thread runs it,
 //! and every sum is taken in a fixed order (per tile or plane, then over tiles or planes
@@ -34,16 +36,12 @@
 use rayon::prelude::*;
 
 use crate::grid::{Axis, Grid};
+use crate::layout::{sum_fixed, sum_min_fixed, Blocking, SyncPtr};
 use crate::model::{Model, PlaneCoeffs};
-use crate::operator::advection::{
-    advect_periodic, advect_periodic_lanes, n_substeps, AdvectionWork,
-};
+use crate::operator::advection::{advect_periodic_lanes, n_substeps, AdvectionWork};
 use crate::operator::chang_cooper::{chang_cooper_implicit, ChangCooperWork};
 use crate::operator::cross_diffusion::cross_diffusion_explicit;
 use crate::operator::limiter::Limiter;
-
-/// `omega_k` cells per angle-pass tile (one 64-byte cache line of `f64`).
-pub const TILE_WIDTH: usize = 8;
 
 /// Operator-splitting order.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
@@ -103,16 +101,10 @@ pub struct VelocityPassInfo {
     pub cross_substeps: usize,
 }
 
-#[derive(Clone, Copy)]
-struct SyncPtr(*mut f64);
-// SAFETY: the angle pass hands each task a disjoint set of indices (one omega_h value
-// and one omega_k chunk); no two tasks read or write the same element.
-unsafe impl Send for SyncPtr {}
-unsafe impl Sync for SyncPtr {}
-
 #[derive(Default)]
 struct TileWork {
     tile: Vec<f64>,
+    ch: Vec<f64>,
     ck: Vec<f64>,
     adv: AdvectionWork,
 }
@@ -126,10 +118,15 @@ pub enum AngleOrder {
     Reverse,
 }
 
-/// Stages 1–2 on the whole density: advect along both angles for `dt`, after
+/// Stages 1–2 on the whole (blocked) density: advect along both angles for `dt`, after
 /// multiplying by `scale` (the pending renormalization).
+///
+/// One task per velocity block `(K, L)`: its tiles are copied into a scratch
+/// `theta_h x theta_k x lanes` array (lanes = the block's `(omega_h, omega_k)` cells),
+/// advected there with per-lane Courant numbers, and copied back.
 pub fn angle_pass(
     grid: &Grid,
+    blk: &Blocking,
     p: &mut [f64],
     dt: f64,
     order: AngleOrder,
@@ -137,105 +134,135 @@ pub fn angle_pass(
     params: &SchemeParams,
 ) -> AnglePassInfo {
     assert_eq!(p.len(), grid.cells(), "angle_pass: density length");
-    let [nh, nk, nwh, nwk] = grid.n;
-    let chunks = nwk.div_ceil(TILE_WIDTH);
-    let units = nwh * chunks;
-    let len = p.len();
+    let [nh, nk, _nwh, _nwk] = grid.n;
+    let (nbh, nbk, nbwh, nbwk) = (
+        blk.n_blocks(0),
+        blk.n_blocks(1),
+        blk.n_blocks(2),
+        blk.n_blocks(3),
+    );
     let ptr = SyncPtr(p.as_mut_ptr());
-    let plane = nh * nk;
     let dv = grid.dv();
-    let results: Vec<(f64, f64, f64, usize)> = (0..units)
+    let results: Vec<(f64, f64, f64, usize)> = (0..nbwh * nbwk)
         .into_par_iter()
         .map(|u| {
             TILE_WORK.with_borrow_mut(|wk| {
                 let ptr = ptr;
-                let (ih, ch) = (u / chunks, u % chunks);
-                let k0 = ch * TILE_WIDTH;
-                let w = TILE_WIDTH.min(nwk - k0);
-                wk.tile.resize(w * plane, 0.0);
+                let (kb, lb) = (u / nbwk, u % nbwk);
+                let (e2, e3) = (blk.ext(2, kb), blk.ext(3, lb));
+                let nl = e2 * e3;
+                wk.tile.resize(nh * nk * nl, 0.0);
                 let tile = &mut wk.tile;
-                // Gather tile[th][tk][l] = scale * p[th, tk, ih, k0 + l] (runs of w values).
-                let stride = nwh * nwk;
-                for (ab, run) in tile.chunks_exact_mut(w).enumerate() {
-                    let base = (ab * nwh + ih) * nwk + k0;
-                    prefetch(ptr.0, base + PREFETCH_AHEAD * stride, len);
-                    // SAFETY: base..base + w lies in p and belongs to this unit only.
-                    let src = unsafe { std::slice::from_raw_parts(ptr.0.add(base), w) };
-                    for (t, &v) in run.iter_mut().zip(src) {
-                        *t = v * scale;
+                // Copy in: runs of `nl` lanes per (theta_h, theta_k) cell.
+                for ib in 0..nbh {
+                    for jb in 0..nbk {
+                        let t = [ib, jb, kb, lb];
+                        let [e0, e1, _, _] = blk.tile_ext(t);
+                        let off = blk.tile_offset(t);
+                        // SAFETY: the tile lies in p and belongs to this task only.
+                        let src =
+                            unsafe { std::slice::from_raw_parts(ptr.0.add(off), e0 * e1 * nl) };
+                        for r0 in 0..e0 {
+                            for r1 in 0..e1 {
+                                let i = ((ib * blk.b[0] + r0) * nk + jb * blk.b[1] + r1) * nl;
+                                let run = &src[(r0 * e1 + r1) * nl..(r0 * e1 + r1 + 1) * nl];
+                                for (d, &v) in tile[i..i + nl].iter_mut().zip(run) {
+                                    *d = v * scale;
+                                }
+                            }
+                        }
                     }
                 }
-                let m_in: f64 = tile.iter().sum();
-                let wh = grid.centre(Axis::OmegaH, ih);
-                let ch_h = wh * dt / grid.d[0];
+                let m_in = sum_fixed(tile);
+                // Courant numbers: theta_h stage over lanes (theta_k, lane), theta_k stage
+                // over lanes (lane).
+                wk.ch.clear();
+                for _ in 0..nk {
+                    for l in 0..nl {
+                        let wh = grid.centre(Axis::OmegaH, kb * blk.b[2] + l / e3);
+                        wk.ch.push(wh * dt / grid.d[0]);
+                    }
+                }
                 wk.ck.clear();
-                wk.ck
-                    .extend((0..w).map(|l| grid.centre(Axis::OmegaK, k0 + l) * dt / grid.d[1]));
+                for l in 0..nl {
+                    wk.ck
+                        .push(grid.centre(Axis::OmegaK, lb * blk.b[3] + l % e3) * dt / grid.d[1]);
+                }
                 let (mut maxc, mut maxn) = (0.0f64, 0usize);
-                let stage_h = |tile: &mut [f64],
-                               adv: &mut AdvectionWork,
-                               maxc: &mut f64,
-                               maxn: &mut usize| {
+                let mut note = |c: &[f64], n: usize| {
+                    for &ci in c {
+                        if ci != 0.0 {
+                            maxc = maxc.max(ci.abs() / n_substeps(ci, params.cfl_max) as f64);
+                        }
+                    }
+                    maxn = maxn.max(n);
+                };
+                let stage_h = |tile: &mut [f64], adv: &mut AdvectionWork, ch: &[f64]| -> usize {
                     if nh > 1 {
-                        let n = advect_periodic(
+                        advect_periodic_lanes(
                             tile,
                             nh,
-                            nk * w,
-                            ch_h,
+                            nk * nl,
+                            ch,
                             params.cfl_max,
                             params.limiter,
                             adv,
-                        );
-                        if n > 0 {
-                            *maxc = maxc.max(ch_h.abs() / n as f64);
-                            *maxn = (*maxn).max(n);
-                        }
+                        )
+                    } else {
+                        0
                     }
                 };
-                let stage_k = |tile: &mut [f64],
-                               adv: &mut AdvectionWork,
-                               ck: &[f64],
-                               maxc: &mut f64,
-                               maxn: &mut usize| {
+                let stage_k = |tile: &mut [f64], adv: &mut AdvectionWork, ck: &[f64]| -> usize {
+                    let mut n = 0;
                     if nk > 1 {
-                        let mut n = 0;
-                        for rows in tile.chunks_exact_mut(nk * w) {
+                        for rows in tile.chunks_exact_mut(nk * nl) {
                             n = advect_periodic_lanes(
                                 rows,
                                 nk,
-                                w,
+                                nl,
                                 ck,
                                 params.cfl_max,
                                 params.limiter,
                                 adv,
                             );
                         }
-                        for &c in ck {
-                            if c != 0.0 {
-                                *maxc = maxc.max(c.abs() / n_substeps(c, params.cfl_max) as f64);
-                            }
-                        }
-                        *maxn = (*maxn).max(n);
                     }
+                    n
                 };
                 match order {
                     AngleOrder::Forward => {
-                        stage_h(tile, &mut wk.adv, &mut maxc, &mut maxn);
-                        stage_k(tile, &mut wk.adv, &wk.ck, &mut maxc, &mut maxn);
+                        let n = stage_h(tile, &mut wk.adv, &wk.ch);
+                        note(&wk.ch[..nl], n);
+                        let n = stage_k(tile, &mut wk.adv, &wk.ck);
+                        note(&wk.ck, n);
                     }
                     AngleOrder::Reverse => {
-                        stage_k(tile, &mut wk.adv, &wk.ck, &mut maxc, &mut maxn);
-                        stage_h(tile, &mut wk.adv, &mut maxc, &mut maxn);
+                        let n = stage_k(tile, &mut wk.adv, &wk.ck);
+                        note(&wk.ck, n);
+                        let n = stage_h(tile, &mut wk.adv, &wk.ch);
+                        note(&wk.ch[..nl], n);
                     }
                 }
-                let m_out: f64 = tile.iter().sum();
-                for (ab, run) in tile.chunks_exact(w).enumerate() {
-                    let base = (ab * nwh + ih) * nwk + k0;
-                    prefetch(ptr.0, base + PREFETCH_AHEAD * stride, len);
-                    // SAFETY: as for the gather.
-                    let dst = unsafe { std::slice::from_raw_parts_mut(ptr.0.add(base), w) };
-                    for (d, &v) in dst.iter_mut().zip(run) {
-                        *d = v;
+                let m_out = sum_fixed(tile);
+                for ib in 0..nbh {
+                    for jb in 0..nbk {
+                        let t = [ib, jb, kb, lb];
+                        let [e0, e1, _, _] = blk.tile_ext(t);
+                        let off = blk.tile_offset(t);
+                        // SAFETY: as for the copy in.
+                        let dst =
+                            unsafe { std::slice::from_raw_parts_mut(ptr.0.add(off), e0 * e1 * nl) };
+                        for r0 in 0..e0 {
+                            for r1 in 0..e1 {
+                                let i = ((ib * blk.b[0] + r0) * nk + jb * blk.b[1] + r1) * nl;
+                                for (d, &v) in dst[(r0 * e1 + r1) * nl..(r0 * e1 + r1 + 1) * nl]
+                                    .iter_mut()
+                                    .zip(&tile[i..i + nl])
+                                {
+                                    *d = v;
+                                }
+                            }
+                        }
                     }
                 }
                 (m_in, m_out, maxc, maxn)
@@ -252,26 +279,6 @@ pub fn angle_pass(
     info.mass_in *= dv;
     info.mass_out *= dv;
     info
-}
-
-/// How many strided runs ahead the angle pass prefetches (its reads jump by one
-/// velocity plane, which hardware prefetchers do not follow).
-const PREFETCH_AHEAD: usize = 64;
-
-#[inline(always)]
-fn prefetch(p: *const f64, idx: usize, len: usize) {
-    #[cfg(target_arch = "x86_64")]
-    if idx < len {
-        // SAFETY: a prefetch of an in-bounds address has no architectural effect.
-        unsafe {
-            std::arch::x86_64::_mm_prefetch(
-                p.add(idx) as *const i8,
-                std::arch::x86_64::_MM_HINT_T0,
-            );
-        }
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    let _ = (p, idx, len);
 }
 
 /// Largest sub-step Courant number and sub-step count the angle stages will use for a
@@ -303,17 +310,66 @@ thread_local! {
 #[derive(Default)]
 struct PlaneWork {
     grid_n: [usize; 4],
+    planes: Vec<f64>,
     coeffs: PlaneCoeffs,
     cc: ChangCooperWork,
     trans: Vec<f64>,
     q: Vec<f64>,
 }
 
-/// Stages 3–5 on the whole density: Chang–Cooper along `omega_h` then `omega_k` for
-/// `dt_dd`, cross diffusion for `dt_cross`; with `symmetric`, the Chang–Cooper stages are
-/// repeated in reverse order after the cross stage (Strang).
+/// Copy the velocity planes of angle block `(I, J)` out of the blocked buffer into
+/// `planes` (`e0 * e1` planes of `nwh x nwk`, C order), or back when `back` is set.
+///
+/// # Safety
+/// `p` must point to the blocked density of `blk`, and no other task may touch the tiles
+/// of angle block `(ib, jb)` meanwhile.
+pub(crate) unsafe fn copy_angle_block(
+    blk: &Blocking,
+    p: *mut f64,
+    ib: usize,
+    jb: usize,
+    planes: &mut [f64],
+    back: bool,
+) {
+    let [_, _, nwh, nwk] = blk.n;
+    let (e0, e1) = (blk.ext(0, ib), blk.ext(1, jb));
+    let pl = nwh * nwk;
+    for kb in 0..blk.n_blocks(2) {
+        for lb in 0..blk.n_blocks(3) {
+            let t = [ib, jb, kb, lb];
+            let [_, _, e2, e3] = blk.tile_ext(t);
+            let off = blk.tile_offset(t);
+            let tile = std::slice::from_raw_parts_mut(p.add(off), e0 * e1 * e2 * e3);
+            for r01 in 0..e0 * e1 {
+                for r2 in 0..e2 {
+                    let src = (r01 * e2 + r2) * e3;
+                    let dst = r01 * pl + (kb * blk.b[2] + r2) * nwk + lb * blk.b[3];
+                    // Short runs: a plain loop, not a memcpy call per run.
+                    if back {
+                        for (t, &v) in tile[src..src + e3].iter_mut().zip(&planes[dst..dst + e3]) {
+                            *t = v;
+                        }
+                    } else {
+                        for (d, &v) in planes[dst..dst + e3].iter_mut().zip(&tile[src..src + e3]) {
+                            *d = v;
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Stages 3–5 on the whole (blocked) density: Chang–Cooper along `omega_h` then
+/// `omega_k` for `dt_dd`, cross diffusion for `dt_cross`; with `symmetric`, the
+/// Chang–Cooper stages are repeated in reverse order after the cross stage (Strang).
+///
+/// One task per angle block `(I, J)`: its velocity planes are copied into scratch,
+/// each plane gets its coefficients from the model and the three stages, and the planes
+/// are copied back.
 pub fn velocity_pass(
     grid: &Grid,
+    blk: &Blocking,
     model: &dyn Model,
     p: &mut [f64],
     dt_dd: f64,
@@ -321,54 +377,74 @@ pub fn velocity_pass(
     symmetric: bool,
 ) -> VelocityPassInfo {
     assert_eq!(p.len(), grid.cells(), "velocity_pass: density length");
-    let [_nh, nk, nwh, nwk] = grid.n;
+    let [_nh, _nk, nwh, nwk] = grid.n;
     let pl = nwh * nwk;
     let (dwh, dwk) = (grid.d[2], grid.d[3]);
     let dv = grid.dv();
-    let results: Vec<(f64, f64, f64, f64, usize)> = p
-        .par_chunks_mut(pl)
-        .enumerate()
-        .map(|(ip, plane)| {
+    let nbk = blk.n_blocks(1);
+    let ptr = SyncPtr(p.as_mut_ptr());
+    let results: Vec<(f64, f64, f64, f64, usize)> = (0..blk.n_blocks(0) * nbk)
+        .into_par_iter()
+        .map(|u| {
             PLANE_WORK.with_borrow_mut(|wk| {
+                let ptr = ptr;
+                let (ib, jb) = (u / nbk, u % nbk);
+                let (e0, e1) = (blk.ext(0, ib), blk.ext(1, jb));
                 if wk.grid_n != grid.n {
                     wk.coeffs = PlaneCoeffs::new(grid);
                     wk.grid_n = grid.n;
                 }
-                let coeffs = &mut wk.coeffs;
-                model.fill_velocity_plane(grid, ip / nk, ip % nk, coeffs);
-                let coeffs = &*coeffs;
-                drift_diffusion(grid, coeffs, plane, dt_dd, false, &mut wk.cc, &mut wk.trans);
-                let m_dd: f64 = plane.iter().sum();
-                let nx = cross_diffusion_explicit(
-                    plane,
-                    nwh,
-                    nwk,
-                    &coeffs.d34,
-                    dwh,
-                    dwk,
-                    dt_cross,
-                    &mut wk.q,
-                );
-                if symmetric {
-                    drift_diffusion(grid, coeffs, plane, dt_dd, true, &mut wk.cc, &mut wk.trans);
-                }
-                let mut m_out = 0.0;
-                let mut mn = f64::INFINITY;
-                for &v in plane.iter() {
-                    m_out += v;
-                    mn = mn.min(v);
-                }
-                let mut wall = 0.0;
-                if nwh > 1 {
-                    wall += plane[..nwk].iter().sum::<f64>()
-                        + plane[(nwh - 1) * nwk..].iter().sum::<f64>();
-                }
-                if nwk > 1 {
-                    for i in 0..nwh {
-                        wall += plane[i * nwk] + plane[i * nwk + nwk - 1];
+                wk.planes.resize(e0 * e1 * pl, 0.0);
+                // SAFETY: this task alone owns the tiles of angle block (ib, jb).
+                unsafe { copy_angle_block(blk, ptr.0, ib, jb, &mut wk.planes, false) };
+                let mut acc = (0.0, 0.0, f64::INFINITY, 0.0, 0usize);
+                for r01 in 0..e0 * e1 {
+                    let (ih, ik) = (ib * blk.b[0] + r01 / e1, jb * blk.b[1] + r01 % e1);
+                    let plane = &mut wk.planes[r01 * pl..(r01 + 1) * pl];
+                    model.fill_velocity_plane(grid, ih, ik, &mut wk.coeffs);
+                    let coeffs = &wk.coeffs;
+                    drift_diffusion(grid, coeffs, plane, dt_dd, false, &mut wk.cc, &mut wk.trans);
+                    let m_dd = sum_fixed(plane);
+                    let nx = cross_diffusion_explicit(
+                        plane,
+                        nwh,
+                        nwk,
+                        &coeffs.d34,
+                        dwh,
+                        dwk,
+                        dt_cross,
+                        &mut wk.q,
+                    );
+                    if symmetric {
+                        drift_diffusion(
+                            grid,
+                            coeffs,
+                            plane,
+                            dt_dd,
+                            true,
+                            &mut wk.cc,
+                            &mut wk.trans,
+                        );
                     }
+                    let (m_out, mn) = sum_min_fixed(plane);
+                    let mut wall = 0.0;
+                    if nwh > 1 {
+                        wall += sum_fixed(&plane[..nwk]) + sum_fixed(&plane[(nwh - 1) * nwk..]);
+                    }
+                    if nwk > 1 {
+                        for i in 0..nwh {
+                            wall += plane[i * nwk] + plane[i * nwk + nwk - 1];
+                        }
+                    }
+                    acc.0 += m_dd;
+                    acc.1 += m_out;
+                    acc.2 = acc.2.min(mn);
+                    acc.3 += wall;
+                    acc.4 = acc.4.max(nx);
                 }
-                (m_dd, m_out, mn, wall, nx)
+                // SAFETY: as above.
+                unsafe { copy_angle_block(blk, ptr.0, ib, jb, &mut wk.planes, true) };
+                acc
             })
         })
         .collect();

@@ -8,11 +8,10 @@ use rayon::prelude::*;
 
 use crate::error::{FpError, Result};
 use crate::grid::{alloc_density, wrap_angle, Axis, Grid};
+use crate::layout::Blocking;
 use crate::model::Model;
 use crate::observables::Observables;
 use crate::scheme::{angle_pass, velocity_pass, AngleOrder, SchemeParams, Splitting};
-
-pub use crate::observables::N_REDUCTION_BLOCKS;
 
 /// Mass in the outermost velocity cells above which the domain is reported too small.
 pub const WALL_MASS_WARNING: f64 = 1e-3;
@@ -154,10 +153,12 @@ pub fn gaussian_density(grid: &Grid, mean: [f64; 4], std: [f64; 4]) -> Vec<f64> 
 /// The splitting solver for one problem: owns the density and advances it.
 pub struct Solver {
     grid: Grid,
+    blk: Blocking,
     model: Arc<dyn Model>,
     params: SchemeParams,
     dt: f64,
     p: Vec<f64>,
+    /// The density in blocked order ([`crate::layout`]), times `scale`.
     /// Pending renormalization factor, applied on the next read of `p`.
     scale: f64,
     t: f64,
@@ -180,12 +181,17 @@ impl Solver {
     ) -> Self {
         assert_eq!(p0.len(), grid.cells(), "initial density length");
         assert!(dt > 0.0 && dt.is_finite(), "dt must be > 0");
+        let blk = Blocking::new(grid.n);
+        let mut p = alloc_density(p0.len());
+        blk.to_blocked(&p0, &mut p);
+        drop(p0);
         Solver {
             grid,
+            blk,
             model,
             params,
             dt,
-            p: p0,
+            p,
             scale: 1.0,
             t: 0.0,
             steps: 0,
@@ -212,10 +218,13 @@ impl Solver {
         &self.diag
     }
 
-    /// The normalized density (`sum p dV = 1`), applying any pending renormalization.
-    pub fn density(&mut self) -> &[f64] {
+    /// The normalized density (`sum p dV = 1`) in C order `(theta_h, theta_k, omega_h,
+    /// omega_k)`, a copy of the solver's blocked buffer.
+    pub fn density(&mut self) -> Vec<f64> {
         self.apply_scale();
-        &self.p
+        let mut out = alloc_density(self.p.len());
+        self.blk.to_c_order(&self.p, &mut out);
+        out
     }
 
     fn apply_scale(&mut self) {
@@ -228,7 +237,7 @@ impl Solver {
 
     /// Marginals and moments of the current (normalized) density.
     pub fn observables(&self) -> Observables {
-        Observables::compute(&self.grid, &self.p, self.scale)
+        Observables::compute(&self.grid, &self.blk, &self.p, self.scale)
     }
 
     /// Advance one step `dt`.
@@ -241,28 +250,47 @@ impl Solver {
             Splitting::Lie => {
                 let a = angle_pass(
                     &self.grid,
+                    &self.blk,
                     &mut self.p,
                     dt,
                     AngleOrder::Forward,
                     self.scale,
                     &self.params,
                 );
-                let v = velocity_pass(&self.grid, &*self.model, &mut self.p, dt, dt, false);
+                let v = velocity_pass(
+                    &self.grid,
+                    &self.blk,
+                    &*self.model,
+                    &mut self.p,
+                    dt,
+                    dt,
+                    false,
+                );
                 (a, v)
             }
             Splitting::Strang => {
                 let h = 0.5 * dt;
                 let a = angle_pass(
                     &self.grid,
+                    &self.blk,
                     &mut self.p,
                     h,
                     AngleOrder::Forward,
                     self.scale,
                     &self.params,
                 );
-                let v = velocity_pass(&self.grid, &*self.model, &mut self.p, h, dt, true);
+                let v = velocity_pass(
+                    &self.grid,
+                    &self.blk,
+                    &*self.model,
+                    &mut self.p,
+                    h,
+                    dt,
+                    true,
+                );
                 let a2 = angle_pass(
                     &self.grid,
+                    &self.blk,
                     &mut self.p,
                     h,
                     AngleOrder::Reverse,

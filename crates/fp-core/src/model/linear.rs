@@ -3,7 +3,8 @@
 //! Gaussian with `m' = A m`, `S' = A S + S A^T + 2 D` (DESIGN §6), which is what the
 //! solver is tested against.
 
-use super::{Model, VelDiffusion};
+use super::{Model, PlaneCoeffs, VelDiffusion};
+use crate::grid::{Axis, Grid};
 
 /// The linear test model (DESIGN §7 `model.kind = "linear"`).
 #[derive(Debug, Clone, PartialEq)]
@@ -46,5 +47,26 @@ impl Model for LinearModel {
     }
     fn diffusion_varies_with_velocity(&self) -> bool {
         false
+    }
+
+    /// Direct loops: `a_3` at `omega_h` faces and `a_4` at `omega_k` faces are affine in
+    /// the face coordinate.
+    fn fill_velocity_plane(&self, grid: &Grid, ih: usize, ik: usize, out: &mut PlaneCoeffs) {
+        let (nwh, nwk) = (grid.n[2], grid.n[3]);
+        let th = grid.centre(Axis::ThetaH, ih);
+        let tk = grid.centre(Axis::ThetaK, ik);
+        let d = self.diffusion;
+        out.d34.fill(d.d34);
+        out.dh.fill(d.d33);
+        out.dk.fill(d.d44);
+        let (c3, c4) = (-self.stiffness[0] * th, -self.stiffness[1] * tk);
+        for f in 1..nwh {
+            let v = c3 - self.damping[0] * grid.face(Axis::OmegaH, f);
+            out.bh[f * nwk..(f + 1) * nwk].fill(v);
+        }
+        for f in 1..nwk {
+            let v = c4 - self.damping[1] * grid.face(Axis::OmegaK, f);
+            out.bk[f * nwh..(f + 1) * nwh].fill(v);
+        }
     }
 }

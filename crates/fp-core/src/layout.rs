@@ -1,0 +1,180 @@
+//! Blocked storage of the density inside the solver.
+//!
+//! Users see C-order `(theta_h, theta_k, omega_h, omega_k)` arrays; the solver keeps the
+//! density in 4D tiles of at most `4 x 4 x 4 x 8` cells ([`BLOCK`]), tiles in lexicographic order
+//! of their block indices, cells C-ordered inside a tile. Both passes of a step then
+//! read and write whole tiles, which are contiguous (4 KiB): the angle pass
+//! takes all tiles of one velocity block, the velocity pass all tiles of one angle block.
+//! In C order one of the two passes would have to jump by a whole velocity plane per
+//! 64-byte run, which no hardware prefetcher follows.
+//!
+//! Axes need not be multiples of the block extents: the last block of an axis is shorter. With block
+//! starts `s_a(I) = I B` and extents `e_a(I)`, the tile `(I, J, K, L)` starts at
+//!
+//! ```text
+//! s0(I) n1 n2 n3 + e0(I) [ s1(J) n2 n3 + e1(J) ( s2(K) n3 + e2(K) s3(L) ) ]
+//! ```
+//!
+//! (all tiles of block row `I` form one slab, and so on inward).
+
+use rayon::prelude::*;
+
+/// Largest block extent per axis `(theta_h, theta_k, omega_h, omega_k)`: angle-pass
+/// tasks hold `n_theta_h n_theta_k 4 x 8` cells, velocity-pass tasks `4 x 4` planes,
+/// and velocity-plane rows are copied in runs of 8 (one cache line).
+pub const BLOCK: [usize; 4] = [4, 4, 4, 8];
+
+/// The blocking of a grid's `n`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Blocking {
+    pub n: [usize; 4],
+    pub b: [usize; 4],
+}
+
+impl Blocking {
+    pub fn new(n: [usize; 4]) -> Self {
+        Blocking {
+            n,
+            b: [0, 1, 2, 3].map(|a| n[a].clamp(1, BLOCK[a])),
+        }
+    }
+
+    /// The blocking under which the blocked order *is* C order (tiles are whole
+    /// velocity planes), so C-order arrays can use the same plane-wise routines.
+    pub fn c_order(n: [usize; 4]) -> Self {
+        Blocking {
+            n,
+            b: [1, 1, n[2].max(1), n[3].max(1)],
+        }
+    }
+
+    /// Number of blocks along axis `a`.
+    #[inline]
+    pub fn n_blocks(&self, a: usize) -> usize {
+        self.n[a].div_ceil(self.b[a])
+    }
+
+    /// Extent of block `i` along axis `a`.
+    #[inline]
+    pub fn ext(&self, a: usize, i: usize) -> usize {
+        self.b[a].min(self.n[a] - i * self.b[a])
+    }
+
+    /// Offset of tile `t` (block indices) in the blocked buffer.
+    #[inline]
+    pub fn tile_offset(&self, t: [usize; 4]) -> usize {
+        let n = self.n;
+        let s = |a: usize| t[a] * self.b[a];
+        let e = |a: usize| self.ext(a, t[a]);
+        s(0) * n[1] * n[2] * n[3] + e(0) * (s(1) * n[2] * n[3] + e(1) * (s(2) * n[3] + e(2) * s(3)))
+    }
+
+    /// Extents of tile `t`.
+    #[inline]
+    pub fn tile_ext(&self, t: [usize; 4]) -> [usize; 4] {
+        [
+            self.ext(0, t[0]),
+            self.ext(1, t[1]),
+            self.ext(2, t[2]),
+            self.ext(3, t[3]),
+        ]
+    }
+
+    /// Blocked index of cell `i`.
+    #[inline]
+    pub fn index(&self, i: [usize; 4]) -> usize {
+        let t = [
+            i[0] / self.b[0],
+            i[1] / self.b[1],
+            i[2] / self.b[2],
+            i[3] / self.b[3],
+        ];
+        let e = self.tile_ext(t);
+        let r = [
+            i[0] % self.b[0],
+            i[1] % self.b[1],
+            i[2] % self.b[2],
+            i[3] % self.b[3],
+        ];
+        self.tile_offset(t) + ((r[0] * e[1] + r[1]) * e[2] + r[2]) * e[3] + r[3]
+    }
+
+    /// Copy a C-order array into blocked order (`out` must have the same length).
+    pub fn to_blocked(&self, c: &[f64], out: &mut [f64]) {
+        assert_eq!(c.len(), out.len());
+        let [_, n1, n2, n3] = self.n;
+        // Parallel over angle-plane rows (i0, i1): each writes disjoint cells.
+        let ptr = SyncPtr(out.as_mut_ptr());
+        c.par_chunks(n2 * n3).enumerate().for_each(|(ab, plane)| {
+            let ptr = ptr;
+            let (i0, i1) = (ab / n1, ab % n1);
+            for i2 in 0..n2 {
+                for i3 in 0..n3 {
+                    // SAFETY: `index` is a bijection onto 0..len; each cell written once.
+                    unsafe { *ptr.0.add(self.index([i0, i1, i2, i3])) = plane[i2 * n3 + i3] };
+                }
+            }
+        });
+    }
+
+    /// Copy a blocked array back into C order.
+    pub fn to_c_order(&self, blocked: &[f64], out: &mut [f64]) {
+        assert_eq!(blocked.len(), out.len());
+        let [_, n1, n2, n3] = self.n;
+        out.par_chunks_mut(n2 * n3)
+            .enumerate()
+            .for_each(|(ab, plane)| {
+                let (i0, i1) = (ab / n1, ab % n1);
+                for i2 in 0..n2 {
+                    for i3 in 0..n3 {
+                        plane[i2 * n3 + i3] = blocked[self.index([i0, i1, i2, i3])];
+                    }
+                }
+            });
+    }
+}
+
+/// A raw pointer that tasks writing disjoint cells may share.
+#[derive(Clone, Copy)]
+pub(crate) struct SyncPtr(pub(crate) *mut f64);
+// SAFETY: users hand each task a disjoint set of indices (documented at each use).
+unsafe impl Send for SyncPtr {}
+unsafe impl Sync for SyncPtr {}
+
+/// `sum(x)` with eight interleaved partial sums combined in a fixed order: vectorizes
+/// (a single running sum is a serial chain of dependent additions) and gives the same
+/// bits for the same input on any machine and thread count.
+#[inline]
+pub fn sum_fixed(x: &[f64]) -> f64 {
+    let mut acc = [0.0f64; 8];
+    let mut chunks = x.chunks_exact(8);
+    for c in &mut chunks {
+        for k in 0..8 {
+            acc[k] += c[k];
+        }
+    }
+    for (k, &v) in chunks.remainder().iter().enumerate() {
+        acc[k] += v;
+    }
+    ((acc[0] + acc[1]) + (acc[2] + acc[3])) + ((acc[4] + acc[5]) + (acc[6] + acc[7]))
+}
+
+/// `(sum(x), min(x))` in one vectorizable sweep (see [`sum_fixed`]).
+#[inline]
+pub fn sum_min_fixed(x: &[f64]) -> (f64, f64) {
+    let mut acc = [0.0f64; 8];
+    let mut mn = [f64::INFINITY; 8];
+    let mut chunks = x.chunks_exact(8);
+    for c in &mut chunks {
+        for k in 0..8 {
+            acc[k] += c[k];
+            mn[k] = mn[k].min(c[k]);
+        }
+    }
+    for (k, &v) in chunks.remainder().iter().enumerate() {
+        acc[k] += v;
+        mn[k] = mn[k].min(v);
+    }
+    let s = ((acc[0] + acc[1]) + (acc[2] + acc[3])) + ((acc[4] + acc[5]) + (acc[6] + acc[7]));
+    (s, mn.iter().cloned().fold(f64::INFINITY, f64::min))
+}
