@@ -24,6 +24,16 @@ where
     I: IntoIterator<Item = T>,
     T: Into<OsString> + Clone,
 {
+    ExitCode::from(run_args(args))
+}
+
+/// As [`main_with_args`], returning the exit status as a number (0 success, 1 error,
+/// 2 usage error).
+pub fn run_args<I, T>(args: I) -> u8
+where
+    I: IntoIterator<Item = T>,
+    T: Into<OsString> + Clone,
+{
     let _ = miette::set_hook(Box::new(|_| {
         Box::new(miette::MietteHandlerOpts::new().wrap_lines(false).build())
     }));
@@ -31,11 +41,7 @@ where
         Ok(c) => c,
         Err(e) => {
             let _ = e.print();
-            return if e.use_stderr() {
-                ExitCode::from(2)
-            } else {
-                ExitCode::SUCCESS
-            };
+            return if e.use_stderr() { 2 } else { 0 };
         }
     };
     let res = match cli.command {
@@ -48,10 +54,10 @@ where
         } => solve::run(&config, &out, threads, quiet),
     };
     match res {
-        Ok(()) => ExitCode::SUCCESS,
+        Ok(()) => 0,
         Err(report) => {
             eprintln!("{report:?}");
-            ExitCode::FAILURE
+            1
         }
     }
 }

@@ -52,6 +52,28 @@ pub fn write_json_atomic(path: &Path, value: &Value) -> std::io::Result<()> {
     commit(&tmp, path)
 }
 
+/// Group attributes of `solution.zarr`: the config (TOML source and parsed), version,
+/// model and scheme.
+pub fn store_attrs(
+    source_toml: &str,
+    config: &fp_core::config::Config,
+    p: &fp_core::config::Problem,
+) -> Map<String, Value> {
+    let mut attrs = Map::new();
+    attrs.insert("fpgait_version".into(), json!(fp_core::VERSION));
+    attrs.insert("config_toml".into(), json!(source_toml));
+    attrs.insert(
+        "config".into(),
+        serde_json::to_value(config).unwrap_or(Value::Null),
+    );
+    attrs.insert("model".into(), json!(p.model.name()));
+    attrs.insert(
+        "scheme".into(),
+        json!({"name": "paper", "splitting": p.scheme.splitting, "cfl": p.scheme.cfl_max, "limiter": p.scheme.limiter}),
+    );
+    attrs
+}
+
 /// Names of the dimensions for a grid.
 pub fn dims(grid: &Grid) -> Vec<&'static str> {
     match grid.dofs {

@@ -7,9 +7,9 @@ use std::path::Path;
 use fp_core::run::{solve, Frame};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use miette::{miette, IntoDiagnostic};
-use serde_json::{json, Value};
+use serde_json::Value;
 
-use crate::output::{write_json_atomic, ZarrWriter};
+use crate::output::{store_attrs, write_json_atomic, ZarrWriter};
 use crate::{init_threads, load_config};
 
 /// Times of the frames a problem saves (step 0, every `save_every`, and the last step).
@@ -30,15 +30,7 @@ pub fn run(path: &Path, out: &Path, threads: Option<usize>, quiet: bool) -> miet
     p.grid.check_memory(threads).map_err(|e| miette!("{e}"))?;
     std::fs::create_dir_all(out).into_diagnostic()?;
     let times = frame_times(p.n_steps, p.save_every_steps, p.dt);
-    let mut attrs = serde_json::Map::new();
-    attrs.insert("fpgait_version".into(), json!(fp_core::VERSION));
-    attrs.insert("config_toml".into(), json!(lc.source));
-    attrs.insert(
-        "config".into(),
-        serde_json::to_value(&lc.config).into_diagnostic()?,
-    );
-    attrs.insert("model".into(), json!(p.model.name()));
-    attrs.insert("scheme".into(), json!({"name": "paper", "splitting": p.scheme.splitting, "cfl": p.scheme.cfl_max, "limiter": p.scheme.limiter}));
+    let attrs = store_attrs(&lc.source, &lc.config, p);
     let zpath = out.join("solution.zarr");
     let mut writer =
         ZarrWriter::create(&zpath, &p.grid, &times, p.full_density, attrs).into_diagnostic()?;

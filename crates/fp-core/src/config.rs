@@ -225,7 +225,17 @@ impl Config {
 
     /// Validate and build the problem; `base_dir` resolves relative table paths.
     pub fn build(&self, base_dir: &Path) -> Result<Problem> {
-        build_problem(self, base_dir)
+        build_problem(self, base_dir, None)
+    }
+
+    /// As [`build`](Self::build), with the fields of a `table` model given as arrays
+    /// (named as in a table file) instead of files; `model.file(s)` must then be absent.
+    pub fn build_with_tables(
+        &self,
+        base_dir: &Path,
+        fields: &dyn Fn(&str) -> Result<ndarray::ArrayD<f64>>,
+    ) -> Result<Problem> {
+        build_problem(self, base_dir, Some(fields))
     }
 }
 
@@ -461,7 +471,12 @@ fn diffusion_block(key: &str, spec: &DiffusionSpec, dofs: Dofs) -> Result<VelDif
     Ok(d)
 }
 
-fn build_model(c: &Config, grid: &Grid, base_dir: &Path) -> Result<Arc<dyn Model>> {
+fn build_model(
+    c: &Config,
+    grid: &Grid,
+    base_dir: &Path,
+    tables: Option<TableSource>,
+) -> Result<Arc<dyn Model>> {
     let m = &c.model;
     let dofs = grid.dofs;
     let need_dofs = |want: Dofs, kind: &str| -> Result<()> {
@@ -622,6 +637,16 @@ fn build_model(c: &Config, grid: &Grid, base_dir: &Path) -> Result<Arc<dyn Model
                     "a `table` model carries its diffusion fields in the table file",
                 ));
             }
+            if let Some(get) = tables {
+                if m.file.is_some() || m.files.is_some() {
+                    return Err(FpError::config(
+                        "model.file",
+                        "set",
+                        "no `model.file(s)` when the table arrays are passed directly",
+                    ));
+                }
+                return Ok(Arc::new(TableModel::from_fields(grid, get)?));
+            }
             match (&m.file, &m.files) {
                 (Some(f), None) => Ok(Arc::new(TableModel::from_npz(grid, &base_dir.join(f))?)),
                 (None, Some(files)) => {
@@ -638,9 +663,18 @@ fn build_model(c: &Config, grid: &Grid, base_dir: &Path) -> Result<Arc<dyn Model
     }
 }
 
-fn build_problem(c: &Config, base_dir: &Path) -> Result<Problem> {
+type TableSource<'a> = &'a dyn Fn(&str) -> Result<ndarray::ArrayD<f64>>;
+
+fn build_problem(c: &Config, base_dir: &Path, tables: Option<TableSource>) -> Result<Problem> {
     let grid = build_grid(&c.grid)?;
-    let model = build_model(c, &grid, base_dir)?;
+    if tables.is_some() && c.model.kind != ModelKind::Table {
+        return Err(FpError::config(
+            "model.kind",
+            format!("{:?}", c.model.kind),
+            "`table` when table arrays are passed",
+        ));
+    }
+    let model = build_model(c, &grid, base_dir, tables)?;
     let nv = if grid.dofs == Dofs::Two { 4 } else { 2 };
     let expand = |v: &[f64]| -> [f64; 4] {
         if nv == 4 {

@@ -1,0 +1,405 @@
+//! `fpgait._core`: thin PyO3 wrappers over `fp-core` and the `fpgait` CLI. Nothing
+//! numerical lives here; the Python package `fpgait` (python/fpgait) builds the public
+//! API (xarray datasets, progress meters) on top.
+
+use std::ops::ControlFlow;
+use std::path::{Path, PathBuf};
+
+use fp_core::config::{Config, Problem};
+use fp_core::run::Frame;
+use fp_core::FpError;
+use numpy::ndarray::{ArrayD, IxDyn};
+use numpy::{IntoPyArray, PyReadonlyArrayDyn};
+use pyo3::create_exception;
+use pyo3::exceptions::{PyException, PyKeyboardInterrupt};
+use pyo3::prelude::*;
+use pyo3::types::{PyDict, PyList};
+
+create_exception!(
+    _core,
+    FpErrorPy,
+    PyException,
+    "Base class of every fpgait error."
+);
+create_exception!(
+    _core,
+    ConfigError,
+    FpErrorPy,
+    "A config value, key, table file or table array is invalid."
+);
+create_exception!(
+    _core,
+    GridError,
+    FpErrorPy,
+    "The grid cannot be solved here (too large for memory)."
+);
+create_exception!(
+    _core,
+    NumericalError,
+    FpErrorPy,
+    "The solution stopped being finite."
+);
+
+/// Map a core error (with the config source, when there is one) to the Python hierarchy,
+/// with the same message as the CLI.
+fn to_py(err: FpError, source: Option<(&Path, &str)>) -> PyErr {
+    let msg = match (&err, source) {
+        (FpError::ConfigSyntax { .. } | FpError::InvalidConfig { .. }, Some((path, src))) => {
+            let report = fp_cli::diagnostics::config_diagnostic(path, src, &err);
+            let help = report.help().map(|h| h.to_string());
+            match help {
+                Some(h) => format!("{report}; {h}"),
+                None => report.to_string(),
+            }
+        }
+        _ => err.to_string(),
+    };
+    match err {
+        FpError::ConfigSyntax { .. }
+        | FpError::InvalidConfig { .. }
+        | FpError::TableFile { .. }
+        | FpError::NonFiniteCoefficient { .. }
+        | FpError::NegativeDiffusion { .. } => ConfigError::new_err(msg),
+        FpError::GridTooLarge { .. } => GridError::new_err(msg),
+        FpError::Interrupted { .. } => PyKeyboardInterrupt::new_err(msg),
+        _ => NumericalError::new_err(msg),
+    }
+}
+
+/// A validated problem: grid, model, initial condition, time stepping.
+#[pyclass(name = "Problem", module = "fpgait._core", frozen)]
+struct Problem_ {
+    problem: Problem,
+    source: String,
+}
+
+fn build(
+    config: Config,
+    source: String,
+    path: PathBuf,
+    base: &Path,
+    tables: Option<&Bound<'_, PyDict>>,
+) -> PyResult<Problem_> {
+    let src = Some((path.as_path(), source.as_str()));
+    let problem = match tables {
+        None => config.build(base),
+        Some(d) => {
+            let mut fields: Vec<(String, ArrayD<f64>)> = Vec::new();
+            for (k, v) in d.iter() {
+                let name: String = k.extract()?;
+                let arr: PyReadonlyArrayDyn<f64> = v.extract().map_err(|_| {
+                    ConfigError::new_err(format!("table field `{name}` must be a float64 numpy array (use numpy.asarray(x, dtype=numpy.float64))"))
+                })?;
+                fields.push((name, arr.as_array().to_owned()));
+            }
+            config.build_with_tables(base, &|name| {
+                fields
+                    .iter()
+                    .find(|(n, _)| n == name)
+                    .map(|(_, a)| a.clone())
+                    .ok_or_else(|| FpError::TableFile { path: name.to_string(), detail: format!("no array given for field `{name}`") })
+            })
+        }
+    }
+    .map_err(|e| to_py(e, src))?;
+    Ok(Problem_ { problem, source })
+}
+
+#[pymethods]
+impl Problem_ {
+    /// Parse TOML text (`path` is used in messages and resolves relative table files).
+    #[staticmethod]
+    #[pyo3(signature = (text, path, tables=None))]
+    fn from_toml(
+        text: String,
+        path: PathBuf,
+        tables: Option<&Bound<'_, PyDict>>,
+    ) -> PyResult<Self> {
+        let src = Some((path.as_path(), text.as_str()));
+        let config = Config::from_toml_str(&text).map_err(|e| to_py(e, src))?;
+        let base = path.parent().map(Path::to_path_buf).unwrap_or_default();
+        build(config, text.clone(), path.clone(), &base, tables)
+    }
+
+    /// Parse a JSON document with the TOML schema (what a Python dict becomes).
+    #[staticmethod]
+    #[pyo3(signature = (text, base_dir, tables=None))]
+    fn from_json(
+        text: String,
+        base_dir: PathBuf,
+        tables: Option<&Bound<'_, PyDict>>,
+    ) -> PyResult<Self> {
+        let config: Config = serde_json::from_str(&text)
+            .map_err(|e| ConfigError::new_err(format!("invalid config: {e}")))?;
+        let toml_text = toml::to_string(&config).unwrap_or_default();
+        build(
+            config,
+            toml_text,
+            base_dir.join("<dict>"),
+            &base_dir,
+            tables,
+        )
+    }
+
+    /// The config as TOML text.
+    #[getter]
+    fn config_toml(&self) -> String {
+        self.source.clone()
+    }
+
+    /// Grid cells per axis, `(n_theta_h, n_theta_k, n_omega_h, n_omega_k)` (1 DOF:
+    /// `(n_theta, n_omega)`).
+    #[getter]
+    fn shape(&self) -> Vec<usize> {
+        let g = &self.problem.grid;
+        match g.dofs {
+            fp_core::Dofs::Two => g.n.to_vec(),
+            fp_core::Dofs::One => vec![g.n[0], g.n[2]],
+        }
+    }
+
+    /// Number of time steps and the step (s).
+    #[getter]
+    fn n_steps(&self) -> usize {
+        self.problem.n_steps
+    }
+    #[getter]
+    fn dt(&self) -> f64 {
+        self.problem.dt
+    }
+
+    /// The numbers `fpgait check` prints, as a dict.
+    #[pyo3(signature = (threads=None))]
+    fn check(&self, py: Python<'_>, threads: Option<usize>) -> PyResult<Py<PyAny>> {
+        let t = threads_or_default(threads)?;
+        self.problem
+            .grid
+            .check_memory(t)
+            .map_err(|e| to_py(e, None))?;
+        let pf = fp_core::preflight::preflight(&self.problem, t);
+        json_to_py(py, &serde_json::to_value(pf).unwrap())
+    }
+
+    /// Solve. Returns a dict of NumPy arrays and JSON strings that `fpgait.solve` turns
+    /// into an `xarray.Dataset`. The GIL is released while solving; `progress(fraction)`
+    /// is called after every step with the GIL held, and Ctrl-C stops the run with
+    /// `KeyboardInterrupt`. With `out`, `solution.zarr` and `summary.json` are also
+    /// written there exactly as `fpgait solve` writes them (atomically).
+    #[pyo3(signature = (threads=None, progress=None, out=None, full_density=None))]
+    fn solve(
+        &self,
+        py: Python<'_>,
+        threads: Option<usize>,
+        progress: Option<Py<PyAny>>,
+        out: Option<PathBuf>,
+        full_density: Option<bool>,
+    ) -> PyResult<Py<PyAny>> {
+        let threads = threads_or_default(threads)?;
+        let mut problem = self.problem.clone();
+        if let Some(f) = full_density {
+            problem.full_density = f;
+        }
+        if problem.grid.dofs == fp_core::Dofs::One {
+            problem.full_density = true;
+        }
+        problem
+            .grid
+            .check_memory(threads)
+            .map_err(|e| to_py(e, None))?;
+        let times =
+            fp_cli::solve::frame_times(problem.n_steps, problem.save_every_steps, problem.dt);
+        let attrs = fp_cli::output::store_attrs(&self.source, &problem.config, &problem);
+        let mut writer = match &out {
+            None => None,
+            Some(dir) => {
+                std::fs::create_dir_all(dir).map_err(|e| {
+                    FpErrorPy::new_err(format!("cannot create {}: {e}", dir.display()))
+                })?;
+                Some(
+                    fp_cli::output::ZarrWriter::create(
+                        &dir.join("solution.zarr"),
+                        &problem.grid,
+                        &times,
+                        problem.full_density,
+                        attrs.clone(),
+                    )
+                    .map_err(|e| FpErrorPy::new_err(e.to_string()))?,
+                )
+            }
+        };
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .map_err(|e| FpErrorPy::new_err(e.to_string()))?;
+        let n_steps = problem.n_steps;
+        let mut frames: Vec<(Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>, Option<Vec<f64>>)> =
+            Vec::new();
+        let mut callback_error: Option<PyErr> = None;
+        let result = py.detach(|| {
+            pool.install(|| {
+                let mut on_frame = |f: &Frame| -> fp_core::Result<()> {
+                    if let Some(w) = writer.as_mut() {
+                        w.write_frame(f).map_err(|e| FpError::TableFile {
+                            path: "solution.zarr".into(),
+                            detail: e.to_string(),
+                        })?;
+                    }
+                    frames.push((
+                        f.obs.p_theta.clone(),
+                        f.obs.p_theta_h.clone(),
+                        f.obs.p_theta_k.clone(),
+                        f.obs.p_omega.clone(),
+                        f.density.map(|d| d.to_vec()),
+                    ));
+                    Ok(())
+                };
+                let mut on_step = |s: &fp_core::solver::StepInfo| -> ControlFlow<()> {
+                    Python::attach(|py| {
+                        if let Err(e) = py.check_signals() {
+                            callback_error = Some(e);
+                            return ControlFlow::Break(());
+                        }
+                        if let Some(cb) = &progress {
+                            if let Err(e) = cb.call1(py, (s.step as f64 / n_steps as f64,)) {
+                                callback_error = Some(e);
+                                return ControlFlow::Break(());
+                            }
+                        }
+                        ControlFlow::Continue(())
+                    })
+                };
+                fp_core::run::solve(&problem, &mut on_frame, &mut on_step)
+            })
+        });
+        let summary = match result {
+            Ok(s) => s,
+            Err(e) => {
+                if let Some(w) = writer {
+                    w.abandon();
+                }
+                return Err(callback_error.unwrap_or_else(|| to_py(e, None)));
+            }
+        };
+        let summary_json = serde_json::to_value(&summary).unwrap();
+        if let (Some(w), Some(dir)) = (writer, &out) {
+            w.finish().map_err(|e| FpErrorPy::new_err(e.to_string()))?;
+            fp_cli::output::write_json_atomic(&dir.join("summary.json"), &summary_json)
+                .map_err(|e| FpErrorPy::new_err(e.to_string()))?;
+        }
+        // Arrays out: stack frames along time (C order), moved into NumPy without copies.
+        let g = &problem.grid;
+        let nt = frames.len();
+        let stack = |sel: &dyn Fn(
+            &(Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>, Option<Vec<f64>>),
+        ) -> Option<&Vec<f64>>,
+                     shape: Vec<usize>|
+         -> Option<ArrayD<f64>> {
+            let mut data = Vec::with_capacity(nt * shape.iter().product::<usize>());
+            for fr in &frames {
+                data.extend_from_slice(sel(fr)?);
+            }
+            let mut full = vec![nt];
+            full.extend(shape);
+            ArrayD::from_shape_vec(IxDyn(&full), data).ok()
+        };
+        let d = PyDict::new(py);
+        let dims = fp_cli::output::dims(g);
+        let (nh, nk, nwh, nwk) = (g.n[0], g.n[1], g.n[2], g.n[3]);
+        let vars: Vec<(&str, Option<ArrayD<f64>>)> = match g.dofs {
+            fp_core::Dofs::Two => vec![
+                ("p_theta", stack(&|f| Some(&f.0), vec![nh, nk])),
+                ("p_theta_h", stack(&|f| Some(&f.1), vec![nh])),
+                ("p_theta_k", stack(&|f| Some(&f.2), vec![nk])),
+                ("p_omega", stack(&|f| Some(&f.3), vec![nwh, nwk])),
+                (
+                    "p",
+                    if problem.full_density {
+                        stack(&|f| f.4.as_ref(), vec![nh, nk, nwh, nwk])
+                    } else {
+                        None
+                    },
+                ),
+            ],
+            fp_core::Dofs::One => vec![
+                ("p_theta", stack(&|f| Some(&f.1), vec![nh])),
+                ("p_omega", stack(&|f| Some(&f.3), vec![nwh])),
+                ("p", stack(&|f| f.4.as_ref(), vec![nh, nwh])),
+            ],
+        };
+        let data = PyDict::new(py);
+        for (name, arr) in vars {
+            if let Some(a) = arr {
+                data.set_item(name, a.into_pyarray(py))?;
+            }
+        }
+        d.set_item("data", data)?;
+        let axes: Vec<fp_core::Axis> = match g.dofs {
+            fp_core::Dofs::Two => vec![
+                fp_core::Axis::ThetaH,
+                fp_core::Axis::ThetaK,
+                fp_core::Axis::OmegaH,
+                fp_core::Axis::OmegaK,
+            ],
+            fp_core::Dofs::One => vec![fp_core::Axis::ThetaH, fp_core::Axis::OmegaH],
+        };
+        let coords = PyDict::new(py);
+        for (name, ax) in dims.iter().zip(axes) {
+            coords.set_item(*name, g.centres(ax).into_pyarray(py))?;
+        }
+        coords.set_item("time", times.into_pyarray(py))?;
+        d.set_item("coords", coords)?;
+        d.set_item("dims", PyList::new(py, &dims)?)?;
+        d.set_item("summary", serde_json::to_string(&summary_json).unwrap())?;
+        d.set_item("attrs", serde_json::to_string(&attrs).unwrap())?;
+        Ok(d.into_any().unbind())
+    }
+}
+
+fn threads_or_default(threads: Option<usize>) -> PyResult<usize> {
+    let env = std::env::var("FPGAIT_NUM_THREADS")
+        .ok()
+        .and_then(|v| v.trim().parse::<usize>().ok());
+    let n = threads.or(env).unwrap_or_else(|| {
+        std::thread::available_parallelism()
+            .map(|n| n.get())
+            .unwrap_or(1)
+    });
+    if n == 0 {
+        return Err(ConfigError::new_err(
+            "`threads` = 0: expected a thread count >= 1",
+        ));
+    }
+    Ok(n)
+}
+
+fn json_to_py(py: Python<'_>, v: &serde_json::Value) -> PyResult<Py<PyAny>> {
+    let json = py.import("json")?;
+    Ok(json
+        .call_method1("loads", (serde_json::to_string(v).unwrap(),))?
+        .unbind())
+}
+
+/// Run the `fpgait` command line with `argv` (including the program name) in this
+/// process: the same code path as the Rust binary. Returns the exit code.
+#[pyfunction]
+fn run_cli(py: Python<'_>, argv: Vec<String>) -> u8 {
+    py.detach(|| fp_cli::run_args(argv))
+}
+
+/// The version of the Rust core.
+#[pyfunction]
+fn version() -> &'static str {
+    fp_core::VERSION
+}
+
+#[pymodule]
+fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<Problem_>()?;
+    m.add_function(wrap_pyfunction!(run_cli, m)?)?;
+    m.add_function(wrap_pyfunction!(version, m)?)?;
+    m.add("FpError", m.py().get_type::<FpErrorPy>())?;
+    m.add("ConfigError", m.py().get_type::<ConfigError>())?;
+    m.add("GridError", m.py().get_type::<GridError>())?;
+    m.add("NumericalError", m.py().get_type::<NumericalError>())?;
+    Ok(())
+}

@@ -1,0 +1,39 @@
+"""fpgait: the stochastic swing leg's phase-space density, from Python.
+
+>>> import fpgait
+>>> ds = fpgait.solve("examples/swing.toml")            # doctest: +SKIP
+>>> ds.p_theta_k.sel(time=0.125, method="nearest")      # doctest: +SKIP
+
+`solve` accepts a config path, TOML text, a dict with the schema of the TOML config, or a
+`Problem`, and returns an `xarray.Dataset` with exactly the dims, variables, coordinates
+and attrs of the `solution.zarr` that `fpgait solve` writes; `ds.attrs["summary"]` holds
+what `summary.json` holds. The numerical work is done by the Rust core (`fpgait._core`),
+the same code the `fpgait` command runs.
+"""
+
+from ._api import Problem as Problem
+from ._api import check as check
+from ._api import open_solution as open_solution
+from ._api import solve as solve
+from .exceptions import ConfigError as ConfigError
+from .exceptions import FpError as FpError
+from .exceptions import GridError as GridError
+from .exceptions import NumericalError as NumericalError
+from .progress import ProgressMeter as ProgressMeter
+from .progress import TqdmProgress as TqdmProgress
+from ._core import version as _core_version
+
+__version__ = _core_version()
+
+__all__ = [
+    "ConfigError",
+    "FpError",
+    "GridError",
+    "NumericalError",
+    "Problem",
+    "ProgressMeter",
+    "TqdmProgress",
+    "check",
+    "open_solution",
+    "solve",
+]

@@ -1,0 +1,229 @@
+"""solve / check / open_solution over the Rust core."""
+
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+import tomllib
+from typing import Any, Mapping
+
+import numpy as np
+
+from . import _core
+from .progress import as_meter
+
+ConfigLike = "str | os.PathLike | Mapping[str, Any] | Problem"
+
+_UNITS = {
+    "p_theta": ("1/rad^2", "1/rad"),
+    "p_theta_h": ("1/rad", None),
+    "p_theta_k": ("1/rad", None),
+    "p_omega": ("s^2/rad^2", "s/rad"),
+    "p": ("s^2/rad^4", "s/rad^2"),
+}
+
+
+class Problem:
+    """A validated fpgait problem (grid, model, initial density, time stepping).
+
+    Build it from a config path, TOML text, or a dict with the TOML schema (DESIGN §7).
+    `tables` passes the fields of a `model.kind = "table"` model as float64 NumPy arrays
+    (`a3, a4, d33, d34, d44`; 1 DOF: `a, d`), validated like a table file.
+    Keyword overrides set `time.t_end`, `time.dt` and `time.splitting`.
+    """
+
+    def __init__(
+        self,
+        config: "str | os.PathLike | Mapping[str, Any]",
+        /,
+        *,
+        tables: Mapping[str, np.ndarray] | None = None,
+        t_end: float | None = None,
+        dt: float | None = None,
+        splitting: str | None = None,
+    ) -> None:
+        overrides = {k: v for k, v in (("t_end", t_end), ("dt", dt), ("splitting", splitting)) if v is not None}
+        if tables is not None:
+            tables = {k: _float64(k, v) for k, v in tables.items()}
+        if isinstance(config, Mapping):
+            self._inner = self._from_dict(dict(config), overrides, os.getcwd(), tables)
+            return
+        path, text = _read(config)
+        if overrides:
+            d = tomllib.loads(text)
+            self._inner = self._from_dict(d, overrides, str(pathlib.Path(path).parent), tables)
+        else:
+            self._inner = _core.Problem.from_toml(text, str(path), tables)
+
+    @staticmethod
+    def _from_dict(d: dict, overrides: dict, base: str, tables):
+        if overrides:
+            d = {**d, "time": {**d.get("time", {}), **overrides}}
+        return _core.Problem.from_json(json.dumps(d), base, tables)
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        """Cells per axis (2 DOF: theta_h, theta_k, omega_h, omega_k; 1 DOF: theta, omega)."""
+        return tuple(self._inner.shape)
+
+    @property
+    def n_steps(self) -> int:
+        return self._inner.n_steps
+
+    @property
+    def dt(self) -> float:
+        """Time step in s."""
+        return self._inner.dt
+
+    @property
+    def config_toml(self) -> str:
+        return self._inner.config_toml
+
+
+def _float64(name: str, a) -> np.ndarray:
+    arr = np.asarray(a)
+    if arr.dtype != np.float64:
+        raise _core.ConfigError(
+            f"table field `{name}` has dtype {arr.dtype}; pass float64 (numpy.asarray(x, dtype=numpy.float64))"
+        )
+    # An explicit, visible copy for non-contiguous input; contiguous arrays pass as they are.
+    return np.ascontiguousarray(arr)
+
+
+def _read(config) -> tuple[str, str]:
+    if isinstance(config, (str, os.PathLike)):
+        p = pathlib.Path(config)
+        if isinstance(config, os.PathLike) or ("\n" not in str(config) and p.suffix == ".toml"):
+            if not p.exists():
+                raise FileNotFoundError(f"config file not found: {p}")
+            return str(p), p.read_text()
+        return "<string>", str(config)
+    raise TypeError(f"config must be a path, TOML text, a dict or a Problem, not {type(config).__name__}")
+
+
+def _problem(config, **kw) -> Problem:
+    if isinstance(config, Problem):
+        if any(v is not None for v in kw.values()):
+            raise TypeError("overrides cannot be applied to an existing Problem; pass them when building it")
+        return config
+    return Problem(config, **kw)
+
+
+class Solution:
+    """The result of a solve: the fields of `solution.zarr` and the `summary.json` dict."""
+
+    def __init__(self, dataset, summary: dict) -> None:
+        self._ds = dataset
+        self.summary = summary
+
+    def to_xarray(self):
+        """The `xarray.Dataset` (same dims, variables, coordinates, attrs as solution.zarr)."""
+        return self._ds
+
+    @property
+    def limit_state(self) -> dict | None:
+        return self.summary.get("limit_state")
+
+    def __repr__(self) -> str:
+        return f"<fpgait.Solution {dict(self._ds.sizes)}>"
+
+
+def _dataset(raw: dict):
+    import xarray as xr
+
+    dims = list(raw["dims"])
+    two_dof = len(dims) == 4
+    coords = {}
+    t = raw["coords"]["time"]
+    coords["time"] = ("time", t, {"units": "s", "long_name": "time"})
+    for d in dims:
+        c = raw["coords"][d]
+        unit, unit_deg = ("rad", "deg") if d.startswith("theta") else ("rad/s", "deg/s")
+        coords[d] = (d, c, {"units": unit, "long_name": d})
+        coords[f"{d}_deg"] = (d, np.degrees(c), {"units": unit_deg, "long_name": f"{d} in degrees"})
+    var_dims = (
+        {
+            "p_theta": ("time", "theta_h", "theta_k"),
+            "p_theta_h": ("time", "theta_h"),
+            "p_theta_k": ("time", "theta_k"),
+            "p_omega": ("time", "omega_h", "omega_k"),
+            "p": ("time", "theta_h", "theta_k", "omega_h", "omega_k"),
+        }
+        if two_dof
+        else {"p_theta": ("time", "theta"), "p_omega": ("time", "omega"), "p": ("time", "theta", "omega")}
+    )
+    data_vars = {}
+    for name, arr in raw["data"].items():
+        unit = _UNITS[name][0 if two_dof else 1] or _UNITS[name][0]
+        data_vars[name] = (var_dims[name], arr, {"units": unit, "long_name": f"probability density {name}"})
+    attrs = json.loads(raw["attrs"])
+    return xr.Dataset(data_vars, coords=coords, attrs=attrs)
+
+
+def solve(
+    config,
+    /,
+    *,
+    threads: int | None = None,
+    progress=None,
+    out: "str | os.PathLike | None" = None,
+    full_density: bool | None = None,
+    tables: Mapping[str, np.ndarray] | None = None,
+    t_end: float | None = None,
+    dt: float | None = None,
+    splitting: str | None = None,
+) -> Solution:
+    """Solve the Fokker–Planck equation of a config.
+
+    Parameters
+    ----------
+    config : path, TOML text, dict, or Problem
+    threads : worker threads (default: `FPGAIT_NUM_THREADS` or all cores); results are
+        bitwise the same for any value.
+    progress : None, a callable `f(fraction)`, a ProgressMeter, or "tqdm".
+    out : also write `solution.zarr` and `summary.json` there, as `fpgait solve` does.
+    full_density : store the full density `p` at every frame (default: the config's).
+    tables : arrays of a `table` model (see `Problem`).
+    t_end, dt, splitting : overrides of `time.*` (seconds).
+
+    Returns
+    -------
+    Solution: `.to_xarray()` and `.summary` (the `summary.json` dict).
+
+    Raises
+    ------
+    ConfigError, GridError, NumericalError; KeyboardInterrupt on Ctrl-C (nothing is
+    left in `out`).
+    """
+    prob = _problem(config, tables=tables, t_end=t_end, dt=dt, splitting=splitting)
+    meter = as_meter(progress)
+    if meter is not None:
+        meter.init()
+    try:
+        raw = prob._inner.solve(
+            threads=threads,
+            progress=meter.step if meter is not None else None,
+            out=None if out is None else str(out),
+            full_density=full_density,
+        )
+    finally:
+        if meter is not None:
+            meter.close()
+    return Solution(_dataset(raw), json.loads(raw["summary"]))
+
+
+def check(config, /, *, threads: int | None = None, tables=None) -> dict:
+    """Validate a config and return what `fpgait check` reports (cells, memory,
+    Courant numbers, sub-steps, Péclet range)."""
+    return _problem(config, tables=tables)._inner.check(threads=threads)
+
+
+def open_solution(path: "str | os.PathLike") -> Solution:
+    """Read a directory written by `fpgait solve` (or `solve(out=...)`)."""
+    import xarray as xr
+
+    p = pathlib.Path(path)
+    ds = xr.open_zarr(p / "solution.zarr")
+    summary = json.loads((p / "summary.json").read_text()) if (p / "summary.json").exists() else {}
+    return Solution(ds, summary)

@@ -1,0 +1,70 @@
+"""Progress reporting for long solves.
+
+`progress=` accepts `None`, a callable `f(fraction)`, or a `ProgressMeter` (an object
+with `init()`, `step(fraction)` and `close()`). `TqdmProgress` draws a tqdm bar (works in
+notebooks too) and imports tqdm only when used.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol, runtime_checkable
+
+
+@runtime_checkable
+class ProgressMeter(Protocol):
+    def init(self) -> None: ...
+    def step(self, fraction: float) -> None: ...
+    def close(self) -> None: ...
+
+
+class TqdmProgress:
+    """A tqdm progress bar over the solve's steps (`pip install tqdm`)."""
+
+    def __init__(self, desc: str = "fpgait solve", total: int = 1000) -> None:
+        self.desc = desc
+        self.total = total
+        self._bar = None
+
+    def init(self) -> None:
+        try:
+            from tqdm.auto import tqdm
+        except ImportError as e:  # pragma: no cover - depends on the environment
+            raise ImportError("TqdmProgress needs tqdm: pip install tqdm") from e
+        self._bar = tqdm(total=self.total, desc=self.desc, unit="‰")
+
+    def step(self, fraction: float) -> None:
+        target = int(round(fraction * self.total))
+        if self._bar is not None and target > self._bar.n:
+            self._bar.update(target - self._bar.n)
+
+    def close(self) -> None:
+        if self._bar is not None:
+            self._bar.close()
+            self._bar = None
+
+
+def as_meter(progress):
+    """Normalize `progress=` to a ProgressMeter or None."""
+    if progress is None:
+        return None
+    if progress == "tqdm":
+        return TqdmProgress()
+    if isinstance(progress, ProgressMeter):
+        return progress
+    if callable(progress):
+        return _CallableMeter(progress)
+    raise TypeError(f"progress must be None, 'tqdm', a callable or a ProgressMeter, not {type(progress).__name__}")
+
+
+class _CallableMeter:
+    def __init__(self, f) -> None:
+        self.f = f
+
+    def init(self) -> None:
+        pass
+
+    def step(self, fraction: float) -> None:
+        self.f(fraction)
+
+    def close(self) -> None:
+        pass
