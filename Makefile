@@ -1,7 +1,8 @@
 # fpgait: two commands for a newcomer on a fresh machine.
 #   make demo   solve the shipped swing-phase and linear examples
 #   make test   build everything and run every test (Rust and Python)
-# Each target installs what it needs (a virtual environment in .venv from PyPI).
+# Each target installs what it needs (a virtual environment in .venv from PyPI, the
+# fpgait wheel built from this checkout by maturin).
 
 PYTHON ?= python3
 VENV   := .venv
@@ -9,7 +10,7 @@ PY     := $(VENV)/bin/python
 BIN    := target/release/fpgait
 OUT    ?= out
 
-.PHONY: demo test build venv bench fmt clean
+.PHONY: demo test build wheel venv bench fmt clean
 
 $(VENV)/.stamp: requirements-dev.txt
 	$(PYTHON) -m venv $(VENV)
@@ -22,14 +23,19 @@ venv: $(VENV)/.stamp
 build:
 	cargo build --release -p fp-cli
 
-test: venv build
-	cargo test --release --workspace
+# The wheel (maturin, via pip) installed into the virtual environment.
+wheel: venv
+	$(VENV)/bin/pip install --quiet --force-reinstall --no-deps .
+
+test: venv build wheel
+	cargo test --release
 	FPGAIT_BIN=$(BIN) $(PY) -m pytest -q tests/python
 
-demo: build
+demo: build wheel
 	$(BIN) check examples/swing.toml
 	$(BIN) solve examples/swing.toml --out $(OUT)/swing
 	$(BIN) solve examples/linear.toml --out $(OUT)/linear
+	$(PY) examples/swing_knee_marginal.py --out $(OUT)/knee_marginal.png
 
 bench: venv
 	cargo bench -p fp-core --bench operators

@@ -74,6 +74,12 @@ pub fn store_attrs(
     attrs
 }
 
+/// Array metadata without zarrs' own provenance attribute, so the store's attrs are
+/// exactly the ones fpgait documents (and the Python API reproduces).
+fn meta_opts() -> zarrs::array::ArrayMetadataOptions {
+    zarrs::array::ArrayMetadataOptions::default().with_include_zarrs_metadata(false)
+}
+
 /// Names of the dimensions for a grid.
 pub fn dims(grid: &Grid) -> Vec<&'static str> {
     match grid.dofs {
@@ -231,7 +237,7 @@ impl ZarrWriter {
                 .attributes(attrs.as_object().unwrap().clone())
                 .build(w.store.clone(), &format!("/{name}"))
                 .map_err(err)?;
-            a.store_metadata().map_err(err)?;
+            a.store_metadata_opt(&meta_opts()).map_err(err)?;
             w.arrays.push((name, a));
         }
         Ok(w)
@@ -257,7 +263,7 @@ impl ZarrWriter {
         .attributes(attrs.as_object().unwrap().clone())
         .build(self.store.clone(), &format!("/{name}"))
         .map_err(err)?;
-        a.store_metadata().map_err(err)?;
+        a.store_metadata_opt(&meta_opts()).map_err(err)?;
         a.store_chunk(&[0], values).map_err(err)?;
         Ok(())
     }

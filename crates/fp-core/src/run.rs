@@ -99,24 +99,48 @@ pub fn solve(
     on_frame: &mut dyn FnMut(&Frame) -> Result<()>,
     on_step: &mut dyn FnMut(&StepInfo) -> ControlFlow<()>,
 ) -> Result<SolveSummary> {
+    solve_in(problem, None, on_frame, on_step)
+}
+
+/// As [`solve`], with the parallel work on `pool` (the loop and the callbacks stay on
+/// the calling thread; see [`Solver::run`]).
+pub fn solve_in(
+    problem: &Problem,
+    pool: Option<&rayon::ThreadPool>,
+    on_frame: &mut dyn FnMut(&Frame) -> Result<()>,
+    on_step: &mut dyn FnMut(&StepInfo) -> ControlFlow<()>,
+) -> Result<SolveSummary> {
+    let threads = pool
+        .map(|p| p.current_num_threads())
+        .unwrap_or_else(rayon::current_num_threads);
     let grid = problem.grid.clone();
-    let p0 = gaussian_density(&grid, problem.initial_mean, problem.initial_std);
-    let mut solver = Solver::new(
-        grid.clone(),
-        problem.model.clone(),
-        problem.scheme,
-        problem.dt,
-        p0,
-    );
+    // Everything parallel runs on `pool` when one is given: a process that forked after
+    // using rayon's global pool would deadlock on it (Python data loaders fork).
+    let build = || {
+        let p0 = gaussian_density(&grid, problem.initial_mean, problem.initial_std);
+        Solver::new(
+            grid.clone(),
+            problem.model.clone(),
+            problem.scheme,
+            problem.dt,
+            p0,
+        )
+    };
+    let mut solver = match pool {
+        Some(p) => p.install(build),
+        None => build(),
+    };
     let mut times = Vec::new();
     let mut moments = Moments::default();
     let mut marg_h: Vec<Vec<f64>> = Vec::new();
     let mut marg_k: Vec<Vec<f64>> = Vec::new();
     let full = problem.full_density;
     let mut on_save = |s: &mut Solver| -> Result<()> {
-        let obs = s.observables();
+        let (obs, density) = match pool {
+            Some(p) => p.install(|| (s.observables(), if full { Some(s.density()) } else { None })),
+            None => (s.observables(), if full { Some(s.density()) } else { None }),
+        };
         let t = s.time();
-        let density = if full { Some(s.density()) } else { None };
         on_frame(&Frame {
             index: times.len(),
             t,
@@ -133,6 +157,7 @@ pub fn solve(
     let wall = solver.run(
         problem.n_steps,
         problem.save_every_steps,
+        pool,
         &mut on_save,
         on_step,
     )?;
@@ -213,7 +238,7 @@ pub fn solve(
                 0.0
             },
         },
-        threads: rayon::current_num_threads(),
+        threads,
         limit_state,
         warnings,
     })

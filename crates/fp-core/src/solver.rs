@@ -337,10 +337,15 @@ impl Solver {
     /// Run `n_steps`, calling `on_save` at step 0 and every `save_every` steps (and at the
     /// last step), and `on_step` after every step; either may stop the run by returning
     /// `ControlFlow::Break`, which gives [`FpError::Interrupted`].
+    ///
+    /// With `pool`, every step runs its parallel work on that rayon pool while the loop
+    /// itself (and so `on_step`, `on_save`) stays on the calling thread, e.g. Python's
+    /// main thread, where Ctrl-C can be noticed.
     pub fn run(
         &mut self,
         n_steps: usize,
         save_every: usize,
+        pool: Option<&rayon::ThreadPool>,
         on_save: &mut dyn FnMut(&mut Solver) -> Result<()>,
         on_step: &mut dyn FnMut(&StepInfo) -> ControlFlow<()>,
     ) -> Result<f64> {
@@ -350,7 +355,10 @@ impl Solver {
         }
         let save_every = save_every.max(1);
         for k in 1..=n_steps {
-            let info = self.step()?;
+            let info = match pool {
+                Some(p) => p.install(|| self.step())?,
+                None => self.step()?,
+            };
             if on_step(&info).is_break() {
                 return Err(FpError::Interrupted {
                     t: self.t,

@@ -236,40 +236,38 @@ impl Problem_ {
             Vec::new();
         let mut callback_error: Option<PyErr> = None;
         let result = py.detach(|| {
-            pool.install(|| {
-                let mut on_frame = |f: &Frame| -> fp_core::Result<()> {
-                    if let Some(w) = writer.as_mut() {
-                        w.write_frame(f).map_err(|e| FpError::TableFile {
-                            path: "solution.zarr".into(),
-                            detail: e.to_string(),
-                        })?;
+            let mut on_frame = |f: &Frame| -> fp_core::Result<()> {
+                if let Some(w) = writer.as_mut() {
+                    w.write_frame(f).map_err(|e| FpError::TableFile {
+                        path: "solution.zarr".into(),
+                        detail: e.to_string(),
+                    })?;
+                }
+                frames.push((
+                    f.obs.p_theta.clone(),
+                    f.obs.p_theta_h.clone(),
+                    f.obs.p_theta_k.clone(),
+                    f.obs.p_omega.clone(),
+                    f.density.map(|d| d.to_vec()),
+                ));
+                Ok(())
+            };
+            let mut on_step = |s: &fp_core::solver::StepInfo| -> ControlFlow<()> {
+                Python::attach(|py| {
+                    if let Err(e) = py.check_signals() {
+                        callback_error = Some(e);
+                        return ControlFlow::Break(());
                     }
-                    frames.push((
-                        f.obs.p_theta.clone(),
-                        f.obs.p_theta_h.clone(),
-                        f.obs.p_theta_k.clone(),
-                        f.obs.p_omega.clone(),
-                        f.density.map(|d| d.to_vec()),
-                    ));
-                    Ok(())
-                };
-                let mut on_step = |s: &fp_core::solver::StepInfo| -> ControlFlow<()> {
-                    Python::attach(|py| {
-                        if let Err(e) = py.check_signals() {
+                    if let Some(cb) = &progress {
+                        if let Err(e) = cb.call1(py, (s.step as f64 / n_steps as f64,)) {
                             callback_error = Some(e);
                             return ControlFlow::Break(());
                         }
-                        if let Some(cb) = &progress {
-                            if let Err(e) = cb.call1(py, (s.step as f64 / n_steps as f64,)) {
-                                callback_error = Some(e);
-                                return ControlFlow::Break(());
-                            }
-                        }
-                        ControlFlow::Continue(())
-                    })
-                };
-                fp_core::run::solve(&problem, &mut on_frame, &mut on_step)
-            })
+                    }
+                    ControlFlow::Continue(())
+                })
+            };
+            fp_core::run::solve_in(&problem, Some(&pool), &mut on_frame, &mut on_step)
         });
         let summary = match result {
             Ok(s) => s,
