@@ -14,7 +14,7 @@ use std::time::{Duration, Instant};
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 use fp_core::model::linear::LinearModel;
 use fp_core::model::two_link::{Preset, TwoLinkModel};
-use fp_core::model::{Model, VelDiffusion};
+use fp_core::model::Model;
 use fp_core::scheme::{angle_pass, velocity_pass, AngleOrder, SchemeParams};
 use fp_core::solver::{gaussian_density, Solver};
 use fp_core::Grid;
@@ -27,15 +27,7 @@ fn sizes() -> Vec<usize> {
 }
 
 fn linear() -> LinearModel {
-    LinearModel {
-        stiffness: [4.0, 2.25],
-        damping: [0.8, 0.5],
-        diffusion: VelDiffusion {
-            d33: 0.4,
-            d34: 0.1,
-            d44: 0.3,
-        },
-    }
+    LinearModel::reference_oscillator()
 }
 
 fn grid(n: usize) -> Grid {

@@ -20,15 +20,7 @@ struct Case {
 
 fn case_4d() -> Case {
     Case {
-        model: LinearModel {
-            stiffness: [4.0, 2.25],
-            damping: [0.8, 0.5],
-            diffusion: VelDiffusion {
-                d33: 0.4,
-                d34: 0.1,
-                d44: 0.3,
-            },
-        },
+        model: LinearModel::reference_oscillator(),
         mean: [0.3, -0.2, 0.0, 0.5],
         std: [0.45, 0.4, 0.6, 0.5],
         t_end: 0.5,

@@ -11,6 +11,7 @@ what `summary.json` holds. The numerical work is done by the Rust core (`fpgait.
 the same code the `fpgait` command runs.
 """
 
+from . import config as config
 from ._api import Problem as Problem
 from ._api import check as check
 from ._api import open_solution as open_solution
@@ -34,6 +35,7 @@ __all__ = [
     "ProgressMeter",
     "TqdmProgress",
     "check",
+    "config",
     "open_solution",
     "solve",
 ]

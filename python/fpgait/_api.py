@@ -35,7 +35,7 @@ class Problem:
 
     def __init__(
         self,
-        config: "str | os.PathLike | Mapping[str, Any]",
+        config: "str | os.PathLike | Mapping[str, Any] | fpgait.config.Config",
         /,
         *,
         tables: Mapping[str, np.ndarray] | None = None,
@@ -46,6 +46,8 @@ class Problem:
         overrides = {k: v for k, v in (("t_end", t_end), ("dt", dt), ("splitting", splitting)) if v is not None}
         if tables is not None:
             tables = {k: _float64(k, v) for k, v in tables.items()}
+        if hasattr(config, "to_dict") and not isinstance(config, Mapping):
+            config = config.to_dict()
         if isinstance(config, Mapping):
             self._inner = self._from_dict(dict(config), overrides, os.getcwd(), tables)
             return
@@ -103,6 +105,8 @@ def _read(config) -> tuple[str, str]:
 
 
 def _problem(config, **kw) -> Problem:
+    if hasattr(config, "to_dict") and not isinstance(config, Mapping):
+        config = config.to_dict()
     if isinstance(config, Problem):
         if any(v is not None for v in kw.values()):
             raise TypeError("overrides cannot be applied to an existing Problem; pass them when building it")

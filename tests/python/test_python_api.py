@@ -255,3 +255,23 @@ def test_example_script_plots_the_knee_marginal(tmp_path):
 
     img = mpimg.imread(png)
     assert img.std() > 0.05  # not blank
+
+
+def test_typed_config_builders_match_the_toml_config():
+    import tomllib
+
+    from fpgait.config import Config, Gaussian, Grid, Knee, LimitState, Time, TorqueNoise, TwoLink
+
+    cfg = Config(
+        grid=Grid(n=(16, 16, 10, 10), omega_h=(-6.0, 10.0), omega_k=(-12.0, 12.0)),
+        model=TwoLink(preset="adult", knee=Knee(valve=0.5)),
+        noise=TorqueNoise(torque_std=(0.5, 0.25)),
+        initial=Gaussian(mean=(-0.17, 0.70, 3.5, 6.0), std=(0.1, 0.1, 0.5, 0.5)),
+        time=Time(t_end=0.1, dt=0.01),
+        limit_state=LimitState(),
+    )
+    a = fpgait.solve(cfg).to_xarray()
+    b = fpgait.solve(tomllib.loads(SWING.read_text())).to_xarray()
+    np.testing.assert_array_equal(a.p_theta.values, b.p_theta.values)
+    with pytest.raises(fpgait.ConfigError, match="model.knee.valve"):
+        fpgait.check(Config(grid=cfg.grid, model=TwoLink(knee=Knee(valve=2.0)), noise=cfg.noise, initial=cfg.initial, time=cfg.time))

@@ -1,7 +1,7 @@
 //! Paper scheme on the damped linear two-oscillator of NUMERICS-NOTES: relative variance
 //! error at t = 1 s for a few grids. `cargo run --release --example linear_check -- 32 40`
 use fp_core::exact::{linear_moments, max_rel_variance_error};
-use fp_core::model::{linear::LinearModel, VelDiffusion};
+use fp_core::model::linear::LinearModel;
 use fp_core::scheme::{SchemeParams, Splitting};
 use fp_core::solver::{gaussian_density, Solver};
 use fp_core::Grid;
@@ -13,15 +13,7 @@ fn main() {
         .filter_map(|a| a.parse().ok())
         .collect();
     let strang = std::env::var("STRANG").is_ok();
-    let model = LinearModel {
-        stiffness: [4.0, 2.25],
-        damping: [0.8, 0.5],
-        diffusion: VelDiffusion {
-            d33: 0.4,
-            d34: 0.1,
-            d44: 0.3,
-        },
-    };
+    let model = LinearModel::reference_oscillator();
     let std = [0.45, 0.4, 0.6, 0.5];
     for n in ns {
         let grid = Grid::two_dof([n; 4], [-5.0, 5.0], [-5.0, 5.0]).unwrap();

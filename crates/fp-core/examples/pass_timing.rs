@@ -16,15 +16,7 @@ fn main() {
         .nth(1)
         .and_then(|a| a.parse().ok())
         .unwrap_or(64);
-    let lin: Arc<dyn Model> = Arc::new(LinearModel {
-        stiffness: [4.0, 2.25],
-        damping: [0.8, 0.5],
-        diffusion: VelDiffusion {
-            d33: 0.4,
-            d34: 0.1,
-            d44: 0.3,
-        },
-    });
+    let lin: Arc<dyn Model> = Arc::new(LinearModel::reference_oscillator());
     let tl: Arc<dyn Model> = Arc::new(TwoLinkModel::preset(Preset::Adult, 75.0, 1.75));
     {
         use rayon::prelude::*;

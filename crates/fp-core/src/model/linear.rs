@@ -18,6 +18,21 @@ pub struct LinearModel {
 }
 
 impl LinearModel {
+    /// The damped two-oscillator with correlated velocity noise used as the reference
+    /// case throughout fpgait's tests and benchmarks (and in NUMERICS-NOTES):
+    /// stiffness 4 and 2.25 1/s², damping 0.8 and 0.5 1/s, `D = [[0.4, 0.1], [0.1, 0.3]]`.
+    pub fn reference_oscillator() -> Self {
+        LinearModel {
+            stiffness: [4.0, 2.25],
+            damping: [0.8, 0.5],
+            diffusion: VelDiffusion {
+                d33: 0.4,
+                d34: 0.1,
+                d44: 0.3,
+            },
+        }
+    }
+
     /// The 4x4 drift matrix `A` with `a(x) = A x`.
     pub fn drift_matrix(&self) -> [[f64; 4]; 4] {
         let [k1, k2] = self.stiffness;
