@@ -87,6 +87,14 @@ pub fn run(path: &Path, threads: Option<usize>) -> miette::Result<()> {
         pf.peclet_max,
         100.0 * pf.peclet_fraction_above_1
     );
+    if pf.peclet_fraction_above_2 > 0.25 {
+        println!(
+            "warning: on {:.0} % of the velocity faces |w| > 2, where the Chang-Cooper stage's numerical \
+             diffusion (about |b| dw / 2) exceeds the physical diffusion: the paper scheme will over-spread \
+             the density; refine the velocity grid (or narrow grid.omega_h / grid.omega_k)",
+            100.0 * pf.peclet_fraction_above_2
+        );
+    }
     println!("ok");
     Ok(())
 }

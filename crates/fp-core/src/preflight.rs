@@ -25,6 +25,9 @@ pub struct Preflight {
     pub peclet_max: f64,
     /// Fraction of those faces with `|w| > 1` (Chang–Cooper close to upwind).
     pub peclet_fraction_above_1: f64,
+    /// Fraction with `|w| > 2`: there the scheme's numerical diffusion (about
+    /// `|b| d omega / 2 = D |w| / 2` for upwind-like Chang–Cooper) exceeds the physical one.
+    pub peclet_fraction_above_2: f64,
 }
 
 /// Compute the [`Preflight`] numbers for `problem` on `threads` threads.
@@ -32,7 +35,7 @@ pub fn preflight(problem: &Problem, threads: usize) -> Preflight {
     let g = &problem.grid;
     let (c, ns) = angle_substeps(g, problem.dt, problem.scheme.cfl_max);
     let [nh, nk, nwh, nwk] = g.n;
-    let per_plane: Vec<(f64, f64, f64, usize, usize)> = (0..nh * nk)
+    let per_plane: Vec<(f64, f64, f64, usize, usize, usize)> = (0..nh * nk)
         .into_par_iter()
         .map_init(
             || PlaneCoeffs::new(g),
@@ -41,6 +44,7 @@ pub fn preflight(problem: &Problem, threads: usize) -> Preflight {
                 let d34 = co.d34.iter().fold(0.0f64, |m, v| m.max(v.abs()));
                 let (mut lo, mut hi, mut above, mut count) =
                     (f64::INFINITY, 0.0f64, 0usize, 0usize);
+                let mut above2 = 0usize;
                 let mut visit = |b: f64, d: f64, dw: f64| {
                     if d > 0.0 {
                         let w = (b * dw / d).abs();
@@ -49,6 +53,9 @@ pub fn preflight(problem: &Problem, threads: usize) -> Preflight {
                         count += 1;
                         if w > 1.0 {
                             above += 1;
+                        }
+                        if w > 2.0 {
+                            above2 += 1;
                         }
                     }
                 };
@@ -62,13 +69,15 @@ pub fn preflight(problem: &Problem, threads: usize) -> Preflight {
                         visit(co.bk[f * nwh + l], co.dk[f * nwh + l], g.d[3]);
                     }
                 }
-                (d34, lo, hi, above, count)
+                (d34, lo, hi, above, count, above2)
             },
         )
         .collect();
     let mut d34 = 0.0f64;
     let (mut lo, mut hi, mut above, mut count) = (f64::INFINITY, 0.0f64, 0usize, 0usize);
-    for (a, b, c, d, e) in per_plane {
+    let mut above2 = 0usize;
+    for (a, b, c, d, e, f) in per_plane {
+        above2 += f;
         d34 = d34.max(a);
         lo = lo.min(b);
         hi = hi.max(c);
@@ -91,6 +100,11 @@ pub fn preflight(problem: &Problem, threads: usize) -> Preflight {
         peclet_max: hi,
         peclet_fraction_above_1: if count > 0 {
             above as f64 / count as f64
+        } else {
+            0.0
+        },
+        peclet_fraction_above_2: if count > 0 {
+            above2 as f64 / count as f64
         } else {
             0.0
         },

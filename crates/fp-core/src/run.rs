@@ -202,6 +202,18 @@ pub fn solve_in(
             diag.max_wall_mass
         ));
     }
+    let pf = match pool {
+        Some(p) => p.install(|| crate::preflight::preflight(problem, threads)),
+        None => crate::preflight::preflight(problem, threads),
+    };
+    if pf.peclet_fraction_above_2 > 0.25 {
+        warnings.push(format!(
+            "on {:.0} % of the velocity faces the local Peclet number |w| > 2: there the Chang-Cooper \
+             stage is close to upwind and its numerical diffusion exceeds the physical one, so the \
+             density spreads too fast; refine the velocity grid",
+            100.0 * pf.peclet_fraction_above_2
+        ));
+    }
     if diag.min_density < 0.0 {
         warnings.push(format!(
             "the explicit cross-diffusion stage produced negative density values (min {:.3e})",
