@@ -481,3 +481,92 @@ fn fast_expm1_matches_the_c_library_to_a_few_ulp() {
     assert_eq!(expm1_nonpositive(f64::NEG_INFINITY), -1.0);
     assert_eq!(expm1_nonpositive(-800.0), -1.0);
 }
+
+#[test]
+fn fused_chang_cooper_sweep_equals_the_assembled_tridiagonal_solve() {
+    let mut rng = StdRng::seed_from_u64(5);
+    let (n, nb, dw, dt) = (37usize, 5usize, 0.3, 0.07);
+    let b: Vec<f64> = (0..(n + 1) * nb)
+        .map(|_| rng.random_range(-20.0..20.0))
+        .collect();
+    let d: Vec<f64> = (0..(n + 1) * nb)
+        .map(|_| rng.random_range(0.0..2.0))
+        .collect();
+    let p0: Vec<f64> = (0..n * nb).map(|_| rng.random::<f64>()).collect();
+    let mut fused = p0.clone();
+    chang_cooper_implicit(
+        &mut fused,
+        n,
+        nb,
+        &b,
+        &d,
+        dw,
+        dt,
+        &mut ChangCooperWork::default(),
+    );
+    // Assemble rows -a_j p_{j-1} + (1 + a_{j+1} + b_j) p_j - b_{j+1} p_{j+1} = p_j^n.
+    let lam = dt / dw;
+    let (mut sub, mut diag, mut sup) = (vec![0.0; n * nb], vec![1.0; n * nb], vec![0.0; n * nb]);
+    for f in 1..n {
+        for l in 0..nb {
+            let (a, bw) = chang_cooper_weights(b[f * nb + l], d[f * nb + l], dw);
+            diag[(f - 1) * nb + l] += lam * a;
+            sup[(f - 1) * nb + l] = -lam * bw;
+            diag[f * nb + l] += lam * bw;
+            sub[f * nb + l] = -lam * a;
+        }
+    }
+    let mut x = p0.clone();
+    solve_tridiagonal_batched(&sub, &diag, &sup, &mut x, n, nb, &mut vec![0.0; n * nb]);
+    for i in 0..n * nb {
+        assert!(
+            (x[i] - fused[i]).abs() <= 1e-13 * (1.0 + x[i].abs()),
+            "cell {i}: {} vs {}",
+            fused[i],
+            x[i]
+        );
+    }
+}
+
+#[test]
+fn blocked_layout_is_a_bijection_with_ragged_blocks() {
+    use fp_core::layout::Blocking;
+    for n in [
+        [5usize, 7, 9, 11],
+        [4, 4, 4, 8],
+        [12, 1, 10, 1],
+        [3, 3, 3, 3],
+    ] {
+        let blk = Blocking::new(n);
+        let len: usize = n.iter().product();
+        let mut seen = vec![false; len];
+        for i0 in 0..n[0] {
+            for i1 in 0..n[1] {
+                for i2 in 0..n[2] {
+                    for i3 in 0..n[3] {
+                        let k = blk.index([i0, i1, i2, i3]);
+                        assert!(
+                            k < len && !seen[k],
+                            "{n:?}: index {k} repeated or out of range"
+                        );
+                        seen[k] = true;
+                    }
+                }
+            }
+        }
+        let c: Vec<f64> = (0..len).map(|i| i as f64).collect();
+        let mut b = vec![0.0; len];
+        let mut back = vec![0.0; len];
+        blk.to_blocked(&c, &mut b);
+        blk.to_c_order(&b, &mut back);
+        assert_eq!(c, back);
+        // C order is itself a blocking.
+        let co = Blocking::c_order(n);
+        assert!((0..len).all(|i| co.index([
+            i / (n[1] * n[2] * n[3]),
+            i / (n[2] * n[3]) % n[1],
+            i / n[3] % n[2],
+            i % n[3]
+        ]) == i));
+    }
+}
