@@ -286,3 +286,46 @@ fn a_grid_too_large_is_refused_before_allocating() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert_has(&err, &["25600000000 cells", "available", "fewer cells"]);
 }
+
+#[test]
+fn colored_noise_solves_the_telegraph_equation_with_the_same_outputs() {
+    let g = good().replace(
+        "kind = \"white\"",
+        "kind = \"colored\"\ntau_c = 0.05\ninitial_rate = \"consistent\"",
+    );
+    let dir = tmpdir("colored");
+    let cfg = dir.join("colored.toml");
+    std::fs::write(&cfg, g).unwrap();
+    let out = bin()
+        .arg("solve")
+        .arg(&cfg)
+        .arg("--out")
+        .arg(dir.join("o"))
+        .arg("--quiet")
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("o/summary.json")).unwrap())
+            .unwrap();
+    let t = &s["telegraph"];
+    assert_eq!(t["tau_c"], 0.05);
+    assert_eq!(t["initial_rate"], "consistent");
+    assert!(t["front_speed_bound"][0].as_f64().unwrap() > 0.0);
+    assert!(t["max_negative_mass"].is_number());
+    assert!(dir.join("o/solution.zarr/p_theta/zarr.json").exists());
+    let m = bad(
+        "tau",
+        &good().replace("kind = \"white\"", "kind = \"colored\""),
+    );
+    assert_has(&m, &["noise.tau_c", "missing", "correlation time"]);
+    let m = bad(
+        "tau2",
+        &good().replace("kind = \"white\"", "kind = \"white\"\ntau_c = 0.1"),
+    );
+    assert_has(&m, &["noise.tau_c", "colored"]);
+}

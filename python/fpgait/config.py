@@ -130,10 +130,17 @@ class Table:
 
 @dataclass
 class TorqueNoise:
-    """Generalized-torque white noise `[sigma_h, sigma_k]` (single link: `[sigma]`), N m s^½."""
+    """Generalized-torque noise `[sigma_h, sigma_k]` (single link: `[sigma]`), N m s^½;
+    white, or coloured with correlation time `tau_c` (s)."""
 
     torque_std: Sequence[float]
+    tau_c: float | None = None  # s; set for coloured noise (telegraph equation)
+    initial_rate: Literal["zero", "consistent"] | None = None
     kind: str = field(default="white", init=False)
+
+    def __post_init__(self) -> None:
+        if self.tau_c is not None:
+            self.kind = "colored"
 
 
 @dataclass
@@ -141,7 +148,13 @@ class Diffusion:
     """Constant velocity diffusion `[[D33, D34], [D34, D44]]` (1 DOF: a number), rad²/s³."""
 
     diffusion: float | Sequence[Sequence[float]]
+    tau_c: float | None = None  # s; set for coloured noise (telegraph equation)
+    initial_rate: Literal["zero", "consistent"] | None = None
     kind: str = field(default="white", init=False)
+
+    def __post_init__(self) -> None:
+        if self.tau_c is not None:
+            self.kind = "colored"
 
 
 @dataclass

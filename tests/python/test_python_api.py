@@ -275,3 +275,23 @@ def test_typed_config_builders_match_the_toml_config():
     np.testing.assert_array_equal(a.p_theta.values, b.p_theta.values)
     with pytest.raises(fpgait.ConfigError, match="model.knee.valve"):
         fpgait.check(Config(grid=cfg.grid, model=TwoLink(knee=Knee(valve=2.0)), noise=cfg.noise, initial=cfg.initial, time=cfg.time))
+
+
+def test_colored_noise_from_python():
+    from fpgait.config import Config, Diffusion, Gaussian, Grid1D, Linear, Time
+
+    cfg = Config(
+        grid=Grid1D(n=(8, 200), omega=(-4.0, 4.0)),
+        model=Linear(stiffness=(0.0,), damping=(0.0,)),
+        noise=Diffusion(diffusion=0.5, tau_c=0.25),
+        initial=Gaussian(mean=(0.0, 0.0), std=(1.0, 0.15)),
+        time=Time(t_end=0.5, dt=0.001),
+    )
+    sol = fpgait.solve(cfg)
+    tel = sol.summary["telegraph"]
+    assert tel["tau_c"] == 0.25
+    assert tel["front_speed_bound"][0] == pytest.approx(np.sqrt(0.5 / 0.25))
+    # The front speed the solution shows does not exceed the equation's bound by more than
+    # the level-set measure's cell-width jitter.
+    assert tel["front_speed_measured"][0] <= tel["front_speed_bound"][0] * 1.25
+    assert sol.to_xarray().attrs["equation"]["name"] == "telegraph"

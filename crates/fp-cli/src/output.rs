@@ -71,6 +71,13 @@ pub fn store_attrs(
         "scheme".into(),
         json!({"name": "paper", "splitting": p.scheme.splitting, "cfl": p.scheme.cfl_max, "limiter": p.scheme.limiter}),
     );
+    attrs.insert(
+        "equation".into(),
+        match p.telegraph {
+            None => json!({"name": "fokker_planck"}),
+            Some((tau, rate)) => json!({"name": "telegraph", "tau_c": tau, "initial_rate": rate}),
+        },
+    );
     attrs
 }
 

@@ -110,8 +110,12 @@ pub struct ModelConfig {
 #[derive(Debug, Clone, Copy, Default, Deserialize, Serialize, PartialEq, Eq)]
 #[serde(rename_all = "snake_case")]
 pub enum NoiseKind {
+    /// White noise: the Fokker–Planck equation.
     #[default]
     White,
+    /// Exponentially correlated noise with correlation time `noise.tau_c`: the telegraph
+    /// equation `tau_c p_tt + p_t = L p`.
+    Colored,
 }
 
 /// `noise.diffusion`: a number (1 DOF) or the 2x2 velocity block.
@@ -130,6 +134,10 @@ pub struct NoiseConfig {
     pub diffusion: Option<DiffusionSpec>,
     /// `[sigma_h, sigma_k]` (two_link) or `[sigma]` (single_link), N m s^(1/2).
     pub torque_std: Option<Vec<f64>>,
+    /// Correlation time (s) of coloured noise (`kind = "colored"` only).
+    pub tau_c: Option<f64>,
+    /// `"zero"` (default) or `"consistent"`: the telegraph solve's initial rate `p_t(0)`.
+    pub initial_rate: Option<crate::operator::telegraph::InitialRate>,
 }
 
 #[derive(Debug, Clone, Copy, Default, Deserialize, Serialize, PartialEq, Eq)]
@@ -202,6 +210,8 @@ pub struct Problem {
     pub save_every_steps: usize,
     pub full_density: bool,
     pub limit_state: Option<LimitState>,
+    /// Coloured noise: `(tau_c, initial rate)` of the telegraph equation.
+    pub telegraph: Option<(f64, crate::operator::telegraph::InitialRate)>,
     /// The config it came from.
     pub config: Config,
 }
@@ -805,7 +815,31 @@ fn build_problem(c: &Config, base_dir: &Path, tables: Option<TableSource>) -> Re
             })
         }
     };
+    let telegraph = match c.noise.kind {
+        NoiseKind::White => {
+            if c.noise.tau_c.is_some() || c.noise.initial_rate.is_some() {
+                return Err(FpError::config(
+                    "noise.tau_c",
+                    "set",
+                    "`noise.tau_c` / `noise.initial_rate` only with `noise.kind = \"colored\"`",
+                ));
+            }
+            None
+        }
+        NoiseKind::Colored => {
+            let tau = c.noise.tau_c.ok_or_else(|| {
+                FpError::config(
+                    "noise.tau_c",
+                    "missing",
+                    "the noise correlation time in s (> 0) for `noise.kind = \"colored\"`",
+                )
+            })?;
+            let tau = positive("noise.tau_c", tau, "s")?;
+            Some((tau, c.noise.initial_rate.unwrap_or_default()))
+        }
+    };
     Ok(Problem {
+        telegraph,
         grid,
         model,
         scheme: SchemeParams {

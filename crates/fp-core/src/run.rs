@@ -44,6 +44,19 @@ pub struct LimitStateResult {
     pub reached: bool,
 }
 
+/// Coloured-noise report: correlation time, the largest front speed the telegraph
+/// equation allows along each velocity axis, `sqrt(max D / tau_c)`, and the measured
+/// spreading speed of the `1e-4 .. 1 - 1e-4` quantile range of the velocity marginals
+/// (largest over consecutive frames), in rad/s per s.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct TelegraphReport {
+    pub tau_c: f64,
+    pub initial_rate: crate::operator::telegraph::InitialRate,
+    pub front_speed_bound: [f64; 2],
+    pub front_speed_measured: [f64; 2],
+    pub max_negative_mass: f64,
+}
+
 /// Everything a solve returns besides the per-frame data already handed to the sink.
 #[derive(Debug, Clone, Serialize)]
 pub struct SolveSummary {
@@ -61,6 +74,8 @@ pub struct SolveSummary {
     pub threads: usize,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub limit_state: Option<LimitStateResult>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub telegraph: Option<TelegraphReport>,
     pub warnings: Vec<String>,
 }
 
@@ -118,13 +133,17 @@ pub fn solve_in(
     // using rayon's global pool would deadlock on it (Python data loaders fork).
     let build = || {
         let p0 = gaussian_density(&grid, problem.initial_mean, problem.initial_std);
-        Solver::new(
+        let s = Solver::new(
             grid.clone(),
             problem.model.clone(),
             problem.scheme,
             problem.dt,
             p0,
-        )
+        );
+        match problem.telegraph {
+            Some((tau, rate)) => s.with_telegraph(tau, rate),
+            None => s,
+        }
     };
     let mut solver = match pool {
         Some(p) => p.install(build),
@@ -134,6 +153,7 @@ pub fn solve_in(
     let mut moments = Moments::default();
     let mut marg_h: Vec<Vec<f64>> = Vec::new();
     let mut marg_k: Vec<Vec<f64>> = Vec::new();
+    let mut marg_w: Vec<Vec<f64>> = Vec::new();
     let full = problem.full_density;
     let mut on_save = |s: &mut Solver| -> Result<()> {
         let (obs, density) = match pool {
@@ -151,6 +171,7 @@ pub fn solve_in(
         moments.mean.push(obs.mean);
         moments.cov.push(obs.cov);
         marg_h.push(obs.p_theta_h.clone());
+        marg_w.push(obs.p_omega.clone());
         marg_k.push(obs.p_theta_k.clone());
         Ok(())
     };
@@ -194,7 +215,36 @@ pub fn solve_in(
     let limit_state = problem
         .limit_state
         .map(|ls| limit_state(&grid, &ls, &times, &marg_k, &quantiles["theta_k_deg"]));
+    let telegraph = problem.telegraph.map(|(tau, rate)| {
+        let (mut d33, mut d44) = (0.0f64, 0.0f64);
+        for ih in 0..grid.n[0] {
+            for ik in 0..grid.n[1] {
+                let x = [
+                    grid.centre(Axis::ThetaH, ih),
+                    grid.centre(Axis::ThetaK, ik),
+                    0.0,
+                    0.0,
+                ];
+                let d = problem.model.diffusion(x);
+                d33 = d33.max(d.d33);
+                d44 = d44.max(d.d44);
+            }
+        }
+        TelegraphReport {
+            tau_c: tau,
+            initial_rate: rate,
+            front_speed_bound: [(d33 / tau).sqrt(), (d44 / tau).sqrt()],
+            front_speed_measured: front_speeds(&grid, &times, &marg_w),
+            max_negative_mass: diag.max_negative_mass,
+        }
+    });
     let mut warnings = Vec::new();
+    if diag.max_negative_mass > 0.0 {
+        warnings.push(format!(
+            "the telegraph solution has negative values (largest negative mass {:.3e}); they are kept, not clipped",
+            diag.max_negative_mass
+        ));
+    }
     if let Some(step) = diag.wall_warning_step {
         warnings.push(format!(
             "mass {:.2e} reached the outermost velocity cells (first at step {step}): the velocity \
@@ -252,8 +302,54 @@ pub fn solve_in(
         },
         threads,
         limit_state,
+        telegraph,
         warnings,
     })
+}
+
+/// Largest speed (over consecutive frames) at which the half-width between the `1e-4`
+/// and `1 - 1e-4` quantiles of each 1D velocity marginal grows.
+fn front_speeds(grid: &Grid, times: &[f64], p_omega: &[Vec<f64>]) -> [f64; 2] {
+    let (nwh, nwk) = (grid.n[2], grid.n[3]);
+    // Half-width between the 1e-4 and 1 - 1e-4 quantiles: a front position that the
+    // scheme's exponentially small tails (mass ~1e-6 beyond the front) do not move.
+    let half_width = |m: &[f64], lo: f64, d: f64| -> f64 {
+        0.5 * (quantile(m, lo, d, 1.0 - 1e-4) - quantile(m, lo, d, 1e-4))
+    };
+    let mut out = [0.0f64; 2];
+    for axis in 0..2 {
+        let (n, d) = if axis == 0 {
+            (nwh, grid.d[2])
+        } else {
+            (nwk, grid.d[3])
+        };
+        if n < 2 {
+            continue;
+        }
+        let marginals: Vec<Vec<f64>> = p_omega
+            .iter()
+            .map(|pw| {
+                (0..n)
+                    .map(|i| {
+                        if axis == 0 {
+                            (0..nwk).map(|j| pw[i * nwk + j]).sum()
+                        } else {
+                            (0..nwh).map(|j| pw[j * nwk + i]).sum()
+                        }
+                    })
+                    .collect()
+            })
+            .collect();
+        let lo = grid.lo[2 + axis];
+        let widths: Vec<f64> = marginals.iter().map(|m| half_width(m, lo, d)).collect();
+        for k in 1..widths.len() {
+            let dt = times[k] - times[k - 1];
+            if dt > 0.0 {
+                out[axis] = out[axis].max((widths[k] - widths[k - 1]) / dt);
+            }
+        }
+    }
+    out
 }
 
 fn limit_state(

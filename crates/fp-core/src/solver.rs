@@ -11,6 +11,7 @@ use crate::grid::{alloc_density, wrap_angle, Axis, Grid};
 use crate::layout::Blocking;
 use crate::model::Model;
 use crate::observables::Observables;
+use crate::operator::telegraph::{telegraph_update, InitialRate};
 use crate::scheme::{angle_pass, velocity_pass, AngleOrder, SchemeParams, Splitting};
 
 /// Mass in the outermost velocity cells above which the domain is reported too small.
@@ -31,6 +32,8 @@ pub struct StepInfo {
     pub max_advection_substeps: usize,
     pub cross_substeps: usize,
     pub wall_mass: f64,
+    /// Mass of the negative values (`sum max(-p, 0) dV`; telegraph solves only).
+    pub negative_mass: f64,
 }
 
 /// Aggregates of [`StepInfo`] over a run.
@@ -54,6 +57,8 @@ pub struct Diagnostics {
     pub max_wall_mass: f64,
     /// First step at which the wall mass exceeded [`WALL_MASS_WARNING`].
     pub wall_warning_step: Option<usize>,
+    /// Largest negative mass of a step (telegraph solves).
+    pub max_negative_mass: f64,
 }
 
 impl Default for Diagnostics {
@@ -70,6 +75,7 @@ impl Default for Diagnostics {
             max_cross_substeps: 0,
             max_wall_mass: 0.0,
             wall_warning_step: None,
+            max_negative_mass: 0.0,
         }
     }
 }
@@ -99,6 +105,7 @@ impl Diagnostics {
         self.max_advection_substeps = self.max_advection_substeps.max(s.max_advection_substeps);
         self.max_cross_substeps = self.max_cross_substeps.max(s.cross_substeps);
         upd(&mut self.max_wall_mass, s.wall_mass);
+        upd(&mut self.max_negative_mass, s.negative_mass);
         if s.wall_mass > WALL_MASS_WARNING && self.wall_warning_step.is_none() {
             self.wall_warning_step = Some(s.step);
         }
@@ -164,6 +171,15 @@ pub struct Solver {
     t: f64,
     steps: usize,
     diag: Diagnostics,
+    telegraph: Option<TelegraphState>,
+}
+
+/// State of a telegraph (coloured-noise) solve: the rate and the previous density.
+struct TelegraphState {
+    tau_c: f64,
+    initial_rate: InitialRate,
+    v: Vec<f64>,
+    p_old: Vec<f64>,
 }
 
 impl Solver {
@@ -196,7 +212,27 @@ impl Solver {
             t: 0.0,
             steps: 0,
             diag: Diagnostics::default(),
+            telegraph: None,
         }
+    }
+
+    /// Turn this solver into a telegraph-equation solver with correlation time `tau_c`
+    /// (s) ([`crate::operator::telegraph`]).
+    ///
+    /// # Panics
+    /// If `tau_c <= 0` or steps were already taken.
+    #[track_caller]
+    pub fn with_telegraph(mut self, tau_c: f64, initial_rate: InitialRate) -> Self {
+        assert!(tau_c > 0.0 && tau_c.is_finite(), "tau_c must be > 0");
+        assert_eq!(self.steps, 0, "with_telegraph before the first step");
+        let n = self.p.len();
+        self.telegraph = Some(TelegraphState {
+            tau_c,
+            initial_rate,
+            v: alloc_density(n),
+            p_old: alloc_density(n),
+        });
+        self
     }
 
     pub fn grid(&self) -> &Grid {
@@ -245,6 +281,52 @@ impl Solver {
     /// # Errors
     /// [`FpError::NonFiniteDensity`] if the density stops being finite.
     pub fn step(&mut self) -> Result<StepInfo> {
+        if self.telegraph.is_some() {
+            return self.step_telegraph();
+        }
+        self.step_fokker_planck()
+    }
+
+    fn step_telegraph(&mut self) -> Result<StepInfo> {
+        self.apply_scale();
+        let first = self.steps == 0;
+        {
+            let tel = self.telegraph.as_mut().unwrap();
+            tel.p_old
+                .par_iter_mut()
+                .zip(self.p.par_iter())
+                .for_each(|(o, &x)| *o = x);
+        }
+        let mut info = self.step_fokker_planck()?;
+        self.apply_scale();
+        let dv = self.grid.dv();
+        let tel = self.telegraph.as_mut().unwrap();
+        if first && tel.initial_rate == InitialRate::Consistent {
+            tel.v
+                .par_iter_mut()
+                .zip(self.p.par_iter().zip(tel.p_old.par_iter()))
+                .for_each(|(v, (&p, &o))| *v = p - o);
+        }
+        let a = (-self.dt / tel.tau_c).exp();
+        let (mass, neg, mn) = telegraph_update(&tel.p_old, &mut self.p, &mut tel.v, a);
+        info.mass_before_renorm = mass * dv;
+        info.negative_mass = neg * dv;
+        info.min_p = mn;
+        if !(info.mass_before_renorm.is_finite() && info.mass_before_renorm > 0.0) {
+            return Err(FpError::NonFiniteDensity {
+                step: self.steps,
+                t: self.t,
+                detail: format!("telegraph mass = {}", info.mass_before_renorm),
+            });
+        }
+        self.scale = 1.0 / info.mass_before_renorm;
+        // Replace the inner Fokker–Planck record of this step by the telegraph one.
+        self.diag.steps -= 1;
+        self.diag.record(&info);
+        Ok(info)
+    }
+
+    fn step_fokker_planck(&mut self) -> Result<StepInfo> {
         let dt = self.dt;
         let (a, v) = match self.params.splitting {
             Splitting::Lie => {
@@ -321,6 +403,7 @@ impl Solver {
             max_advection_substeps: a.max_substeps,
             cross_substeps: v.cross_substeps,
             wall_mass: v.wall_mass,
+            negative_mass: 0.0,
         };
         if !(v.mass_out.is_finite() && v.mass_out > 0.0) {
             return Err(FpError::NonFiniteDensity {
