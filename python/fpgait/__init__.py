@@ -1,13 +1,15 @@
 """fpgait: the stochastic swing leg's phase-space density, from Python.
 
 >>> import fpgait
->>> ds = fpgait.solve("examples/swing.toml")            # doctest: +SKIP
+>>> sol = fpgait.solve("examples/swing.toml")           # doctest: +SKIP
+>>> ds = sol.to_xarray()                                 # doctest: +SKIP
 >>> ds.p_theta_k.sel(time=0.125, method="nearest")      # doctest: +SKIP
+>>> sol.summary["limit_state"]                           # doctest: +SKIP
 
-`solve` accepts a config path, TOML text, a dict with the schema of the TOML config, or a
-`Problem`, and returns an `xarray.Dataset` with exactly the dims, variables, coordinates
-and attrs of the `solution.zarr` that `fpgait solve` writes; `ds.attrs["summary"]` holds
-what `summary.json` holds. The numerical work is done by the Rust core (`fpgait._core`),
+`solve` accepts a config path, TOML text, a dict with the schema of the TOML config, a
+`fpgait.config.Config`, or a `Problem`, and returns a `Solution`: `.to_xarray()` has
+exactly the dims, variables, coordinates and attrs of the `solution.zarr` that
+`fpgait solve` writes, and `.summary` holds what `summary.json` holds. The numerical work is done by the Rust core (`fpgait._core`),
 the same code the `fpgait` command runs.
 """
 
