@@ -118,11 +118,15 @@ fn linear_1dof_moments_converge_at_declared_order() {
             );
         }
         assert!(
-            ev[3] < 0.08,
+            ev[3] < 0.015,
             "{splitting:?}: 256-cell variance error {}",
             ev[3]
         );
-        assert!(em[3] < 0.01, "{splitting:?}: 256-cell mean error {}", em[3]);
+        assert!(
+            em[3] < 0.002,
+            "{splitting:?}: 256-cell mean error {}",
+            em[3]
+        );
     }
 }
 
@@ -144,7 +148,7 @@ fn linear_4d_moments_converge_at_declared_order() {
             ov[1] >= DECLARED_ORDER - ORDER_MARGIN,
             "{splitting:?}: observed order {ov:?} ({ev:?})"
         );
-        assert!(ev[2] < 0.1, "{splitting:?}: 40^4 variance error {}", ev[2]);
+        assert!(ev[2] < 0.08, "{splitting:?}: 40^4 variance error {}", ev[2]);
     }
 }
 
@@ -212,9 +216,6 @@ fn advection_and_chang_cooper_conserve_mass_in_the_full_solver() {
             "{info:?}"
         );
     }
-    let d = s.diagnostics();
-    // The cross stage leaks at the walls and undershoots; both are measured, not hidden.
-    assert!(d.cross_max_abs_change >= 0.0 && d.min_density.is_finite());
     let dv = s.grid().dv();
     let p = s.density();
     let mass: f64 = p.iter().sum::<f64>() * dv;

@@ -186,20 +186,26 @@ fn matches_the_goldstein_kac_solution_and_its_finite_front() {
         InitialRate::Zero,
     );
     let dw = grid.d[2];
-    let mut l1 = 0.0;
-    let mut beyond_num = 0.0;
-    for (j, &v) in pw.iter().enumerate() {
-        let w = grid.centre(fp_core::Axis::OmegaH, j);
-        l1 += (v - goldstein_kac(w, t_end, d, tau, sigma)).abs() * dw;
-        if w.abs() > c * t_end + 5.0 * sigma {
-            beyond_num += v * dw;
-        }
-    }
+    let centre = |j: usize| grid.centre(fp_core::Axis::OmegaH, j);
+    let mass_beyond_front = |m: &[f64]| -> f64 {
+        m.iter()
+            .enumerate()
+            .filter(|(j, _)| centre(*j).abs() > c * t_end + 5.0 * sigma)
+            .map(|(_, v)| v * dw)
+            .sum()
+    };
+    let l1: f64 = pw
+        .iter()
+        .enumerate()
+        .map(|(j, &v)| (v - goldstein_kac(centre(j), t_end, d, tau, sigma)).abs() * dw)
+        .sum();
+    let beyond_num = mass_beyond_front(&pw);
     eprintln!("Goldstein–Kac: L1 error {l1:.3e}, mass beyond the front {beyond_num:.3e}");
-    assert!(l1 < 0.05, "L1 distance to the closed form {l1}");
+    // Measured 1.2e-2 (first order in dt, second in dw).
+    assert!(l1 < 0.02, "L1 distance to the closed form {l1}");
     // Finite speed: (almost) nothing beyond c t + 5 sigma; the parabolic (FP) solution of
     // the same D puts several percent there.
-    assert!(beyond_num < 2e-3, "mass beyond the front {beyond_num}");
+    assert!(beyond_num < 2e-5, "mass beyond the front {beyond_num}");
     let (_, pw_fp, _) = run(
         free,
         &grid,
@@ -210,20 +216,14 @@ fn matches_the_goldstein_kac_solution_and_its_finite_front() {
         None,
         InitialRate::Zero,
     );
-    let beyond_fp: f64 = pw_fp
-        .iter()
-        .enumerate()
-        .filter(|(j, _)| grid.centre(fp_core::Axis::OmegaH, *j).abs() > c * t_end + 5.0 * sigma)
-        .map(|(_, v)| v * dw)
-        .sum();
+    let beyond_fp = mass_beyond_front(&pw_fp);
     assert!(
         beyond_fp > 10.0 * beyond_num.max(1e-6),
         "FP {beyond_fp} vs telegraph {beyond_num}"
     );
-    // Mass conserved to round-off before renormalization; negatives are reported.
+    // Mass conserved to round-off before renormalization.
     let diag = s.diagnostics();
     assert!(diag.max_abs_error_before_renorm < 1e-12, "{diag:?}");
-    assert!(diag.max_negative_mass >= 0.0);
 }
 
 #[test]

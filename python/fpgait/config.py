@@ -129,13 +129,11 @@ class Table:
 
 
 @dataclass
-class TorqueNoise:
-    """Generalized-torque noise `[sigma_h, sigma_k]` (single link: `[sigma]`), N m s^½;
-    white, or coloured with correlation time `tau_c` (s)."""
+class _Noise:
+    """White noise, or coloured noise (telegraph equation) when `tau_c` (s) is set."""
 
-    torque_std: Sequence[float]
-    tau_c: float | None = None  # s; set for coloured noise (telegraph equation)
-    initial_rate: Literal["zero", "consistent"] | None = None
+    tau_c: float | None = field(default=None, kw_only=True)
+    initial_rate: Literal["zero", "consistent"] | None = field(default=None, kw_only=True)
     kind: str = field(default="white", init=False)
 
     def __post_init__(self) -> None:
@@ -144,17 +142,17 @@ class TorqueNoise:
 
 
 @dataclass
-class Diffusion:
+class TorqueNoise(_Noise):
+    """Generalized-torque noise `[sigma_h, sigma_k]` (single link: `[sigma]`), N m s^½."""
+
+    torque_std: Sequence[float]
+
+
+@dataclass
+class Diffusion(_Noise):
     """Constant velocity diffusion `[[D33, D34], [D34, D44]]` (1 DOF: a number), rad²/s³."""
 
     diffusion: float | Sequence[Sequence[float]]
-    tau_c: float | None = None  # s; set for coloured noise (telegraph equation)
-    initial_rate: Literal["zero", "consistent"] | None = None
-    kind: str = field(default="white", init=False)
-
-    def __post_init__(self) -> None:
-        if self.tau_c is not None:
-            self.kind = "colored"
 
 
 @dataclass

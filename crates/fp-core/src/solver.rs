@@ -281,52 +281,54 @@ impl Solver {
     /// # Errors
     /// [`FpError::NonFiniteDensity`] if the density stops being finite.
     pub fn step(&mut self) -> Result<StepInfo> {
-        if self.telegraph.is_some() {
-            return self.step_telegraph();
-        }
-        self.step_fokker_planck()
-    }
-
-    fn step_telegraph(&mut self) -> Result<StepInfo> {
-        self.apply_scale();
-        let first = self.steps == 0;
-        {
-            let tel = self.telegraph.as_mut().unwrap();
-            tel.p_old
-                .par_iter_mut()
-                .zip(self.p.par_iter())
-                .for_each(|(o, &x)| *o = x);
-        }
-        let mut info = self.step_fokker_planck()?;
-        self.apply_scale();
-        let dv = self.grid.dv();
-        let tel = self.telegraph.as_mut().unwrap();
-        if first && tel.initial_rate == InitialRate::Consistent {
-            tel.v
-                .par_iter_mut()
-                .zip(self.p.par_iter().zip(tel.p_old.par_iter()))
-                .for_each(|(v, (&p, &o))| *v = p - o);
-        }
-        let a = (-self.dt / tel.tau_c).exp();
-        let (mass, neg, mn) = telegraph_update(&tel.p_old, &mut self.p, &mut tel.v, a);
-        info.mass_before_renorm = mass * dv;
-        info.negative_mass = neg * dv;
-        info.min_p = mn;
+        let info = if self.telegraph.is_some() {
+            self.telegraph_step()
+        } else {
+            self.splitting_step()
+        };
         if !(info.mass_before_renorm.is_finite() && info.mass_before_renorm > 0.0) {
             return Err(FpError::NonFiniteDensity {
                 step: self.steps,
                 t: self.t,
-                detail: format!("telegraph mass = {}", info.mass_before_renorm),
+                detail: format!("mass before renormalization = {}", info.mass_before_renorm),
             });
         }
+        // Renormalization is deferred to the next read of the density.
         self.scale = 1.0 / info.mass_before_renorm;
-        // Replace the inner Fokker–Planck record of this step by the telegraph one.
-        self.diag.steps -= 1;
         self.diag.record(&info);
         Ok(info)
     }
 
-    fn step_fokker_planck(&mut self) -> Result<StepInfo> {
+    /// One telegraph step ([`crate::operator::telegraph`]): the pending renormalization is
+    /// applied while saving `p_n`, and the splitting step's own renormalization inside the
+    /// rate update, so neither costs a pass of its own.
+    fn telegraph_step(&mut self) -> StepInfo {
+        let first = self.steps == 0;
+        {
+            let tel = self.telegraph.as_mut().unwrap();
+            let s = self.scale;
+            tel.p_old
+                .par_iter_mut()
+                .zip(self.p.par_iter())
+                .for_each(|(o, &x)| *o = x * s);
+        }
+        let mut info = self.splitting_step();
+        let tel = self.telegraph.as_mut().unwrap();
+        let init_rate = first && tel.initial_rate == InitialRate::Consistent;
+        let a = (-self.dt / tel.tau_c).exp();
+        let f = 1.0 / info.mass_before_renorm;
+        let (mass, neg, mn) =
+            telegraph_update(&tel.p_old, &mut self.p, &mut tel.v, a, f, init_rate);
+        let dv = self.grid.dv();
+        info.mass_before_renorm = mass * dv;
+        info.negative_mass = neg * dv;
+        info.min_p = mn;
+        info
+    }
+
+    /// One step of the directional splitting; leaves `p` unnormalized (its mass is
+    /// `mass_before_renorm`).
+    fn splitting_step(&mut self) -> StepInfo {
         let dt = self.dt;
         let (a, v) = match self.params.splitting {
             Splitting::Lie => {
@@ -391,7 +393,7 @@ impl Solver {
         };
         self.steps += 1;
         self.t = self.steps as f64 * dt;
-        let info = StepInfo {
+        StepInfo {
             step: self.steps,
             t: self.t,
             mass_in: a.mass_in,
@@ -404,17 +406,7 @@ impl Solver {
             cross_substeps: v.cross_substeps,
             wall_mass: v.wall_mass,
             negative_mass: 0.0,
-        };
-        if !(v.mass_out.is_finite() && v.mass_out > 0.0) {
-            return Err(FpError::NonFiniteDensity {
-                step: self.steps,
-                t: self.t,
-                detail: format!("mass before renormalization = {}", v.mass_out),
-            });
         }
-        self.scale = 1.0 / v.mass_out;
-        self.diag.record(&info);
-        Ok(info)
     }
 
     /// Run `n_steps`, calling `on_save` at step 0 and every `save_every` steps (and at the

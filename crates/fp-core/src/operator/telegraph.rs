@@ -46,9 +46,19 @@ pub enum InitialRate {
 /// Cells per reduction chunk (fixed, for thread-count independent sums).
 const CHUNK: usize = 1 << 14;
 
-/// `v <- a v + (1 - a) (p - p_old)`, `p <- p_old + v`. Returns `(sum p, sum of negative
-/// parts, min p)` over the new `p` (not yet multiplied by the cell volume).
-pub fn telegraph_update(p_old: &[f64], p: &mut [f64], v: &mut [f64], a: f64) -> (f64, f64, f64) {
+/// The rate update of one step, given `p_old = p_n` and `p = S p_n / f` (the splitting
+/// step's result before its renormalization by `f`):
+/// `v <- a v + (1 - a) (f p - p_old)`, `p <- p_old + v`. With `init_rate` the rate is
+/// first set to the increment (`p_t(0) = L p_0`). Returns `(sum p, sum of negative parts,
+/// min p)` over the new `p` (not yet multiplied by the cell volume).
+pub fn telegraph_update(
+    p_old: &[f64],
+    p: &mut [f64],
+    v: &mut [f64],
+    a: f64,
+    f: f64,
+    init_rate: bool,
+) -> (f64, f64, f64) {
     assert!(p_old.len() == p.len() && v.len() == p.len());
     let parts: Vec<(f64, f64, f64)> = p
         .par_chunks_mut(CHUNK)
@@ -58,7 +68,9 @@ pub fn telegraph_update(p_old: &[f64], p: &mut [f64], v: &mut [f64], a: f64) -> 
             let mut neg = 0.0;
             let mut mn = f64::INFINITY;
             for i in 0..p.len() {
-                let vi = a * v[i] + (1.0 - a) * (p[i] - po[i]);
+                let inc = f * p[i] - po[i];
+                let prev = if init_rate { inc } else { v[i] };
+                let vi = a * prev + (1.0 - a) * inc;
                 v[i] = vi;
                 let x = po[i] + vi;
                 p[i] = x;
