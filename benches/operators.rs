@@ -15,7 +15,7 @@ use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Through
 use fp_core::model::linear::LinearModel;
 use fp_core::model::two_link::{Preset, TwoLinkModel};
 use fp_core::model::Model;
-use fp_core::scheme::{angle_pass, velocity_pass, AngleOrder, SchemeParams};
+use fp_core::scheme::{angle_pass, velocity_pass, AngleOrder, Scheme, SchemeParams};
 use fp_core::solver::{gaussian_density, Solver};
 use fp_core::Grid;
 
@@ -84,7 +84,9 @@ fn bench_passes(c: &mut Criterion) {
                 BenchmarkId::new("chang_cooper_and_cross", format!("{t}t")),
                 |b| {
                     b.iter(|| {
-                        pl.install(|| velocity_pass(&g, &blk, &*model, &mut p, DT, DT, false))
+                        pl.install(|| {
+                            velocity_pass(&g, &blk, &*model, &mut p, DT, DT, false, Scheme::Paper)
+                        })
                     })
                 },
             );

@@ -37,4 +37,26 @@ pub enum Command {
         #[arg(long)]
         quiet: bool,
     },
+    /// Convergence study: solve CONFIG at a ladder of cells per axis and time steps for
+    /// each scheme; print errors of the final mean and covariance against the exact
+    /// Gaussian (linear model) or the finest run, and the observed orders.
+    Converge {
+        /// The TOML config (its grid.n and time.dt are replaced by the ladder).
+        config: PathBuf,
+        /// Cells per axis, comma separated.
+        #[arg(long, value_delimiter = ',', default_value = "16,24,32")]
+        cells: Vec<usize>,
+        /// Time steps (s), comma separated; default the config's dt.
+        #[arg(long, value_delimiter = ',')]
+        dt: Vec<f64>,
+        /// Schemes, comma separated (`paper`, `high_order`).
+        #[arg(long, value_delimiter = ',', default_value = "paper,high_order")]
+        scheme: Vec<String>,
+        /// Also write the report as JSON to this file.
+        #[arg(long)]
+        json: Option<PathBuf>,
+        /// Worker threads (default: all cores).
+        #[arg(long, env = "FPGAIT_NUM_THREADS")]
+        threads: Option<usize>,
+    },
 }

@@ -48,8 +48,17 @@ pub fn run(path: &Path, threads: Option<usize>) -> miette::Result<()> {
         } else {
             g.d[i]
         };
+        let kind = if i < 2 {
+            if g.periodic[i] {
+                "  periodic circle"
+            } else {
+                "  window, outflow edges (exits counted)"
+            }
+        } else {
+            "  zero-flux walls"
+        };
         println!(
-            "  {name:<8} [{:.4}, {:.4}]  d = {dd:.4} {unit}",
+            "  {name:<8} [{:.4}, {:.4}]  d = {dd:.4} {unit}{kind}",
             g.lo[i],
             g.hi(*a)
         );
@@ -62,12 +71,13 @@ pub fn run(path: &Path, threads: Option<usize>) -> miette::Result<()> {
         human_bytes(pf.memory_bytes)
     );
     println!(
-        "time     dt = {} s, {} steps to t = {} s, a frame every {} steps, {:?} splitting",
+        "time     dt = {} s, {} steps to t = {} s, a frame every {} steps, {:?} splitting, scheme {:?}",
         p.dt,
         p.n_steps,
         p.dt * p.n_steps as f64,
         p.save_every_steps,
-        p.scheme.splitting
+        p.scheme.splitting,
+        p.scheme.scheme
     );
     println!(
         "advect   largest sub-step Courant number {:.3} (limit {}), up to {} sub-steps per line",
@@ -87,11 +97,12 @@ pub fn run(path: &Path, threads: Option<usize>) -> miette::Result<()> {
         pf.peclet_max,
         100.0 * pf.peclet_fraction_above_1
     );
-    if pf.peclet_fraction_above_2 > 0.25 {
+    if pf.peclet_fraction_above_2 > 0.25 && p.scheme.scheme == fp_core::scheme::Scheme::Paper {
         println!(
             "warning: on {:.0} % of the velocity faces |w| > 2, where the Chang-Cooper stage's numerical \
              diffusion (about |b| dw / 2) exceeds the physical diffusion: the paper scheme will over-spread \
-             the density; refine the velocity grid (or narrow grid.omega_h / grid.omega_k)",
+             the density; refine the velocity grid (or narrow grid.omega_h / grid.omega_k), or use \
+             time.scheme = \"high_order\"",
             100.0 * pf.peclet_fraction_above_2
         );
     }

@@ -1,10 +1,11 @@
 //! `fpgait`, the command-line driver of `fp-core`.
 //!
 //! `main.rs` only dispatches here, so the Python wheel's console script can run exactly
-//! the same code path. One module per subcommand: [`check`] and [`solve`].
+//! the same code path. One module per subcommand: [`check`], [`solve`], [`converge`].
 
 pub mod args;
 pub mod check;
+pub mod converge;
 pub mod diagnostics;
 pub mod output;
 pub mod solve;
@@ -52,6 +53,14 @@ where
             threads,
             quiet,
         } => solve::run(&config, &out, threads, quiet),
+        Command::Converge {
+            config,
+            cells,
+            dt,
+            scheme,
+            json,
+            threads,
+        } => converge::run(&config, &cells, &dt, &scheme, json.as_deref(), threads),
     };
     match res {
         Ok(()) => 0,

@@ -69,7 +69,7 @@ pub fn store_attrs(
     attrs.insert("model".into(), json!(p.model.name()));
     attrs.insert(
         "scheme".into(),
-        json!({"name": "paper", "splitting": p.scheme.splitting, "cfl": p.scheme.cfl_max, "limiter": p.scheme.limiter}),
+        json!({"name": p.scheme.scheme, "splitting": p.scheme.splitting, "cfl": p.scheme.cfl_max, "limiter": p.scheme.limiter}),
     );
     attrs.insert(
         "equation".into(),

@@ -12,7 +12,7 @@ use std::sync::Arc;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{FpError, Result};
-use crate::grid::{Dofs, Grid};
+use crate::grid::{Axis, Dofs, Grid};
 use crate::model::linear::LinearModel;
 use crate::model::single_link::SingleLinkModel;
 use crate::model::table::TableModel;
@@ -46,6 +46,13 @@ pub struct GridConfig {
     pub omega_k: Option<[f64; 2]>,
     /// 1 DOF only.
     pub omega: Option<[f64; 2]>,
+    /// Angle window `[lo, hi]` (rad) of `theta_h` (2 DOF) instead of the full circle:
+    /// outflow edges, exits counted. Default: the periodic circle.
+    pub theta_h: Option<[f64; 2]>,
+    /// Angle window of `theta_k` (2 DOF).
+    pub theta_k: Option<[f64; 2]>,
+    /// Angle window of `theta` (1 DOF).
+    pub theta: Option<[f64; 2]>,
 }
 
 #[derive(Debug, Clone, Copy, Deserialize, Serialize, PartialEq, Eq)]
@@ -166,8 +173,13 @@ pub struct TimeConfig {
     pub dt: f64,
     /// Interval between saved frames (s); a multiple of `dt`. Default: 10 frames.
     pub save_every: Option<f64>,
+    /// `"paper"` (default: the paper's scheme, reproducible) or `"high_order"`
+    /// ([`crate::scheme::Scheme`]).
     #[serde(default)]
-    pub splitting: Splitting,
+    pub scheme: crate::scheme::Scheme,
+    /// `"lie"` or `"strang"`; default `"lie"` for `scheme = "paper"`, `"strang"` for
+    /// `"high_order"`.
+    pub splitting: Option<Splitting>,
     /// Largest advection sub-step Courant number, `(0, 1]`; default 0.8.
     pub cfl: Option<f64>,
     /// `"van_leer"` (default, the paper), `"minmod"`, `"superbee"`, `"mc"`.
@@ -306,7 +318,21 @@ fn build_grid(g: &GridConfig) -> Result<Grid> {
                     "an interval [lo, hi] in rad/s for a 4-axis grid",
                 )
             })?;
-            Grid::two_dof([g.n[0], g.n[1], g.n[2], g.n[3]], oh, ok)
+            if g.theta.is_some() {
+                return Err(FpError::config(
+                    "grid.theta",
+                    "set",
+                    "a 4-axis grid takes `grid.theta_h` / `grid.theta_k`, not `grid.theta`",
+                ));
+            }
+            let mut grid = Grid::two_dof([g.n[0], g.n[1], g.n[2], g.n[3]], oh, ok)?;
+            if let Some(w) = g.theta_h {
+                grid = grid.with_angle_window(Axis::ThetaH, w, "grid.theta_h")?;
+            }
+            if let Some(w) = g.theta_k {
+                grid = grid.with_angle_window(Axis::ThetaK, w, "grid.theta_k")?;
+            }
+            Ok(grid)
         }
         2 => {
             if g.omega_h.is_some() || g.omega_k.is_some() {
@@ -323,7 +349,18 @@ fn build_grid(g: &GridConfig) -> Result<Grid> {
                     "an interval [lo, hi] in rad/s for a 2-axis grid",
                 )
             })?;
-            Grid::one_dof(g.n[0], g.n[1], o)
+            if g.theta_h.is_some() || g.theta_k.is_some() {
+                return Err(FpError::config(
+                    "grid.theta_h",
+                    "set",
+                    "a 2-axis (1-DOF) grid takes `grid.theta`, not `theta_h`/`theta_k`",
+                ));
+            }
+            let grid = Grid::one_dof(g.n[0], g.n[1], o)?;
+            match g.theta {
+                Some(w) => grid.with_angle_window(Axis::ThetaH, w, "grid.theta"),
+                None => Ok(grid),
+            }
         }
         _ => Err(FpError::config(
             "grid.n",
@@ -843,7 +880,11 @@ fn build_problem(c: &Config, base_dir: &Path, tables: Option<TableSource>) -> Re
         grid,
         model,
         scheme: SchemeParams {
-            splitting: t.splitting,
+            scheme: t.scheme,
+            splitting: t.splitting.unwrap_or(match t.scheme {
+                crate::scheme::Scheme::Paper => Splitting::Lie,
+                crate::scheme::Scheme::HighOrder => Splitting::Strang,
+            }),
             cfl_max,
             limiter,
         },

@@ -1,8 +1,11 @@
 //! The cell-centred phase-space grid.
 //!
 //! Every grid is stored as four axes in the user-visible C order
-//! `(theta_h, theta_k, omega_h, omega_k)`. Angles are periodic on `[-pi, pi)`; velocities
-//! are bounded intervals with zero-flux walls. Cell `j` of an axis has centre
+//! `(theta_h, theta_k, omega_h, omega_k)`. Angles are periodic on `[-pi, pi)` by default,
+//! or *windows* `[lo, hi]` narrower than the circle ([`Grid::with_angle_window`]) whose
+//! edges are outflow boundaries: mass that the flow carries across them leaves the domain
+//! and is counted as an exit probability. Velocities are bounded intervals with zero-flux
+//! walls. Cell `j` of an axis has centre
 //! `lo + (j + 1/2) d`. A one-degree-of-freedom problem `(theta, omega)` is the same grid
 //! with the knee axes reduced to a single dummy cell of unit width centred at 0, so the
 //! operators need no second code path: advection along a one-cell axis and Chang–Cooper
@@ -40,6 +43,9 @@ pub struct Grid {
     /// Cell width of each axis.
     pub d: [f64; 4],
     pub dofs: Dofs,
+    /// Whether each angle axis is the full periodic circle (`true`) or a window with
+    /// outflow edges (`false`).
+    pub periodic: [bool; 2],
 }
 
 impl Grid {
@@ -66,6 +72,7 @@ impl Grid {
                 (omega_k[1] - omega_k[0]) / n[3] as f64,
             ],
             dofs: Dofs::Two,
+            periodic: [true, true],
         })
     }
 
@@ -89,7 +96,36 @@ impl Grid {
                 1.0,
             ],
             dofs: Dofs::One,
+            periodic: [true, true],
         })
+    }
+
+    /// Restrict angle `axis` (`ThetaH` or `ThetaK`, an active axis) to the window
+    /// `[lo, hi]` (rad) with the same number of cells, so the cells are
+    /// `(hi - lo) / (2 pi)` times narrower. `key` names the configuration key in errors.
+    pub fn with_angle_window(mut self, axis: Axis, range: [f64; 2], key: &str) -> Result<Self> {
+        let a = axis as usize;
+        assert!(a < 2, "with_angle_window: not an angle axis");
+        check_range(key, range)?;
+        if range[1] - range[0] > 2.0 * PI + 1e-12 || range[0] < -2.0 * PI || range[1] > 2.0 * PI {
+            return Err(FpError::config(
+                key,
+                format!("[{}, {}]", range[0], range[1]),
+                "a window [lo, hi] in radians no wider than 2 pi, inside [-2 pi, 2 pi]; \
+                 leave the key out for the full periodic circle",
+            ));
+        }
+        if self.n[a] < 2 {
+            return Err(FpError::config(
+                key,
+                format!("{range:?}"),
+                "an active angle axis",
+            ));
+        }
+        self.lo[a] = range[0];
+        self.d[a] = (range[1] - range[0]) / self.n[a] as f64;
+        self.periodic[a] = false;
+        Ok(self)
     }
 
     /// Total number of cells.

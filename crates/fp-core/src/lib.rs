@@ -35,6 +35,7 @@
 #![warn(rustdoc::broken_intra_doc_links)]
 
 pub mod config;
+pub mod convergence;
 pub mod error;
 pub mod exact;
 pub mod grid;

@@ -156,6 +156,20 @@ impl Observables {
     }
 }
 
+impl Observables {
+    /// Sheppard's correction for cell averages: the second moment of cell averages of a
+    /// smooth density over cells of width `d` exceeds the true one by `d^2 / 12`, so that
+    /// is subtracted from the variance of every active axis (W. F. Sheppard, Proc. London
+    /// Math. Soc. 29 (1898) 353–380). Point values (the `paper` scheme) need none.
+    pub fn sheppard_correction(&mut self, grid: &Grid) {
+        for a in 0..4 {
+            if grid.n[a] > 1 {
+                self.cov[a][a] -= grid.d[a] * grid.d[a] / 12.0;
+            }
+        }
+    }
+}
+
 /// Quantile `q` of a 1D marginal density given per cell on a uniform grid starting at
 /// `lo` with width `d`. The density is taken as constant in each cell, so the CDF is
 /// piecewise linear and the quantile is exact for that reconstruction.

@@ -10,7 +10,7 @@ use crate::error::Result;
 use crate::grid::{Axis, Dofs, Grid};
 use crate::noiseless::noiseless_trajectory;
 use crate::observables::{mass_outside, quantile, Observables};
-use crate::solver::{gaussian_density, Diagnostics, Solver, StepInfo};
+use crate::solver::{initial_gaussian, Diagnostics, Solver, StepInfo};
 
 /// One saved time.
 pub struct Frame<'a> {
@@ -36,7 +36,8 @@ pub struct LimitStateResult {
     pub t_star: f64,
     pub band_deg: [f64; 2],
     pub threshold: f64,
-    /// `P(theta_k(t*) outside band)` from the FP knee marginal.
+    /// `P(theta_k(t*) outside band)` from the FP knee marginal, plus the probability that
+    /// has left a `theta_k` window (outside any band inside the window).
     pub probability_outside: f64,
     /// Largest `P(theta_k(t) outside band)` over the saved times.
     pub max_probability: f64,
@@ -68,6 +69,10 @@ pub struct SolveSummary {
     pub quantiles: std::collections::BTreeMap<String, Band>,
     pub noiseless: Noiseless,
     pub mass: MassReport,
+    /// Exit probabilities through angle-window edges.
+    pub exit: ExitReport,
+    /// The discretization (`paper` or `high_order`) and splitting used.
+    pub scheme: crate::scheme::Scheme,
     pub min_density: f64,
     pub diagnostics: Diagnostics,
     pub timing: Timing,
@@ -97,6 +102,20 @@ pub struct MassReport {
     pub advection_max_abs_change: f64,
     pub chang_cooper_max_abs_change: f64,
     pub cross_max_abs_change: f64,
+}
+
+/// Probability that has left through angle-window edges by each saved time (zero on the
+/// periodic circle), and what is still inside.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct ExitReport {
+    /// Which angle axes are windows, e.g. `["theta_k"]`.
+    pub windows: Vec<String>,
+    pub theta_h_lower: Vec<f64>,
+    pub theta_h_upper: Vec<f64>,
+    pub theta_k_lower: Vec<f64>,
+    pub theta_k_upper: Vec<f64>,
+    /// `1 - sum of exits`.
+    pub survival: Vec<f64>,
 }
 
 #[derive(Debug, Clone, Default, Serialize)]
@@ -132,7 +151,12 @@ pub fn solve_in(
     // Everything parallel runs on `pool` when one is given: a process that forked after
     // using rayon's global pool would deadlock on it (Python data loaders fork).
     let build = || {
-        let p0 = gaussian_density(&grid, problem.initial_mean, problem.initial_std);
+        let p0 = initial_gaussian(
+            &grid,
+            problem.initial_mean,
+            problem.initial_std,
+            problem.scheme.scheme,
+        );
         let s = Solver::new(
             grid.clone(),
             problem.model.clone(),
@@ -154,6 +178,15 @@ pub fn solve_in(
     let mut marg_h: Vec<Vec<f64>> = Vec::new();
     let mut marg_k: Vec<Vec<f64>> = Vec::new();
     let mut marg_w: Vec<Vec<f64>> = Vec::new();
+    let mut exit = ExitReport::default();
+    for (a, name) in [(0, "theta_h"), (1, "theta_k")] {
+        if grid.n[a] > 1 && !grid.periodic[a] {
+            exit.windows.push(match (grid.dofs, a) {
+                (Dofs::One, _) => "theta".to_string(),
+                _ => name.to_string(),
+            });
+        }
+    }
     let full = problem.full_density;
     let mut on_save = |s: &mut Solver| -> Result<()> {
         let (obs, density) = match pool {
@@ -173,6 +206,12 @@ pub fn solve_in(
         marg_h.push(obs.p_theta_h.clone());
         marg_w.push(obs.p_omega.clone());
         marg_k.push(obs.p_theta_k.clone());
+        let e = s.exit_probability();
+        exit.theta_h_lower.push(e[0]);
+        exit.theta_h_upper.push(e[1]);
+        exit.theta_k_lower.push(e[2]);
+        exit.theta_k_upper.push(e[3]);
+        exit.survival.push(s.survival());
         Ok(())
     };
     let wall = solver.run(
@@ -212,9 +251,22 @@ pub fn solve_in(
             quantiles.insert("theta_deg".to_string(), band_of(&marg_h, Axis::ThetaH));
         }
     }
-    let limit_state = problem
-        .limit_state
-        .map(|ls| limit_state(&grid, &ls, &times, &marg_k, &quantiles["theta_k_deg"]));
+    let limit_state = problem.limit_state.map(|ls| {
+        let exit_k: Vec<f64> = exit
+            .theta_k_lower
+            .iter()
+            .zip(&exit.theta_k_upper)
+            .map(|(a, b)| a + b)
+            .collect();
+        limit_state(
+            &grid,
+            &ls,
+            &times,
+            &marg_k,
+            &exit_k,
+            &quantiles["theta_k_deg"],
+        )
+    });
     let telegraph = problem.telegraph.map(|(tau, rate)| {
         let (mut d33, mut d44) = (0.0f64, 0.0f64);
         for ih in 0..grid.n[0] {
@@ -256,7 +308,7 @@ pub fn solve_in(
         Some(p) => p.install(|| crate::preflight::preflight(problem, threads)),
         None => crate::preflight::preflight(problem, threads),
     };
-    if pf.peclet_fraction_above_2 > 0.25 {
+    if pf.peclet_fraction_above_2 > 0.25 && problem.scheme.scheme == crate::scheme::Scheme::Paper {
         warnings.push(format!(
             "on {:.0} % of the velocity faces the local Peclet number |w| > 2: there the Chang-Cooper \
              stage is close to upwind and its numerical diffusion exceeds the physical one, so the \
@@ -268,6 +320,19 @@ pub fn solve_in(
         warnings.push(format!(
             "the explicit cross-diffusion stage produced negative density values (min {:.3e})",
             diag.min_density
+        ));
+    }
+    if diag.max_cross_positivity_violations > 0 {
+        warnings.push(format!(
+            "on up to {} cells per step the noise correlation |D34| exceeded D33 dwk/dwh or              D44 dwh/dwk, so part of the cross term used the non-positive central difference;              make the velocity cells closer to the aspect ratio sqrt(D33/D44)",
+            diag.max_cross_positivity_violations
+        ));
+    }
+    let exit_total = exit.survival.last().map_or(0.0, |s| 1.0 - s);
+    if exit_total > 1e-3 {
+        warnings.push(format!(
+            "probability {exit_total:.3e} left through the angle-window edges ({}); it is reported              under `exit`, not renormalized away; widen the window if that is not intended",
+            exit.windows.join(", ")
         ));
     }
     let cells = grid.cells();
@@ -288,6 +353,8 @@ pub fn solve_in(
             chang_cooper_max_abs_change: diag.chang_cooper_max_abs_change,
             cross_max_abs_change: diag.cross_max_abs_change,
         },
+        exit,
+        scheme: problem.scheme.scheme,
         min_density: diag.min_density,
         diagnostics: diag,
         timing: Timing {
@@ -357,13 +424,15 @@ fn limit_state(
     ls: &LimitState,
     times: &[f64],
     marg_k: &[Vec<f64>],
+    exit_k: &[f64],
     band: &Band,
 ) -> LimitStateResult {
     let (lo, d) = (grid.lo[1], grid.d[1]);
     let (a, b) = (ls.band_deg[0].to_radians(), ls.band_deg[1].to_radians());
     let probs: Vec<f64> = marg_k
         .iter()
-        .map(|m| mass_outside(m, lo, d, a, b))
+        .zip(exit_k)
+        .map(|(m, e)| mass_outside(m, lo, d, a, b) + e)
         .collect();
     let mut i_star = 0;
     for (i, &v) in band.p50.iter().enumerate() {

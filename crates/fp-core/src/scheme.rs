@@ -38,10 +38,58 @@ use rayon::prelude::*;
 use crate::grid::{Axis, Grid};
 use crate::layout::{sum_fixed, sum_min_fixed, Blocking, SyncPtr};
 use crate::model::{Model, PlaneCoeffs};
-use crate::operator::advection::{advect_periodic_lanes, n_substeps, AdvectionWork};
+use crate::operator::advection::{advect_lanes, n_substeps, AdvectionWork};
 use crate::operator::chang_cooper::{chang_cooper_implicit, ChangCooperWork};
-use crate::operator::cross_diffusion::cross_diffusion_explicit;
+use crate::operator::cross_diffusion::{
+    cross_diffusion_diagonal, cross_diffusion_explicit, split_cross_diffusion, CrossSplit,
+};
+use crate::operator::diffusion::{diffuse_implicit, DiffusionWork};
+use crate::operator::drift_advection::{advect_drift, DriftWork};
 use crate::operator::limiter::Limiter;
+use crate::operator::remap::{remap_lanes, RemapWork};
+
+/// Which discretization the stages use.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Scheme {
+    /// The paper's scheme (DESIGN §5), reproducible: TVD advection sub-cycled along the
+    /// angles, Chang–Cooper implicit Euler along the velocities, explicit central cross
+    /// term. Cell values are point values of the density.
+    #[default]
+    Paper,
+    /// Higher accuracy per cost, still conservative and positive: third-order
+    /// flux-form semi-Lagrangian remap along the angles ([`remap`]); along each velocity
+    /// the drift by third-order upwind-biased advection with SSP-RK2 ([`drift_advection`])
+    /// and the diffusion by implicit central differences, Crank–Nicolson where positive
+    /// ([`diffusion`]); the cross term split into reduced axis diffusions plus a positive
+    /// diagonal diffusion ([`split_cross_diffusion`]); Strang splitting by default. Cell
+    /// values are cell averages (initial condition and moments are taken consistently).
+    ///
+    /// Positivity holds exactly when `|D34| <= D33 dwk/dwh` and `|D34| <= D44 dwh/dwk` at
+    /// every cell (otherwise the excess goes through the central mixed difference and
+    /// negative values are reported, as for the paper scheme); every other stage is
+    /// positive for any `dt`.
+    ///
+    /// Why these: the paper's error is dominated by Chang–Cooper's upwinding at cell
+    /// Péclet numbers of several units and by limiter clipping at the density's peak
+    /// (NUMERICS-NOTES). Separating drift from diffusion removes the first; a remap is
+    /// exact in time for the constant-per-line angle speed, needs no sub-cycling, and its
+    /// positivity-only (FCT) limiter leaves smooth peaks alone, which removes the second.
+    /// This is the combination used by transport codes in atmospheric modelling (Lin–Rood
+    /// FFSL) and kinetic plasma codes (positivity-limited semi-Lagrangian Vlasov solvers).
+    ///
+    /// [`remap`]: crate::operator::remap
+    /// [`drift_advection`]: crate::operator::drift_advection
+    /// [`diffusion`]: crate::operator::diffusion
+    HighOrder,
+}
+
+impl Scheme {
+    /// Whether the density's cell values are cell averages (else point values).
+    pub fn cell_averages(self) -> bool {
+        self == Scheme::HighOrder
+    }
+}
 
 /// Operator-splitting order.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
@@ -57,6 +105,7 @@ pub enum Splitting {
 /// Parameters of the splitting scheme.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SchemeParams {
+    pub scheme: Scheme,
     pub splitting: Splitting,
     /// Largest Courant number of an advection sub-step (paper: 0.8).
     pub cfl_max: f64,
@@ -66,6 +115,7 @@ pub struct SchemeParams {
 impl Default for SchemeParams {
     fn default() -> Self {
         SchemeParams {
+            scheme: Scheme::Paper,
             splitting: Splitting::Lie,
             cfl_max: 0.8,
             limiter: Limiter::VanLeer,
@@ -84,6 +134,9 @@ pub struct AnglePassInfo {
     pub max_courant: f64,
     /// Largest number of advection sub-steps on a line (either angle).
     pub max_substeps: usize,
+    /// Mass (`sum p dV`) that left through the window edges: `theta_h` lower, upper,
+    /// `theta_k` lower, upper (zero on periodic axes).
+    pub exit: [f64; 4],
 }
 
 /// Statistics of a velocity pass.
@@ -99,6 +152,11 @@ pub struct VelocityPassInfo {
     pub wall_mass: f64,
     /// Largest number of cross-diffusion sub-steps on a plane.
     pub cross_substeps: usize,
+    /// Largest number of drift-advection sub-steps on a line (`high_order`).
+    pub drift_substeps: usize,
+    /// Cells where the positive cross-diffusion splitting did not apply (`high_order`;
+    /// summed over planes and stages).
+    pub cross_positivity_violations: usize,
 }
 
 #[derive(Default)]
@@ -107,6 +165,7 @@ struct TileWork {
     ch: Vec<f64>,
     ck: Vec<f64>,
     adv: AdvectionWork,
+    remap: RemapWork,
 }
 
 /// Which angle stages an angle pass runs, in order, with their time steps.
@@ -143,7 +202,7 @@ pub fn angle_pass(
     );
     let ptr = SyncPtr(p.as_mut_ptr());
     let dv = grid.dv();
-    let results: Vec<(f64, f64, f64, usize)> = (0..nbwh * nbwk)
+    let results: Vec<(f64, f64, f64, usize, [f64; 4])> = (0..nbwh * nbwk)
         .into_par_iter()
         .map(|u| {
             TILE_WORK.with_borrow_mut(|wk| {
@@ -189,60 +248,96 @@ pub fn angle_pass(
                         .push(grid.centre(Axis::OmegaK, lb * blk.b[3] + l % e3) * dt / grid.d[1]);
                 }
                 let (mut maxc, mut maxn) = (0.0f64, 0usize);
+                let remap = params.scheme == Scheme::HighOrder;
                 let mut note = |c: &[f64], n: usize| {
                     for &ci in c {
                         if ci != 0.0 {
-                            maxc = maxc.max(ci.abs() / n_substeps(ci, params.cfl_max) as f64);
+                            let ns = if remap {
+                                1
+                            } else {
+                                n_substeps(ci, params.cfl_max)
+                            };
+                            maxc = maxc.max(ci.abs() / ns as f64);
                         }
                     }
                     maxn = maxn.max(n);
                 };
-                let stage_h = |tile: &mut [f64], adv: &mut AdvectionWork, ch: &[f64]| -> usize {
-                    if nh > 1 {
-                        advect_periodic_lanes(
-                            tile,
-                            nh,
-                            nk * nl,
-                            ch,
+                let mut exit = [0.0f64; 4];
+                // Advect `rows` (n cells x nb lanes) along its outer axis.
+                let line = |rows: &mut [f64],
+                            n: usize,
+                            nb: usize,
+                            c: &[f64],
+                            periodic: bool,
+                            wk: &mut TileWork,
+                            e: &mut [f64]|
+                 -> usize {
+                    let (ns, ex) = if remap {
+                        (1, remap_lanes(rows, n, nb, c, periodic, &mut wk.remap))
+                    } else {
+                        advect_lanes(
+                            rows,
+                            n,
+                            nb,
+                            c,
                             params.cfl_max,
                             params.limiter,
-                            adv,
+                            periodic,
+                            &mut wk.adv,
                         )
+                    };
+                    e[0] += ex[0];
+                    e[1] += ex[1];
+                    ns
+                };
+                let stage_h = |wk: &mut TileWork, exit: &mut [f64; 4]| -> usize {
+                    if nh > 1 {
+                        let mut tile = std::mem::take(&mut wk.tile);
+                        let ch = std::mem::take(&mut wk.ch);
+                        let n = line(
+                            &mut tile,
+                            nh,
+                            nk * nl,
+                            &ch,
+                            grid.periodic[0],
+                            wk,
+                            &mut exit[0..2],
+                        );
+                        wk.tile = tile;
+                        wk.ch = ch;
+                        n
                     } else {
                         0
                     }
                 };
-                let stage_k = |tile: &mut [f64], adv: &mut AdvectionWork, ck: &[f64]| -> usize {
+                let stage_k = |wk: &mut TileWork, exit: &mut [f64; 4]| -> usize {
                     let mut n = 0;
                     if nk > 1 {
+                        let mut tile = std::mem::take(&mut wk.tile);
+                        let ck = std::mem::take(&mut wk.ck);
                         for rows in tile.chunks_exact_mut(nk * nl) {
-                            n = advect_periodic_lanes(
-                                rows,
-                                nk,
-                                nl,
-                                ck,
-                                params.cfl_max,
-                                params.limiter,
-                                adv,
-                            );
+                            n = line(rows, nk, nl, &ck, grid.periodic[1], wk, &mut exit[2..4]);
                         }
+                        wk.tile = tile;
+                        wk.ck = ck;
                     }
                     n
                 };
                 match order {
                     AngleOrder::Forward => {
-                        let n = stage_h(tile, &mut wk.adv, &wk.ch);
+                        let n = stage_h(wk, &mut exit);
                         note(&wk.ch[..nl], n);
-                        let n = stage_k(tile, &mut wk.adv, &wk.ck);
+                        let n = stage_k(wk, &mut exit);
                         note(&wk.ck, n);
                     }
                     AngleOrder::Reverse => {
-                        let n = stage_k(tile, &mut wk.adv, &wk.ck);
+                        let n = stage_k(wk, &mut exit);
                         note(&wk.ck, n);
-                        let n = stage_h(tile, &mut wk.adv, &wk.ch);
+                        let n = stage_h(wk, &mut exit);
                         note(&wk.ch[..nl], n);
                     }
                 }
+                let tile = &mut wk.tile;
                 let m_out = sum_fixed(tile);
                 for ib in 0..nbh {
                     for jb in 0..nbk {
@@ -265,19 +360,25 @@ pub fn angle_pass(
                         }
                     }
                 }
-                (m_in, m_out, maxc, maxn)
+                (m_in, m_out, maxc, maxn, exit)
             })
         })
         .collect();
     let mut info = AnglePassInfo::default();
-    for (mi, mo, c, n) in results {
+    for (mi, mo, c, n, e) in results {
         info.mass_in += mi;
         info.mass_out += mo;
         info.max_courant = info.max_courant.max(c);
         info.max_substeps = info.max_substeps.max(n);
+        for (a, b) in info.exit.iter_mut().zip(e) {
+            *a += b;
+        }
     }
     info.mass_in *= dv;
     info.mass_out *= dv;
+    for e in &mut info.exit {
+        *e *= dv;
+    }
     info
 }
 
@@ -315,6 +416,9 @@ struct PlaneWork {
     cc: ChangCooperWork,
     trans: Vec<f64>,
     q: Vec<f64>,
+    drift: DriftWork,
+    diff: DiffusionWork,
+    split: CrossSplit,
 }
 
 /// Copy the velocity planes of angle block `(I, J)` out of the blocked buffer into
@@ -375,6 +479,7 @@ pub fn velocity_pass(
     dt_dd: f64,
     dt_cross: f64,
     symmetric: bool,
+    scheme: Scheme,
 ) -> VelocityPassInfo {
     assert_eq!(p.len(), grid.cells(), "velocity_pass: density length");
     let [_nh, _nk, nwh, nwk] = grid.n;
@@ -383,7 +488,7 @@ pub fn velocity_pass(
     let dv = grid.dv();
     let nbk = blk.n_blocks(1);
     let ptr = SyncPtr(p.as_mut_ptr());
-    let results: Vec<(f64, f64, f64, f64, usize)> = (0..blk.n_blocks(0) * nbk)
+    let results: Vec<(f64, f64, f64, f64, usize, usize, usize)> = (0..blk.n_blocks(0) * nbk)
         .into_par_iter()
         .map(|u| {
             PLANE_WORK.with_borrow_mut(|wk| {
@@ -397,35 +502,94 @@ pub fn velocity_pass(
                 wk.planes.resize(e0 * e1 * pl, 0.0);
                 // SAFETY: this task alone owns the tiles of angle block (ib, jb).
                 unsafe { copy_angle_block(blk, ptr.0, ib, jb, &mut wk.planes, false) };
-                let mut acc = (0.0, 0.0, f64::INFINITY, 0.0, 0usize);
+                let mut acc = (0.0, 0.0, f64::INFINITY, 0.0, 0usize, 0usize, 0usize);
                 for r01 in 0..e0 * e1 {
                     let (ih, ik) = (ib * blk.b[0] + r01 / e1, jb * blk.b[1] + r01 % e1);
                     let plane = &mut wk.planes[r01 * pl..(r01 + 1) * pl];
                     model.fill_velocity_plane(grid, ih, ik, &mut wk.coeffs);
-                    let coeffs = &wk.coeffs;
-                    drift_diffusion(grid, coeffs, plane, dt_dd, false, &mut wk.cc, &mut wk.trans);
-                    let m_dd = sum_fixed(plane);
-                    let nx = cross_diffusion_explicit(
-                        plane,
-                        nwh,
-                        nwk,
-                        &coeffs.d34,
-                        dwh,
-                        dwk,
-                        dt_cross,
-                        &mut wk.q,
-                    );
-                    if symmetric {
-                        drift_diffusion(
-                            grid,
-                            coeffs,
-                            plane,
-                            dt_dd,
-                            true,
-                            &mut wk.cc,
-                            &mut wk.trans,
-                        );
-                    }
+                    let (m_dd, nx) = match scheme {
+                        Scheme::Paper => {
+                            let coeffs = &wk.coeffs;
+                            drift_diffusion(
+                                grid,
+                                coeffs,
+                                plane,
+                                dt_dd,
+                                false,
+                                &mut wk.cc,
+                                &mut wk.trans,
+                            );
+                            let m_dd = sum_fixed(plane);
+                            let nx = cross_diffusion_explicit(
+                                plane,
+                                nwh,
+                                nwk,
+                                &coeffs.d34,
+                                dwh,
+                                dwk,
+                                dt_cross,
+                                &mut wk.q,
+                            );
+                            if symmetric {
+                                drift_diffusion(
+                                    grid,
+                                    coeffs,
+                                    plane,
+                                    dt_dd,
+                                    true,
+                                    &mut wk.cc,
+                                    &mut wk.trans,
+                                );
+                            }
+                            (m_dd, nx)
+                        }
+                        Scheme::HighOrder => {
+                            let c = &mut wk.coeffs;
+                            split_cross_diffusion(
+                                nwh,
+                                nwk,
+                                &c.d34,
+                                &mut c.bh,
+                                &mut c.dh,
+                                &mut c.bk,
+                                &mut c.dk,
+                                dwh,
+                                dwk,
+                                &mut wk.split,
+                            );
+                            let mut ho = HoWork {
+                                drift: &mut wk.drift,
+                                diff: &mut wk.diff,
+                                trans: &mut wk.trans,
+                            };
+                            let nd =
+                                ho_drift_diffusion(grid, &wk.coeffs, plane, dt_dd, false, &mut ho);
+                            let m_dd = sum_fixed(plane);
+                            let mut nx = cross_diffusion_diagonal(
+                                plane, nwh, nwk, &wk.split, dwh, dwk, dt_cross, &mut wk.q,
+                            );
+                            if wk.split.violations > 0 {
+                                nx = nx.max(cross_diffusion_explicit(
+                                    plane,
+                                    nwh,
+                                    nwk,
+                                    &wk.split.residual,
+                                    dwh,
+                                    dwk,
+                                    dt_cross,
+                                    &mut wk.q,
+                                ));
+                                acc.6 += wk.split.violations;
+                            }
+                            let nd2 = if symmetric {
+                                ho_drift_diffusion(grid, &wk.coeffs, plane, dt_dd, true, &mut ho)
+                            } else {
+                                0
+                            };
+                            acc.5 = acc.5.max(nd).max(nd2);
+                            (m_dd, nx)
+                        }
+                    };
                     let (m_out, mn) = sum_min_fixed(plane);
                     let mut wall = 0.0;
                     if nwh > 1 {
@@ -452,7 +616,9 @@ pub fn velocity_pass(
         min_p: f64::INFINITY,
         ..Default::default()
     };
-    for (md, mo, mn, wall, nx) in results {
+    for (md, mo, mn, wall, nx, nd, nv) in results {
+        info.drift_substeps = info.drift_substeps.max(nd);
+        info.cross_positivity_violations += nv;
         info.mass_after_drift_diffusion += md;
         info.mass_out += mo;
         info.min_p = info.min_p.min(mn);
@@ -495,6 +661,65 @@ fn drift_diffusion(
     } else {
         do_h(plane, cc);
         do_k(plane, cc, tr);
+    }
+}
+
+struct HoWork<'a> {
+    drift: &'a mut DriftWork,
+    diff: &'a mut DiffusionWork,
+    trans: &'a mut Vec<f64>,
+}
+
+/// `high_order` stages 3 and 4 on one velocity plane: along `omega_h` drift advection
+/// then diffusion, then the same along `omega_k`; `reverse` runs the mirror image
+/// (`omega_k` diffusion, drift, then `omega_h`), so a forward and a reverse call make a
+/// symmetric (Strang) composition. Returns the largest drift sub-step count.
+fn ho_drift_diffusion(
+    grid: &Grid,
+    coeffs: &PlaneCoeffs,
+    plane: &mut [f64],
+    dt: f64,
+    reverse: bool,
+    w: &mut HoWork,
+) -> usize {
+    let (nwh, nwk) = (grid.n[2], grid.n[3]);
+    let (dwh, dwk) = (grid.d[2], grid.d[3]);
+    let mut ns = 0;
+    let mut along_h = |plane: &mut [f64], w: &mut HoWork| {
+        if nwh > 1 {
+            if reverse {
+                diffuse_implicit(plane, nwh, nwk, &coeffs.dh, dwh, dt, w.diff);
+                ns = ns.max(advect_drift(plane, nwh, nwk, &coeffs.bh, dwh, dt, w.drift));
+            } else {
+                ns = ns.max(advect_drift(plane, nwh, nwk, &coeffs.bh, dwh, dt, w.drift));
+                diffuse_implicit(plane, nwh, nwk, &coeffs.dh, dwh, dt, w.diff);
+            }
+        }
+    };
+    let along_k = |plane: &mut [f64], w: &mut HoWork| -> usize {
+        let mut n = 0;
+        if nwk > 1 {
+            w.trans.resize(nwh * nwk, 0.0);
+            transpose(plane, w.trans, nwh, nwk);
+            if reverse {
+                diffuse_implicit(w.trans, nwk, nwh, &coeffs.dk, dwk, dt, w.diff);
+                n = advect_drift(w.trans, nwk, nwh, &coeffs.bk, dwk, dt, w.drift);
+            } else {
+                n = advect_drift(w.trans, nwk, nwh, &coeffs.bk, dwk, dt, w.drift);
+                diffuse_implicit(w.trans, nwk, nwh, &coeffs.dk, dwk, dt, w.diff);
+            }
+            transpose(w.trans, plane, nwk, nwh);
+        }
+        n
+    };
+    if reverse {
+        let n = along_k(plane, w);
+        along_h(plane, w);
+        ns.max(n)
+    } else {
+        along_h(plane, w);
+        let n = along_k(plane, w);
+        ns.max(n)
     }
 }
 

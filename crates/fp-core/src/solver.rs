@@ -34,6 +34,15 @@ pub struct StepInfo {
     pub wall_mass: f64,
     /// Mass of the negative values (`sum max(-p, 0) dV`; telegraph solves only).
     pub negative_mass: f64,
+    /// Mass that left through angle-window edges during this step.
+    pub exit_mass: f64,
+    /// What the mass should be after this step: 1 minus everything that has left through
+    /// window edges so far (renormalization restores this value, never 1).
+    pub mass_expected: f64,
+    /// Largest drift-advection sub-step count (`high_order`).
+    pub drift_substeps: usize,
+    /// Cells where the positive cross splitting did not apply (`high_order`).
+    pub cross_positivity_violations: usize,
 }
 
 /// Aggregates of [`StepInfo`] over a run.
@@ -59,6 +68,11 @@ pub struct Diagnostics {
     pub wall_warning_step: Option<usize>,
     /// Largest negative mass of a step (telegraph solves).
     pub max_negative_mass: f64,
+    /// Total mass that left through angle-window edges (the exit probability).
+    pub exit_mass: f64,
+    pub max_drift_substeps: usize,
+    /// Largest per-step count of cells where the positive cross splitting did not apply.
+    pub max_cross_positivity_violations: usize,
 }
 
 impl Default for Diagnostics {
@@ -76,6 +90,9 @@ impl Default for Diagnostics {
             max_wall_mass: 0.0,
             wall_warning_step: None,
             max_negative_mass: 0.0,
+            exit_mass: 0.0,
+            max_drift_substeps: 0,
+            max_cross_positivity_violations: 0,
         }
     }
 }
@@ -86,12 +103,17 @@ impl Diagnostics {
         let upd = |m: &mut f64, v: f64| *m = m.max(v);
         upd(
             &mut self.max_abs_error_before_renorm,
-            (s.mass_before_renorm - 1.0).abs(),
+            (s.mass_before_renorm - s.mass_expected).abs(),
         );
         upd(
             &mut self.advection_max_abs_change,
-            (s.mass_after_advection - s.mass_in).abs(),
+            (s.mass_after_advection + s.exit_mass - s.mass_in).abs(),
         );
+        self.exit_mass += s.exit_mass;
+        self.max_drift_substeps = self.max_drift_substeps.max(s.drift_substeps);
+        self.max_cross_positivity_violations = self
+            .max_cross_positivity_violations
+            .max(s.cross_positivity_violations);
         upd(
             &mut self.chang_cooper_max_abs_change,
             (s.mass_after_chang_cooper - s.mass_after_advection).abs(),
@@ -112,23 +134,76 @@ impl Diagnostics {
     }
 }
 
-/// A Gaussian with diagonal covariance sampled at the cell centres (angles by their
-/// nearest periodic image of the mean), normalized so `sum p dV = 1`.
+/// A Gaussian with diagonal covariance sampled at the cell centres (periodic angles by
+/// their nearest periodic image of the mean), normalized so `sum p dV = 1`: the initial
+/// condition of the `paper` scheme, whose cell values are point values.
 pub fn gaussian_density(grid: &Grid, mean: [f64; 4], std: [f64; 4]) -> Vec<f64> {
+    gaussian(grid, mean, std, false)
+}
+
+/// The cell averages of a Gaussian with diagonal covariance (periodic angles wrapped),
+/// normalized so `sum p dV = 1`: the initial condition of the `high_order` scheme, whose
+/// cell values are cell averages. Each axis factor is integrated over the cell by
+/// 8-point Gauss–Legendre quadrature on 4 sub-intervals (error far below 1e-12 for cells
+/// up to two standard deviations wide).
+pub fn gaussian_cell_averages(grid: &Grid, mean: [f64; 4], std: [f64; 4]) -> Vec<f64> {
+    gaussian(grid, mean, std, true)
+}
+
+/// [`gaussian_density`] or [`gaussian_cell_averages`] as `scheme` needs.
+pub fn initial_gaussian(
+    grid: &Grid,
+    mean: [f64; 4],
+    std: [f64; 4],
+    scheme: crate::scheme::Scheme,
+) -> Vec<f64> {
+    gaussian(grid, mean, std, scheme.cell_averages())
+}
+
+fn gaussian(grid: &Grid, mean: [f64; 4], std: [f64; 4], averages: bool) -> Vec<f64> {
     let [_nh, nk, nwh, nwk] = grid.n;
     let pl = nwh * nwk;
+    // Gauss–Legendre nodes and weights on [-1, 1], 8 points.
+    const X: [f64; 4] = [
+        0.183_434_642_495_649_8,
+        0.525_532_409_916_329,
+        0.796_666_477_413_626_7,
+        0.960_289_856_497_536_3,
+    ];
+    const W: [f64; 4] = [
+        0.362_683_783_378_362,
+        0.313_706_645_877_887_3,
+        0.222_381_034_453_374_5,
+        0.101_228_536_290_376_3,
+    ];
     let axis_vals = |ax: Axis| -> Vec<f64> {
         let a = ax as usize;
+        let wrap = a < 2 && grid.periodic[a];
+        let g = |x: f64| -> f64 {
+            let mut dx = x - mean[a];
+            if wrap {
+                dx = wrap_angle(dx);
+            }
+            (-0.5 * (dx / std[a]).powi(2)).exp()
+        };
         (0..grid.n[a])
             .map(|j| {
                 if grid.n[a] == 1 {
                     return 1.0;
                 }
-                let mut dx = grid.centre(ax, j) - mean[a];
-                if a < 2 {
-                    dx = wrap_angle(dx);
+                if !averages {
+                    return g(grid.centre(ax, j));
                 }
-                (-0.5 * (dx / std[a]).powi(2)).exp()
+                const SUB: usize = 4;
+                let h = grid.d[a] / SUB as f64;
+                let mut s = 0.0;
+                for q in 0..SUB {
+                    let c = grid.face(ax, j) + (q as f64 + 0.5) * h;
+                    for k in 0..4 {
+                        s += W[k] * (g(c - 0.5 * h * X[k]) + g(c + 0.5 * h * X[k]));
+                    }
+                }
+                s * 0.5 / SUB as f64
             })
             .collect()
     };
@@ -168,6 +243,11 @@ pub struct Solver {
     /// The density in blocked order ([`crate::layout`]), times `scale`.
     /// Pending renormalization factor, applied on the next read of `p`.
     scale: f64,
+    /// Mass still inside the domain (1 minus all window exits so far).
+    survival: f64,
+    /// Cumulative exits through the window edges (`theta_h` lower, upper, `theta_k`
+    /// lower, upper).
+    exit: [f64; 4],
     t: f64,
     steps: usize,
     diag: Diagnostics,
@@ -209,6 +289,8 @@ impl Solver {
             dt,
             p,
             scale: 1.0,
+            survival: 1.0,
+            exit: [0.0; 4],
             t: 0.0,
             steps: 0,
             diag: Diagnostics::default(),
@@ -254,8 +336,21 @@ impl Solver {
         &self.diag
     }
 
-    /// The normalized density (`sum p dV = 1`) in C order `(theta_h, theta_k, omega_h,
-    /// omega_k)`, a copy of the solver's blocked buffer.
+    /// Probability mass that has left through the angle-window edges so far:
+    /// `[theta_h lower, theta_h upper, theta_k lower, theta_k upper]` (all zero on the
+    /// periodic circle).
+    pub fn exit_probability(&self) -> [f64; 4] {
+        self.exit
+    }
+
+    /// Probability that the state is still inside the domain, `1 - sum(exits)`.
+    pub fn survival(&self) -> f64 {
+        self.survival
+    }
+
+    /// The density in C order `(theta_h, theta_k, omega_h, omega_k)`, a copy of the
+    /// solver's blocked buffer. It integrates to [`survival`](Self::survival) (1 unless
+    /// mass left through angle-window edges).
     pub fn density(&mut self) -> Vec<f64> {
         self.apply_scale();
         let mut out = alloc_density(self.p.len());
@@ -271,9 +366,14 @@ impl Solver {
         }
     }
 
-    /// Marginals and moments of the current (normalized) density.
+    /// Marginals and moments of the current density (moments conditional on being in the
+    /// domain; cell-average moments corrected as the scheme's cell values require).
     pub fn observables(&self) -> Observables {
-        Observables::compute(&self.grid, &self.blk, &self.p, self.scale)
+        let mut o = Observables::compute(&self.grid, &self.blk, &self.p, self.scale);
+        if self.params.scheme.cell_averages() {
+            o.sheppard_correction(&self.grid);
+        }
+        o
     }
 
     /// Advance one step `dt`.
@@ -293,8 +393,8 @@ impl Solver {
                 detail: format!("mass before renormalization = {}", info.mass_before_renorm),
             });
         }
-        // Renormalization is deferred to the next read of the density.
-        self.scale = 1.0 / info.mass_before_renorm;
+        // Renormalization (to the surviving mass) is deferred to the next read.
+        self.scale = info.mass_expected / info.mass_before_renorm;
         self.diag.record(&info);
         Ok(info)
     }
@@ -316,7 +416,7 @@ impl Solver {
         let tel = self.telegraph.as_mut().unwrap();
         let init_rate = first && tel.initial_rate == InitialRate::Consistent;
         let a = (-self.dt / tel.tau_c).exp();
-        let f = 1.0 / info.mass_before_renorm;
+        let f = info.mass_expected / info.mass_before_renorm;
         let (mass, neg, mn) =
             telegraph_update(&tel.p_old, &mut self.p, &mut tel.v, a, f, init_rate);
         let dv = self.grid.dv();
@@ -349,6 +449,7 @@ impl Solver {
                     dt,
                     dt,
                     false,
+                    self.params.scheme,
                 );
                 (a, v)
             }
@@ -371,6 +472,7 @@ impl Solver {
                     h,
                     dt,
                     true,
+                    self.params.scheme,
                 );
                 let a2 = angle_pass(
                     &self.grid,
@@ -386,6 +488,9 @@ impl Solver {
                 a.mass_out += a2.mass_out - a2.mass_in;
                 a.max_courant = a.max_courant.max(a2.max_courant);
                 a.max_substeps = a.max_substeps.max(a2.max_substeps);
+                for (x, y) in a.exit.iter_mut().zip(a2.exit) {
+                    *x += y;
+                }
                 let mut v = v;
                 v.mass_out = a2.mass_out;
                 (a, v)
@@ -393,6 +498,11 @@ impl Solver {
         };
         self.steps += 1;
         self.t = self.steps as f64 * dt;
+        let exit_mass: f64 = a.exit.iter().sum();
+        for (x, y) in self.exit.iter_mut().zip(a.exit) {
+            *x += y;
+        }
+        self.survival -= exit_mass;
         StepInfo {
             step: self.steps,
             t: self.t,
@@ -406,6 +516,10 @@ impl Solver {
             cross_substeps: v.cross_substeps,
             wall_mass: v.wall_mass,
             negative_mass: 0.0,
+            exit_mass,
+            mass_expected: self.survival,
+            drift_substeps: v.drift_substeps,
+            cross_positivity_violations: v.cross_positivity_violations,
         }
     }
 

@@ -75,7 +75,7 @@ pub fn advect_periodic(
     work.courant.clear();
     work.courant.resize(nb, cs);
     for _ in 0..ns {
-        step_dispatch(p, n, nb, limiter, work);
+        step_dispatch(p, n, nb, limiter, true, work);
     }
     ns
 }
@@ -97,6 +97,26 @@ pub fn advect_periodic_lanes(
     limiter: Limiter,
     work: &mut AdvectionWork,
 ) -> usize {
+    advect_lanes(p, n, nb, c, cfl_max, limiter, true, work).0
+}
+
+/// [`advect_periodic_lanes`] on the circle (`periodic`) or on a window with outflow
+/// edges: ghost cells beyond the edges hold zero, so nothing flows in (the limited
+/// correction of an inflow face vanishes with its zero upwind difference) and what the
+/// flux carries across an edge leaves. Returns the largest sub-step count and the mass
+/// (in units of `sum p`) that left through the lower and upper edge.
+#[allow(clippy::too_many_arguments)]
+#[track_caller]
+pub fn advect_lanes(
+    p: &mut [f64],
+    n: usize,
+    nb: usize,
+    c: &[f64],
+    cfl_max: f64,
+    limiter: Limiter,
+    periodic: bool,
+    work: &mut AdvectionWork,
+) -> (usize, [f64; 2]) {
     assert_eq!(c.len(), nb, "advection: one Courant number per lane");
     let n_max = c
         .iter()
@@ -109,6 +129,7 @@ pub fn advect_periodic_lanes(
         })
         .max()
         .unwrap_or(0);
+    let mut exit = [0.0; 2];
     for s in 0..n_max {
         work.courant.clear();
         work.courant.extend(c.iter().map(|&ci| {
@@ -123,9 +144,11 @@ pub fn advect_periodic_lanes(
                 0.0
             }
         }));
-        step_dispatch(p, n, nb, limiter, work);
+        let e = step_dispatch(p, n, nb, limiter, periodic, work);
+        exit[0] += e[0];
+        exit[1] += e[1];
     }
-    n_max
+    (n_max, exit)
 }
 
 /// One step at Courant number `c`, `|c| <= 1`, on every lane. See the module docs.
@@ -143,7 +166,7 @@ pub fn advect_periodic_step(
 ) {
     work.courant.clear();
     work.courant.resize(nb, c);
-    step_dispatch(p, n, nb, limiter, work);
+    step_dispatch(p, n, nb, limiter, true, work);
 }
 
 trait LimitFn {
@@ -165,7 +188,14 @@ limit_fn!(MinmodFn, Minmod);
 limit_fn!(SuperbeeFn, Superbee);
 limit_fn!(McFn, Mc);
 
-fn step_dispatch(p: &mut [f64], n: usize, nb: usize, limiter: Limiter, work: &mut AdvectionWork) {
+fn step_dispatch(
+    p: &mut [f64],
+    n: usize,
+    nb: usize,
+    limiter: Limiter,
+    periodic: bool,
+    work: &mut AdvectionWork,
+) -> [f64; 2] {
     assert_eq!(p.len(), n * nb, "advection: block length");
     assert!(n >= 2, "advection: need at least 2 cells");
     assert!(
@@ -173,27 +203,38 @@ fn step_dispatch(p: &mut [f64], n: usize, nb: usize, limiter: Limiter, work: &mu
         "advection: |c| > 1"
     );
     match limiter {
-        Limiter::VanLeer => step_impl::<VanLeerFn>(p, n, nb, work),
-        Limiter::Minmod => step_impl::<MinmodFn>(p, n, nb, work),
-        Limiter::Superbee => step_impl::<SuperbeeFn>(p, n, nb, work),
-        Limiter::Mc => step_impl::<McFn>(p, n, nb, work),
+        Limiter::VanLeer => step_impl::<VanLeerFn>(p, n, nb, periodic, work),
+        Limiter::Minmod => step_impl::<MinmodFn>(p, n, nb, periodic, work),
+        Limiter::Superbee => step_impl::<SuperbeeFn>(p, n, nb, periodic, work),
+        Limiter::Mc => step_impl::<McFn>(p, n, nb, periodic, work),
     }
 }
 
 #[inline(always)]
-fn step_impl<L: LimitFn>(p: &mut [f64], n: usize, nb: usize, work: &mut AdvectionWork) {
-    let len = n * nb;
+fn step_impl<L: LimitFn>(
+    p: &mut [f64],
+    n: usize,
+    nb: usize,
+    periodic: bool,
+    work: &mut AdvectionWork,
+) -> [f64; 2] {
     work.ext.resize((n + 4) * nb, 0.0);
-    work.flux.resize(len, 0.0);
+    work.flux.resize((n + 1) * nb, 0.0);
     let AdvectionWork { ext, flux, courant } = work;
-    // Ghost rows: ext row r holds cell r - 2 (mod n).
-    ext[..nb].copy_from_slice(&p[(n - 2) * nb..(n - 1) * nb]);
-    ext[nb..2 * nb].copy_from_slice(&p[(n - 1) * nb..]);
+    // Ghost rows: ext row r holds cell r - 2 (mod n on the circle, 0 beyond a window).
+    if periodic {
+        ext[..nb].copy_from_slice(&p[(n - 2) * nb..(n - 1) * nb]);
+        ext[nb..2 * nb].copy_from_slice(&p[(n - 1) * nb..]);
+        ext[(n + 2) * nb..(n + 3) * nb].copy_from_slice(&p[..nb]);
+        ext[(n + 3) * nb..].copy_from_slice(&p[nb..2 * nb]);
+    } else {
+        ext[..2 * nb].fill(0.0);
+        ext[(n + 2) * nb..].fill(0.0);
+    }
     ext[2 * nb..(n + 2) * nb].copy_from_slice(p);
-    ext[(n + 2) * nb..(n + 3) * nb].copy_from_slice(&p[..nb]);
-    ext[(n + 3) * nb..].copy_from_slice(&p[nb..2 * nb]);
-    // G_f for face f (between cells f-1 and f), f = 0..n; G_n = G_0.
-    for f in 0..n {
+    // G_f for face f (between cells f-1 and f), f = 0..=n (on the circle G_n = G_0,
+    // computed from the same values).
+    for f in 0..=n {
         let e = &ext[f * nb..(f + 4) * nb];
         let (pm2, rest) = e.split_at(nb);
         let (pm1, rest) = rest.split_at(nb);
@@ -212,11 +253,15 @@ fn step_impl<L: LimitFn>(p: &mut [f64], n: usize, nb: usize, work: &mut Advectio
             g[l] = c * donor + corr * L::limited(up, p0[l] - pm1[l]);
         }
     }
-    for i in 0..(n - 1) * nb {
+    for i in 0..n * nb {
         p[i] -= flux[i + nb] - flux[i];
     }
-    for l in 0..nb {
-        let i = (n - 1) * nb + l;
-        p[i] -= flux[l] - flux[i];
+    let mut exit = [0.0; 2];
+    if !periodic {
+        for l in 0..nb {
+            exit[0] += (-flux[l]).max(0.0);
+            exit[1] += flux[n * nb + l].max(0.0);
+        }
     }
+    exit
 }

@@ -78,3 +78,185 @@ pub fn cross_diffusion_explicit(
     }
     ns
 }
+
+/// Coefficients of the positive (diagonal) cross-diffusion splitting of one velocity
+/// plane, from [`split_cross_diffusion`].
+#[derive(Debug, Clone, Default)]
+pub struct CrossSplit {
+    /// `beta` at cells where `D34 > 0` (diffusion along the `(+1, +1)` diagonal), else 0.
+    pub beta_pp: Vec<f64>,
+    /// `beta` at cells where `D34 < 0` (along the `(+1, -1)` diagonal), else 0.
+    pub beta_pm: Vec<f64>,
+    /// What the diagonal cannot carry, `sign(D34) (|D34| - beta)`: handled by the central
+    /// mixed difference ([`cross_diffusion_explicit`]); zero when the positivity
+    /// condition holds.
+    pub residual: Vec<f64>,
+    /// Cells where the positivity condition failed (`residual != 0`).
+    pub violations: usize,
+}
+
+/// Positive splitting of the velocity-plane diffusion (`high_order` scheme):
+///
+/// ```text
+/// D33 p_hh + 2 D34 p_hk + D44 p_kk
+///   = (D33 - beta dwh/dwk) p_hh + (D44 - beta dwk/dwh) p_kk
+///     + beta / (dwh dwk) * (second difference along the cell diagonal)
+/// ```
+///
+/// with `beta = |D34|`, the diagonal being `(+1, +1)` for `D34 > 0` and `(+1, -1)` for
+/// `D34 < 0` (Taylor expansion of the diagonal second difference). Every part is a
+/// positive operator exactly when the reduced axis coefficients stay `>= 0`, i.e.
+/// `|D34| <= D33 dwk/dwh` and `|D34| <= D44 dwh/dwk` (the noise correlation is not too
+/// strong for the cell aspect ratio). Where that fails, `beta` is capped at the largest
+/// admissible value and the rest goes to `residual`.
+///
+/// `dh`, `dk` (the axis diffusions at the faces, [`crate::model::PlaneCoeffs`] layout)
+/// are reduced in place; `bh`, `bk` get the matching Itô correction
+/// `+ (dwh/dwk) d beta / d omega_h` (zero when `D` does not vary with the velocities).
+#[allow(clippy::too_many_arguments)]
+pub fn split_cross_diffusion(
+    nwh: usize,
+    nwk: usize,
+    d34: &[f64],
+    bh: &mut [f64],
+    dh: &mut [f64],
+    bk: &mut [f64],
+    dk: &mut [f64],
+    dwh: f64,
+    dwk: f64,
+    out: &mut CrossSplit,
+) {
+    let pl = nwh * nwk;
+    for v in [&mut out.beta_pp, &mut out.beta_pm, &mut out.residual] {
+        v.clear();
+        v.resize(pl, 0.0);
+    }
+    out.violations = 0;
+    if nwh < 2 || nwk < 2 {
+        return;
+    }
+    let (rh, rk) = (dwh / dwk, dwk / dwh);
+    let mut beta = vec![0.0; pl];
+    for i in 0..nwh {
+        for j in 0..nwk {
+            let c = i * nwk + j;
+            let a = d34[c].abs();
+            if a == 0.0 {
+                continue;
+            }
+            let mut cap_h = f64::INFINITY;
+            if i > 0 {
+                cap_h = cap_h.min(dh[i * nwk + j]);
+            }
+            if i + 1 < nwh {
+                cap_h = cap_h.min(dh[(i + 1) * nwk + j]);
+            }
+            let mut cap_k = f64::INFINITY;
+            if j > 0 {
+                cap_k = cap_k.min(dk[j * nwh + i]);
+            }
+            if j + 1 < nwk {
+                cap_k = cap_k.min(dk[(j + 1) * nwh + i]);
+            }
+            let b = a.min(cap_h / rh).min(cap_k / rk).max(0.0);
+            beta[c] = b;
+            if b < a {
+                out.residual[c] = d34[c].signum() * (a - b);
+                out.violations += 1;
+            }
+            if d34[c] > 0.0 {
+                out.beta_pp[c] = b;
+            } else {
+                out.beta_pm[c] = b;
+            }
+        }
+    }
+    for f in 1..nwh {
+        for l in 0..nwk {
+            let (bm, bp) = (beta[(f - 1) * nwk + l], beta[f * nwk + l]);
+            dh[f * nwk + l] = (dh[f * nwk + l] - rh * 0.5 * (bm + bp)).max(0.0);
+            bh[f * nwk + l] += rh * (bp - bm) / dwh;
+        }
+    }
+    for f in 1..nwk {
+        for l in 0..nwh {
+            let (bm, bp) = (beta[l * nwk + f - 1], beta[l * nwk + f]);
+            dk[f * nwh + l] = (dk[f * nwh + l] - rk * 0.5 * (bm + bp)).max(0.0);
+            bk[f * nwh + l] += rk * (bp - bm) / dwk;
+        }
+    }
+}
+
+/// Sub-steps the diagonal stage takes: `n = ceil(2 max beta dt / (dwh dwk))`.
+pub fn diagonal_substeps(split: &CrossSplit, dt: f64, dwh: f64, dwk: f64) -> usize {
+    let bmax = split
+        .beta_pp
+        .iter()
+        .chain(&split.beta_pm)
+        .fold(0.0f64, |m, &v| m.max(v));
+    ((2.0 * bmax * dt / (dwh * dwk)).ceil() as usize).max(1)
+}
+
+/// The diagonal part of [`split_cross_diffusion`] for `dt` on one plane, in flux form:
+/// between diagonal neighbours `x`, `y` the flux `dt / (dwh dwk) (beta_x p_x - beta_y p_y)`
+/// moves mass from `x` to `y` (pairs beyond the walls do not exist: zero flux).
+/// Time: SSP-RK2 (Heun), second order, sub-cycled so that every Euler stage keeps
+/// `2 beta dt_sub / (dwh dwk) <= 1`, under which each stage — each cell loses at most
+/// that fraction of its mass — and their convex combination are non-negative. Mass is
+/// conserved to round-off. Returns the sub-step count (0 when `beta` vanishes).
+///
+/// Reference: the positive-stencil construction for mixed derivatives, e.g.
+/// Hundsdorfer & Verwer (2003) §III.6; NUMERICS-NOTES of this project.
+#[allow(clippy::too_many_arguments)]
+pub fn cross_diffusion_diagonal(
+    p: &mut [f64],
+    nwh: usize,
+    nwk: usize,
+    split: &CrossSplit,
+    dwh: f64,
+    dwk: f64,
+    dt: f64,
+    work: &mut Vec<f64>,
+) -> usize {
+    assert_eq!(p.len(), nwh * nwk);
+    let any = split.beta_pp.iter().chain(&split.beta_pm).any(|&b| b > 0.0);
+    if !any || nwh < 2 || nwk < 2 || dt == 0.0 {
+        return 0;
+    }
+    let ns = diagonal_substeps(split, dt, dwh, dwk);
+    let k = dt / ns as f64 / (dwh * dwk);
+    let pl = nwh * nwk;
+    work.clear();
+    work.resize(3 * pl, 0.0);
+    let (p0, rest) = work.split_at_mut(pl);
+    let (p1, p2) = rest.split_at_mut(pl);
+    let euler = |src: &[f64], dst: &mut [f64]| {
+        dst.copy_from_slice(src);
+        for i in 0..nwh - 1 {
+            for j in 0..nwk {
+                let (x, jn) = (i * nwk + j, (i + 1) * nwk);
+                if j + 1 < nwk {
+                    let y = jn + j + 1;
+                    let g = k * (split.beta_pp[x] * src[x] - split.beta_pp[y] * src[y]);
+                    dst[x] -= g;
+                    dst[y] += g;
+                }
+                if j > 0 {
+                    let y = jn + j - 1;
+                    let g = k * (split.beta_pm[x] * src[x] - split.beta_pm[y] * src[y]);
+                    dst[x] -= g;
+                    dst[y] += g;
+                }
+            }
+        }
+    };
+    for _ in 0..ns {
+        p0.copy_from_slice(p);
+        euler(p0, p1);
+        euler(p1, p2);
+        for ((x, &a), &c) in p.iter_mut().zip(p0.iter()).zip(p2.iter()) {
+            *x = 0.5 * (a + c);
+        }
+    }
+    ns
+}
