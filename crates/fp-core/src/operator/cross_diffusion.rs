@@ -93,6 +93,8 @@ pub struct CrossSplit {
     pub residual: Vec<f64>,
     /// Cells where the positivity condition failed (`residual != 0`).
     pub violations: usize,
+    /// `beta` at every cell (scratch of the splitting).
+    pub beta: Vec<f64>,
 }
 
 /// Positive splitting of the velocity-plane diffusion (`high_order` scheme):
@@ -136,7 +138,9 @@ pub fn split_cross_diffusion(
         return;
     }
     let (rh, rk) = (dwh / dwk, dwk / dwh);
-    let mut beta = vec![0.0; pl];
+    let beta = &mut out.beta;
+    beta.clear();
+    beta.resize(pl, 0.0);
     for i in 0..nwh {
         for j in 0..nwk {
             let c = i * nwk + j;
@@ -230,23 +234,26 @@ pub fn cross_diffusion_diagonal(
     work.resize(3 * pl, 0.0);
     let (p0, rest) = work.split_at_mut(pl);
     let (p1, p2) = rest.split_at_mut(pl);
+    let (bpp, bpm) = (&split.beta_pp, &split.beta_pm);
     let euler = |src: &[f64], dst: &mut [f64]| {
         dst.copy_from_slice(src);
         for i in 0..nwh - 1 {
-            for j in 0..nwk {
-                let (x, jn) = (i * nwk + j, (i + 1) * nwk);
-                if j + 1 < nwk {
-                    let y = jn + j + 1;
-                    let g = k * (split.beta_pp[x] * src[x] - split.beta_pp[y] * src[y]);
-                    dst[x] -= g;
-                    dst[y] += g;
-                }
-                if j > 0 {
-                    let y = jn + j - 1;
-                    let g = k * (split.beta_pm[x] * src[x] - split.beta_pm[y] * src[y]);
-                    dst[x] -= g;
-                    dst[y] += g;
-                }
+            let (x0, y0) = (i * nwk, (i + 1) * nwk);
+            let (top, bot) = dst[x0..y0 + nwk].split_at_mut(nwk);
+            let (sx, sy) = (&src[x0..x0 + nwk], &src[y0..y0 + nwk]);
+            // (+1, +1) pairs: (i, j) -- (i + 1, j + 1).
+            let (bx, by) = (&bpp[x0..x0 + nwk], &bpp[y0..y0 + nwk]);
+            for j in 0..nwk - 1 {
+                let g = k * (bx[j] * sx[j] - by[j + 1] * sy[j + 1]);
+                top[j] -= g;
+                bot[j + 1] += g;
+            }
+            // (+1, -1) pairs: (i, j + 1) -- (i + 1, j).
+            let (bx, by) = (&bpm[x0..x0 + nwk], &bpm[y0..y0 + nwk]);
+            for j in 0..nwk - 1 {
+                let g = k * (bx[j + 1] * sx[j + 1] - by[j] * sy[j]);
+                top[j + 1] -= g;
+                bot[j] += g;
             }
         }
     };

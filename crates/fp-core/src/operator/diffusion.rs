@@ -28,22 +28,34 @@ pub struct DiffusionWork {
     rhs: Vec<f64>,
     g: Vec<f64>,
     theta: Vec<f64>,
+    zeros: Vec<f64>,
 }
 
 /// The theta each lane of an `(n x nb)` block uses for step `dt` (see the module docs).
 pub fn lane_theta(d: &[f64], n: usize, nb: usize, dw: f64, dt: f64, out: &mut Vec<f64>) {
+    // Largest lambda (D_lo + D_hi) per lane, row by row (vectorizes); walls carry nothing.
     out.clear();
-    out.resize(nb, 0.5);
+    out.resize(nb, 0.0);
     let lam = dt / (dw * dw);
     for i in 0..n {
-        for l in 0..nb {
-            let lo = if i == 0 { 0.0 } else { d[i * nb + l] };
-            let hi = if i + 1 == n { 0.0 } else { d[(i + 1) * nb + l] };
-            let s = lam * (lo + hi);
-            if s > 2.0 {
-                out[l] = out[l].max(1.0 - 1.0 / s);
+        let (lo, hi) = (&d[i * nb..(i + 1) * nb], &d[(i + 1) * nb..(i + 2) * nb]);
+        // Wall rows are never read (they may hold anything).
+        if i == 0 {
+            for (o, &h) in out.iter_mut().zip(hi) {
+                *o = o.max(lam * h);
+            }
+        } else if i + 1 == n {
+            for (o, &l) in out.iter_mut().zip(lo) {
+                *o = o.max(lam * l);
+            }
+        } else {
+            for ((o, &l), &h) in out.iter_mut().zip(lo).zip(hi) {
+                *o = o.max(lam * (l + h));
             }
         }
+    }
+    for o in out.iter_mut() {
+        *o = if *o > 2.0 { 1.0 - 1.0 / *o } else { 0.5 };
     }
 }
 
@@ -68,49 +80,65 @@ pub fn diffuse_implicit(
         return;
     }
     let lam = dt / (dw * dw);
-    let DiffusionWork { rhs, g, theta } = work;
+    let DiffusionWork {
+        rhs,
+        g,
+        theta,
+        zeros,
+    } = work;
     lane_theta(d, n, nb, dw, dt, theta);
     rhs.resize(n * nb, 0.0);
     g.resize(n * nb, 0.0);
-    // Face coefficient times lambda, walls zero.
-    let face = |f: usize, l: usize| -> f64 {
+    zeros.clear();
+    zeros.resize(nb, 0.0);
+    // Face `f` coefficients (times lambda are applied in the loops); walls read zeros.
+    let face = |f: usize| -> &[f64] {
         if f == 0 || f == n {
-            0.0
+            zeros
         } else {
-            lam * d[f * nb + l]
+            &d[f * nb..(f + 1) * nb]
         }
     };
-    // Explicit half.
+    // Explicit half: rhs = p + (1 - theta) dt L p.
     for i in 0..n {
+        let (lo, hi) = (face(i), face(i + 1));
+        let x = &p[i * nb..(i + 1) * nb];
+        let pm = if i > 0 { &p[(i - 1) * nb..i * nb] } else { x };
+        let pp = if i + 1 < n { &p[(i + 1) * nb..(i + 2) * nb] } else { x };
+        let r = &mut rhs[i * nb..(i + 1) * nb];
         for l in 0..nb {
-            let (lo, hi) = (face(i, l), face(i + 1, l));
-            let pm = if i > 0 { p[(i - 1) * nb + l] } else { 0.0 };
-            let pp = if i + 1 < n { p[(i + 1) * nb + l] } else { 0.0 };
-            let x = p[i * nb + l];
-            let e = 1.0 - theta[l];
-            rhs[i * nb + l] = x + e * (hi * (pp - x) - lo * (x - pm));
+            let e = lam * (1.0 - theta[l]);
+            r[l] = x[l] + e * (hi[l] * (pp[l] - x[l]) - lo[l] * (x[l] - pm[l]));
         }
     }
-    // Implicit half: -t lo p_{i-1} + (1 + t (lo + hi)) p_i - t hi p_{i+1} = rhs_i.
-    for l in 0..nb {
-        let t = theta[l];
-        let hi = t * face(1, l);
-        let m = 1.0 + hi;
-        g[l] = hi / m;
-        rhs[l] /= m;
+    // Implicit half: -t lo p_{i-1} + (1 + t (lo + hi)) p_i - t hi p_{i+1} = rhs_i,
+    // forward sweep g_i = t hi / m_i, y_i = (rhs_i + t lo y_{i-1}) / m_i.
+    {
+        let hi = face(1);
+        for l in 0..nb {
+            let th = lam * theta[l] * hi[l];
+            let inv = 1.0 / (1.0 + th);
+            g[l] = th * inv;
+            rhs[l] *= inv;
+        }
     }
     for i in 1..n {
+        let (lo, hi) = (face(i), face(i + 1));
+        let (gp, gc) = g[(i - 1) * nb..(i + 1) * nb].split_at_mut(nb);
+        let (yp, yc) = rhs[(i - 1) * nb..(i + 1) * nb].split_at_mut(nb);
         for l in 0..nb {
-            let t = theta[l];
-            let (lo, hi) = (t * face(i, l), t * face(i + 1, l));
-            let m = 1.0 + lo + hi - lo * g[(i - 1) * nb + l];
-            g[i * nb + l] = hi / m;
-            rhs[i * nb + l] = (rhs[i * nb + l] + lo * rhs[(i - 1) * nb + l]) / m;
+            let t = lam * theta[l];
+            let (a, c) = (t * lo[l], t * hi[l]);
+            let inv = 1.0 / (1.0 + a + c - a * gp[l]);
+            gc[l] = c * inv;
+            yc[l] = (yc[l] + a * yp[l]) * inv;
         }
     }
     for i in (0..n - 1).rev() {
+        let (yc, yn) = rhs[i * nb..(i + 2) * nb].split_at_mut(nb);
+        let gi = &g[i * nb..(i + 1) * nb];
         for l in 0..nb {
-            rhs[i * nb + l] += g[i * nb + l] * rhs[(i + 1) * nb + l];
+            yc[l] += gi[l] * yn[l];
         }
     }
     p.copy_from_slice(rhs);

@@ -46,21 +46,22 @@ pub struct DriftWork {
 /// Number of sub-steps the stage takes for `dt` on an `(n x nb)` block with face drifts
 /// `b` (`(n + 1) * nb`, wall rows ignored).
 pub fn drift_substeps(b: &[f64], n: usize, nb: usize, dw: f64, dt: f64) -> usize {
+    // Outflow of cell i: max(b_{i+1}, 0) (not at the upper wall) + max(-b_i, 0) (not at
+    // the lower wall); taken row by row so the loop vectorizes.
     let mut cmax: f64 = 0.0;
     for i in 0..n {
-        for l in 0..nb {
-            let lo = if i == 0 {
-                0.0
-            } else {
-                (-b[i * nb + l]).max(0.0)
-            };
-            let hi = if i + 1 == n {
-                0.0
-            } else {
-                b[(i + 1) * nb + l].max(0.0)
-            };
-            cmax = cmax.max(lo + hi);
-        }
+        let (lo, hi) = (&b[i * nb..(i + 1) * nb], &b[(i + 1) * nb..(i + 2) * nb]);
+        // Wall rows are never read (they may hold anything).
+        let m = if i == 0 {
+            hi.iter().fold(0.0f64, |m, &h| m.max(h))
+        } else if i + 1 == n {
+            lo.iter().fold(0.0f64, |m, &l| m.max(-l))
+        } else {
+            lo.iter()
+                .zip(hi)
+                .fold(0.0f64, |m, (&l, &h)| m.max(h.max(0.0) + (-l).max(0.0)))
+        };
+        cmax = cmax.max(m);
     }
     ((cmax * dt / dw / DRIFT_CFL).ceil() as usize).max(1)
 }
