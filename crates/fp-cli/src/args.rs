@@ -59,4 +59,24 @@ pub enum Command {
         #[arg(long, env = "FPGAIT_NUM_THREADS")]
         threads: Option<usize>,
     },
+    /// Monte Carlo (Euler–Maruyama) of the same SDE; write DIR/mc.zarr and DIR/summary.json.
+    Mc {
+        /// The TOML config.
+        config: PathBuf,
+        /// Number of sample paths.
+        #[arg(long, default_value_t = 20000)]
+        paths: usize,
+        /// Seed of the counter-based random streams (same seed, same paths on any N).
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Output directory (created if missing).
+        #[arg(long)]
+        out: PathBuf,
+        /// Worker threads (default: all cores).
+        #[arg(long, env = "FPGAIT_NUM_THREADS")]
+        threads: Option<usize>,
+        /// No report on stderr; errors are still printed.
+        #[arg(long)]
+        quiet: bool,
+    },
 }

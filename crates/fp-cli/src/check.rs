@@ -79,15 +79,35 @@ pub fn run(path: &Path, threads: Option<usize>) -> miette::Result<()> {
         p.scheme.splitting,
         p.scheme.scheme
     );
-    println!(
-        "advect   largest sub-step Courant number {:.3} (limit {}), up to {} sub-steps per line",
-        pf.max_courant, p.scheme.cfl_max, pf.max_advection_substeps
-    );
+    if p.scheme.scheme == fp_core::scheme::Scheme::HighOrder {
+        println!(
+            "advect   remap (no sub-steps) along the angles, largest Courant number {:.3}",
+            pf.max_courant
+        );
+    } else {
+        println!(
+            "advect   largest sub-step Courant number {:.3} (limit {}), up to {} sub-steps per line",
+            pf.max_courant, p.scheme.cfl_max, pf.max_advection_substeps
+        );
+    }
     if pf.max_cross_substeps > 0 {
         println!(
             "cross    max |D34| = {:.4e} rad^2/s^3, {} explicit sub-steps",
             pf.max_abs_d34, pf.max_cross_substeps
         );
+        if p.scheme.scheme == fp_core::scheme::Scheme::HighOrder {
+            let [a, b] = pf.positive_aspect_range;
+            let ok = pf.aspect >= a && pf.aspect <= b;
+            println!(
+                "cross    positive splitting needs dwk/dwh in [{a:.3}, {b:.3}]; the grid has {:.3}{}",
+                pf.aspect,
+                if ok {
+                    " (positive)"
+                } else {
+                    " -- NOT positive: change grid.omega_h/omega_k ranges or cell counts"
+                }
+            );
+        }
     } else {
         println!("cross    D34 = 0: no cross-diffusion stage");
     }

@@ -1,12 +1,13 @@
 //! `fpgait`, the command-line driver of `fp-core`.
 //!
 //! `main.rs` only dispatches here, so the Python wheel's console script can run exactly
-//! the same code path. One module per subcommand: [`check`], [`solve`], [`converge`].
+//! the same code path. One module per subcommand: [`check`], [`solve`], [`mc`], [`converge`].
 
 pub mod args;
 pub mod check;
 pub mod converge;
 pub mod diagnostics;
+pub mod mc;
 pub mod output;
 pub mod solve;
 
@@ -61,6 +62,14 @@ where
             json,
             threads,
         } => converge::run(&config, &cells, &dt, &scheme, json.as_deref(), threads),
+        Command::Mc {
+            config,
+            paths,
+            seed,
+            out,
+            threads,
+            quiet,
+        } => mc::run(&config, &out, paths, seed, threads, quiet),
     };
     match res {
         Ok(()) => 0,

@@ -298,6 +298,19 @@ impl ZarrWriter {
         Ok(())
     }
 
+    /// Add a 1D array `name` over a new dimension `dim` (written at once), e.g. the
+    /// per-path functionals of a Monte Carlo store.
+    pub fn add_1d(
+        &mut self,
+        name: &str,
+        dim: &str,
+        values: &[f64],
+        unit: &str,
+        long: &str,
+    ) -> std::io::Result<()> {
+        self.coord(name, &[dim], values, unit, long)
+    }
+
     /// Whether the writer needs the full density in each frame.
     pub fn needs_density(&self) -> bool {
         self.full

@@ -61,6 +61,9 @@ pub enum FpError {
     /// The density stopped being finite (a bug or a wildly unstable user field).
     #[error("density became non-finite at step {step} (t = {t} s): {detail}")]
     NonFiniteDensity { step: usize, t: f64, detail: String },
+    /// A Monte Carlo path met a non-finite drift (a wildly unstable user field).
+    #[error("Monte Carlo path {path} met a non-finite drift at t = {t} s, state {state:?}")]
+    NonFinitePath { path: usize, t: f64, state: [f64; 4] },
 }
 
 /// Result alias used throughout `fp-core`.

@@ -40,6 +40,7 @@ pub mod error;
 pub mod exact;
 pub mod grid;
 pub mod layout;
+pub mod mc;
 pub mod model;
 pub mod noiseless;
 pub mod observables;

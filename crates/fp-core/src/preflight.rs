@@ -28,6 +28,12 @@ pub struct Preflight {
     /// Fraction with `|w| > 2`: there the scheme's numerical diffusion (about
     /// `|b| d omega / 2 = D |w| / 2` for upwind-like Chang–Cooper) exceeds the physical one.
     pub peclet_fraction_above_2: f64,
+    /// Velocity-cell aspect ratios `dwk / dwh` for which the `high_order` cross-term
+    /// splitting is positive at every angle cell: `[max |D34|/D33, min D44/|D34|]`
+    /// (empty when `lo > hi`; `[0, inf]` without correlation).
+    pub positive_aspect_range: [f64; 2],
+    /// The grid's `dwk / dwh`.
+    pub aspect: f64,
 }
 
 /// Compute the [`Preflight`] numbers for `problem` on `threads` threads.
@@ -35,7 +41,7 @@ pub fn preflight(problem: &Problem, threads: usize) -> Preflight {
     let g = &problem.grid;
     let (c, ns) = angle_substeps(g, problem.dt, problem.scheme.cfl_max);
     let [nh, nk, nwh, nwk] = g.n;
-    let per_plane: Vec<(f64, f64, f64, usize, usize, usize)> = (0..nh * nk)
+    let per_plane: Vec<(f64, f64, f64, usize, usize, usize, [f64; 2])> = (0..nh * nk)
         .into_par_iter()
         .map_init(
             || PlaneCoeffs::new(g),
@@ -69,14 +75,41 @@ pub fn preflight(problem: &Problem, threads: usize) -> Preflight {
                         visit(co.bk[f * nwh + l], co.dk[f * nwh + l], g.d[3]);
                     }
                 }
-                (d34, lo, hi, above, count, above2)
+                // Admissible aspect ratios on this plane, from the centre-cell D.
+                let (th, tk) = (
+                    g.centre(crate::grid::Axis::ThetaH, ip / nk),
+                    g.centre(crate::grid::Axis::ThetaK, ip % nk),
+                );
+                let mut ar = [0.0f64, f64::INFINITY];
+                for i in 0..nwh {
+                    for j in 0..nwk {
+                        let x = [
+                            th,
+                            tk,
+                            g.centre(crate::grid::Axis::OmegaH, i),
+                            g.centre(crate::grid::Axis::OmegaK, j),
+                        ];
+                        let d = problem.model.diffusion(x);
+                        if d.d34 != 0.0 {
+                            ar[0] = ar[0].max(d.d34.abs() / d.d33);
+                            ar[1] = ar[1].min(d.d44 / d.d34.abs());
+                        }
+                    }
+                    if !problem.model.diffusion_varies_with_velocity() {
+                        break;
+                    }
+                }
+                (d34, lo, hi, above, count, above2, ar)
             },
         )
         .collect();
     let mut d34 = 0.0f64;
     let (mut lo, mut hi, mut above, mut count) = (f64::INFINITY, 0.0f64, 0usize, 0usize);
     let mut above2 = 0usize;
-    for (a, b, c, d, e, f) in per_plane {
+    let mut ar = [0.0f64, f64::INFINITY];
+    for (a, b, c, d, e, f, r) in per_plane {
+        ar[0] = ar[0].max(r[0]);
+        ar[1] = ar[1].min(r[1]);
         above2 += f;
         d34 = d34.max(a);
         lo = lo.min(b);
@@ -108,5 +141,7 @@ pub fn preflight(problem: &Problem, threads: usize) -> Preflight {
         } else {
             0.0
         },
+        positive_aspect_range: ar,
+        aspect: g.d[3] / g.d[2],
     }
 }

@@ -324,8 +324,14 @@ pub fn solve_in(
     }
     if diag.max_cross_positivity_violations > 0 {
         warnings.push(format!(
-            "on up to {} cells per step the noise correlation |D34| exceeded D33 dwk/dwh or              D44 dwh/dwk, so part of the cross term used the non-positive central difference;              make the velocity cells closer to the aspect ratio sqrt(D33/D44)",
-            diag.max_cross_positivity_violations
+            "on up to {} cells per step the noise correlation |D34| exceeded D33 dwk/dwh or \
+             D44 dwh/dwk, so part of the cross term used the non-positive central difference; \
+             choose velocity cells with dwk/dwh in [{:.3}, {:.3}] (now {:.3}; an empty range \
+             means the correlation varies too much over the angles for any one ratio)",
+            diag.max_cross_positivity_violations,
+            pf.positive_aspect_range[0],
+            pf.positive_aspect_range[1],
+            pf.aspect
         ));
     }
     let exit_total = exit.survival.last().map_or(0.0, |s| 1.0 - s);
@@ -419,7 +425,7 @@ fn front_speeds(grid: &Grid, times: &[f64], p_omega: &[Vec<f64>]) -> [f64; 2] {
     out
 }
 
-fn limit_state(
+pub(crate) fn limit_state(
     grid: &Grid,
     ls: &LimitState,
     times: &[f64],
