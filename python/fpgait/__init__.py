@@ -15,13 +15,19 @@ the same code the `fpgait` command runs.
 
 from . import config as config
 from ._api import Problem as Problem
+from ._api import MonteCarlo as MonteCarlo
 from ._api import check as check
+from ._api import monte_carlo as monte_carlo
+from ._api import open_monte_carlo as open_monte_carlo
+from ._api import peclet_along as peclet_along
+from ._api import peclet_plane as peclet_plane
 from ._api import open_solution as open_solution
 from ._api import solve as solve
 from .exceptions import ConfigError as ConfigError
 from .exceptions import FpError as FpError
 from .exceptions import GridError as GridError
 from .exceptions import NumericalError as NumericalError
+from .report import report as report
 from .progress import ProgressMeter as ProgressMeter
 from .progress import TqdmProgress as TqdmProgress
 from ._core import version as _core_version
@@ -30,6 +36,7 @@ __version__ = _core_version()
 
 __all__ = [
     "ConfigError",
+    "MonteCarlo",
     "FpError",
     "GridError",
     "NumericalError",
@@ -38,6 +45,11 @@ __all__ = [
     "TqdmProgress",
     "check",
     "config",
+    "monte_carlo",
+    "open_monte_carlo",
     "open_solution",
+    "peclet_along",
+    "peclet_plane",
+    "report",
     "solve",
 ]

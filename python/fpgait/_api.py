@@ -231,3 +231,109 @@ def open_solution(path: "str | os.PathLike") -> Solution:
     ds = xr.open_zarr(p / "solution.zarr")
     summary = json.loads((p / "summary.json").read_text()) if (p / "summary.json").exists() else {}
     return Solution(ds, summary)
+
+
+class MonteCarlo:
+    """An Euler–Maruyama ensemble of the same SDE: histogram densities on the FP grid
+    (`.to_xarray()`, the variables of `mc.zarr`), per-path functionals (`.paths`, e.g.
+    `theta_k_max`) and the `summary.json` dict (`.summary`)."""
+
+    def __init__(self, dataset, paths: dict, summary: dict) -> None:
+        self._ds = dataset
+        self.paths = paths
+        self.summary = summary
+
+    def to_xarray(self):
+        return self._ds
+
+    @property
+    def limit_state(self) -> dict | None:
+        return self.summary.get("limit_state")
+
+    @property
+    def max_knee(self) -> dict | None:
+        """Distribution of the per-path maximum knee angle and `P(outside band)`."""
+        return self.summary.get("max_knee")
+
+    def __repr__(self) -> str:
+        return f"<fpgait.MonteCarlo {self.summary.get('paths')} paths {dict(self._ds.sizes)}>"
+
+
+def monte_carlo(
+    config,
+    /,
+    *,
+    paths: int = 20000,
+    seed: int = 0,
+    threads: int | None = None,
+    out: "str | os.PathLike | None" = None,
+    tables: Mapping[str, np.ndarray] | None = None,
+) -> MonteCarlo:
+    """Monte Carlo of the config's SDE (Euler–Maruyama with the config's `dt`, the same
+    drift and diffusion code as the solver; periodic angles wrapped, windows absorbing,
+    velocity walls reflecting). The same seed gives bitwise the same ensemble on any
+    thread count. With `out`, writes `mc.zarr` and `summary.json` as `fpgait mc` does."""
+    prob = _problem(config, tables=tables)
+    raw = prob._inner.monte_carlo(paths, seed=seed, threads=threads, out=None if out is None else str(out))
+    two_dof = len(prob.shape) == 4
+    grid_like = {"dims": ["theta_h", "theta_k", "omega_h", "omega_k"] if two_dof else ["theta", "omega"]}
+    centres = _centres(prob)
+    ds = _dataset(
+        {
+            "dims": grid_like["dims"],
+            "coords": {**centres, "time": raw["times"]},
+            "data": raw["data"],
+            "attrs": json.dumps({"method": "euler_maruyama", "paths": paths, "seed": seed}),
+        }
+    )
+    for name, arr in raw["paths"].items():
+        ds[name] = ("path", arr)
+    summary = json.loads(raw["summary"])
+    return MonteCarlo(ds, dict(raw["paths"]), summary)
+
+
+def _centres(prob: Problem) -> dict:
+    """Cell centres per axis of a problem's grid (rad, rad/s), from its config."""
+    cfg = tomllib.loads(prob.config_toml)
+    g = cfg["grid"]
+    n = g["n"]
+    out = {}
+    if len(n) == 4:
+        spans = {
+            "theta_h": g.get("theta_h", [-np.pi, np.pi]),
+            "theta_k": g.get("theta_k", [-np.pi, np.pi]),
+            "omega_h": g["omega_h"],
+            "omega_k": g["omega_k"],
+        }
+        names = ["theta_h", "theta_k", "omega_h", "omega_k"]
+    else:
+        spans = {"theta": g.get("theta", [-np.pi, np.pi]), "omega": g["omega"]}
+        names = ["theta", "omega"]
+    for name, m in zip(names, n):
+        lo, hi = spans[name]
+        d = (hi - lo) / m
+        out[name] = lo + (np.arange(m) + 0.5) * d
+    return out
+
+
+def peclet_plane(config, theta_h: float, theta_k: float = 0.0, /, *, tables=None) -> dict:
+    """Local Péclet numbers `w = b dw / D` over the velocity plane at the angle cell
+    containing `(theta_h, theta_k)` (rad): `{"w_h", "w_k", "theta_h", "theta_k"}`."""
+    return _problem(config, tables=tables)._inner.peclet_plane(float(theta_h), float(theta_k))
+
+
+def peclet_along(config, states, /, *, tables=None) -> np.ndarray:
+    """`w = a(x) dw / D(x)` per velocity axis at each state of an `(n, 4)` array."""
+    s = np.ascontiguousarray(np.asarray(states, dtype=np.float64))
+    return _problem(config, tables=tables)._inner.peclet_along(s)
+
+
+def open_monte_carlo(path: "str | os.PathLike") -> MonteCarlo:
+    """Read a directory written by `fpgait mc` (or `monte_carlo(out=...)`)."""
+    import xarray as xr
+
+    p = pathlib.Path(path)
+    ds = xr.open_zarr(p / "mc.zarr")
+    summary = json.loads((p / "summary.json").read_text()) if (p / "summary.json").exists() else {}
+    paths = {k: ds[k].values for k in ds.data_vars if ds[k].dims == ("path",)}
+    return MonteCarlo(ds, paths, summary)

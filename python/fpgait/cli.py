@@ -1,12 +1,20 @@
-"""The `fpgait` console script of the wheel: the Rust CLI's own code path, in process."""
+"""The `fpgait` console script of the wheel: the Rust CLI's own code path, in process,
+plus the Python-only subcommands (`report`)."""
 
 import sys
 
 from ._core import run_cli
 
+PYTHON_COMMANDS = ("report",)
+
 
 def main() -> int:
-    return run_cli(["fpgait", *sys.argv[1:]])
+    args = sys.argv[1:]
+    if args and args[0] == "report":
+        from .report import main as report_main
+
+        return report_main(args[1:])
+    return run_cli(["fpgait", *args])
 
 
 if __name__ == "__main__":

@@ -40,11 +40,15 @@ def _clean(obj):
 @dataclass
 class Grid:
     """2-DOF grid: cells `(theta_h, theta_k, omega_h, omega_k)`, velocity ranges in rad/s.
-    Angles always cover the full circle `[-pi, pi)`."""
+    Angles cover the full periodic circle `[-pi, pi)` unless a window `theta_h` /
+    `theta_k = (lo, hi)` (rad) is given: then the edges are outflow boundaries and the
+    mass that leaves is reported as an exit probability."""
 
     n: Sequence[int]
     omega_h: Sequence[float]
     omega_k: Sequence[float]
+    theta_h: Sequence[float] | None = None
+    theta_k: Sequence[float] | None = None
 
 
 @dataclass
@@ -53,6 +57,7 @@ class Grid1D:
 
     n: Sequence[int]
     omega: Sequence[float]
+    theta: Sequence[float] | None = None
 
 
 @dataclass
@@ -169,6 +174,7 @@ class Time:
     t_end: float  # s
     dt: float  # s
     save_every: float | None = None  # s, a multiple of dt
+    scheme: Literal["paper", "high_order"] | None = None
     splitting: Literal["lie", "strang"] | None = None
     cfl: float | None = None
     limiter: Literal["van_leer", "minmod", "superbee", "mc"] | None = None

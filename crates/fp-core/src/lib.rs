@@ -44,6 +44,7 @@ pub mod mc;
 pub mod model;
 pub mod noiseless;
 pub mod observables;
+pub mod peclet;
 pub mod operator;
 pub mod preflight;
 pub mod run;

@@ -351,6 +351,126 @@ impl Problem_ {
         d.set_item("attrs", serde_json::to_string(&attrs).unwrap())?;
         Ok(d.into_any().unbind())
     }
+
+    /// Monte Carlo (Euler–Maruyama) of the same SDE with `paths` paths from `seed`
+    /// (bitwise the same on any thread count). Returns a dict with `data` (histogram
+    /// densities on the FP grid, stacked over time, and per-path functionals), `coords`,
+    /// `summary` (JSON text). With `out`, writes `mc.zarr` and `summary.json` there as
+    /// `fpgait mc` does. The GIL is released while the paths run.
+    #[pyo3(signature = (paths, seed=0, threads=None, out=None))]
+    fn monte_carlo(
+        &self,
+        py: Python<'_>,
+        paths: usize,
+        seed: u64,
+        threads: Option<usize>,
+        out: Option<PathBuf>,
+    ) -> PyResult<Py<PyAny>> {
+        let threads = threads_or_default(threads)?;
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .map_err(|e| FpErrorPy::new_err(e.to_string()))?;
+        let problem = &self.problem;
+        let r = py
+            .detach(|| fp_core::mc::monte_carlo(problem, paths, seed, Some(&pool)))
+            .map_err(|e| to_py(e, None))?;
+        let summary = fp_core::mc::summarize(problem, &r);
+        if let Some(dir) = &out {
+            fp_cli::mc::write_outputs(dir, &self.source, &problem.config, problem, &r, &summary)
+                .map_err(|e| FpErrorPy::new_err(format!("cannot write {}: {e}", dir.display())))?;
+        }
+        let g = &problem.grid;
+        let nt = r.frames.len();
+        let one = g.dofs == fp_core::Dofs::One;
+        let (nh, nk, nwh, nwk) = (g.n[0], g.n[1], g.n[2], g.n[3]);
+        let mut st: [Vec<f64>; 5] = Default::default();
+        for k in 0..nt {
+            let m = r.marginals(g, k);
+            for (a, b) in st.iter_mut().zip(m.iter()) {
+                a.extend_from_slice(b);
+            }
+            if one {
+                st[4].extend(r.joint(g, k));
+            }
+        }
+        let arr = |v: Vec<f64>, shape: Vec<usize>| -> PyResult<ArrayD<f64>> {
+            ArrayD::from_shape_vec(IxDyn(&shape), v)
+                .map_err(|e| FpErrorPy::new_err(e.to_string()))
+        };
+        let data = PyDict::new(py);
+        let [pt, ph, pk, pw, pj] = st;
+        if one {
+            data.set_item("p_theta", arr(ph, vec![nt, nh])?.into_pyarray(py))?;
+            data.set_item("p_omega", arr(pw, vec![nt, nwh])?.into_pyarray(py))?;
+            data.set_item("p", arr(pj, vec![nt, nh, nwh])?.into_pyarray(py))?;
+        } else {
+            data.set_item("p_theta", arr(pt, vec![nt, nh, nk])?.into_pyarray(py))?;
+            data.set_item("p_theta_h", arr(ph, vec![nt, nh])?.into_pyarray(py))?;
+            data.set_item("p_theta_k", arr(pk, vec![nt, nk])?.into_pyarray(py))?;
+            data.set_item("p_omega", arr(pw, vec![nt, nwh, nwk])?.into_pyarray(py))?;
+        }
+        let paths_d = PyDict::new(py);
+        for (name, values, _, _) in fp_cli::mc::path_arrays(&r, one) {
+            if name != "path" {
+                paths_d.set_item(name, values.into_pyarray(py))?;
+            }
+        }
+        let d = PyDict::new(py);
+        d.set_item("data", data)?;
+        d.set_item("paths", paths_d)?;
+        let times: Vec<f64> = r.frames.iter().map(|f| f.t).collect();
+        d.set_item("times", times.into_pyarray(py))?;
+        d.set_item(
+            "summary",
+            serde_json::to_string(&summary).map_err(|e| FpErrorPy::new_err(e.to_string()))?,
+        )?;
+        Ok(d.into_any().unbind())
+    }
+
+    /// Local Péclet numbers `w = b dw / D` on the velocity plane at the angle cell that
+    /// contains `(theta_h, theta_k)` (rad): a dict with `w_h`, `w_k` (arrays over
+    /// `(omega_h, omega_k)` cell centres), and the cell's angles.
+    fn peclet_plane(&self, py: Python<'_>, theta_h: f64, theta_k: f64) -> PyResult<Py<PyAny>> {
+        let pp = fp_core::peclet::peclet_plane(&self.problem, theta_h, theta_k);
+        let g = &self.problem.grid;
+        let shape = vec![g.n[2], g.n[3]];
+        let d = PyDict::new(py);
+        d.set_item(
+            "w_h",
+            ArrayD::from_shape_vec(IxDyn(&shape), pp.w_h).unwrap().into_pyarray(py),
+        )?;
+        d.set_item(
+            "w_k",
+            ArrayD::from_shape_vec(IxDyn(&shape), pp.w_k).unwrap().into_pyarray(py),
+        )?;
+        d.set_item("theta_h", pp.theta_h)?;
+        d.set_item("theta_k", pp.theta_k)?;
+        Ok(d.into_any().unbind())
+    }
+
+    /// `w = a(x) dw / D(x)` for each velocity axis at the given states (`(n, 4)` array,
+    /// SI): an `(n, 2)` array.
+    fn peclet_along(&self, py: Python<'_>, states: PyReadonlyArrayDyn<f64>) -> PyResult<Py<PyAny>> {
+        let a = states.as_array();
+        if a.ndim() != 2 || a.shape()[1] != 4 {
+            return Err(ConfigError::new_err(format!(
+                "`states` must have shape (n, 4), got {:?}",
+                a.shape()
+            )));
+        }
+        let xs: Vec<[f64; 4]> = a
+            .outer_iter()
+            .map(|r| [r[0], r[1], r[2], r[3]])
+            .collect();
+        let w = fp_core::peclet::peclet_along(&self.problem, &xs);
+        let flat: Vec<f64> = w.iter().flat_map(|v| v.iter().copied()).collect();
+        Ok(ArrayD::from_shape_vec(IxDyn(&[xs.len(), 2]), flat)
+            .unwrap()
+            .into_pyarray(py)
+            .into_any()
+            .unbind())
+    }
 }
 
 fn threads_or_default(threads: Option<usize>) -> PyResult<usize> {
