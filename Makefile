@@ -34,11 +34,14 @@ test: venv build wheel
 demo: build wheel
 	$(BIN) check examples/swing.toml
 	$(BIN) solve examples/swing.toml --out $(OUT)/swing
+	$(BIN) mc examples/swing.toml --paths 50000 --out $(OUT)/swing_mc
 	$(BIN) solve examples/linear.toml --out $(OUT)/linear
 	$(PY) examples/swing_knee_marginal.py --out $(OUT)/knee_marginal.png
+	$(PY) -m fpgait.cli report $(OUT)/swing --mc $(OUT)/swing_mc --out $(OUT)/figures
 
-bench: venv
+bench: venv wheel
 	cargo bench -p fp-core --bench operators
+	$(PY) benches/mc_vs_fp.py
 
 fmt:
 	cargo fmt --all

@@ -51,9 +51,7 @@ def test_marginals_are_normalized_and_consistent(solve):
     np.testing.assert_allclose(ds.time.values, summary["times"], rtol=0, atol=1e-15)
     # The knee median in summary.json is the 0.5 quantile of p_theta_k.
     pk = ds.p_theta_k.values[-1]
-    cdf = np.concatenate([[0.0], np.cumsum(pk) * dtk])
-    edges = float(ds.theta_k[0]) - dtk / 2 + dtk * np.arange(len(cdf))
-    median = np.degrees(np.interp(0.5, cdf, edges))
+    median = np.degrees(_median_linear_reconstruction(pk, float(ds.theta_k[0]) - dtk / 2, dtk))
     assert median == pytest.approx(summary["quantiles"]["theta_k_deg"]["p50"][-1], abs=1e-9)
 
 
@@ -70,3 +68,29 @@ def test_full_density_and_its_marginals(solve):
     mean_th = float((ds.p_theta_h[-1] * ds.theta_h).sum() * dth)
     assert mean_th == pytest.approx(summary["moments"]["mean"][-1][0], abs=1e-12)
     assert summary["mass"]["max_abs_error_before_renorm"] < 1e-3
+
+
+def _median_linear_reconstruction(m: np.ndarray, lo: float, d: float) -> float:
+    """Median of a marginal under the documented piecewise-linear reconstruction (central
+    slopes, one-sided at the ends, limited to keep the cell's density >= 0), written
+    independently of the Rust code."""
+    n = len(m)
+    s = np.empty(n)
+    for j in range(n):
+        a = m[j - 1] if j > 0 else m[j]
+        b = m[j + 1] if j + 1 < n else m[j]
+        den = 2 * d if 0 < j < n - 1 else d
+        lim = 2 * max(m[j], 0.0) / d
+        s[j] = np.clip((b - a) / den, -lim, lim)
+    cdf = np.concatenate([[0.0], np.cumsum(m) * d])
+    target = 0.5 * cdf[-1]
+    j = int(np.searchsorted(cdf, target) - 1)
+    x0, c = lo + j * d, lo + (j + 0.5) * d
+    want = target - cdf[j]
+    # Mass left of x in cell j: m (x - x0) + s/2 ((x - c)^2 - (x0 - c)^2): a quadratic.
+    coeffs = [s[j] / 2, m[j] - s[j] * c, -m[j] * x0 + s[j] / 2 * (c**2 - (x0 - c) ** 2) - want]
+    if abs(coeffs[0]) < 1e-300:
+        return x0 + want / m[j]
+    roots = np.roots(coeffs)
+    roots = roots[np.abs(roots.imag) < 1e-12].real
+    return float(roots[(roots >= x0 - 1e-12) & (roots <= x0 + d + 1e-12)][0])

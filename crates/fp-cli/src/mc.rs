@@ -62,10 +62,18 @@ pub fn run(
             );
             eprintln!(
                 "{verdict}: P(max knee outside {}-{} deg) = {:.4} +- {:.4} {cmp} {}",
-                mk.band_deg[0], mk.band_deg[1], mk.probability_outside, mk.standard_error, mk.threshold
+                mk.band_deg[0],
+                mk.band_deg[1],
+                mk.probability_outside,
+                mk.standard_error,
+                mk.threshold
             );
         }
-        eprintln!("wrote {} and {}", zpath.display(), out.join("summary.json").display());
+        eprintln!(
+            "wrote {} and {}",
+            zpath.display(),
+            out.join("summary.json").display()
+        );
     }
     Ok(())
 }
@@ -119,23 +127,51 @@ pub fn write_outputs(
 }
 
 /// The per-path arrays of `mc.zarr`: `(name, values, units, long name)`.
-pub fn path_arrays(r: &McResult, one_dof: bool) -> Vec<(String, Vec<f64>, &'static str, &'static str)> {
+pub fn path_arrays(
+    r: &McResult,
+    one_dof: bool,
+) -> Vec<(String, Vec<f64>, &'static str, &'static str)> {
     let fun = &r.functionals;
     let k = if one_dof { "theta_max" } else { "theta_k_max" };
     let mut v = vec![
-        ("path".to_string(), (0..r.paths).map(|i| i as f64).collect(), "1", "path index"),
-        (k.to_string(), fun.theta_k_max.clone(), "rad", "largest angle of the path over the run"),
+        (
+            "path".to_string(),
+            (0..r.paths).map(|i| i as f64).collect(),
+            "1",
+            "path index",
+        ),
+        (
+            k.to_string(),
+            fun.theta_k_max.clone(),
+            "rad",
+            "largest angle of the path over the run",
+        ),
         (
             format!("{k}_deg"),
             fun.theta_k_max.iter().map(|v| v.to_degrees()).collect(),
             "deg",
             "largest angle of the path over the run, degrees",
         ),
-        (format!("t_{k}"), fun.t_theta_k_max.clone(), "s", "time of the largest angle"),
+        (
+            format!("t_{k}"),
+            fun.t_theta_k_max.clone(),
+            "s",
+            "time of the largest angle",
+        ),
     ];
     if !one_dof {
-        v.push(("theta_h_max".into(), fun.theta_h_max.clone(), "rad", "largest hip angle of the path"));
-        v.push(("t_theta_h_max".into(), fun.t_theta_h_max.clone(), "s", "time of the largest hip angle"));
+        v.push((
+            "theta_h_max".into(),
+            fun.theta_h_max.clone(),
+            "rad",
+            "largest hip angle of the path",
+        ));
+        v.push((
+            "t_theta_h_max".into(),
+            fun.t_theta_h_max.clone(),
+            "s",
+            "time of the largest hip angle",
+        ));
     }
     v.push((
         "exit_time".into(),

@@ -63,7 +63,11 @@ pub enum FpError {
     NonFiniteDensity { step: usize, t: f64, detail: String },
     /// A Monte Carlo path met a non-finite drift (a wildly unstable user field).
     #[error("Monte Carlo path {path} met a non-finite drift at t = {t} s, state {state:?}")]
-    NonFinitePath { path: usize, t: f64, state: [f64; 4] },
+    NonFinitePath {
+        path: usize,
+        t: f64,
+        state: [f64; 4],
+    },
 }
 
 /// Result alias used throughout `fp-core`.

@@ -308,7 +308,8 @@ fn run_block(problem: &Problem, range: std::ops::Range<usize>, seed: u64) -> Res
         (((x - grid.lo[a]) / grid.d[a]).floor().max(0.0) as usize).min(grid.n[a] - 1)
     };
     let inside_angle = |x: f64, a: usize| -> bool {
-        grid.periodic[a] || (x >= grid.lo[a] && x < grid.hi(if a == 0 { Axis::ThetaH } else { Axis::ThetaK }))
+        grid.periodic[a]
+            || (x >= grid.lo[a] && x < grid.hi(if a == 0 { Axis::ThetaH } else { Axis::ThetaK }))
     };
     for path in range {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);

@@ -170,32 +170,80 @@ impl Observables {
     }
 }
 
+/// Slopes of the piecewise-linear reconstruction of a 1D marginal: the central slope
+/// `(m_{j+1} - m_{j-1}) / (2 d)` (one-sided at the ends), limited so the density stays
+/// `>= 0` inside the cell (`|s| d / 2 <= m_j`). Cell masses are kept exactly, so the CDF
+/// at the faces is unchanged; inside a cell it is a quadratic, second-order accurate.
+fn slopes(m: &[f64], d: f64) -> Vec<f64> {
+    let n = m.len();
+    (0..n)
+        .map(|j| {
+            if n < 2 {
+                return 0.0;
+            }
+            let (a, b) = (
+                if j > 0 { m[j - 1] } else { m[j] },
+                if j + 1 < n { m[j + 1] } else { m[j] },
+            );
+            let den = if j > 0 && j + 1 < n { 2.0 * d } else { d };
+            let s = (b - a) / den;
+            let lim = 2.0 * m[j].max(0.0) / d;
+            s.clamp(-lim, lim)
+        })
+        .collect()
+}
+
+/// Mass of cell `j` left of `x` (`x` inside the cell) under the linear reconstruction.
+#[inline]
+fn partial(mj: f64, sj: f64, x0: f64, d: f64, x: f64) -> f64 {
+    let c = x0 + 0.5 * d;
+    mj * (x - x0) + 0.5 * sj * ((x - c).powi(2) - (x0 - c).powi(2))
+}
+
 /// Quantile `q` of a 1D marginal density given per cell on a uniform grid starting at
-/// `lo` with width `d`. The density is taken as constant in each cell, so the CDF is
-/// piecewise linear and the quantile is exact for that reconstruction.
+/// `lo` with width `d`, normalized by its own total: the inverse of the CDF of the
+/// piecewise-linear reconstruction (see [`slopes`]), exact at the faces and second order
+/// inside a cell.
 pub fn quantile(marginal: &[f64], lo: f64, d: f64, q: f64) -> f64 {
     let total: f64 = marginal.iter().sum::<f64>() * d;
     let target = q * total;
+    let sl = slopes(marginal, d);
     let mut c = 0.0;
     for (j, &m) in marginal.iter().enumerate() {
         let mass = m * d;
         if c + mass >= target && mass > 0.0 {
-            return lo + (j as f64 + (target - c) / mass) * d;
+            // Solve partial(x) = target - c on [x0, x0 + d] by bisection (monotone).
+            let x0 = lo + j as f64 * d;
+            let want = target - c;
+            let (mut a, mut b) = (x0, x0 + d);
+            for _ in 0..60 {
+                let mid = 0.5 * (a + b);
+                if partial(m, sl[j], x0, d, mid) < want {
+                    a = mid;
+                } else {
+                    b = mid;
+                }
+            }
+            return 0.5 * (a + b);
         }
         c += mass;
     }
     lo + marginal.len() as f64 * d
 }
 
-/// Mass of a 1D marginal outside `[a, b]`, with partial cells counted by overlap.
+/// Mass of a 1D marginal outside `[a, b]`; partial cells are integrated over the
+/// piecewise-linear reconstruction (see [`slopes`]).
 pub fn mass_outside(marginal: &[f64], lo: f64, d: f64, a: f64, b: f64) -> f64 {
+    let sl = slopes(marginal, d);
     let mut inside = 0.0;
     let mut total = 0.0;
     for (j, &m) in marginal.iter().enumerate() {
         let (x0, x1) = (lo + j as f64 * d, lo + (j + 1) as f64 * d);
-        let ov = (x1.min(b) - x0.max(a)).max(0.0);
-        inside += m * ov;
         total += m * d;
+        let (u, v) = (x0.max(a), x1.min(b));
+        if v > u {
+            inside += partial(m, sl[j], x0, d, v) - partial(m, sl[j], x0, d, u);
+        }
     }
     (total - inside).max(0.0)
 }

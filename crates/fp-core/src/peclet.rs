@@ -56,7 +56,10 @@ fn cell(grid: &Grid, axis: Axis, x: f64) -> usize {
 /// The Péclet plane at the angle cell containing `(theta_h, theta_k)`.
 pub fn peclet_plane(problem: &Problem, theta_h: f64, theta_k: f64) -> PecletPlane {
     let g = &problem.grid;
-    let (ih, ik) = (cell(g, Axis::ThetaH, theta_h), cell(g, Axis::ThetaK, theta_k));
+    let (ih, ik) = (
+        cell(g, Axis::ThetaH, theta_h),
+        cell(g, Axis::ThetaK, theta_k),
+    );
     let mut co = PlaneCoeffs::new(g);
     problem.model.fill_velocity_plane(g, ih, ik, &mut co);
     let [_, _, nwh, nwk] = g.n;

@@ -395,8 +395,7 @@ impl Problem_ {
             }
         }
         let arr = |v: Vec<f64>, shape: Vec<usize>| -> PyResult<ArrayD<f64>> {
-            ArrayD::from_shape_vec(IxDyn(&shape), v)
-                .map_err(|e| FpErrorPy::new_err(e.to_string()))
+            ArrayD::from_shape_vec(IxDyn(&shape), v).map_err(|e| FpErrorPy::new_err(e.to_string()))
         };
         let data = PyDict::new(py);
         let [pt, ph, pk, pw, pj] = st;
@@ -438,11 +437,15 @@ impl Problem_ {
         let d = PyDict::new(py);
         d.set_item(
             "w_h",
-            ArrayD::from_shape_vec(IxDyn(&shape), pp.w_h).unwrap().into_pyarray(py),
+            ArrayD::from_shape_vec(IxDyn(&shape), pp.w_h)
+                .unwrap()
+                .into_pyarray(py),
         )?;
         d.set_item(
             "w_k",
-            ArrayD::from_shape_vec(IxDyn(&shape), pp.w_k).unwrap().into_pyarray(py),
+            ArrayD::from_shape_vec(IxDyn(&shape), pp.w_k)
+                .unwrap()
+                .into_pyarray(py),
         )?;
         d.set_item("theta_h", pp.theta_h)?;
         d.set_item("theta_k", pp.theta_k)?;
@@ -459,10 +462,7 @@ impl Problem_ {
                 a.shape()
             )));
         }
-        let xs: Vec<[f64; 4]> = a
-            .outer_iter()
-            .map(|r| [r[0], r[1], r[2], r[3]])
-            .collect();
+        let xs: Vec<[f64; 4]> = a.outer_iter().map(|r| [r[0], r[1], r[2], r[3]]).collect();
         let w = fp_core::peclet::peclet_along(&self.problem, &xs);
         let flat: Vec<f64> = w.iter().flat_map(|v| v.iter().copied()).collect();
         Ok(ArrayD::from_shape_vec(IxDyn(&[xs.len(), 2]), flat)

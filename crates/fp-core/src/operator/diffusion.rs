@@ -104,7 +104,11 @@ pub fn diffuse_implicit(
         let (lo, hi) = (face(i), face(i + 1));
         let x = &p[i * nb..(i + 1) * nb];
         let pm = if i > 0 { &p[(i - 1) * nb..i * nb] } else { x };
-        let pp = if i + 1 < n { &p[(i + 1) * nb..(i + 2) * nb] } else { x };
+        let pp = if i + 1 < n {
+            &p[(i + 1) * nb..(i + 2) * nb]
+        } else {
+            x
+        };
         let r = &mut rhs[i * nb..(i + 1) * nb];
         for l in 0..nb {
             let e = lam * (1.0 - theta[l]);

@@ -1,0 +1,234 @@
+//! Monte Carlo of the same SDE (DESIGN §6): reproducibility across thread counts, the
+//! exact moments of the linear model within statistical error, and the FP-vs-MC L1
+//! distance of the knee marginal falling with refinement.
+
+use fp_core::config::Config;
+use fp_core::exact::linear_moments;
+use fp_core::mc::{monte_carlo, summarize};
+use fp_core::model::linear::LinearModel;
+
+fn config(n: usize, scheme: &str, t_end: f64, dt: f64) -> Config {
+    Config::from_toml_str(&format!(
+        r#"
+[grid]
+n = [{n}, {n}, {n}, {n}]
+omega_h = [-5.0, 5.0]
+omega_k = [-5.0, 5.0]
+theta_h = [-2.5, 2.5]
+theta_k = [-2.5, 2.5]
+[model]
+kind = "linear"
+stiffness = [4.0, 2.25]
+damping = [0.8, 0.5]
+[noise]
+kind = "white"
+diffusion = [[0.4, 0.1], [0.1, 0.3]]
+[initial]
+kind = "gaussian"
+mean = [0.3, -0.2, 0.0, 0.5]
+std = [0.45, 0.4, 0.6, 0.5]
+[time]
+t_end = {t_end}
+dt = {dt}
+scheme = "{scheme}"
+[analysis.limit_state]
+band_deg = [-30.0, 10.0]
+"#
+    ))
+    .unwrap()
+}
+
+fn pool(n: usize) -> rayon::ThreadPool {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(n)
+        .build()
+        .unwrap()
+}
+
+#[test]
+fn same_seed_same_paths_on_1_and_2_threads() {
+    let p = config(8, "paper", 0.2, 0.01)
+        .build(std::path::Path::new("."))
+        .unwrap();
+    let a = monte_carlo(&p, 5000, 7, Some(&pool(1))).unwrap();
+    let b = monte_carlo(&p, 5000, 7, Some(&pool(2))).unwrap();
+    let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    assert_eq!(
+        bits(&a.functionals.theta_k_max),
+        bits(&b.functionals.theta_k_max)
+    );
+    for (fa, fb) in a.frames.iter().zip(&b.frames) {
+        assert_eq!(fa.counts_theta, fb.counts_theta);
+        assert_eq!(fa.counts_omega, fb.counts_omega);
+        for i in 0..4 {
+            assert_eq!(fa.mean[i].to_bits(), fb.mean[i].to_bits());
+            for j in 0..4 {
+                assert_eq!(fa.cov[i][j].to_bits(), fb.cov[i][j].to_bits());
+            }
+        }
+    }
+    // A different seed gives different paths.
+    let c = monte_carlo(&p, 5000, 8, Some(&pool(2))).unwrap();
+    assert_ne!(
+        bits(&a.functionals.theta_k_max),
+        bits(&c.functionals.theta_k_max)
+    );
+}
+
+/// Ensemble mean and variances against the exact Gaussian moments: within 4 standard
+/// errors plus the Euler–Maruyama bias (weak order 1, measured below 1 % at dt = 2 ms).
+#[test]
+fn linear_ensemble_matches_exact_moments() {
+    let (t_end, dt) = (0.5, 0.002);
+    let p = config(8, "paper", t_end, dt)
+        .build(std::path::Path::new("."))
+        .unwrap();
+    let n = 100_000;
+    let r = monte_carlo(&p, n, 1, None).unwrap();
+    let m = LinearModel::reference_oscillator();
+    let mut s0 = [[0.0; 4]; 4];
+    for i in 0..4 {
+        s0[i][i] = p.initial_std[i] * p.initial_std[i];
+    }
+    let mut d = [[0.0; 4]; 4];
+    d[2][2] = 0.4;
+    d[2][3] = 0.1;
+    d[3][2] = 0.1;
+    d[3][3] = 0.3;
+    let (me, se) = linear_moments(m.drift_matrix(), d, p.initial_mean, s0, t_end);
+    let f = r.frames.last().unwrap();
+    assert_eq!(
+        f.alive as usize, n,
+        "no path may leave the +-2.5 rad window here"
+    );
+    for i in 0..4 {
+        let sd = se[i][i].sqrt();
+        let err_m = (f.mean[i] - me[i]).abs();
+        assert!(
+            err_m < 4.0 * sd / (n as f64).sqrt() + 0.01 * sd,
+            "mean {i}: {} vs {}",
+            f.mean[i],
+            me[i]
+        );
+        // Standard error of a sample variance: s^2 sqrt(2 / n).
+        let err_v = (f.cov[i][i] - se[i][i]).abs() / se[i][i];
+        assert!(
+            err_v < 4.0 * (2.0 / n as f64).sqrt() + 0.01,
+            "variance {i}: {} vs {}",
+            f.cov[i][i],
+            se[i][i]
+        );
+    }
+    let rho_mc = f.cov[2][3] / (f.cov[2][2] * f.cov[3][3]).sqrt();
+    let rho_ex = se[2][3] / (se[2][2] * se[3][3]).sqrt();
+    assert!(
+        (rho_mc - rho_ex).abs() < 0.02,
+        "velocity correlation {rho_mc} vs {rho_ex}"
+    );
+    let s = summarize(&p, &r);
+    assert!(s.max_knee.is_some() && s.limit_state.is_some());
+}
+
+/// L1 distance between the FP knee marginal and the MC histogram at t*: falls as the
+/// grid is refined and the paths increase together (high_order FP, MC dt = FP dt).
+#[test]
+fn fp_and_mc_knee_marginals_converge_together() {
+    let mut l1s = Vec::new();
+    for (n, paths) in [(10usize, 20_000usize), (16, 80_000), (24, 320_000)] {
+        let c = config(n, "high_order", 0.5, 0.005);
+        let p = c.build(std::path::Path::new(".")).unwrap();
+        let fp = fp_core::run::solve(&p, &mut |_| Ok(()), &mut |_| {
+            std::ops::ControlFlow::Continue(())
+        })
+        .unwrap();
+        let r = monte_carlo(&p, paths, 3, None).unwrap();
+        let ls = fp.limit_state.as_ref().unwrap();
+        let k = fp.times.iter().position(|&t| t == ls.t_star).unwrap();
+        // The FP knee marginal at t*: rerun to that frame and take its observables.
+        let mut marg = Vec::new();
+        let mut on_frame = |f: &fp_core::run::Frame| -> fp_core::Result<()> {
+            if f.index == k {
+                marg = f.obs.p_theta_k.clone();
+            }
+            Ok(())
+        };
+        fp_core::run::solve(&p, &mut on_frame, &mut |_| {
+            std::ops::ControlFlow::Continue(())
+        })
+        .unwrap();
+        let mc = r.marginals(&p.grid, k)[2].clone();
+        let l1: f64 = marg
+            .iter()
+            .zip(&mc)
+            .map(|(a, b)| (a - b).abs())
+            .sum::<f64>()
+            * p.grid.d[1];
+        l1s.push(l1);
+    }
+    eprintln!("FP vs MC knee-marginal L1 at t*: {l1s:?}");
+    assert!(
+        l1s[0] > l1s[1] && l1s[1] > l1s[2],
+        "not decreasing: {l1s:?}"
+    );
+    assert!(l1s[2] < 0.03, "finest L1 {l1s:?}");
+}
+
+/// `P(theta_k(t*) outside band)` of the FP solution on the linear model against the
+/// exact Gaussian probability at the same `t*`, and the MC estimate against both.
+#[test]
+fn linear_limit_state_matches_the_exact_gaussian_probability() {
+    let c = config(20, "high_order", 0.5, 0.005);
+    let p = c.build(std::path::Path::new(".")).unwrap();
+    let fp = fp_core::run::solve(&p, &mut |_| Ok(()), &mut |_| {
+        std::ops::ControlFlow::Continue(())
+    })
+    .unwrap();
+    let ls = fp.limit_state.clone().unwrap();
+    let m = LinearModel::reference_oscillator();
+    let mut s0 = [[0.0; 4]; 4];
+    for i in 0..4 {
+        s0[i][i] = p.initial_std[i] * p.initial_std[i];
+    }
+    let mut d = [[0.0; 4]; 4];
+    d[2][2] = 0.4;
+    d[2][3] = 0.1;
+    d[3][2] = 0.1;
+    d[3][3] = 0.3;
+    let (me, se) = linear_moments(m.drift_matrix(), d, p.initial_mean, s0, ls.t_star);
+    let (mu, sd) = (me[1], se[1][1].sqrt());
+    let (a, b) = (ls.band_deg[0].to_radians(), ls.band_deg[1].to_radians());
+    let exact = normal_cdf((a - mu) / sd) + 1.0 - normal_cdf((b - mu) / sd);
+    let r = monte_carlo(&p, 200_000, 5, None).unwrap();
+    let s = summarize(&p, &r);
+    let p_mc = s.limit_state.unwrap().probability_outside;
+    eprintln!(
+        "limit state at t* = {}: FP {} exact {exact} MC {p_mc}",
+        ls.t_star, ls.probability_outside
+    );
+    assert!(
+        (ls.probability_outside - exact).abs() < 0.01 * exact.max(0.1),
+        "FP {} vs exact {exact}",
+        ls.probability_outside
+    );
+    let se_mc = (exact * (1.0 - exact) / 200_000.0).sqrt();
+    assert!(
+        (p_mc - exact).abs() < 4.0 * se_mc + 0.01 * exact,
+        "MC {p_mc} vs exact {exact}"
+    );
+}
+
+/// Standard normal CDF by composite Simpson from -12 (error < 1e-10 here).
+fn normal_cdf(z: f64) -> f64 {
+    let lo = -12.0;
+    if z <= lo {
+        return 0.0;
+    }
+    let n = 20_000;
+    let h = (z - lo) / n as f64;
+    let f = |x: f64| (-0.5 * x * x).exp() / (2.0 * std::f64::consts::PI).sqrt();
+    let mut s = f(lo) + f(z);
+    for i in 1..n {
+        s += f(lo + i as f64 * h) * if i % 2 == 1 { 4.0 } else { 2.0 };
+    }
+    s * h / 3.0
+}

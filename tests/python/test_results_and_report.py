@@ -1,0 +1,89 @@
+"""Issue 4 from the user's side: Monte Carlo through the CLI and Python (same numbers),
+mc.zarr opened by xarray, the report figures (existence and non-blank content), the
+verdict line, Péclet maps."""
+
+import json
+import pathlib
+import subprocess
+
+import numpy as np
+import pytest
+import xarray as xr
+
+import fpgait
+
+from conftest import DATA
+
+SWING = DATA / "small_swing.toml"
+
+
+@pytest.fixture(scope="module")
+def mc_dir(fpgait_bin, tmp_path_factory):
+    out = tmp_path_factory.mktemp("mc")
+    subprocess.run([fpgait_bin, "mc", str(SWING), "--paths", "4000", "--seed", "3", "--out", str(out), "--quiet"], check=True)
+    return out
+
+
+def test_mc_store_opens_with_xarray_and_matches_python(mc_dir):
+    ds = xr.open_zarr(mc_dir / "mc.zarr")
+    for v in ("p_theta", "p_theta_h", "p_theta_k", "p_omega", "theta_k_max", "theta_k_max_deg", "exit_time"):
+        assert v in ds, v
+    assert ds["theta_k_max"].dims == ("path",) and ds.sizes["path"] == 4000
+    s = json.loads((mc_dir / "summary.json").read_text())
+    assert s["paths"] == 4000 and s["seed"] == 3 and s["method"] == "euler_maruyama"
+    # Histogram densities integrate to the fraction of paths still inside.
+    d = np.deg2rad(float(ds["theta_k_deg"][1] - ds["theta_k_deg"][0]))
+    mass = ds["p_theta_k"].sum("theta_k").values * d
+    np.testing.assert_allclose(mass, 1.0 - np.asarray(s["exit_fraction"]), atol=1e-12)
+    # Python on 1 thread: bitwise the same ensemble as the CLI on all cores.
+    mc = fpgait.monte_carlo(SWING, paths=4000, seed=3, threads=1)
+    np.testing.assert_array_equal(mc.paths["theta_k_max"], ds["theta_k_max"].values)
+    np.testing.assert_array_equal(mc.to_xarray()["p_theta_k"].values, ds["p_theta_k"].values)
+    assert mc.max_knee == s["max_knee"]
+    assert 0.0 <= mc.max_knee["probability_outside"] <= 1.0
+
+
+def test_report_writes_nonblank_figures_and_the_verdict(solve, mc_dir, tmp_path, fpgait_bin):
+    sol = solve(SWING)
+    r = fpgait.report(sol, mc_dir, tmp_path / "fig")
+    names = {p.name for p in r["figures"]}
+    for stem in ("p_theta_times", "marginal_evolution", "median_band_vs_noiseless", "peclet",
+                 "max_knee_distribution", "fp_vs_mc_marginal"):
+        assert f"{stem}.png" in names and f"{stem}.pdf" in names, stem
+    import matplotlib.image as mpimg
+
+    for p in r["figures"]:
+        assert p.stat().st_size > 5000, p
+        if p.suffix == ".png":
+            img = mpimg.imread(p)
+            # Not blank: many distinct colours and real variation.
+            assert img.std() > 0.05, p
+            assert len(np.unique(img.reshape(-1, img.shape[-1])[:, :3], axis=0)) > 50, p
+    assert r["verdict"].startswith("limit state")
+    assert "P(max knee angle outside 45-65 deg)" in r["verdict"]
+    assert (tmp_path / "fig" / "verdict.txt").read_text().strip() == r["verdict"]
+    # The console script dispatches `report` to the same code.
+    import sys
+
+    out = subprocess.run(
+        [sys.executable, "-m", "fpgait.cli", "report", str(sol), "--mc", str(mc_dir), "--out", str(tmp_path / "fig2"), "--format", "png"],
+        capture_output=True, text=True, check=True,
+    )
+    assert "limit state" in out.stdout
+    assert (tmp_path / "fig2" / "peclet.png").exists()
+
+
+def test_peclet_maps_have_the_paper_definition():
+    plane = fpgait.peclet_plane(SWING, -0.17, 0.70)
+    assert plane["w_h"].shape == plane["w_k"].shape
+    assert np.isfinite(plane["w_k"]).mean() > 0.9
+    # Along a path: w = a dw / D with the model's a and D; signs follow the drift.
+    w = fpgait.peclet_along(SWING, np.array([[-0.17, 0.70, 3.5, 6.0], [0.0, 0.9, 2.7, 2.8]]))
+    assert w.shape == (2, 2) and np.all(np.isfinite(w))
+    with pytest.raises(fpgait.ConfigError, match=r"shape \(n, 4\)"):
+        fpgait.peclet_along(SWING, np.zeros((3, 3)))
+
+
+def test_mc_rejects_zero_paths(fpgait_bin, tmp_path):
+    r = subprocess.run([fpgait_bin, "mc", str(SWING), "--paths", "0", "--out", str(tmp_path)], capture_output=True, text=True)
+    assert r.returncode == 1 and "--paths" in r.stderr
