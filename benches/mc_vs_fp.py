@@ -16,6 +16,7 @@ import math
 import time
 
 import numpy as np
+import xarray  # noqa: F401  (imported up front so no timing includes its import)
 
 import fpgait
 

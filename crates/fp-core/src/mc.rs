@@ -7,7 +7,7 @@
 //! (velocity block), the drift and diffusion evaluated by the same [`Model`] code the
 //! solver uses. **Scheme.** Euler–Maruyama with the solver's `dt`:
 //! `theta += omega dt`, `omega += a dt + L sqrt(dt) z`, `L` the Cholesky factor of `2 D`,
-//! `z` standard normal (weak order 1).
+//! `z` standard normal by Marsaglia's polar method (weak order 1).
 //!
 //! **Boundaries, matching the FP domain.** Periodic angles are wrapped to `[-pi, pi)`; a
 //! path that leaves an angle window is absorbed there (its exit time recorded), which is
@@ -145,15 +145,22 @@ struct BlockOut {
     func: PathFunctionals,
 }
 
-/// Standard normal pair by Box–Muller from two 53-bit uniforms in `(0, 1]`, `[0, 1)`.
+/// Standard normal pair by Marsaglia's polar method (no trigonometry): `(u, v)`
+/// uniform on the square `(-1, 1)^2` from 53-bit draws, rejected outside the unit disc,
+/// then `(u, v) sqrt(-2 ln s / s)`, `s = u^2 + v^2` (G. Marsaglia, T. A. Bray, SIAM Rev.
+/// 6 (1964) 260–264).
 #[inline]
 fn normal_pair(rng: &mut ChaCha8Rng) -> (f64, f64) {
-    const S: f64 = 1.0 / (1u64 << 53) as f64;
-    let u1 = ((rng.next_u64() >> 11) + 1) as f64 * S;
-    let u2 = (rng.next_u64() >> 11) as f64 * S;
-    let r = (-2.0 * u1.ln()).sqrt();
-    let (s, c) = (std::f64::consts::TAU * u2).sin_cos();
-    (r * c, r * s)
+    const S: f64 = 2.0 / (1u64 << 53) as f64;
+    loop {
+        let u = (rng.next_u64() >> 11) as f64 * S - 1.0;
+        let v = (rng.next_u64() >> 11) as f64 * S - 1.0;
+        let s = u * u + v * v;
+        if s < 1.0 && s > 0.0 {
+            let f = (-2.0 * s.ln() / s).sqrt();
+            return (u * f, v * f);
+        }
+    }
 }
 
 /// Reflect `w` into `[lo, hi]`.
