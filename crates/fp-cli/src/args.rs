@@ -79,4 +79,31 @@ pub enum Command {
         #[arg(long)]
         quiet: bool,
     },
+    /// Spectral analysis of the discrete Kolmogorov operator: stationary measure, leading
+    /// eigenpairs, Weyl-law fit, mode budget; writes DIR/spectrum.json and DIR/modes.zarr.
+    Spectrum {
+        /// The TOML config.
+        config: PathBuf,
+        /// Number of eigenpairs (nearest the shift).
+        #[arg(long, default_value_t = 20)]
+        modes: usize,
+        /// Output directory (created if missing).
+        #[arg(long)]
+        out: PathBuf,
+        /// `lu` (sparse LU, shift-invert), `propagator` (matrix-free), or `auto`.
+        #[arg(long)]
+        route: Option<String>,
+        /// Shift sigma of the shift-invert (1/s).
+        #[arg(long, default_value_t = 0.05)]
+        shift: f64,
+        /// Accuracy of the mode budget.
+        #[arg(long, default_value_t = 1e-3)]
+        epsilon: f64,
+        /// Worker threads (default: all cores).
+        #[arg(long, env = "FPGAIT_NUM_THREADS")]
+        threads: Option<usize>,
+        /// No report on stderr.
+        #[arg(long)]
+        quiet: bool,
+    },
 }

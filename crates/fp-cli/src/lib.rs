@@ -1,7 +1,7 @@
 //! `fpgait`, the command-line driver of `fp-core`.
 //!
 //! `main.rs` only dispatches here, so the Python wheel's console script can run exactly
-//! the same code path. One module per subcommand: [`check`], [`solve`], [`mc`], [`converge`].
+//! the same code path. One module per subcommand: [`check`], [`solve`], [`mc`], [`spectrum`], [`converge`].
 
 pub mod args;
 pub mod check;
@@ -10,6 +10,7 @@ pub mod diagnostics;
 pub mod mc;
 pub mod output;
 pub mod solve;
+pub mod spectrum;
 
 use std::ffi::OsString;
 use std::path::{Path, PathBuf};
@@ -70,6 +71,25 @@ where
             threads,
             quiet,
         } => mc::run(&config, &out, paths, seed, threads, quiet),
+        Command::Spectrum {
+            config,
+            modes,
+            out,
+            route,
+            shift,
+            epsilon,
+            threads,
+            quiet,
+        } => spectrum::run(
+            &config,
+            &out,
+            modes,
+            route.as_deref(),
+            shift,
+            epsilon,
+            threads,
+            quiet,
+        ),
     };
     match res {
         Ok(()) => 0,

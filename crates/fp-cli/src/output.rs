@@ -118,6 +118,20 @@ impl ZarrWriter {
         full_density: bool,
         attrs: Map<String, Value>,
     ) -> std::io::Result<Self> {
+        Self::create_with_lead(dst, grid, ("time", "s", "time"), times, full_density, attrs)
+    }
+
+    /// As [`create`](Self::create) with another leading dimension than time: `lead` is
+    /// `(name, units, long name)` (e.g. the `mode` index of `modes.zarr`).
+    pub fn create_with_lead(
+        dst: &Path,
+        grid: &Grid,
+        lead: (&str, &str, &str),
+        times: &[f64],
+        full_density: bool,
+        attrs: Map<String, Value>,
+    ) -> std::io::Result<Self> {
+        let (lead_name, lead_unit, lead_long) = lead;
         let tmp = temp_path(dst);
         if tmp.exists() {
             std::fs::remove_dir_all(&tmp)?;
@@ -142,7 +156,7 @@ impl ZarrWriter {
             arrays: Vec::new(),
         };
         // Coordinates.
-        w.coord("time", &["time"], times, "s", "time")?;
+        w.coord(lead_name, &[lead_name], times, lead_unit, lead_long)?;
         let axes: Vec<Axis> = match grid.dofs {
             Dofs::Two => vec![Axis::ThetaH, Axis::ThetaK, Axis::OmegaH, Axis::OmegaK],
             Dofs::One => vec![Axis::ThetaH, Axis::OmegaH],
@@ -168,32 +182,32 @@ impl ZarrWriter {
             Dofs::Two => {
                 vars.push((
                     "p_theta".into(),
-                    vec!["time", "theta_h", "theta_k"],
+                    vec![lead_name, "theta_h", "theta_k"],
                     vec![nt, n(Axis::ThetaH), n(Axis::ThetaK)],
                     "1/rad^2",
                 ));
                 vars.push((
                     "p_theta_h".into(),
-                    vec!["time", "theta_h"],
+                    vec![lead_name, "theta_h"],
                     vec![nt, n(Axis::ThetaH)],
                     "1/rad",
                 ));
                 vars.push((
                     "p_theta_k".into(),
-                    vec!["time", "theta_k"],
+                    vec![lead_name, "theta_k"],
                     vec![nt, n(Axis::ThetaK)],
                     "1/rad",
                 ));
                 vars.push((
                     "p_omega".into(),
-                    vec!["time", "omega_h", "omega_k"],
+                    vec![lead_name, "omega_h", "omega_k"],
                     vec![nt, n(Axis::OmegaH), n(Axis::OmegaK)],
                     "s^2/rad^2",
                 ));
                 if full {
                     vars.push((
                         "p".into(),
-                        vec!["time", "theta_h", "theta_k", "omega_h", "omega_k"],
+                        vec![lead_name, "theta_h", "theta_k", "omega_h", "omega_k"],
                         vec![
                             nt,
                             n(Axis::ThetaH),
@@ -208,19 +222,19 @@ impl ZarrWriter {
             Dofs::One => {
                 vars.push((
                     "p_theta".into(),
-                    vec!["time", "theta"],
+                    vec![lead_name, "theta"],
                     vec![nt, n(Axis::ThetaH)],
                     "1/rad",
                 ));
                 vars.push((
                     "p_omega".into(),
-                    vec!["time", "omega"],
+                    vec![lead_name, "omega"],
                     vec![nt, n(Axis::OmegaH)],
                     "s/rad",
                 ));
                 vars.push((
                     "p".into(),
-                    vec!["time", "theta", "omega"],
+                    vec![lead_name, "theta", "omega"],
                     vec![nt, n(Axis::ThetaH), n(Axis::OmegaH)],
                     "s/rad^2",
                 ));

@@ -182,7 +182,8 @@ pub struct TimeConfig {
     pub splitting: Option<Splitting>,
     /// Largest advection sub-step Courant number, `(0, 1]`; default 0.8.
     pub cfl: Option<f64>,
-    /// `"van_leer"` (default, the paper), `"minmod"`, `"superbee"`, `"mc"`.
+    /// `"van_leer"` (default, the paper), `"minmod"`, `"superbee"`, `"mc"`, `"upwind"`
+    /// (no correction: first order and linear, the scheme the spectral analysis assembles).
     pub limiter: Option<String>,
 }
 
@@ -812,11 +813,12 @@ fn build_problem(c: &Config, base_dir: &Path, tables: Option<TableSource>) -> Re
         Some("minmod") => Limiter::Minmod,
         Some("superbee") => Limiter::Superbee,
         Some("mc") => Limiter::Mc,
+        Some("upwind") => Limiter::Upwind,
         Some(o) => {
             return Err(FpError::config(
                 "time.limiter",
                 format!("\"{o}\""),
-                "one of \"van_leer\", \"minmod\", \"superbee\", \"mc\"",
+                "one of \"van_leer\", \"minmod\", \"superbee\", \"mc\", \"upwind\"",
             ))
         }
     };

@@ -68,6 +68,9 @@ pub enum FpError {
         t: f64,
         state: [f64; 4],
     },
+    /// The spectral analysis could not be carried out as asked.
+    #[error("spectral analysis: {detail}")]
+    Spectral { detail: String },
 }
 
 /// Result alias used throughout `fp-core`.

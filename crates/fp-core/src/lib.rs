@@ -50,6 +50,7 @@ pub mod preflight;
 pub mod run;
 pub mod scheme;
 pub mod solver;
+pub mod spectral;
 
 pub use error::{FpError, Result};
 pub use grid::{Axis, Dofs, Grid};

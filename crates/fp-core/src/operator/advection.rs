@@ -187,6 +187,7 @@ limit_fn!(VanLeerFn, VanLeer);
 limit_fn!(MinmodFn, Minmod);
 limit_fn!(SuperbeeFn, Superbee);
 limit_fn!(McFn, Mc);
+limit_fn!(UpwindFn, Upwind);
 
 fn step_dispatch(
     p: &mut [f64],
@@ -207,6 +208,7 @@ fn step_dispatch(
         Limiter::Minmod => step_impl::<MinmodFn>(p, n, nb, periodic, work),
         Limiter::Superbee => step_impl::<SuperbeeFn>(p, n, nb, periodic, work),
         Limiter::Mc => step_impl::<McFn>(p, n, nb, periodic, work),
+        Limiter::Upwind => step_impl::<UpwindFn>(p, n, nb, periodic, work),
     }
 }
 

@@ -9,8 +9,10 @@
 //! | minmod | `max(0, min(1, r))` |
 //! | superbee | `max(0, min(2r, 1), min(r, 2))` |
 //! | MC | `max(0, min(2r, (1 + r)/2, 2))` |
+//! | upwind | `0` (first-order upwind; linear in `p`) |
 //!
-//! All four lie in Sweby's second-order TVD region and have `phi(1) = 1`. The kernels
+//! The first four lie in Sweby's second-order TVD region and have `phi(1) = 1`; `upwind`
+//! is the linear first-order scheme whose generator [`crate::spectral`] assembles. The kernels
 //! never form `r` itself: they evaluate `phi(r) * delta` from the two differences, which
 //! is free of the `0/0` of a flat region (van Leer: `2 a b / (a + b)` if `a b > 0`, else 0).
 //!
@@ -26,6 +28,7 @@ pub enum Limiter {
     Minmod,
     Superbee,
     Mc,
+    Upwind,
 }
 
 impl Limiter {
@@ -36,6 +39,7 @@ impl Limiter {
             Limiter::Minmod => r.min(1.0).max(0.0),
             Limiter::Superbee => (2.0 * r).min(1.0).max(r.min(2.0)).max(0.0),
             Limiter::Mc => (2.0 * r).min(0.5 * (1.0 + r)).min(2.0).max(0.0),
+            Limiter::Upwind => 0.0,
         }
     }
 
@@ -63,6 +67,7 @@ impl Limiter {
                     0.0
                 }
             }
+            Limiter::Upwind => 0.0,
             Limiter::Superbee | Limiter::Mc => {
                 if delta == 0.0 {
                     0.0

@@ -1,0 +1,382 @@
+//! Spectral analysis of the discrete Kolmogorov (Fokker–Planck) operator: stationary
+//! invariant measure, leading eigenpairs, Weyl-law counting and the mode budget of a
+//! reduced (tabular) model.
+//!
+//! Two routes:
+//!
+//! * **`lu`** — the generator `L` is assembled as a sparse matrix ([`assemble`]); the
+//!   stationary measure solves `L p = 0`, `sum p dV = 1` with one row of `L` replaced by
+//!   the mass constraint (so the exactly singular `L` causes no failure), by faer's sparse
+//!   LU; the eigenvalues nearest a shift `sigma` come from Krylov–Schur (faer
+//!   `partial_eigen`) applied to `(L - sigma I)^-1` through the LU of `L - sigma I`
+//!   (shift-invert: `lambda = sigma + 1/nu`).
+//! * **`propagator`** — matrix-free: one step of the linear splitting scheme (upwind
+//!   advection, Chang–Cooper, central cross term; [`propagator`]) is the operator
+//!   `P ~ exp(dt L)`; its dominant eigenvector is the stationary measure (power
+//!   iteration, two density vectors of memory) and its largest eigenvalues
+//!   `mu = exp(lambda dt)` give `lambda = ln(mu) / dt` (Krylov–Schur on `P`).
+//!
+//! References: G. W. Stewart, SIAM J. Matrix Anal. Appl. 23 (2001) 601–614
+//! (Krylov–Schur); Y. Saad, *Numerical Methods for Large Eigenvalue Problems*, SIAM 2011,
+//! §4 (shift-invert); H. Weyl, Math. Ann. 71 (1912) 441–479.
+
+pub mod assemble;
+pub mod eigen;
+pub mod propagator;
+pub mod weyl;
+
+pub use assemble::{assemble, Generator};
+
+use crate::config::Problem;
+use crate::grid::Axis;
+
+/// The cell containing the rest state `x = 0` (or the nearest cell inside the grid): where
+/// a stationary measure of a damped system is large, so pinning it there is well
+/// conditioned.
+pub fn rest_cell(problem: &Problem) -> usize {
+    let g = &problem.grid;
+    let cell = |a: Axis| -> usize {
+        let i = a as usize;
+        (((0.0 - g.lo[i]) / g.d[i]).floor().max(0.0) as usize).min(g.n[i] - 1)
+    };
+    g.index([
+        cell(Axis::ThetaH),
+        cell(Axis::ThetaK),
+        cell(Axis::OmegaH),
+        cell(Axis::OmegaK),
+    ])
+}
+
+use std::time::Instant;
+
+use serde::Serialize;
+
+use crate::error::{FpError, Result};
+use eigen::EigenPair;
+
+/// Which route computes the spectrum.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Route {
+    Lu,
+    Propagator,
+}
+
+/// What to compute.
+#[derive(Debug, Clone)]
+pub struct SpectrumOptions {
+    /// `None`: `lu` when the factorization fits in memory, else `propagator`.
+    pub route: Option<Route>,
+    /// Number of eigenpairs wanted (besides the stationary measure).
+    pub modes: usize,
+    /// Shift of the shift-invert (1/s; real, > 0 keeps `L - sigma I` regular).
+    pub shift: f64,
+    /// Krylov–Schur tolerance.
+    pub tol: f64,
+    /// Mode-budget accuracy.
+    pub epsilon: f64,
+    /// Step of the propagator (default: the config's dt).
+    pub propagator_dt: Option<f64>,
+    /// Power-iteration limit of the propagator route's stationary measure.
+    pub max_iter: usize,
+}
+
+impl Default for SpectrumOptions {
+    fn default() -> Self {
+        SpectrumOptions {
+            route: None,
+            modes: 20,
+            shift: 0.05,
+            tol: 1e-10,
+            epsilon: 1e-3,
+            propagator_dt: None,
+            max_iter: 200_000,
+        }
+    }
+}
+
+/// `spectrum.json`.
+#[derive(Debug, Clone, Serialize)]
+pub struct SpectrumReport {
+    pub version: String,
+    pub model: String,
+    pub route: Route,
+    pub cells: usize,
+    pub nnz: usize,
+    /// `[[re, im], ...]` sorted by modulus (1/s).
+    pub eigenvalues: Vec<[f64; 2]>,
+    /// `||L v - lambda v|| / ||v||` per eigenvalue (`lu`), or the propagator's
+    /// `||P v - mu v|| / ||v||` (`propagator`).
+    pub residuals: Vec<f64>,
+    pub requested: usize,
+    pub converged: usize,
+    pub shift: f64,
+    /// `Re lambda_0 - max_{k>0} Re lambda_k` with `lambda_0` the leading (stationary, or on
+    /// windows quasi-stationary) eigenvalue (1/s), and `1 / gap` (s).
+    pub spectral_gap: f64,
+    pub relaxation_time_s: f64,
+    /// `|Im lambda| / (2 pi)` of the computed eigenvalues (Hz).
+    pub oscillation_frequencies_hz: Vec<f64>,
+    pub stationary: StationaryReport,
+    pub weyl: weyl::WeylFit,
+    pub mode_budget: weyl::ModeBudget,
+    pub timing: SpectrumTiming,
+    pub lu_memory_estimate_bytes: u64,
+    pub warnings: Vec<String>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct StationaryReport {
+    /// `lu`: `||L p||_inf / (max|L| ||p||_inf)`; `propagator`: the last power-iteration
+    /// L1 change.
+    pub residual: f64,
+    pub iterations: usize,
+    /// `sum max(-p, 0) dV`: the central cross term is not monotone, so the discrete
+    /// measure can dip below zero where the noise correlation is strong for the cells.
+    pub negative_mass: f64,
+    /// Mean and covariance of the stationary measure (angles as linear coordinates).
+    pub mean: [f64; 4],
+    pub cov: [[f64; 4]; 4],
+}
+
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct SpectrumTiming {
+    pub assemble_s: f64,
+    pub stationary_s: f64,
+    pub eigen_s: f64,
+}
+
+/// Everything [`analyze`] computes.
+pub struct SpectrumResult {
+    pub report: SpectrumReport,
+    /// Stationary measure, C order (empty when the grid leaks mass through windows).
+    pub stationary: Vec<f64>,
+    pub pairs: Vec<EigenPair>,
+}
+
+fn moments(g: &crate::grid::Grid, p: &[f64]) -> ([f64; 4], [[f64; 4]; 4]) {
+    let [nh, nk, nwh, nwk] = g.n;
+    let mut m1 = [0.0; 4];
+    let mut m2 = [[0.0; 4]; 4];
+    let mut mass = 0.0;
+    for a in 0..nh {
+        for b in 0..nk {
+            for i in 0..nwh {
+                for j in 0..nwk {
+                    let v = p[g.index([a, b, i, j])];
+                    let x = [
+                        g.centre(Axis::ThetaH, a),
+                        g.centre(Axis::ThetaK, b),
+                        g.centre(Axis::OmegaH, i),
+                        g.centre(Axis::OmegaK, j),
+                    ];
+                    mass += v;
+                    for r in 0..4 {
+                        m1[r] += v * x[r];
+                        for c in 0..4 {
+                            m2[r][c] += v * x[r] * x[c];
+                        }
+                    }
+                }
+            }
+        }
+    }
+    let mut cov = [[0.0; 4]; 4];
+    for r in 0..4 {
+        m1[r] /= mass;
+    }
+    for r in 0..4 {
+        for c in 0..4 {
+            cov[r][c] = m2[r][c] / mass - m1[r] * m1[c];
+        }
+    }
+    (m1, cov)
+}
+
+/// Run the spectral analysis of `problem` (see the module docs).
+///
+/// # Errors
+/// [`FpError::GridTooLarge`] when the `lu` route is asked for a grid whose factorization
+/// would not fit in memory (checked before anything large is allocated);
+/// [`FpError::Spectral`] when a factorization fails.
+pub fn analyze(problem: &Problem, opts: &SpectrumOptions) -> Result<SpectrumResult> {
+    let g = &problem.grid;
+    let n = g.cells();
+    let dims = (0..4).filter(|&a| g.n[a] > 1).count();
+    // nnz estimate before assembly: ~(1 + 2 angles + 4 velocity + 8 cross) per cell.
+    let nnz_est = n * (1 + 2 * 2 + 4 + if dims == 4 { 8 } else { 0 });
+    let lu_mem = eigen::lu_memory_estimate(n, dims, nnz_est);
+    let avail = crate::grid::available_memory_bytes();
+    let route = match opts.route {
+        Some(r) => r,
+        None => {
+            if avail.is_none_or(|a| lu_mem < a / 2) {
+                Route::Lu
+            } else {
+                Route::Propagator
+            }
+        }
+    };
+    if route == Route::Lu {
+        if let Some(a) = avail {
+            if lu_mem > a {
+                return Err(FpError::GridTooLarge {
+                    cells: n,
+                    bytes: lu_mem,
+                    available: a,
+                });
+            }
+        }
+    }
+    let periodic = (0..2).all(|a| g.n[a] < 2 || g.periodic[a]);
+    let mut warnings = Vec::new();
+    let mut timing = SpectrumTiming::default();
+    let t0 = Instant::now();
+    let (stationary, st_res, st_iter, pairs, converged, nnz) = match route {
+        Route::Lu => {
+            let l = assemble(problem);
+            timing.assemble_s = t0.elapsed().as_secs_f64();
+            let t1 = Instant::now();
+            let (st, res) = if periodic {
+                eigen::stationary_lu(&l, g.dv(), rest_cell(problem))?
+            } else {
+                warnings.push(
+                    "angle windows leak mass: there is no stationary measure; the eigenvalue \
+                     nearest 0 is the decay rate of the quasi-stationary distribution"
+                        .into(),
+                );
+                (Vec::new(), f64::NAN)
+            };
+            timing.stationary_s = t1.elapsed().as_secs_f64();
+            let t2 = Instant::now();
+            let (pairs, conv) = eigen::eigen_shift_invert(&l, opts.modes, opts.shift, opts.tol)?;
+            timing.eigen_s = t2.elapsed().as_secs_f64();
+            (st, res, 0, pairs, conv, l.nnz())
+        }
+        Route::Propagator => {
+            let dt = opts.propagator_dt.unwrap_or(problem.dt);
+            let prop = propagator::Propagator::new(problem, dt);
+            let t1 = Instant::now();
+            let (st, it, ch) = if periodic {
+                let p0 =
+                    crate::solver::gaussian_density(g, problem.initial_mean, problem.initial_std);
+                let (st, it, ch) = prop.stationary(p0, 1e-10, opts.max_iter);
+                if it == opts.max_iter {
+                    warnings.push(format!(
+                        "power iteration stopped after {it} steps with L1 change {ch:.2e} per step"
+                    ));
+                }
+                (st, it, ch)
+            } else {
+                (Vec::new(), 0, f64::NAN)
+            };
+            timing.stationary_s = t1.elapsed().as_secs_f64();
+            let t2 = Instant::now();
+            let v0: Vec<f64> = if st.is_empty() {
+                crate::solver::gaussian_density(g, problem.initial_mean, problem.initial_std)
+            } else {
+                st.iter()
+                    .enumerate()
+                    .map(|(i, v)| v * (1.0 + 0.3 * ((i as f64) * 0.754877666).sin()))
+                    .collect()
+            };
+            let (mu, vecs, conv) = eigen::krylov_schur(&prop, n, opts.modes, opts.tol, &v0);
+            let mut pairs = Vec::new();
+            let mut buf = Vec::new();
+            for (j, m) in mu.iter().enumerate().take(conv) {
+                let r = (m.re * m.re + m.im * m.im).sqrt();
+                if r == 0.0 {
+                    continue;
+                }
+                let re = r.ln() / dt;
+                let im = m.im.atan2(m.re) / dt;
+                let vr: Vec<f64> = (0..n).map(|i| vecs[(i, j)].re).collect();
+                let vi: Vec<f64> = (0..n).map(|i| vecs[(i, j)].im).collect();
+                // Residual of the propagator pair.
+                let (mut pr, mut pi) = (vec![0.0; n], vec![0.0; n]);
+                prop.step(&vr, &mut pr, &mut buf);
+                prop.step(&vi, &mut pi, &mut buf);
+                let (mut num, mut den) = (0.0, 0.0);
+                for i in 0..n {
+                    let a = pr[i] - (m.re * vr[i] - m.im * vi[i]);
+                    let b = pi[i] - (m.re * vi[i] + m.im * vr[i]);
+                    num += a * a + b * b;
+                    den += vr[i] * vr[i] + vi[i] * vi[i];
+                }
+                pairs.push(EigenPair {
+                    re,
+                    im,
+                    vec_re: vr,
+                    vec_im: vi,
+                    residual: (num / den.max(1e-300)).sqrt(),
+                });
+            }
+            pairs.sort_by(|a, b| a.re.hypot(a.im).total_cmp(&b.re.hypot(b.im)));
+            timing.eigen_s = t2.elapsed().as_secs_f64();
+            (st, ch, it, pairs, conv, 0)
+        }
+    };
+    if converged < opts.modes.min(n.saturating_sub(2)) {
+        warnings.push(format!(
+            "Krylov-Schur converged {converged} of {} eigenpairs",
+            opts.modes
+        ));
+    }
+    let moduli: Vec<f64> = pairs.iter().map(|p| p.re.hypot(p.im)).collect();
+    // Gap: distance in real part from the leading (stationary or quasi-stationary)
+    // eigenvalue to the next one.
+    let lead = pairs.iter().map(|p| p.re).fold(f64::NEG_INFINITY, f64::max);
+    let mut seen_lead = false;
+    let mut gap = f64::INFINITY;
+    for p in &pairs {
+        if p.re == lead && !seen_lead {
+            seen_lead = true;
+            continue;
+        }
+        gap = gap.min(lead - p.re);
+    }
+    let fit = weyl::weyl_fit(&moduli, dims);
+    let t_min = problem.dt * problem.save_every_steps.max(1) as f64;
+    let re: Vec<f64> = pairs.iter().map(|p| p.re).collect();
+    let budget = weyl::mode_budget(&re, &fit, opts.epsilon, t_min, n);
+    let (mean, cov) = if stationary.is_empty() {
+        ([f64::NAN; 4], [[f64::NAN; 4]; 4])
+    } else {
+        moments(g, &stationary)
+    };
+    let report = SpectrumReport {
+        version: crate::VERSION.to_string(),
+        model: problem.model.name().to_string(),
+        route,
+        cells: n,
+        nnz,
+        eigenvalues: pairs.iter().map(|p| [p.re, p.im]).collect(),
+        residuals: pairs.iter().map(|p| p.residual).collect(),
+        requested: opts.modes,
+        converged,
+        shift: opts.shift,
+        spectral_gap: gap,
+        relaxation_time_s: 1.0 / gap,
+        oscillation_frequencies_hz: pairs
+            .iter()
+            .map(|p| p.im.abs() / std::f64::consts::TAU)
+            .collect(),
+        stationary: StationaryReport {
+            residual: st_res,
+            iterations: st_iter,
+            negative_mass: stationary.iter().map(|v| (-v).max(0.0)).sum::<f64>() * g.dv(),
+            mean,
+            cov,
+        },
+        weyl: fit,
+        mode_budget: budget,
+        timing,
+        lu_memory_estimate_bytes: lu_mem,
+        warnings,
+    };
+    Ok(SpectrumResult {
+        report,
+        stationary,
+        pairs,
+    })
+}

@@ -1,0 +1,310 @@
+//! Spectral analysis against exact answers (DESIGN §6): the OU generator's eigenvalues
+//! `{ sum_i n_i mu_i }` and its Gaussian stationary measure; conservation and sign
+//! structure of the assembled operator; LU, propagator and long-time solve agreeing on
+//! the two-link stationary measure.
+
+use fp_core::config::Config;
+use fp_core::spectral::eigen::{eigen_shift_invert, stationary_lu};
+use fp_core::spectral::{assemble, propagator::Propagator, rest_cell};
+
+fn ou_1dof(n: usize) -> fp_core::config::Problem {
+    Config::from_toml_str(&format!(
+        r#"
+[grid]
+n = [{n}, {n}]
+omega = [-4.0, 4.0]
+[model]
+kind = "linear"
+stiffness = [4.0]
+damping = [0.8]
+[noise]
+kind = "white"
+diffusion = 0.4
+[initial]
+kind = "gaussian"
+mean = [0.0, 0.0]
+std = [0.3, 0.6]
+[time]
+t_end = 1.0
+dt = 0.01
+"#
+    ))
+    .unwrap()
+    .build(std::path::Path::new("."))
+    .unwrap()
+}
+
+#[test]
+fn generator_conserves_mass_and_has_metzler_structure_without_cross_term() {
+    let p = ou_1dof(24);
+    let l = assemble(&p);
+    let cs = l.column_sums();
+    let scale = l.val.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    assert!(
+        cs.iter().all(|s| s.abs() < 1e-12 * scale),
+        "column sums {:?}",
+        cs.iter().fold(0.0f64, |m, v| m.max(v.abs()))
+    );
+    for c in 0..l.n {
+        for k in l.col_ptr[c]..l.col_ptr[c + 1] {
+            let (r, v) = (l.row_idx[k], l.val[k]);
+            if r == c {
+                assert!(v <= 0.0);
+            } else {
+                assert!(v >= 0.0, "negative off-diagonal {v} at ({r}, {c})");
+            }
+        }
+    }
+}
+
+#[test]
+fn ou_stationary_measure_is_the_exact_gaussian() {
+    // Stationary covariance of theta'' = -k theta - g omega + noise: var(theta) = D/(g k),
+    // var(omega) = D/g.
+    let mut errs = Vec::new();
+    for n in [64usize, 128, 256] {
+        let p = ou_1dof(n);
+        let l = assemble(&p);
+        let (st, res) = stationary_lu(&l, p.grid.dv(), rest_cell(&p)).unwrap();
+        assert!(res < 1e-12, "residual {res}");
+        assert!(
+            st.iter().all(|&v| v > -1e-14),
+            "stationary measure is non-negative"
+        );
+        let g = &p.grid;
+        let (mut m2t, mut m2w, mut mass) = (0.0, 0.0, 0.0);
+        for i in 0..g.n[0] {
+            for j in 0..g.n[2] {
+                let v = st[g.index([i, 0, j, 0])] * g.dv();
+                let (t, w) = (
+                    g.centre(fp_core::Axis::ThetaH, i),
+                    g.centre(fp_core::Axis::OmegaH, j),
+                );
+                mass += v;
+                m2t += v * t * t;
+                m2w += v * w * w;
+            }
+        }
+        assert!((mass - 1.0).abs() < 1e-12);
+        let (vt, vw) = (0.4 / (0.8 * 4.0), 0.4 / 0.8);
+        errs.push(((m2t - vt) / vt).abs().max(((m2w - vw) / vw).abs()));
+    }
+    eprintln!("OU stationary variance errors {errs:?}");
+    assert!(
+        errs[1] < errs[0] && errs[2] < errs[1] && errs[2] < 0.2,
+        "{errs:?}"
+    );
+}
+
+#[test]
+fn ou_eigenvalues_match_the_lattice_and_converge() {
+    // mu = (-g +- sqrt(g^2 - 4k)) / 2 = -0.4 +- 1.96 i.
+    let w = (16.0f64 - 0.64).sqrt() / 2.0;
+    let exact = [
+        (0.0, 0.0),
+        (-0.4, w),
+        (-0.4, -w),
+        (-0.8, 0.0),
+        (-0.8, 2.0 * w),
+        (-0.8, -2.0 * w),
+    ];
+    let mut prev = f64::INFINITY;
+    for n in [48usize, 96, 192] {
+        let p = ou_1dof(n);
+        let l = assemble(&p);
+        let (pairs, conv) = eigen_shift_invert(&l, 20, 0.05, 1e-10).unwrap();
+        assert!(conv >= 6, "converged {conv}");
+        let mut err: f64 = 0.0;
+        for &(re, im) in &exact {
+            let d = pairs
+                .iter()
+                .map(|q| ((q.re - re).powi(2) + (q.im - im).powi(2)).sqrt())
+                .fold(f64::INFINITY, f64::min);
+            err = err.max(d);
+        }
+        let res = pairs.iter().take(6).map(|q| q.residual).fold(0.0, f64::max);
+        eprintln!(
+            "n = {n}: eigenvalue error {err:.4}, residual {res:.2e}; {:?}",
+            pairs
+                .iter()
+                .take(6)
+                .map(|q| (q.re, q.im))
+                .collect::<Vec<_>>()
+        );
+        assert!(res < 1e-6, "residual {res}");
+        assert!(err < prev, "not converging: {err} after {prev}");
+        prev = err;
+    }
+    assert!(prev < 0.1, "eigenvalue error {prev}");
+}
+
+#[test]
+fn propagator_stationary_measure_agrees_with_lu() {
+    let p = ou_1dof(32);
+    let l = assemble(&p);
+    let (st, _) = stationary_lu(&l, p.grid.dv(), rest_cell(&p)).unwrap();
+    let prop = Propagator::new(&p, 0.02);
+    let p0 = vec![1.0 / (p.grid.cells() as f64 * p.grid.dv()); p.grid.cells()];
+    let (sp, it, ch) = prop.stationary(p0, 1e-12, 20000);
+    let l1: f64 = st.iter().zip(&sp).map(|(a, b)| (a - b).abs()).sum::<f64>() * p.grid.dv();
+    eprintln!("propagator: {it} iterations, last change {ch:.2e}, L1 to LU {l1:.3e}");
+    assert!(ch < 1e-12);
+    // Splitting error O(dt) separates the two discrete stationary measures.
+    assert!(l1 < 0.02, "L1 {l1}");
+}
+
+fn two_link(n: usize, t_end: f64) -> fp_core::config::Problem {
+    two_link_config(n, t_end)
+        .build(std::path::Path::new("."))
+        .unwrap()
+}
+
+fn two_link_config(n: usize, t_end: f64) -> Config {
+    Config::from_toml_str(&format!(
+        r#"
+[grid]
+n = [{n}, {n}, 8, 8]
+omega_h = [-2.0, 2.0]
+omega_k = [-3.0, 3.0]
+[model]
+kind = "two_link"
+preset = "adult"
+hip = {{ damping = 2.0 }}
+knee = {{ valve = 0.5, flexion_damping = [1.0, 3.0], extension_damping = [1.0, 3.0] }}
+[noise]
+kind = "white"
+torque_std = [0.3, 0.1]
+[initial]
+kind = "gaussian"
+mean = [0.0, 0.0, 0.0, 0.0]
+std = [0.2, 0.2, 0.5, 0.5]
+[time]
+t_end = {t_end}
+dt = 0.01
+save_every = {t_end}
+limiter = "upwind"
+"#
+    ))
+    .unwrap()
+}
+
+/// Two-link leg with noise and damping: the stationary measure from the LU route, from
+/// the matrix-free propagator and from a long-time solve of the splitting solver (upwind
+/// limiter, so the same linear scheme) agree. The splitting's fixed point differs from
+/// the generator's null vector at first order in dt, so the propagator is run at a
+/// ladder of steps and must converge to the LU measure.
+#[test]
+fn two_link_stationary_measure_from_lu_propagator_and_long_solve_agree() {
+    let p = two_link(12, 12.0);
+    let l = assemble(&p);
+    let cs = l.column_sums();
+    let scale = l.val.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    assert!(
+        cs.iter().all(|s| s.abs() < 1e-11 * scale),
+        "two-link columns must sum to zero"
+    );
+    let dv = p.grid.dv();
+    let (st, res) = stationary_lu(&l, dv, rest_cell(&p)).unwrap();
+    assert!(res < 1e-10, "LU residual {res}");
+    // The central cross term is not monotone: the measure may dip below zero a little.
+    let neg: f64 = st.iter().map(|v| (-v).max(0.0)).sum::<f64>() * dv;
+    eprintln!("two-link LU stationary: negative mass {neg:.2e}");
+    assert!(neg < 0.01, "negative mass {neg}");
+    let l1 = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| (x - y).abs()).sum::<f64>() * dv;
+    let p0 = fp_core::solver::gaussian_density(&p.grid, p.initial_mean, p.initial_std);
+    let mut errs = Vec::new();
+    for dt in [0.01, 0.005, 0.0025] {
+        let (sp, _, ch) = Propagator::new(&p, dt).stationary(p0.clone(), 1e-12, 200_000);
+        assert!(ch < 1e-12);
+        errs.push(l1(&st, &sp));
+    }
+    let order = (errs[0] / errs[2]).log2() / 2.0;
+    // The long-time solve (its own renormalized steps) at the finest dt.
+    let mut c = two_link_config(12, 12.0);
+    c.time.dt = 0.0025;
+    let ps = c.build(std::path::Path::new(".")).unwrap();
+    let mut last = Vec::new();
+    let mut on_frame = |f: &fp_core::run::Frame| -> fp_core::Result<()> {
+        last = f.obs.p_theta.clone();
+        Ok(())
+    };
+    fp_core::run::solve(&ps, &mut on_frame, &mut |_| {
+        std::ops::ControlFlow::Continue(())
+    })
+    .unwrap();
+    let g = &p.grid;
+    let (nh, nk, nwh, nwk) = (g.n[0], g.n[1], g.n[2], g.n[3]);
+    let mut marg = vec![0.0; nh * nk];
+    for a in 0..nh {
+        for b in 0..nk {
+            for i in 0..nwh {
+                for j in 0..nwk {
+                    marg[a * nk + b] += st[g.index([a, b, i, j])] * g.d[2] * g.d[3];
+                }
+            }
+        }
+    }
+    let lu_solve: f64 = marg
+        .iter()
+        .zip(&last)
+        .map(|(x, y)| (x - y).abs())
+        .sum::<f64>()
+        * g.d[0]
+        * g.d[1];
+    eprintln!("two-link stationary: L1(LU, propagator) at dt = 0.01/0.005/0.0025: {errs:?} (rate {order:.2}); L1(LU, 12 s solve at dt = 0.0025) of p_theta {lu_solve:.2e}");
+    // The distance falls with dt toward a floor (~0.015 here) set by the velocity-wall
+    // cells, where the assembled cross term is conservative and the solver's is the
+    // truncated (mass-leaking, renormalized) stencil; the interior stencils are the same.
+    assert!(
+        errs[0] > errs[1] && errs[1] > errs[2],
+        "propagator -> LU: {errs:?}"
+    );
+    assert!(errs[2] < 0.03, "{errs:?}");
+    assert!(lu_solve < 0.01, "LU vs long solve {lu_solve}");
+}
+
+#[test]
+fn analyze_reports_gap_weyl_and_budget_and_refuses_oversized_lu() {
+    let p = ou_1dof(48);
+    let r = fp_core::spectral::analyze(
+        &p,
+        &fp_core::spectral::SpectrumOptions {
+            modes: 12,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let rep = &r.report;
+    assert_eq!(rep.route, fp_core::spectral::Route::Lu);
+    assert!(rep.converged >= 12);
+    assert!(
+        rep.eigenvalues[0][0].abs() < 1e-10,
+        "leading eigenvalue {:?}",
+        rep.eigenvalues[0]
+    );
+    // Gap: the slowest decay, Re mu = -0.4 (up to the grid error at 48 cells).
+    assert!(
+        (rep.spectral_gap - 0.4).abs() < 0.02,
+        "gap {}",
+        rep.spectral_gap
+    );
+    // Symmetric model: the stationary mean is 0.
+    assert!(
+        rep.stationary.mean.iter().all(|m| m.abs() < 1e-9),
+        "{:?}",
+        rep.stationary.mean
+    );
+    assert!(rep.weyl.exponent_fit.is_finite() && rep.weyl.exponent_predicted == 2.0);
+    assert!(rep.mode_budget.modes_estimated >= rep.mode_budget.modes_counted as f64);
+    // A grid whose LU cannot fit is refused before factoring.
+    std::env::set_var("FPGAIT_MEMORY_LIMIT_BYTES", "1000000");
+    let e = fp_core::spectral::analyze(
+        &p,
+        &fp_core::spectral::SpectrumOptions {
+            route: Some(fp_core::spectral::Route::Lu),
+            ..Default::default()
+        },
+    );
+    std::env::remove_var("FPGAIT_MEMORY_LIMIT_BYTES");
+    assert!(matches!(e, Err(fp_core::FpError::GridTooLarge { .. })));
+}
