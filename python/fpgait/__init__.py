@@ -21,6 +21,8 @@ from ._api import monte_carlo as monte_carlo
 from ._api import open_monte_carlo as open_monte_carlo
 from ._api import peclet_along as peclet_along
 from ._api import peclet_plane as peclet_plane
+from ._api import Spectrum as Spectrum
+from ._api import spectrum as spectrum
 from ._api import open_solution as open_solution
 from ._api import solve as solve
 from .exceptions import ConfigError as ConfigError
@@ -51,5 +53,7 @@ __all__ = [
     "peclet_along",
     "peclet_plane",
     "report",
+    "Spectrum",
+    "spectrum",
     "solve",
 ]

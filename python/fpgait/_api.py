@@ -337,3 +337,63 @@ def open_monte_carlo(path: "str | os.PathLike") -> MonteCarlo:
     summary = json.loads((p / "summary.json").read_text()) if (p / "summary.json").exists() else {}
     paths = {k: ds[k].values for k in ds.data_vars if ds[k].dims == ("path",)}
     return MonteCarlo(ds, paths, summary)
+
+
+class Spectrum:
+    """Result of `spectrum`: `.report` (the `spectrum.json` dict: eigenvalues, residuals,
+    gap, relaxation time, Weyl fit, mode budget, stationary moments) and `.modes` (the
+    `modes.zarr` dataset: mode 0 the stationary measure, mode k the real part of
+    eigenvector k, as marginals)."""
+
+    def __init__(self, report: dict, modes) -> None:
+        self.report = report
+        self.modes = modes
+
+    @property
+    def eigenvalues(self) -> np.ndarray:
+        """Complex eigenvalues (1/s), sorted by modulus."""
+        e = np.asarray(self.report["eigenvalues"], dtype=float).reshape(-1, 2)
+        return e[:, 0] + 1j * e[:, 1]
+
+    def __repr__(self) -> str:
+        return f"<fpgait.Spectrum route={self.report['route']} {self.report['converged']} eigenpairs>"
+
+
+def spectrum(
+    config,
+    /,
+    *,
+    modes: int = 20,
+    route: str | None = None,
+    shift: float = 0.05,
+    epsilon: float = 1e-3,
+    threads: int | None = None,
+    out: "str | os.PathLike | None" = None,
+    tables=None,
+) -> Spectrum:
+    """Spectral analysis of the discrete Kolmogorov operator (as `fpgait spectrum`):
+    stationary measure, the `modes` eigenvalues nearest `shift`, Weyl-law fit, mode
+    budget. `route`: "lu" (sparse LU + shift-invert Krylov–Schur), "propagator"
+    (matrix-free, for grids too large to factor) or None (choose by memory). With `out`,
+    `spectrum.json` and `modes.zarr` are written there; otherwise into a temporary
+    directory that is read back into memory."""
+    import tempfile
+
+    import xarray as xr
+
+    prob = _problem(config, tables=tables)
+    tmp = None
+    if out is None:
+        tmp = tempfile.TemporaryDirectory(prefix="fpgait-spectrum-")
+        out = tmp.name
+    try:
+        report = json.loads(
+            prob._inner.spectrum(modes=modes, route=route, shift=shift, epsilon=epsilon, threads=threads, out=str(out))
+        )
+        ds = xr.open_zarr(pathlib.Path(out) / "modes.zarr")
+        if tmp is not None:
+            ds = ds.load()
+    finally:
+        if tmp is not None:
+            tmp.cleanup()
+    return Spectrum(report, ds)

@@ -37,6 +37,15 @@ class Problem:
         threads: int | None = None,
         out: str | None = None,
     ) -> dict[str, Any]: ...
+    def spectrum(
+        self,
+        modes: int = 20,
+        route: str | None = None,
+        shift: float = 0.05,
+        epsilon: float = 1e-3,
+        threads: int | None = None,
+        out: str | None = None,
+    ) -> str: ...
     def peclet_plane(self, theta_h: float, theta_k: float) -> dict[str, Any]: ...
     def peclet_along(self, states: np.ndarray) -> np.ndarray: ...
 

@@ -87,3 +87,34 @@ def test_peclet_maps_have_the_paper_definition():
 def test_mc_rejects_zero_paths(fpgait_bin, tmp_path):
     r = subprocess.run([fpgait_bin, "mc", str(SWING), "--paths", "0", "--out", str(tmp_path)], capture_output=True, text=True)
     assert r.returncode == 1 and "--paths" in r.stderr
+
+
+def test_spectrum_cli_python_and_figures(fpgait_bin, tmp_path):
+    cfg = DATA / "small_ou_1dof.toml"
+    out = tmp_path / "spec"
+    subprocess.run([fpgait_bin, "spectrum", str(cfg), "--modes", "8", "--out", str(out), "--quiet"], check=True)
+    rep = json.loads((out / "spectrum.json").read_text())
+    assert rep["route"] == "lu" and rep["converged"] >= 8
+    ev = np.asarray(rep["eigenvalues"])
+    assert ev.shape[1] == 2
+    mod = np.hypot(ev[:, 0], ev[:, 1])
+    assert np.all(np.diff(mod) >= -1e-12), "sorted by modulus"
+    assert abs(ev[0, 0]) < 1e-10 and max(rep["residuals"]) < 1e-6
+    # The slowest oscillatory pair is close to mu = -0.4 +- 1.96i (first-order grid error).
+    pair = ev[np.argmin(np.abs(ev[:, 0] + 0.4) + np.abs(np.abs(ev[:, 1]) - 1.96))]
+    assert abs(pair[0] + 0.4) < 0.02 and abs(abs(pair[1]) - 1.96) < 0.05, pair
+    for key in ("spectral_gap", "relaxation_time_s", "weyl", "mode_budget", "stationary", "oscillation_frequencies_hz"):
+        assert key in rep, key
+    md = xr.open_zarr(out / "modes.zarr")
+    assert md.sizes["mode"] == len(ev) + 1
+    d = np.deg2rad(float(md["theta_deg"][1] - md["theta_deg"][0])) * float(md["omega"][1] - md["omega"][0])
+    assert float(md["p"].isel(mode=0).sum()) * d == pytest.approx(1.0, abs=1e-10)
+    # Python gives the same numbers (same code, in process).
+    s = fpgait.spectrum(cfg, modes=8)
+    np.testing.assert_allclose(s.eigenvalues, ev[:, 0] + 1j * ev[:, 1], rtol=1e-9, atol=1e-9)
+    figs = fpgait.report(out)["figures"]
+    names = {p.name for p in figs}
+    for stem in ("eigenvalues", "weyl_counting", "stationary_measure", "eigenmodes"):
+        assert f"{stem}.png" in names, stem
+    with pytest.raises(fpgait.ConfigError, match="route"):
+        fpgait.spectrum(cfg, route="qr")

@@ -61,6 +61,7 @@ fn to_py(err: FpError, source: Option<(&Path, &str)>) -> PyErr {
         | FpError::NonFiniteCoefficient { .. }
         | FpError::NegativeDiffusion { .. } => ConfigError::new_err(msg),
         FpError::GridTooLarge { .. } => GridError::new_err(msg),
+        FpError::Spectral { .. } => GridError::new_err(msg),
         FpError::Interrupted { .. } => PyKeyboardInterrupt::new_err(msg),
         _ => NumericalError::new_err(msg),
     }
@@ -425,6 +426,78 @@ impl Problem_ {
             serde_json::to_string(&summary).map_err(|e| FpErrorPy::new_err(e.to_string()))?,
         )?;
         Ok(d.into_any().unbind())
+    }
+
+    /// Spectral analysis of the discrete Kolmogorov operator (`fpgait spectrum`): returns
+    /// the `spectrum.json` report as JSON text; with `out`, writes `spectrum.json` and
+    /// `modes.zarr` there. `route`: `None`/"auto", "lu" or "propagator". GIL released.
+    #[pyo3(signature = (modes=20, route=None, shift=0.05, epsilon=1e-3, threads=None, out=None))]
+    #[allow(clippy::too_many_arguments)]
+    fn spectrum(
+        &self,
+        py: Python<'_>,
+        modes: usize,
+        route: Option<String>,
+        shift: f64,
+        epsilon: f64,
+        threads: Option<usize>,
+        out: Option<PathBuf>,
+    ) -> PyResult<String> {
+        let threads = threads_or_default(threads)?;
+        let route = match route.as_deref() {
+            None | Some("auto") => None,
+            Some("lu") => Some(fp_core::spectral::Route::Lu),
+            Some("propagator") => Some(fp_core::spectral::Route::Propagator),
+            Some(o) => {
+                return Err(ConfigError::new_err(format!(
+                    "`route` = {o:?}: expected \"lu\", \"propagator\" or \"auto\""
+                )))
+            }
+        };
+        if modes == 0 {
+            return Err(ConfigError::new_err(
+                "`modes` = 0: expected at least 1 eigenpair",
+            ));
+        }
+        if !(shift.is_finite() && shift > 0.0) {
+            return Err(ConfigError::new_err(format!(
+                "`shift` = {shift}: expected a number > 0 (1/s)"
+            )));
+        }
+        if !(epsilon > 0.0 && epsilon < 1.0) {
+            return Err(ConfigError::new_err(format!(
+                "`epsilon` = {epsilon}: expected a number in (0, 1)"
+            )));
+        }
+        let opts = fp_core::spectral::SpectrumOptions {
+            route,
+            modes,
+            shift,
+            epsilon,
+            ..Default::default()
+        };
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .map_err(|e| FpErrorPy::new_err(e.to_string()))?;
+        let problem = &self.problem;
+        let res = py
+            .detach(|| pool.install(|| fp_core::spectral::analyze(problem, &opts)))
+            .map_err(|e| to_py(e, None))?;
+        if let Some(dir) = &out {
+            std::fs::create_dir_all(dir)
+                .and_then(|_| {
+                    fp_cli::spectrum::write_modes(dir, &self.source, &problem.config, problem, &res)
+                })
+                .and_then(|_| {
+                    fp_cli::output::write_json_atomic(
+                        &dir.join("spectrum.json"),
+                        &serde_json::to_value(&res.report).unwrap(),
+                    )
+                })
+                .map_err(|e| FpErrorPy::new_err(format!("cannot write {}: {e}", dir.display())))?;
+        }
+        serde_json::to_string(&res.report).map_err(|e| FpErrorPy::new_err(e.to_string()))
     }
 
     /// Local Péclet numbers `w = b dw / D` on the velocity plane at the angle cell that
