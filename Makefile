@@ -37,11 +37,15 @@ demo: build wheel
 	$(BIN) mc examples/swing.toml --paths 50000 --out $(OUT)/swing_mc
 	$(BIN) solve examples/linear.toml --out $(OUT)/linear
 	$(PY) examples/swing_knee_marginal.py --out $(OUT)/knee_marginal.png
+	$(BIN) spectrum examples/hanging_leg.toml --modes 12 --out $(OUT)/spectrum
+	$(PY) -m fpgait.cli report $(OUT)/spectrum --out $(OUT)/figures_spectrum --format png
 	$(PY) -m fpgait.cli report $(OUT)/swing --mc $(OUT)/swing_mc --out $(OUT)/figures
 
 bench: venv wheel
 	cargo bench -p fp-core --bench operators
 	$(PY) benches/mc_vs_fp.py
+	cargo run --release -p fp-core --example spectral_scaling -- lu 9 12 15
+	cargo run --release -p fp-core --example spectral_scaling -- propagator 24 36
 
 fmt:
 	cargo fmt --all

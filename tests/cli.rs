@@ -329,3 +329,75 @@ fn colored_noise_solves_the_telegraph_equation_with_the_same_outputs() {
     );
     assert_has(&m, &["noise.tau_c", "colored"]);
 }
+
+/// `fpgait converge` on the 1-DOF OU config: the table, the JSON report with observed
+/// orders, and high_order beating paper at every rung.
+#[test]
+fn converge_reports_errors_and_orders_for_both_schemes() {
+    let dir = tmpdir("converge");
+    let json = dir.join("conv.json");
+    let out = bin()
+        .args(["converge"])
+        .arg(data("small_ou_1dof.toml"))
+        .args(["--cells", "16,32", "--dt", "0.02", "--json"])
+        .arg(&json)
+        .output()
+        .unwrap();
+    let so = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{so}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        so.contains("reference: exact solution") && so.contains("| HighOrder | Strang | 32 |"),
+        "{so}"
+    );
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let rows = r["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 4);
+    let err = |scheme: &str, n: u64| {
+        rows.iter()
+            .find(|x| x["scheme"] == scheme && x["cells"] == n)
+            .unwrap()["variance_error"]
+            .as_f64()
+            .unwrap()
+    };
+    for n in [16, 32] {
+        assert!(err("high_order", n) < err("paper", n), "n = {n}");
+    }
+    assert!(r["orders"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .any(|o| o["kind"] == "space"));
+    // A bad ladder is refused with the flag named.
+    let bad = bin()
+        .args(["converge"])
+        .arg(data("small_ou_1dof.toml"))
+        .args(["--scheme", "fast"])
+        .output()
+        .unwrap();
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("`--scheme`"));
+}
+
+/// `fpgait spectrum` with the LU route on a grid whose factorization cannot fit: refused
+/// before factoring, the propagator route suggested, nothing written.
+#[test]
+fn spectrum_refuses_an_lu_that_cannot_fit() {
+    let dir = tmpdir("spectrum-big");
+    let out = bin()
+        .env("FPGAIT_MEMORY_LIMIT_BYTES", "2000000")
+        .args(["spectrum"])
+        .arg(data("small_ou_1dof.toml"))
+        .args(["--route", "lu", "--out"])
+        .arg(dir.join("o"))
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let se = String::from_utf8_lossy(&out.stderr);
+    assert!(se.contains("--route propagator"), "{se}");
+    assert!(!dir.join("o").join("spectrum.json").exists());
+}

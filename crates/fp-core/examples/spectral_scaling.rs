@@ -45,7 +45,7 @@ torque_std = [0.3, 0.1]
 [initial]
 kind = "gaussian"
 mean = [0.0, 0.0, 0.0, 0.0]
-std = [0.3, 0.3, 0.8, 0.8]
+std = [0.2, 0.2, 0.5, 0.5]
 [time]
 t_end = 1.0
 dt = 0.02

@@ -22,13 +22,17 @@ pub struct EigenPair {
     pub residual: f64,
 }
 
-/// Rough upper bound of the sparse LU's memory (bytes) for an `n`-cell grid with `d`
-/// active axes and `nnz` entries: the factors of a nested-dissection ordering hold about
-/// `s^2` entries per separator level with `s = n^((d-1)/d)` (George 1973), plus fill
-/// proportional to `nnz`. Used to refuse grids before factoring.
+/// Estimate of the sparse LU's peak memory (bytes) for an `n`-cell grid with `d` active
+/// axes and `nnz` entries: a nested-dissection-like ordering leaves dense fronts of the
+/// separator size `s = n^((d-1)/d)` (A. George, SIAM J. Numer. Anal. 10 (1973) 345–363),
+/// so the factors scale with `s^2`; the constant (550 bytes per `s^2`, plus 320 per
+/// stored entry) is calibrated on this project's 2-core machine, where the two-link
+/// generator's LU route peaked at 41 / 265 / 1267 / 5240 MiB for 2 916 / 9 216 / 22 500 /
+/// 46 656 cells (the estimate is 1.1–2.4x above those). Used to refuse grids before
+/// factoring.
 pub fn lu_memory_estimate(n: usize, d: usize, nnz: usize) -> u64 {
     let s = (n as f64).powf((d as f64 - 1.0) / d as f64);
-    (16.0 * (2.0 * s * s + 20.0 * nnz as f64)) as u64
+    (550.0 * s * s + 320.0 * nnz as f64) as u64
 }
 
 fn lu_of(m: &faer::sparse::SparseColMat<usize, f64>) -> Result<Lu<usize, f64>> {
