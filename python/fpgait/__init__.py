@@ -14,6 +14,7 @@ the same code the `fpgait` command runs.
 """
 
 from . import config as config
+from . import whiteness as whiteness
 from ._api import Problem as Problem
 from ._api import MonteCarlo as MonteCarlo
 from ._api import check as check
@@ -55,5 +56,6 @@ __all__ = [
     "report",
     "Spectrum",
     "spectrum",
+    "whiteness",
     "solve",
 ]
