@@ -18,6 +18,7 @@ from . import whiteness as whiteness
 from ._api import Problem as Problem
 from ._api import MonteCarlo as MonteCarlo
 from ._api import check as check
+from ._api import kernel_regression as kernel_regression
 from ._api import monte_carlo as monte_carlo
 from ._api import open_monte_carlo as open_monte_carlo
 from ._api import peclet_along as peclet_along
@@ -48,6 +49,7 @@ __all__ = [
     "TqdmProgress",
     "check",
     "config",
+    "kernel_regression",
     "monte_carlo",
     "open_monte_carlo",
     "open_solution",

@@ -397,3 +397,33 @@ def spectrum(
         if tmp is not None:
             tmp.cleanup()
     return Spectrum(report, ds)
+
+
+def kernel_regression(
+    config,
+    states,
+    accel,
+    /,
+    *,
+    bandwidth=None,
+    n0: float = 5.0,
+    table: "str | os.PathLike | None" = None,
+    tables=None,
+) -> dict:
+    """Local-linear kernel regression of the accelerations on the config's grid, blended
+    into the config's model (the prior) where the data are sparse (paper Fig. 2;
+    `fp_core::identify::kernel`). `states` `(m, 4)` (1 DOF `(m, 2)`), `accel` `(m, 2)`
+    (1 DOF `(m,)`), SI units. Returns arrays on the grid: `a3`, `a4`, `weight` (of the
+    data), `n_eff`, the prior's `d33`, `d34`, `d44`, and `bandwidth` (Scott's rule by
+    default). With `table`, also writes an `.npz` that `model.kind = "table"` reads
+    (`a3, a4, d33, d34, d44`; 1 DOF `a, d`), with the prior's diffusion."""
+    prob = _problem(config, tables=tables)
+    s = np.ascontiguousarray(np.asarray(states, dtype=np.float64))
+    a = np.ascontiguousarray(np.asarray(accel, dtype=np.float64))
+    out = prob._inner.kernel_regression(s, a, None if bandwidth is None else [float(b) for b in bandwidth], float(n0))
+    if table is not None:
+        if len(prob.shape) == 2:
+            np.savez(table, a=out["a3"], d=out["d33"])
+        else:
+            np.savez(table, a3=out["a3"], a4=out["a4"], d33=out["d33"], d34=out["d34"], d44=out["d44"])
+    return out

@@ -46,6 +46,13 @@ class Problem:
         threads: int | None = None,
         out: str | None = None,
     ) -> str: ...
+    def kernel_regression(
+        self,
+        states: np.ndarray,
+        accel: np.ndarray,
+        bandwidth: list[float] | None = None,
+        n0: float = 5.0,
+    ) -> dict[str, Any]: ...
     def peclet_plane(self, theta_h: float, theta_k: float) -> dict[str, Any]: ...
     def peclet_along(self, states: np.ndarray) -> np.ndarray: ...
 

@@ -85,3 +85,43 @@ def test_whiteness_subcommand(tmp_path):
     assert json.loads((tmp_path / "w.json").read_text())["white"] is True
     bad = subprocess.run([sys.executable, "-m", "fpgait.cli", "whiteness", str(f), "--dt", "0.005", "--column", "q"], capture_output=True, text=True)
     assert bad.returncode == 1 and "columns are t, r" in bad.stdout
+
+
+def test_kernel_regression_from_python_feeds_a_table_model(tmp_path):
+    """Fig. 2 from Python: samples of a damped oscillator (truth: damping 3) in a patch
+    of the phase plane, prior damping 0.8; the estimate follows the data there and the
+    prior elsewhere, and the written table solves with `model.kind = "table"`."""
+    import fpgait
+
+    prior = {
+        "grid": {"n": [32, 32], "omega": [-6.0, 6.0]},
+        "model": {"kind": "linear", "stiffness": [4.0], "damping": [0.8]},
+        "noise": {"kind": "white", "diffusion": 0.4},
+        "initial": {"kind": "gaussian", "mean": [0.0, 0.0], "std": [0.2, 0.5]},
+        "time": {"t_end": 0.05, "dt": 0.01},
+    }
+    rng = np.random.default_rng(4)
+    th = rng.uniform(-0.6, 0.6, 8000)
+    w = rng.uniform(-2.5, 2.5, 8000)
+    a = -4.0 * th - 3.0 * w + 0.1 * rng.standard_normal(th.size)
+    table = tmp_path / "kr.npz"
+    out = fpgait.kernel_regression(prior, np.c_[th, w], a, table=table)
+    assert out["a3"].shape == (32, 32) and len(out["bandwidth"]) == 2
+    thc = -np.pi + (np.arange(32) + 0.5) * 2 * np.pi / 32
+    wc = -6.0 + (np.arange(32) + 0.5) * 12 / 32
+    T, W = np.meshgrid(thc, wc, indexing="ij")
+    truth, pri = -4 * T - 3 * W, -4 * T - 0.8 * W
+    dense = out["weight"] > 0.95
+    far = out["n_eff"] < 1e-8
+    assert dense.sum() > 10 and far.sum() > 100
+    rel = np.sqrt(np.mean((out["a3"][dense] - truth[dense]) ** 2) / np.mean(truth[dense] ** 2))
+    assert rel < 0.05, rel
+    np.testing.assert_allclose(out["a3"][far], pri[far], atol=1e-9)
+    np.testing.assert_allclose(out["d33"], 0.4)
+    # The table runs through the solver.
+    cfg = {**prior, "model": {"kind": "table", "file": str(table)}}
+    cfg["noise"] = {"kind": "white"}
+    sol = fpgait.solve(cfg)
+    assert sol.summary["mass"]["max_abs_error_before_renorm"] < 1e-12
+    with pytest.raises(fpgait.ConfigError, match="shape"):
+        fpgait.kernel_regression(prior, np.zeros((5, 3)), np.zeros(5))

@@ -39,6 +39,7 @@ pub mod convergence;
 pub mod error;
 pub mod exact;
 pub mod grid;
+pub mod identify;
 pub mod layout;
 pub mod mc;
 pub mod model;

@@ -500,6 +500,131 @@ impl Problem_ {
         serde_json::to_string(&res.report).map_err(|e| FpErrorPy::new_err(e.to_string()))
     }
 
+    /// Local-linear kernel regression of the accelerations on the grid with this
+    /// problem's model as the prior (`fp_core::identify::kernel`). `states`: `(m, 4)`
+    /// (1 DOF: `(m, 2)`), `accel`: `(m, 2)` (1 DOF: `(m,)`). Returns a dict of C-order
+    /// arrays `a3`, `a4`, `weight`, `n_eff`, the prior's `d33`, `d34`, `d44` at the cell
+    /// centres, and `bandwidth`.
+    #[pyo3(signature = (states, accel, bandwidth=None, n0=5.0))]
+    fn kernel_regression(
+        &self,
+        py: Python<'_>,
+        states: PyReadonlyArrayDyn<f64>,
+        accel: PyReadonlyArrayDyn<f64>,
+        bandwidth: Option<Vec<f64>>,
+        n0: f64,
+    ) -> PyResult<Py<PyAny>> {
+        let g = &self.problem.grid;
+        let one = g.dofs == fp_core::Dofs::One;
+        let xs = states.as_array();
+        let av = accel.as_array();
+        let sd = if one { 2usize } else { 4 };
+        if xs.ndim() != 2 || xs.shape()[1] != sd {
+            return Err(ConfigError::new_err(format!(
+                "`states` must have shape (m, {sd}) for this grid, got {:?}",
+                xs.shape()
+            )));
+        }
+        let m = xs.shape()[0];
+        let ok_a = if one {
+            (av.ndim() == 1 && av.shape()[0] == m) || (av.ndim() == 2 && av.shape() == [m, 1])
+        } else {
+            av.ndim() == 2 && av.shape() == [m, 2]
+        };
+        if !ok_a {
+            return Err(ConfigError::new_err(format!(
+                "`accel` must have shape ({m}{}) to match `states`, got {:?}",
+                if one { ",)" } else { ", 2)" },
+                av.shape()
+            )));
+        }
+        let x: Vec<[f64; 4]> = (0..m)
+            .map(|i| {
+                if one {
+                    [xs[[i, 0]], 0.0, xs[[i, 1]], 0.0]
+                } else {
+                    [xs[[i, 0]], xs[[i, 1]], xs[[i, 2]], xs[[i, 3]]]
+                }
+            })
+            .collect();
+        let flat: Vec<f64> = av.iter().copied().collect();
+        let a: Vec<[f64; 2]> = (0..m)
+            .map(|i| {
+                if one {
+                    [flat[i], 0.0]
+                } else {
+                    [flat[2 * i], flat[2 * i + 1]]
+                }
+            })
+            .collect();
+        let bw = match bandwidth {
+            None => None,
+            Some(b) if b.len() == sd => Some(if one {
+                [b[0], 0.0, b[1], 0.0]
+            } else {
+                [b[0], b[1], b[2], b[3]]
+            }),
+            Some(b) => {
+                return Err(ConfigError::new_err(format!(
+                    "`bandwidth` needs {sd} values (one per axis), got {}",
+                    b.len()
+                )))
+            }
+        };
+        let problem = &self.problem;
+        let f = py
+            .detach(|| fp_core::identify::kernel::kernel_regression(problem, &x, &a, bw, n0))
+            .map_err(|e| to_py(e, None))?;
+        let shape: Vec<usize> = if one {
+            vec![g.n[0], g.n[2]]
+        } else {
+            g.n.to_vec()
+        };
+        let mk = |v: Vec<f64>| ArrayD::from_shape_vec(IxDyn(&shape), v).unwrap();
+        let (mut d33, mut d34, mut d44) = (Vec::new(), Vec::new(), Vec::new());
+        for c in 0..g.cells() {
+            let (i0, i1, i2, i3) = (
+                c / (g.n[1] * g.n[2] * g.n[3]),
+                (c / (g.n[2] * g.n[3])) % g.n[1],
+                (c / g.n[3]) % g.n[2],
+                c % g.n[3],
+            );
+            let xc = [
+                g.centre(fp_core::Axis::ThetaH, i0),
+                if g.n[1] > 1 {
+                    g.centre(fp_core::Axis::ThetaK, i1)
+                } else {
+                    0.0
+                },
+                g.centre(fp_core::Axis::OmegaH, i2),
+                if g.n[3] > 1 {
+                    g.centre(fp_core::Axis::OmegaK, i3)
+                } else {
+                    0.0
+                },
+            ];
+            let d = problem.model.diffusion(xc);
+            d33.push(d.d33);
+            d34.push(d.d34);
+            d44.push(d.d44);
+        }
+        let out = PyDict::new(py);
+        out.set_item("a3", mk(f.a3).into_pyarray(py))?;
+        out.set_item("a4", mk(f.a4).into_pyarray(py))?;
+        out.set_item("weight", mk(f.weight).into_pyarray(py))?;
+        out.set_item("n_eff", mk(f.n_eff).into_pyarray(py))?;
+        out.set_item("d33", mk(d33).into_pyarray(py))?;
+        out.set_item("d34", mk(d34).into_pyarray(py))?;
+        out.set_item("d44", mk(d44).into_pyarray(py))?;
+        let bwv: Vec<f64> = if one {
+            vec![f.bandwidth[0], f.bandwidth[2]]
+        } else {
+            f.bandwidth.to_vec()
+        };
+        out.set_item("bandwidth", bwv)?;
+        Ok(out.into_any().unbind())
+    }
+
     /// Local Péclet numbers `w = b dw / D` on the velocity plane at the angle cell that
     /// contains `(theta_h, theta_k)` (rad): a dict with `w_h`, `w_k` (arrays over
     /// `(omega_h, omega_k)` cell centres), and the cell's angles.
