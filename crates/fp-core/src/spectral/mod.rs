@@ -339,6 +339,22 @@ pub fn analyze(problem: &Problem, opts: &SpectrumOptions) -> Result<SpectrumResu
     let t_min = problem.dt * problem.save_every_steps.max(1) as f64;
     let re: Vec<f64> = pairs.iter().map(|p| p.re).collect();
     let budget = weyl::mode_budget(&re, &fit, opts.epsilon, t_min, n);
+    if budget.extrapolated && pairs.len() < 30 {
+        warnings.push(format!(
+            "the mode budget is extrapolated from only {} eigenvalues (fit exponent {:.2}); \
+             ask for more (`--modes 50` or more) before sizing a controller with it",
+            pairs.len(),
+            fit.exponent_fit
+        ));
+    }
+    if g.n.iter().take(2).any(|&n| n > 1 && n < 32) {
+        warnings.push(
+            "the assembled operator is first order along the angles (upwind, DESIGN §5): on \
+             fewer than ~32 angle cells its stationary measure is visibly over-diffused; \
+             check the spread against a refined grid"
+                .into(),
+        );
+    }
     let (mean, cov) = if stationary.is_empty() {
         ([f64::NAN; 4], [[f64::NAN; 4]; 4])
     } else {
