@@ -156,8 +156,6 @@ fn euler_stage(
             a[l] = 0.5 * c.abs() * (A3 * (p0[l] - pm1[l]) + B3 * up);
         }
     }
-    ratio.clear();
-    ratio.resize((n + 2) * nb, 0.0);
     let dst: &mut [f64] = match out {
         Some(q) => {
             q.clear();
@@ -166,34 +164,14 @@ fn euler_stage(
         }
         None => p,
     };
+    // Donor-cell update, then the positivity-limited anti-diffusive fluxes (wall faces
+    // carry none: their rows of `ga` are zero).
     for i in 0..n {
         let (g0, g1) = (&gl[i * nb..(i + 1) * nb], &gl[(i + 1) * nb..(i + 2) * nb]);
-        let (a0, a1) = (&ga[i * nb..(i + 1) * nb], &ga[(i + 1) * nb..(i + 2) * nb]);
-        let x = &mut dst[i * nb..(i + 1) * nb];
-        let r = &mut ratio[(i + 1) * nb..(i + 2) * nb];
-        for l in 0..nb {
-            let pl = x[l] - (g1[l] - g0[l]);
-            x[l] = pl;
-            let drain = a1[l].max(0.0) + (-a0[l]).max(0.0);
-            r[l] = if drain > pl { pl.max(0.0) / drain } else { 1.0 };
-        }
-    }
-    for f in 1..n {
-        let (rm, r0) = (
-            &ratio[f * nb..(f + 1) * nb],
-            &ratio[(f + 1) * nb..(f + 2) * nb],
-        );
-        let a = &mut ga[f * nb..(f + 1) * nb];
-        for l in 0..nb {
-            a[l] *= if a[l] > 0.0 { rm[l] } else { r0[l] };
-        }
-    }
-    for i in 0..n {
-        let (a0, a1) = (&ga[i * nb..(i + 1) * nb], &ga[(i + 1) * nb..(i + 2) * nb]);
         let x = &mut dst[i * nb..(i + 1) * nb];
         for l in 0..nb {
-            // Clamp a last-ulp undershoot where a cell is emptied exactly.
-            x[l] = (x[l] - (a1[l] - a0[l])).max(0.0);
+            x[l] -= g1[l] - g0[l];
         }
     }
+    super::fct::limit_and_apply(dst, ga, n, nb, false, ratio);
 }

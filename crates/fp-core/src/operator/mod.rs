@@ -20,6 +20,7 @@ pub mod chang_cooper;
 pub mod cross_diffusion;
 pub mod diffusion;
 pub mod drift_advection;
+pub mod fct;
 pub mod limiter;
 pub mod remap;
 pub mod telegraph;

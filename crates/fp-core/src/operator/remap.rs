@@ -191,45 +191,15 @@ fn fractional_step(
                 * ((2.0 - a) * (1.0 / 3.0) * (p0[l] - pm1[l]) + (1.0 + a) * (1.0 / 3.0) * up);
         }
     }
-    // Donor-cell update into ext's interior, then the drain ratio of every cell; ratio row
-    // r holds cell r - 1 (ghost rows: wrapped or 0).
-    ratio.clear();
-    ratio.resize((n + 2) * nb, 0.0);
+    // Donor-cell update, then the positivity-limited anti-diffusive fluxes.
     for i in 0..n {
         let (gl0, gl1) = (&gl[i * nb..(i + 1) * nb], &gl[(i + 1) * nb..(i + 2) * nb]);
-        let (ga0, ga1) = (&ga[i * nb..(i + 1) * nb], &ga[(i + 1) * nb..(i + 2) * nb]);
-        let pi = &mut p[i * nb..(i + 1) * nb];
-        let r = &mut ratio[(i + 1) * nb..(i + 2) * nb];
-        for l in 0..nb {
-            let pl = pi[l] - (gl1[l] - gl0[l]);
-            pi[l] = pl;
-            let drain = ga1[l].max(0.0) + (-ga0[l]).max(0.0);
-            r[l] = if drain > pl { pl.max(0.0) / drain } else { 1.0 };
-        }
-    }
-    if periodic {
-        ratio.copy_within(n * nb..(n + 1) * nb, 0);
-        ratio.copy_within(nb..2 * nb, (n + 1) * nb);
-    }
-    // Limited anti-diffusive fluxes: face f drains cell f-1 (A > 0) or cell f (A < 0).
-    for f in 0..nf {
-        let (rm, r0) = (
-            &ratio[f * nb..(f + 1) * nb],
-            &ratio[(f + 1) * nb..(f + 2) * nb],
-        );
-        let a = &mut ga[f * nb..(f + 1) * nb];
-        for l in 0..nb {
-            a[l] *= if a[l] > 0.0 { rm[l] } else { r0[l] };
-        }
-    }
-    for i in 0..n {
-        let (a0, a1) = (&ga[i * nb..(i + 1) * nb], &ga[(i + 1) * nb..(i + 2) * nb]);
         let pi = &mut p[i * nb..(i + 1) * nb];
         for l in 0..nb {
-            // Round-off can leave -1e-17 where a cell is emptied exactly.
-            pi[l] = (pi[l] - (a1[l] - a0[l])).max(0.0);
+            pi[l] -= gl1[l] - gl0[l];
         }
     }
+    super::fct::limit_and_apply(p, ga, n, nb, periodic, ratio);
     if !periodic {
         for l in 0..nb {
             exit[0] += -(gl[l] + ga[l]).min(0.0);

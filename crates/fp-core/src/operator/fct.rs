@@ -1,0 +1,66 @@
+//! Positivity-preserving flux correction shared by the `high_order` transport stages
+//! ([`remap`](super::remap), [`drift_advection`](super::drift_advection)).
+//!
+//! **Method.** Zalesak's flux-corrected transport with the lower bound 0 only: a
+//! conservative update is written as a non-negative low-order (donor-cell) update `p^L`
+//! plus anti-diffusive face fluxes `A` (face `f` between cells `f-1` and `f`; `A > 0`
+//! moves mass from `f-1` to `f`). Every cell `i` gets the ratio
+//! `R_i = min(1, p^L_i / P_i)`, `P_i` the mass the anti-diffusive fluxes would take out of
+//! it, and each face flux is scaled by the ratio of the cell it drains. Then every cell ends
+//! `>= 0`, the fluxes still telescope (mass conserved to round-off), and where no cell
+//! would go negative the high-order flux is used unchanged (no clipping of smooth peaks).
+//!
+//! Reference: S. T. Zalesak, J. Comput. Phys. 31 (1979) 335–362.
+
+/// Limit the anti-diffusive fluxes `ga` (`(n + 1) x nb`, faces outer, lanes inner) against
+/// the donor-cell values `p` (`n x nb`, non-negative) and apply them: on return `ga` holds
+/// the limited fluxes and `p_i -= ga_{i+1} - ga_i` (clamped at 0 against a last-ulp
+/// undershoot where a cell is emptied exactly). With `periodic`, faces `0` and `n` are the
+/// same face and the cells beyond the ends are the wrapped ones; otherwise the cells
+/// beyond the ends drain nothing (their ratio is 0), so fluxes that would take mass from
+/// outside are cancelled.
+pub fn limit_and_apply(
+    p: &mut [f64],
+    ga: &mut [f64],
+    n: usize,
+    nb: usize,
+    periodic: bool,
+    ratio: &mut Vec<f64>,
+) {
+    debug_assert_eq!(p.len(), n * nb);
+    debug_assert!(ga.len() >= (n + 1) * nb);
+    // ratio row r holds cell r - 1 (ghost rows: wrapped or 0).
+    ratio.clear();
+    ratio.resize((n + 2) * nb, 0.0);
+    for i in 0..n {
+        let (a0, a1) = (&ga[i * nb..(i + 1) * nb], &ga[(i + 1) * nb..(i + 2) * nb]);
+        let pi = &p[i * nb..(i + 1) * nb];
+        let r = &mut ratio[(i + 1) * nb..(i + 2) * nb];
+        for l in 0..nb {
+            let pl = pi[l];
+            let drain = a1[l].max(0.0) + (-a0[l]).max(0.0);
+            r[l] = if drain > pl { pl.max(0.0) / drain } else { 1.0 };
+        }
+    }
+    if periodic {
+        ratio.copy_within(n * nb..(n + 1) * nb, 0);
+        ratio.copy_within(nb..2 * nb, (n + 1) * nb);
+    }
+    for f in 0..=n {
+        let (rm, r0) = (
+            &ratio[f * nb..(f + 1) * nb],
+            &ratio[(f + 1) * nb..(f + 2) * nb],
+        );
+        let a = &mut ga[f * nb..(f + 1) * nb];
+        for l in 0..nb {
+            a[l] *= if a[l] > 0.0 { rm[l] } else { r0[l] };
+        }
+    }
+    for i in 0..n {
+        let (a0, a1) = (&ga[i * nb..(i + 1) * nb], &ga[(i + 1) * nb..(i + 2) * nb]);
+        let pi = &mut p[i * nb..(i + 1) * nb];
+        for l in 0..nb {
+            pi[l] = (pi[l] - (a1[l] - a0[l])).max(0.0);
+        }
+    }
+}
