@@ -5,7 +5,7 @@ the Fokker-Planck knee quantiles of a finished `fpgait solve` run.
     python examples/mc_check_swing.py out/swing [--paths 200000]
 
 This is a validation script, not part of the product (the product's Monte Carlo is
-issue 4). Parameters are those of examples/swing.toml (Winter adult preset, 75 kg,
+`fpgait mc`, a separate Rust implementation). Parameters are those of examples/swing.toml (Winter adult preset, 75 kg,
 1.75 m; valve 0.5).
 """
 
