@@ -34,7 +34,7 @@ test: venv build wheel
 demo: build wheel
 	$(BIN) check examples/swing.toml
 	$(BIN) solve examples/swing.toml --out $(OUT)/swing
-	$(BIN) mc examples/swing.toml --paths 50000 --out $(OUT)/swing_mc
+	$(BIN) mc examples/swing.toml --paths 50000 --substeps 10 --out $(OUT)/swing_mc
 	$(BIN) solve examples/linear.toml --out $(OUT)/linear
 	$(PY) examples/swing_knee_marginal.py --out $(OUT)/knee_marginal.png
 	$(BIN) spectrum examples/hanging_leg.toml --modes 12 --out $(OUT)/spectrum

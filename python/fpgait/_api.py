@@ -268,13 +268,16 @@ def monte_carlo(
     threads: int | None = None,
     out: "str | os.PathLike | None" = None,
     tables: Mapping[str, np.ndarray] | None = None,
+    substeps: int = 1,
 ) -> MonteCarlo:
     """Monte Carlo of the config's SDE (Euler–Maruyama with the config's `dt`, the same
     drift and diffusion code as the solver; periodic angles wrapped, windows absorbing,
     velocity walls reflecting). The same seed gives bitwise the same ensemble on any
-    thread count. With `out`, writes `mc.zarr` and `summary.json` as `fpgait mc` does."""
+    thread count. With `out`, writes `mc.zarr` and `summary.json` as `fpgait mc` does.
+    `substeps` Euler–Maruyama steps are taken per solver step (path maxima and tail
+    probabilities need a finer step than the density: check them at 2–10)."""
     prob = _problem(config, tables=tables)
-    raw = prob._inner.monte_carlo(paths, seed=seed, threads=threads, out=None if out is None else str(out))
+    raw = prob._inner.monte_carlo(paths, seed=seed, threads=threads, out=None if out is None else str(out), substeps=substeps)
     two_dof = len(prob.shape) == 4
     grid_like = {"dims": ["theta_h", "theta_k", "omega_h", "omega_k"] if two_dof else ["theta", "omega"]}
     centres = _centres(prob)

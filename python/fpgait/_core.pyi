@@ -36,6 +36,7 @@ class Problem:
         seed: int = 0,
         threads: int | None = None,
         out: str | None = None,
+        substeps: int = 1,
     ) -> dict[str, Any]: ...
     def spectrum(
         self,

@@ -69,6 +69,10 @@ pub enum Command {
         /// Seed of the counter-based random streams (same seed, same paths on any N).
         #[arg(long, default_value_t = 0)]
         seed: u64,
+        /// Euler–Maruyama steps per solver step (EM step = time.dt / substeps); path
+        /// maxima need a finer step than the density.
+        #[arg(long, default_value_t = 1)]
+        substeps: usize,
         /// Output directory (created if missing).
         #[arg(long)]
         out: PathBuf,

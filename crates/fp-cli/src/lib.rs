@@ -67,10 +67,11 @@ where
             config,
             paths,
             seed,
+            substeps,
             out,
             threads,
             quiet,
-        } => mc::run(&config, &out, paths, seed, threads, quiet),
+        } => mc::run(&config, &out, paths, seed, substeps, threads, quiet),
         Command::Spectrum {
             config,
             modes,

@@ -5,7 +5,7 @@
 
 use std::path::Path;
 
-use fp_core::mc::{monte_carlo, summarize, McResult, McSummary};
+use fp_core::mc::{monte_carlo_with, summarize, McResult, McSummary};
 use fp_core::observables::Observables;
 use fp_core::run::Frame;
 use miette::{miette, IntoDiagnostic};
@@ -19,6 +19,7 @@ pub fn run(
     out: &Path,
     paths: usize,
     seed: u64,
+    substeps: usize,
     threads: Option<usize>,
     quiet: bool,
 ) -> miette::Result<()> {
@@ -28,14 +29,21 @@ pub fn run(
     if paths == 0 {
         return Err(miette!("`--paths` = 0: expected at least 1 path"));
     }
+    if substeps == 0 {
+        return Err(miette!(
+            "`--substeps` = 0: expected at least 1 Euler-Maruyama step per solver step"
+        ));
+    }
     std::fs::create_dir_all(out).into_diagnostic()?;
     if !quiet {
         eprintln!(
             "monte carlo: {paths} Euler-Maruyama paths x {} steps of dt = {} s on {threads} threads (seed {seed})",
-            p.n_steps, p.dt
+            p.n_steps * substeps,
+            p.dt / substeps as f64
         );
     }
-    let r = monte_carlo(p, paths, seed, None).map_err(|e| miette!("monte carlo failed: {e}"))?;
+    let r = monte_carlo_with(p, paths, seed, substeps, None)
+        .map_err(|e| miette!("monte carlo failed: {e}"))?;
     let summary = summarize(p, &r);
     let zpath = out.join("mc.zarr");
     write_outputs(out, &lc.source, &lc.config, p, &r, &summary).into_diagnostic()?;

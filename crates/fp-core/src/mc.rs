@@ -5,7 +5,8 @@
 //!
 //! **SDE.** `d theta = omega dt`, `d omega = a(x) dt + b(x) dW` with `b b^T = 2 D(x)`
 //! (velocity block), the drift and diffusion evaluated by the same [`Model`] code the
-//! solver uses. **Scheme.** Euler–Maruyama with the solver's `dt`:
+//! solver uses. **Scheme.** Euler–Maruyama with the solver's `dt` (or `dt / substeps`,
+//! [`monte_carlo_with`]):
 //! `theta += omega dt`, `omega += a dt + L sqrt(dt) z`, `L` the Cholesky factor of `2 D`,
 //! `z` standard normal by Marsaglia's polar method (weak order 1).
 //!
@@ -190,10 +191,34 @@ pub fn monte_carlo(
     seed: u64,
     pool: Option<&rayon::ThreadPool>,
 ) -> Result<McResult> {
+    monte_carlo_with(problem, paths, seed, 1, pool)
+}
+
+/// As [`monte_carlo`] with `substeps` Euler–Maruyama steps of `dt / substeps` per solver
+/// step (frames stay at the solver's save times). Euler–Maruyama is weak order 1, and path
+/// maxima converge more slowly still, so a limit-state verdict from the paths should be
+/// checked at a finer step than the Fokker–Planck solve needs.
+///
+/// # Errors
+/// As [`monte_carlo`]; `substeps = 0` is refused.
+pub fn monte_carlo_with(
+    problem: &Problem,
+    paths: usize,
+    seed: u64,
+    substeps: usize,
+    pool: Option<&rayon::ThreadPool>,
+) -> Result<McResult> {
     if paths == 0 {
         return Err(FpError::config("--paths", 0, "at least 1 path"));
     }
-    let run = || run_blocks(problem, paths, seed);
+    if substeps == 0 {
+        return Err(FpError::config(
+            "--substeps",
+            0,
+            "at least 1 Euler-Maruyama step per solver step",
+        ));
+    }
+    let run = || run_blocks(problem, paths, seed, substeps);
     let start = Instant::now();
     let (blocks, threads) = match pool {
         Some(p) => (p.install(run), p.current_num_threads()),
@@ -255,7 +280,7 @@ pub fn monte_carlo(
     Ok(McResult {
         paths,
         seed,
-        dt: problem.dt,
+        dt: problem.dt / substeps as f64,
         frames,
         functionals,
         wall_s,
@@ -276,19 +301,29 @@ pub fn frame_times(problem: &Problem) -> Vec<f64> {
     t
 }
 
-fn run_blocks(problem: &Problem, paths: usize, seed: u64) -> Vec<Result<BlockOut>> {
+fn run_blocks(
+    problem: &Problem,
+    paths: usize,
+    seed: u64,
+    substeps: usize,
+) -> Vec<Result<BlockOut>> {
     let n_blocks = paths.div_ceil(BLOCK);
     (0..n_blocks)
         .into_par_iter()
         .map(|b| {
             let lo = b * BLOCK;
             let hi = (lo + BLOCK).min(paths);
-            run_block(problem, lo..hi, seed)
+            run_block(problem, lo..hi, seed, substeps)
         })
         .collect()
 }
 
-fn run_block(problem: &Problem, range: std::ops::Range<usize>, seed: u64) -> Result<BlockOut> {
+fn run_block(
+    problem: &Problem,
+    range: std::ops::Range<usize>,
+    seed: u64,
+    substeps: usize,
+) -> Result<BlockOut> {
     let grid = &problem.grid;
     let model: &dyn Model = &*problem.model;
     let every = problem.save_every_steps.max(1);
@@ -305,7 +340,7 @@ fn run_block(problem: &Problem, range: std::ops::Range<usize>, seed: u64) -> Res
         func: PathFunctionals::default(),
     };
     let two = grid.n[1] > 1;
-    let dt = problem.dt;
+    let dt = problem.dt / substeps as f64;
     let sq = dt.sqrt();
     let (wlo, whi) = (
         [grid.lo[2], grid.lo[3]],
@@ -365,48 +400,51 @@ fn run_block(problem: &Problem, range: std::ops::Range<usize>, seed: u64) -> Res
         }
         frame += 1;
         for k in 1..=n_steps {
-            if alive {
-                let a = model.accel(x);
-                let d = model.diffusion(x);
-                if !(a[0].is_finite() && a[1].is_finite()) {
-                    return Err(FpError::NonFinitePath {
-                        path,
-                        t: k as f64 * dt,
-                        state: x,
-                    });
-                }
-                // Cholesky factor of 2 D (velocity block).
-                let l11 = (2.0 * d.d33).max(0.0).sqrt();
-                let l21 = if l11 > 0.0 { 2.0 * d.d34 / l11 } else { 0.0 };
-                let l22 = (2.0 * d.d44 - l21 * l21).max(0.0).sqrt();
-                let (n1, n2) = normal_pair(&mut rng);
-                let w = [x[2], x[3]];
-                x[0] += w[0] * dt;
-                x[2] += a[0] * dt + sq * l11 * n1;
-                if two {
-                    x[1] += w[1] * dt;
-                    x[3] += a[1] * dt + sq * (l21 * n1 + l22 * n2);
-                }
-                for a in 0..2 {
-                    if grid.n[a] > 1 && grid.periodic[a] {
-                        x[a] = wrap_angle(x[a]);
+            for sub in 0..substeps {
+                let step = (k - 1) * substeps + sub + 1;
+                if alive {
+                    let a = model.accel(x);
+                    let d = model.diffusion(x);
+                    if !(a[0].is_finite() && a[1].is_finite()) {
+                        return Err(FpError::NonFinitePath {
+                            path,
+                            t: step as f64 * dt,
+                            state: x,
+                        });
                     }
-                    if grid.n[2 + a] > 1 {
-                        x[2 + a] = reflect(x[2 + a], wlo[a], whi[a]);
+                    // Cholesky factor of 2 D (velocity block).
+                    let l11 = (2.0 * d.d33).max(0.0).sqrt();
+                    let l21 = if l11 > 0.0 { 2.0 * d.d34 / l11 } else { 0.0 };
+                    let l22 = (2.0 * d.d44 - l21 * l21).max(0.0).sqrt();
+                    let (n1, n2) = normal_pair(&mut rng);
+                    let w = [x[2], x[3]];
+                    x[0] += w[0] * dt;
+                    x[2] += a[0] * dt + sq * l11 * n1;
+                    if two {
+                        x[1] += w[1] * dt;
+                        x[3] += a[1] * dt + sq * (l21 * n1 + l22 * n2);
                     }
-                }
-                let t = k as f64 * dt;
-                if !(inside_angle(x[0], 0) && (!two || inside_angle(x[1], 1))) {
-                    alive = false;
-                    exit_time = t;
-                } else {
-                    if x[knee] > kmax {
-                        kmax = x[knee];
-                        tk = t;
+                    for a in 0..2 {
+                        if grid.n[a] > 1 && grid.periodic[a] {
+                            x[a] = wrap_angle(x[a]);
+                        }
+                        if grid.n[2 + a] > 1 {
+                            x[2 + a] = reflect(x[2 + a], wlo[a], whi[a]);
+                        }
                     }
-                    if x[0] > hmax {
-                        hmax = x[0];
-                        th = t;
+                    let t = step as f64 * dt;
+                    if !(inside_angle(x[0], 0) && (!two || inside_angle(x[1], 1))) {
+                        alive = false;
+                        exit_time = t;
+                    } else {
+                        if x[knee] > kmax {
+                            kmax = x[knee];
+                            tk = t;
+                        }
+                        if x[0] > hmax {
+                            hmax = x[0];
+                            th = t;
+                        }
                     }
                 }
             }
@@ -576,7 +614,8 @@ pub fn summarize(problem: &Problem, r: &McResult) -> McSummary {
         timing: McTiming {
             wall_s: r.wall_s,
             paths_per_s: r.paths_per_s(),
-            path_steps_per_s: r.paths_per_s() * problem.n_steps as f64,
+            path_steps_per_s: r.paths_per_s()
+                * (problem.n_steps as f64 * problem.dt / r.dt).round(),
         },
         threads: r.threads,
     }

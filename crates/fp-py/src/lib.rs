@@ -358,7 +358,7 @@ impl Problem_ {
     /// densities on the FP grid, stacked over time, and per-path functionals), `coords`,
     /// `summary` (JSON text). With `out`, writes `mc.zarr` and `summary.json` there as
     /// `fpgait mc` does. The GIL is released while the paths run.
-    #[pyo3(signature = (paths, seed=0, threads=None, out=None))]
+    #[pyo3(signature = (paths, seed=0, threads=None, out=None, substeps=1))]
     fn monte_carlo(
         &self,
         py: Python<'_>,
@@ -366,6 +366,7 @@ impl Problem_ {
         seed: u64,
         threads: Option<usize>,
         out: Option<PathBuf>,
+        substeps: usize,
     ) -> PyResult<Py<PyAny>> {
         let threads = threads_or_default(threads)?;
         let pool = rayon::ThreadPoolBuilder::new()
@@ -374,7 +375,7 @@ impl Problem_ {
             .map_err(|e| FpErrorPy::new_err(e.to_string()))?;
         let problem = &self.problem;
         let r = py
-            .detach(|| fp_core::mc::monte_carlo(problem, paths, seed, Some(&pool)))
+            .detach(|| fp_core::mc::monte_carlo_with(problem, paths, seed, substeps, Some(&pool)))
             .map_err(|e| to_py(e, None))?;
         let summary = fp_core::mc::summarize(problem, &r);
         if let Some(dir) = &out {
