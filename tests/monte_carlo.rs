@@ -238,12 +238,19 @@ fn normal_cdf(z: f64) -> f64 {
 #[test]
 fn substeps_are_the_finer_step_and_reduce_the_bias() {
     use fp_core::mc::monte_carlo_with;
-    let coarse = config(8, "paper", 0.5, 0.05).build(std::path::Path::new(".")).unwrap();
-    let fine = config(8, "paper", 0.5, 0.005).build(std::path::Path::new(".")).unwrap();
+    let coarse = config(8, "paper", 0.5, 0.05)
+        .build(std::path::Path::new("."))
+        .unwrap();
+    let fine = config(8, "paper", 0.5, 0.005)
+        .build(std::path::Path::new("."))
+        .unwrap();
     let a = monte_carlo_with(&coarse, 3000, 4, 10, None).unwrap();
     let b = monte_carlo_with(&fine, 3000, 4, 1, None).unwrap();
     assert_eq!(a.functionals.theta_k_max, b.functionals.theta_k_max);
-    assert_eq!(a.frames.last().unwrap().counts_theta, b.frames.last().unwrap().counts_theta);
+    assert_eq!(
+        a.frames.last().unwrap().counts_theta,
+        b.frames.last().unwrap().counts_theta
+    );
     // Bias of the knee-velocity variance at t = 0.5 against the exact value.
     let m = LinearModel::reference_oscillator();
     let mut s0 = [[0.0; 4]; 4];
@@ -259,7 +266,9 @@ fn substeps_are_the_finer_step_and_reduce_the_bias() {
     let err = |k: usize| {
         let r = monte_carlo_with(&coarse, 200_000, 6, k, None).unwrap();
         let f = r.frames.last().unwrap();
-        (0..4).map(|i| ((f.cov[i][i] - se[i][i]) / se[i][i]).abs()).fold(0.0, f64::max)
+        (0..4)
+            .map(|i| ((f.cov[i][i] - se[i][i]) / se[i][i]).abs())
+            .fold(0.0, f64::max)
     };
     let (e1, e10) = (err(1), err(10));
     eprintln!("EM variance error at dt = 0.05: {e1:.4}; with 10 substeps: {e10:.4}");
