@@ -38,6 +38,22 @@ band_deg = [-30.0, 10.0]
     .unwrap()
 }
 
+/// Exact mean and covariance of the reference oscillator at `t` from `p`'s initial
+/// Gaussian (DESIGN §6).
+fn exact_moments(p: &fp_core::config::Problem, t: f64) -> ([f64; 4], [[f64; 4]; 4]) {
+    let mut s0 = [[0.0; 4]; 4];
+    for i in 0..4 {
+        s0[i][i] = p.initial_std[i] * p.initial_std[i];
+    }
+    let mut d = [[0.0; 4]; 4];
+    d[2][2] = 0.4;
+    d[2][3] = 0.1;
+    d[3][2] = 0.1;
+    d[3][3] = 0.3;
+    let m = LinearModel::reference_oscillator();
+    linear_moments(m.drift_matrix(), d, p.initial_mean, s0, t)
+}
+
 fn pool(n: usize) -> rayon::ThreadPool {
     rayon::ThreadPoolBuilder::new()
         .num_threads(n)
@@ -85,17 +101,7 @@ fn linear_ensemble_matches_exact_moments() {
         .unwrap();
     let n = 100_000;
     let r = monte_carlo(&p, n, 1, None).unwrap();
-    let m = LinearModel::reference_oscillator();
-    let mut s0 = [[0.0; 4]; 4];
-    for i in 0..4 {
-        s0[i][i] = p.initial_std[i] * p.initial_std[i];
-    }
-    let mut d = [[0.0; 4]; 4];
-    d[2][2] = 0.4;
-    d[2][3] = 0.1;
-    d[3][2] = 0.1;
-    d[3][3] = 0.3;
-    let (me, se) = linear_moments(m.drift_matrix(), d, p.initial_mean, s0, t_end);
+    let (me, se) = exact_moments(&p, t_end);
     let f = r.frames.last().unwrap();
     assert_eq!(
         f.alive as usize, n,
@@ -184,17 +190,7 @@ fn linear_limit_state_matches_the_exact_gaussian_probability() {
     })
     .unwrap();
     let ls = fp.limit_state.clone().unwrap();
-    let m = LinearModel::reference_oscillator();
-    let mut s0 = [[0.0; 4]; 4];
-    for i in 0..4 {
-        s0[i][i] = p.initial_std[i] * p.initial_std[i];
-    }
-    let mut d = [[0.0; 4]; 4];
-    d[2][2] = 0.4;
-    d[2][3] = 0.1;
-    d[3][2] = 0.1;
-    d[3][3] = 0.3;
-    let (me, se) = linear_moments(m.drift_matrix(), d, p.initial_mean, s0, ls.t_star);
+    let (me, se) = exact_moments(&p, ls.t_star);
     let (mu, sd) = (me[1], se[1][1].sqrt());
     let (a, b) = (ls.band_deg[0].to_radians(), ls.band_deg[1].to_radians());
     let exact = normal_cdf((a - mu) / sd) + 1.0 - normal_cdf((b - mu) / sd);
@@ -252,17 +248,7 @@ fn substeps_are_the_finer_step_and_reduce_the_bias() {
         b.frames.last().unwrap().counts_theta
     );
     // Bias of the knee-velocity variance at t = 0.5 against the exact value.
-    let m = LinearModel::reference_oscillator();
-    let mut s0 = [[0.0; 4]; 4];
-    for i in 0..4 {
-        s0[i][i] = coarse.initial_std[i] * coarse.initial_std[i];
-    }
-    let mut d = [[0.0; 4]; 4];
-    d[2][2] = 0.4;
-    d[2][3] = 0.1;
-    d[3][2] = 0.1;
-    d[3][3] = 0.3;
-    let (_, se) = linear_moments(m.drift_matrix(), d, coarse.initial_mean, s0, 0.5);
+    let (_, se) = exact_moments(&coarse, 0.5);
     let err = |k: usize| {
         let r = monte_carlo_with(&coarse, 200_000, 6, k, None).unwrap();
         let f = r.frames.last().unwrap();

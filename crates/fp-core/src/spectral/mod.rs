@@ -154,43 +154,13 @@ pub struct SpectrumResult {
     pub pairs: Vec<EigenPair>,
 }
 
+/// Mean and covariance of a C-order density, by the solver's own reductions.
 fn moments(g: &crate::grid::Grid, p: &[f64]) -> ([f64; 4], [[f64; 4]; 4]) {
-    let [nh, nk, nwh, nwk] = g.n;
-    let mut m1 = [0.0; 4];
-    let mut m2 = [[0.0; 4]; 4];
-    let mut mass = 0.0;
-    for a in 0..nh {
-        for b in 0..nk {
-            for i in 0..nwh {
-                for j in 0..nwk {
-                    let v = p[g.index([a, b, i, j])];
-                    let x = [
-                        g.centre(Axis::ThetaH, a),
-                        g.centre(Axis::ThetaK, b),
-                        g.centre(Axis::OmegaH, i),
-                        g.centre(Axis::OmegaK, j),
-                    ];
-                    mass += v;
-                    for r in 0..4 {
-                        m1[r] += v * x[r];
-                        for c in 0..4 {
-                            m2[r][c] += v * x[r] * x[c];
-                        }
-                    }
-                }
-            }
-        }
-    }
-    let mut cov = [[0.0; 4]; 4];
-    for r in 0..4 {
-        m1[r] /= mass;
-    }
-    for r in 0..4 {
-        for c in 0..4 {
-            cov[r][c] = m2[r][c] / mass - m1[r] * m1[c];
-        }
-    }
-    (m1, cov)
+    let blk = crate::layout::Blocking::new(g.n);
+    let mut tiled = vec![0.0; p.len()];
+    blk.to_blocked(p, &mut tiled);
+    let o = crate::observables::Observables::compute(g, &blk, &tiled, 1.0);
+    (o.mean, o.cov)
 }
 
 /// Run the spectral analysis of `problem` (see the module docs).
