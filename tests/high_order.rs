@@ -475,7 +475,7 @@ fn high_order_4d_linear_oscillator() {
     let (paper24, _, _) = run_case(&case, g, 0.01, Scheme::Paper);
     let o = (ev[1] / ev[2]).ln() / (24.0f64 / 16.0).ln();
     eprintln!("4D high_order variance errors {ev:?}, order {o:.2}; paper at 24: {paper24}");
-    assert!(ev[2] < 0.03, "24^4: {}", ev[2]);
+    assert!(ev[2] < 0.015, "24^4: {}", ev[2]);
     assert!(ev[2] < paper24 / 5.0);
     assert!(
         o >= DECLARED_SPACE_ORDER - ORDER_MARGIN,

@@ -77,7 +77,7 @@ fn kernel_regression_recovers_the_field_in_the_data_and_the_prior_outside() {
     let rel = (se / ss).sqrt();
     eprintln!("kernel regression: h = {:?}, {n_in} data cells, relative RMSE {rel:.4}, far from data |a - prior| <= {max_far:.2e}", f.bandwidth);
     assert!(n_in > 50, "data-dense cells {n_in}");
-    assert!(rel < 0.05, "relative RMSE {rel}");
+    assert!(rel < 0.03, "relative RMSE {rel}");
     assert!(
         max_far < 1e-6,
         "prior not recovered far from the data: {max_far}"

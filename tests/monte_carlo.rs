@@ -176,7 +176,7 @@ fn fp_and_mc_knee_marginals_converge_together() {
         l1s[0] > l1s[1] && l1s[1] > l1s[2],
         "not decreasing: {l1s:?}"
     );
-    assert!(l1s[2] < 0.03, "finest L1 {l1s:?}");
+    assert!(l1s[2] < 0.025, "finest L1 {l1s:?}");
 }
 
 /// `P(theta_k(t*) outside band)` of the FP solution on the linear model against the

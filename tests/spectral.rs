@@ -91,7 +91,7 @@ fn ou_stationary_measure_is_the_exact_gaussian() {
     }
     eprintln!("OU stationary variance errors {errs:?}");
     assert!(
-        errs[1] < errs[0] && errs[2] < errs[1] && errs[2] < 0.2,
+        errs[1] < errs[0] && errs[2] < errs[1] && errs[2] < 0.12,
         "{errs:?}"
     );
 }
@@ -135,7 +135,7 @@ fn ou_eigenvalues_match_the_lattice_and_converge() {
         assert!(err < prev, "not converging: {err} after {prev}");
         prev = err;
     }
-    assert!(prev < 0.1, "eigenvalue error {prev}");
+    assert!(prev < 0.06, "eigenvalue error {prev}");
 }
 
 #[test]
