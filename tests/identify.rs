@@ -86,3 +86,300 @@ fn kernel_regression_recovers_the_field_in_the_data_and_the_prior_outside() {
     assert!(kernel_regression(&prior, &xs[..3], &as_[..2], None, 5.0).is_err());
     assert!(kernel_regression(&prior, &xs, &as_, Some([0.0; 4]), 5.0).is_err());
 }
+
+// ---------------------------------------------------------------------------------------
+// Neural SDE (`model.kind = "mlp"`): the native evaluation of exported weights.
+
+mod mlp {
+    use std::path::Path;
+
+    use fp_core::config::Config;
+    use fp_core::model::cached::CachedModel;
+    use fp_core::model::{Model, PlaneCoeffs};
+    use safetensors::tensor::{Dtype, TensorView};
+
+    /// A 5-3-2 drift net and a 5-3 diffusion net with the given weights, as safetensors.
+    fn write_weights(dir: &Path, scale_last: f64) -> Vec<f64> {
+        let w0: Vec<f64> = (0..15).map(|i| 0.1 * ((i as f64) - 7.0)).collect();
+        let b0 = vec![0.1, -0.2, 0.3];
+        let w1: Vec<f64> = (0..6)
+            .map(|i| scale_last * (0.5 - 0.2 * i as f64))
+            .collect();
+        let b1 = vec![0.05 * scale_last, -0.1 * scale_last];
+        let v0: Vec<f64> = (0..15).map(|i| 0.05 * ((i % 4) as f64)).collect();
+        let c0 = vec![0.2, 0.1, -0.3];
+        let bytes = |v: &Vec<f64>| -> Vec<u8> { v.iter().flat_map(|x| x.to_le_bytes()).collect() };
+        let t = [
+            ("drift.0.weight", vec![3, 5], bytes(&w0)),
+            ("drift.0.bias", vec![3], bytes(&b0)),
+            ("drift.2.weight", vec![2, 3], bytes(&w1)),
+            ("drift.2.bias", vec![2], bytes(&b1)),
+            ("diffusion.0.weight", vec![3, 5], bytes(&v0)),
+            ("diffusion.0.bias", vec![3], bytes(&c0)),
+        ];
+        let views: Vec<(String, TensorView)> = t
+            .iter()
+            .map(|(n, s, b)| {
+                (
+                    n.to_string(),
+                    TensorView::new(Dtype::F64, s.clone(), b).unwrap(),
+                )
+            })
+            .collect();
+        let data = safetensors::serialize(views, None).unwrap();
+        std::fs::write(dir.join("net.safetensors"), data).unwrap();
+        let desc = serde_json::json!({
+            "format": "fpgait-neural-sde", "version": 1,
+            "inputs": ["theta_h", "theta_k", "omega_h", "omega_k", "u"],
+            "input_mean": [0.3, 0.6, 0.0, 0.0, 0.5],
+            "input_std": [0.3, 0.4, 2.0, 4.0, 0.3],
+            "activation": "tanh",
+            "drift": {"layers": ["drift.0", "drift.2"]},
+            "diffusion": {"layers": ["diffusion.0"]},
+            "drift_scale": [10.0, 20.0],
+            "diffusion_scale": 1.5,
+            "gate_radius": 2.0,
+            "valve": 0.4,
+            "prior": {"kind": "two_link", "preset": "prosthetic", "hip": {"damping": 0.3}},
+        });
+        std::fs::write(
+            dir.join("net.json"),
+            serde_json::to_string_pretty(&desc).unwrap(),
+        )
+        .unwrap();
+        let mut all = w0;
+        all.extend(b0);
+        all.extend(w1);
+        all.extend(b1);
+        all.extend(v0);
+        all.extend(c0);
+        all
+    }
+
+    fn config(extra: &str) -> String {
+        format!(
+            r#"
+[grid]
+n = [8, 8, 6, 6]
+omega_h = [-4.0, 4.0]
+omega_k = [-8.0, 8.0]
+[model]
+kind = "mlp"
+file = "net.safetensors"
+{extra}
+[initial]
+kind = "gaussian"
+mean = [0.3, 0.6, 0.0, 0.0]
+std = [0.2, 0.2, 0.5, 0.5]
+[time]
+t_end = 0.02
+dt = 0.01
+"#
+        )
+    }
+
+    fn prior(valve: f64) -> fp_core::config::Problem {
+        Config::from_toml_str(&format!(
+            r#"
+[grid]
+n = [8, 8, 6, 6]
+omega_h = [-4.0, 4.0]
+omega_k = [-8.0, 8.0]
+[model]
+kind = "two_link"
+preset = "prosthetic"
+hip = {{ damping = 0.3 }}
+knee = {{ valve = {valve} }}
+[initial]
+kind = "gaussian"
+mean = [0.3, 0.6, 0.0, 0.0]
+std = [0.2, 0.2, 0.5, 0.5]
+[time]
+t_end = 0.02
+dt = 0.01
+"#
+        ))
+        .unwrap()
+        .build(Path::new("."))
+        .unwrap()
+    }
+
+    /// Hand evaluation of the little nets of `write_weights`.
+    fn by_hand(w: &[f64], x: [f64; 4], u: f64) -> ([f64; 2], [f64; 3]) {
+        let mean = [0.3, 0.6, 0.0, 0.0, 0.5];
+        let std = [0.3, 0.4, 2.0, 4.0, 0.3];
+        let v = [x[0], x[1], x[2], x[3], u];
+        let z: Vec<f64> = (0..5).map(|i| (v[i] - mean[i]) / std[i]).collect();
+        let (w0, b0, w1, b1, v0, c0) = (
+            &w[0..15],
+            &w[15..18],
+            &w[18..24],
+            &w[24..26],
+            &w[26..41],
+            &w[41..44],
+        );
+        let h: Vec<f64> = (0..3)
+            .map(|o| (b0[o] + (0..5).map(|i| w0[o * 5 + i] * z[i]).sum::<f64>()).tanh())
+            .collect();
+        let n: Vec<f64> = (0..2)
+            .map(|o| b1[o] + (0..3).map(|i| w1[o * 3 + i] * h[i]).sum::<f64>())
+            .collect();
+        let gate = (-0.5
+            * z.iter()
+                .map(|zi| (zi.abs() - 2.0f64).max(0.0).powi(2))
+                .sum::<f64>())
+        .exp();
+        let m: Vec<f64> = (0..3)
+            .map(|o| c0[o] + (0..5).map(|i| v0[o * 5 + i] * z[i]).sum::<f64>())
+            .collect();
+        let sp = |t: f64| (1.0 + t.exp()).ln();
+        let (l11, l21, l22) = (1.5 * sp(m[0]), 1.5 * m[1], 1.5 * sp(m[2]));
+        (
+            [gate * 10.0 * n[0], gate * 20.0 * n[1]],
+            [
+                0.5 * l11 * l11,
+                0.5 * l11 * l21,
+                0.5 * (l21 * l21 + l22 * l22),
+            ],
+        )
+    }
+
+    #[test]
+    fn native_mlp_matches_a_hand_evaluation_and_reverts_to_the_prior() {
+        let dir = std::env::temp_dir().join(format!("fpgait-mlp-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let w = write_weights(&dir, 1.0);
+        let p = Config::from_toml_str(&config(""))
+            .unwrap()
+            .build(&dir)
+            .unwrap();
+        let pr = prior(0.4);
+        let states = [
+            [0.3, 0.6, 0.5, -1.0],
+            [0.1, 1.0, -2.0, 3.0],
+            [0.5, 0.2, 1.0, 0.5],
+        ];
+        for x in states {
+            let (corr, d) = by_hand(&w, x, 0.4);
+            let a = p.model.accel(x);
+            let a0 = pr.model.accel(x);
+            for i in 0..2 {
+                let want = a0[i] + corr[i];
+                assert!(
+                    (a[i] - want).abs() <= 1e-12 * want.abs().max(1.0),
+                    "accel {i}: {} vs {want}",
+                    a[i]
+                );
+            }
+            let dm = p.model.diffusion(x);
+            for (got, want) in [dm.d33, dm.d34, dm.d44].iter().zip(d) {
+                assert!(
+                    (got - want).abs() <= 1e-12 * want.abs().max(1e-3),
+                    "D: {got} vs {want}"
+                );
+            }
+        }
+        // Far outside the data box (|z| >> r) the correction is gone: the pendulum prior.
+        let far = [3.0, 0.6, 0.0, 0.0]; // z_h = 9, gate = exp(-24.5)
+        let (a, a0) = (p.model.accel(far), pr.model.accel(far));
+        assert!(
+            (a[0] - a0[0]).abs() < 1e-9 * a0[0].abs().max(1.0)
+                && (a[1] - a0[1]).abs() < 1e-9 * a0[1].abs().max(1.0)
+        );
+        // `model.knee.valve` overrides the description's valve, in the prior and the input.
+        let p7 = Config::from_toml_str(&config("knee = { valve = 0.7 }"))
+            .unwrap()
+            .build(&dir)
+            .unwrap();
+        let x = states[0];
+        let (corr, _) = by_hand(&w, x, 0.7);
+        let want = prior(0.7).model.accel(x)[1] + corr[1];
+        assert!((p7.model.accel(x)[1] - want).abs() < 1e-12 * want.abs().max(1.0));
+        // The plane cache hands the solver bitwise the inner model's coefficients.
+        let g = &p.grid;
+        let inner: std::sync::Arc<dyn Model> = std::sync::Arc::new(
+            fp_core::model::mlp::NeuralSdeModel::load(
+                &dir.join("net.safetensors"),
+                fp_core::config::two_link_parameters(
+                    &serde_json::from_value(serde_json::json!({"kind": "two_link", "preset": "prosthetic", "hip": {"damping": 0.3}})).unwrap(),
+                )
+                .unwrap(),
+                &serde_json::from_str(&std::fs::read_to_string(dir.join("net.json")).unwrap()).unwrap(),
+                None,
+            )
+            .unwrap(),
+        );
+        let cached = CachedModel::new(inner.clone(), g).unwrap();
+        let (mut c1, mut c2) = (PlaneCoeffs::new(g), PlaneCoeffs::new(g));
+        for (ih, ik) in [(0, 0), (3, 5), (7, 7)] {
+            inner.fill_velocity_plane(g, ih, ik, &mut c1);
+            cached.fill_velocity_plane(g, ih, ik, &mut c2);
+            assert_eq!(
+                (&c1.bh, &c1.bk, &c1.dh, &c1.dk, &c1.d34),
+                (&c2.bh, &c2.bk, &c2.dh, &c2.dk, &c2.d34)
+            );
+        }
+        // And the solver runs on it and conserves mass before renormalization.
+        let sum = fp_core::run::solve(&p, &mut |_| Ok(()), &mut |_| {
+            std::ops::ControlFlow::Continue(())
+        })
+        .unwrap();
+        assert_eq!(sum.model, "mlp");
+        assert!(
+            sum.mass.max_abs_error_before_renorm < 1e-10,
+            "{}",
+            sum.mass.max_abs_error_before_renorm
+        );
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn bad_weights_and_descriptions_are_named() {
+        let dir = std::env::temp_dir().join(format!("fpgait-mlp-bad-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        write_weights(&dir, 1.0);
+        let build = |extra: &str| {
+            Config::from_toml_str(&config(extra))
+                .unwrap()
+                .build(&dir)
+                .err()
+                .map(|e| e.to_string())
+        };
+        let e = build("description = \"nothere.json\"").unwrap();
+        assert!(e.contains("nothere.json"), "{e}");
+        let e = build("knee = { valve = 1.5 }").unwrap();
+        assert!(
+            e.contains("model.knee.valve") && e.contains("[0, 1]"),
+            "{e}"
+        );
+        let e = Config::from_toml_str(
+            &config("").replace("[initial]", "[noise]\ntorque_std = [1.0, 0.5]\n[initial]"),
+        )
+        .unwrap()
+        .build(&dir)
+        .err()
+        .unwrap()
+        .to_string();
+        assert!(e.contains("noise"), "{e}");
+        // A layer with the wrong width.
+        let desc = std::fs::read_to_string(dir.join("net.json")).unwrap();
+        std::fs::write(
+            dir.join("bad.json"),
+            desc.replace("\"diffusion.0\"", "\"drift.0\", \"drift.2\""),
+        )
+        .unwrap();
+        let e = build("description = \"bad.json\"").unwrap();
+        assert!(
+            e.contains("drift.2.weight") && e.contains("expected 3"),
+            "{e}"
+        );
+        std::fs::write(
+            dir.join("bad2.json"),
+            desc.replace("\"drift.2\"", "\"drift.9\""),
+        )
+        .unwrap();
+        let e = build("description = \"bad2.json\"").unwrap();
+        assert!(e.contains("drift.9.weight") && e.contains("missing"), "{e}");
+        std::fs::remove_dir_all(&dir).ok();
+    }
+}

@@ -62,6 +62,8 @@ pub enum ModelKind {
     SingleLink,
     Linear,
     Table,
+    /// A trained Neural SDE: safetensors weights + JSON description (`model.file`).
+    Mlp,
 }
 
 #[derive(Debug, Clone, Default, Deserialize, Serialize, PartialEq)]
@@ -112,6 +114,9 @@ pub struct ModelConfig {
     pub file: Option<String>,
     /// `table`: one `.npy` per field, `{ a3 = "a3.npy", ... }`.
     pub files: Option<BTreeMap<String, String>>,
+    /// `mlp`: the JSON description of the weights in `model.file`; default: the weights'
+    /// path with the extension `.json`.
+    pub description: Option<String>,
 }
 
 #[derive(Debug, Clone, Copy, Default, Deserialize, Serialize, PartialEq, Eq)]
@@ -519,6 +524,120 @@ fn diffusion_block(key: &str, spec: &DiffusionSpec, dofs: Dofs) -> Result<VelDif
     Ok(d)
 }
 
+/// The two-link parameters of a `[model]` table: the preset, then the keys that override
+/// it. Shared by `two_link` and by the prior of `mlp`.
+pub fn two_link_parameters(m: &ModelConfig) -> Result<TwoLinkModel> {
+    let body_mass = positive("model.body_mass", m.body_mass.unwrap_or(75.0), "kg")?;
+    let height = positive("model.height", m.height.unwrap_or(1.75), "m")?;
+    let gravity = non_negative("model.gravity", m.gravity.unwrap_or(9.81), "m/s^2")?;
+    let mut tl = TwoLinkModel::preset(preset(m)?, body_mass, height);
+    tl.gravity = gravity;
+    tl.thigh = segment("model.thigh", tl.thigh, &m.thigh)?;
+    tl.shank = segment("model.shank", tl.shank, &m.shank)?;
+    tl.hip = hip(tl.hip, &m.hip)?;
+    tl.knee = knee(tl.knee, &m.knee)?;
+    Ok(tl)
+}
+
+/// The trained Neural SDE of `model.kind = "mlp"`: weights `model.file`, description
+/// `model.description` (default: the weights' path with `.json`), prior from the
+/// description, valve from `model.knee.valve` when set; tabulated per velocity plane.
+fn mlp_model(c: &Config, grid: &Grid, base_dir: &Path) -> Result<Arc<dyn Model>> {
+    use crate::model::mlp::{Description, NeuralSdeModel};
+    let m = &c.model;
+    if grid.dofs != Dofs::Two {
+        return Err(FpError::config(
+            "model.kind",
+            "\"mlp\"",
+            "a 4-axis grid (`grid.n` with 4 values) for this model",
+        ));
+    }
+    forbid(
+        m,
+        "mlp",
+        &[
+            ("preset", m.preset.is_some()),
+            ("body_mass", m.body_mass.is_some()),
+            ("height", m.height.is_some()),
+            ("gravity", m.gravity.is_some()),
+            ("thigh", m.thigh.is_some()),
+            ("shank", m.shank.is_some()),
+            ("hip", m.hip.is_some()),
+            ("stiffness", m.stiffness.is_some()),
+            ("damping", m.damping.is_some()),
+            ("files", m.files.is_some()),
+        ],
+    )?;
+    let valve = match &m.knee {
+        None => None,
+        Some(k) => {
+            if k.flexion_damping.is_some()
+                || k.extension_damping.is_some()
+                || k.blend_speed.is_some()
+            {
+                return Err(FpError::config(
+                    "model.knee",
+                    "damping keys",
+                    "only `model.knee.valve` for `mlp` (the prior's knee comes from the description)",
+                ));
+            }
+            match k.valve {
+                Some(u) if !(u.is_finite() && (0.0..=1.0).contains(&u)) => {
+                    return Err(FpError::config(
+                        "model.knee.valve",
+                        u,
+                        "a valve setting in [0, 1]",
+                    ))
+                }
+                v => v,
+            }
+        }
+    };
+    if c.noise.diffusion.is_some() || c.noise.torque_std.is_some() {
+        return Err(FpError::config(
+            "noise.diffusion",
+            "set",
+            "an `mlp` model carries its diffusion network in the weights file",
+        ));
+    }
+    let weights = base_dir.join(m.file.as_ref().ok_or_else(|| {
+        FpError::config(
+            "model.file",
+            "missing",
+            "the safetensors weights of the trained model",
+        )
+    })?);
+    let desc_path = match &m.description {
+        Some(d) => base_dir.join(d),
+        None => weights.with_extension("json"),
+    };
+    let text = std::fs::read_to_string(&desc_path).map_err(|e| FpError::TableFile {
+        path: desc_path.display().to_string(),
+        detail: format!("cannot read the model description: {e}"),
+    })?;
+    let desc: Description = serde_json::from_str(&text).map_err(|e| FpError::TableFile {
+        path: desc_path.display().to_string(),
+        detail: format!("invalid model description: {e}"),
+    })?;
+    let prior_cfg: ModelConfig =
+        serde_json::from_value(desc.prior.clone()).map_err(|e| FpError::TableFile {
+            path: desc_path.display().to_string(),
+            detail: format!("invalid `prior` (a two_link [model] table): {e}"),
+        })?;
+    if prior_cfg.kind != ModelKind::TwoLink {
+        return Err(FpError::TableFile {
+            path: desc_path.display().to_string(),
+            detail: "`prior.kind` must be \"two_link\"".into(),
+        });
+    }
+    let prior = two_link_parameters(&prior_cfg)?;
+    let net = NeuralSdeModel::load(&weights, prior, &desc, valve)?;
+    Ok(Arc::new(crate::model::cached::CachedModel::new(
+        Arc::new(net),
+        grid,
+    )?))
+}
+
 fn build_model(
     c: &Config,
     grid: &Grid,
@@ -544,6 +663,7 @@ fn build_model(
     let height = positive("model.height", m.height.unwrap_or(1.75), "m")?;
     let gravity = non_negative("model.gravity", m.gravity.unwrap_or(9.81), "m/s^2")?;
     match m.kind {
+        ModelKind::Mlp => mlp_model(c, grid, base_dir),
         ModelKind::TwoLink => {
             need_dofs(Dofs::Two, "two_link")?;
             forbid(
@@ -554,14 +674,10 @@ fn build_model(
                     ("damping", m.damping.is_some()),
                     ("file", m.file.is_some()),
                     ("files", m.files.is_some()),
+                    ("description", m.description.is_some()),
                 ],
             )?;
-            let mut tl = TwoLinkModel::preset(preset(m)?, body_mass, height);
-            tl.gravity = gravity;
-            tl.thigh = segment("model.thigh", tl.thigh, &m.thigh)?;
-            tl.shank = segment("model.shank", tl.shank, &m.shank)?;
-            tl.hip = hip(tl.hip, &m.hip)?;
-            tl.knee = knee(tl.knee, &m.knee)?;
+            let mut tl = two_link_parameters(m)?;
             if c.noise.diffusion.is_some() {
                 return Err(FpError::config(
                     "noise.diffusion",
@@ -593,6 +709,7 @@ fn build_model(
                     ("damping", m.damping.is_some()),
                     ("file", m.file.is_some()),
                     ("files", m.files.is_some()),
+                    ("description", m.description.is_some()),
                 ],
             )?;
             let tl = TwoLinkModel::preset(preset(m)?, body_mass, height);
@@ -633,6 +750,7 @@ fn build_model(
                     ("knee", m.knee.is_some()),
                     ("file", m.file.is_some()),
                     ("files", m.files.is_some()),
+                    ("description", m.description.is_some()),
                 ],
             )?;
             let n = if dofs == Dofs::Two { 2 } else { 1 };

@@ -670,6 +670,80 @@ impl Problem_ {
             .into_any()
             .unbind())
     }
+
+    /// The model's velocity drift and diffusion at the given states (`(n, 4)` array, SI):
+    /// a dict with `accel` `(n, 2)` (rad/s²) and `diffusion` `(n, 3)` = `(D33, D34, D44)`
+    /// (rad²/s³). The same functions the solver and the Monte Carlo use.
+    fn evaluate(&self, py: Python<'_>, states: PyReadonlyArrayDyn<f64>) -> PyResult<Py<PyAny>> {
+        let a = states.as_array();
+        if a.ndim() != 2 || a.shape()[1] != 4 {
+            return Err(ConfigError::new_err(format!(
+                "`states` must have shape (n, 4), got {:?}",
+                a.shape()
+            )));
+        }
+        let n = a.shape()[0];
+        let m = &self.problem.model;
+        let mut acc = Vec::with_capacity(2 * n);
+        let mut dif = Vec::with_capacity(3 * n);
+        for r in a.outer_iter() {
+            let x = [r[0], r[1], r[2], r[3]];
+            acc.extend_from_slice(&m.accel(x));
+            let d = m.diffusion(x);
+            dif.extend_from_slice(&[d.d33, d.d34, d.d44]);
+        }
+        let d = PyDict::new(py);
+        d.set_item(
+            "accel",
+            ArrayD::from_shape_vec(IxDyn(&[n, 2]), acc)
+                .unwrap()
+                .into_pyarray(py),
+        )?;
+        d.set_item(
+            "diffusion",
+            ArrayD::from_shape_vec(IxDyn(&[n, 3]), dif)
+                .unwrap()
+                .into_pyarray(py),
+        )?;
+        Ok(d.into_any().unbind())
+    }
+
+    /// Resolved parameters of a `two_link` config (preset plus overrides, SI): a dict
+    /// `{"model": {...}, "torque_std": [sigma_h, sigma_k]}` whose `model` is a complete
+    /// `[model]` table (`kind = "two_link"`, every value explicit).
+    fn two_link_parameters(&self, py: Python<'_>) -> PyResult<Py<PyAny>> {
+        let c = &self.problem.config;
+        if c.model.kind != fp_core::config::ModelKind::TwoLink {
+            return Err(ConfigError::new_err(format!(
+                "`model.kind` = {:?}: two_link_parameters needs a \"two_link\" config",
+                c.model.kind
+            )));
+        }
+        let tl = fp_core::config::two_link_parameters(&c.model).map_err(|e| to_py(e, None))?;
+        let seg = |s: &fp_core::model::two_link::Segment| serde_json::json!({"mass": s.mass, "length": s.length, "com": s.com, "inertia": s.inertia});
+        let torque = c
+            .noise
+            .torque_std
+            .clone()
+            .unwrap_or_else(|| tl.torque_std.to_vec());
+        let v = serde_json::json!({
+            "model": {
+                "kind": "two_link",
+                "gravity": tl.gravity,
+                "thigh": seg(&tl.thigh),
+                "shank": seg(&tl.shank),
+                "hip": {"damping": tl.hip.damping, "stiffness": tl.hip.stiffness, "rest_angle": tl.hip.rest_angle},
+                "knee": {
+                    "valve": tl.knee.valve,
+                    "flexion_damping": tl.knee.flexion_damping,
+                    "extension_damping": tl.knee.extension_damping,
+                    "blend_speed": tl.knee.blend_speed,
+                },
+            },
+            "torque_std": torque,
+        });
+        json_to_py(py, &v)
+    }
 }
 
 fn threads_or_default(threads: Option<usize>) -> PyResult<usize> {

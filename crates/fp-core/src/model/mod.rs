@@ -14,8 +14,11 @@
 //! | `single_link` | [`single_link`] | 1-DOF hip pendulum |
 //! | `linear` | [`linear`] | exact-solution test model (DESIGN §6) |
 //! | `table` | [`table`] | fields tabulated on the grid (`.npy`/`.npz`) |
+//! | `mlp` | [`mlp`] | trained Neural SDE (safetensors + JSON), cached per plane by [`cached`] |
 
+pub mod cached;
 pub mod linear;
+pub mod mlp;
 pub mod single_link;
 pub mod table;
 pub mod two_link;

@@ -1,0 +1,364 @@
+//! Trained Neural SDE (`model.kind = "mlp"`): the two-link pendulum prior plus a learned
+//! multilayer-perceptron correction of the accelerations, and a learned positive-definite
+//! velocity diffusion, evaluated natively from exported weights.
+//!
+//! **Fields.** Inputs `x = (theta_h, theta_k, omega_h, omega_k, u)` are standardized,
+//! `z_i = (x_i - mean_i) / std_i`. Both networks are dense `tanh` MLPs
+//! (`h_{l+1} = tanh(W_l h_l + b_l)`, linear last layer), weights as PyTorch's
+//! `nn.Linear` stores them (`W` is `out x in`). The model is
+//!
+//! ```text
+//! a(x)   = a_prior(x; u) + g(z) * s_a ⊙ N_a(z)                 (velocity drift)
+//! g(z)   = exp(-1/2 sum_i max(0, |z_i| - r)^2)                 (data gate)
+//! B(x)   = s_b [[softplus(n0), 0], [n1, softplus(n2)]],  (n0, n1, n2) = N_b(z)
+//! D(x)   = 1/2 B B^T                                           (velocity diffusion)
+//! ```
+//!
+//! so the correction fades to zero outside the box of `r` standard deviations of the
+//! training inputs and the drift reverts to the pendulum there (the paper's Fig. 2
+//! argument), and `D` is symmetric positive definite by construction (a Cholesky factor
+//! with positive diagonal). `a_prior` is [`TwoLinkModel::accel`] with the prior's
+//! parameters and the valve `u`.
+//!
+//! **Files.** Weights in a safetensors file (F64 or F32 tensors), and a JSON description
+//! beside it (same stem, `.json`) naming the layers, the normalization, the scales, the
+//! gate radius and the prior. Both are written by `fpgait train` (Python,
+//! `fpgait.neural_sde.export`); the reader validates every shape and value and names the
+//! tensor or key at fault.
+//!
+//! **Cost.** One evaluation is a few thousand multiply-adds, so the solver evaluates the
+//! fields once per velocity plane at build time ([`super::cached::CachedModel`]), not per
+//! step. Reference: P. Kidger et al., *Neural SDEs as infinite-dimensional GANs*, ICML
+//! 2021 (the drift/diffusion-network parameterization), and the paper's §2.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use super::two_link::TwoLinkModel;
+use super::{Model, VelDiffusion};
+use crate::error::{FpError, Result};
+
+/// Format tag of the JSON description.
+pub const FORMAT: &str = "fpgait-neural-sde";
+
+/// One dense layer, `y = W x + b`, `W` row-major `out x in`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Dense {
+    pub n_in: usize,
+    pub n_out: usize,
+    pub w: Vec<f64>,
+    pub b: Vec<f64>,
+}
+
+/// A `tanh` MLP: `tanh` after every layer but the last.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Mlp {
+    pub layers: Vec<Dense>,
+}
+
+impl Mlp {
+    /// Number of inputs.
+    pub fn n_in(&self) -> usize {
+        self.layers[0].n_in
+    }
+
+    /// Number of outputs.
+    pub fn n_out(&self) -> usize {
+        self.layers.last().map_or(0, |l| l.n_out)
+    }
+
+    /// Evaluate at `z` into `out` (length [`n_out`](Self::n_out)); `buf` is scratch.
+    pub fn forward(&self, z: &[f64], out: &mut [f64], buf: &mut [Vec<f64>; 2]) {
+        let last = self.layers.len() - 1;
+        buf[0].clear();
+        buf[0].extend_from_slice(z);
+        for (l, layer) in self.layers.iter().enumerate() {
+            let [src, dst] = buf;
+            dst.clear();
+            for o in 0..layer.n_out {
+                let row = &layer.w[o * layer.n_in..(o + 1) * layer.n_in];
+                let mut s = layer.b[o];
+                for (w, x) in row.iter().zip(src.iter()) {
+                    s += w * x;
+                }
+                dst.push(if l == last { s } else { s.tanh() });
+            }
+            buf.swap(0, 1);
+        }
+        out.copy_from_slice(&buf[0][..self.n_out()]);
+    }
+}
+
+/// JSON description of one network.
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct NetDescription {
+    /// Tensor-name prefixes of the dense layers in order: `"drift.0"` reads
+    /// `drift.0.weight` and `drift.0.bias`.
+    pub layers: Vec<String>,
+}
+
+/// The JSON description written beside the weights.
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct Description {
+    pub format: String,
+    pub version: u32,
+    /// Must be `["theta_h", "theta_k", "omega_h", "omega_k", "u"]`.
+    pub inputs: Vec<String>,
+    pub input_mean: Vec<f64>,
+    pub input_std: Vec<f64>,
+    pub activation: String,
+    pub drift: NetDescription,
+    pub diffusion: NetDescription,
+    /// `s_a`, rad/s², per velocity.
+    pub drift_scale: [f64; 2],
+    /// `s_b`, rad s^(-3/2).
+    pub diffusion_scale: f64,
+    /// `r`, in standard deviations of the training inputs.
+    pub gate_radius: f64,
+    /// Valve setting used when the config does not set `model.knee.valve`.
+    pub valve: f64,
+    /// The pendulum prior: a `[model]` table of `kind = "two_link"` (resolved SI values).
+    pub prior: serde_json::Value,
+    /// Free-form training record (data, losses, seed); not read by the solver.
+    #[serde(default)]
+    pub training: serde_json::Value,
+}
+
+/// The trained Neural SDE.
+#[derive(Debug, Clone)]
+pub struct NeuralSdeModel {
+    pub prior: TwoLinkModel,
+    pub valve: f64,
+    pub mean: [f64; 5],
+    pub std: [f64; 5],
+    pub drift: Mlp,
+    pub diffusion: Mlp,
+    pub drift_scale: [f64; 2],
+    pub diffusion_scale: f64,
+    pub gate_radius: f64,
+}
+
+pub const INPUTS: [&str; 5] = ["theta_h", "theta_k", "omega_h", "omega_k", "u"];
+
+fn softplus(x: f64) -> f64 {
+    // log(1 + e^x) without overflow; matches torch.nn.functional.softplus (beta = 1)
+    // to rounding (torch switches to x above 20, where the difference is < 1e-9 relative).
+    if x > 20.0 {
+        x
+    } else {
+        x.exp().ln_1p()
+    }
+}
+
+impl NeuralSdeModel {
+    fn inputs(&self, x: [f64; 4]) -> [f64; 5] {
+        let v = [x[0], x[1], x[2], x[3], self.valve];
+        std::array::from_fn(|i| (v[i] - self.mean[i]) / self.std[i])
+    }
+
+    /// The data gate `g(z)` at state `x`.
+    pub fn gate(&self, x: [f64; 4]) -> f64 {
+        let z = self.inputs(x);
+        let s: f64 = z
+            .iter()
+            .map(|zi| {
+                let e = (zi.abs() - self.gate_radius).max(0.0);
+                e * e
+            })
+            .sum();
+        (-0.5 * s).exp()
+    }
+
+    /// The learned correction `g(z) s_a ⊙ N_a(z)` alone.
+    pub fn correction(&self, x: [f64; 4]) -> [f64; 2] {
+        let z = self.inputs(x);
+        let mut out = [0.0; 2];
+        let mut buf = [Vec::new(), Vec::new()];
+        self.drift.forward(&z, &mut out, &mut buf);
+        let g = self.gate(x);
+        [
+            g * self.drift_scale[0] * out[0],
+            g * self.drift_scale[1] * out[1],
+        ]
+    }
+
+    /// Load weights and description; `valve` overrides the description's.
+    pub fn load(
+        weights: &Path,
+        prior: TwoLinkModel,
+        d: &Description,
+        valve: Option<f64>,
+    ) -> Result<Self> {
+        let bytes = std::fs::read(weights).map_err(|e| FpError::TableFile {
+            path: weights.display().to_string(),
+            detail: format!("cannot read the weights: {e}"),
+        })?;
+        Self::from_bytes(&bytes, &weights.display().to_string(), prior, d, valve)
+    }
+
+    /// As [`load`](Self::load), from the bytes of a safetensors file (`origin` names it
+    /// in errors).
+    pub fn from_bytes(
+        bytes: &[u8],
+        origin: &str,
+        mut prior: TwoLinkModel,
+        d: &Description,
+        valve: Option<f64>,
+    ) -> Result<Self> {
+        let bad = |detail: String| FpError::TableFile {
+            path: origin.to_string(),
+            detail,
+        };
+        if d.format != FORMAT || d.version != 1 {
+            return Err(bad(format!(
+                "description has format {:?} version {}, expected {FORMAT:?} version 1",
+                d.format, d.version
+            )));
+        }
+        if d.inputs != INPUTS {
+            return Err(bad(format!(
+                "description `inputs` = {:?}, expected {:?}",
+                d.inputs, INPUTS
+            )));
+        }
+        if d.activation != "tanh" {
+            return Err(bad(format!(
+                "description `activation` = {:?}, only \"tanh\" is supported",
+                d.activation
+            )));
+        }
+        let five = |key: &str, v: &[f64], positive: bool| -> Result<[f64; 5]> {
+            if v.len() != 5 || !v.iter().all(|x| x.is_finite() && (!positive || *x > 0.0)) {
+                return Err(bad(format!(
+                    "description `{key}` = {v:?}: expected 5 finite values{}",
+                    if positive { " > 0" } else { "" }
+                )));
+            }
+            Ok([v[0], v[1], v[2], v[3], v[4]])
+        };
+        let mean = five("input_mean", &d.input_mean, false)?;
+        let std = five("input_std", &d.input_std, true)?;
+        let scales_ok = d.drift_scale.iter().all(|s| s.is_finite() && *s > 0.0)
+            && d.diffusion_scale.is_finite()
+            && d.diffusion_scale > 0.0
+            && d.gate_radius.is_finite()
+            && d.gate_radius >= 0.0;
+        if !scales_ok {
+            return Err(bad(format!(
+                "description scales: drift_scale {:?}, diffusion_scale {}, gate_radius {} (need > 0, > 0, >= 0)",
+                d.drift_scale, d.diffusion_scale, d.gate_radius
+            )));
+        }
+        let u = valve.unwrap_or(d.valve);
+        if !(0.0..=1.0).contains(&u) {
+            return Err(bad(format!("valve {u} outside [0, 1]")));
+        }
+        prior.knee.valve = u;
+        let st = safetensors::SafeTensors::deserialize(bytes)
+            .map_err(|e| bad(format!("not a safetensors file: {e}")))?;
+        let read = |name: &str, shape: &[usize]| -> Result<Vec<f64>> {
+            let t = st
+                .tensor(name)
+                .map_err(|_| bad(format!("tensor `{name}` is missing")))?;
+            if t.shape() != shape {
+                return Err(bad(format!(
+                    "tensor `{name}` has shape {:?}, expected {shape:?}",
+                    t.shape()
+                )));
+            }
+            let data = t.data();
+            let v: Vec<f64> = match t.dtype() {
+                safetensors::Dtype::F64 => data
+                    .chunks_exact(8)
+                    .map(|c| f64::from_le_bytes(c.try_into().unwrap()))
+                    .collect(),
+                safetensors::Dtype::F32 => data
+                    .chunks_exact(4)
+                    .map(|c| f32::from_le_bytes(c.try_into().unwrap()) as f64)
+                    .collect(),
+                other => {
+                    return Err(bad(format!(
+                        "tensor `{name}` has dtype {other:?}, expected F64 or F32"
+                    )))
+                }
+            };
+            if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+                return Err(bad(format!("tensor `{name}` entry {i} is {}", v[i])));
+            }
+            Ok(v)
+        };
+        let net = |desc: &NetDescription, n_out: usize, what: &str| -> Result<Mlp> {
+            if desc.layers.is_empty() {
+                return Err(bad(format!("description `{what}.layers` is empty")));
+            }
+            let mut layers = Vec::new();
+            let mut n_in = 5;
+            for (k, prefix) in desc.layers.iter().enumerate() {
+                let wname = format!("{prefix}.weight");
+                let t = st
+                    .tensor(&wname)
+                    .map_err(|_| bad(format!("tensor `{wname}` is missing")))?;
+                let sh = t.shape().to_vec();
+                if sh.len() != 2 || sh[1] != n_in {
+                    return Err(bad(format!(
+                        "tensor `{wname}` has shape {sh:?}, expected [_, {n_in}]"
+                    )));
+                }
+                let out = sh[0];
+                if k + 1 == desc.layers.len() && out != n_out {
+                    return Err(bad(format!(
+                        "last `{what}` layer `{wname}` has {out} outputs, expected {n_out}"
+                    )));
+                }
+                layers.push(Dense {
+                    n_in,
+                    n_out: out,
+                    w: read(&wname, &[out, n_in])?,
+                    b: read(&format!("{prefix}.bias"), &[out])?,
+                });
+                n_in = out;
+            }
+            Ok(Mlp { layers })
+        };
+        Ok(NeuralSdeModel {
+            prior,
+            valve: u,
+            mean,
+            std,
+            drift: net(&d.drift, 2, "drift")?,
+            diffusion: net(&d.diffusion, 3, "diffusion")?,
+            drift_scale: d.drift_scale,
+            diffusion_scale: d.diffusion_scale,
+            gate_radius: d.gate_radius,
+        })
+    }
+}
+
+impl Model for NeuralSdeModel {
+    fn name(&self) -> &str {
+        "mlp"
+    }
+
+    fn accel(&self, x: [f64; 4]) -> [f64; 2] {
+        let a = self.prior.accel(x);
+        let c = self.correction(x);
+        [a[0] + c[0], a[1] + c[1]]
+    }
+
+    fn diffusion(&self, x: [f64; 4]) -> VelDiffusion {
+        let z = self.inputs(x);
+        let mut n = [0.0; 3];
+        let mut buf = [Vec::new(), Vec::new()];
+        self.diffusion.forward(&z, &mut n, &mut buf);
+        let s = self.diffusion_scale;
+        let (l11, l21, l22) = (s * softplus(n[0]), s * n[1], s * softplus(n[2]));
+        VelDiffusion {
+            d33: 0.5 * l11 * l11,
+            d34: 0.5 * l11 * l21,
+            d44: 0.5 * (l21 * l21 + l22 * l22),
+        }
+    }
+}
