@@ -286,7 +286,7 @@ def train(tel, prior_params: dict, cfg: TrainConfig | None = None, *, progress: 
     # trial are fine to use; keep it simple and use all stance transitions with the small
     # weight (they never enter the validation score).
     use = in_train | stance
-    T = lambda a: torch.as_tensor(np.ascontiguousarray(a), dtype=DTYPE)  # noqa: E731
+    T = lambda a: torch.tensor(np.array(a, dtype=np.float64))  # noqa: E731
     x0, x1, u, dt = T(d["x0"][use]), T(d["x1"][use]), T(d["u"][use]), T(d["dt"][use])
     w = T(np.where(swing[use], 1.0, cfg.lambda_stance))
     vx0, vx1, vu, vdt = T(d["x0"][in_val]), T(d["x1"][in_val]), T(d["u"][in_val]), T(d["dt"][in_val])

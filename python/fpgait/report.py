@@ -11,6 +11,7 @@ colour-blind-safe `cividis`/`viridis` and the Okabe–Ito palette.
 from __future__ import annotations
 
 import json
+import math
 import os
 import pathlib
 from typing import Sequence
@@ -378,3 +379,127 @@ def main(argv: Sequence[str] | None = None) -> int:
     if r["verdict"]:
         print(r["verdict"])
     return 0
+
+
+# --------------------------------------------------------------------------------------
+# Identification figures (issue 5): paper Fig. 2 and Fig. 3, residual autocorrelation.
+
+
+def model_residuals(model, tel, strides):
+    """One-step residuals of the hip and knee velocities on the swing of ``strides``,
+    ``(d omega - a(x_n) dt) / dt`` (what is left of the telemetry after subtracting the
+    identified drift, paper §4), per stride, concatenated (each stride is a separate
+    series; their joins are a few samples of the total). Per joint, not decorrelated: the
+    two torque noises are so correlated (~0.97) that the decorrelated second component
+    is dominated by sensor noise, whose differencing shows as a lag-1 correlation."""
+    import torch
+
+    out = []
+    for s in strides:
+        idx = np.flatnonzero(tel.stride == s)
+        if len(idx) < 3:
+            continue
+        x = torch.as_tensor(tel.states[idx])
+        u = torch.as_tensor(tel.valve[idx])
+        dt = torch.as_tensor(np.diff(tel.time[idx]))
+        with torch.no_grad():
+            a = model.accel(x[:-1], u[:-1])
+        r = (x[1:, 2:] - x[:-1, 2:]) - a * dt.unsqueeze(-1)
+        out.append((r / dt.unsqueeze(-1)).numpy())
+    return np.concatenate(out)
+
+
+def identification_figures(model, tel, strides, out, record, formats=("png", "pdf")):
+    """Fig. 3 (telemetry vs model forecast on held-out strides) and the residual
+    autocorrelation with the whiteness verdict; the verdicts go into ``record``."""
+    import torch
+
+    from .neural_sde import DTYPE, simulate
+    from .whiteness import whiteness
+
+    plt = _mpl()
+    out = pathlib.Path(out)
+    strides = list(strides)
+    show = strides[: min(3, len(strides))]
+    fig, axes = plt.subplots(2, len(show), figsize=(4.2 * len(show), 5.6), squeeze=False, sharey="row")
+    gen = torch.Generator().manual_seed(7)
+    for c, s in enumerate(show):
+        idx = np.flatnonzero(tel.stride == s)
+        t = tel.time[idx] - tel.time[idx[0]]
+        dt = float(np.median(np.diff(tel.time[idx])))
+        x0 = torch.as_tensor(np.repeat(tel.states[idx[:1]], 200, 0))
+        u = torch.full((200,), float(tel.valve[idx[0]]), dtype=DTYPE)
+        with torch.no_grad():
+            paths = simulate(model.accel, model.cholesky, x0, u, (len(idx) - 1) * dt, dt, 5, gen).numpy()
+            det = simulate(model.accel, lambda x, uu: tuple(torch.zeros(len(x), dtype=DTYPE) for _ in range(3)),
+                           x0[:1], u[:1], (len(idx) - 1) * dt, dt, 5, gen).numpy()[:, 0]
+        for r, (j, name) in enumerate(((1, "knee"), (0, "hip"))):
+            ax = axes[r][c]
+            lo, hi = np.percentile(np.degrees(paths[:, :, j]), [5, 95], axis=1)
+            ax.fill_between(t, lo, hi, color=_SKY, alpha=0.35, lw=0, label="model 5–95 %")
+            ax.plot(t, np.degrees(tel.states[idx, j]), color="k", lw=1.6, label="telemetry")
+            ax.plot(t, np.degrees(det[:, j]), color=_ORANGE, lw=1.6, ls="--", label="model forecast (noiseless)")
+            ax.set_xlabel("time from toe-off (s)")
+            if c == 0:
+                ax.set_ylabel(f"{name} angle (deg)")
+            if r == 0:
+                ax.set_title(f"held-out stride {s}, valve {tel.valve[idx[0]]:.2f}"
+                             + (f", {tel.speed[idx[0]]:.1f} m/s" if np.isfinite(tel.speed[idx[0]]) else ""))
+    axes[0][0].legend(frameon=False, fontsize=8)
+    if record.get("synthetic"):
+        fig.suptitle("SYNTHETIC telemetry vs trained Neural SDE (paper Fig. 3)", fontsize=10)
+    paths_written = _save(fig, out, "fig3_forecast", formats)
+
+    res = model_residuals(model, tel, strides)
+    dt = float(np.median(np.diff(tel.time)))
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.4), sharey=True)
+    verdicts = {}
+    for k, (ax, name) in enumerate(zip(axes, ("hip", "knee"))):
+        w = whiteness(res[:, k], dt, lags=20)
+        verdicts[name] = {"white": w.white, "ljung_box_p": w.ljung_box_p, "periodogram_p": w.periodogram_p,
+                          "tau_c": w.tau_c, "verdict": w.verdict}
+        lags = np.arange(len(w.acf)) * dt * 1e3
+        ax.bar(lags, w.acf, width=dt * 1e3 * 0.6, color=_BLUE)
+        band = 1.96 / math.sqrt(w.n)
+        ax.axhspan(-band, band, color="0.85", zorder=0, label="95 % white-noise band")
+        ax.set_xlabel("lag (ms)")
+        ax.set_title(f"{name} residuals: {'white' if w.white else 'correlated'} (LB p = {w.ljung_box_p:.2g})", fontsize=9)
+    axes[0].set_ylabel("autocorrelation")
+    axes[0].legend(frameon=False, fontsize=8)
+    paths_written += _save(fig, out, "residual_acf", formats)
+    record["whiteness"] = verdicts
+    (out / "training.json").write_text(__import__("json").dumps(record, indent=1))
+    return paths_written
+
+
+def acceleration_surface(problem, res, states, acc, km_drift, out_stem, formats=("png", "pdf")):
+    """Paper Fig. 2: the hip acceleration on the ``(theta, omega)`` grid — kernel
+    regression blended into the pendulum, the data, and where the prior takes over."""
+    plt = _mpl()
+    out_stem = pathlib.Path(out_stem)
+    nth, nw = problem.shape[0], problem.shape[-1]
+    cfg = __import__("tomllib").loads(problem.config_toml())
+    lo, hi = cfg["grid"]["omega"]
+    th = np.degrees(-math.pi + (np.arange(nth) + 0.5) * 2 * math.pi / nth)
+    w = lo + (np.arange(nw) + 0.5) * (hi - lo) / nw
+    a = np.asarray(res["a3"]).reshape(nth, nw)
+    wt = np.asarray(res["weight"]).reshape(nth, nw)
+    keep = (th > -90) & (th < 120)
+    fig = plt.figure(figsize=(10, 4.2))
+    ax = fig.add_subplot(1, 2, 1, projection="3d")
+    T, W = np.meshgrid(th[keep], w, indexing="ij")
+    ax.plot_surface(T, W, a[keep], cmap="cividis", linewidth=0, alpha=0.85)
+    ax.scatter(np.degrees(states[::7, 0]), states[::7, 1], acc[::7], s=1, color="k", alpha=0.3)
+    ax.set_xlabel("hip angle (deg)")
+    ax.set_ylabel("hip rate (rad/s)")
+    ax.set_zlabel("acceleration (rad/s²)")
+    ax.set_title("kernel regression + pendulum prior", fontsize=9)
+    ax2 = fig.add_subplot(1, 2, 2)
+    im = ax2.pcolormesh(th[keep], w, wt[keep].T, cmap="viridis", vmin=0, vmax=1, shading="nearest")
+    ax2.contour(th[keep], w, wt[keep].T, levels=[0.5], colors="w", linewidths=1)
+    ax2.scatter(np.degrees(states[::7, 0]), states[::7, 1], s=1, color=_ORANGE, alpha=0.4)
+    ax2.set_xlabel("hip angle (deg)")
+    ax2.set_ylabel("hip rate (rad/s)")
+    ax2.set_title("data weight w (0 = pendulum prior only)", fontsize=9)
+    fig.colorbar(im, ax=ax2, fraction=0.05)
+    return _save(fig, out_stem.parent, out_stem.name, formats)

@@ -8,7 +8,8 @@ prescribed pattern (the swing ends at heel strike, when the knee is back at 3 de
 extension, or at the speed's swing duration; then a cubic Hermite between the swing's end state and the next toe-off
 state, plus a 15 deg stance knee-flexion bump), so angles and rates are continuous.
 Toe-off states vary with speed and from stride to stride. Recorded at ``rate_hz`` with
-encoder noise on the angles and gyroscope noise on the rates. Every file written says
+encoder noise on the angles (0.2 deg) and gyroscope noise on the rates (0.005 rad/s, a
+MEMS gyro's noise density over a 100 Hz band). Every file written says
 ``"synthetic": true`` and carries the truth in its metadata line.
 """
 
@@ -100,7 +101,7 @@ def synthesize(
     rate_hz=200.0,
     substeps=5,
     angle_noise_deg=0.2,
-    velocity_noise_std=0.02,
+    velocity_noise_std=0.005,
     seed=0,
     truth_toml: str = TRUTH_TOML,
 ) -> Telemetry:
@@ -195,11 +196,26 @@ def write(out: str | Path, **kwargs) -> Path:
     write_csv(tel, path)
     (out / "truth.toml").write_text(tel.metadata["truth_toml"])
     (out / "prior.toml").write_text(PRIOR_TOML)
+    (out / "prior_1dof.toml").write_text(PRIOR_1DOF_TOML)
     (out / "README.txt").write_text(
         "SYNTHETIC gait telemetry written by fpgait.synth (not measured data).\n"
         "telemetry.csv: fpgait telemetry schema; first line = JSON metadata with the truth.\n"
         "truth.toml: the two-link SDE the swing phases were simulated from.\n"
-        "prior.toml: a textbook pendulum prior for `fpgait train` / `fpgait identify`.\n"
+        "prior.toml: a textbook two-link prior for `fpgait train`; prior_1dof.toml: the\n"
+        "single-link hip prior for `fpgait identify`.\n"
         + json.dumps({k: v for k, v in tel.metadata.items() if k != "truth_toml"}, indent=1) + "\n"
     )
     return path
+
+
+#: 1-DOF hip prior for ``fpgait identify`` (single-link pendulum, Winter thigh).
+PRIOR_1DOF_TOML = """\
+[model]
+kind = "single_link"
+preset = "adult"
+hip = { damping = 0.2 }
+
+[noise]
+kind = "white"
+torque_std = [0.5]
+"""

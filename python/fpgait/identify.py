@@ -1,0 +1,414 @@
+"""Identification drivers: ``fpgait train`` (Neural SDE), ``fpgait identify`` (kernel
+regression, 1-DOF hip), recovery checks against a known truth, and the written solve
+configs.
+
+``fpgait train CONFIG.toml --out DIR`` reads a training config::
+
+    [data]
+    telemetry = "telemetry.csv"     # relative to the config; or --telemetry PATH
+    flip = []                       # e.g. ["theta_k"]
+    columns = {}                    # schema name -> file column
+    velocity_noise_std = 0.02       # rad/s, gyro noise; default: the file's metadata, else 0
+
+    [prior]                         # a two_link [model] table (preset + overrides)
+    kind = "two_link"
+    preset = "adult"
+
+    [network]                       # drift_hidden, diffusion_hidden, gate_radius
+    [training]                      # any field of fpgait.neural_sde.TrainConfig
+    [solve]                         # the FP problem written to DIR/solve.toml
+    valve = 0.5                     # the valve to solve for
+    speed = 1.2                     # optional: toe-off states of this speed only
+    n = [40, 40, 24, 24]
+    theta_h = [-0.5, 0.8]
+    theta_k = [-0.3, 1.5]
+    omega_h = [-1.5, 6.0]
+    omega_k = [-7.0, 9.0]
+    dt = 0.005
+
+and writes ``DIR/model.safetensors`` + ``DIR/model.json`` (weights and description),
+``DIR/solve.toml`` (``model.kind = "mlp"``; ``fpgait solve DIR/solve.toml`` runs it),
+``DIR/training.json`` (losses, split, timing, and — for synthetic telemetry — drift and
+diffusion recovery errors against the truth), and with ``--figures`` Fig. 3 (telemetry vs
+forecast) and the residual autocorrelation.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import tomllib
+from pathlib import Path
+
+import numpy as np
+
+from . import telemetry as _tel
+
+#: The grid of the written solve config when ``[solve]`` does not give one: the shipped
+#: swing example's windows, a little coarser.
+SOLVE_DEFAULTS = {
+    "n": [40, 40, 24, 24],
+    "theta_h": [-0.5, 0.8],
+    "theta_k": [-0.3, 1.5],
+    "omega_h": [-1.5, 6.0],
+    "omega_k": [-7.0, 9.0],
+    "dt": 0.005,
+    "save_every": 0.025,
+    "band_deg": [45.0, 65.0],
+    "threshold": 0.05,
+}
+
+_TINY_GRID = """
+[grid]
+n = [4, 4, 4, 4]
+omega_h = [-1.0, 1.0]
+omega_k = [-1.0, 1.0]
+[initial]
+kind = "gaussian"
+mean = [0.0, 0.0, 0.0, 0.0]
+std = [0.1, 0.1, 0.1, 0.1]
+[time]
+t_end = 0.01
+dt = 0.01
+"""
+
+
+class IdentifyError(ValueError):
+    """A bad training/identification config: names the key and what is valid."""
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, (int, float)):
+        return repr(float(v)) if isinstance(v, float) else str(v)
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items()) + " }"
+    raise TypeError(type(v))
+
+
+def model_table_toml(model: dict, noise: dict | None = None) -> str:
+    """A ``[model]`` (+ ``[noise]``) TOML block from a dict."""
+    lines = ["[model]"] + [f"{k} = {_toml_value(v)}" for k, v in model.items()]
+    if noise:
+        lines += ["", "[noise]"] + [f"{k} = {_toml_value(v)}" for k, v in noise.items()]
+    return "\n".join(lines) + "\n"
+
+
+def resolve_prior(prior: dict) -> dict:
+    """Resolved two-link parameters (fp-core's presets and validation) of a ``[prior]``."""
+    from . import _core
+
+    if prior.get("kind", "two_link") != "two_link":
+        raise IdentifyError(f"`prior.kind` = {prior.get('kind')!r}: the Neural SDE prior is \"two_link\"")
+    p = dict(prior)
+    p["kind"] = "two_link"
+    try:
+        return _core.Problem.from_toml(model_table_toml(p) + _TINY_GRID, "<prior>").two_link_parameters()["model"]
+    except Exception as e:
+        raise IdentifyError(f"[prior]: {e}") from None
+
+
+def truth_fields(truth: dict, states: np.ndarray, valve: np.ndarray):
+    """Drift ``(n, 2)`` and diffusion ``(n, 3)`` of a known two-link truth (``{"model",
+    "torque_std"}``) at states and valves, evaluated by fp-core."""
+    from . import _core
+
+    A = np.zeros((len(states), 2))
+    D = np.zeros((len(states), 3))
+    for u in np.unique(valve):
+        sel = valve == u
+        m = json.loads(json.dumps(truth["model"]))
+        m["knee"]["valve"] = float(u)
+        toml = model_table_toml(m, {"kind": "white", "torque_std": list(truth["torque_std"])})
+        ev = _core.Problem.from_toml(toml + _TINY_GRID, "<truth>").evaluate(np.ascontiguousarray(states[sel]))
+        A[sel], D[sel] = ev["accel"], ev["diffusion"]
+    return A, D
+
+
+def relative_rmse(est: np.ndarray, true: np.ndarray) -> list[float]:
+    """Per column ``sqrt(mean (est - true)^2) / sqrt(mean true^2)``."""
+    return (np.sqrt(np.mean((est - true) ** 2, 0)) / np.sqrt(np.mean(true**2, 0))).tolist()
+
+
+def recovery(model, tel, truth: dict, strides) -> dict:
+    """Drift and diffusion relative RMSE of a trained model vs the truth on the swing
+    samples of ``strides`` (the data-dense region: where the strides went)."""
+    import torch
+
+    sel = np.isin(tel.stride, strides)
+    X, U = tel.states[sel], tel.valve[sel]
+    A, D = truth_fields(truth, X, U)
+    with torch.no_grad():
+        a = model.accel(torch.as_tensor(X), torch.as_tensor(U)).numpy()
+        d = model.diffusion_matrix(torch.as_tensor(X), torch.as_tensor(U)).numpy()
+        a0 = model.prior(torch.as_tensor(X), torch.as_tensor(U)).numpy()
+    return {
+        "samples": int(sel.sum()),
+        "drift_relative_rmse": relative_rmse(a, A),
+        "prior_drift_relative_rmse": relative_rmse(a0, A),
+        "diffusion_relative_rmse": relative_rmse(d, D),
+        "diffusion_mean_true": D.mean(0).tolist(),
+        "diffusion_mean_learned": d.mean(0).tolist(),
+    }
+
+
+def toe_off_states(tel, valve: float, speed: float | None = None) -> np.ndarray:
+    """First swing sample of each stride at ``valve`` (and ``speed``)."""
+    segs = tel.segments()
+    rows = []
+    for idx in segs:
+        i = idx[0]
+        if abs(tel.valve[i] - valve) > 1e-9:
+            continue
+        if speed is not None and not (abs(tel.speed[i] - speed) < 1e-9):
+            continue
+        rows.append(tel.states[i])
+    return np.array(rows)
+
+
+def solve_toml(model_block: str, init_mean, init_std, t_end: float, s: dict, header: str) -> str:
+    s = {**SOLVE_DEFAULTS, **s}
+    return (
+        f"{header}\n"
+        "[grid]\n"
+        f"n = {_toml_value([int(v) for v in s['n']])}\n"
+        f"theta_h = {_toml_value(s['theta_h'])}\n"
+        f"theta_k = {_toml_value(s['theta_k'])}\n"
+        f"omega_h = {_toml_value(s['omega_h'])}\n"
+        f"omega_k = {_toml_value(s['omega_k'])}\n\n"
+        f"{model_block}\n"
+        "[initial]\n"
+        'kind = "gaussian"\n'
+        f"mean = {_toml_value([float(v) for v in init_mean])}\n"
+        f"std = {_toml_value([float(v) for v in init_std])}\n\n"
+        "[time]\n"
+        f"t_end = {t_end!r}\n"
+        f"dt = {float(s['dt'])!r}\n"
+        f"save_every = {float(s['save_every'])!r}\n"
+        'scheme = "high_order"\n\n'
+        "[analysis.limit_state]\n"
+        f"band_deg = {_toml_value(s['band_deg'])}\n"
+        f"threshold = {float(s['threshold'])!r}\n"
+    )
+
+
+KNOWN = {
+    "data": {"telemetry", "flip", "columns", "velocity_noise_std", "window_s"},
+    "prior": None,
+    "network": {"drift_hidden", "diffusion_hidden", "gate_radius"},
+    "training": None,
+    "solve": {"valve", "speed", "n", "theta_h", "theta_k", "omega_h", "omega_k", "dt", "save_every",
+              "band_deg", "threshold", "t_end"},
+}
+
+
+def load_train_config(path: Path) -> dict:
+    from .neural_sde import TrainConfig
+
+    try:
+        cfg = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise IdentifyError(f"{path}: {e}") from None
+    for sec, v in cfg.items():
+        if sec not in KNOWN:
+            raise IdentifyError(f"{path}: unknown section [{sec}]; expected one of {sorted(KNOWN)}")
+        allowed = KNOWN[sec] if sec != "training" else set(TrainConfig.__dataclass_fields__)
+        if allowed is not None:
+            bad = set(v) - allowed
+            if bad:
+                raise IdentifyError(f"{path}: unknown key(s) {sorted(f'{sec}.{k}' for k in bad)}; valid: {sorted(allowed)}")
+    if "prior" not in cfg:
+        raise IdentifyError(f"{path}: missing [prior] (a two_link [model] table, e.g. kind = \"two_link\", preset = \"adult\")")
+    return cfg
+
+
+def train_from_config(config: str | Path, out: str | Path, *, telemetry: str | Path | None = None,
+                      figures: bool = True, progress: bool = True, epochs: int | None = None) -> dict:
+    """``fpgait train``: telemetry -> trained Neural SDE -> ``DIR/solve.toml``."""
+    from . import neural_sde as ns
+
+    config = Path(config)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    cfg = load_train_config(config)
+    data = cfg.get("data", {})
+    tpath = Path(telemetry) if telemetry is not None else None
+    if tpath is None:
+        if "telemetry" not in data:
+            raise IdentifyError(f"{config}: missing `data.telemetry` (or pass --telemetry PATH)")
+        tpath = config.parent / data["telemetry"]
+    tel = _tel.read_telemetry(tpath, flip=data.get("flip", []), columns=data.get("columns") or None,
+                              **({"window_s": data["window_s"]} if "window_s" in data else {}))
+    if tel.velocity_source != "recorded":
+        import warnings
+
+        warnings.warn("velocities were differentiated from angles (Savitzky–Golay): the smoothing biases "
+                      "the identified diffusion low; record angular rates (gyroscopes) where possible", stacklevel=2)
+    prior = resolve_prior(cfg["prior"])
+    tc_fields = dict(cfg.get("training", {}))
+    net = cfg.get("network", {})
+    for k in ("drift_hidden", "diffusion_hidden"):
+        if k in net:
+            tc_fields[k] = tuple(net[k])
+    if "gate_radius" in net:
+        tc_fields["gate_radius"] = float(net["gate_radius"])
+    vn = data.get("velocity_noise_std", tel.metadata.get("velocity_noise_std", 0.0))
+    tc_fields["velocity_noise_std"] = float(vn)
+    if epochs is not None:
+        tc_fields["epochs"] = int(epochs)
+    tcfg = ns.TrainConfig(**tc_fields)
+    res = ns.train(tel, prior, tcfg, progress=progress)
+    solve = {**SOLVE_DEFAULTS, **cfg.get("solve", {})}
+    valve = float(solve.get("valve", float(np.median(tel.valve))))
+    speed = solve.get("speed")
+    x0 = toe_off_states(tel, valve, speed)
+    if len(x0) < 3:
+        raise IdentifyError(f"[solve] valve = {valve}, speed = {speed}: only {len(x0)} strides in the telemetry "
+                            f"(valves present: {sorted(set(np.round(tel.valve, 6)))})")
+    durations = [tel.time[idx[-1]] - tel.time[idx[0]] for idx in tel.segments()
+                 if abs(tel.valve[idx[0]] - valve) < 1e-9]
+    t_end = float(solve.get("t_end", round(float(np.median(durations)) / solve["dt"]) * solve["dt"]))
+    record = {
+        "telemetry": str(tpath),
+        "synthetic": bool(tel.metadata.get("synthetic", False)),
+        "samples": len(tel),
+        "swing_samples": int(tel.swing.sum()),
+        "strides": len(tel.segments()),
+        "velocity_source": tel.velocity_source,
+        "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in ns.config_dict(tcfg).items()},
+        "best_epoch": res.best_epoch,
+        "stopped_early": res.stopped_early,
+        "wall_s": res.wall_s,
+        "history": res.history,
+        "split": res.split,
+    }
+    if "truth" in tel.metadata:
+        record["recovery"] = recovery(res.model, tel, tel.metadata["truth"], res.split["validation_strides"])
+    wpath, jpath = ns.export(res.model, out / "model.safetensors", valve=valve,
+                             training={k: record[k] for k in ("telemetry", "synthetic", "best_epoch", "wall_s")})
+    init_mean = x0.mean(0)
+    init_std = np.maximum(x0.std(0), [0.02, 0.02, 0.1, 0.1])
+    header = (f"# Written by `fpgait train {config.name}`: the trained Neural SDE at valve {valve}, initial state\n"
+              f"# = mean/std of {len(x0)} toe-off states of the telemetry{' (SYNTHETIC)' if record['synthetic'] else ''}.")
+    block = f'[model]\nkind = "mlp"\nfile = "{wpath.name}"\nknee = {{ valve = {valve!r} }}\n'
+    (out / "solve.toml").write_text(solve_toml(block, init_mean, init_std, t_end, solve, header))
+    if "truth" in tel.metadata:
+        truth = json.loads(json.dumps(tel.metadata["truth"]))
+        truth["model"]["knee"]["valve"] = valve
+        tblock = model_table_toml(truth["model"], {"kind": "white", "torque_std": truth["torque_std"]})
+        (out / "solve_truth.toml").write_text(solve_toml(
+            tblock, init_mean, init_std, t_end, solve,
+            "# The SYNTHETIC telemetry's true two-link SDE, same grid and initial state as solve.toml."))
+    (out / "training.json").write_text(json.dumps(record, indent=1))
+    if figures:
+        from .report import identification_figures
+
+        identification_figures(res.model, tel, res.split["validation_strides"], out, record)
+    return record
+
+
+# --------------------------------------------------------------------------------------
+# Kernel regression (1-DOF hip approximation, paper Fig. 2) from telemetry.
+
+def hip_samples(tel, max_step_s: float = 0.02):
+    """``(theta_h, omega_h)`` states and hip accelerations of the swing samples, the
+    acceleration by a Savitzky–Golay derivative of the recorded (or estimated) rate."""
+    from scipy.signal import savgol_filter
+
+    acc = np.full(len(tel), np.nan)
+    for idx in tel.segments():
+        if len(idx) < 9:
+            continue
+        dt = float(np.median(np.diff(tel.time[idx])))
+        acc[idx] = savgol_filter(tel.omega_h[idx], 7, 2, deriv=1, delta=dt, mode="interp")
+    sel = tel.swing & np.isfinite(acc)
+    return np.stack([tel.theta_h[sel], tel.omega_h[sel]], 1), acc[sel]
+
+
+def kramers_moyal_drift(states: np.ndarray, dt: float, edges):
+    """First Kramers–Moyal coefficient of ``omega`` on the bins ``edges`` (the
+    ``kramersmoyal`` package; its kernel density estimator). Consecutive samples of one
+    series only, so the strides are concatenated: the few stride-boundary jumps are a
+    known contamination of this estimator."""
+    from kramersmoyal import km
+
+    powers = np.array([[0, 0], [0, 1]])
+    kmc, centres = km(states, bins=edges, powers=powers)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return kmc[1] / dt, centres
+
+
+def identify_hip(tel, prior_toml: str, out: str | Path, *, n=(48, 48), omega=(-3.0, 7.0), n0: float = 5.0,
+                 figures: bool = True) -> dict:
+    """``fpgait identify``: local-linear kernel regression of the hip acceleration on a
+    1-DOF grid, blended into the ``single_link`` prior (``prior_toml``: ``[model]`` +
+    ``[noise]``), written as a ``table`` model with a solve config; compared with the
+    Kramers–Moyal estimate on the same data."""
+    from . import _api
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    states, acc = hip_samples(tel)
+    segs = [idx for idx in tel.segments()]
+    x0 = np.array([[tel.theta_h[i[0]], tel.omega_h[i[0]]] for i in segs])
+    t_end = float(np.median([tel.time[i[-1]] - tel.time[i[0]] for i in segs]))
+    cfg = (
+        "# Written by `fpgait identify`: the 1-DOF hip approximation.\n"
+        f"[grid]\nn = [{n[0]}, {n[1]}]\nomega = [{omega[0]!r}, {omega[1]!r}]\n\n"
+        + prior_toml
+        + f"\n[initial]\nkind = \"gaussian\"\nmean = {_toml_value(x0.mean(0).tolist())}\n"
+        f"std = {_toml_value(np.maximum(x0.std(0), [0.02, 0.1]).tolist())}\n\n"
+        f"[time]\nt_end = {round(t_end / 0.005) * 0.005!r}\ndt = 0.005\nsave_every = 0.025\nscheme = \"high_order\"\n"
+    )
+    prior_cfg = out / "prior_1dof.toml"
+    prior_cfg.write_text(cfg)
+    res = _api.kernel_regression(str(prior_cfg), states, acc, n0=n0, table=out / "hip_table.npz")
+    # The table config: same grid and initial state, model from the table.
+    tcfg = cfg.split("[model]")[0] + '[model]\nkind = "table"\nfile = "hip_table.npz"\n' + "\n[initial]" + cfg.split("[initial]")[1]
+    (out / "solve.toml").write_text(tcfg.replace("the 1-DOF hip approximation.", "the 1-DOF hip approximation, kernel-regressed table."))
+    # Kramers–Moyal on the same data and the same grid nodes.
+    from . import _core
+
+    prob = _core.Problem.from_toml(cfg, str(prior_cfg))
+    nth, nw = n
+    th_edges = np.linspace(-math.pi, math.pi, nth + 1)
+    w_edges = np.linspace(omega[0], omega[1], nw + 1)
+    sel_states = np.concatenate([np.stack([tel.theta_h[i], tel.omega_h[i]], 1) for i in segs])
+    dt = float(np.median(np.diff(tel.time)))
+    th_c = 0.5 * (th_edges[1:] + th_edges[:-1])
+    w_c = 0.5 * (w_edges[1:] + w_edges[:-1])
+    km_drift, _ = kramers_moyal_drift(sel_states, dt, [th_c, w_c])
+    dense = res["n_eff"] > 50.0
+    a_kr = res["a3"]
+    hold = {}
+    if dense.any():
+        # Both estimates vs the held-in local mean of the samples in each dense cell.
+        ih = np.clip(np.searchsorted(th_edges, states[:, 0]) - 1, 0, nth - 1)
+        iw = np.clip(np.searchsorted(w_edges, states[:, 1]) - 1, 0, nw - 1)
+        cnt = np.zeros((nth, nw))
+        sm = np.zeros((nth, nw))
+        np.add.at(cnt, (ih, iw), 1)
+        np.add.at(sm, (ih, iw), acc)
+        cell_mean = np.where(cnt > 0, sm / np.maximum(cnt, 1), np.nan)
+        m = dense & (cnt >= 20) & np.isfinite(km_drift)
+        ref = cell_mean[m]
+        hold = {
+            "cells": int(m.sum()),
+            "kernel_rmse_vs_cell_means": float(np.sqrt(np.mean((a_kr[m] - ref) ** 2))),
+            "kramers_moyal_rmse_vs_cell_means": float(np.sqrt(np.mean((km_drift[m] - ref) ** 2))),
+            "kernel_vs_kramers_moyal_rmse": float(np.sqrt(np.mean((a_kr[m] - km_drift[m]) ** 2))),
+            "rms_acceleration": float(np.sqrt(np.mean(ref**2))),
+        }
+    record = {"samples": int(len(acc)), "bandwidth": list(map(float, res["bandwidth"])), "comparison": hold,
+              "grid": list(n), "prior": str(prior_cfg.name)}
+    (out / "identify.json").write_text(json.dumps(record, indent=1))
+    if figures:
+        from .report import acceleration_surface
+
+        acceleration_surface(prob, res, states, acc, km_drift, out / "fig2_acceleration")
+    return record
