@@ -1,5 +1,6 @@
 # fpgait: two commands for a newcomer on a fresh machine.
-#   make demo   solve the shipped swing-phase and linear examples
+#   make demo   solve the shipped swing-phase and linear examples, identify a model from
+#               (synthetic) telemetry and solve with it
 #   make test   build everything and run every test (Rust and Python)
 # Each target installs what it needs (a virtual environment in .venv from PyPI, the
 # fpgait wheel built from this checkout by maturin).
@@ -39,6 +40,10 @@ demo: build wheel
 	$(PY) examples/swing_knee_marginal.py --out $(OUT)/knee_marginal.png
 	$(BIN) spectrum examples/hanging_leg.toml --modes 12 --out $(OUT)/spectrum
 	$(PY) -m fpgait.cli report $(OUT)/spectrum --out $(OUT)/figures_spectrum --format png
+	$(PY) -m fpgait.cli telemetry synth --out $(OUT)/telemetry
+	$(PY) -m fpgait.cli train examples/train.toml --telemetry $(OUT)/telemetry/telemetry.csv --out $(OUT)/neural_sde
+	$(BIN) solve $(OUT)/neural_sde/solve.toml --out $(OUT)/neural_sde/solve --quiet
+	$(PY) -m fpgait.cli identify $(OUT)/telemetry/telemetry.csv --prior $(OUT)/telemetry/prior_1dof.toml --out $(OUT)/hip_kernel
 	$(PY) -m fpgait.cli report $(OUT)/swing --mc $(OUT)/swing_mc --out $(OUT)/figures
 
 bench: venv wheel

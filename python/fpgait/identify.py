@@ -237,6 +237,7 @@ def train_from_config(config: str | Path, out: str | Path, *, telemetry: str | P
     out.mkdir(parents=True, exist_ok=True)
     cfg = load_train_config(config)
     data = cfg.get("data", {})
+    prior = resolve_prior(cfg["prior"])  # config errors before any data are read
     tpath = Path(telemetry) if telemetry is not None else None
     if tpath is None:
         if "telemetry" not in data:
@@ -249,7 +250,6 @@ def train_from_config(config: str | Path, out: str | Path, *, telemetry: str | P
 
         warnings.warn("velocities were differentiated from angles (Savitzky–Golay): the smoothing biases "
                       "the identified diffusion low; record angular rates (gyroscopes) where possible", stacklevel=2)
-    prior = resolve_prior(cfg["prior"])
     tc_fields = dict(cfg.get("training", {}))
     net = cfg.get("network", {})
     for k in ("drift_hidden", "diffusion_hidden"):
@@ -330,17 +330,32 @@ def hip_samples(tel, max_step_s: float = 0.02):
     return np.stack([tel.theta_h[sel], tel.omega_h[sel]], 1), acc[sel]
 
 
-def kramers_moyal_drift(states: np.ndarray, dt: float, edges):
-    """First Kramers–Moyal coefficient of ``omega`` on the bins ``edges`` (the
-    ``kramersmoyal`` package; its kernel density estimator). Consecutive samples of one
-    series only, so the strides are concatenated: the few stride-boundary jumps are a
-    known contamination of this estimator."""
+def kramers_moyal_drift(series: list[np.ndarray], dt: float, edges):
+    """First Kramers–Moyal coefficient of ``omega`` on the bins ``edges`` by the
+    ``kramersmoyal`` package (its Epanechnikov kernel estimator, Silverman bandwidth of
+    the pooled data). Its kernel is isotropic, so the states are standardized per axis
+    (angle and rate differ ~7x in scale) and the coefficient scaled back. ``km`` takes one
+    continuous series; each stride is one, and the strides are pooled with the package's
+    own kernel-count weights (``kmc[0]``), which is the estimate over all within-stride
+    increments (concatenating strides would add the jumps between them)."""
     from kramersmoyal import km
+    from kramersmoyal.kmc import silvermans_rule
 
+    allx = np.concatenate(series)
+    sd = allx.std(0)
+    zedges = [e / s for e, s in zip(edges, sd)]
+    bw = silvermans_rule(allx / sd)
     powers = np.array([[0, 0], [0, 1]])
-    kmc, centres = km(states, bins=edges, powers=powers)
+    num = 0.0
+    den = 0.0
+    for x in series:
+        if len(x) < 4:
+            continue
+        kmc, _ = km(x / sd, bins=zedges, powers=powers, bw=bw)
+        num = num + kmc[0] * kmc[1]
+        den = den + kmc[0]
     with np.errstate(divide="ignore", invalid="ignore"):
-        return kmc[1] / dt, centres
+        return np.where(den > 1e-10, num / den, np.nan) * sd[1] / dt, den
 
 
 def identify_hip(tel, prior_toml: str, out: str | Path, *, n=(48, 48), omega=(-3.0, 7.0), n0: float = 5.0,
@@ -378,11 +393,11 @@ def identify_hip(tel, prior_toml: str, out: str | Path, *, n=(48, 48), omega=(-3
     nth, nw = n
     th_edges = np.linspace(-math.pi, math.pi, nth + 1)
     w_edges = np.linspace(omega[0], omega[1], nw + 1)
-    sel_states = np.concatenate([np.stack([tel.theta_h[i], tel.omega_h[i]], 1) for i in segs])
+    sel_states = [np.stack([tel.theta_h[i], tel.omega_h[i]], 1) for i in segs]
     dt = float(np.median(np.diff(tel.time)))
-    th_c = 0.5 * (th_edges[1:] + th_edges[:-1])
-    w_c = 0.5 * (w_edges[1:] + w_edges[:-1])
-    km_drift, _ = kramers_moyal_drift(sel_states, dt, [th_c, w_c])
+    km_drift, _ = kramers_moyal_drift(sel_states, dt, [th_edges, w_edges])
+    if km_drift.shape != (nth, nw):
+        raise RuntimeError(f"kramersmoyal returned shape {km_drift.shape} for a {nth} x {nw} grid")
     dense = res["n_eff"] > 50.0
     a_kr = res["a3"]
     hold = {}

@@ -477,8 +477,10 @@ def acceleration_surface(problem, res, states, acc, km_drift, out_stem, formats=
     regression blended into the pendulum, the data, and where the prior takes over."""
     plt = _mpl()
     out_stem = pathlib.Path(out_stem)
-    nth, nw = problem.shape[0], problem.shape[-1]
-    cfg = __import__("tomllib").loads(problem.config_toml())
+    shape = problem.shape() if callable(problem.shape) else problem.shape
+    nth, nw = shape[0], shape[-1]
+    text = problem.config_toml() if callable(problem.config_toml) else problem.config_toml
+    cfg = __import__("tomllib").loads(text)
     lo, hi = cfg["grid"]["omega"]
     th = np.degrees(-math.pi + (np.arange(nth) + 0.5) * 2 * math.pi / nth)
     w = lo + (np.arange(nw) + 0.5) * (hi - lo) / nw
