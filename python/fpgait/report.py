@@ -448,6 +448,7 @@ def identification_figures(model, tel, strides, out, record, formats=("png", "pd
     axes[0][0].legend(frameon=False, fontsize=8)
     if record.get("synthetic"):
         fig.suptitle("SYNTHETIC telemetry vs trained Neural SDE (paper Fig. 3)", fontsize=10)
+    fig.tight_layout()
     paths_written = _save(fig, out, "fig3_forecast", formats)
 
     res = model_residuals(model, tel, strides)
