@@ -46,19 +46,7 @@ hip  = { damping = 0.2 }
 knee = { valve = 0.5, flexion_damping = [0.3, 0.3], extension_damping = [0.3, 0.3] }
 """
 
-_GRID = """
-[grid]
-n = [4, 4, 4, 4]
-omega_h = [-1.0, 1.0]
-omega_k = [-1.0, 1.0]
-[initial]
-kind = "gaussian"
-mean = [0.0, 0.0, 0.0, 0.0]
-std = [0.1, 0.1, 0.1, 0.1]
-[time]
-t_end = 0.01
-dt = 0.01
-"""
+from .identify import _TINY_GRID as _GRID  # noqa: E402  (one tiny grid for parameter look-ups)
 
 
 def resolve_two_link(model_toml: str) -> dict:
