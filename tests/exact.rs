@@ -2,47 +2,16 @@
 //! oscillator with observed convergence orders (Lie and Strang separately), and bitwise
 //! determinism across thread counts.
 
+mod common;
+
 use std::sync::Arc;
 
+use common::{case_1dof, case_4d, Case};
+
 use fp_core::exact::linear_moments;
-use fp_core::model::linear::LinearModel;
-use fp_core::model::VelDiffusion;
 use fp_core::scheme::{SchemeParams, Splitting};
 use fp_core::solver::{gaussian_density, Solver};
 use fp_core::Grid;
-
-struct Case {
-    model: LinearModel,
-    mean: [f64; 4],
-    std: [f64; 4],
-    t_end: f64,
-}
-
-fn case_4d() -> Case {
-    Case {
-        model: LinearModel::reference_oscillator(),
-        mean: [0.3, -0.2, 0.0, 0.5],
-        std: [0.45, 0.4, 0.6, 0.5],
-        t_end: 0.5,
-    }
-}
-
-fn case_1dof() -> Case {
-    Case {
-        model: LinearModel {
-            stiffness: [4.0, 0.0],
-            damping: [0.8, 0.0],
-            diffusion: VelDiffusion {
-                d33: 0.4,
-                d34: 0.0,
-                d44: 0.0,
-            },
-        },
-        mean: [0.4, 0.0, -0.5, 0.0],
-        std: [0.25, 1.0, 0.8, 1.0],
-        t_end: 1.0,
-    }
-}
 
 /// (max relative variance error, max absolute mean error) at `t_end`.
 fn run(case: &Case, grid: Grid, dt: f64, splitting: Splitting) -> (f64, f64) {

@@ -3,11 +3,15 @@
 //! subsystem and 4D) with asserted errors and observed orders; exits through a window
 //! against the closed-form crossing probability; thread-count determinism.
 
+mod common;
+
 use std::sync::Arc;
 
-use fp_core::exact::{linear_moments, max_rel_variance_error};
+use common::{case_1dof, case_4d, Case};
 use fp_core::model::linear::LinearModel;
 use fp_core::model::VelDiffusion;
+
+use fp_core::exact::{linear_moments, max_rel_variance_error};
 use fp_core::operator::cross_diffusion::{
     cross_diffusion_diagonal, split_cross_diffusion, CrossSplit,
 };
@@ -331,39 +335,6 @@ fn cross_splitting_is_consistent_at_second_order() {
     let o = (errs[1] / errs[2]).log2();
     eprintln!("cross splitting consistency errors {errs:?}, order {o:.2}");
     assert!(o > 1.8, "order {o} ({errs:?})");
-}
-
-struct Case {
-    model: LinearModel,
-    mean: [f64; 4],
-    std: [f64; 4],
-    t_end: f64,
-}
-
-fn case_1dof() -> Case {
-    Case {
-        model: LinearModel {
-            stiffness: [4.0, 0.0],
-            damping: [0.8, 0.0],
-            diffusion: VelDiffusion {
-                d33: 0.4,
-                d34: 0.0,
-                d44: 0.0,
-            },
-        },
-        mean: [0.4, 0.0, -0.5, 0.0],
-        std: [0.25, 1.0, 0.8, 1.0],
-        t_end: 1.0,
-    }
-}
-
-fn case_4d() -> Case {
-    Case {
-        model: LinearModel::reference_oscillator(),
-        mean: [0.3, -0.2, 0.0, 0.5],
-        std: [0.45, 0.4, 0.6, 0.5],
-        t_end: 0.5,
-    }
 }
 
 fn params(scheme: Scheme) -> SchemeParams {

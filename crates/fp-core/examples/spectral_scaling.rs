@@ -1,7 +1,7 @@
 //! Timings and memory of the spectral routes on this machine (a benchmark, not a test):
 //! `cargo run --release -p fp-core --example spectral_scaling -- [lu|propagator] N...`.
-//! Two-link leg hanging under gravity with noise and damping (the config of
-//! tests/spectral.rs), N cells per angle and 2N/3 per velocity.
+//! Two-link leg hanging under gravity with noise and damping (examples/hanging_leg.toml),
+//! N cells per angle and 2N/3 per velocity.
 use fp_core::config::Config;
 use fp_core::spectral::{analyze, Route, SpectrumOptions};
 
@@ -28,30 +28,16 @@ fn main() {
     println!("|---|---|---|---|---|---|---|---|---|");
     for n in args.iter().skip(1).filter_map(|a| a.parse::<usize>().ok()) {
         let nv = (2 * n / 3).max(4);
-        let cfg = Config::from_toml_str(&format!(
-            r#"
-[grid]
-n = [{n}, {n}, {nv}, {nv}]
-omega_h = [-2.0, 2.0]
-omega_k = [-3.0, 3.0]
-[model]
-kind = "two_link"
-preset = "adult"
-hip = {{ damping = 2.0 }}
-knee = {{ valve = 0.5, flexion_damping = [1.0, 3.0], extension_damping = [1.0, 3.0] }}
-[noise]
-kind = "white"
-torque_std = [0.3, 0.1]
-[initial]
-kind = "gaussian"
-mean = [0.0, 0.0, 0.0, 0.0]
-std = [0.2, 0.2, 0.5, 0.5]
-[time]
-t_end = 1.0
-dt = 0.02
-"#
-        ))
-        .unwrap();
+        // The shipped hanging-leg example (model, noise, initial state), resized, with the
+        // velocity box the timings in the README were measured on.
+        let mut cfg =
+            Config::from_toml_str(include_str!("../../../examples/hanging_leg.toml")).unwrap();
+        cfg.grid.n = vec![n, n, nv, nv];
+        cfg.grid.omega_h = Some([-2.0, 2.0]);
+        cfg.grid.omega_k = Some([-3.0, 3.0]);
+        cfg.time.t_end = 1.0;
+        cfg.time.dt = 0.02;
+        cfg.time.save_every = None;
         let p = cfg.build(std::path::Path::new(".")).unwrap();
         let opts = SpectrumOptions {
             route: Some(route),

@@ -1,0 +1,42 @@
+//! Fixtures shared by the integration tests (each test file is its own crate and
+//! includes this module with `mod common;`).
+#![allow(dead_code)]
+
+use fp_core::model::linear::LinearModel;
+use fp_core::model::VelDiffusion;
+
+/// A linear-oscillator case with its exact Gaussian solution (`fp_core::exact`).
+pub struct Case {
+    pub model: LinearModel,
+    pub mean: [f64; 4],
+    pub std: [f64; 4],
+    pub t_end: f64,
+}
+
+/// The 4D reference oscillator (`LinearModel::reference_oscillator`).
+pub fn case_4d() -> Case {
+    Case {
+        model: LinearModel::reference_oscillator(),
+        mean: [0.3, -0.2, 0.0, 0.5],
+        std: [0.45, 0.4, 0.6, 0.5],
+        t_end: 0.5,
+    }
+}
+
+/// The 1-DOF subsystem (k = 4, g = 0.8, D = 0.4) on a 4D grid with dummy knee axes.
+pub fn case_1dof() -> Case {
+    Case {
+        model: LinearModel {
+            stiffness: [4.0, 0.0],
+            damping: [0.8, 0.0],
+            diffusion: VelDiffusion {
+                d33: 0.4,
+                d34: 0.0,
+                d44: 0.0,
+            },
+        },
+        mean: [0.4, 0.0, -0.5, 0.0],
+        std: [0.25, 1.0, 0.8, 1.0],
+        t_end: 1.0,
+    }
+}
