@@ -42,6 +42,10 @@ use crate::error::{FpError, Result};
 /// Format tag of the JSON description.
 pub const FORMAT: &str = "fpgait-neural-sde";
 
+thread_local! {
+    static SCRATCH: std::cell::RefCell<[Vec<f64>; 2]> = const { std::cell::RefCell::new([Vec::new(), Vec::new()]) };
+}
+
 /// One dense layer, `y = W x + b`, `W` row-major `out x in`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Dense {
@@ -68,8 +72,14 @@ impl Mlp {
         self.layers.last().map_or(0, |l| l.n_out)
     }
 
-    /// Evaluate at `z` into `out` (length [`n_out`](Self::n_out)); `buf` is scratch.
-    pub fn forward(&self, z: &[f64], out: &mut [f64], buf: &mut [Vec<f64>; 2]) {
+    /// Evaluate at `z` into `out` (length [`n_out`](Self::n_out)), with this thread's
+    /// scratch buffers (no allocation once they have grown to the widest layer).
+    pub fn forward(&self, z: &[f64], out: &mut [f64]) {
+        SCRATCH.with_borrow_mut(|buf| self.forward_with(z, out, buf));
+    }
+
+    /// [`forward`](Self::forward) with caller-owned scratch.
+    pub fn forward_with(&self, z: &[f64], out: &mut [f64], buf: &mut [Vec<f64>; 2]) {
         let last = self.layers.len() - 1;
         buf[0].clear();
         buf[0].extend_from_slice(z);
@@ -161,7 +171,10 @@ impl NeuralSdeModel {
 
     /// The data gate `g(z)` at state `x`.
     pub fn gate(&self, x: [f64; 4]) -> f64 {
-        let z = self.inputs(x);
+        self.gate_z(&self.inputs(x))
+    }
+
+    fn gate_z(&self, z: &[f64; 5]) -> f64 {
         let s: f64 = z
             .iter()
             .map(|zi| {
@@ -176,9 +189,8 @@ impl NeuralSdeModel {
     pub fn correction(&self, x: [f64; 4]) -> [f64; 2] {
         let z = self.inputs(x);
         let mut out = [0.0; 2];
-        let mut buf = [Vec::new(), Vec::new()];
-        self.drift.forward(&z, &mut out, &mut buf);
-        let g = self.gate(x);
+        self.drift.forward(&z, &mut out);
+        let g = self.gate_z(&z);
         [
             g * self.drift_scale[0] * out[0],
             g * self.drift_scale[1] * out[1],
@@ -351,8 +363,7 @@ impl Model for NeuralSdeModel {
     fn diffusion(&self, x: [f64; 4]) -> VelDiffusion {
         let z = self.inputs(x);
         let mut n = [0.0; 3];
-        let mut buf = [Vec::new(), Vec::new()];
-        self.diffusion.forward(&z, &mut n, &mut buf);
+        self.diffusion.forward(&z, &mut n);
         let s = self.diffusion_scale;
         let (l11, l21, l22) = (s * softplus(n[0]), s * n[1], s * softplus(n[2]));
         VelDiffusion {

@@ -112,22 +112,34 @@ pub fn fill_plane_pointwise<M: Model + ?Sized>(
     let (nwh, nwk) = (grid.n[2], grid.n[3]);
     let th = grid.centre(Axis::ThetaH, ih);
     let tk = grid.centre(Axis::ThetaK, ik);
-    let vary = m.diffusion_varies_with_velocity();
-    let d_plane = if vary {
-        VelDiffusion::default()
+    // `D` at the cell centres, evaluated once per cell (each is read by up to four faces):
+    // `(d33, d34, d44)` interleaved in `out.scratch`.
+    let mut dc = std::mem::take(&mut out.scratch);
+    dc.clear();
+    if m.diffusion_varies_with_velocity() {
+        for i in 0..nwh {
+            for j in 0..nwk {
+                let d = m.diffusion([
+                    th,
+                    tk,
+                    grid.centre(Axis::OmegaH, i),
+                    grid.centre(Axis::OmegaK, j),
+                ]);
+                dc.extend_from_slice(&[d.d33, d.d34, d.d44]);
+            }
+        }
     } else {
-        m.diffusion([th, tk, 0.0, 0.0])
-    };
+        let d = m.diffusion([th, tk, 0.0, 0.0]);
+        for _ in 0..nwh * nwk {
+            dc.extend_from_slice(&[d.d33, d.d34, d.d44]);
+        }
+    }
     let dcell = |i: usize, j: usize| -> VelDiffusion {
-        if vary {
-            m.diffusion([
-                th,
-                tk,
-                grid.centre(Axis::OmegaH, i),
-                grid.centre(Axis::OmegaK, j),
-            ])
-        } else {
-            d_plane
+        let c = &dc[3 * (i * nwk + j)..3 * (i * nwk + j) + 3];
+        VelDiffusion {
+            d33: c[0],
+            d34: c[1],
+            d44: c[2],
         }
     };
     for i in 0..nwh {
@@ -161,4 +173,5 @@ pub fn fill_plane_pointwise<M: Model + ?Sized>(
             }
         }
     }
+    out.scratch = dc;
 }
