@@ -156,7 +156,8 @@ mod mlp {
         all
     }
 
-    fn config(extra: &str) -> String {
+    /// A small 4D problem around a `[model]` table.
+    fn problem_toml(model: &str) -> String {
         format!(
             r#"
 [grid]
@@ -164,9 +165,7 @@ n = [8, 8, 6, 6]
 omega_h = [-4.0, 4.0]
 omega_k = [-8.0, 8.0]
 [model]
-kind = "mlp"
-file = "net.safetensors"
-{extra}
+{model}
 [initial]
 kind = "gaussian"
 mean = [0.3, 0.6, 0.0, 0.0]
@@ -178,30 +177,20 @@ dt = 0.01
         )
     }
 
-    fn prior(valve: f64) -> fp_core::config::Problem {
-        Config::from_toml_str(&format!(
-            r#"
-[grid]
-n = [8, 8, 6, 6]
-omega_h = [-4.0, 4.0]
-omega_k = [-8.0, 8.0]
-[model]
-kind = "two_link"
-preset = "prosthetic"
-hip = {{ damping = 0.3 }}
-knee = {{ valve = {valve} }}
-[initial]
-kind = "gaussian"
-mean = [0.3, 0.6, 0.0, 0.0]
-std = [0.2, 0.2, 0.5, 0.5]
-[time]
-t_end = 0.02
-dt = 0.01
-"#
+    /// The `mlp` model of `write_weights`, plus `extra` keys.
+    fn config(extra: &str) -> String {
+        problem_toml(&format!(
+            "kind = \"mlp\"\nfile = \"net.safetensors\"\n{extra}"
         ))
-        .unwrap()
-        .build(Path::new("."))
-        .unwrap()
+    }
+
+    /// The description's prior as a `two_link` problem at valve `valve`.
+    fn prior(valve: f64) -> fp_core::config::Problem {
+        let m = format!("kind = \"two_link\"\npreset = \"prosthetic\"\nhip = {{ damping = 0.3 }}\nknee = {{ valve = {valve} }}");
+        Config::from_toml_str(&problem_toml(&m))
+            .unwrap()
+            .build(Path::new("."))
+            .unwrap()
     }
 
     /// Hand evaluation of the little nets of `write_weights`.
@@ -380,6 +369,19 @@ dt = 0.01
         .unwrap();
         let e = build("description = \"bad2.json\"").unwrap();
         assert!(e.contains("drift.9.weight") && e.contains("missing"), "{e}");
+        // Keys of other model kinds are refused for `table` too (not silently ignored).
+        let e = Config::from_toml_str(&problem_toml(
+            "kind = \"table\"\nfile = \"t.npz\"\ndescription = \"net.json\"",
+        ))
+        .unwrap()
+        .build(&dir)
+        .err()
+        .unwrap()
+        .to_string();
+        assert!(
+            e.contains("model.description") && e.contains("table"),
+            "{e}"
+        );
         std::fs::remove_dir_all(&dir).ok();
     }
 }

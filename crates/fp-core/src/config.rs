@@ -796,6 +796,20 @@ fn build_model(
             }))
         }
         ModelKind::Table => {
+            forbid(
+                m,
+                "table",
+                &[
+                    ("preset", m.preset.is_some()),
+                    ("thigh", m.thigh.is_some()),
+                    ("shank", m.shank.is_some()),
+                    ("hip", m.hip.is_some()),
+                    ("knee", m.knee.is_some()),
+                    ("stiffness", m.stiffness.is_some()),
+                    ("damping", m.damping.is_some()),
+                    ("description", m.description.is_some()),
+                ],
+            )?;
             if c.noise.diffusion.is_some() || c.noise.torque_std.is_some() {
                 return Err(FpError::config(
                     "noise.diffusion",
