@@ -35,6 +35,7 @@ forecast) and the residual autocorrelation.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import tomllib
@@ -58,74 +59,63 @@ SOLVE_DEFAULTS = {
     "threshold": 0.05,
 }
 
-_TINY_GRID = """
-[grid]
-n = [4, 4, 4, 4]
-omega_h = [-1.0, 1.0]
-omega_k = [-1.0, 1.0]
-[initial]
-kind = "gaussian"
-mean = [0.0, 0.0, 0.0, 0.0]
-std = [0.1, 0.1, 0.1, 0.1]
-[time]
-t_end = 0.01
-dt = 0.01
-"""
+#: Grid, initial state and time of a throw-away problem, for resolving and evaluating a
+#: model through fp-core (presets, validation and the fields in one place).
+_LOOKUP = {
+    "grid": {"n": [4, 4, 4, 4], "omega_h": [-1.0, 1.0], "omega_k": [-1.0, 1.0]},
+    "initial": {"kind": "gaussian", "mean": [0.0] * 4, "std": [0.1] * 4},
+    "time": {"t_end": 0.01, "dt": 0.01},
+}
 
 
 class IdentifyError(ValueError):
     """A bad training/identification config: names the key and what is valid."""
 
 
-def _toml_value(v) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, str):
-        return json.dumps(v)
-    if isinstance(v, (int, float)):
-        return repr(float(v)) if isinstance(v, float) else str(v)
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    if isinstance(v, dict):
-        return "{ " + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items()) + " }"
-    raise TypeError(type(v))
+def core_problem(config: dict, base_dir: str | Path = "."):
+    """``fpgait._core.Problem`` of a config dict (the TOML schema); relative model files
+    resolve against ``base_dir``."""
+    from . import _core
+
+    return _core.Problem.from_json(json.dumps(config), str(base_dir))
 
 
-def model_table_toml(model: dict, noise: dict | None = None) -> str:
-    """A ``[model]`` (+ ``[noise]``) TOML block from a dict."""
-    lines = ["[model]"] + [f"{k} = {_toml_value(v)}" for k, v in model.items()]
-    if noise:
-        lines += ["", "[noise]"] + [f"{k} = {_toml_value(v)}" for k, v in noise.items()]
-    return "\n".join(lines) + "\n"
+def lookup_problem(model: dict, noise: dict | None = None):
+    """A tiny problem around ``[model]`` (and ``[noise]``), to resolve or evaluate it."""
+    return core_problem({**_LOOKUP, "model": model, **({"noise": noise} if noise else {})})
+
+
+def write_config(path: Path, config: dict, header: str) -> Path:
+    """Validate ``config`` by building it in fp-core (relative files against the
+    config's directory), then write the core's TOML of it under a comment header."""
+    text = core_problem(config, path.parent).config_toml
+    path.write_text("".join(f"# {ln}\n" for ln in header.splitlines()) + "\n" + text)
+    return path
 
 
 def resolve_prior(prior: dict) -> dict:
     """Resolved two-link parameters (fp-core's presets and validation) of a ``[prior]``."""
-    from . import _core
-
     if prior.get("kind", "two_link") != "two_link":
         raise IdentifyError(f"`prior.kind` = {prior.get('kind')!r}: the Neural SDE prior is \"two_link\"")
-    p = dict(prior)
-    p["kind"] = "two_link"
     try:
-        return _core.Problem.from_toml(model_table_toml(p) + _TINY_GRID, "<prior>").two_link_parameters()["model"]
+        return lookup_problem({**prior, "kind": "two_link"}).two_link_parameters()["model"]
     except Exception as e:
         raise IdentifyError(f"[prior]: {e}") from None
+
+
+def _with_valve(model: dict, valve: float) -> dict:
+    return {**model, "knee": {**model.get("knee", {}), "valve": float(valve)}}
 
 
 def truth_fields(truth: dict, states: np.ndarray, valve: np.ndarray):
     """Drift ``(n, 2)`` and diffusion ``(n, 3)`` of a known two-link truth (``{"model",
     "torque_std"}``) at states and valves, evaluated by fp-core."""
-    from . import _core
-
     A = np.zeros((len(states), 2))
     D = np.zeros((len(states), 3))
+    noise = {"kind": "white", "torque_std": list(truth["torque_std"])}
     for u in np.unique(valve):
         sel = valve == u
-        m = json.loads(json.dumps(truth["model"]))
-        m["knee"]["valve"] = float(u)
-        toml = model_table_toml(m, {"kind": "white", "torque_std": list(truth["torque_std"])})
-        ev = _core.Problem.from_toml(toml + _TINY_GRID, "<truth>").evaluate(np.ascontiguousarray(states[sel]))
+        ev = lookup_problem(_with_valve(truth["model"], u), noise).evaluate(np.ascontiguousarray(states[sel]))
         A[sel], D[sel] = ev["accel"], ev["diffusion"]
     return A, D
 
@@ -171,30 +161,20 @@ def toe_off_states(tel, valve: float, speed: float | None = None) -> np.ndarray:
     return np.array(rows)
 
 
-def solve_toml(model_block: str, init_mean, init_std, t_end: float, s: dict, header: str) -> str:
+def solve_config(model: dict, noise: dict | None, init_mean, init_std, t_end: float, s: dict) -> dict:
+    """The FP problem written by ``fpgait train``: the ``[solve]`` grid and time step,
+    a Gaussian initial state, ``high_order``, the 45-65 deg limit state by default."""
     s = {**SOLVE_DEFAULTS, **s}
-    return (
-        f"{header}\n"
-        "[grid]\n"
-        f"n = {_toml_value([int(v) for v in s['n']])}\n"
-        f"theta_h = {_toml_value(s['theta_h'])}\n"
-        f"theta_k = {_toml_value(s['theta_k'])}\n"
-        f"omega_h = {_toml_value(s['omega_h'])}\n"
-        f"omega_k = {_toml_value(s['omega_k'])}\n\n"
-        f"{model_block}\n"
-        "[initial]\n"
-        'kind = "gaussian"\n'
-        f"mean = {_toml_value([float(v) for v in init_mean])}\n"
-        f"std = {_toml_value([float(v) for v in init_std])}\n\n"
-        "[time]\n"
-        f"t_end = {t_end!r}\n"
-        f"dt = {float(s['dt'])!r}\n"
-        f"save_every = {float(s['save_every'])!r}\n"
-        'scheme = "high_order"\n\n'
-        "[analysis.limit_state]\n"
-        f"band_deg = {_toml_value(s['band_deg'])}\n"
-        f"threshold = {float(s['threshold'])!r}\n"
-    )
+    cfg = {
+        "grid": {"n": [int(v) for v in s["n"]], **{k: list(s[k]) for k in ("theta_h", "theta_k", "omega_h", "omega_k")}},
+        "model": model,
+        "initial": {"kind": "gaussian", "mean": [float(v) for v in init_mean], "std": [float(v) for v in init_std]},
+        "time": {"t_end": float(t_end), "dt": float(s["dt"]), "save_every": float(s["save_every"]), "scheme": "high_order"},
+        "analysis": {"limit_state": {"band_deg": list(s["band_deg"]), "threshold": float(s["threshold"])}},
+    }
+    if noise:
+        cfg["noise"] = noise
+    return cfg
 
 
 KNOWN = {
@@ -280,42 +260,86 @@ def train_from_config(config: str | Path, out: str | Path, *, telemetry: str | P
         "swing_samples": int(tel.swing.sum()),
         "strides": len(tel.segments()),
         "velocity_source": tel.velocity_source,
-        "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in ns.config_dict(tcfg).items()},
+        "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(tcfg).items()},
         "best_epoch": res.best_epoch,
         "stopped_early": res.stopped_early,
         "wall_s": res.wall_s,
         "history": res.history,
         "split": res.split,
     }
+    strides = res.split["validation_strides"]
     if "truth" in tel.metadata:
-        record["recovery"] = recovery(res.model, tel, tel.metadata["truth"], res.split["validation_strides"])
-    wpath, jpath = ns.export(res.model, out / "model.safetensors", valve=valve,
-                             training={k: record[k] for k in ("telemetry", "synthetic", "best_epoch", "wall_s")})
+        record["recovery"] = recovery(res.model, tel, tel.metadata["truth"], strides)
+    whiteness = residual_whiteness(res.model, tel, strides)
+    record["whiteness"] = {
+        name: {k: getattr(w, k) for k in ("white", "ljung_box_p", "periodogram_p", "tau_c", "verdict")}
+        for name, w in whiteness.items()
+    }
+    wpath, _ = ns.export(res.model, out / "model.safetensors", valve=valve,
+                         training={k: record[k] for k in ("telemetry", "synthetic", "best_epoch", "wall_s")})
     init_mean = x0.mean(0)
     init_std = np.maximum(x0.std(0), [0.02, 0.02, 0.1, 0.1])
-    header = (f"# Written by `fpgait train {config.name}`: the trained Neural SDE at valve {valve}, initial state\n"
-              f"# = mean/std of {len(x0)} toe-off states of the telemetry{' (SYNTHETIC)' if record['synthetic'] else ''}.")
-    block = f'[model]\nkind = "mlp"\nfile = "{wpath.name}"\nknee = {{ valve = {valve!r} }}\n'
-    (out / "solve.toml").write_text(solve_toml(block, init_mean, init_std, t_end, solve, header))
+    synthetic = " (SYNTHETIC)" if record["synthetic"] else ""
+    write_config(
+        out / "solve.toml",
+        solve_config({"kind": "mlp", "file": wpath.name, "knee": {"valve": valve}}, None, init_mean, init_std, t_end, solve),
+        f"Written by `fpgait train {config.name}`: the trained Neural SDE at valve {valve}, initial state\n"
+        f"= mean/std of {len(x0)} toe-off states of the telemetry{synthetic}.",
+    )
     if "truth" in tel.metadata:
-        truth = json.loads(json.dumps(tel.metadata["truth"]))
-        truth["model"]["knee"]["valve"] = valve
-        tblock = model_table_toml(truth["model"], {"kind": "white", "torque_std": truth["torque_std"]})
-        (out / "solve_truth.toml").write_text(solve_toml(
-            tblock, init_mean, init_std, t_end, solve,
-            "# The SYNTHETIC telemetry's true two-link SDE, same grid and initial state as solve.toml."))
+        truth = tel.metadata["truth"]
+        write_config(
+            out / "solve_truth.toml",
+            solve_config(_with_valve(truth["model"], valve), {"kind": "white", "torque_std": list(truth["torque_std"])},
+                         init_mean, init_std, t_end, solve),
+            "The SYNTHETIC telemetry's true two-link SDE, same grid and initial state as solve.toml.",
+        )
     (out / "training.json").write_text(json.dumps(record, indent=1))
     if figures:
         from .report import identification_figures
 
-        identification_figures(res.model, tel, res.split["validation_strides"], out, record)
+        identification_figures(res.model, tel, strides, whiteness, out, synthetic=record["synthetic"])
     return record
+
+
+def model_residuals(model, tel, strides) -> np.ndarray:
+    """One-step residuals of the hip and knee velocities on the swing of ``strides``,
+    ``(d omega - a(x_n) dt) / dt`` (what is left of the telemetry after subtracting the
+    identified drift, paper §4), ``(n, 2)``, per stride, concatenated (each stride is a
+    separate series; their joins are a few samples of the total). Per joint, not
+    decorrelated: the two torque noises are so correlated (~0.97) that the decorrelated
+    second component is dominated by sensor noise, whose differencing shows as a lag-1
+    correlation. ``model`` needs only ``accel(x, u)`` (torch)."""
+    import torch
+
+    out = []
+    for s in strides:
+        idx = np.flatnonzero(tel.stride == s)
+        if len(idx) < 3:
+            continue
+        x = torch.as_tensor(tel.states[idx])
+        u = torch.as_tensor(tel.valve[idx])
+        dt = torch.as_tensor(np.diff(tel.time[idx]))
+        with torch.no_grad():
+            a = model.accel(x[:-1], u[:-1])
+        r = (x[1:, 2:] - x[:-1, 2:]) - a * dt.unsqueeze(-1)
+        out.append((r / dt.unsqueeze(-1)).numpy())
+    return np.concatenate(out)
+
+
+def residual_whiteness(model, tel, strides, lags: int = 20) -> dict:
+    """:func:`fpgait.whiteness.whiteness` of each joint's :func:`model_residuals`."""
+    from .whiteness import whiteness
+
+    r = model_residuals(model, tel, strides)
+    dt = float(np.median(np.diff(tel.time)))
+    return {name: whiteness(r[:, k], dt, lags=lags) for k, name in enumerate(("hip", "knee"))}
 
 
 # --------------------------------------------------------------------------------------
 # Kernel regression (1-DOF hip approximation, paper Fig. 2) from telemetry.
 
-def hip_samples(tel, max_step_s: float = 0.02):
+def hip_samples(tel):
     """``(theta_h, omega_h)`` states and hip accelerations of the swing samples, the
     acceleration by a Savitzky–Golay derivative of the recorded (or estimated) rate."""
     from scipy.signal import savgol_filter
@@ -369,27 +393,26 @@ def identify_hip(tel, prior_toml: str, out: str | Path, *, n=(48, 48), omega=(-3
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     states, acc = hip_samples(tel)
-    segs = [idx for idx in tel.segments()]
+    segs = tel.segments()
     x0 = np.array([[tel.theta_h[i[0]], tel.omega_h[i[0]]] for i in segs])
     t_end = float(np.median([tel.time[i[-1]] - tel.time[i[0]] for i in segs]))
-    cfg = (
-        "# Written by `fpgait identify`: the 1-DOF hip approximation.\n"
-        f"[grid]\nn = [{n[0]}, {n[1]}]\nomega = [{omega[0]!r}, {omega[1]!r}]\n\n"
-        + prior_toml
-        + f"\n[initial]\nkind = \"gaussian\"\nmean = {_toml_value(x0.mean(0).tolist())}\n"
-        f"std = {_toml_value(np.maximum(x0.std(0), [0.02, 0.1]).tolist())}\n\n"
-        f"[time]\nt_end = {round(t_end / 0.005) * 0.005!r}\ndt = 0.005\nsave_every = 0.025\nscheme = \"high_order\"\n"
-    )
-    prior_cfg = out / "prior_1dof.toml"
-    prior_cfg.write_text(cfg)
+    try:
+        prior = tomllib.loads(prior_toml)
+    except tomllib.TOMLDecodeError as e:
+        raise IdentifyError(f"--prior: {e}") from None
+    if set(prior) - {"model", "noise"} or "model" not in prior:
+        raise IdentifyError(f"--prior: expected a [model] (kind = \"single_link\") and a [noise] table, got {sorted(prior)}")
+    base = {
+        "grid": {"n": list(n), "omega": list(omega)},
+        "initial": {"kind": "gaussian", "mean": x0.mean(0).tolist(), "std": np.maximum(x0.std(0), [0.02, 0.1]).tolist()},
+        "time": {"t_end": round(t_end / 0.005) * 0.005, "dt": 0.005, "save_every": 0.025, "scheme": "high_order"},
+    }
+    prior_cfg = write_config(out / "prior_1dof.toml", {**base, **prior},
+                             "Written by `fpgait identify`: the 1-DOF hip approximation, pendulum prior.")
     res = _api.kernel_regression(str(prior_cfg), states, acc, n0=n0, table=out / "hip_table.npz")
-    # The table config: same grid and initial state, model from the table.
-    tcfg = cfg.split("[model]")[0] + '[model]\nkind = "table"\nfile = "hip_table.npz"\n' + "\n[initial]" + cfg.split("[initial]")[1]
-    (out / "solve.toml").write_text(tcfg.replace("the 1-DOF hip approximation.", "the 1-DOF hip approximation, kernel-regressed table."))
+    write_config(out / "solve.toml", {**base, "model": {"kind": "table", "file": "hip_table.npz"}},
+                 "Written by `fpgait identify`: the 1-DOF hip approximation, kernel-regressed table.")
     # Kramers–Moyal on the same data and the same grid nodes.
-    from . import _core
-
-    prob = _core.Problem.from_toml(cfg, str(prior_cfg))
     nth, nw = n
     th_edges = np.linspace(-math.pi, math.pi, nth + 1)
     w_edges = np.linspace(omega[0], omega[1], nw + 1)
@@ -425,5 +448,5 @@ def identify_hip(tel, prior_toml: str, out: str | Path, *, n=(48, 48), omega=(-3
     if figures:
         from .report import acceleration_surface
 
-        acceleration_surface(prob, res, states, acc, km_drift, out / "fig2_acceleration")
+        acceleration_surface(n, omega, res, states, acc, out / "fig2_acceleration")
     return record

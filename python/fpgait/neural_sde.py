@@ -36,7 +36,7 @@ import copy
 import json
 import math
 import time as _time
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -201,16 +201,25 @@ class TrainResult:
     split: dict
 
 
-def _dataset(tel, dt_expected=None):
-    """Transitions ``(x_n, u_n, x_{n+1}, dt_n, weight_n, stride_n)`` within one trial."""
+def _dataset(tel):
+    """Transitions ``x_n -> x_{n+1}`` within one trial: states, valve, ``dt``, whether
+    both samples are swing, and the swing stride (``-1`` otherwise)."""
     i0, i1 = tel.transitions()
     x = tel.states
-    dt = tel.time[i1] - tel.time[i0]
+    swing = tel.swing[i0] & tel.swing[i1]
     return {
-        "x0": x[i0], "x1": x[i1], "u": tel.valve[i0], "dt": dt,
-        "swing": tel.swing[i0] & tel.swing[i1], "stride": np.where(tel.swing[i0] & tel.swing[i1], tel.stride[i0], -1),
-        "i0": i0,
+        "x0": x[i0], "x1": x[i1], "u": tel.valve[i0], "dt": tel.time[i1] - tel.time[i0],
+        "swing": swing, "stride": np.where(swing, tel.stride[i0], -1),
     }
+
+
+def em_step(x, a, chol, h, e):
+    """One Euler–Maruyama step of ``d theta = omega dt``, ``d omega = a dt + B dW``:
+    ``chol = (l11, l21, l22)`` of ``B``, ``e`` standard normals ``(n, 2)``, step ``h``."""
+    l11, l21, l22 = chol
+    e = e * math.sqrt(h)
+    dw = torch.stack([l11 * e[:, 0], l21 * e[:, 0] + l22 * e[:, 1]], dim=-1)
+    return torch.cat([x[:, :2] + x[:, 2:] * h, x[:, 2:] + a * h + dw], dim=-1)
 
 
 def _split_strides(strides, fraction, seed):
@@ -281,11 +290,9 @@ def train(tel, prior_params: dict, cfg: TrainConfig | None = None, *, progress: 
     swing = d["swing"]
     in_train = swing & np.isin(d["stride"], train_ids)
     in_val = swing & np.isin(d["stride"], val_ids)
-    stance = ~swing
-    # Stance transitions of the training part: those before the first validation stride's
-    # trial are fine to use; keep it simple and use all stance transitions with the small
-    # weight (they never enter the validation score).
-    use = in_train | stance
+    # Training uses the training strides' swing and every stance transition (with the
+    # small weight lambda_stance, as the paper does); validation scores swing only.
+    use = in_train | ~swing
     T = lambda a: torch.tensor(np.array(a, dtype=np.float64))  # noqa: E731
     x0, x1, u, dt = T(d["x0"][use]), T(d["x1"][use]), T(d["u"][use]), T(d["dt"][use])
     w = T(np.where(swing[use], 1.0, cfg.lambda_stance))
@@ -305,14 +312,13 @@ def train(tel, prior_params: dict, cfg: TrainConfig | None = None, *, progress: 
     model = NeuralSDE(prior, mean, std, drift_hidden=cfg.drift_hidden, diffusion_hidden=cfg.diffusion_hidden,
                       drift_scale=drift_scale, diffusion_scale=diffusion_scale, gate_radius=cfg.gate_radius)
     with torch.no_grad():
-        # softplus(b) = 1/sqrt(2)-ish: start B near the residual scale, isotropic.
+        # softplus(0.5413) = 1: B starts at diffusion_scale * I (the residuals' scale).
         model.diffusion[-1].weight.mul_(0.1)
         model.diffusion[-1].bias.copy_(torch.tensor([0.5413, 0.0, 0.5413], dtype=DTYPE))
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
 
     # Rollout windows: start indices in the training swing whose next K samples stay in
     # the same stride.
-    i0 = d["i0"]
     stride_of = tel.stride
     K = cfg.rollout_steps
     starts = np.flatnonzero(np.isin(stride_of, train_ids))
@@ -349,11 +355,8 @@ def train(tel, prior_params: dict, cfg: TrainConfig | None = None, *, progress: 
         uu = Uall[sel]
         pen = torch.zeros((), dtype=DTYPE)
         for _ in range(cfg.physics_steps):
-            a = model.accel(x, uu)
-            l11, l21, l22 = model.cholesky(x, uu)
-            e = torch.randn((len(sel), 2), dtype=DTYPE, generator=gen) * math.sqrt(dt_mean)
-            dw = torch.stack([l11 * e[:, 0], l21 * e[:, 0] + l22 * e[:, 1]], dim=-1)
-            x = torch.cat([x[:, :2] + x[:, 2:] * dt_mean, x[:, 2:] + a * dt_mean + dw], dim=-1)
+            e = torch.randn((len(sel), 2), dtype=DTYPE, generator=gen)
+            x = em_step(x, model.accel(x, uu), model.cholesky(x, uu), dt_mean, e)
             over_t = torch.relu(x[:, :2] - hi) + torch.relu(lo - x[:, :2])
             over_w = torch.relu(x[:, 2:].abs() - wmax)
             pen = pen + ((over_t / sd_state[:2]) ** 2).sum(-1).mean() + ((over_w / sd_state[2:]) ** 2).sum(-1).mean()
@@ -479,11 +482,8 @@ def simulate(model_accel, model_chol, x0, u, t_end, dt, substeps, gen):
     out = [x.clone()]
     for _ in range(steps):
         for _ in range(substeps):
-            a = model_accel(x, u)
-            l11, l21, l22 = model_chol(x, u)
-            e = torch.randn((len(x), 2), dtype=DTYPE, generator=gen) * math.sqrt(h)
-            dw = torch.stack([l11 * e[:, 0], l21 * e[:, 0] + l22 * e[:, 1]], dim=-1)
-            x = torch.cat([x[:, :2] + x[:, 2:] * h, x[:, 2:] + a * h + dw], dim=-1)
+            e = torch.randn((len(x), 2), dtype=DTYPE, generator=gen)
+            x = em_step(x, model_accel(x, u), model_chol(x, u), h, e)
         out.append(x.clone())
     return torch.stack(out)
 
@@ -497,7 +497,3 @@ def prior_cholesky(prior: TwoLinkPrior, torque_std):
         l22 = torch.sqrt(torch.clamp(2 * d[..., 2] - l21 * l21, min=0.0))
         return l11, l21, l22
     return chol
-
-
-def config_dict(d):
-    return asdict(d) if hasattr(d, "__dataclass_fields__") else dict(d)

@@ -385,37 +385,13 @@ def main(argv: Sequence[str] | None = None) -> int:
 # Identification figures (issue 5): paper Fig. 2 and Fig. 3, residual autocorrelation.
 
 
-def model_residuals(model, tel, strides):
-    """One-step residuals of the hip and knee velocities on the swing of ``strides``,
-    ``(d omega - a(x_n) dt) / dt`` (what is left of the telemetry after subtracting the
-    identified drift, paper §4), per stride, concatenated (each stride is a separate
-    series; their joins are a few samples of the total). Per joint, not decorrelated: the
-    two torque noises are so correlated (~0.97) that the decorrelated second component
-    is dominated by sensor noise, whose differencing shows as a lag-1 correlation."""
-    import torch
-
-    out = []
-    for s in strides:
-        idx = np.flatnonzero(tel.stride == s)
-        if len(idx) < 3:
-            continue
-        x = torch.as_tensor(tel.states[idx])
-        u = torch.as_tensor(tel.valve[idx])
-        dt = torch.as_tensor(np.diff(tel.time[idx]))
-        with torch.no_grad():
-            a = model.accel(x[:-1], u[:-1])
-        r = (x[1:, 2:] - x[:-1, 2:]) - a * dt.unsqueeze(-1)
-        out.append((r / dt.unsqueeze(-1)).numpy())
-    return np.concatenate(out)
-
-
-def identification_figures(model, tel, strides, out, record, formats=("png", "pdf")):
+def identification_figures(model, tel, strides, whiteness, out, *, synthetic=False, formats=("png", "pdf")):
     """Fig. 3 (telemetry vs model forecast on held-out strides) and the residual
-    autocorrelation with the whiteness verdict; the verdicts go into ``record``."""
+    autocorrelation with its whiteness verdicts (``whiteness``: joint -> WhitenessReport,
+    from :func:`fpgait.identify.residual_whiteness`)."""
     import torch
 
     from .neural_sde import DTYPE, simulate
-    from .whiteness import whiteness
 
     plt = _mpl()
     out = pathlib.Path(out)
@@ -446,19 +422,15 @@ def identification_figures(model, tel, strides, out, record, formats=("png", "pd
                 ax.set_title(f"held-out stride {s}, valve {tel.valve[idx[0]]:.2f}"
                              + (f", {tel.speed[idx[0]]:.1f} m/s" if np.isfinite(tel.speed[idx[0]]) else ""))
     axes[0][0].legend(frameon=False, fontsize=8)
-    if record.get("synthetic"):
+    if synthetic:
         fig.suptitle("SYNTHETIC telemetry vs trained Neural SDE (paper Fig. 3)", fontsize=10)
     fig.tight_layout()
     paths_written = _save(fig, out, "fig3_forecast", formats)
 
-    res = model_residuals(model, tel, strides)
     dt = float(np.median(np.diff(tel.time)))
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.4), sharey=True)
-    verdicts = {}
-    for k, (ax, name) in enumerate(zip(axes, ("hip", "knee"))):
-        w = whiteness(res[:, k], dt, lags=20)
-        verdicts[name] = {"white": w.white, "ljung_box_p": w.ljung_box_p, "periodogram_p": w.periodogram_p,
-                          "tau_c": w.tau_c, "verdict": w.verdict}
+    for ax, name in zip(axes, ("hip", "knee")):
+        w = whiteness[name]
         lags = np.arange(len(w.acf)) * dt * 1e3
         ax.bar(lags, w.acf, width=dt * 1e3 * 0.6, color=_BLUE)
         band = 1.96 / math.sqrt(w.n)
@@ -468,21 +440,17 @@ def identification_figures(model, tel, strides, out, record, formats=("png", "pd
     axes[0].set_ylabel("autocorrelation")
     axes[0].legend(frameon=False, fontsize=8)
     paths_written += _save(fig, out, "residual_acf", formats)
-    record["whiteness"] = verdicts
-    (out / "training.json").write_text(__import__("json").dumps(record, indent=1))
     return paths_written
 
 
-def acceleration_surface(problem, res, states, acc, km_drift, out_stem, formats=("png", "pdf")):
-    """Paper Fig. 2: the hip acceleration on the ``(theta, omega)`` grid — kernel
-    regression blended into the pendulum, the data, and where the prior takes over."""
+def acceleration_surface(n, omega, res, states, acc, out_stem, formats=("png", "pdf")):
+    """Paper Fig. 2: the hip acceleration on the 1-DOF grid (``n = (n_theta, n_omega)``
+    cells, rates in ``omega``) — kernel regression blended into the pendulum, the data,
+    and where the prior takes over."""
     plt = _mpl()
     out_stem = pathlib.Path(out_stem)
-    shape = problem.shape() if callable(problem.shape) else problem.shape
-    nth, nw = shape[0], shape[-1]
-    text = problem.config_toml() if callable(problem.config_toml) else problem.config_toml
-    cfg = __import__("tomllib").loads(text)
-    lo, hi = cfg["grid"]["omega"]
+    nth, nw = n
+    lo, hi = omega
     th = np.degrees(-math.pi + (np.arange(nth) + 0.5) * 2 * math.pi / nth)
     w = lo + (np.arange(nw) + 0.5) * (hi - lo) / nw
     a = np.asarray(res["a3"]).reshape(nth, nw)

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import math
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -46,15 +47,13 @@ hip  = { damping = 0.2 }
 knee = { valve = 0.5, flexion_damping = [0.3, 0.3], extension_damping = [0.3, 0.3] }
 """
 
-from .identify import _TINY_GRID as _GRID  # noqa: E402  (one tiny grid for parameter look-ups)
-
-
 def resolve_two_link(model_toml: str) -> dict:
-    """Resolved two-link parameters of a ``[model]`` (+ ``[noise]``) TOML snippet, by
-    fp-core (presets and validation in one place)."""
-    from . import _core
+    """Resolved two-link parameters (``{"model", "torque_std"}``) of a ``[model]`` (+
+    ``[noise]``) TOML snippet, by fp-core (presets and validation in one place)."""
+    from .identify import lookup_problem
 
-    return _core.Problem.from_toml(model_toml + _GRID, "<model>").two_link_parameters()
+    d = tomllib.loads(model_toml)
+    return lookup_problem(d["model"], d.get("noise")).two_link_parameters()
 
 
 def toe_off_mean(speed: float) -> np.ndarray:

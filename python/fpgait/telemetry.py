@@ -40,7 +40,7 @@ import math
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterable, Mapping, Sequence
+from typing import Iterable, Mapping
 
 import numpy as np
 
@@ -504,18 +504,3 @@ def write_csv(tel: Telemetry, path: str | Path, metadata: Mapping | None = None)
     with open(path, "w", encoding="utf-8") as f:
         f.write("# fpgait-metadata: " + json.dumps(meta) + "\n")
         tel.to_frame().to_csv(f, index=False, float_format="%.8g")
-
-
-def stack(parts: Sequence[Telemetry]) -> Telemetry:
-    """Concatenate telemetry (trial ids and strides renumbered)."""
-    out = {}
-    offset_trial = 0
-    trials = []
-    for p in parts:
-        trials.append(p.trial + offset_trial)
-        offset_trial += int(p.trial.max()) + 1
-    for name in ("time", "theta_h", "theta_k", "omega_h", "omega_k", "valve", "speed", "swing"):
-        out[name] = np.concatenate([getattr(p, name) for p in parts])
-    trial = np.concatenate(trials)
-    return Telemetry(**out, trial=trial, stride=_stride_ids(out["swing"], trial),
-                     velocity_source=parts[0].velocity_source, metadata=dict(parts[0].metadata))

@@ -87,8 +87,8 @@ def test_bad_telemetry_errors_name_the_problem(tmp_path):
     assert "is it in degrees" in err(rad)
     ph = base.assign(phase="flying")
     assert "`phase` row 0" in err(ph)
-    assert "flip=['theta_x']" in err(base, flip=["theta_x"]) or "can flip only" in err(base, flip=["theta_x"])
-    assert "valve" in err(base.assign(valve=1.5))
+    assert "flip=['theta_x']: can flip only" in err(base, flip=["theta_x"])
+    assert "column `valve` must be finite and in [0, 1]" in err(base.assign(valve=1.5))
 
 
 def test_opensim_mot_reader(tmp_path):
@@ -175,9 +175,6 @@ def test_residuals_of_the_true_drift_are_white(trained):
     """The residual definition and the synthetic data are consistent: subtracting the
     true drift leaves white residuals (both joints, level 0.01). (The learned model's
     residuals keep its ~10-15 % drift error, which the periodogram test can detect.)"""
-    from fpgait.report import model_residuals
-    from fpgait.whiteness import whiteness
-
     out, rec = trained
     tel = telemetry.read_telemetry(out / "tel" / "telemetry.csv")
     truth = tel.metadata["truth"]
@@ -186,10 +183,9 @@ def test_residuals_of_the_true_drift_are_white(trained):
     class Truth:
         accel = staticmethod(lambda x, u: prior(x, u))
 
-    r = model_residuals(Truth(), tel, rec["split"]["validation_strides"] + rec["split"]["train_strides"][:20])
-    for k in range(2):
-        w = whiteness(r[:, k], 0.005)
-        assert w.white, w.verdict
+    strides = rec["split"]["validation_strides"] + rec["split"]["train_strides"][:20]
+    for name, w in identify.residual_whiteness(Truth(), tel, strides).items():
+        assert w.white, (name, w.verdict)
 
 
 def test_rust_mlp_matches_pytorch(trained):
@@ -204,10 +200,10 @@ def test_rust_mlp_matches_pytorch(trained):
     with torch.no_grad():
         a = model.accel(torch.as_tensor(X), u).numpy()
         d = model.diffusion_matrix(torch.as_tensor(X), u).numpy()
-    assert np.max(np.abs(ev["accel"] - a) / np.maximum(np.abs(a), 1.0)) < 1e-6
-    assert np.max(np.abs(ev["diffusion"] - d) / np.maximum(np.abs(d), 1e-3)) < 1e-6
-    # Exported float64: in fact equal to rounding.
-    assert np.max(np.abs(ev["accel"] - a)) < 1e-9 * np.max(np.abs(a))
+    # The issue asks 1e-6 relative; exported float64 and the same operations give
+    # agreement to rounding (measured ~1e-15), which is what is asserted.
+    assert np.max(np.abs(ev["accel"] - a) / np.maximum(np.abs(a), 1.0)) < 1e-12
+    assert np.max(np.abs(ev["diffusion"] - d) / np.maximum(np.abs(d), 1e-3)) < 1e-12
     # Far from the data the learned drift is the pendulum prior.
     far = np.array([[2.8, 0.5, 0.0, 0.0]])
     with torch.no_grad():
@@ -218,13 +214,16 @@ def test_rust_mlp_matches_pytorch(trained):
 def test_fp_knee_marginal_learned_vs_true(trained):
     """The FP knee marginal at the time of the maximum median knee angle, learned vs true
     model, same grid (reduced from the written configs to keep CI short)."""
+    import tomllib
+
     out, _ = trained
-    small = {"n": "[24, 24, 16, 16]"}
 
     def shrink(path):
-        text = path.read_text()
-        return text.replace("n = [40, 40, 24, 24]", f"n = {small['n']}").replace(
-            'file = "model.safetensors"', f'file = "{(out / "model" / "model.safetensors").as_posix()}"')
+        cfg = tomllib.loads(path.read_text())
+        cfg["grid"]["n"] = [24, 24, 16, 16]
+        if "file" in cfg["model"]:
+            cfg["model"]["file"] = str(path.parent / cfg["model"]["file"])
+        return cfg
 
     true = fpgait.solve(shrink(out / "model" / "solve_truth.toml"))
     learned = fpgait.solve(shrink(out / "model" / "solve.toml"))
