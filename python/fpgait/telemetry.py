@@ -215,13 +215,15 @@ def _metadata_comment(path: Path) -> dict:
 
 
 def _from_frame(df, path, *, flip, window_s, max_nan_run, swing_threshold_deg, metadata) -> Telemetry:
+    import pandas as pd
+
     if "time" not in df.columns:
         raise _err(path, f"missing column `time` (s); the file has {list(df.columns)}")
     n = len(df)
     if n < 8:
         raise _err(path, f"only {n} rows: too short to be telemetry")
     if "trial" in df.columns:
-        codes, _ = __import__("pandas").factorize(df["trial"])
+        codes, _ = pd.factorize(df["trial"])
         trial = codes.astype(np.int64)
     else:
         trial = np.zeros(n, dtype=np.int64)
