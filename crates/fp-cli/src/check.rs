@@ -63,6 +63,22 @@ pub fn run(path: &Path, threads: Option<usize>) -> miette::Result<()> {
             g.hi(*a)
         );
     }
+    let cps = fp_core::frame::cells_per_std(p);
+    let per_axis: Vec<String> = axes
+        .iter()
+        .map(|(a, name)| format!("{name} {:.2}", cps[*a as usize]))
+        .collect();
+    match p.frame {
+        None => println!("frame    fixed; cells per std at t = 0: {}", per_axis.join(", ")),
+        Some(f) => println!(
+            "frame    moving (span {} std, update every {} step(s), decorrelate {}); the box above is \
+             the lab domain; cells per std at t = 0: {}",
+            f.span,
+            f.update_every,
+            f.decorrelate,
+            per_axis.join(", ")
+        ),
+    }
     let avail = available_memory_bytes()
         .map(human_bytes)
         .unwrap_or_else(|| "unknown".into());

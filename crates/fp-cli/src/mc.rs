@@ -124,6 +124,7 @@ pub fn write_outputs(
             t: f.t,
             obs: &obs,
             density: joint.as_deref(),
+            frame: None,
         })?;
     }
     for (name, values, unit, long) in path_arrays(r, one) {

@@ -71,6 +71,9 @@ pub fn run(path: &Path, out: &Path, threads: Option<usize>, quiet: bool) -> miet
             return Err(miette!("solve failed: {e}"));
         }
     };
+    if let Some(fr) = &summary.frame {
+        write_frame_path(&mut writer, fr, p.grid.dofs).into_diagnostic()?;
+    }
     writer.finish().into_diagnostic()?;
     let sj: Value = serde_json::to_value(&summary).into_diagnostic()?;
     write_json_atomic(&out.join("summary.json"), &sj).into_diagnostic()?;
@@ -113,6 +116,51 @@ pub fn run(path: &Path, out: &Path, threads: Option<usize>, quiet: bool) -> miet
             zpath.display(),
             out.join("summary.json").display()
         );
+    }
+    Ok(())
+}
+
+/// The moving frame's path as variables over `time`: each axis's box edges
+/// (`frame_lo_<axis>`, `frame_hi_<axis>`) and the knee-velocity shear `frame_kshear`.
+pub fn write_frame_path(
+    w: &mut ZarrWriter,
+    fr: &fp_core::run::FrameReport,
+    dofs: fp_core::Dofs,
+) -> std::io::Result<()> {
+    let axes: &[(usize, &str, &str)] = match dofs {
+        fp_core::Dofs::Two => &[
+            (0, "theta_h", "rad"),
+            (1, "theta_k", "rad"),
+            (2, "omega_h", "rad/s"),
+            (3, "omega_k", "rad/s"),
+        ],
+        fp_core::Dofs::One => &[(0, "theta", "rad"), (2, "omega", "rad/s")],
+    };
+    for &(a, name, unit) in axes {
+        let lo: Vec<f64> = fr.lo.iter().map(|b| b[a]).collect();
+        let hi: Vec<f64> = fr.hi.iter().map(|b| b[a]).collect();
+        let what = if a == 3 {
+            "moving frame: lower edge of the sheared knee velocity v = omega_k - kshear omega_h"
+        } else {
+            "moving frame: lower edge of the box"
+        };
+        w.add_1d(&format!("frame_lo_{name}"), "time", &lo, unit, what)?;
+        w.add_1d(
+            &format!("frame_hi_{name}"),
+            "time",
+            &hi,
+            unit,
+            &what.replace("lower", "upper"),
+        )?;
+    }
+    if dofs == fp_core::Dofs::Two {
+        w.add_1d(
+            "frame_kshear",
+            "time",
+            &fr.kshear,
+            "1",
+            "moving frame: knee-velocity shear s in omega_k = v + s omega_h",
+        )?;
     }
     Ok(())
 }

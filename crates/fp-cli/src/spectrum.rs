@@ -162,6 +162,7 @@ pub fn write_modes(
             } else {
                 None
             },
+            frame: None,
         })?;
     }
     w.finish()

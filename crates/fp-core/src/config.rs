@@ -53,6 +53,30 @@ pub struct GridConfig {
     pub theta_k: Option<[f64; 2]>,
     /// Angle window of `theta` (1 DOF).
     pub theta: Option<[f64; 2]>,
+    /// `"fixed"` (default: the grid is the box above) or `"moving"` (a box of `n` cells
+    /// that follows the density inside that domain; [`crate::frame`]).
+    pub frame: Option<FrameKind>,
+    /// Moving frame: half-width of the box in standard deviations (default 5).
+    pub frame_span: Option<f64>,
+    /// Moving frame: steps between frame updates (default 1).
+    pub frame_update_every: Option<usize>,
+    /// Moving frame: shear the knee velocity so the noise is uncorrelated at the mean
+    /// (default false).
+    pub frame_decorrelate: Option<bool>,
+    /// Moving frame: smallest cell width per axis (rad, rad/s; default 1/64 of the lab
+    /// cell).
+    pub frame_min_cell: Option<Vec<f64>>,
+    /// Moving frame: largest cell width per axis (default the lab cell).
+    pub frame_max_cell: Option<Vec<f64>>,
+}
+
+/// `grid.frame`.
+#[derive(Debug, Clone, Copy, Deserialize, Serialize, PartialEq, Eq, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum FrameKind {
+    #[default]
+    Fixed,
+    Moving,
 }
 
 #[derive(Debug, Clone, Copy, Deserialize, Serialize, PartialEq, Eq)]
@@ -230,6 +254,8 @@ pub struct Problem {
     pub limit_state: Option<LimitState>,
     /// Coloured noise: `(tau_c, initial rate)` of the telegraph equation.
     pub telegraph: Option<(f64, crate::operator::telegraph::InitialRate)>,
+    /// Moving-frame settings (`grid.frame = "moving"`); `grid` is then the lab domain.
+    pub frame: Option<crate::frame::FrameParams>,
     /// The config it came from.
     pub config: Config,
 }
@@ -374,6 +400,105 @@ fn build_grid(g: &GridConfig) -> Result<Grid> {
             "4 cell counts [n_theta_h, n_theta_k, n_omega_h, n_omega_k] or 2 [n_theta, n_omega]",
         )),
     }
+}
+
+/// Validate the `grid.frame*` keys.
+fn frame_params(
+    g: &GridConfig,
+    grid: &Grid,
+    kind: ModelKind,
+) -> Result<Option<crate::frame::FrameParams>> {
+    let moving = g.frame.unwrap_or_default() == FrameKind::Moving;
+    let set = [
+        ("grid.frame_span", g.frame_span.is_some()),
+        ("grid.frame_update_every", g.frame_update_every.is_some()),
+        ("grid.frame_decorrelate", g.frame_decorrelate.is_some()),
+        ("grid.frame_min_cell", g.frame_min_cell.is_some()),
+        ("grid.frame_max_cell", g.frame_max_cell.is_some()),
+    ];
+    if !moving {
+        if let Some((key, _)) = set.iter().find(|(_, s)| *s) {
+            return Err(FpError::config(
+                key,
+                "set",
+                "the `grid.frame_*` keys only with `grid.frame = \"moving\"`",
+            ));
+        }
+        return Ok(None);
+    }
+    if kind == ModelKind::Table {
+        return Err(FpError::config(
+            "grid.frame",
+            "\"moving\"",
+            "\"fixed\" for a `table` model: its fields are tabulated on the fixed grid, \
+             and a moving frame needs the drift and diffusion at any state",
+        ));
+    }
+    let mut p = crate::frame::FrameParams::defaults(grid);
+    if let Some(v) = g.frame_span {
+        if !(v.is_finite() && (2.0..=20.0).contains(&v)) {
+            return Err(FpError::config(
+                "grid.frame_span",
+                v,
+                "a half-width in standard deviations in [2, 20] (5 keeps the leak near 1e-6)",
+            ));
+        }
+        p.span = v;
+    }
+    if let Some(k) = g.frame_update_every {
+        if k == 0 {
+            return Err(FpError::config(
+                "grid.frame_update_every",
+                k,
+                "a number of steps >= 1",
+            ));
+        }
+        p.update_every = k;
+    }
+    if let Some(d) = g.frame_decorrelate {
+        if d && grid.dofs == Dofs::One {
+            return Err(FpError::config(
+                "grid.frame_decorrelate",
+                d,
+                "false on a 1-DOF grid (there is one velocity, nothing to decorrelate)",
+            ));
+        }
+        p.decorrelate = d;
+    }
+    let nv = if grid.dofs == Dofs::Two { 4 } else { 2 };
+    let per_axis = |key: &str, v: &Vec<f64>| -> Result<[f64; 4]> {
+        if v.len() != nv || !v.iter().all(|x| x.is_finite() && *x > 0.0) {
+            return Err(FpError::config(
+                key,
+                fmt_vec(v),
+                format!("{nv} cell widths > 0 (rad, rad/s), one per axis"),
+            ));
+        }
+        Ok(if nv == 4 {
+            [v[0], v[1], v[2], v[3]]
+        } else {
+            [v[0], 1.0, v[1], 1.0]
+        })
+    };
+    if let Some(v) = &g.frame_min_cell {
+        p.min_cell = per_axis("grid.frame_min_cell", v)?;
+    }
+    if let Some(v) = &g.frame_max_cell {
+        p.max_cell = per_axis("grid.frame_max_cell", v)?;
+    }
+    for a in 0..4 {
+        if grid.n[a] > 1 && p.min_cell[a] > p.max_cell[a] {
+            return Err(FpError::config(
+                "grid.frame_min_cell",
+                fmt_vec(&p.min_cell[..]),
+                format!(
+                    "widths no larger than `grid.frame_max_cell` ({})",
+                    fmt_vec(&p.max_cell[..])
+                ),
+            ));
+        }
+    }
+    Ok(Some(p))
 }
 
 fn segment(key: &str, base: Segment, c: &Option<SegmentConfig>) -> Result<Segment> {
@@ -1009,7 +1134,9 @@ fn build_problem(c: &Config, base_dir: &Path, tables: Option<TableSource>) -> Re
             Some((tau, c.noise.initial_rate.unwrap_or_default()))
         }
     };
+    let frame = frame_params(&c.grid, &grid, c.model.kind)?;
     Ok(Problem {
+        frame,
         telegraph,
         grid,
         model,

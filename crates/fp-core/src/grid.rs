@@ -46,6 +46,10 @@ pub struct Grid {
     /// Whether each angle axis is the full periodic circle (`true`) or a window with
     /// outflow edges (`false`).
     pub periodic: [bool; 2],
+    /// Shear of the knee-velocity coordinate: the last axis holds `v` with
+    /// `omega_k = v + kshear * omega_h` (0 on every grid but a decorrelating moving frame,
+    /// [`crate::frame`]).
+    pub kshear: f64,
 }
 
 impl Grid {
@@ -73,6 +77,7 @@ impl Grid {
             ],
             dofs: Dofs::Two,
             periodic: [true, true],
+            kshear: 0.0,
         })
     }
 
@@ -97,6 +102,7 @@ impl Grid {
             ],
             dofs: Dofs::One,
             periodic: [true, true],
+            kshear: 0.0,
         })
     }
 

@@ -38,6 +38,7 @@ pub mod config;
 pub mod convergence;
 pub mod error;
 pub mod exact;
+pub mod frame;
 pub mod grid;
 pub mod identify;
 pub mod layout;

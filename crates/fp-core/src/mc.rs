@@ -558,10 +558,12 @@ pub fn summarize(problem: &Problem, r: &McResult) -> McSummary {
         .collect();
     let (limit_state, max_knee) = match (&problem.limit_state, grid.dofs) {
         (Some(ls), Dofs::Two) => {
-            let mk: Vec<Vec<f64>> = marg.iter().map(|m| m[2].clone()).collect();
+            let mk: Vec<(Vec<f64>, f64, f64)> = marg
+                .iter()
+                .map(|m| (m[2].clone(), grid.lo[1], grid.d[1]))
+                .collect();
             // Paths that left a window count as outside the band.
             let res = crate::run::limit_state(
-                grid,
                 ls,
                 &times,
                 &mk,

@@ -17,8 +17,28 @@ pub struct Frame<'a> {
     pub index: usize,
     pub t: f64,
     pub obs: &'a Observables,
-    /// The full normalized density (C order), present when the problem asks for it.
+    /// The full normalized density (C order, on the lab grid), present when the problem
+    /// asks for it.
     pub density: Option<&'a [f64]>,
+    /// The moving frame's box at this time (`None` on a fixed grid).
+    pub frame: Option<crate::frame::FrameBox>,
+}
+
+/// The moving frame's path over the saved times (`summary.json` `frame`).
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct FrameReport {
+    pub kind: &'static str,
+    pub params: crate::frame::FrameParams,
+    /// Box lower and upper edges per axis in frame coordinates and the knee-velocity
+    /// shear at each saved time.
+    pub lo: Vec<[f64; 4]>,
+    pub hi: Vec<[f64; 4]>,
+    pub kshear: Vec<f64>,
+    /// Cells per standard deviation along each axis at `t = 0`.
+    pub cells_per_std_initial: [f64; 4],
+    pub updates: usize,
+    /// Mass that fell outside the box and was restored by the renormalization.
+    pub leak_mass: f64,
 }
 
 /// `p05, p50, p95` over time, in degrees.
@@ -81,6 +101,8 @@ pub struct SolveSummary {
     pub limit_state: Option<LimitStateResult>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub telegraph: Option<TelegraphReport>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub frame: Option<FrameReport>,
     pub warnings: Vec<String>,
 }
 
@@ -151,19 +173,33 @@ pub fn solve_in(
     // Everything parallel runs on `pool` when one is given: a process that forked after
     // using rayon's global pool would deadlock on it (Python data loaders fork).
     let build = || {
-        let p0 = initial_gaussian(
-            &grid,
-            problem.initial_mean,
-            problem.initial_std,
-            problem.scheme.scheme,
-        );
-        let s = Solver::new(
-            grid.clone(),
-            problem.model.clone(),
-            problem.scheme,
-            problem.dt,
-            p0,
-        );
+        let p0 = match problem.frame {
+            None => initial_gaussian(
+                &grid,
+                problem.initial_mean,
+                problem.initial_std,
+                problem.scheme.scheme,
+            ),
+            Some(_) => Vec::new(),
+        };
+        let s = match problem.frame {
+            None => Solver::new(
+                grid.clone(),
+                problem.model.clone(),
+                problem.scheme,
+                problem.dt,
+                p0,
+            ),
+            Some(fp) => Solver::moving(
+                grid.clone(),
+                problem.model.clone(),
+                problem.scheme,
+                problem.dt,
+                problem.initial_mean,
+                problem.initial_std,
+                fp,
+            ),
+        };
         match problem.telegraph {
             Some((tau, rate)) => s.with_telegraph(tau, rate),
             None => s,
@@ -175,8 +211,12 @@ pub fn solve_in(
     };
     let mut times = Vec::new();
     let mut moments = Moments::default();
-    let mut marg_h: Vec<Vec<f64>> = Vec::new();
-    let mut marg_k: Vec<Vec<f64>> = Vec::new();
+    // Angle marginals on the grid they were computed on (the frame's own, moving or not),
+    // with that grid's lower edge and cell width: quantiles and the limit state are taken
+    // from the frame's density itself.
+    let mut marg_h: Vec<(Vec<f64>, f64, f64)> = Vec::new();
+    let mut marg_k: Vec<(Vec<f64>, f64, f64)> = Vec::new();
+    let mut boxes: Vec<crate::frame::FrameBox> = Vec::new();
     let mut marg_w: Vec<Vec<f64>> = Vec::new();
     let mut exit = ExitReport::default();
     for (a, name) in [(0, "theta_h"), (1, "theta_k")] {
@@ -189,23 +229,35 @@ pub fn solve_in(
     }
     let full = problem.full_density;
     let mut on_save = |s: &mut Solver| -> Result<()> {
-        let (obs, density) = match pool {
-            Some(p) => p.install(|| (s.observables(), if full { Some(s.density()) } else { None })),
-            None => (s.observables(), if full { Some(s.density()) } else { None }),
+        let measure = |s: &mut Solver| {
+            let own = s.observables();
+            let lab = s.lab_observables(&own);
+            let density = if full { Some(s.lab_density()) } else { None };
+            (own, lab, density)
+        };
+        let (own, obs, density) = match pool {
+            Some(p) => p.install(|| measure(s)),
+            None => measure(s),
         };
         let t = s.time();
+        let fbox = s.frame_path().and_then(|p| p.last().map(|(_, b)| *b));
         on_frame(&Frame {
             index: times.len(),
             t,
             obs: &obs,
             density: density.as_deref(),
+            frame: fbox,
         })?;
+        if let Some(b) = fbox {
+            boxes.push(b);
+        }
         times.push(t);
         moments.mean.push(obs.mean);
         moments.cov.push(obs.cov);
-        marg_h.push(obs.p_theta_h.clone());
+        let g = s.grid();
+        marg_h.push((own.p_theta_h, g.lo[0], g.d[0]));
+        marg_k.push((own.p_theta_k, g.lo[1], g.d[1]));
         marg_w.push(obs.p_omega.clone());
-        marg_k.push(obs.p_theta_k.clone());
         let e = s.exit_probability();
         exit.theta_h_lower.push(e[0]);
         exit.theta_h_upper.push(e[1]);
@@ -229,11 +281,10 @@ pub fn solve_in(
         problem.dt / 4.0,
     );
     let mut quantiles = std::collections::BTreeMap::new();
-    let band_of = |m: &Vec<Vec<f64>>, axis: Axis| -> Band {
-        let (lo, d) = (grid.lo[axis as usize], grid.d[axis as usize]);
+    let band_of = |m: &Vec<(Vec<f64>, f64, f64)>| -> Band {
         let q = |qq: f64| {
             m.iter()
-                .map(|mm| quantile(mm, lo, d, qq).to_degrees())
+                .map(|(mm, lo, d)| quantile(mm, *lo, *d, qq).to_degrees())
                 .collect()
         };
         Band {
@@ -244,11 +295,11 @@ pub fn solve_in(
     };
     match grid.dofs {
         Dofs::Two => {
-            quantiles.insert("theta_h_deg".to_string(), band_of(&marg_h, Axis::ThetaH));
-            quantiles.insert("theta_k_deg".to_string(), band_of(&marg_k, Axis::ThetaK));
+            quantiles.insert("theta_h_deg".to_string(), band_of(&marg_h));
+            quantiles.insert("theta_k_deg".to_string(), band_of(&marg_k));
         }
         Dofs::One => {
-            quantiles.insert("theta_deg".to_string(), band_of(&marg_h, Axis::ThetaH));
+            quantiles.insert("theta_deg".to_string(), band_of(&marg_h));
         }
     }
     let limit_state = problem.limit_state.map(|ls| {
@@ -259,7 +310,6 @@ pub fn solve_in(
             .map(|(a, b)| a + b)
             .collect();
         limit_state(
-            &grid,
             &ls,
             &times,
             &marg_k,
@@ -322,7 +372,14 @@ pub fn solve_in(
             diag.min_density
         ));
     }
-    if diag.max_cross_positivity_violations > 0 {
+    if diag.max_cross_positivity_violations > 0 && problem.frame.is_some() {
+        warnings.push(format!(
+            "on up to {} cells per step the noise correlation |D34| exceeded D33 dwk/dwh or \
+             D44 dwh/dwk in the moving frame, so part of the cross term used the non-positive \
+             central difference; `grid.frame_decorrelate = true` removes most of it",
+            diag.max_cross_positivity_violations,
+        ));
+    } else if diag.max_cross_positivity_violations > 0 {
         warnings.push(format!(
             "on up to {} cells per step the noise correlation |D34| exceeded D33 dwk/dwh or \
              D44 dwh/dwk, so part of the cross term used the non-positive central difference; \
@@ -341,8 +398,26 @@ pub fn solve_in(
             exit.windows.join(", ")
         ));
     }
+    if diag.frame_leak_mass > 1e-6 {
+        warnings.push(format!(
+            "mass {:.2e} fell outside the moving frame's box and was restored by the \
+             renormalization; raise `grid.frame_span` or `grid.frame_max_cell`",
+            diag.frame_leak_mass
+        ));
+    }
+    let frame = problem.frame.map(|fp| FrameReport {
+        kind: "moving",
+        params: fp,
+        lo: boxes.iter().map(|b| b.lo).collect(),
+        hi: boxes.iter().map(|b| b.hi).collect(),
+        kshear: boxes.iter().map(|b| b.kshear).collect(),
+        cells_per_std_initial: crate::frame::cells_per_std(problem),
+        updates: diag.frame_updates,
+        leak_mass: diag.frame_leak_mass,
+    });
     let cells = grid.cells();
     Ok(SolveSummary {
+        frame,
         version: crate::VERSION.to_string(),
         model: problem.model.name().to_string(),
         dofs: grid.dofs,
@@ -425,20 +500,19 @@ fn front_speeds(grid: &Grid, times: &[f64], p_omega: &[Vec<f64>]) -> [f64; 2] {
     out
 }
 
+/// `marg_k[t] = (knee marginal, its lower edge, its cell width)`.
 pub(crate) fn limit_state(
-    grid: &Grid,
     ls: &LimitState,
     times: &[f64],
-    marg_k: &[Vec<f64>],
+    marg_k: &[(Vec<f64>, f64, f64)],
     exit_k: &[f64],
     band: &Band,
 ) -> LimitStateResult {
-    let (lo, d) = (grid.lo[1], grid.d[1]);
     let (a, b) = (ls.band_deg[0].to_radians(), ls.band_deg[1].to_radians());
     let probs: Vec<f64> = marg_k
         .iter()
         .zip(exit_k)
-        .map(|(m, e)| mass_outside(m, lo, d, a, b) + e)
+        .map(|((m, lo, d), e)| mass_outside(m, *lo, *d, a, b) + e)
         .collect();
     let mut i_star = 0;
     for (i, &v) in band.p50.iter().enumerate() {

@@ -244,8 +244,12 @@ pub fn angle_pass(
                 }
                 wk.ck.clear();
                 for l in 0..nl {
-                    wk.ck
-                        .push(grid.centre(Axis::OmegaK, lb * blk.b[3] + l % e3) * dt / grid.d[1]);
+                    let mut wk_speed = grid.centre(Axis::OmegaK, lb * blk.b[3] + l % e3);
+                    if grid.kshear != 0.0 {
+                        // Sheared knee velocity of a moving frame: omega_k = v + s omega_h.
+                        wk_speed += grid.kshear * grid.centre(Axis::OmegaH, kb * blk.b[2] + l / e3);
+                    }
+                    wk.ck.push(wk_speed * dt / grid.d[1]);
                 }
                 let (mut maxc, mut maxn) = (0.0f64, 0usize);
                 let remap = params.scheme == Scheme::HighOrder;

@@ -7,6 +7,7 @@ use std::time::Instant;
 use rayon::prelude::*;
 
 use crate::error::{FpError, Result};
+use crate::frame::{choose_box, FrameBox, FrameParams, ShearedModel};
 use crate::grid::{alloc_density, wrap_angle, Axis, Grid};
 use crate::layout::Blocking;
 use crate::model::Model;
@@ -43,6 +44,9 @@ pub struct StepInfo {
     pub drift_substeps: usize,
     /// Cells where the positive cross splitting did not apply (`high_order`).
     pub cross_positivity_violations: usize,
+    /// Mass that crossed a moving frame's non-physical box edges during this step (the
+    /// frame's leak; restored by the renormalization; zero on a fixed grid).
+    pub frame_leak: f64,
 }
 
 /// Aggregates of [`StepInfo`] over a run.
@@ -73,6 +77,11 @@ pub struct Diagnostics {
     pub max_drift_substeps: usize,
     /// Largest per-step count of cells where the positive cross splitting did not apply.
     pub max_cross_positivity_violations: usize,
+    /// Moving frame: number of frame updates (remaps) and the total mass that fell
+    /// outside the box (through its non-physical edges or in a remap) and was restored
+    /// by the renormalization. Zero on a fixed grid.
+    pub frame_updates: usize,
+    pub frame_leak_mass: f64,
 }
 
 impl Default for Diagnostics {
@@ -93,6 +102,8 @@ impl Default for Diagnostics {
             exit_mass: 0.0,
             max_drift_substeps: 0,
             max_cross_positivity_violations: 0,
+            frame_updates: 0,
+            frame_leak_mass: 0.0,
         }
     }
 }
@@ -103,12 +114,13 @@ impl Diagnostics {
         let upd = |m: &mut f64, v: f64| *m = m.max(v);
         upd(
             &mut self.max_abs_error_before_renorm,
-            (s.mass_before_renorm - s.mass_expected).abs(),
+            (s.mass_before_renorm + s.frame_leak - s.mass_expected).abs(),
         );
         upd(
             &mut self.advection_max_abs_change,
-            (s.mass_after_advection + s.exit_mass - s.mass_in).abs(),
+            (s.mass_after_advection + s.exit_mass + s.frame_leak - s.mass_in).abs(),
         );
+        self.frame_leak_mass += s.frame_leak;
         self.exit_mass += s.exit_mass;
         self.max_drift_substeps = self.max_drift_substeps.max(s.drift_substeps);
         self.max_cross_positivity_violations = self
@@ -212,15 +224,29 @@ fn gaussian(grid: &Grid, mean: [f64; 4], std: [f64; 4], averages: bool) -> Vec<f
         .map(axis_vals)
         .collect();
     let mut p = alloc_density(grid.cells());
-    p.par_chunks_mut(pl).enumerate().for_each(|(ip, plane)| {
-        let (a, b) = (ip / nk, ip % nk);
-        let ab = g[0][a] * g[1][b];
-        for i in 0..nwh {
-            for j in 0..nwk {
-                plane[i * nwk + j] = ab * g[2][i] * g[3][j];
+    if grid.kshear != 0.0 {
+        // Sheared knee velocity (moving frame): `omega_k = v + s omega_h`, so the velocity
+        // factor `g_3(omega_h) g_4(v + s omega_h)` is not a product over the grid axes;
+        // its cell averages are taken by the same Gauss–Legendre rule in both directions.
+        let pw = sheared_velocity_factor(grid, mean, std, averages, &X, &W);
+        p.par_chunks_mut(pl).enumerate().for_each(|(ip, plane)| {
+            let (a, b) = (ip / nk, ip % nk);
+            let ab = g[0][a] * g[1][b];
+            for (v, &w) in plane.iter_mut().zip(&pw) {
+                *v = ab * w;
             }
-        }
-    });
+        });
+    } else {
+        p.par_chunks_mut(pl).enumerate().for_each(|(ip, plane)| {
+            let (a, b) = (ip / nk, ip % nk);
+            let ab = g[0][a] * g[1][b];
+            for i in 0..nwh {
+                for j in 0..nwk {
+                    plane[i * nwk + j] = ab * g[2][i] * g[3][j];
+                }
+            }
+        });
+    }
     let s: f64 = p
         .par_chunks(pl)
         .map(|c| c.iter().sum::<f64>())
@@ -230,6 +256,67 @@ fn gaussian(grid: &Grid, mean: [f64; 4], std: [f64; 4], averages: bool) -> Vec<f
     let f = 1.0 / (s * grid.dv());
     p.par_iter_mut().for_each(|v| *v *= f);
     p
+}
+
+/// Cell values of `exp(-(w - m_3)^2 / 2 s_3^2 - (v + k w - m_4)^2 / 2 s_4^2)` on the
+/// `(omega_h, v)` plane of a sheared grid (`k = grid.kshear`): centre values, or cell
+/// averages by 8-point Gauss–Legendre on 4 sub-intervals per direction.
+fn sheared_velocity_factor(
+    grid: &Grid,
+    mean: [f64; 4],
+    std: [f64; 4],
+    averages: bool,
+    x: &[f64; 4],
+    w: &[f64; 4],
+) -> Vec<f64> {
+    let (nwh, nwk) = (grid.n[2], grid.n[3]);
+    let k = grid.kshear;
+    let f = |wh: f64, v: f64| -> f64 {
+        let a = (wh - mean[2]) / std[2];
+        let b = (v + k * wh - mean[3]) / std[3];
+        (-0.5 * (a * a + b * b)).exp()
+    };
+    const SUB: usize = 4;
+    // Nodes and weights on [0, 1] of the composite rule.
+    let mut nodes = Vec::with_capacity(8 * SUB);
+    for q in 0..SUB {
+        for i in 0..4 {
+            for sgn in [-1.0, 1.0] {
+                nodes.push(((q as f64 + 0.5 + sgn * 0.5 * x[i]) / SUB as f64, w[i] * 0.5 / SUB as f64));
+            }
+        }
+    }
+    let mut out = vec![0.0; nwh * nwk];
+    out.par_chunks_mut(nwk).enumerate().for_each(|(i, row)| {
+        for (j, r) in row.iter_mut().enumerate() {
+            if !averages {
+                *r = f(grid.centre(Axis::OmegaH, i), grid.centre(Axis::OmegaK, j));
+                continue;
+            }
+            let (a0, b0) = (grid.face(Axis::OmegaH, i), grid.face(Axis::OmegaK, j));
+            let mut s = 0.0;
+            for &(u, wu) in &nodes {
+                let wh = a0 + u * grid.d[2];
+                for &(t, wt) in &nodes {
+                    s += wu * wt * f(wh, b0 + t * grid.d[3]);
+                }
+            }
+            *r = s;
+        }
+    });
+    out
+}
+
+/// The model as a frame with shear `s` sees it.
+fn frame_model(inner: &Arc<dyn Model>, s: f64) -> Arc<dyn Model> {
+    if s == 0.0 {
+        inner.clone()
+    } else {
+        Arc::new(ShearedModel {
+            inner: inner.clone(),
+            s,
+        })
+    }
 }
 
 /// The splitting solver for one problem: owns the density and advances it.
@@ -252,6 +339,22 @@ pub struct Solver {
     steps: usize,
     diag: Diagnostics,
     telegraph: Option<TelegraphState>,
+    /// Which window edges (`theta_h` lower, upper, `theta_k` lower, upper) are exits;
+    /// the others are a moving frame's box edges, whose outflow is leak.
+    exit_edges: [bool; 4],
+    moving: Option<MovingFrame>,
+}
+
+/// State of a moving-frame solve ([`crate::frame`]).
+struct MovingFrame {
+    /// The lab domain: windows, output axes.
+    lab: Grid,
+    params: FrameParams,
+    /// The model in lab coordinates (the solver's `model` is its sheared view).
+    inner: Arc<dyn Model>,
+    current: FrameBox,
+    /// Frames used so far: `(time from which it is used, box)`.
+    path: Vec<(f64, FrameBox)>,
 }
 
 /// State of a telegraph (coloured-noise) solve: the rate and the previous density.
@@ -295,7 +398,98 @@ impl Solver {
             steps: 0,
             diag: Diagnostics::default(),
             telegraph: None,
+            exit_edges: [true; 4],
+            moving: None,
         }
+    }
+
+    /// A solver on a moving frame over the lab domain `lab`, starting from the Gaussian
+    /// with diagonal covariance `(mean, std)` at `t = 0` ([`crate::frame`]).
+    pub fn moving(
+        lab: Grid,
+        model: Arc<dyn Model>,
+        params: SchemeParams,
+        dt: f64,
+        mean: [f64; 4],
+        std: [f64; 4],
+        frame: FrameParams,
+    ) -> Self {
+        let mut cov = [[0.0; 4]; 4];
+        for a in 0..4 {
+            cov[a][a] = std[a] * std[a];
+        }
+        let horizon = frame.update_every as f64 * dt;
+        let b = choose_box(&lab, &*model, mean, cov, horizon, &frame, None);
+        let grid = b.grid(&lab);
+        let p0 = initial_gaussian(&grid, mean, std, params.scheme);
+        let view = frame_model(&model, b.kshear);
+        let mut s = Solver::new(grid, view, params, dt, p0);
+        s.exit_edges = b.exit_edges(&lab);
+        s.moving = Some(MovingFrame {
+            lab,
+            params: frame,
+            inner: model,
+            current: b,
+            path: vec![(0.0, b)],
+        });
+        s
+    }
+
+    /// The moving frame's boxes so far, `(time from which each is used, box)`; `None` on
+    /// a fixed grid.
+    pub fn frame_path(&self) -> Option<&[(f64, FrameBox)]> {
+        self.moving.as_ref().map(|m| &m.path[..])
+    }
+
+    /// The lab domain: the grid itself on a fixed frame.
+    pub fn lab_grid(&self) -> &Grid {
+        self.moving.as_ref().map_or(&self.grid, |m| &m.lab)
+    }
+
+    /// Move to the box chosen from the current moments (no-op when it is unchanged).
+    fn update_frame(&mut self) {
+        let obs = self.observables();
+        let (kshear, lab_grid) = {
+            let m = self.moving.as_ref().unwrap();
+            (self.grid.kshear, m.lab.clone())
+        };
+        let (mean, cov) = crate::frame::to_lab(obs.mean, obs.cov, kshear);
+        let (b, view) = {
+            let m = self.moving.as_ref().unwrap();
+            let horizon = m.params.update_every as f64 * self.dt;
+            let b = choose_box(&lab_grid, &*m.inner, mean, cov, horizon, &m.params, Some(&m.current));
+            if b == m.current {
+                return;
+            }
+            (b, frame_model(&m.inner, b.kshear))
+        };
+        let new_grid = b.grid(&lab_grid);
+        self.apply_scale();
+        let mut c = alloc_density(self.p.len());
+        self.blk.to_c_order(&self.p, &mut c);
+        // A telegraph density may be negative: remap it without the positivity limiter.
+        let positive = self.telegraph.is_none();
+        let (pn, lost) = crate::frame::remap_density(&self.grid, &new_grid, &c, positive);
+        self.blk.to_blocked(&pn, &mut self.p);
+        if let Some(tel) = self.telegraph.as_mut() {
+            self.blk.to_c_order(&tel.v, &mut c);
+            let (vn, _) = crate::frame::remap_density(&self.grid, &new_grid, &c, false);
+            self.blk.to_blocked(&vn, &mut tel.v);
+        }
+        // Restore the mass that fell outside the new box (the leak) at the next read.
+        let kept = self.survival - lost;
+        if lost != 0.0 && kept > 0.0 {
+            self.scale = self.survival / kept;
+        }
+        self.diag.frame_leak_mass += lost;
+        self.diag.frame_updates += 1;
+        self.grid = new_grid;
+        self.model = view;
+        self.exit_edges = b.exit_edges(&lab_grid);
+        let t = self.t;
+        let m = self.moving.as_mut().unwrap();
+        m.current = b;
+        m.path.push((t, b));
     }
 
     /// Turn this solver into a telegraph-equation solver with correlation time `tau_c`
@@ -376,11 +570,36 @@ impl Solver {
         o
     }
 
+    /// [`observables`](Self::observables) as the lab sees them: on a moving frame,
+    /// moments in lab coordinates and marginals remapped onto the lab axes
+    /// ([`crate::frame::observables_to_lab`]); on a fixed grid the same values.
+    pub fn lab_observables(&self, frame_obs: &Observables) -> Observables {
+        match &self.moving {
+            None => frame_obs.clone(),
+            Some(m) => crate::frame::observables_to_lab(&self.grid, &m.lab, frame_obs),
+        }
+    }
+
+    /// The density on the lab grid (C order): [`density`](Self::density) on a fixed
+    /// grid, remapped from the moving frame otherwise.
+    pub fn lab_density(&mut self) -> Vec<f64> {
+        let d = self.density();
+        match &self.moving {
+            None => d,
+            Some(m) => crate::frame::remap_density(&self.grid, &m.lab, &d, true).0,
+        }
+    }
+
     /// Advance one step `dt`.
     ///
     /// # Errors
     /// [`FpError::NonFiniteDensity`] if the density stops being finite.
     pub fn step(&mut self) -> Result<StepInfo> {
+        if let Some(m) = &self.moving {
+            if self.steps > 0 && self.steps % m.params.update_every == 0 {
+                self.update_frame();
+            }
+        }
         let info = if self.telegraph.is_some() {
             self.telegraph_step()
         } else {
@@ -498,8 +717,16 @@ impl Solver {
         };
         self.steps += 1;
         self.t = self.steps as f64 * dt;
-        let exit_mass: f64 = a.exit.iter().sum();
-        for (x, y) in self.exit.iter_mut().zip(a.exit) {
+        let mut exits = a.exit;
+        let mut frame_leak = 0.0;
+        for (e, &is_exit) in exits.iter_mut().zip(&self.exit_edges) {
+            if !is_exit {
+                frame_leak += *e;
+                *e = 0.0;
+            }
+        }
+        let exit_mass: f64 = exits.iter().sum();
+        for (x, y) in self.exit.iter_mut().zip(exits) {
             *x += y;
         }
         self.survival -= exit_mass;
@@ -520,6 +747,7 @@ impl Solver {
             mass_expected: self.survival,
             drift_substeps: v.drift_substeps,
             cross_positivity_violations: v.cross_positivity_violations,
+            frame_leak,
         }
     }
 

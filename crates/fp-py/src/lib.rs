@@ -280,7 +280,11 @@ impl Problem_ {
             }
         };
         let summary_json = serde_json::to_value(&summary).unwrap();
-        if let (Some(w), Some(dir)) = (writer, &out) {
+        if let (Some(mut w), Some(dir)) = (writer, &out) {
+            if let Some(fr) = &summary.frame {
+                fp_cli::solve::write_frame_path(&mut w, fr, problem.grid.dofs)
+                    .map_err(|e| FpErrorPy::new_err(e.to_string()))?;
+            }
             w.finish().map_err(|e| FpErrorPy::new_err(e.to_string()))?;
             fp_cli::output::write_json_atomic(&dir.join("summary.json"), &summary_json)
                 .map_err(|e| FpErrorPy::new_err(e.to_string()))?;

@@ -1,0 +1,507 @@
+//! The density-following (moving) grid: `[grid] frame = "moving"`.
+//!
+//! A fixed box must hold the whole swing, while the density at any instant fills a small
+//! part of it. The moving frame spends the same `grid.n` cells on a box that follows the
+//! density: centred on its current mean, each axis as wide as `span` standard deviations
+//! on either side (plus the distance the mean will travel before the next update), and,
+//! optionally, with the knee velocity replaced by a sheared coordinate in which the local
+//! noise is uncorrelated. The method is written out in `docs/moving-frame.md`.
+//!
+//! **Frame.** A frame is the affine map from grid coordinates
+//! `y = (theta_h, theta_k, omega_h, v)` to the lab state,
+//!
+//! ```text
+//! theta_h = y_1,  theta_k = y_2,  omega_h = y_3,  omega_k = v + s omega_h,
+//! ```
+//!
+//! with the grid a uniform box `[lo_a, hi_a]` in `y` ([`FrameBox`]; `s` is
+//! [`Grid::kshear`]). The Jacobian is 1, so the density in `y` *is* the lab density.
+//! Between updates the frame is constant in time, so the equation in `y` is the lab
+//! Fokker–Planck equation with transformed coefficients, and it is solved by the same
+//! split operators: `theta_h` is advected with speed `omega_h`, `theta_k` with speed
+//! `v + s omega_h` (both constant along angle lines, so the remap stays exact in time),
+//! the velocity drift is `(a_3, a_4 - s a_3)` and the diffusion
+//! `D' = T^-1 D T^-T`: `D'_33 = D_33`, `D'_34 = D_34 - s D_33`,
+//! `D'_44 = D_44 - 2 s D_34 + s^2 D_33` ([`ShearedModel`]). All of this is exact.
+//!
+//! **Decorrelation** (optional, off by default: on the example swing it removes most
+//! negative values but widens the knee band; `docs/moving-frame.md` has the numbers).
+//! With `frame_decorrelate`, `s = D_34 / D_33` at the density's mean,
+//! which makes `D'_34 = 0` there; the two-link `D` depends on the knee angle through the
+//! mass matrix, so over the box `D'_34` is small but not zero — what is approximated is
+//! only how small the cross term is, not the equation. That is what makes the positive
+//! cross-diffusion splitting of `high_order` applicable on the swing leg, where no
+//! axis-aligned velocity grid does.
+//!
+//! **Updates.** Every `frame_update_every` steps the mean and covariance of the density
+//! are computed; the next box is chosen from them ([`choose_box`]) and the density (and
+//! the telegraph rate) is moved onto it by a conservative, positive, third-order remap
+//! ([`remap_density`], one axis at a time through [`crate::operator::regrid`]). Mass is
+//! conserved to round-off when the new box holds the old support; what falls outside
+//! (the frame's leak, exponentially small for `span >= 5`) is reported and restored by the
+//! renormalization, like the fixed grid's wall losses. Edges of the box that lie on a
+//! window edge of the lab domain (`grid.theta_h` / `grid.theta_k`) are outflow edges with
+//! exits counted as on the fixed grid; other box edges are not physical and what crosses
+//! them is leak.
+//!
+//! **Outputs.** Moments, quantiles and the limit state are computed from the frame's own
+//! density; the marginals written to `solution.zarr` are remapped conservatively onto the
+//! fixed lab axes given by the `[grid]` ranges with `grid.n` cells.
+
+use std::sync::Arc;
+
+use rayon::prelude::*;
+
+use crate::grid::{Axis, Dofs, Grid};
+use crate::model::{Model, VelDiffusion};
+use crate::observables::Observables;
+use crate::operator::regrid::{regrid_line, Line, RegridWork};
+
+/// Settings of the moving frame (`[grid]` keys `frame_*`).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct FrameParams {
+    /// Half-width of the box in standard deviations.
+    pub span: f64,
+    /// Steps between frame updates.
+    pub update_every: usize,
+    /// Use the sheared knee velocity that decorrelates the noise.
+    pub decorrelate: bool,
+    /// Smallest and largest cell widths per axis (rad, rad/s).
+    pub min_cell: [f64; 4],
+    pub max_cell: [f64; 4],
+}
+
+impl FrameParams {
+    /// Defaults for a lab grid: span 5, update every step, no decorrelation,
+    /// cells between 1/64 of the lab cells and the lab cells themselves (so the moving
+    /// grid is never coarser than the fixed one).
+    pub fn defaults(lab: &Grid) -> Self {
+        FrameParams {
+            span: 5.0,
+            update_every: 1,
+            decorrelate: false,
+            min_cell: lab.d.map(|d| d / 64.0),
+            max_cell: lab.d,
+        }
+    }
+}
+
+/// One frame: the box in grid coordinates and the knee-velocity shear.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct FrameBox {
+    pub lo: [f64; 4],
+    pub hi: [f64; 4],
+    /// `s` in `omega_k = v + s omega_h`.
+    pub kshear: f64,
+}
+
+impl FrameBox {
+    /// The grid of this box with the lab grid's cell counts. Angle axes are windows
+    /// (outflow edges); velocity axes have zero-flux walls.
+    pub fn grid(&self, lab: &Grid) -> Grid {
+        let mut g = lab.clone();
+        for a in 0..4 {
+            if lab.n[a] > 1 {
+                g.lo[a] = self.lo[a];
+                g.d[a] = (self.hi[a] - self.lo[a]) / lab.n[a] as f64;
+            }
+        }
+        for a in 0..2 {
+            if lab.n[a] > 1 {
+                g.periodic[a] = false;
+            }
+        }
+        g.kshear = self.kshear;
+        g
+    }
+
+    /// Which box edges (`theta_h` lower, upper, `theta_k` lower, upper) lie on an
+    /// outflow edge of the lab domain, so that what crosses them is an exit.
+    pub fn exit_edges(&self, lab: &Grid) -> [bool; 4] {
+        let mut e = [false; 4];
+        for a in 0..2 {
+            if lab.n[a] > 1 && !lab.periodic[a] {
+                let tol = 1e-12 * lab.d[a];
+                e[2 * a] = (self.lo[a] - lab.lo[a]).abs() <= tol;
+                e[2 * a + 1] = (self.hi[a] - lab.hi(axis(a))).abs() <= tol;
+            }
+        }
+        e
+    }
+}
+
+fn axis(a: usize) -> Axis {
+    [Axis::ThetaH, Axis::ThetaK, Axis::OmegaH, Axis::OmegaK][a]
+}
+
+/// The knee-velocity shear `s = D34 / D33` that makes the noise uncorrelated at `x`
+/// (0 when `D33 = 0`).
+pub fn decorrelating_shear(model: &dyn Model, x: [f64; 4]) -> f64 {
+    let d = model.diffusion(x);
+    if d.d33 > 0.0 && d.d34.is_finite() {
+        d.d34 / d.d33
+    } else {
+        0.0
+    }
+}
+
+/// Moments in lab coordinates from moments in the coordinates of a frame with shear `s`
+/// (`omega_k = v + s omega_h`): `m = T y`, `C = T C_y T^T`.
+pub fn to_lab(mean: [f64; 4], cov: [[f64; 4]; 4], s: f64) -> ([f64; 4], [[f64; 4]; 4]) {
+    if s == 0.0 {
+        return (mean, cov);
+    }
+    let mut t = [[0.0; 4]; 4];
+    for (a, row) in t.iter_mut().enumerate() {
+        row[a] = 1.0;
+    }
+    t[3][2] = s;
+    transform(&t, mean, cov)
+}
+
+/// Moments in frame coordinates (`v = omega_k - s omega_h`) from lab moments.
+pub fn to_frame(mean: [f64; 4], cov: [[f64; 4]; 4], s: f64) -> ([f64; 4], [[f64; 4]; 4]) {
+    if s == 0.0 {
+        return (mean, cov);
+    }
+    let mut t = [[0.0; 4]; 4];
+    for (a, row) in t.iter_mut().enumerate() {
+        row[a] = 1.0;
+    }
+    t[3][2] = -s;
+    transform(&t, mean, cov)
+}
+
+fn transform(t: &[[f64; 4]; 4], m: [f64; 4], c: [[f64; 4]; 4]) -> ([f64; 4], [[f64; 4]; 4]) {
+    let mut mo = [0.0; 4];
+    let mut co = [[0.0; 4]; 4];
+    for i in 0..4 {
+        for j in 0..4 {
+            mo[i] += t[i][j] * m[j];
+        }
+    }
+    for i in 0..4 {
+        for j in 0..4 {
+            let mut s = 0.0;
+            for k in 0..4 {
+                for l in 0..4 {
+                    s += t[i][k] * c[k][l] * t[j][l];
+                }
+            }
+            co[i][j] = s;
+        }
+    }
+    (mo, co)
+}
+
+/// Choose the box for the next `horizon` seconds from the density's lab mean and
+/// covariance.
+///
+/// In frame coordinates (shear from [`decorrelating_shear`] at the mean, or 0), axis `a`
+/// gets `[min(m_a, m'_a) - span s_a, max(m_a, m'_a) + span s_a]`, where `m'` is the mean
+/// carried along the noiseless flow for `horizon` (RK4) and `s_a` bounds the standard
+/// deviation over the horizon: `sigma_theta + horizon sigma_omega` for the angles,
+/// `sqrt(sigma_omega^2 + 2 D'_aa horizon)` for the velocities. Cell widths are clamped to
+/// `[min_cell, max_cell]` about the box centre.
+///
+/// With the previous box `prev`, an axis keeps its width while the target width lies in
+/// `[w / SHRINK, w]` and moves by a whole number of cells (so the remap along it is an
+/// exact copy and adds no numerical diffusion); outside that range it is resized to
+/// `GROW` times the target. Angle boxes are finally slid and clipped into the lab window
+/// (their edges then are the window's outflow edges) or into `[-2 pi, 2 pi]` on the
+/// circle.
+pub fn choose_box(
+    lab: &Grid,
+    model: &dyn Model,
+    mean: [f64; 4],
+    cov: [[f64; 4]; 4],
+    horizon: f64,
+    params: &FrameParams,
+    prev: Option<&FrameBox>,
+) -> FrameBox {
+    let s = if params.decorrelate && lab.dofs == Dofs::Two {
+        decorrelating_shear(model, mean)
+    } else {
+        0.0
+    };
+    // The mean carried forward by the noiseless flow.
+    let sub = 4usize;
+    let mut x = mean;
+    if horizon > 0.0 {
+        for _ in 0..sub {
+            x = crate::noiseless::rk4_step(model, x, horizon / sub as f64);
+        }
+    }
+    let (m0, c) = to_frame(mean, cov, s);
+    let (m1, _) = to_frame(x, cov, s);
+    let dd = {
+        let d = model.diffusion(mean);
+        let sheared = shear_diffusion(d, s);
+        [0.0, 0.0, sheared.d33, sheared.d44]
+    };
+    let sd = |a: usize| c[a][a].max(0.0).sqrt();
+    let mut lo = [0.0; 4];
+    let mut hi = [0.0; 4];
+    for a in 0..4 {
+        if lab.n[a] < 2 {
+            lo[a] = lab.lo[a];
+            hi[a] = lab.hi(axis(a));
+            continue;
+        }
+        let sigma = if a < 2 {
+            sd(a) + horizon * sd(a + 2)
+        } else {
+            (sd(a) * sd(a) + 2.0 * dd[a] * horizon).sqrt()
+        };
+        let (a0, a1) = (m0[a].min(m1[a]), m0[a].max(m1[a]));
+        let (mut l, mut h) = (a0 - params.span * sigma, a1 + params.span * sigma);
+        let n = lab.n[a] as f64;
+        let clamp = |w: f64| w.clamp(params.min_cell[a] * n, params.max_cell[a] * n);
+        let centre = 0.5 * (l + h);
+        let target = clamp(h - l);
+        let same_coords = a != 3 || prev.is_some_and(|p| p.kshear == s);
+        match prev {
+            // Keep the previous cell width while the target lies within [1/SHRINK, 1]
+            // of it, and move by whole cells: the remap is then an exact copy.
+            Some(p) if same_coords && target <= p.hi[a] - p.lo[a] && target * SHRINK >= p.hi[a] - p.lo[a] => {
+                let d = (p.hi[a] - p.lo[a]) / n;
+                let k = ((centre - 0.5 * (p.hi[a] - p.lo[a]) - p.lo[a]) / d).round();
+                l = p.lo[a] + k * d;
+                h = p.hi[a] + k * d;
+            }
+            // Otherwise resize, with headroom so the next few updates keep the width.
+            Some(_) => {
+                let w = clamp(target * GROW);
+                l = centre - 0.5 * w;
+                h = centre + 0.5 * w;
+            }
+            None => {
+                l = centre - 0.5 * target;
+                h = centre + 0.5 * target;
+            }
+        }
+        if !(l.is_finite() && h.is_finite()) {
+            l = lab.lo[a];
+            h = lab.hi(axis(a));
+        }
+        if a < 2 {
+            let (wl, wh) = if lab.periodic[a] {
+                (-2.0 * std::f64::consts::PI, 2.0 * std::f64::consts::PI)
+            } else {
+                (lab.lo[a], lab.hi(axis(a)))
+            };
+            // Keep the width where possible: slide into the window, then clip.
+            if l < wl {
+                h += wl - l;
+                l = wl;
+            }
+            if h > wh {
+                l -= h - wh;
+                h = wh;
+            }
+            l = l.max(wl);
+        }
+        lo[a] = l;
+        hi[a] = h;
+    }
+    FrameBox { lo, hi, kshear: s }
+}
+
+/// Hysteresis of the box width: shrink only when the target is this factor narrower.
+pub const SHRINK: f64 = 1.3;
+/// Headroom of a resized box.
+pub const GROW: f64 = 1.1;
+
+/// `D' = T^-1 D T^-T` for `omega_k = v + s omega_h`.
+pub fn shear_diffusion(d: VelDiffusion, s: f64) -> VelDiffusion {
+    if s == 0.0 {
+        return d;
+    }
+    VelDiffusion {
+        d33: d.d33,
+        d34: d.d34 - s * d.d33,
+        d44: d.d44 - 2.0 * s * d.d34 + s * s * d.d33,
+    }
+}
+
+/// A model seen in sheared velocity coordinates `y = (theta_h, theta_k, omega_h, v)`,
+/// `omega_k = v + s omega_h`: drift `(a_3, a_4 - s a_3)` and diffusion
+/// [`shear_diffusion`], both evaluated at the lab state. Its plane coefficients come
+/// from the pointwise default of [`Model::fill_velocity_plane`], which reads the grid's
+/// (sheared) coordinates.
+pub struct ShearedModel {
+    pub inner: Arc<dyn Model>,
+    pub s: f64,
+}
+
+impl ShearedModel {
+    fn lab(&self, y: [f64; 4]) -> [f64; 4] {
+        [y[0], y[1], y[2], y[3] + self.s * y[2]]
+    }
+}
+
+impl Model for ShearedModel {
+    fn name(&self) -> &str {
+        self.inner.name()
+    }
+    fn accel(&self, y: [f64; 4]) -> [f64; 2] {
+        let a = self.inner.accel(self.lab(y));
+        [a[0], a[1] - self.s * a[0]]
+    }
+    fn diffusion(&self, y: [f64; 4]) -> VelDiffusion {
+        shear_diffusion(self.inner.diffusion(self.lab(y)), self.s)
+    }
+    fn diffusion_varies_with_velocity(&self) -> bool {
+        self.inner.diffusion_varies_with_velocity()
+    }
+}
+
+/// Remap a C-order array of cell averages from grid `from` to grid `to` (same
+/// degrees of freedom; any cell counts, boxes and shears), one axis at a time:
+/// `omega_h`, then the knee velocity (each `omega_h` line shifted by
+/// `(s_from - s_to) omega_h` at its cell centre, which is second order in the
+/// `omega_h` cell width), then `theta_h`, `theta_k` ([`regrid_line`]). Returns the new
+/// array and the mass (`sum p dV`) that fell outside `to`.
+pub fn remap_density(from: &Grid, to: &Grid, p: &[f64], positive: bool) -> (Vec<f64>, f64) {
+    assert_eq!(p.len(), from.cells(), "remap_density: length");
+    let mut cur = p.to_vec();
+    let mut n = from.n;
+    let mut lo = from.lo;
+    let mut d = from.d;
+    let mut lost = 0.0;
+    let ds = from.kshear - to.kshear;
+    for a in [2usize, 3, 0, 1] {
+        let same = n[a] == to.n[a] && lo[a] == to.lo[a] && d[a] == to.d[a] && (a != 3 || ds == 0.0);
+        if same {
+            continue;
+        }
+        if n[a] == 1 && to.n[a] == 1 {
+            continue;
+        }
+        let inner: usize = n[a + 1..].iter().product();
+        let outer: usize = n[..a].iter().product();
+        let src_line = |o: usize| -> Line {
+            let mut l = Line {
+                lo: lo[a],
+                d: d[a],
+                n: n[a],
+            };
+            if a == 3 && ds != 0.0 {
+                // `o` runs over (theta_h, theta_k, omega_h); omega_h is already on `to`.
+                let ih = o % n[2];
+                let wh = to.lo[2] + (ih as f64 + 0.5) * to.d[2];
+                l.lo += ds * wh;
+            }
+            l
+        };
+        let to_line = Line {
+            lo: to.lo[a],
+            d: to.d[a],
+            n: to.n[a],
+        };
+        let (na, ma) = (n[a], to.n[a]);
+        let src = &cur;
+        let lines: Vec<(Vec<f64>, f64)> = (0..outer * inner)
+            .into_par_iter()
+            .map_init(
+                || (RegridWork::default(), Vec::new()),
+                |(w, buf), li| {
+                    let (o, i) = (li / inner, li % inner);
+                    buf.clear();
+                    buf.extend((0..na).map(|j| src[(o * na + j) * inner + i]));
+                    let mut out = vec![0.0; ma];
+                    let l = regrid_line(buf, src_line(o), &mut out, to_line, positive, w);
+                    (out, l)
+                },
+            )
+            .collect();
+        let mut next = vec![0.0; outer * ma * inner];
+        let mut lost_a = 0.0;
+        for (li, (vals, l)) in lines.iter().enumerate() {
+            let (o, i) = (li / inner, li % inner);
+            for (j, &v) in vals.iter().enumerate() {
+                next[(o * ma + j) * inner + i] = v;
+            }
+            lost_a += l;
+        }
+        let other: f64 = (0..4).filter(|&b| b != a).map(|b| d[b]).product();
+        lost += lost_a * other;
+        n[a] = ma;
+        lo[a] = to.lo[a];
+        d[a] = to.d[a];
+        cur = next;
+    }
+    (cur, lost)
+}
+
+/// Marginals and moments of a frame's density as the lab sees them: moments taken in the
+/// frame and transformed ([`to_lab`]); the marginals `p_theta`, `p_theta_h`, `p_theta_k`,
+/// `p_omega` remapped conservatively onto the axes of `lab` ([`remap_density`], the
+/// velocity marginal through the shear).
+pub fn observables_to_lab(frame: &Grid, lab: &Grid, obs: &Observables) -> Observables {
+    let (mean, cov) = to_lab(obs.mean, obs.cov, frame.kshear);
+    let sub = |g: &Grid, keep: [bool; 4]| -> Grid {
+        let mut s = g.clone();
+        for a in 0..4 {
+            if !keep[a] {
+                s.n[a] = 1;
+                s.lo[a] = -0.5;
+                s.d[a] = 1.0;
+            }
+        }
+        if !keep[2] || !keep[3] {
+            s.kshear = 0.0;
+        }
+        s
+    };
+    let map = |keep: [bool; 4], m: &[f64]| -> Vec<f64> {
+        remap_density(&sub(frame, keep), &sub(lab, keep), m, true).0
+    };
+    Observables {
+        p_theta: map([true, true, false, false], &obs.p_theta),
+        p_theta_h: map([true, false, false, false], &obs.p_theta_h),
+        p_theta_k: map([false, true, false, false], &obs.p_theta_k),
+        p_omega: map([false, false, true, true], &obs.p_omega),
+        mass: obs.mass,
+        mean,
+        cov,
+    }
+}
+
+/// Cells per standard deviation of the initial Gaussian along each axis, on the grid the
+/// solve starts on (the fixed grid, or the moving frame's first box); `inf` on a dummy
+/// axis.
+pub fn cells_per_std(problem: &crate::config::Problem) -> [f64; 4] {
+    let lab = &problem.grid;
+    let d = match problem.frame {
+        None => lab.d,
+        Some(fp) => {
+            let mut cov = [[0.0; 4]; 4];
+            for a in 0..4 {
+                cov[a][a] = problem.initial_std[a].powi(2);
+            }
+            let horizon = fp.update_every as f64 * problem.dt;
+            let b = choose_box(lab, &*problem.model, problem.initial_mean, cov, horizon, &fp, None);
+            b.grid(lab).d
+        }
+    };
+    let mut out = [f64::INFINITY; 4];
+    for a in 0..4 {
+        if lab.n[a] > 1 {
+            // The knee velocity of a sheared frame: the std of v = omega_k - s omega_h.
+            let sd = if a == 3 && problem.frame.is_some() {
+                let fp = problem.frame.unwrap();
+                let s = if fp.decorrelate && lab.dofs == Dofs::Two {
+                    decorrelating_shear(&*problem.model, problem.initial_mean)
+                } else {
+                    0.0
+                };
+                (problem.initial_std[3].powi(2) + s * s * problem.initial_std[2].powi(2)).sqrt()
+            } else {
+                problem.initial_std[a]
+            };
+            out[a] = sd / d[a];
+        }
+    }
+    out
+}

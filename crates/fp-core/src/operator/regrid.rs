@@ -1,0 +1,214 @@
+//! Conservative, positive remap of cell averages from one uniform grid to another along
+//! one axis (the frame change of the moving grid, [`crate::frame`], and the lab-frame
+//! output marginals).
+//!
+//! **Problem.** Given cell averages `q_i` of a density on the cells
+//! `[x_i, x_{i+1}]`, `x_i = a + i h` (`n` cells), find the averages `r_j` on the cells
+//! `[y_j, y_{j+1}]`, `y_j = b + j k` (`m` cells) of another uniform grid, such that the
+//! mass in the overlap is kept exactly and `r >= 0` whenever `q >= 0`. Outside
+//! `[x_0, x_n]` the density is zero.
+//!
+//! **Discretization (remap through the primitive).** The primitive
+//! `F(x) = int_{x_0}^x p` is known exactly at the source faces, `F_i = h sum_{l<i} q_l`.
+//! Between faces it is interpolated by the cubic Hermite polynomial with node values
+//! `F_i` and node slopes `m_i`, the fourth-order face value of the density
+//!
+//! ```text
+//! m_i = ( 7 (q_{i-1} + q_i) - (q_{i-2} + q_{i+1}) ) / 12        (ghost cells beyond the edges = 0)
+//! ```
+//!
+//! and the new averages are the exact differences `r_j = (F(y_{j+1}) - F(y_j)) / k`. The
+//! differences telescope, so the mass in `[y_0, y_m]` is `F(y_m) - F(y_0)` exactly: the
+//! remap is conservative to round-off when the new grid covers the old support, and the
+//! mass of the source outside the new grid is returned as `lost`.
+//!
+//! **Positivity (monotone primitive).** With `positive`, `F` is made non-decreasing
+//! (a non-negative density has a non-decreasing primitive): slopes are clipped at 0 and,
+//! interval by interval, the Fritsch–Carlson condition `m_i, m_{i+1} <= 3 q_i`
+//! (`m = 0` at both ends of an empty cell) is enforced by lowering slopes only. A
+//! monotone cubic Hermite interpolant then has non-decreasing values, so every
+//! `r_j >= 0`; the evaluated primitive is additionally passed through a running maximum
+//! so round-off in the cubic cannot produce a `-1e-17`. Without `positive` (the signed
+//! telegraph rate) the slopes are left alone.
+//!
+//! **Order.** Hermite interpolation with fourth-order slopes gives `F` to `O(h^4)`, so the
+//! averages are third order in `h` where the limiter is inactive (smooth positive
+//! densities); it acts only where a cell average is small next to its neighbours (the
+//! tails), where it lowers the order locally to one, as every positive remap does.
+//! No stability condition: the remap is a projection, applied between steps.
+//!
+//! References: F. N. Fritsch, R. E. Carlson, SIAM J. Numer. Anal. 17 (1980) 238–246
+//! (monotone piecewise cubic interpolation); P. Colella, P. R. Woodward, J. Comput.
+//! Phys. 54 (1984) 174–201 (the fourth-order face value of PPM); M. Zerroukat, N. Wood,
+//! A. Staniforth, Q. J. R. Meteorol. Soc. 128 (2002) 2801–2820 (remapping through the
+//! cumulative mass).
+
+/// Scratch buffers of the 1D remap.
+#[derive(Debug, Default, Clone)]
+pub struct RegridWork {
+    prim: Vec<f64>,
+    slope: Vec<f64>,
+}
+
+/// A uniform 1D grid: `n` cells of width `d` from `lo`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Line {
+    pub lo: f64,
+    pub d: f64,
+    pub n: usize,
+}
+
+impl Line {
+    pub fn hi(&self) -> f64 {
+        self.lo + self.n as f64 * self.d
+    }
+}
+
+/// Remap the averages `src` on `from` to `dst` on `to` (see the module doc). Returns the
+/// mass (`sum q h`) of the source outside `[to.lo, to.hi]`.
+///
+/// # Panics
+/// If the lengths do not match the lines.
+#[track_caller]
+pub fn regrid_line(
+    src: &[f64],
+    from: Line,
+    dst: &mut [f64],
+    to: Line,
+    positive: bool,
+    w: &mut RegridWork,
+) -> f64 {
+    assert_eq!(src.len(), from.n, "regrid: source length");
+    assert_eq!(dst.len(), to.n, "regrid: destination length");
+    let n = from.n;
+    let h = from.d;
+    w.prim.clear();
+    w.prim.push(0.0);
+    let mut acc = 0.0;
+    for &q in src {
+        acc += q * h;
+        w.prim.push(acc);
+    }
+    let total = acc;
+    let q = |i: isize| -> f64 {
+        if i < 0 || i >= n as isize {
+            0.0
+        } else {
+            src[i as usize]
+        }
+    };
+    w.slope.clear();
+    for i in 0..=n as isize {
+        let m = (7.0 * (q(i - 1) + q(i)) - (q(i - 2) + q(i + 1))) / 12.0;
+        w.slope.push(if positive { m.max(0.0) } else { m });
+    }
+    if positive {
+        for i in 0..n {
+            let s = src[i];
+            if s <= 0.0 {
+                w.slope[i] = 0.0;
+                w.slope[i + 1] = 0.0;
+            } else {
+                w.slope[i] = w.slope[i].min(3.0 * s);
+                w.slope[i + 1] = w.slope[i + 1].min(3.0 * s);
+            }
+        }
+    }
+    let prim = &w.prim;
+    let slope = &w.slope;
+    let eval = |y: f64| -> f64 {
+        let u = (y - from.lo) / h;
+        if u <= 0.0 {
+            return 0.0;
+        }
+        if u >= n as f64 {
+            return total;
+        }
+        let k = (u.floor() as usize).min(n - 1);
+        let t = u - k as f64;
+        let (t2, t3) = (t * t, t * t * t);
+        let h00 = 2.0 * t3 - 3.0 * t2 + 1.0;
+        let h10 = t3 - 2.0 * t2 + t;
+        let h01 = -2.0 * t3 + 3.0 * t2;
+        let h11 = t3 - t2;
+        prim[k] * h00 + h * slope[k] * h10 + prim[k + 1] * h01 + h * slope[k + 1] * h11
+    };
+    let mut f_prev = eval(to.lo);
+    let f_first = f_prev;
+    let inv = 1.0 / to.d;
+    for (j, r) in dst.iter_mut().enumerate() {
+        let mut f = eval(to.lo + (j + 1) as f64 * to.d);
+        if positive && f < f_prev {
+            f = f_prev;
+        }
+        *r = (f - f_prev) * inv;
+        f_prev = f;
+    }
+    total - (f_prev - f_first)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn averages(f: impl Fn(f64) -> f64, l: Line) -> Vec<f64> {
+        // Simpson on 16 sub-intervals per cell.
+        (0..l.n)
+            .map(|i| {
+                let a = l.lo + i as f64 * l.d;
+                let s = 16;
+                let hh = l.d / s as f64;
+                let mut acc = f(a) + f(a + l.d);
+                for k in 1..s {
+                    acc += f(a + k as f64 * hh) * if k % 2 == 1 { 4.0 } else { 2.0 };
+                }
+                acc * hh / 3.0 / l.d
+            })
+            .collect()
+    }
+
+    #[test]
+    fn conserves_and_stays_positive() {
+        let g = |x: f64| (-0.5 * (x / 0.3).powi(2)).exp();
+        let from = Line { lo: -2.0, d: 0.1, n: 40 };
+        let to = Line { lo: -2.3, d: 0.137, n: 37 };
+        let q = averages(g, from);
+        let mut r = vec![0.0; to.n];
+        let lost = regrid_line(&q, from, &mut r, to, true, &mut RegridWork::default());
+        let m0: f64 = q.iter().sum::<f64>() * from.d;
+        let m1: f64 = r.iter().sum::<f64>() * to.d;
+        assert!(lost.abs() < 1e-15, "{lost}");
+        assert!((m0 - m1).abs() < 1e-14 * m0, "{m0} {m1}");
+        assert!(r.iter().all(|&v| v >= 0.0));
+    }
+
+    #[test]
+    fn third_order_on_a_smooth_density() {
+        let g = |x: f64| (-0.5 * (x / 0.5).powi(2)).exp();
+        let mut errs = Vec::new();
+        for n in [20usize, 40, 80] {
+            let from = Line { lo: -3.0, d: 6.0 / n as f64, n };
+            let to = Line { lo: -2.9, d: 5.7 / n as f64, n };
+            let q = averages(g, from);
+            let exact = averages(g, to);
+            let mut r = vec![0.0; n];
+            regrid_line(&q, from, &mut r, to, true, &mut RegridWork::default());
+            let e = r.iter().zip(&exact).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+            errs.push(e);
+        }
+        let o1 = (errs[0] / errs[1]).log2();
+        let o2 = (errs[1] / errs[2]).log2();
+        assert!(o1 > 2.6 && o2 > 2.6, "orders {o1} {o2} errors {errs:?}");
+    }
+
+    #[test]
+    fn reports_the_mass_outside_the_new_grid() {
+        let from = Line { lo: 0.0, d: 1.0, n: 4 };
+        let to = Line { lo: 2.0, d: 1.0, n: 2 };
+        let q = [1.0, 1.0, 1.0, 1.0];
+        let mut r = [0.0; 2];
+        let lost = regrid_line(&q, from, &mut r, to, true, &mut RegridWork::default());
+        assert!((lost - 2.0).abs() < 1e-14);
+        assert!((r[0] + r[1] - 2.0).abs() < 1e-14);
+    }
+}

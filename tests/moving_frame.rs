@@ -1,0 +1,227 @@
+//! The density-following grid (`grid.frame = "moving"`, `fp_core::frame`): exactness on
+//! Gaussian cases with closed-form moments, conservation and positivity of the frame
+//! change, determinism, and config errors.
+
+mod common;
+
+use std::sync::Arc;
+
+use common::{case_4d, Case};
+use fp_core::exact::{linear_moments, max_rel_variance_error};
+use fp_core::frame::{remap_density, FrameBox, FrameParams};
+use fp_core::model::linear::LinearModel;
+use fp_core::model::VelDiffusion;
+use fp_core::scheme::{Scheme, SchemeParams, Splitting};
+use fp_core::solver::{gaussian_cell_averages, Solver};
+use fp_core::Grid;
+
+fn params() -> SchemeParams {
+    SchemeParams {
+        scheme: Scheme::HighOrder,
+        splitting: Splitting::Strang,
+        ..Default::default()
+    }
+}
+
+struct Outcome {
+    var_err: f64,
+    mean_err: f64,
+    min_p: f64,
+    mass_err: f64,
+    leak: f64,
+}
+
+/// Run `case` on a moving frame over `lab` and compare the lab moments with the exact
+/// Gaussian ones.
+fn run_moving(case: &Case, lab: Grid, dt: f64, fp: FrameParams) -> Outcome {
+    let mut s = Solver::moving(
+        lab.clone(),
+        Arc::new(case.model.clone()),
+        params(),
+        dt,
+        case.mean,
+        case.std,
+        fp,
+    );
+    let n = (case.t_end / dt).round() as usize;
+    for _ in 0..n {
+        s.step().unwrap();
+    }
+    let own = s.observables();
+    let obs = s.lab_observables(&own);
+    let mut s0 = [[0.0; 4]; 4];
+    for i in 0..4 {
+        s0[i][i] = case.std[i] * case.std[i];
+    }
+    let dd = case.model.diffusion;
+    let mut d = [[0.0; 4]; 4];
+    d[2][2] = dd.d33;
+    d[2][3] = dd.d34;
+    d[3][2] = dd.d34;
+    d[3][3] = dd.d44;
+    let (m, c) = linear_moments(case.model.drift_matrix(), d, case.mean, s0, case.t_end);
+    let active = [0, 1, 2, 3].map(|a| lab.n[a] > 1);
+    let mean_err = (0..4)
+        .filter(|&a| active[a])
+        .map(|a| (obs.mean[a] - m[a]).abs() / c[a][a].sqrt())
+        .fold(0.0, f64::max);
+    let diag = *s.diagnostics();
+    Outcome {
+        var_err: max_rel_variance_error(&obs.cov, &c, active),
+        mean_err,
+        min_p: diag.min_density,
+        mass_err: diag.max_abs_error_before_renorm,
+        leak: diag.frame_leak_mass,
+    }
+}
+
+fn lab4() -> Grid {
+    // The lab domain the fixed-grid test uses; the moving frame spends its cells on
+    // +- 6 standard deviations of the density inside it.
+    Grid::two_dof([24; 4], [-5.0, 5.0], [-5.0, 5.0]).unwrap()
+}
+
+#[test]
+fn linear_oscillator_moving_frame_is_exact_to_the_declared_order() {
+    let case = case_4d();
+    // Convergence with the box at +- 6 standard deviations: measured 7.6 %, 1.5 %,
+    // 0.52 % at 12^4, 16^4, 24^4 (order 2.7 between the last two).
+    let mut ev = Vec::new();
+    for n in [12usize, 16, 24] {
+        let lab = Grid::two_dof([n; 4], [-5.0, 5.0], [-5.0, 5.0]).unwrap();
+        let mut fp = FrameParams::defaults(&lab);
+        fp.span = 6.0;
+        let o = run_moving(&case, lab, 0.01, fp);
+        eprintln!(
+            "moving {n}^4 (span 6): variance error {:.3e}, mean error {:.2e} sd, min p {:.2e}, \
+             mass error {:.2e}, leak {:.2e}",
+            o.var_err, o.mean_err, o.min_p, o.mass_err, o.leak
+        );
+        assert!(o.min_p >= 0.0, "negative density {}", o.min_p);
+        assert!(o.mass_err < 1e-13, "mass error {}", o.mass_err);
+        assert!(o.leak < 1e-8, "leak {}", o.leak);
+        ev.push(o.var_err);
+    }
+    let order = (ev[1] / ev[2]).ln() / (24.0f64 / 16.0).ln();
+    eprintln!("moving-frame variance errors {ev:?}, order {order:.2}");
+    assert!(order >= 1.7, "order {order} ({ev:?})");
+    // The defaults (box at +- 5 standard deviations) at 24^4: measured 0.505 % (fixed
+    // frame on the same lab domain: 1.31 %), mean within 1.0e-4 standard deviations.
+    let lab = lab4();
+    let fp = FrameParams::defaults(&lab);
+    let o = run_moving(&case, lab, 0.01, fp);
+    eprintln!(
+        "moving 24^4 (defaults): variance error {:.3e}, mean error {:.2e} sd, leak {:.2e}",
+        o.var_err, o.mean_err, o.leak
+    );
+    assert!(o.var_err <= 0.0055, "24^4 moving: {}", o.var_err);
+    assert!(o.mean_err <= 1.5e-4, "{}", o.mean_err);
+    assert!(o.min_p >= 0.0 && o.mass_err < 1e-13);
+    assert!(o.leak < 1e-6, "leak {}", o.leak);
+}
+
+#[test]
+fn free_flight_moving_frame_matches_the_exact_gaussian() {
+    // No forces, no noise: theta(t) = theta_0 + omega t, a Gaussian whose mean moves by
+    // about 6 of its standard deviations and which shears in (theta, omega). Nothing
+    // mixes the velocity lanes, so the angle error is the remap's alone: measured
+    // variance errors 23 %, 3.9 %, 0.66 % at 16^4, 24^4, 32^4 (the positivity limiter
+    // clipping the third-order flux in the tails at 2-3 cells per standard deviation).
+    let case = Case {
+        model: LinearModel {
+            stiffness: [0.0, 0.0],
+            damping: [0.0, 0.0],
+            diffusion: VelDiffusion::default(),
+        },
+        mean: [0.2, -0.3, 3.0, -2.0],
+        std: [0.1, 0.12, 0.2, 0.2],
+        t_end: 0.2,
+    };
+    let lab = Grid::two_dof([32; 4], [-5.0, 5.0], [-5.0, 5.0]).unwrap();
+    let fp = FrameParams::defaults(&lab);
+    let o = run_moving(&case, lab, 0.005, fp);
+    eprintln!(
+        "free flight 32^4: variance error {:.3e}, mean error {:.2e} sd, min p {:.2e}, leak {:.2e}",
+        o.var_err, o.mean_err, o.min_p, o.leak
+    );
+    assert!(o.min_p >= 0.0);
+    assert!(o.mass_err < 1e-13);
+    assert!(o.mean_err < 5e-4, "{}", o.mean_err);
+    assert!(o.var_err < 7.5e-3, "{}", o.var_err);
+}
+
+#[test]
+fn frame_change_conserves_mass_and_positivity_through_a_shear() {
+    let lab = Grid::two_dof([10, 11, 12, 13], [-4.0, 4.0], [-4.0, 4.0]).unwrap();
+    let from = FrameBox {
+        lo: [-1.0, -1.2, -2.0, -2.5],
+        hi: [1.0, 0.9, 2.0, 2.5],
+        kshear: 0.0,
+    }
+    .grid(&lab);
+    let to = FrameBox {
+        lo: [-1.1, -1.3, -2.2, -2.6],
+        hi: [1.05, 1.1, 2.1, 2.4],
+        kshear: 0.3,
+    }
+    .grid(&lab);
+    let p = gaussian_cell_averages(&from, [0.0, -0.1, 0.1, 0.0], [0.15, 0.15, 0.3, 0.3]);
+    let (q, lost) = remap_density(&from, &to, &p, true);
+    let m0: f64 = p.iter().sum::<f64>() * from.dv();
+    let m1: f64 = q.iter().sum::<f64>() * to.dv();
+    eprintln!("remap: mass {m0} -> {m1}, lost {lost:.3e}");
+    assert!(q.iter().all(|&v| v >= 0.0));
+    assert!((m0 - m1 - lost).abs() < 1e-14, "{m0} {m1} {lost}");
+    assert!(lost < 1e-12);
+    // Back again: conservative up to what falls outside, and the mean survives two
+    // remaps to well below a cell.
+    let (r, lost2) = remap_density(&to, &from, &q, true);
+    let m2: f64 = r.iter().sum::<f64>() * from.dv();
+    assert!((m1 - m2 - lost2).abs() < 1e-14, "{m1} {m2} {lost2}");
+    let mean_k = |g: &Grid, v: &[f64]| -> f64 {
+        let pl = g.n[2] * g.n[3];
+        let mut s = 0.0;
+        for (i, x) in v.iter().enumerate() {
+            let ik = (i / pl) % g.n[1];
+            s += x * g.centre(fp_core::Axis::ThetaK, ik);
+        }
+        s * g.dv()
+    };
+    let (a, b) = (mean_k(&from, &p), mean_k(&from, &r));
+    // Measured 2.3e-3 of a cell on this coarse grid (under one cell per std).
+    assert!((a - b).abs() < 3e-3 * from.d[1], "{a} {b}");
+}
+
+#[test]
+fn moving_frame_is_bitwise_identical_on_1_and_2_threads() {
+    let case = case_4d();
+    let lab = Grid::two_dof([12, 10, 14, 9], [-5.0, 5.0], [-4.0, 6.0]).unwrap();
+    let run_on = |threads: usize| -> Vec<f64> {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            let mut fp = FrameParams::defaults(&lab);
+            fp.decorrelate = true;
+            let mut s = Solver::moving(
+                lab.clone(),
+                Arc::new(case.model.clone()),
+                params(),
+                0.02,
+                case.mean,
+                case.std,
+                fp,
+            );
+            for _ in 0..10 {
+                s.step().unwrap();
+            }
+            let mut d = s.lab_density();
+            d.extend(s.grid().lo);
+            d
+        })
+    };
+    let a = run_on(1);
+    let b = run_on(2);
+    assert!(a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()));
+}
