@@ -1148,6 +1148,7 @@ fn build_problem(c: &Config, base_dir: &Path, tables: Option<TableSource>) -> Re
             }),
             cfl_max,
             limiter,
+            cross: crate::scheme::CrossScheme::Diagonal,
         },
         initial_mean: mean,
         initial_std: std,

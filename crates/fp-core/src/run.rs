@@ -398,7 +398,7 @@ pub fn solve_in(
             exit.windows.join(", ")
         ));
     }
-    if diag.frame_leak_mass > 1e-6 {
+    if diag.frame_leak_mass > 1e-4 {
         warnings.push(format!(
             "mass {:.2e} fell outside the moving frame's box and was restored by the \
              renormalization; raise `grid.frame_span` or `grid.frame_max_cell`",

@@ -45,6 +45,7 @@ use crate::operator::cross_diffusion::{
 };
 use crate::operator::diffusion::{diffuse_implicit, DiffusionWork};
 use crate::operator::drift_advection::{advect_drift, DriftWork};
+use crate::operator::lattice_diffusion::{lattice_diffusion, split_lattice, LatticeSplit};
 use crate::operator::limiter::Limiter;
 use crate::operator::remap::{remap_lanes, RemapWork};
 
@@ -102,6 +103,21 @@ pub enum Splitting {
     Strang,
 }
 
+/// How `high_order` discretizes the correlated part of the velocity diffusion.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CrossScheme {
+    /// Reduced axis diffusions plus the nearest cell diagonal
+    /// ([`split_cross_diffusion`]); positive when the cell aspect ratio suits the
+    /// correlation.
+    #[default]
+    Diagonal,
+    /// Selling's lattice decomposition ([`crate::operator::lattice_diffusion`]):
+    /// positive for any correlation where one stencil fits the plane. Used on moving
+    /// frames, whose cell aspect ratio follows the density rather than the noise.
+    Lattice,
+}
+
 /// Parameters of the splitting scheme.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SchemeParams {
@@ -110,6 +126,8 @@ pub struct SchemeParams {
     /// Largest Courant number of an advection sub-step (paper: 0.8).
     pub cfl_max: f64,
     pub limiter: Limiter,
+    /// Cross-term discretization of `high_order` (ignored by `paper`).
+    pub cross: CrossScheme,
 }
 
 impl Default for SchemeParams {
@@ -119,6 +137,7 @@ impl Default for SchemeParams {
             splitting: Splitting::Lie,
             cfl_max: 0.8,
             limiter: Limiter::VanLeer,
+            cross: CrossScheme::Diagonal,
         }
     }
 }
@@ -423,6 +442,7 @@ struct PlaneWork {
     drift: DriftWork,
     diff: DiffusionWork,
     split: CrossSplit,
+    lattice: LatticeSplit,
 }
 
 /// Copy the velocity planes of angle block `(I, J)` out of the blocked buffer into
@@ -485,6 +505,32 @@ pub fn velocity_pass(
     symmetric: bool,
     scheme: Scheme,
 ) -> VelocityPassInfo {
+    velocity_pass_with(
+        grid,
+        blk,
+        model,
+        p,
+        dt_dd,
+        dt_cross,
+        symmetric,
+        scheme,
+        CrossScheme::Diagonal,
+    )
+}
+
+/// [`velocity_pass`] with the `high_order` cross-term discretization chosen.
+#[allow(clippy::too_many_arguments)]
+pub fn velocity_pass_with(
+    grid: &Grid,
+    blk: &Blocking,
+    model: &dyn Model,
+    p: &mut [f64],
+    dt_dd: f64,
+    dt_cross: f64,
+    symmetric: bool,
+    scheme: Scheme,
+    cross: CrossScheme,
+) -> VelocityPassInfo {
     assert_eq!(p.len(), grid.cells(), "velocity_pass: density length");
     let [_nh, _nk, nwh, nwk] = grid.n;
     let pl = nwh * nwk;
@@ -545,6 +591,51 @@ pub fn velocity_pass(
                                     &mut wk.trans,
                                 );
                             }
+                            (m_dd, nx)
+                        }
+                        Scheme::HighOrder if cross == CrossScheme::Lattice => {
+                            let c = &mut wk.coeffs;
+                            split_lattice(
+                                nwh,
+                                nwk,
+                                &c.d34,
+                                &mut c.bh,
+                                &mut c.dh,
+                                &mut c.bk,
+                                &mut c.dk,
+                                dwh,
+                                dwk,
+                                &mut wk.lattice,
+                            );
+                            let mut ho = HoWork {
+                                drift: &mut wk.drift,
+                                diff: &mut wk.diff,
+                                trans: &mut wk.trans,
+                            };
+                            let nd =
+                                ho_drift_diffusion(grid, &wk.coeffs, plane, dt_dd, false, &mut ho);
+                            let m_dd = sum_fixed(plane);
+                            let mut nx =
+                                lattice_diffusion(plane, nwh, nwk, &wk.lattice, dt_cross, &mut wk.q);
+                            if wk.lattice.violations > 0 {
+                                nx = nx.max(cross_diffusion_explicit(
+                                    plane,
+                                    nwh,
+                                    nwk,
+                                    &wk.lattice.residual,
+                                    dwh,
+                                    dwk,
+                                    dt_cross,
+                                    &mut wk.q,
+                                ));
+                                acc.6 += wk.lattice.violations;
+                            }
+                            let nd2 = if symmetric {
+                                ho_drift_diffusion(grid, &wk.coeffs, plane, dt_dd, true, &mut ho)
+                            } else {
+                                0
+                            };
+                            acc.5 = acc.5.max(nd).max(nd2);
                             (m_dd, nx)
                         }
                         Scheme::HighOrder => {

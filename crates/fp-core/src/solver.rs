@@ -13,7 +13,7 @@ use crate::layout::Blocking;
 use crate::model::Model;
 use crate::observables::Observables;
 use crate::operator::telegraph::{telegraph_update, InitialRate};
-use crate::scheme::{angle_pass, velocity_pass, AngleOrder, SchemeParams, Splitting};
+use crate::scheme::{angle_pass, velocity_pass_with, AngleOrder, CrossScheme, SchemeParams, Splitting};
 
 /// Mass in the outermost velocity cells above which the domain is reported too small.
 pub const WALL_MASS_WARNING: f64 = 1e-3;
@@ -423,6 +423,12 @@ impl Solver {
         let grid = b.grid(&lab);
         let p0 = initial_gaussian(&grid, mean, std, params.scheme);
         let view = frame_model(&model, b.kshear);
+        // The cell aspect ratio follows the density, not the noise: the cross term needs
+        // the lattice stencil to stay positive.
+        let params = SchemeParams {
+            cross: CrossScheme::Lattice,
+            ..params
+        };
         let mut s = Solver::new(grid, view, params, dt, p0);
         s.exit_edges = b.exit_edges(&lab);
         s.moving = Some(MovingFrame {
@@ -660,7 +666,7 @@ impl Solver {
                     self.scale,
                     &self.params,
                 );
-                let v = velocity_pass(
+                let v = velocity_pass_with(
                     &self.grid,
                     &self.blk,
                     &*self.model,
@@ -669,6 +675,7 @@ impl Solver {
                     dt,
                     false,
                     self.params.scheme,
+                    self.params.cross,
                 );
                 (a, v)
             }
@@ -683,7 +690,7 @@ impl Solver {
                     self.scale,
                     &self.params,
                 );
-                let v = velocity_pass(
+                let v = velocity_pass_with(
                     &self.grid,
                     &self.blk,
                     &*self.model,
@@ -692,6 +699,7 @@ impl Solver {
                     dt,
                     true,
                     self.params.scheme,
+                    self.params.cross,
                 );
                 let a2 = angle_pass(
                     &self.grid,

@@ -6,6 +6,7 @@
 //! | 3, 4 | [`chang_cooper`] | `p_t = -d_w [ (a - d_w D) p - D d_w p ]` | Chang–Cooper fluxes, implicit Euler, [`thomas`] | unconditional, positive |
 //! | (coloured noise) | [`telegraph`] | `tau_c p_tt + p_t = L p` | exact relaxation of the rate toward the FP increment | unconditional |
 //! | 5 | [`cross_diffusion`] | `p_t = 2 d_wh d_wk (D34 p)` | explicit central mixed difference | sub-cycled, `2 |D34| dt / (dwh dwk) <= 1` |
+//! | `high_order` 5, moving frame | [`lattice_diffusion`] | as 5, any correlation | Selling's lattice decomposition: reduced axis diffusions + off-axis second differences, SSP-RK2 | sub-cycled, `2 dt sum lambda <= 1` |
 //! | frame change | [`regrid`] | (projection between grids) | remap through a monotone cubic primitive, third order, positive | none |
 //! | `high_order` 1, 2 | [`remap`] | `p_t + omega p_theta = 0` | flux-form semi-Lagrangian, third order, FCT positivity | none (exact shift + fraction) |
 //! | `high_order` 3a, 4a | [`drift_advection`] | `p_t + (b p)_w = 0` | kappa = 1/3 upwind-biased, SSP-RK2, FCT positivity | sub-cycled, outflow Courant `<= 0.8` |
@@ -22,6 +23,7 @@ pub mod cross_diffusion;
 pub mod diffusion;
 pub mod drift_advection;
 pub mod fct;
+pub mod lattice_diffusion;
 pub mod limiter;
 pub mod regrid;
 pub mod remap;

@@ -37,6 +37,7 @@ impl<'a> Propagator<'a> {
                 splitting: Splitting::Lie,
                 cfl_max: problem.scheme.cfl_max,
                 limiter: Limiter::Upwind,
+                ..Default::default()
             },
         }
     }

@@ -1,0 +1,334 @@
+//! Positive velocity-plane diffusion for any noise correlation: Selling's lattice
+//! decomposition (stage 5 of `high_order` on a moving frame).
+//!
+//! **Equation.** `p_t = d_h^2 (D33 p) + 2 d_h d_k (D34 p) + d_k^2 (D44 p)` on one
+//! `(omega_h, omega_k)` plane, with zero-flux walls.
+//!
+//! **Why.** The diagonal splitting of [`crate::operator::cross_diffusion`] is positive only
+//! when `|D34| <= D33 dwk/dwh` and `|D34| <= D44 dwh/dwk`; for strongly correlated noise
+//! (the two-link leg, where the mass matrix couples hip and knee) no cell aspect ratio
+//! satisfies both over a plane. A monotone stencil then has to reach beyond the nearest
+//! diagonal neighbours.
+//!
+//! **Discretization.** In cell-index units the tensor is `A = M^-1 D M^-1`,
+//! `M = diag(dwh, dwk)`. Selling's algorithm finds a *superbase* `(b0, b1, b2)` of `Z^2`
+//! (`b0 + b1 + b2 = 0`) that is obtuse for `A` (`<b_i, A b_j> <= 0` for `i != j`); then
+//!
+//! ```text
+//! A = sum_k lambda_k e_k e_k^T,   lambda_k = -<b_i, A b_j> >= 0,   e_k = b_k rotated by 90 deg
+//! ```
+//!
+//! (`{i, j, k} = {0, 1, 2}`), a decomposition into at most three lattice directions with
+//! non-negative weights. Directions along an axis stay in the implicit axis diffusions
+//! (whose coefficients are reduced by what the other directions carry, with the matching
+//! Itô drift correction, as in [`crate::operator::cross_diffusion::split_cross_diffusion`]);
+//! every other direction `e` becomes the flux-form second difference
+//!
+//! ```text
+//! flux from x to x + e:   g = dt (lambda_x p_x - lambda_{x+e} p_{x+e})
+//! ```
+//!
+//! (pairs across a wall do not exist: zero flux), consistent with `(e . grad)^2 (lambda p)`
+//! at second order. The superbase is chosen once per plane from the plane's mean tensor;
+//! the weights are evaluated per cell with it. Where a weight comes out negative (the
+//! tensor varies so much over the plane that one superbase does not fit it) it is set to
+//! zero, the unrepresented part goes to the central mixed difference, and the cell is
+//! counted as a violation, exactly as for the diagonal splitting.
+//!
+//! **Stability and positivity.** SSP-RK2 (Heun), sub-cycled so that each Euler stage has
+//! `2 dt_sub sum_k lambda_k(x) <= 1` at every cell: every cell then loses at most that
+//! fraction of its mass, so each stage and their convex combination are non-negative.
+//! Mass is conserved to round-off (the fluxes are antisymmetric).
+//!
+//! **Order.** Second order in the cell sizes (the error constant grows with `|e|^2`, i.e.
+//! with the correlation); second order in time.
+//!
+//! References: E. Selling, J. Reine Angew. Math. 77 (1874) 143–229; J. Fehrenbach,
+//! J.-M. Mirebeau, J. Math. Imaging Vis. 49 (2014) 123–147 (sparse non-negative stencils
+//! for anisotropic diffusion); J. H. Conway, N. J. A. Sloane, Proc. R. Soc. A 436 (1992)
+//! 55–68 (superbases and Voronoi's reduction).
+
+/// Selling's obtuse superbase of the symmetric positive definite `a` (index units).
+/// At most 64 reduction steps (a semi-definite tensor may not reduce further; the
+/// weights then show it by going negative).
+pub fn selling_superbase(a: [[f64; 2]; 2]) -> [[i64; 2]; 3] {
+    let dot = |u: [i64; 2], v: [i64; 2]| -> f64 {
+        let (u0, u1, v0, v1) = (u[0] as f64, u[1] as f64, v[0] as f64, v[1] as f64);
+        u0 * (a[0][0] * v0 + a[0][1] * v1) + u1 * (a[1][0] * v0 + a[1][1] * v1)
+    };
+    let tol = 1e-14 * (a[0][0].abs() + a[1][1].abs());
+    let mut b = [[1i64, 0], [0, 1], [-1, -1]];
+    for _ in 0..64 {
+        let mut changed = false;
+        for (i, j) in [(0usize, 1usize), (0, 2), (1, 2)] {
+            if dot(b[i], b[j]) > tol {
+                let k = 3 - i - j;
+                let (bi, bj) = (b[i], b[j]);
+                b[i] = [-bi[0], -bi[1]];
+                b[k] = [bi[0] - bj[0], bi[1] - bj[1]];
+                changed = true;
+                break;
+            }
+        }
+        if !changed {
+            break;
+        }
+    }
+    b
+}
+
+/// The weights and directions of [`selling_superbase`]: `(lambda_k, e_k)` for `k = 0..3`.
+pub fn selling_decomposition(a: [[f64; 2]; 2], b: &[[i64; 2]; 3]) -> [(f64, [i64; 2]); 3] {
+    let dot = |u: [i64; 2], v: [i64; 2]| -> f64 {
+        let (u0, u1, v0, v1) = (u[0] as f64, u[1] as f64, v[0] as f64, v[1] as f64);
+        u0 * (a[0][0] * v0 + a[0][1] * v1) + u1 * (a[1][0] * v0 + a[1][1] * v1)
+    };
+    let mut out = [(0.0, [0i64; 2]); 3];
+    for (k, o) in out.iter_mut().enumerate() {
+        let (i, j) = match k {
+            0 => (1, 2),
+            1 => (0, 2),
+            _ => (0, 1),
+        };
+        *o = (-dot(b[i], b[j]), [-b[k][1], b[k][0]]);
+    }
+    out
+}
+
+/// The lattice splitting of one plane, from [`split_lattice`].
+#[derive(Debug, Clone, Default)]
+pub struct LatticeSplit {
+    /// Off-axis stencil vectors `(a, b)`, `a >= 1`: cell offsets along `omega_h`, `omega_k`.
+    pub dirs: Vec<(usize, isize)>,
+    /// For each direction, its weight at every cell (1/s).
+    pub lambda: Vec<Vec<f64>>,
+    /// What the stencil cannot carry, as a `D34` for the central mixed difference
+    /// (zero where the decomposition holds).
+    pub residual: Vec<f64>,
+    /// Cells where a weight had to be clipped (`residual != 0`).
+    pub violations: usize,
+    red_h: Vec<f64>,
+    red_k: Vec<f64>,
+}
+
+/// Split the plane's velocity diffusion (coefficients in [`crate::model::PlaneCoeffs`]
+/// layout) into reduced axis diffusions (`dh`, `dk` reduced in place, `bh`, `bk` given the
+/// Itô correction of the reduction) and off-axis lattice directions (`out`).
+#[allow(clippy::too_many_arguments)]
+pub fn split_lattice(
+    nwh: usize,
+    nwk: usize,
+    d34: &[f64],
+    bh: &mut [f64],
+    dh: &mut [f64],
+    bk: &mut [f64],
+    dk: &mut [f64],
+    dwh: f64,
+    dwk: f64,
+    out: &mut LatticeSplit,
+) {
+    let pl = nwh * nwk;
+    out.dirs.clear();
+    out.residual.clear();
+    out.residual.resize(pl, 0.0);
+    out.violations = 0;
+    if nwh < 2 || nwk < 2 || d34.iter().all(|&v| v == 0.0) {
+        out.lambda.clear();
+        return;
+    }
+    // Cell values of D33, D44: the mean of the interior faces around each cell.
+    fn cell(faces: &[f64], n_ax: usize, at: impl Fn(usize) -> usize, i: usize) -> f64 {
+        let (mut s, mut c) = (0.0, 0.0);
+        if i > 0 {
+            s += faces[at(i)];
+            c += 1.0;
+        }
+        if i + 1 < n_ax {
+            s += faces[at(i + 1)];
+            c += 1.0;
+        }
+        s / c
+    }
+    let mut mean = [[0.0; 2]; 2];
+    let mut at = Vec::with_capacity(pl);
+    for i in 0..nwh {
+        for j in 0..nwk {
+            let d33 = cell(dh, nwh, |f| f * nwk + j, i);
+            let d44 = cell(dk, nwk, |f| f * nwh + i, j);
+            let a = [
+                [d33 / (dwh * dwh), d34[i * nwk + j] / (dwh * dwk)],
+                [d34[i * nwk + j] / (dwh * dwk), d44 / (dwk * dwk)],
+            ];
+            for r in 0..2 {
+                for c in 0..2 {
+                    mean[r][c] += a[r][c] / pl as f64;
+                }
+            }
+            at.push(a);
+        }
+    }
+    let base = selling_superbase(mean);
+    let proto = selling_decomposition(mean, &base);
+    // Off-axis directions of the plane's decomposition, with a >= 1.
+    let mut which = Vec::new();
+    for (k, &(_, e)) in proto.iter().enumerate() {
+        if e[0] == 0 || e[1] == 0 {
+            continue;
+        }
+        let (a, b) = if e[0] > 0 { (e[0], e[1]) } else { (-e[0], -e[1]) };
+        if a as usize >= nwh || b.unsigned_abs() as usize >= nwk {
+            continue;
+        }
+        out.dirs.push((a as usize, b as isize));
+        which.push(k);
+    }
+    out.lambda.resize(out.dirs.len(), Vec::new());
+    for l in out.lambda.iter_mut() {
+        l.clear();
+        l.resize(pl, 0.0);
+    }
+    out.red_h.clear();
+    out.red_h.resize(pl, 0.0);
+    out.red_k.clear();
+    out.red_k.resize(pl, 0.0);
+    for (c, a) in at.iter().enumerate() {
+        let w = selling_decomposition(*a, &base);
+        let mut off = 0.0;
+        let mut clipped = false;
+        for (m, &k) in which.iter().enumerate() {
+            let (lam, _) = w[k];
+            let lam = if lam < 0.0 {
+                clipped = true;
+                0.0
+            } else {
+                lam
+            };
+            let (ea, eb) = (out.dirs[m].0 as f64, out.dirs[m].1 as f64);
+            out.lambda[m][c] = lam;
+            out.red_h[c] += lam * ea * ea * dwh * dwh;
+            out.red_k[c] += lam * eb * eb * dwk * dwk;
+            off += lam * ea * eb * dwh * dwk;
+        }
+        // Axis directions with negative weights: the reduced axis diffusion would be
+        // negative; it is clipped at 0 below.
+        for (k, &(lam, e)) in w.iter().enumerate() {
+            if !which.contains(&k) && lam < 0.0 && (e[0] == 0 || e[1] == 0) {
+                clipped = true;
+            }
+        }
+        if clipped {
+            out.residual[c] = d34[c] - off;
+            out.violations += 1;
+        }
+    }
+    let (red_h, red_k) = (&out.red_h, &out.red_k);
+    for f in 1..nwh {
+        for l in 0..nwk {
+            let (rm, rp) = (red_h[(f - 1) * nwk + l], red_h[f * nwk + l]);
+            dh[f * nwk + l] = (dh[f * nwk + l] - 0.5 * (rm + rp)).max(0.0);
+            bh[f * nwk + l] += (rp - rm) / dwh;
+        }
+    }
+    for f in 1..nwk {
+        for l in 0..nwh {
+            let (rm, rp) = (red_k[l * nwk + f - 1], red_k[l * nwk + f]);
+            dk[f * nwh + l] = (dk[f * nwh + l] - 0.5 * (rm + rp)).max(0.0);
+            bk[f * nwh + l] += (rp - rm) / dwk;
+        }
+    }
+}
+
+/// The off-axis part of [`split_lattice`] for `dt` on one plane (see the module doc).
+/// Returns the sub-step count (0 when there is nothing to do).
+pub fn lattice_diffusion(
+    p: &mut [f64],
+    nwh: usize,
+    nwk: usize,
+    split: &LatticeSplit,
+    dt: f64,
+    work: &mut Vec<f64>,
+) -> usize {
+    assert_eq!(p.len(), nwh * nwk);
+    if split.dirs.is_empty() || dt == 0.0 {
+        return 0;
+    }
+    let pl = nwh * nwk;
+    let mut rate = 0.0f64;
+    for c in 0..pl {
+        let s: f64 = split.lambda.iter().map(|l| l[c]).sum();
+        rate = rate.max(2.0 * s);
+    }
+    if rate == 0.0 {
+        return 0;
+    }
+    let ns = ((rate * dt).ceil() as usize).max(1);
+    let k = dt / ns as f64;
+    work.clear();
+    work.resize(3 * pl, 0.0);
+    let (p0, rest) = work.split_at_mut(pl);
+    let (p1, p2) = rest.split_at_mut(pl);
+    let euler = |src: &[f64], dst: &mut [f64]| {
+        dst.copy_from_slice(src);
+        for (m, &(a, b)) in split.dirs.iter().enumerate() {
+            let lam = &split.lambda[m];
+            let (j0, j1) = if b >= 0 {
+                (0usize, nwk - b as usize)
+            } else {
+                ((-b) as usize, nwk)
+            };
+            for i in 0..nwh - a {
+                for j in j0..j1 {
+                    let x = i * nwk + j;
+                    let y = (i + a) * nwk + (j as isize + b) as usize;
+                    let g = k * (lam[x] * src[x] - lam[y] * src[y]);
+                    dst[x] -= g;
+                    dst[y] += g;
+                }
+            }
+        }
+    };
+    for _ in 0..ns {
+        p0.copy_from_slice(p);
+        euler(p0, p1);
+        euler(p1, p2);
+        for ((x, &a), &c) in p.iter_mut().zip(p0.iter()).zip(p2.iter()) {
+            *x = 0.5 * (a + c);
+        }
+    }
+    ns
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn selling_reproduces_the_tensor_with_non_negative_weights() {
+        for &(a11, a12, a22) in &[
+            (1.0, 0.0, 1.0),
+            (1.0, 0.3, 0.5),
+            (1.0, -0.95, 1.0),
+            (0.2, 2.3, 27.0),
+            (6.0, -5.9, 5.9),
+        ] {
+            let a = [[a11, a12], [a12, a22]];
+            let b = selling_superbase(a);
+            assert_eq!([b[0][0] + b[1][0] + b[2][0], b[0][1] + b[1][1] + b[2][1]], [0, 0]);
+            let w = selling_decomposition(a, &b);
+            let mut r = [[0.0; 2]; 2];
+            for &(lam, e) in &w {
+                assert!(lam >= -1e-12, "{a:?}: weight {lam}");
+                for i in 0..2 {
+                    for j in 0..2 {
+                        r[i][j] += lam * (e[i] * e[j]) as f64;
+                    }
+                }
+            }
+            for i in 0..2 {
+                for j in 0..2 {
+                    assert!((r[i][j] - a[i][j]).abs() < 1e-12 * (a11 + a22), "{a:?} -> {r:?}");
+                }
+            }
+        }
+    }
+}
