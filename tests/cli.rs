@@ -401,3 +401,40 @@ fn spectrum_refuses_an_lu_that_cannot_fit() {
     assert!(se.contains("--route propagator"), "{se}");
     assert!(!dir.join("o").join("spectrum.json").exists());
 }
+
+#[test]
+fn moving_frame_check_and_bad_frame_keys() {
+    let out = bin()
+        .arg("check")
+        .arg(data("small_swing_moving.toml"))
+        .output()
+        .unwrap();
+    let so = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{so}");
+    assert_has(
+        &so,
+        &["frame    moving (span 5 std", "cells per std at t = 0: theta_h", "lattice stencil"],
+    );
+    let fixed = bin()
+        .arg("check")
+        .arg(data("small_swing.toml"))
+        .output()
+        .unwrap();
+    assert_has(
+        &String::from_utf8_lossy(&fixed.stdout),
+        &["frame    fixed; cells per std at t = 0: theta_h"],
+    );
+    let sw = std::fs::read_to_string(data("small_swing_moving.toml")).unwrap();
+    let m = bad(
+        "frame-fixed",
+        &sw.replace("frame = \"moving\"", "frame = \"fixed\"\nframe_update_every = 2"),
+    );
+    assert_has(&m, &["grid.frame_update_every", "only with `grid.frame = \"moving\"`"]);
+    let m = bad(
+        "frame-cells",
+        &sw.replace("frame = \"moving\"", "frame = \"moving\"\nframe_min_cell = [0.01, 0.01]"),
+    );
+    assert_has(&m, &["grid.frame_min_cell", "[0.01, 0.01]", "4 cell widths"]);
+    let m = bad("frame-kind", &sw.replace("frame = \"moving\"", "frame = \"sliding\""));
+    assert_has(&m, &["unknown variant `sliding`", "`fixed`, `moving`"]);
+}

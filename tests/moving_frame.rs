@@ -225,3 +225,103 @@ fn moving_frame_is_bitwise_identical_on_1_and_2_threads() {
     let b = run_on(2);
     assert!(a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()));
 }
+
+/// Free flight into a window edge: the box slides against the lab window, whose edge is
+/// then an outflow edge; the probability that has left through it is the closed form
+/// `P(theta_0 + omega t > hi)`, as on the fixed grid (which needs 100 x 60 cells for 1 %).
+#[test]
+fn window_exits_through_the_lab_edge_match_the_crossing_probability() {
+    let model = LinearModel {
+        stiffness: [0.0, 0.0],
+        damping: [0.0, 0.0],
+        diffusion: VelDiffusion::default(),
+    };
+    let (m, s): ([f64; 4], [f64; 4]) = ([0.0, 0.0, 1.0, 0.0], [0.2, 1.0, 0.5, 1.0]);
+    let (lo, hi) = (-1.0, 1.0);
+    let t: f64 = 0.8;
+    let mu = m[0] + m[2] * t;
+    let sd = (s[0] * s[0] + (s[2] * t) * (s[2] * t)).sqrt();
+    let exact_hi = normal_sf((hi - mu) / sd);
+    let lab = Grid::one_dof(40, 30, [-2.0, 4.0])
+        .unwrap()
+        .with_angle_window(fp_core::Axis::ThetaH, [lo, hi], "grid.theta")
+        .unwrap();
+    let fp = FrameParams::defaults(&lab);
+    let mut sol = Solver::moving(lab, Arc::new(model), params(), 0.01, m, s, fp);
+    for _ in 0..80 {
+        sol.step().unwrap();
+    }
+    let e = sol.exit_probability();
+    let leak = sol.diagnostics().frame_leak_mass;
+    eprintln!("moving 40 x 30: exits {e:?} vs exact upper {exact_hi}, leak {leak:.2e}");
+    // Measured: 0.3 % relative.
+    assert!((e[1] - exact_hi).abs() < 0.005 * exact_hi, "upper exit {} vs {exact_hi}", e[1]);
+    assert!((sol.survival() + e[0] + e[1] - 1.0).abs() < 1e-12);
+    let obs = sol.observables();
+    assert!((obs.mass - sol.survival()).abs() < 1e-12);
+}
+
+fn normal_sf(z: f64) -> f64 {
+    // Simpson on [z, z + 12] of the standard normal density.
+    let n = 20000;
+    let h = 12.0 / n as f64;
+    let f = |x: f64| (-0.5 * x * x).exp() / (2.0 * std::f64::consts::PI).sqrt();
+    let mut s = f(z) + f(z + 12.0);
+    for i in 1..n {
+        s += f(z + i as f64 * h) * if i % 2 == 1 { 4.0 } else { 2.0 };
+    }
+    s * h / 3.0
+}
+
+/// The `paper` scheme and the telegraph equation also run on a moving frame: mass is
+/// conserved and, with the same cells, the moving frame is closer to a fine fixed grid
+/// than the fixed grid is.
+#[test]
+fn paper_scheme_and_telegraph_on_a_moving_frame() {
+    use fp_core::config::Config;
+    let base = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../tests/data/small_linear.toml"
+    ))
+    .unwrap();
+    let run = |text: &str| -> fp_core::run::SolveSummary {
+        let cfg = Config::from_toml_str(text).unwrap();
+        let p = cfg.build(std::path::Path::new(".")).unwrap();
+        fp_core::run::solve(&p, &mut |_| Ok(()), &mut |_| std::ops::ControlFlow::Continue(()))
+            .unwrap()
+    };
+    for (tag, extra_time, noise) in [
+        ("paper", "scheme = \"paper\"", "kind = \"white\""),
+        ("telegraph", "scheme = \"high_order\"", "kind = \"colored\"\ntau_c = 0.02"),
+    ] {
+        let text = base
+            .replace("[time]", &format!("[time]\n{extra_time}"))
+            .replace("kind = \"white\"", noise)
+            .replace("[output]\nfull_density = true", "");
+        let moving = run(&text.replace(
+            "n = [12, 12, 10, 10]",
+            "n = [16, 16, 16, 16]\nframe = \"moving\"",
+        ));
+        let fixed = run(&text.replace("n = [12, 12, 10, 10]", "n = [16, 16, 16, 16]"));
+        let fine = run(&text.replace("n = [12, 12, 10, 10]", "n = [40, 40, 40, 40]"));
+        let d = moving.diagnostics;
+        let last = moving.moments.cov.len() - 1;
+        let diff = |a: &fp_core::run::SolveSummary| {
+            (0..4)
+                .map(|k| (a.moments.cov[last][k][k] / fine.moments.cov[last][k][k] - 1.0).abs())
+                .fold(0.0, f64::max)
+        };
+        let (rel, rel_fixed) = (diff(&moving), diff(&fixed));
+        eprintln!(
+            "{tag}: variance difference to fixed 40^4: moving 16^4 {rel:.3e}, fixed 16^4 \
+             {rel_fixed:.3e}; mass error {:.2e}, updates {}, min p {:.2e}",
+            d.max_abs_error_before_renorm, d.frame_updates, d.min_density
+        );
+        assert!(d.frame_updates > 0);
+        assert!(moving.frame.is_some());
+        // The telegraph rate's tails beyond a new box are cut by the remap: measured
+        // mass error 1.8e-7 (restored by the renormalization); the paper scheme 2e-11.
+        assert!(d.max_abs_error_before_renorm < if tag == "paper" { 1e-9 } else { 1e-6 });
+        assert!(rel < 0.7 * rel_fixed, "{tag}: moving {rel} vs fixed {rel_fixed}");
+    }
+}

@@ -214,7 +214,33 @@ def solve(
     finally:
         if meter is not None:
             meter.close()
-    return Solution(_dataset(raw), json.loads(raw["summary"]))
+    summary = json.loads(raw["summary"])
+    return Solution(_with_frame_path(_dataset(raw), summary), summary)
+
+
+def _with_frame_path(ds, summary: dict):
+    """Add the moving frame's path (the variables `solution.zarr` stores): box edges
+    `frame_lo_<axis>`, `frame_hi_<axis>` and the knee-velocity shear `frame_kshear`."""
+    frame = summary.get("frame")
+    if not frame:
+        return ds
+    lo, hi = np.asarray(frame["lo"]), np.asarray(frame["hi"])
+    names = (
+        [(0, "theta_h", "rad"), (1, "theta_k", "rad"), (2, "omega_h", "rad/s"), (3, "omega_k", "rad/s")]
+        if "theta_k" in ds.dims
+        else [(0, "theta", "rad"), (2, "omega", "rad/s")]
+    )
+    extra = {}
+    for a, name, unit in names:
+        extra[f"frame_lo_{name}"] = ("time", lo[:, a], {"units": unit, "long_name": "moving frame: lower edge of the box"})
+        extra[f"frame_hi_{name}"] = ("time", hi[:, a], {"units": unit, "long_name": "moving frame: upper edge of the box"})
+    if "theta_k" in ds.dims:
+        extra["frame_kshear"] = (
+            "time",
+            np.asarray(frame["kshear"]),
+            {"units": "1", "long_name": "moving frame: knee-velocity shear s in omega_k = v + s omega_h"},
+        )
+    return ds.assign(extra)
 
 
 def check(config, /, *, threads: int | None = None, tables=None) -> dict:

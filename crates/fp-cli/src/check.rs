@@ -111,7 +111,11 @@ pub fn run(path: &Path, threads: Option<usize>) -> miette::Result<()> {
             "cross    max |D34| = {:.4e} rad^2/s^3, {} explicit sub-steps",
             pf.max_abs_d34, pf.max_cross_substeps
         );
-        if p.scheme.scheme == fp_core::scheme::Scheme::HighOrder {
+        if p.scheme.scheme == fp_core::scheme::Scheme::HighOrder && p.frame.is_some() {
+            println!(
+                "cross    moving frame: Selling's lattice stencil (positive for any noise correlation)"
+            );
+        } else if p.scheme.scheme == fp_core::scheme::Scheme::HighOrder {
             let [a, b] = pf.positive_aspect_range;
             let ok = pf.aspect >= a && pf.aspect <= b;
             println!(
@@ -133,6 +137,12 @@ pub fn run(path: &Path, threads: Option<usize>) -> miette::Result<()> {
         pf.peclet_max,
         100.0 * pf.peclet_fraction_above_1
     );
+    if p.frame.is_some() {
+        println!(
+            "note     Courant, sub-step and Peclet figures above are for the lab grid; the moving \
+             frame's cells are finer"
+        );
+    }
     if pf.peclet_fraction_above_2 > 0.25 && p.scheme.scheme == fp_core::scheme::Scheme::Paper {
         println!(
             "warning: on {:.0} % of the velocity faces |w| > 2, where the Chang-Cooper stage's numerical \
