@@ -286,5 +286,74 @@ fn report(_c: &mut Criterion) {
     println!("\n{md}");
 }
 
-criterion_group!(benches, report, bench_passes, bench_full_step);
+/// A `high_order` Strang step of the swing leg at 32^4 on the fixed grid and on the
+/// moving frame (frame update and remap every step included), 1 and N threads. Each
+/// measurement restarts the solve every 60 steps (0.3 s of swing) outside the timing.
+fn bench_moving_frame(c: &mut Criterion) {
+    use fp_core::frame::FrameParams;
+    use fp_core::scheme::Splitting;
+    let n = 32;
+    let mut group = c.benchmark_group(format!("swing_step/{n}^4"));
+    group
+        .throughput(Throughput::Elements((n * n * n * n) as u64))
+        .sample_size(10)
+        .measurement_time(Duration::from_secs(8))
+        .warm_up_time(Duration::from_millis(500));
+    let model: Arc<dyn Model> = Arc::new(TwoLinkModel::preset(Preset::Adult, 75.0, 1.75));
+    let lab = Grid::two_dof([n; 4], [-1.5, 5.5], [-6.5, 8.0])
+        .unwrap()
+        .with_angle_window(fp_core::Axis::ThetaH, [-0.5, 0.8], "grid.theta_h")
+        .unwrap()
+        .with_angle_window(fp_core::Axis::ThetaK, [-0.3, 1.5], "grid.theta_k")
+        .unwrap();
+    let params = SchemeParams {
+        scheme: Scheme::HighOrder,
+        splitting: Splitting::Strang,
+        ..Default::default()
+    };
+    let (mean, std) = ([-0.17, 0.70, 3.5, 6.0], [0.06, 0.06, 0.3, 0.3]);
+    for kind in ["fixed", "moving"] {
+        for t in thread_counts() {
+            let pl = pool(t);
+            let fresh = || -> Solver {
+                pl.install(|| match kind {
+                    "fixed" => Solver::new(
+                        lab.clone(),
+                        model.clone(),
+                        params,
+                        0.005,
+                        fp_core::solver::gaussian_cell_averages(&lab, mean, std),
+                    ),
+                    _ => Solver::moving(
+                        lab.clone(),
+                        model.clone(),
+                        params,
+                        0.005,
+                        mean,
+                        std,
+                        FrameParams::defaults(&lab),
+                    ),
+                })
+            };
+            group.bench_function(BenchmarkId::new(format!("high_order_{kind}"), format!("{t}t")), |b| {
+                b.iter_custom(|iters| {
+                    let mut s = fresh();
+                    let mut total = Duration::ZERO;
+                    for _ in 0..iters {
+                        if s.steps() >= 60 {
+                            s = fresh();
+                        }
+                        let t0 = Instant::now();
+                        pl.install(|| s.step().unwrap());
+                        total += t0.elapsed();
+                    }
+                    total
+                })
+            });
+        }
+    }
+    group.finish();
+}
+
+criterion_group!(benches, report, bench_passes, bench_full_step, bench_moving_frame);
 criterion_main!(benches);

@@ -13,7 +13,7 @@ pub fn run(path: &Path, threads: Option<usize>) -> miette::Result<()> {
     let lc = load_config(path)?;
     let p = &lc.problem;
     let g = &p.grid;
-    g.check_memory(threads)
+    p.check_memory(threads)
         .map_err(|e| miette::miette!("{e}"))?;
     let pf = preflight(p, threads);
     let axes: Vec<(Axis, &str)> = match g.dofs {
@@ -35,7 +35,19 @@ pub fn run(path: &Path, threads: Option<usize>) -> miette::Result<()> {
         .iter()
         .map(|(a, _)| g.n[*a as usize].to_string())
         .collect();
-    println!("grid     {} = {} cells", ns.join(" x "), pf.cells);
+    match p.frame {
+        None => println!("grid     {} = {} cells", ns.join(" x "), pf.cells),
+        Some(f) => {
+            let fa: Vec<String> = axes.iter().map(|(a, _)| f.n[*a as usize].to_string()).collect();
+            println!(
+                "grid     moving frame of {} = {} cells; lab domain below, its axes of {} cells \
+                 carry the written marginals",
+                fa.join(" x "),
+                pf.cells,
+                ns.join(" x ")
+            );
+        }
+    }
     for (a, name) in &axes {
         let i = *a as usize;
         let unit = if name.starts_with("theta") {

@@ -27,7 +27,7 @@ pub fn run(path: &Path, out: &Path, threads: Option<usize>, quiet: bool) -> miet
     let threads = init_threads(threads)?;
     let lc = load_config(path)?;
     let p = &lc.problem;
-    p.grid.check_memory(threads).map_err(|e| miette!("{e}"))?;
+    p.check_memory(threads).map_err(|e| miette!("{e}"))?;
     std::fs::create_dir_all(out).into_diagnostic()?;
     let times = frame_times(p.n_steps, p.save_every_steps, p.dt);
     let attrs = store_attrs(&lc.source, &lc.config, p);

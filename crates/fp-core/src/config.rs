@@ -68,6 +68,9 @@ pub struct GridConfig {
     pub frame_min_cell: Option<Vec<f64>>,
     /// Moving frame: largest cell width per axis (default the lab cell).
     pub frame_max_cell: Option<Vec<f64>>,
+    /// Moving frame: cells per axis of the lab axes the marginals are written on
+    /// (default `grid.n`).
+    pub frame_output_n: Option<Vec<usize>>,
 }
 
 /// `grid.frame`.
@@ -267,6 +270,46 @@ pub struct LimitState {
     pub threshold: f64,
 }
 
+impl Problem {
+    /// The grid the solver allocates: `grid` itself, or on a moving frame the lab domain
+    /// with the frame's cell counts (its position changes, its size does not).
+    pub fn solver_grid(&self) -> Grid {
+        match &self.frame {
+            None => self.grid.clone(),
+            Some(f) => {
+                let mut g = self.grid.clone();
+                for a in 0..4 {
+                    if g.n[a] > 1 {
+                        g.d[a] *= g.n[a] as f64 / f.n[a] as f64;
+                        g.n[a] = f.n[a];
+                    }
+                }
+                g
+            }
+        }
+    }
+
+    /// Refuse a problem whose solve would not fit in memory: the solver's grid, plus on a
+    /// moving frame the lab-grid copy of the full density when it is written.
+    pub fn check_memory(&self, threads: usize) -> Result<()> {
+        let g = self.solver_grid();
+        g.check_memory(threads)?;
+        if self.frame.is_some() && self.full_density {
+            let need = g.memory_bytes(threads) + 16 * self.grid.cells() as u64;
+            if let Some(avail) = crate::grid::available_memory_bytes() {
+                if need > avail {
+                    return Err(FpError::GridTooLarge {
+                        cells: self.grid.cells(),
+                        bytes: need,
+                        available: avail,
+                    });
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
 impl Config {
     /// Parse TOML text. Syntax errors, unknown keys and wrong types become
     /// [`FpError::ConfigSyntax`] with the byte span of the offending text.
@@ -415,6 +458,7 @@ fn frame_params(
         ("grid.frame_decorrelate", g.frame_decorrelate.is_some()),
         ("grid.frame_min_cell", g.frame_min_cell.is_some()),
         ("grid.frame_max_cell", g.frame_max_cell.is_some()),
+        ("grid.frame_output_n", g.frame_output_n.is_some()),
     ];
     if !moving {
         if let Some((key, _)) = set.iter().find(|(_, s)| *s) {
@@ -499,6 +543,36 @@ fn frame_params(
         }
     }
     Ok(Some(p))
+}
+
+/// The lab grid of a moving frame: the configured domain with `grid.frame_output_n`
+/// cells per axis (the axes the marginals are written on).
+fn output_grid(g: &GridConfig, grid: Grid) -> Result<Grid> {
+    let Some(n) = &g.frame_output_n else {
+        return Ok(grid);
+    };
+    let nv = if grid.dofs == Dofs::Two { 4 } else { 2 };
+    if n.len() != nv || n.iter().any(|&v| v < 3) {
+        return Err(FpError::config(
+            "grid.frame_output_n",
+            format!("{n:?}"),
+            format!("{nv} cell counts of at least 3, one per axis"),
+        ));
+    }
+    let mut out = grid.clone();
+    let full = if nv == 4 {
+        [n[0], n[1], n[2], n[3]]
+    } else {
+        [n[0], 1, n[1], 1]
+    };
+    for a in 0..4 {
+        if grid.n[a] > 1 {
+            let width = grid.d[a] * grid.n[a] as f64;
+            out.n[a] = full[a];
+            out.d[a] = width / full[a] as f64;
+        }
+    }
+    Ok(out)
 }
 
 fn segment(key: &str, base: Segment, c: &Option<SegmentConfig>) -> Result<Segment> {
@@ -757,6 +831,10 @@ fn mlp_model(c: &Config, grid: &Grid, base_dir: &Path) -> Result<Arc<dyn Model>>
     }
     let prior = two_link_parameters(&prior_cfg)?;
     let net = NeuralSdeModel::load(&weights, prior, &desc, valve)?;
+    if c.grid.frame.unwrap_or_default() == FrameKind::Moving {
+        // The frame's planes change every update: a cache on the fixed grid is never hit.
+        return Ok(Arc::new(net));
+    }
     Ok(Arc::new(crate::model::cached::CachedModel::new(
         Arc::new(net),
         grid,
@@ -1135,6 +1213,11 @@ fn build_problem(c: &Config, base_dir: &Path, tables: Option<TableSource>) -> Re
         }
     };
     let frame = frame_params(&c.grid, &grid, c.model.kind)?;
+    let grid = if frame.is_some() {
+        output_grid(&c.grid, grid)?
+    } else {
+        grid
+    };
     Ok(Problem {
         frame,
         telegraph,

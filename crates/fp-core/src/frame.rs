@@ -60,6 +60,8 @@ use crate::operator::regrid::{regrid_line, Line, RegridWork};
 /// Settings of the moving frame (`[grid]` keys `frame_*`).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct FrameParams {
+    /// Cells per axis of the moving grid (`grid.n`).
+    pub n: [usize; 4],
     /// Half-width of the box in standard deviations.
     pub span: f64,
     /// Steps between frame updates.
@@ -77,6 +79,7 @@ impl FrameParams {
     /// grid is never coarser than the fixed one).
     pub fn defaults(lab: &Grid) -> Self {
         FrameParams {
+            n: lab.n,
             span: 5.0,
             update_every: 1,
             decorrelate: false,
@@ -96,14 +99,16 @@ pub struct FrameBox {
 }
 
 impl FrameBox {
-    /// The grid of this box with the lab grid's cell counts. Angle axes are windows
-    /// (outflow edges); velocity axes have zero-flux walls.
-    pub fn grid(&self, lab: &Grid) -> Grid {
+    /// The grid of this box with `n` cells per axis (the frame's `n`; dummy axes of the
+    /// lab grid stay dummy). Angle axes are windows (outflow edges); velocity axes have
+    /// zero-flux walls.
+    pub fn grid(&self, lab: &Grid, n: [usize; 4]) -> Grid {
         let mut g = lab.clone();
         for a in 0..4 {
             if lab.n[a] > 1 {
+                g.n[a] = n[a];
                 g.lo[a] = self.lo[a];
-                g.d[a] = (self.hi[a] - self.lo[a]) / lab.n[a] as f64;
+                g.d[a] = (self.hi[a] - self.lo[a]) / n[a] as f64;
             }
         }
         for a in 0..2 {
@@ -255,7 +260,7 @@ pub fn choose_box(
         };
         let (a0, a1) = (m0[a].min(m1[a]), m0[a].max(m1[a]));
         let (mut l, mut h) = (a0 - params.span * sigma, a1 + params.span * sigma);
-        let n = lab.n[a] as f64;
+        let n = params.n[a] as f64;
         let clamp = |w: f64| w.clamp(params.min_cell[a] * n, params.max_cell[a] * n);
         let centre = 0.5 * (l + h);
         let target = clamp(h - l);
@@ -308,9 +313,9 @@ pub fn choose_box(
 }
 
 /// Hysteresis of the box width: shrink only when the target is this factor narrower.
-pub const SHRINK: f64 = 1.3;
+pub const SHRINK: f64 = 1.15;
 /// Headroom of a resized box.
-pub const GROW: f64 = 1.1;
+pub const GROW: f64 = 1.05;
 
 /// `D' = T^-1 D T^-T` for `omega_k = v + s omega_h`.
 pub fn shear_diffusion(d: VelDiffusion, s: f64) -> VelDiffusion {
@@ -482,7 +487,7 @@ pub fn cells_per_std(problem: &crate::config::Problem) -> [f64; 4] {
             }
             let horizon = fp.update_every as f64 * problem.dt;
             let b = choose_box(lab, &*problem.model, problem.initial_mean, cov, horizon, &fp, None);
-            b.grid(lab).d
+            b.grid(lab, fp.n).d
         }
     };
     let mut out = [f64::INFINITY; 4];

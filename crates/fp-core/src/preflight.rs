@@ -38,7 +38,8 @@ pub struct Preflight {
 
 /// Compute the [`Preflight`] numbers for `problem` on `threads` threads.
 pub fn preflight(problem: &Problem, threads: usize) -> Preflight {
-    let g = &problem.grid;
+    let solver_grid = problem.solver_grid();
+    let g = &solver_grid;
     let (c, ns) = angle_substeps(g, problem.dt, problem.scheme.cfl_max);
     let [nh, nk, nwh, nwk] = g.n;
     let per_plane: Vec<(f64, f64, f64, usize, usize, usize, [f64; 2])> = (0..nh * nk)

@@ -354,11 +354,18 @@ pub fn solve_in(
             diag.max_wall_mass
         ));
     }
-    let pf = match pool {
-        Some(p) => p.install(|| crate::preflight::preflight(problem, threads)),
-        None => crate::preflight::preflight(problem, threads),
+    // The lab grid's Peclet numbers and cell aspect ratio: they describe the fixed grid
+    // only (a moving frame's cells follow the density).
+    let pf = match (problem.frame, pool) {
+        (Some(_), _) => None,
+        (None, Some(p)) => Some(p.install(|| crate::preflight::preflight(problem, threads))),
+        (None, None) => Some(crate::preflight::preflight(problem, threads)),
     };
-    if pf.peclet_fraction_above_2 > 0.25 && problem.scheme.scheme == crate::scheme::Scheme::Paper {
+    let pf = pf.as_ref();
+    if pf.is_some_and(|pf| pf.peclet_fraction_above_2 > 0.25)
+        && problem.scheme.scheme == crate::scheme::Scheme::Paper
+    {
+        let pf = pf.unwrap();
         warnings.push(format!(
             "on {:.0} % of the velocity faces the local Peclet number |w| > 2: there the Chang-Cooper \
              stage is close to upwind and its numerical diffusion exceeds the physical one, so the \
@@ -379,7 +386,7 @@ pub fn solve_in(
              central difference; `grid.frame_decorrelate = true` removes most of it",
             diag.max_cross_positivity_violations,
         ));
-    } else if diag.max_cross_positivity_violations > 0 {
+    } else if let (true, Some(pf)) = (diag.max_cross_positivity_violations > 0, pf) {
         warnings.push(format!(
             "on up to {} cells per step the noise correlation |D34| exceeded D33 dwk/dwh or \
              D44 dwh/dwk, so part of the cross term used the non-positive central difference; \
@@ -415,7 +422,7 @@ pub fn solve_in(
         updates: diag.frame_updates,
         leak_mass: diag.frame_leak_mass,
     });
-    let cells = grid.cells();
+    let cells = solver.grid().cells();
     Ok(SolveSummary {
         frame,
         version: crate::VERSION.to_string(),

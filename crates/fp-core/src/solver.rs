@@ -420,7 +420,7 @@ impl Solver {
         }
         let horizon = frame.update_every as f64 * dt;
         let b = choose_box(&lab, &*model, mean, cov, horizon, &frame, None);
-        let grid = b.grid(&lab);
+        let grid = b.grid(&lab, frame.n);
         let p0 = initial_gaussian(&grid, mean, std, params.scheme);
         let view = frame_model(&model, b.kshear);
         // The cell aspect ratio follows the density, not the noise: the cross term needs
@@ -469,7 +469,7 @@ impl Solver {
             }
             (b, frame_model(&m.inner, b.kshear))
         };
-        let new_grid = b.grid(&lab_grid);
+        let new_grid = b.grid(&lab_grid, self.grid.n);
         self.apply_scale();
         let mut c = alloc_density(self.p.len());
         self.blk.to_c_order(&self.p, &mut c);

@@ -174,7 +174,6 @@ impl Problem_ {
     fn check(&self, py: Python<'_>, threads: Option<usize>) -> PyResult<Py<PyAny>> {
         let t = threads_or_default(threads)?;
         self.problem
-            .grid
             .check_memory(t)
             .map_err(|e| to_py(e, None))?;
         let pf = fp_core::preflight::preflight(&self.problem, t);
@@ -204,7 +203,6 @@ impl Problem_ {
             problem.full_density = true;
         }
         problem
-            .grid
             .check_memory(threads)
             .map_err(|e| to_py(e, None))?;
         let times =
