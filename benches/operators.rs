@@ -335,25 +335,34 @@ fn bench_moving_frame(c: &mut Criterion) {
                     ),
                 })
             };
-            group.bench_function(BenchmarkId::new(format!("high_order_{kind}"), format!("{t}t")), |b| {
-                b.iter_custom(|iters| {
-                    let mut s = fresh();
-                    let mut total = Duration::ZERO;
-                    for _ in 0..iters {
-                        if s.steps() >= 60 {
-                            s = fresh();
+            group.bench_function(
+                BenchmarkId::new(format!("high_order_{kind}"), format!("{t}t")),
+                |b| {
+                    b.iter_custom(|iters| {
+                        let mut s = fresh();
+                        let mut total = Duration::ZERO;
+                        for _ in 0..iters {
+                            if s.steps() >= 60 {
+                                s = fresh();
+                            }
+                            let t0 = Instant::now();
+                            pl.install(|| s.step().unwrap());
+                            total += t0.elapsed();
                         }
-                        let t0 = Instant::now();
-                        pl.install(|| s.step().unwrap());
-                        total += t0.elapsed();
-                    }
-                    total
-                })
-            });
+                        total
+                    })
+                },
+            );
         }
     }
     group.finish();
 }
 
-criterion_group!(benches, report, bench_passes, bench_full_step, bench_moving_frame);
+criterion_group!(
+    benches,
+    report,
+    bench_passes,
+    bench_full_step,
+    bench_moving_frame
+);
 criterion_main!(benches);

@@ -46,7 +46,7 @@ def main() -> None:
     ax.set_ylim(-40, 110)
     ax.set_xlabel("time since toe-off (s)")
     ax.set_ylabel(r"knee flexion $\theta_k$ (deg)")
-    ax.set_title("Knee angle distribution over the swing (fpgait, paper scheme)")
+    ax.set_title(f"Knee angle distribution over the swing (fpgait, {s['scheme']} scheme)")
     ax.legend(loc="upper right")
     fig.savefig(a.out, dpi=120)
     ls = sol.limit_state

@@ -413,7 +413,11 @@ fn moving_frame_check_and_bad_frame_keys() {
     assert!(out.status.success(), "{so}");
     assert_has(
         &so,
-        &["frame    moving (span 5 std", "cells per std at t = 0: theta_h", "lattice stencil"],
+        &[
+            "frame    moving (span 5 std",
+            "cells per std at t = 0: theta_h",
+            "lattice stencil",
+        ],
     );
     let fixed = bin()
         .arg("check")
@@ -427,14 +431,39 @@ fn moving_frame_check_and_bad_frame_keys() {
     let sw = std::fs::read_to_string(data("small_swing_moving.toml")).unwrap();
     let m = bad(
         "frame-fixed",
-        &sw.replace("frame = \"moving\"", "frame = \"fixed\"\nframe_update_every = 2"),
+        &sw.replace(
+            "frame = \"moving\"",
+            "frame = \"fixed\"\nframe_update_every = 2",
+        ),
     );
-    assert_has(&m, &["grid.frame_update_every", "only with `grid.frame = \"moving\"`"]);
+    assert_has(
+        &m,
+        &[
+            "grid.frame_update_every",
+            "only with `grid.frame = \"moving\"`",
+        ],
+    );
     let m = bad(
         "frame-cells",
-        &sw.replace("frame = \"moving\"", "frame = \"moving\"\nframe_min_cell = [0.01, 0.01]"),
+        &sw.replace(
+            "frame = \"moving\"",
+            "frame = \"moving\"\nframe_min_cell = [0.01, 0.01]",
+        ),
     );
-    assert_has(&m, &["grid.frame_min_cell", "[0.01, 0.01]", "4 cell widths"]);
-    let m = bad("frame-kind", &sw.replace("frame = \"moving\"", "frame = \"sliding\""));
-    assert_has(&m, &["unknown variant `sliding`", "`fixed`, `moving`"]);
+    assert_has(
+        &m,
+        &["grid.frame_min_cell", "[0.01, 0.01]", "4 cell widths"],
+    );
+    let m = bad(
+        "frame-kind",
+        &sw.replace("frame = \"moving\"", "frame = \"sliding\""),
+    );
+    assert_has(
+        &m,
+        &[
+            "line 6",
+            "unknown variant `sliding`",
+            "expected `fixed` or `moving`",
+        ],
+    );
 }

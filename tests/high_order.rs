@@ -7,7 +7,7 @@ mod common;
 
 use std::sync::Arc;
 
-use common::{case_1dof, case_4d, Case};
+use common::{case_1dof, case_4d, normal_sf, Case};
 use fp_core::model::linear::LinearModel;
 use fp_core::model::VelDiffusion;
 
@@ -503,20 +503,6 @@ fn window_exit_probability_matches_the_crossing_probability() {
             sol.survival()
         );
     }
-}
-
-/// Complementary normal CDF by the continued-fraction-free Abramowitz–Stegun 7.1.26
-/// complement via erfc on a fine quadrature (accurate to 1e-10 for our arguments).
-fn normal_sf(z: f64) -> f64 {
-    // Simpson on [z, z + 12] of the standard normal density.
-    let n = 20000;
-    let h = 12.0 / n as f64;
-    let f = |x: f64| (-0.5 * x * x).exp() / (2.0 * std::f64::consts::PI).sqrt();
-    let mut s = f(z) + f(z + 12.0);
-    for i in 1..n {
-        s += f(z + i as f64 * h) * if i % 2 == 1 { 4.0 } else { 2.0 };
-    }
-    s * h / 3.0
 }
 
 #[test]

@@ -6,7 +6,7 @@ mod common;
 
 use std::sync::Arc;
 
-use common::{case_4d, Case};
+use common::{case_4d, normal_sf, Case};
 use fp_core::exact::{linear_moments, max_rel_variance_error};
 use fp_core::frame::{remap_density, FrameBox, FrameParams};
 use fp_core::model::linear::LinearModel;
@@ -257,22 +257,14 @@ fn window_exits_through_the_lab_edge_match_the_crossing_probability() {
     let leak = sol.diagnostics().frame_leak_mass;
     eprintln!("moving 40 x 30: exits {e:?} vs exact upper {exact_hi}, leak {leak:.2e}");
     // Measured: 0.3 % relative.
-    assert!((e[1] - exact_hi).abs() < 0.005 * exact_hi, "upper exit {} vs {exact_hi}", e[1]);
+    assert!(
+        (e[1] - exact_hi).abs() < 0.005 * exact_hi,
+        "upper exit {} vs {exact_hi}",
+        e[1]
+    );
     assert!((sol.survival() + e[0] + e[1] - 1.0).abs() < 1e-12);
     let obs = sol.observables();
     assert!((obs.mass - sol.survival()).abs() < 1e-12);
-}
-
-fn normal_sf(z: f64) -> f64 {
-    // Simpson on [z, z + 12] of the standard normal density.
-    let n = 20000;
-    let h = 12.0 / n as f64;
-    let f = |x: f64| (-0.5 * x * x).exp() / (2.0 * std::f64::consts::PI).sqrt();
-    let mut s = f(z) + f(z + 12.0);
-    for i in 1..n {
-        s += f(z + i as f64 * h) * if i % 2 == 1 { 4.0 } else { 2.0 };
-    }
-    s * h / 3.0
 }
 
 /// The `paper` scheme and the telegraph equation also run on a moving frame: mass is
@@ -289,12 +281,18 @@ fn paper_scheme_and_telegraph_on_a_moving_frame() {
     let run = |text: &str| -> fp_core::run::SolveSummary {
         let cfg = Config::from_toml_str(text).unwrap();
         let p = cfg.build(std::path::Path::new(".")).unwrap();
-        fp_core::run::solve(&p, &mut |_| Ok(()), &mut |_| std::ops::ControlFlow::Continue(()))
-            .unwrap()
+        fp_core::run::solve(&p, &mut |_| Ok(()), &mut |_| {
+            std::ops::ControlFlow::Continue(())
+        })
+        .unwrap()
     };
     for (tag, extra_time, noise) in [
         ("paper", "scheme = \"paper\"", "kind = \"white\""),
-        ("telegraph", "scheme = \"high_order\"", "kind = \"colored\"\ntau_c = 0.02"),
+        (
+            "telegraph",
+            "scheme = \"high_order\"",
+            "kind = \"colored\"\ntau_c = 0.02",
+        ),
     ] {
         let text = base
             .replace("[time]", &format!("[time]\n{extra_time}"))
@@ -324,6 +322,9 @@ fn paper_scheme_and_telegraph_on_a_moving_frame() {
         // The telegraph rate's tails beyond a new box are cut by the remap: measured
         // mass error 1.8e-7 (restored by the renormalization); the paper scheme 2e-11.
         assert!(d.max_abs_error_before_renorm < if tag == "paper" { 1e-9 } else { 1e-6 });
-        assert!(rel < 0.7 * rel_fixed, "{tag}: moving {rel} vs fixed {rel_fixed}");
+        assert!(
+            rel < 0.7 * rel_fixed,
+            "{tag}: moving {rel} vs fixed {rel_fixed}"
+        );
     }
 }

@@ -40,3 +40,16 @@ pub fn case_1dof() -> Case {
         t_end: 1.0,
     }
 }
+
+/// Complementary standard normal CDF, `P(Z > z)`, by Simpson's rule on `[z, z + 12]`
+/// (accurate to 1e-10 for the arguments of the tests).
+pub fn normal_sf(z: f64) -> f64 {
+    let n = 20000;
+    let h = 12.0 / n as f64;
+    let f = |x: f64| (-0.5 * x * x).exp() / (2.0 * std::f64::consts::PI).sqrt();
+    let mut s = f(z) + f(z + 12.0);
+    for i in 1..n {
+        s += f(z + i as f64 * h) * if i % 2 == 1 { 4.0 } else { 2.0 };
+    }
+    s * h / 3.0
+}

@@ -38,7 +38,10 @@ pub fn run(path: &Path, threads: Option<usize>) -> miette::Result<()> {
     match p.frame {
         None => println!("grid     {} = {} cells", ns.join(" x "), pf.cells),
         Some(f) => {
-            let fa: Vec<String> = axes.iter().map(|(a, _)| f.n[*a as usize].to_string()).collect();
+            let fa: Vec<String> = axes
+                .iter()
+                .map(|(a, _)| f.n[*a as usize].to_string())
+                .collect();
             println!(
                 "grid     moving frame of {} = {} cells; lab domain below, its axes of {} cells \
                  carry the written marginals",

@@ -53,6 +53,7 @@ use std::sync::Arc;
 use rayon::prelude::*;
 
 use crate::grid::{Axis, Dofs, Grid};
+use crate::layout::SyncPtr;
 use crate::model::{Model, VelDiffusion};
 use crate::observables::Observables;
 use crate::operator::regrid::{regrid_line, Line, RegridWork};
@@ -153,27 +154,24 @@ pub fn decorrelating_shear(model: &dyn Model, x: [f64; 4]) -> f64 {
 /// Moments in lab coordinates from moments in the coordinates of a frame with shear `s`
 /// (`omega_k = v + s omega_h`): `m = T y`, `C = T C_y T^T`.
 pub fn to_lab(mean: [f64; 4], cov: [[f64; 4]; 4], s: f64) -> ([f64; 4], [[f64; 4]; 4]) {
-    if s == 0.0 {
-        return (mean, cov);
-    }
-    let mut t = [[0.0; 4]; 4];
-    for (a, row) in t.iter_mut().enumerate() {
-        row[a] = 1.0;
-    }
-    t[3][2] = s;
-    transform(&t, mean, cov)
+    sheared(mean, cov, s)
 }
 
 /// Moments in frame coordinates (`v = omega_k - s omega_h`) from lab moments.
 pub fn to_frame(mean: [f64; 4], cov: [[f64; 4]; 4], s: f64) -> ([f64; 4], [[f64; 4]; 4]) {
-    if s == 0.0 {
+    sheared(mean, cov, -s)
+}
+
+/// Moments under the map that adds `k omega_h` to the last coordinate.
+fn sheared(mean: [f64; 4], cov: [[f64; 4]; 4], k: f64) -> ([f64; 4], [[f64; 4]; 4]) {
+    if k == 0.0 {
         return (mean, cov);
     }
     let mut t = [[0.0; 4]; 4];
     for (a, row) in t.iter_mut().enumerate() {
         row[a] = 1.0;
     }
-    t[3][2] = -s;
+    t[3][2] = k;
     transform(&t, mean, cov)
 }
 
@@ -268,7 +266,11 @@ pub fn choose_box(
         match prev {
             // Keep the previous cell width while the target lies within [1/SHRINK, 1]
             // of it, and move by whole cells: the remap is then an exact copy.
-            Some(p) if same_coords && target <= p.hi[a] - p.lo[a] && target * SHRINK >= p.hi[a] - p.lo[a] => {
+            Some(p)
+                if same_coords
+                    && target <= p.hi[a] - p.lo[a]
+                    && target * SHRINK >= p.hi[a] - p.lo[a] =>
+            {
                 let d = (p.hi[a] - p.lo[a]) / n;
                 let k = ((centre - 0.5 * (p.hi[a] - p.lo[a]) - p.lo[a]) / d).round();
                 l = p.lo[a] + k * d;
@@ -370,6 +372,22 @@ impl Model for ShearedModel {
 pub fn remap_density(from: &Grid, to: &Grid, p: &[f64], positive: bool) -> (Vec<f64>, f64) {
     assert_eq!(p.len(), from.cells(), "remap_density: length");
     let mut cur = p.to_vec();
+    let mut spare = Vec::new();
+    let lost = remap_density_in_place(from, to, &mut cur, &mut spare, positive);
+    (cur, lost)
+}
+
+/// [`remap_density`] on `p` in place (its length changes to `to.cells()`), with `spare`
+/// as the second buffer: buffers kept across calls allocate (and page-fault) once.
+pub fn remap_density_in_place(
+    from: &Grid,
+    to: &Grid,
+    p: &mut Vec<f64>,
+    spare: &mut Vec<f64>,
+    positive: bool,
+) -> f64 {
+    assert_eq!(p.len(), from.cells(), "remap_density: length");
+    let cur = p;
     let mut n = from.n;
     let mut lo = from.lo;
     let mut d = from.d;
@@ -405,38 +423,46 @@ pub fn remap_density(from: &Grid, to: &Grid, p: &[f64], positive: bool) -> (Vec<
             n: to.n[a],
         };
         let (na, ma) = (n[a], to.n[a]);
-        let src = &cur;
-        let lines: Vec<(Vec<f64>, f64)> = (0..outer * inner)
+        let src = &*cur;
+        spare.clear();
+        spare.resize(outer * ma * inner, 0.0);
+        let dst = SyncPtr(spare.as_mut_ptr());
+        // Tasks of up to LANES lines each (lines of one `outer` index, consecutive lanes),
+        // every task writing its own lines: deterministic for any thread count.
+        const LANES: usize = 64;
+        let chunks = inner.div_ceil(LANES);
+        let lost_per_task: Vec<f64> = (0..outer * chunks)
             .into_par_iter()
             .map_init(
-                || (RegridWork::default(), Vec::new()),
-                |(w, buf), li| {
-                    let (o, i) = (li / inner, li % inner);
-                    buf.clear();
-                    buf.extend((0..na).map(|j| src[(o * na + j) * inner + i]));
-                    let mut out = vec![0.0; ma];
-                    let l = regrid_line(buf, src_line(o), &mut out, to_line, positive, w);
-                    (out, l)
+                || (RegridWork::default(), Vec::new(), Vec::new()),
+                |(w, buf, out), task| {
+                    let dst = &dst;
+                    let (o, c) = (task / chunks, task % chunks);
+                    let mut lost = 0.0;
+                    for i in c * LANES..((c + 1) * LANES).min(inner) {
+                        buf.clear();
+                        buf.extend((0..na).map(|j| src[(o * na + j) * inner + i]));
+                        out.clear();
+                        out.resize(ma, 0.0);
+                        lost += regrid_line(buf, src_line(o), out, to_line, positive, w);
+                        for (j, &v) in out.iter().enumerate() {
+                            // SAFETY: index (o, j, i) belongs to this task's line only.
+                            unsafe { *dst.0.add((o * ma + j) * inner + i) = v };
+                        }
+                    }
+                    lost
                 },
             )
             .collect();
-        let mut next = vec![0.0; outer * ma * inner];
-        let mut lost_a = 0.0;
-        for (li, (vals, l)) in lines.iter().enumerate() {
-            let (o, i) = (li / inner, li % inner);
-            for (j, &v) in vals.iter().enumerate() {
-                next[(o * ma + j) * inner + i] = v;
-            }
-            lost_a += l;
-        }
+        let lost_a: f64 = lost_per_task.iter().sum();
         let other: f64 = (0..4).filter(|&b| b != a).map(|b| d[b]).product();
         lost += lost_a * other;
         n[a] = ma;
         lo[a] = to.lo[a];
         d[a] = to.d[a];
-        cur = next;
+        std::mem::swap(cur, spare);
     }
-    (cur, lost)
+    lost
 }
 
 /// Marginals and moments of a frame's density as the lab sees them: moments taken in the
@@ -486,7 +512,15 @@ pub fn cells_per_std(problem: &crate::config::Problem) -> [f64; 4] {
                 cov[a][a] = problem.initial_std[a].powi(2);
             }
             let horizon = fp.update_every as f64 * problem.dt;
-            let b = choose_box(lab, &*problem.model, problem.initial_mean, cov, horizon, &fp, None);
+            let b = choose_box(
+                lab,
+                &*problem.model,
+                problem.initial_mean,
+                cov,
+                horizon,
+                &fp,
+                None,
+            );
             b.grid(lab, fp.n).d
         }
     };

@@ -563,13 +563,8 @@ pub fn summarize(problem: &Problem, r: &McResult) -> McSummary {
                 .map(|m| (m[2].clone(), grid.lo[1], grid.d[1]))
                 .collect();
             // Paths that left a window count as outside the band.
-            let res = crate::run::limit_state(
-                ls,
-                &times,
-                &mk,
-                &exit_fraction,
-                &quantiles["theta_k_deg"],
-            );
+            let res =
+                crate::run::limit_state(ls, &times, &mk, &exit_fraction, &quantiles["theta_k_deg"]);
             let mut s = r.functionals.theta_k_max.clone();
             s.sort_by(f64::total_cmp);
             let (a, b) = (ls.band_deg[0].to_radians(), ls.band_deg[1].to_radians());

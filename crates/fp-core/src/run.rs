@@ -309,13 +309,7 @@ pub fn solve_in(
             .zip(&exit.theta_k_upper)
             .map(|(a, b)| a + b)
             .collect();
-        limit_state(
-            &ls,
-            &times,
-            &marg_k,
-            &exit_k,
-            &quantiles["theta_k_deg"],
-        )
+        limit_state(&ls, &times, &marg_k, &exit_k, &quantiles["theta_k_deg"])
     });
     let telegraph = problem.telegraph.map(|(tau, rate)| {
         let (mut d33, mut d44) = (0.0f64, 0.0f64);

@@ -593,65 +593,34 @@ pub fn velocity_pass_with(
                             }
                             (m_dd, nx)
                         }
-                        Scheme::HighOrder if cross == CrossScheme::Lattice => {
-                            let c = &mut wk.coeffs;
-                            split_lattice(
-                                nwh,
-                                nwk,
-                                &c.d34,
-                                &mut c.bh,
-                                &mut c.dh,
-                                &mut c.bk,
-                                &mut c.dk,
-                                dwh,
-                                dwk,
-                                &mut wk.lattice,
-                            );
-                            let mut ho = HoWork {
-                                drift: &mut wk.drift,
-                                diff: &mut wk.diff,
-                                trans: &mut wk.trans,
-                            };
-                            let nd =
-                                ho_drift_diffusion(grid, &wk.coeffs, plane, dt_dd, false, &mut ho);
-                            let m_dd = sum_fixed(plane);
-                            let mut nx =
-                                lattice_diffusion(plane, nwh, nwk, &wk.lattice, dt_cross, &mut wk.q);
-                            if wk.lattice.violations > 0 {
-                                nx = nx.max(cross_diffusion_explicit(
-                                    plane,
-                                    nwh,
-                                    nwk,
-                                    &wk.lattice.residual,
-                                    dwh,
-                                    dwk,
-                                    dt_cross,
-                                    &mut wk.q,
-                                ));
-                                acc.6 += wk.lattice.violations;
-                            }
-                            let nd2 = if symmetric {
-                                ho_drift_diffusion(grid, &wk.coeffs, plane, dt_dd, true, &mut ho)
-                            } else {
-                                0
-                            };
-                            acc.5 = acc.5.max(nd).max(nd2);
-                            (m_dd, nx)
-                        }
                         Scheme::HighOrder => {
                             let c = &mut wk.coeffs;
-                            split_cross_diffusion(
-                                nwh,
-                                nwk,
-                                &c.d34,
-                                &mut c.bh,
-                                &mut c.dh,
-                                &mut c.bk,
-                                &mut c.dk,
-                                dwh,
-                                dwk,
-                                &mut wk.split,
-                            );
+                            match cross {
+                                CrossScheme::Diagonal => split_cross_diffusion(
+                                    nwh,
+                                    nwk,
+                                    &c.d34,
+                                    &mut c.bh,
+                                    &mut c.dh,
+                                    &mut c.bk,
+                                    &mut c.dk,
+                                    dwh,
+                                    dwk,
+                                    &mut wk.split,
+                                ),
+                                CrossScheme::Lattice => split_lattice(
+                                    nwh,
+                                    nwk,
+                                    &c.d34,
+                                    &mut c.bh,
+                                    &mut c.dh,
+                                    &mut c.bk,
+                                    &mut c.dk,
+                                    dwh,
+                                    dwk,
+                                    &mut wk.lattice,
+                                ),
+                            }
                             let mut ho = HoWork {
                                 drift: &mut wk.drift,
                                 diff: &mut wk.diff,
@@ -660,21 +629,34 @@ pub fn velocity_pass_with(
                             let nd =
                                 ho_drift_diffusion(grid, &wk.coeffs, plane, dt_dd, false, &mut ho);
                             let m_dd = sum_fixed(plane);
-                            let mut nx = cross_diffusion_diagonal(
-                                plane, nwh, nwk, &wk.split, dwh, dwk, dt_cross, &mut wk.q,
-                            );
-                            if wk.split.violations > 0 {
-                                nx = nx.max(cross_diffusion_explicit(
-                                    plane,
-                                    nwh,
-                                    nwk,
+                            // The positive part of the cross term, then what it cannot
+                            // carry by the central mixed difference.
+                            let (mut nx, violations, residual) = match cross {
+                                CrossScheme::Diagonal => (
+                                    cross_diffusion_diagonal(
+                                        plane, nwh, nwk, &wk.split, dwh, dwk, dt_cross, &mut wk.q,
+                                    ),
+                                    wk.split.violations,
                                     &wk.split.residual,
-                                    dwh,
-                                    dwk,
-                                    dt_cross,
-                                    &mut wk.q,
+                                ),
+                                CrossScheme::Lattice => (
+                                    lattice_diffusion(
+                                        plane,
+                                        nwh,
+                                        nwk,
+                                        &wk.lattice,
+                                        dt_cross,
+                                        &mut wk.q,
+                                    ),
+                                    wk.lattice.violations,
+                                    &wk.lattice.residual,
+                                ),
+                            };
+                            if violations > 0 {
+                                nx = nx.max(cross_diffusion_explicit(
+                                    plane, nwh, nwk, residual, dwh, dwk, dt_cross, &mut wk.q,
                                 ));
-                                acc.6 += wk.split.violations;
+                                acc.6 += violations;
                             }
                             let nd2 = if symmetric {
                                 ho_drift_diffusion(grid, &wk.coeffs, plane, dt_dd, true, &mut ho)

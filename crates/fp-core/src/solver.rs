@@ -13,7 +13,9 @@ use crate::layout::Blocking;
 use crate::model::Model;
 use crate::observables::Observables;
 use crate::operator::telegraph::{telegraph_update, InitialRate};
-use crate::scheme::{angle_pass, velocity_pass_with, AngleOrder, CrossScheme, SchemeParams, Splitting};
+use crate::scheme::{
+    angle_pass, velocity_pass_with, AngleOrder, CrossScheme, SchemeParams, Splitting,
+};
 
 /// Mass in the outermost velocity cells above which the domain is reported too small.
 pub const WALL_MASS_WARNING: f64 = 1e-3;
@@ -282,7 +284,10 @@ fn sheared_velocity_factor(
     for q in 0..SUB {
         for i in 0..4 {
             for sgn in [-1.0, 1.0] {
-                nodes.push(((q as f64 + 0.5 + sgn * 0.5 * x[i]) / SUB as f64, w[i] * 0.5 / SUB as f64));
+                nodes.push((
+                    (q as f64 + 0.5 + sgn * 0.5 * x[i]) / SUB as f64,
+                    w[i] * 0.5 / SUB as f64,
+                ));
             }
         }
     }
@@ -355,6 +360,9 @@ struct MovingFrame {
     current: FrameBox,
     /// Frames used so far: `(time from which it is used, box)`.
     path: Vec<(f64, FrameBox)>,
+    /// Remap buffers (C order), kept so updates do not allocate.
+    buf: Vec<f64>,
+    spare: Vec<f64>,
 }
 
 /// State of a telegraph (coloured-noise) solve: the rate and the previous density.
@@ -437,6 +445,8 @@ impl Solver {
             inner: model,
             current: b,
             path: vec![(0.0, b)],
+            buf: Vec::new(),
+            spare: Vec::new(),
         });
         s
     }
@@ -463,7 +473,15 @@ impl Solver {
         let (b, view) = {
             let m = self.moving.as_ref().unwrap();
             let horizon = m.params.update_every as f64 * self.dt;
-            let b = choose_box(&lab_grid, &*m.inner, mean, cov, horizon, &m.params, Some(&m.current));
+            let b = choose_box(
+                &lab_grid,
+                &*m.inner,
+                mean,
+                cov,
+                horizon,
+                &m.params,
+                Some(&m.current),
+            );
             if b == m.current {
                 return;
             }
@@ -471,17 +489,24 @@ impl Solver {
         };
         let new_grid = b.grid(&lab_grid, self.grid.n);
         self.apply_scale();
-        let mut c = alloc_density(self.p.len());
+        let m = self.moving.as_mut().unwrap();
+        let (mut c, mut spare) = (std::mem::take(&mut m.buf), std::mem::take(&mut m.spare));
+        c.resize(self.p.len(), 0.0);
         self.blk.to_c_order(&self.p, &mut c);
         // A telegraph density may be negative: remap it without the positivity limiter.
         let positive = self.telegraph.is_none();
-        let (pn, lost) = crate::frame::remap_density(&self.grid, &new_grid, &c, positive);
-        self.blk.to_blocked(&pn, &mut self.p);
+        let lost = crate::frame::remap_density_in_place(
+            &self.grid, &new_grid, &mut c, &mut spare, positive,
+        );
+        self.blk.to_blocked(&c, &mut self.p);
         if let Some(tel) = self.telegraph.as_mut() {
             self.blk.to_c_order(&tel.v, &mut c);
-            let (vn, _) = crate::frame::remap_density(&self.grid, &new_grid, &c, false);
-            self.blk.to_blocked(&vn, &mut tel.v);
+            crate::frame::remap_density_in_place(&self.grid, &new_grid, &mut c, &mut spare, false);
+            self.blk.to_blocked(&c, &mut tel.v);
         }
+        let m = self.moving.as_mut().unwrap();
+        m.buf = c;
+        m.spare = spare;
         // Restore the mass that fell outside the new box (the leak) at the next read.
         let kept = self.survival - lost;
         if lost != 0.0 && kept > 0.0 {

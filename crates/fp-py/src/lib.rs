@@ -173,9 +173,7 @@ impl Problem_ {
     #[pyo3(signature = (threads=None))]
     fn check(&self, py: Python<'_>, threads: Option<usize>) -> PyResult<Py<PyAny>> {
         let t = threads_or_default(threads)?;
-        self.problem
-            .check_memory(t)
-            .map_err(|e| to_py(e, None))?;
+        self.problem.check_memory(t).map_err(|e| to_py(e, None))?;
         let pf = fp_core::preflight::preflight(&self.problem, t);
         json_to_py(py, &serde_json::to_value(pf).unwrap())
     }
@@ -202,9 +200,7 @@ impl Problem_ {
         if problem.grid.dofs == fp_core::Dofs::One {
             problem.full_density = true;
         }
-        problem
-            .check_memory(threads)
-            .map_err(|e| to_py(e, None))?;
+        problem.check_memory(threads).map_err(|e| to_py(e, None))?;
         let times =
             fp_cli::solve::frame_times(problem.n_steps, problem.save_every_steps, problem.dt);
         let attrs = fp_cli::output::store_attrs(&self.source, &problem.config, &problem);

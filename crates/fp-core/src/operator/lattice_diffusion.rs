@@ -109,6 +109,7 @@ pub struct LatticeSplit {
     pub violations: usize,
     red_h: Vec<f64>,
     red_k: Vec<f64>,
+    tensors: Vec<[[f64; 2]; 2]>,
 }
 
 /// Split the plane's velocity diffusion (coefficients in [`crate::model::PlaneCoeffs`]
@@ -149,22 +150,37 @@ pub fn split_lattice(
         }
         s / c
     }
+    // A plane whose diffusion does not vary (the two-link D depends on the angles only):
+    // one decomposition serves every cell.
+    let uniform = d34.iter().all(|&v| v == d34[0])
+        && dh[nwk..nwh * nwk].iter().all(|&v| v == dh[nwk])
+        && dk[nwh..nwk * nwh].iter().all(|&v| v == dk[nwh]);
+    let mut at = std::mem::take(&mut out.tensors);
+    at.clear();
     let mut mean = [[0.0; 2]; 2];
-    let mut at = Vec::with_capacity(pl);
-    for i in 0..nwh {
-        for j in 0..nwk {
-            let d33 = cell(dh, nwh, |f| f * nwk + j, i);
-            let d44 = cell(dk, nwk, |f| f * nwh + i, j);
-            let a = [
-                [d33 / (dwh * dwh), d34[i * nwk + j] / (dwh * dwk)],
-                [d34[i * nwk + j] / (dwh * dwk), d44 / (dwk * dwk)],
-            ];
-            for r in 0..2 {
-                for c in 0..2 {
-                    mean[r][c] += a[r][c] / pl as f64;
+    if uniform {
+        let a = [
+            [dh[nwk] / (dwh * dwh), d34[0] / (dwh * dwk)],
+            [d34[0] / (dwh * dwk), dk[nwh] / (dwk * dwk)],
+        ];
+        mean = a;
+        at.push(a);
+    } else {
+        for i in 0..nwh {
+            for j in 0..nwk {
+                let d33 = cell(dh, nwh, |f| f * nwk + j, i);
+                let d44 = cell(dk, nwk, |f| f * nwh + i, j);
+                let a = [
+                    [d33 / (dwh * dwh), d34[i * nwk + j] / (dwh * dwk)],
+                    [d34[i * nwk + j] / (dwh * dwk), d44 / (dwk * dwk)],
+                ];
+                for r in 0..2 {
+                    for c in 0..2 {
+                        mean[r][c] += a[r][c] / pl as f64;
+                    }
                 }
+                at.push(a);
             }
-            at.push(a);
         }
     }
     let base = selling_superbase(mean);
@@ -175,7 +191,11 @@ pub fn split_lattice(
         if e[0] == 0 || e[1] == 0 {
             continue;
         }
-        let (a, b) = if e[0] > 0 { (e[0], e[1]) } else { (-e[0], -e[1]) };
+        let (a, b) = if e[0] > 0 {
+            (e[0], e[1])
+        } else {
+            (-e[0], -e[1])
+        };
         if a as usize >= nwh || b.unsigned_abs() as usize >= nwk {
             continue;
         }
@@ -183,18 +203,16 @@ pub fn split_lattice(
         which.push(k);
     }
     out.lambda.resize(out.dirs.len(), Vec::new());
-    for l in out.lambda.iter_mut() {
-        l.clear();
-        l.resize(pl, 0.0);
-    }
     out.red_h.clear();
     out.red_h.resize(pl, 0.0);
     out.red_k.clear();
     out.red_k.resize(pl, 0.0);
-    for (c, a) in at.iter().enumerate() {
+    // Weights, reductions and what is left for the central difference at one cell.
+    let weigh = |a: &[[f64; 2]; 2], d34c: f64, dirs: &[(usize, isize)]| {
         let w = selling_decomposition(*a, &base);
-        let mut off = 0.0;
+        let (mut rh, mut rk, mut off) = (0.0, 0.0, 0.0);
         let mut clipped = false;
+        let mut lams = [0.0; 3];
         for (m, &k) in which.iter().enumerate() {
             let (lam, _) = w[k];
             let lam = if lam < 0.0 {
@@ -203,24 +221,52 @@ pub fn split_lattice(
             } else {
                 lam
             };
-            let (ea, eb) = (out.dirs[m].0 as f64, out.dirs[m].1 as f64);
-            out.lambda[m][c] = lam;
-            out.red_h[c] += lam * ea * ea * dwh * dwh;
-            out.red_k[c] += lam * eb * eb * dwk * dwk;
+            let (ea, eb) = (dirs[m].0 as f64, dirs[m].1 as f64);
+            lams[m] = lam;
+            rh += lam * ea * ea * dwh * dwh;
+            rk += lam * eb * eb * dwk * dwk;
             off += lam * ea * eb * dwh * dwk;
         }
-        // Axis directions with negative weights: the reduced axis diffusion would be
+        // An axis direction with a negative weight: the reduced axis diffusion would be
         // negative; it is clipped at 0 below.
         for (k, &(lam, e)) in w.iter().enumerate() {
             if !which.contains(&k) && lam < 0.0 && (e[0] == 0 || e[1] == 0) {
                 clipped = true;
             }
         }
-        if clipped {
-            out.residual[c] = d34[c] - off;
-            out.violations += 1;
+        (lams, rh, rk, if clipped { Some(d34c - off) } else { None })
+    };
+    if uniform {
+        let (lams, rh, rk, res) = weigh(&at[0], d34[0], &out.dirs);
+        for (m, l) in out.lambda.iter_mut().enumerate() {
+            l.clear();
+            l.resize(pl, lams[m]);
+        }
+        out.red_h.fill(rh);
+        out.red_k.fill(rk);
+        if let Some(r) = res {
+            out.residual.fill(r);
+            out.violations = pl;
+        }
+    } else {
+        for l in out.lambda.iter_mut() {
+            l.clear();
+            l.resize(pl, 0.0);
+        }
+        for (c, a) in at.iter().enumerate() {
+            let (lams, rh, rk, res) = weigh(a, d34[c], &out.dirs);
+            for (m, l) in out.lambda.iter_mut().enumerate() {
+                l[c] = lams[m];
+            }
+            out.red_h[c] = rh;
+            out.red_k[c] = rk;
+            if let Some(r) = res {
+                out.residual[c] = r;
+                out.violations += 1;
+            }
         }
     }
+    out.tensors = at;
     let (red_h, red_k) = (&out.red_h, &out.red_k);
     for f in 1..nwh {
         for l in 0..nwk {
@@ -271,18 +317,25 @@ pub fn lattice_diffusion(
         dst.copy_from_slice(src);
         for (m, &(a, b)) in split.dirs.iter().enumerate() {
             let lam = &split.lambda[m];
-            let (j0, j1) = if b >= 0 {
-                (0usize, nwk - b as usize)
+            // Pairs (i, j) -- (i + a, j + b): x runs over columns jx, y over jx + b.
+            let (jx0, jy0, len) = if b >= 0 {
+                (0usize, b as usize, nwk - b as usize)
             } else {
-                ((-b) as usize, nwk)
+                ((-b) as usize, 0usize, nwk - (-b) as usize)
             };
             for i in 0..nwh - a {
-                for j in j0..j1 {
-                    let x = i * nwk + j;
-                    let y = (i + a) * nwk + (j as isize + b) as usize;
-                    let g = k * (lam[x] * src[x] - lam[y] * src[y]);
-                    dst[x] -= g;
-                    dst[y] += g;
+                let (x0, y0) = (i * nwk, (i + a) * nwk);
+                let (top, bot) = dst.split_at_mut(y0);
+                let dx = &mut top[x0 + jx0..x0 + jx0 + len];
+                let dy = &mut bot[jy0..jy0 + len];
+                let sx = &src[x0 + jx0..x0 + jx0 + len];
+                let sy = &src[y0 + jy0..y0 + jy0 + len];
+                let lx = &lam[x0 + jx0..x0 + jx0 + len];
+                let ly = &lam[y0 + jy0..y0 + jy0 + len];
+                for j in 0..len {
+                    let g = k * (lx[j] * sx[j] - ly[j] * sy[j]);
+                    dx[j] -= g;
+                    dy[j] += g;
                 }
             }
         }
@@ -313,7 +366,10 @@ mod tests {
         ] {
             let a = [[a11, a12], [a12, a22]];
             let b = selling_superbase(a);
-            assert_eq!([b[0][0] + b[1][0] + b[2][0], b[0][1] + b[1][1] + b[2][1]], [0, 0]);
+            assert_eq!(
+                [b[0][0] + b[1][0] + b[2][0], b[0][1] + b[1][1] + b[2][1]],
+                [0, 0]
+            );
             let w = selling_decomposition(a, &b);
             let mut r = [[0.0; 2]; 2];
             for &(lam, e) in &w {
@@ -326,7 +382,10 @@ mod tests {
             }
             for i in 0..2 {
                 for j in 0..2 {
-                    assert!((r[i][j] - a[i][j]).abs() < 1e-12 * (a11 + a22), "{a:?} -> {r:?}");
+                    assert!(
+                        (r[i][j] - a[i][j]).abs() < 1e-12 * (a11 + a22),
+                        "{a:?} -> {r:?}"
+                    );
                 }
             }
         }

@@ -35,7 +35,8 @@
 //! averages are third order in `h` where the limiter is inactive (smooth positive
 //! densities); it acts only where a cell average is small next to its neighbours (the
 //! tails), where it lowers the order locally to one, as every positive remap does.
-//! No stability condition: the remap is a projection, applied between steps.
+//! No stability condition: the remap is a projection, applied between steps. A shift by a
+//! whole number of cells of the same width is done as the exact copy.
 //!
 //! References: F. N. Fritsch, R. E. Carlson, SIAM J. Numer. Anal. 17 (1980) 238–246
 //! (monotone piecewise cubic interpolation); P. Colella, P. R. Woodward, J. Comput.
@@ -82,6 +83,24 @@ pub fn regrid_line(
     assert_eq!(dst.len(), to.n, "regrid: destination length");
     let n = from.n;
     let h = from.d;
+    // Same cells shifted by a whole number of cells: the remap is the exact copy.
+    let k = (to.lo - from.lo) / h;
+    let kr = k.round();
+    if (to.d - h).abs() <= 1e-12 * h && (k - kr).abs() <= 1e-9 && kr.abs() < 1e15 {
+        let k = kr as i64;
+        let mut kept = 0.0;
+        for (j, r) in dst.iter_mut().enumerate() {
+            let i = j as i64 + k;
+            *r = if i >= 0 && (i as usize) < n {
+                src[i as usize]
+            } else {
+                0.0
+            };
+            kept += *r;
+        }
+        let total: f64 = src.iter().sum();
+        return (total - kept) * h;
+    }
     w.prim.clear();
     w.prim.push(0.0);
     let mut acc = 0.0;
@@ -170,8 +189,16 @@ mod tests {
     #[test]
     fn conserves_and_stays_positive() {
         let g = |x: f64| (-0.5 * (x / 0.3).powi(2)).exp();
-        let from = Line { lo: -2.0, d: 0.1, n: 40 };
-        let to = Line { lo: -2.3, d: 0.137, n: 37 };
+        let from = Line {
+            lo: -2.0,
+            d: 0.1,
+            n: 40,
+        };
+        let to = Line {
+            lo: -2.3,
+            d: 0.137,
+            n: 37,
+        };
         let q = averages(g, from);
         let mut r = vec![0.0; to.n];
         let lost = regrid_line(&q, from, &mut r, to, true, &mut RegridWork::default());
@@ -187,13 +214,25 @@ mod tests {
         let g = |x: f64| (-0.5 * (x / 0.5).powi(2)).exp();
         let mut errs = Vec::new();
         for n in [20usize, 40, 80] {
-            let from = Line { lo: -3.0, d: 6.0 / n as f64, n };
-            let to = Line { lo: -2.9, d: 5.7 / n as f64, n };
+            let from = Line {
+                lo: -3.0,
+                d: 6.0 / n as f64,
+                n,
+            };
+            let to = Line {
+                lo: -2.9,
+                d: 5.7 / n as f64,
+                n,
+            };
             let q = averages(g, from);
             let exact = averages(g, to);
             let mut r = vec![0.0; n];
             regrid_line(&q, from, &mut r, to, true, &mut RegridWork::default());
-            let e = r.iter().zip(&exact).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+            let e = r
+                .iter()
+                .zip(&exact)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0, f64::max);
             errs.push(e);
         }
         let o1 = (errs[0] / errs[1]).log2();
@@ -203,8 +242,16 @@ mod tests {
 
     #[test]
     fn reports_the_mass_outside_the_new_grid() {
-        let from = Line { lo: 0.0, d: 1.0, n: 4 };
-        let to = Line { lo: 2.0, d: 1.0, n: 2 };
+        let from = Line {
+            lo: 0.0,
+            d: 1.0,
+            n: 4,
+        };
+        let to = Line {
+            lo: 2.0,
+            d: 1.0,
+            n: 2,
+        };
         let q = [1.0, 1.0, 1.0, 1.0];
         let mut r = [0.0; 2];
         let lost = regrid_line(&q, from, &mut r, to, true, &mut RegridWork::default());
