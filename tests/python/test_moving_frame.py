@@ -31,7 +31,12 @@ def test_store_keeps_lab_dims_and_adds_the_frame_path(solve):
     assert np.all(ds.frame_hi_theta_k - ds.frame_lo_theta_k < 1.6)
     frame = summary["frame"]
     assert frame["kind"] == "moving" and frame["updates"] > 0
-    assert all(c > 2.0 for c in frame["cells_per_std_initial"])
+    # 12 cells on +- 5 std plus the first step's motion: about one cell per std (printed
+    # by `fpgait check`: 1.11, 1.08, 1.14, 0.99), where the fixed 12-cell velocity axes
+    # give 0.38 and 0.25.
+    cps = frame["cells_per_std_initial"]
+    assert all(c > 0.9 for c in cps)
+    assert cps[2] > 2.5 * 0.5 / (16.0 / 12) and cps[3] > 2.5 * 0.5 / (24.0 / 12)
     assert summary["min_density"] >= 0.0
     # The lab marginals hold what has not left through the windows.
     dth = float(ds.theta_h[1] - ds.theta_h[0])
