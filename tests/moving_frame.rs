@@ -328,3 +328,78 @@ fn paper_scheme_and_telegraph_on_a_moving_frame() {
         );
     }
 }
+
+/// The shipped swing on moving frames of 16^4, 20^4 and 24^4 against a Monte Carlo of
+/// the same SDE (2e5 paths at dt/10; the README's table uses 1e6 and 32^4): the knee
+/// quantiles and the tail probability converge at (at least) the declared order 2.
+/// Measured here: largest knee-quantile difference 2.91, 1.23, 0.60 deg (order 3.9);
+/// `P(outside 45-65 deg at t*)` off by +0.016, +0.0045, +0.0007.
+#[test]
+fn swing_against_monte_carlo_converges_with_the_cells() {
+    use fp_core::config::Config;
+    let text = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../examples/swing.toml"
+    ))
+    .unwrap();
+    let with_n = |n: &str, moving: bool| -> String {
+        text.lines()
+            .filter(|l| !l.starts_with("frame") && !l.starts_with("n ="))
+            .map(|l| {
+                if l == "[grid]" {
+                    format!(
+                        "[grid]\nn = {n}{}",
+                        if moving { "\nframe = \"moving\"" } else { "" }
+                    )
+                } else {
+                    l.to_string()
+                }
+            })
+            .collect::<Vec<_>>()
+            .join("\n")
+    };
+    let build = |t: &str| {
+        Config::from_toml_str(t)
+            .unwrap()
+            .build(std::path::Path::new("."))
+            .unwrap()
+    };
+    // MC histograms on a fine knee axis (0.29 deg bins).
+    let p_mc = build(&with_n("[32, 360, 16, 16]", false));
+    let mc = fp_core::mc::monte_carlo_with(&p_mc, 200_000, 7, 10, None).unwrap();
+    let s_mc = fp_core::mc::summarize(&p_mc, &mc);
+    let q_mc = &s_mc.quantiles["theta_k_deg"];
+    let p_ref = s_mc.limit_state.as_ref().unwrap().probability_outside;
+    let mut dq = Vec::new();
+    let mut dp = Vec::new();
+    for n in [16, 20, 24] {
+        let p = build(&with_n(&format!("[{n}, {n}, {n}, {n}]"), true));
+        let s = fp_core::run::solve(&p, &mut |_| Ok(()), &mut |_| {
+            std::ops::ControlFlow::Continue(())
+        })
+        .unwrap();
+        let q = &s.quantiles["theta_k_deg"];
+        let d = [
+            (&q.p05, &q_mc.p05),
+            (&q.p50, &q_mc.p50),
+            (&q.p95, &q_mc.p95),
+        ]
+        .iter()
+        .flat_map(|(a, b)| a.iter().zip(b.iter()).map(|(x, y)| (x - y).abs()))
+        .fold(0.0, f64::max);
+        let e = s.limit_state.as_ref().unwrap().probability_outside - p_ref;
+        eprintln!(
+            "swing moving {n}^4: knee quantiles within {d:.3} deg, P diff {e:+.4} (MC P {p_ref:.4}), min p {:.1e}",
+            s.min_density
+        );
+        assert!(s.min_density >= 0.0);
+        dq.push(d);
+        dp.push(e.abs());
+    }
+    let order = (dq[0] / dq[2]).ln() / 1.5f64.ln();
+    eprintln!("knee-quantile error order 16 -> 24: {order:.2}");
+    assert!(dq[0] > dq[1] && dq[1] > dq[2], "{dq:?}");
+    assert!(order >= 2.0, "order {order} ({dq:?})");
+    assert!(dq[2] < 0.75, "24^4: {}", dq[2]);
+    assert!(dp[2] < 0.003, "24^4: P off by {}", dp[2]);
+}
