@@ -256,7 +256,7 @@ fn window_exits_through_the_lab_edge_match_the_crossing_probability() {
     let e = sol.exit_probability();
     let leak = sol.diagnostics().frame_leak_mass;
     eprintln!("moving 40 x 30: exits {e:?} vs exact upper {exact_hi}, leak {leak:.2e}");
-    // Measured: 0.3 % relative.
+    // Measured: 0.42 % relative (0.32873 against 0.32736).
     assert!(
         (e[1] - exact_hi).abs() < 0.005 * exact_hi,
         "upper exit {} vs {exact_hi}",
