@@ -252,7 +252,8 @@ pub fn choose_box(
             continue;
         }
         let sigma = if a < 2 {
-            sd(a) + horizon * sd(a + 2)
+            // The angle's rate is the lab velocity (omega_k, not the sheared v).
+            sd(a) + horizon * cov[a + 2][a + 2].max(0.0).sqrt()
         } else {
             (sd(a) * sd(a) + 2.0 * dd[a] * horizon).sqrt()
         };
@@ -528,16 +529,12 @@ pub fn cells_per_std(problem: &crate::config::Problem) -> [f64; 4] {
     for a in 0..4 {
         if lab.n[a] > 1 {
             // The knee velocity of a sheared frame: the std of v = omega_k - s omega_h.
-            let sd = if a == 3 && problem.frame.is_some() {
-                let fp = problem.frame.unwrap();
-                let s = if fp.decorrelate && lab.dofs == Dofs::Two {
-                    decorrelating_shear(&*problem.model, problem.initial_mean)
-                } else {
-                    0.0
-                };
-                (problem.initial_std[3].powi(2) + s * s * problem.initial_std[2].powi(2)).sqrt()
-            } else {
-                problem.initial_std[a]
+            let sd = match problem.frame {
+                Some(fp) if a == 3 && fp.decorrelate && lab.dofs == Dofs::Two => {
+                    let s = decorrelating_shear(&*problem.model, problem.initial_mean);
+                    (problem.initial_std[3].powi(2) + s * s * problem.initial_std[2].powi(2)).sqrt()
+                }
+                _ => problem.initial_std[a],
             };
             out[a] = sd / d[a];
         }
