@@ -46,9 +46,10 @@ demo: build wheel
 	$(PY) -m fpgait.cli identify $(OUT)/telemetry/telemetry.csv --prior $(OUT)/telemetry/prior_1dof.toml --out $(OUT)/hip_kernel
 	$(PY) -m fpgait.cli report $(OUT)/swing --mc $(OUT)/swing_mc --out $(OUT)/figures
 
-bench: venv wheel
+bench: venv build wheel
 	cargo bench -p fp-core --bench operators
 	$(PY) benches/mc_vs_fp.py
+	FPGAIT_BIN=$(BIN) $(PY) benches/moving_frame_study.py
 	cargo run --release -p fp-core --example spectral_scaling -- lu 9 12 15
 	cargo run --release -p fp-core --example spectral_scaling -- propagator 24 36
 

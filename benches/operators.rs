@@ -1,5 +1,6 @@
 //! Criterion benchmarks: each operator pass and a full step at 32^4, 48^4, 64^4 (f64),
-//! on 1 and N threads, with cell updates per second (Throughput::Elements) and effective
+//! and a swing-leg `high_order` step at 32^4 on the fixed grid and on the moving frame
+//! (`swing_step`), on 1 and N threads, with cell updates per second (Throughput::Elements) and effective
 //! GB/s (bytes the pass must move: 16 per cell for one read and one write of the density).
 //! In the same run: a STREAM-style triad for this machine's memory bandwidth, and the
 //! NumPy implementation of the same scheme (`benches/numpy_scheme.py`), reported as a
