@@ -17,6 +17,11 @@
 //! | 5 cross | [`operator::cross_diffusion`] | `p_t = 2 d_wh d_wk (D34 p)` | sub-cycled `2|D34| dt/(dwh dwk) <= 1` |
 //! | 6 | [`solver`] | renormalize | — |
 //!
+//! With `[grid] frame = "moving"` the solver works on a box that follows the density
+//! ([`frame`]): the same stages in frame coordinates, the cross term by Selling's lattice
+//! stencil ([`operator::lattice_diffusion`]), and a conservative positive remap
+//! ([`operator::regrid`]) whenever the box changes.
+//!
 //! Models (drift and diffusion sources) live in [`model`]; the operators see them only
 //! through [`model::Model::fill_velocity_plane`]. Configs are parsed and validated in
 //! [`config`]; [`run::solve`] is the driver shared by the `fpgait` CLI and the Python
