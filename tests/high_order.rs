@@ -7,9 +7,7 @@ mod common;
 
 use std::sync::Arc;
 
-use common::{case_1dof, case_4d, normal_sf, Case};
-use fp_core::model::linear::LinearModel;
-use fp_core::model::VelDiffusion;
+use common::{case_1dof, case_4d, Case, FreeFlightWindow};
 
 use fp_core::exact::{linear_moments, max_rel_variance_error};
 use fp_core::operator::cross_diffusion::{
@@ -459,19 +457,10 @@ fn high_order_4d_linear_oscillator() {
 /// `hi` by `t` is `P(theta_0 + omega t > hi)`, a closed form.
 #[test]
 fn window_exit_probability_matches_the_crossing_probability() {
-    let model = LinearModel {
-        stiffness: [0.0, 0.0],
-        damping: [0.0, 0.0],
-        diffusion: VelDiffusion::default(),
-    };
-    let (m, s): ([f64; 4], [f64; 4]) = ([0.0, 0.0, 1.0, 0.0], [0.2, 1.0, 0.5, 1.0]);
-    let (lo, hi) = (-1.0, 1.0);
-    let t: f64 = 0.8;
-    // Exact: theta(t) ~ N(m_theta + m_omega t, s_theta^2 + s_omega^2 t^2).
-    let mu = m[0] + m[2] * t;
-    let sd = (s[0] * s[0] + (s[2] * t) * (s[2] * t)).sqrt();
-    let exact_hi = normal_sf((hi - mu) / sd);
-    let exact_lo = normal_sf((mu - lo) / sd);
+    let case = FreeFlightWindow::new();
+    let (model, m, s) = (case.model.clone(), case.mean, case.std);
+    let [lo, hi] = case.window;
+    let (exact_lo, exact_hi) = case.exact_exits();
     for scheme in [Scheme::Paper, Scheme::HighOrder] {
         let g = Grid::one_dof(100, 60, [-2.0, 4.0])
             .unwrap()

@@ -6,7 +6,7 @@ mod common;
 
 use std::sync::Arc;
 
-use common::{case_4d, normal_sf, Case};
+use common::{case_4d, Case, FreeFlightWindow};
 use fp_core::exact::{linear_moments, max_rel_variance_error};
 use fp_core::frame::{remap_density, FrameBox, FrameParams};
 use fp_core::model::linear::LinearModel;
@@ -233,23 +233,16 @@ fn moving_frame_is_bitwise_identical_on_1_and_2_threads() {
 /// `P(theta_0 + omega t > hi)`, as on the fixed grid (which needs 100 x 60 cells for 1 %).
 #[test]
 fn window_exits_through_the_lab_edge_match_the_crossing_probability() {
-    let model = LinearModel {
-        stiffness: [0.0, 0.0],
-        damping: [0.0, 0.0],
-        diffusion: VelDiffusion::default(),
-    };
-    let (m, s): ([f64; 4], [f64; 4]) = ([0.0, 0.0, 1.0, 0.0], [0.2, 1.0, 0.5, 1.0]);
-    let (lo, hi) = (-1.0, 1.0);
-    let t: f64 = 0.8;
-    let mu = m[0] + m[2] * t;
-    let sd = (s[0] * s[0] + (s[2] * t) * (s[2] * t)).sqrt();
-    let exact_hi = normal_sf((hi - mu) / sd);
+    let case = FreeFlightWindow::new();
+    let (m, s) = (case.mean, case.std);
+    let [lo, hi] = case.window;
+    let (_, exact_hi) = case.exact_exits();
     let lab = Grid::one_dof(40, 30, [-2.0, 4.0])
         .unwrap()
         .with_angle_window(fp_core::Axis::ThetaH, [lo, hi], "grid.theta")
         .unwrap();
     let fp = FrameParams::defaults(&lab);
-    let mut sol = Solver::moving(lab, Arc::new(model), params(), 0.01, m, s, fp);
+    let mut sol = Solver::moving(lab, Arc::new(case.model.clone()), params(), 0.01, m, s, fp);
     for _ in 0..80 {
         sol.step().unwrap();
     }

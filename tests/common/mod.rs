@@ -53,3 +53,41 @@ pub fn normal_sf(z: f64) -> f64 {
     }
     s * h / 3.0
 }
+
+/// Free flight (no forces, no noise) from `N(mean, diag(std^2))` toward the window
+/// `[lo, hi]` of `theta`: `theta(t) ~ N(m_theta + m_omega t, s_theta^2 + s_omega^2 t^2)`.
+pub struct FreeFlightWindow {
+    pub model: LinearModel,
+    pub mean: [f64; 4],
+    pub std: [f64; 4],
+    pub window: [f64; 2],
+    pub t: f64,
+}
+
+impl FreeFlightWindow {
+    pub fn new() -> Self {
+        FreeFlightWindow {
+            model: LinearModel {
+                stiffness: [0.0, 0.0],
+                damping: [0.0, 0.0],
+                diffusion: VelDiffusion::default(),
+            },
+            mean: [0.0, 0.0, 1.0, 0.0],
+            std: [0.2, 1.0, 0.5, 1.0],
+            window: [-1.0, 1.0],
+            t: 0.8,
+        }
+    }
+
+    /// Exact `(P(exit through lo), P(exit through hi))` by time `t` (the crossing is
+    /// monotone in free flight with one velocity per path).
+    pub fn exact_exits(&self) -> (f64, f64) {
+        let (m, s) = (self.mean, self.std);
+        let mu = m[0] + m[2] * self.t;
+        let sd = (s[0] * s[0] + (s[2] * self.t) * (s[2] * self.t)).sqrt();
+        (
+            normal_sf((mu - self.window[0]) / sd),
+            normal_sf((self.window[1] - mu) / sd),
+        )
+    }
+}

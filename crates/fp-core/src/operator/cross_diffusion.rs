@@ -175,18 +175,42 @@ pub fn split_cross_diffusion(
             }
         }
     }
+    reduce_axis_diffusions(nwh, nwk, beta, rh, beta, rk, bh, dh, bk, dk, dwh, dwk);
+}
+
+/// Take what another stencil carries out of the axis diffusions: at every interior face
+/// the axis coefficient loses `scale * (r_- + r_+) / 2` (the face mean of the per-cell
+/// reduction `scale * r`, clipped at 0) and the drift gains the Itô term
+/// `scale * (r_+ - r_-) / dw` (zero when the reduction does not vary with the velocity).
+/// `r_h`, `r_k` are per cell (`omega_k` contiguous); faces in
+/// [`crate::model::PlaneCoeffs`] layout.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn reduce_axis_diffusions(
+    nwh: usize,
+    nwk: usize,
+    r_h: &[f64],
+    scale_h: f64,
+    r_k: &[f64],
+    scale_k: f64,
+    bh: &mut [f64],
+    dh: &mut [f64],
+    bk: &mut [f64],
+    dk: &mut [f64],
+    dwh: f64,
+    dwk: f64,
+) {
     for f in 1..nwh {
         for l in 0..nwk {
-            let (bm, bp) = (beta[(f - 1) * nwk + l], beta[f * nwk + l]);
-            dh[f * nwk + l] = (dh[f * nwk + l] - rh * 0.5 * (bm + bp)).max(0.0);
-            bh[f * nwk + l] += rh * (bp - bm) / dwh;
+            let (bm, bp) = (r_h[(f - 1) * nwk + l], r_h[f * nwk + l]);
+            dh[f * nwk + l] = (dh[f * nwk + l] - scale_h * 0.5 * (bm + bp)).max(0.0);
+            bh[f * nwk + l] += scale_h * (bp - bm) / dwh;
         }
     }
     for f in 1..nwk {
         for l in 0..nwh {
-            let (bm, bp) = (beta[l * nwk + f - 1], beta[l * nwk + f]);
-            dk[f * nwh + l] = (dk[f * nwh + l] - rk * 0.5 * (bm + bp)).max(0.0);
-            bk[f * nwh + l] += rk * (bp - bm) / dwk;
+            let (bm, bp) = (r_k[l * nwk + f - 1], r_k[l * nwk + f]);
+            dk[f * nwh + l] = (dk[f * nwh + l] - scale_k * 0.5 * (bm + bp)).max(0.0);
+            bk[f * nwh + l] += scale_k * (bp - bm) / dwk;
         }
     }
 }

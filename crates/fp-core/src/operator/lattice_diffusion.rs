@@ -267,21 +267,9 @@ pub fn split_lattice(
         }
     }
     out.tensors = at;
-    let (red_h, red_k) = (&out.red_h, &out.red_k);
-    for f in 1..nwh {
-        for l in 0..nwk {
-            let (rm, rp) = (red_h[(f - 1) * nwk + l], red_h[f * nwk + l]);
-            dh[f * nwk + l] = (dh[f * nwk + l] - 0.5 * (rm + rp)).max(0.0);
-            bh[f * nwk + l] += (rp - rm) / dwh;
-        }
-    }
-    for f in 1..nwk {
-        for l in 0..nwh {
-            let (rm, rp) = (red_k[l * nwk + f - 1], red_k[l * nwk + f]);
-            dk[f * nwh + l] = (dk[f * nwh + l] - 0.5 * (rm + rp)).max(0.0);
-            bk[f * nwh + l] += (rp - rm) / dwk;
-        }
-    }
+    crate::operator::cross_diffusion::reduce_axis_diffusions(
+        nwh, nwk, &out.red_h, 1.0, &out.red_k, 1.0, bh, dh, bk, dk, dwh, dwk,
+    );
 }
 
 /// The off-axis part of [`split_lattice`] for `dt` on one plane (see the module doc).
