@@ -9,7 +9,7 @@ use std::sync::Arc;
 
 use common::{case_1dof, case_4d, Case, FreeFlightWindow};
 
-use fp_core::exact::{linear_moments, max_rel_variance_error};
+use fp_core::exact::max_rel_variance_error;
 use fp_core::operator::cross_diffusion::{
     cross_diffusion_diagonal, split_cross_diffusion, CrossSplit,
 };
@@ -358,17 +358,7 @@ fn run_case(case: &Case, grid: Grid, dt: f64, scheme: Scheme) -> (f64, f64, f64)
         s.step().unwrap();
     }
     let obs = s.observables();
-    let mut s0 = [[0.0; 4]; 4];
-    for i in 0..4 {
-        s0[i][i] = case.std[i] * case.std[i];
-    }
-    let dd = case.model.diffusion;
-    let mut d = [[0.0; 4]; 4];
-    d[2][2] = dd.d33;
-    d[2][3] = dd.d34;
-    d[3][2] = dd.d34;
-    d[3][3] = dd.d44;
-    let (_, c) = linear_moments(case.model.drift_matrix(), d, case.mean, s0, case.t_end);
+    let (_, c) = case.exact_moments();
     let active = [0, 1, 2, 3].map(|a| grid.n[a] > 1);
     let diag = s.diagnostics();
     (

@@ -7,7 +7,7 @@ mod common;
 use std::sync::Arc;
 
 use common::{case_4d, Case, FreeFlightWindow};
-use fp_core::exact::{linear_moments, max_rel_variance_error};
+use fp_core::exact::max_rel_variance_error;
 use fp_core::frame::{remap_density, FrameBox, FrameParams};
 use fp_core::model::linear::LinearModel;
 use fp_core::model::VelDiffusion;
@@ -49,17 +49,7 @@ fn run_moving(case: &Case, lab: Grid, dt: f64, fp: FrameParams) -> Outcome {
     }
     let own = s.observables();
     let obs = s.lab_observables(&own);
-    let mut s0 = [[0.0; 4]; 4];
-    for i in 0..4 {
-        s0[i][i] = case.std[i] * case.std[i];
-    }
-    let dd = case.model.diffusion;
-    let mut d = [[0.0; 4]; 4];
-    d[2][2] = dd.d33;
-    d[2][3] = dd.d34;
-    d[3][2] = dd.d34;
-    d[3][3] = dd.d44;
-    let (m, c) = linear_moments(case.model.drift_matrix(), d, case.mean, s0, case.t_end);
+    let (m, c) = case.exact_moments();
     let active = [0, 1, 2, 3].map(|a| lab.n[a] > 1);
     let mean_err = (0..4)
         .filter(|&a| active[a])
@@ -127,7 +117,7 @@ fn free_flight_moving_frame_matches_the_exact_gaussian() {
     // No forces, no noise: theta(t) = theta_0 + omega t, a Gaussian whose mean moves by
     // about 6 of its standard deviations and which shears in (theta, omega). Nothing
     // mixes the velocity lanes, so the angle error is the remap's alone: measured
-    // variance errors 23 %, 3.9 %, 0.66 % at 16^4, 24^4, 32^4 (the positivity limiter
+    // variance errors 23 %, 3.9 %, 0.52 % at 16^4, 24^4, 32^4 (the positivity limiter
     // clipping the third-order flux in the tails at 2-3 cells per standard deviation).
     let case = Case {
         model: LinearModel {
@@ -148,8 +138,9 @@ fn free_flight_moving_frame_matches_the_exact_gaussian() {
     );
     assert!(o.min_p >= 0.0);
     assert!(o.mass_err < 1e-13);
-    assert!(o.mean_err < 5e-4, "{}", o.mean_err);
-    assert!(o.var_err < 7.5e-3, "{}", o.var_err);
+    // Measured: mean 2.3e-4 standard deviations, variances 0.52 %.
+    assert!(o.mean_err < 3e-4, "{}", o.mean_err);
+    assert!(o.var_err < 6e-3, "{}", o.var_err);
 }
 
 #[test]

@@ -13,6 +13,23 @@ pub struct Case {
     pub t_end: f64,
 }
 
+impl Case {
+    /// Exact mean and covariance at `t_end` (`fp_core::exact::linear_moments`).
+    pub fn exact_moments(&self) -> ([f64; 4], [[f64; 4]; 4]) {
+        let mut s0 = [[0.0; 4]; 4];
+        for i in 0..4 {
+            s0[i][i] = self.std[i] * self.std[i];
+        }
+        let dd = self.model.diffusion;
+        let mut d = [[0.0; 4]; 4];
+        d[2][2] = dd.d33;
+        d[2][3] = dd.d34;
+        d[3][2] = dd.d34;
+        d[3][3] = dd.d44;
+        fp_core::exact::linear_moments(self.model.drift_matrix(), d, self.mean, s0, self.t_end)
+    }
+}
+
 /// The 4D reference oscillator (`LinearModel::reference_oscillator`).
 pub fn case_4d() -> Case {
     Case {

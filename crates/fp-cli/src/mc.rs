@@ -124,7 +124,6 @@ pub fn write_outputs(
             t: f.t,
             obs: &obs,
             density: joint.as_deref(),
-            frame: None,
         })?;
     }
     for (name, values, unit, long) in path_arrays(r, one) {

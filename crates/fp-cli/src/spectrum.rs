@@ -162,7 +162,6 @@ pub fn write_modes(
             } else {
                 None
             },
-            frame: None,
         })?;
     }
     w.finish()

@@ -258,13 +258,13 @@ pub fn choose_box(
             (sd(a) * sd(a) + 2.0 * dd[a] * horizon).sqrt()
         };
         let (a0, a1) = (m0[a].min(m1[a]), m0[a].max(m1[a]));
-        let (mut l, mut h) = (a0 - params.span * sigma, a1 + params.span * sigma);
         let n = params.n[a] as f64;
         let clamp = |w: f64| w.clamp(params.min_cell[a] * n, params.max_cell[a] * n);
-        let centre = 0.5 * (l + h);
-        let target = clamp(h - l);
+        let (l0, h0) = (a0 - params.span * sigma, a1 + params.span * sigma);
+        let centre = 0.5 * (l0 + h0);
+        let target = clamp(h0 - l0);
         let same_coords = a != 3 || prev.is_some_and(|p| p.kshear == s);
-        match prev {
+        let (mut l, mut h) = match prev {
             // Keep the previous cell width while the target lies within [1/SHRINK, 1]
             // of it, and move by whole cells: the remap is then an exact copy.
             Some(p)
@@ -274,20 +274,15 @@ pub fn choose_box(
             {
                 let d = (p.hi[a] - p.lo[a]) / n;
                 let k = ((centre - 0.5 * (p.hi[a] - p.lo[a]) - p.lo[a]) / d).round();
-                l = p.lo[a] + k * d;
-                h = p.hi[a] + k * d;
+                (p.lo[a] + k * d, p.hi[a] + k * d)
             }
             // Otherwise resize, with headroom so the next few updates keep the width.
             Some(_) => {
                 let w = clamp(target * GROW);
-                l = centre - 0.5 * w;
-                h = centre + 0.5 * w;
+                (centre - 0.5 * w, centre + 0.5 * w)
             }
-            None => {
-                l = centre - 0.5 * target;
-                h = centre + 0.5 * target;
-            }
-        }
+            None => (centre - 0.5 * target, centre + 0.5 * target),
+        };
         if !(l.is_finite() && h.is_finite()) {
             l = lab.lo[a];
             h = lab.hi(axis(a));
@@ -313,6 +308,31 @@ pub fn choose_box(
         hi[a] = h;
     }
     FrameBox { lo, hi, kshear: s }
+}
+
+/// The first box: [`choose_box`] for the Gaussian `N(mean, diag(std^2))` over one
+/// update interval of steps `dt`.
+pub fn initial_box(
+    lab: &Grid,
+    model: &dyn Model,
+    mean: [f64; 4],
+    std: [f64; 4],
+    dt: f64,
+    params: &FrameParams,
+) -> FrameBox {
+    let mut cov = [[0.0; 4]; 4];
+    for a in 0..4 {
+        cov[a][a] = std[a] * std[a];
+    }
+    choose_box(
+        lab,
+        model,
+        mean,
+        cov,
+        params.update_every as f64 * dt,
+        params,
+        None,
+    )
 }
 
 /// Hysteresis of the box width: shrink only when the target is this factor narrower.
@@ -505,24 +525,19 @@ pub fn observables_to_lab(frame: &Grid, lab: &Grid, obs: &Observables) -> Observ
 /// axis.
 pub fn cells_per_std(problem: &crate::config::Problem) -> [f64; 4] {
     let lab = &problem.grid;
-    let d = match problem.frame {
+    let d = match &problem.frame {
         None => lab.d,
         Some(fp) => {
-            let mut cov = [[0.0; 4]; 4];
-            for a in 0..4 {
-                cov[a][a] = problem.initial_std[a].powi(2);
-            }
-            let horizon = fp.update_every as f64 * problem.dt;
-            let b = choose_box(
+            initial_box(
                 lab,
                 &*problem.model,
                 problem.initial_mean,
-                cov,
-                horizon,
-                &fp,
-                None,
-            );
-            b.grid(lab, fp.n).d
+                problem.initial_std,
+                problem.dt,
+                fp,
+            )
+            .grid(lab, fp.n)
+            .d
         }
     };
     let mut out = [f64::INFINITY; 4];

@@ -20,8 +20,6 @@ pub struct Frame<'a> {
     /// The full normalized density (C order, on the lab grid), present when the problem
     /// asks for it.
     pub density: Option<&'a [f64]>,
-    /// The moving frame's box at this time (`None` on a fixed grid).
-    pub frame: Option<crate::frame::FrameBox>,
 }
 
 /// The moving frame's path over the saved times (`summary.json` `frame`).
@@ -173,22 +171,18 @@ pub fn solve_in(
     // Everything parallel runs on `pool` when one is given: a process that forked after
     // using rayon's global pool would deadlock on it (Python data loaders fork).
     let build = || {
-        let p0 = match problem.frame {
-            None => initial_gaussian(
-                &grid,
-                problem.initial_mean,
-                problem.initial_std,
-                problem.scheme.scheme,
-            ),
-            Some(_) => Vec::new(),
-        };
         let s = match problem.frame {
             None => Solver::new(
                 grid.clone(),
                 problem.model.clone(),
                 problem.scheme,
                 problem.dt,
-                p0,
+                initial_gaussian(
+                    &grid,
+                    problem.initial_mean,
+                    problem.initial_std,
+                    problem.scheme.scheme,
+                ),
             ),
             Some(fp) => Solver::moving(
                 grid.clone(),
@@ -246,7 +240,6 @@ pub fn solve_in(
             t,
             obs: &obs,
             density: density.as_deref(),
-            frame: fbox,
         })?;
         if let Some(b) = fbox {
             boxes.push(b);
@@ -356,10 +349,9 @@ pub fn solve_in(
         (None, None) => Some(crate::preflight::preflight(problem, threads)),
     };
     let pf = pf.as_ref();
-    if pf.is_some_and(|pf| pf.peclet_fraction_above_2 > 0.25)
-        && problem.scheme.scheme == crate::scheme::Scheme::Paper
-    {
-        let pf = pf.unwrap();
+    if let Some(pf) = pf.filter(|pf| {
+        pf.peclet_fraction_above_2 > 0.25 && problem.scheme.scheme == crate::scheme::Scheme::Paper
+    }) {
         warnings.push(format!(
             "on {:.0} % of the velocity faces the local Peclet number |w| > 2: there the Chang-Cooper \
              stage is close to upwind and its numerical diffusion exceeds the physical one, so the \
@@ -375,9 +367,9 @@ pub fn solve_in(
     }
     if diag.max_cross_positivity_violations > 0 && problem.frame.is_some() {
         warnings.push(format!(
-            "on up to {} cells per step the noise correlation |D34| exceeded D33 dwk/dwh or \
-             D44 dwh/dwk in the moving frame, so part of the cross term used the non-positive \
-             central difference; `grid.frame_decorrelate = true` removes most of it",
+            "on up to {} cells per step the velocity diffusion varied too much over a velocity \
+             plane for one lattice stencil of the moving frame, so part of the cross term used \
+             the non-positive central difference",
             diag.max_cross_positivity_violations,
         ));
     } else if let (true, Some(pf)) = (diag.max_cross_positivity_violations > 0, pf) {

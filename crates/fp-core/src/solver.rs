@@ -7,7 +7,7 @@ use std::time::Instant;
 use rayon::prelude::*;
 
 use crate::error::{FpError, Result};
-use crate::frame::{choose_box, FrameBox, FrameParams, ShearedModel};
+use crate::frame::{choose_box, initial_box, FrameBox, FrameParams, ShearedModel};
 use crate::grid::{alloc_density, wrap_angle, Axis, Grid};
 use crate::layout::Blocking;
 use crate::model::Model;
@@ -357,8 +357,8 @@ struct MovingFrame {
     params: FrameParams,
     /// The model in lab coordinates (the solver's `model` is its sheared view).
     inner: Arc<dyn Model>,
-    current: FrameBox,
-    /// Frames used so far: `(time from which it is used, box)`.
+    /// Frames used so far, `(time from which it is used, box)`; the last is the current
+    /// one (never empty).
     path: Vec<(f64, FrameBox)>,
     /// Remap buffers (C order), kept so updates do not allocate.
     buf: Vec<f64>,
@@ -422,12 +422,7 @@ impl Solver {
         std: [f64; 4],
         frame: FrameParams,
     ) -> Self {
-        let mut cov = [[0.0; 4]; 4];
-        for a in 0..4 {
-            cov[a][a] = std[a] * std[a];
-        }
-        let horizon = frame.update_every as f64 * dt;
-        let b = choose_box(&lab, &*model, mean, cov, horizon, &frame, None);
+        let b = initial_box(&lab, &*model, mean, std, dt, &frame);
         let grid = b.grid(&lab, frame.n);
         let p0 = initial_gaussian(&grid, mean, std, params.scheme);
         let view = frame_model(&model, b.kshear);
@@ -443,7 +438,6 @@ impl Solver {
             lab,
             params: frame,
             inner: model,
-            current: b,
             path: vec![(0.0, b)],
             buf: Vec::new(),
             spare: Vec::new(),
@@ -457,11 +451,6 @@ impl Solver {
         self.moving.as_ref().map(|m| &m.path[..])
     }
 
-    /// The lab domain: the grid itself on a fixed frame.
-    pub fn lab_grid(&self) -> &Grid {
-        self.moving.as_ref().map_or(&self.grid, |m| &m.lab)
-    }
-
     /// Move to the box chosen from the current moments (no-op when it is unchanged).
     fn update_frame(&mut self) {
         let obs = self.observables();
@@ -473,6 +462,7 @@ impl Solver {
         let (b, view) = {
             let m = self.moving.as_ref().unwrap();
             let horizon = m.params.update_every as f64 * self.dt;
+            let current = m.path.last().map(|(_, b)| *b);
             let b = choose_box(
                 &lab_grid,
                 &*m.inner,
@@ -480,9 +470,9 @@ impl Solver {
                 cov,
                 horizon,
                 &m.params,
-                Some(&m.current),
+                current.as_ref(),
             );
-            if b == m.current {
+            if Some(b) == current {
                 return;
             }
             (b, frame_model(&m.inner, b.kshear))
@@ -518,9 +508,7 @@ impl Solver {
         self.model = view;
         self.exit_edges = b.exit_edges(&lab_grid);
         let t = self.t;
-        let m = self.moving.as_mut().unwrap();
-        m.current = b;
-        m.path.push((t, b));
+        self.moving.as_mut().unwrap().path.push((t, b));
     }
 
     /// Turn this solver into a telegraph-equation solver with correlation time `tau_c`
