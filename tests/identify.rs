@@ -6,7 +6,7 @@ use fp_core::identify::kernel::kernel_regression;
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
-fn pendulum(damping: f64) -> fp_core::config::Problem {
+fn pendulum(damping: f64) -> fp_core::problem::Problem {
     Config::from_toml_str(&format!(
         r#"
 [grid]
@@ -185,7 +185,7 @@ dt = 0.01
     }
 
     /// The description's prior as a `two_link` problem at valve `valve`.
-    fn prior(valve: f64) -> fp_core::config::Problem {
+    fn prior(valve: f64) -> fp_core::problem::Problem {
         let m = format!("kind = \"two_link\"\npreset = \"prosthetic\"\nhip = {{ damping = 0.3 }}\nknee = {{ valve = {valve} }}");
         Config::from_toml_str(&problem_toml(&m))
             .unwrap()
@@ -289,7 +289,7 @@ dt = 0.01
         let inner: std::sync::Arc<dyn Model> = std::sync::Arc::new(
             fp_core::model::mlp::NeuralSdeModel::load(
                 &dir.join("net.safetensors"),
-                fp_core::config::two_link_parameters(
+                fp_core::model::factory::two_link_parameters(
                     &serde_json::from_value(serde_json::json!({"kind": "two_link", "preset": "prosthetic", "hip": {"damping": 0.3}})).unwrap(),
                 )
                 .unwrap(),

@@ -40,7 +40,7 @@ band_deg = [-30.0, 10.0]
 
 /// Exact mean and covariance of the reference oscillator at `t` from `p`'s initial
 /// Gaussian (DESIGN §6).
-fn exact_moments(p: &fp_core::config::Problem, t: f64) -> ([f64; 4], [[f64; 4]; 4]) {
+fn exact_moments(p: &fp_core::problem::Problem, t: f64) -> ([f64; 4], [[f64; 4]; 4]) {
     let mut s0 = [[0.0; 4]; 4];
     for i in 0..4 {
         s0[i][i] = p.initial_std[i] * p.initial_std[i];

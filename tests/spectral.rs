@@ -7,7 +7,7 @@ use fp_core::config::Config;
 use fp_core::spectral::eigen::{eigen_shift_invert, stationary_lu};
 use fp_core::spectral::{assemble, propagator::Propagator, rest_cell};
 
-fn ou_1dof(n: usize) -> fp_core::config::Problem {
+fn ou_1dof(n: usize) -> fp_core::problem::Problem {
     Config::from_toml_str(&format!(
         r#"
 [grid]
@@ -153,7 +153,7 @@ fn propagator_stationary_measure_agrees_with_lu() {
     assert!(l1 < 0.02, "L1 {l1}");
 }
 
-fn two_link(n: usize, t_end: f64) -> fp_core::config::Problem {
+fn two_link(n: usize, t_end: f64) -> fp_core::problem::Problem {
     two_link_config(n, t_end)
         .build(std::path::Path::new("."))
         .unwrap()

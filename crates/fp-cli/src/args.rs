@@ -89,7 +89,7 @@ pub enum Command {
         /// The TOML config.
         config: PathBuf,
         /// Number of eigenpairs (nearest the shift).
-        #[arg(long, default_value_t = 20)]
+        #[arg(long, default_value_t = fp_core::spectral::DEFAULT_MODES)]
         modes: usize,
         /// Output directory (created if missing).
         #[arg(long)]
@@ -98,10 +98,10 @@ pub enum Command {
         #[arg(long)]
         route: Option<String>,
         /// Shift sigma of the shift-invert (1/s).
-        #[arg(long, default_value_t = 0.05)]
+        #[arg(long, default_value_t = fp_core::spectral::DEFAULT_SHIFT)]
         shift: f64,
         /// Accuracy of the mode budget.
-        #[arg(long, default_value_t = 1e-3)]
+        #[arg(long, default_value_t = fp_core::spectral::DEFAULT_EPSILON)]
         epsilon: f64,
         /// Worker threads (default: all cores).
         #[arg(long, env = "FPGAIT_NUM_THREADS")]

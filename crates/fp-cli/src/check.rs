@@ -6,7 +6,9 @@ use fp_core::error::human_bytes;
 use fp_core::grid::{available_memory_bytes, Axis, Dofs};
 use fp_core::preflight::preflight;
 
-use crate::{init_threads, load_config};
+use fp_io::load_config;
+
+use crate::init_threads;
 
 pub fn run(path: &Path, threads: Option<usize>) -> miette::Result<()> {
     let threads = init_threads(threads)?;

@@ -5,7 +5,9 @@ use std::path::Path;
 use fp_core::convergence::{convergence_study, markdown_table};
 use fp_core::scheme::Scheme;
 
-use crate::{diagnostics, init_threads, load_config};
+use fp_io::{diagnostics, load_config};
+
+use crate::init_threads;
 
 pub fn run(
     path: &Path,

@@ -6,18 +6,14 @@
 pub mod args;
 pub mod check;
 pub mod converge;
-pub mod diagnostics;
 pub mod mc;
-pub mod output;
 pub mod solve;
 pub mod spectrum;
 
 use std::ffi::OsString;
-use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use clap::Parser;
-use fp_core::config::{Config, Problem};
 
 use crate::args::{Cli, Command};
 
@@ -99,32 +95,6 @@ where
             1
         }
     }
-}
-
-/// A config read from disk, with its source kept for error messages.
-pub struct LoadedConfig {
-    pub path: PathBuf,
-    pub source: String,
-    pub config: Config,
-    pub problem: Problem,
-}
-
-/// Read, parse, validate and build a config; any error points at its line.
-pub fn load_config(path: &Path) -> miette::Result<LoadedConfig> {
-    let source = std::fs::read_to_string(path)
-        .map_err(|e| miette::miette!("cannot read config `{}`: {e}", path.display()))?;
-    let config = Config::from_toml_str(&source)
-        .map_err(|e| diagnostics::config_diagnostic(path, &source, &e))?;
-    let base = path.parent().map(Path::to_path_buf).unwrap_or_default();
-    let problem = config
-        .build(&base)
-        .map_err(|e| diagnostics::config_diagnostic(path, &source, &e))?;
-    Ok(LoadedConfig {
-        path: path.to_path_buf(),
-        source,
-        config,
-        problem,
-    })
 }
 
 /// Set up the global rayon pool (`--threads`), defaulting to all cores.

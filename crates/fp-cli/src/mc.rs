@@ -1,18 +1,13 @@
 //! `fpgait mc CONFIG --paths N --out DIR`: the Euler–Maruyama ensemble of the same SDE
-//! ([`fp_core::mc`]); writes `DIR/mc.zarr` (histograms on the FP grid with the names of
-//! `solution.zarr`, plus per-path functionals over a `path` dimension) and
-//! `DIR/summary.json`.
+//! ([`fp_core::mc`]); writes `DIR/mc.zarr` and `DIR/summary.json` ([`fp_io::mc`]).
 
 use std::path::Path;
 
-use fp_core::mc::{monte_carlo_with, summarize, McResult, McSummary};
-use fp_core::observables::Observables;
-use fp_core::run::Frame;
+use fp_core::mc::{monte_carlo_with, summarize};
+use fp_io::load_config;
 use miette::{miette, IntoDiagnostic};
-use serde_json::json;
 
-use crate::output::{store_attrs, write_json_atomic, ZarrWriter};
-use crate::{init_threads, load_config};
+use crate::init_threads;
 
 pub fn run(
     path: &Path,
@@ -46,7 +41,7 @@ pub fn run(
         .map_err(|e| miette!("monte carlo failed: {e}"))?;
     let summary = summarize(p, &r);
     let zpath = out.join("mc.zarr");
-    write_outputs(out, &lc.source, &lc.config, p, &r, &summary).into_diagnostic()?;
+    fp_io::mc::write_outputs(out, &lc.source, &lc.config, p, &r, &summary).into_diagnostic()?;
     if !quiet {
         eprintln!(
             "simulated {paths} paths in {:.2} s ({:.3e} paths/s, {:.3e} path steps/s)",
@@ -84,108 +79,4 @@ pub fn run(
         );
     }
     Ok(())
-}
-
-/// Write `out/mc.zarr` and `out/summary.json` for an ensemble (the CLI and Python share
-/// this).
-pub fn write_outputs(
-    out: &Path,
-    source: &str,
-    config: &fp_core::config::Config,
-    p: &fp_core::config::Problem,
-    r: &McResult,
-    summary: &McSummary,
-) -> std::io::Result<()> {
-    std::fs::create_dir_all(out)?;
-    let paths = r.paths;
-    let times: Vec<f64> = r.frames.iter().map(|f| f.t).collect();
-    let mut attrs = store_attrs(source, config, p);
-    attrs.insert(
-        "method".into(),
-        json!({"name": "euler_maruyama", "paths": paths, "seed": r.seed, "dt": r.dt}),
-    );
-    let zpath = out.join("mc.zarr");
-    let one = p.grid.dofs == fp_core::grid::Dofs::One;
-    let mut w = ZarrWriter::create(&zpath, &p.grid, &times, false, attrs)?;
-    for (k, f) in r.frames.iter().enumerate() {
-        let [pt, ph, pk, pw] = r.marginals(&p.grid, k);
-        let obs = Observables {
-            p_theta: pt,
-            p_theta_h: ph,
-            p_theta_k: pk,
-            p_omega: pw,
-            mass: f.alive as f64 / paths as f64,
-            mean: f.mean,
-            cov: f.cov,
-        };
-        let joint = if one { Some(r.joint(&p.grid, k)) } else { None };
-        w.write_frame(&Frame {
-            index: k,
-            t: f.t,
-            obs: &obs,
-            density: joint.as_deref(),
-        })?;
-    }
-    for (name, values, unit, long) in path_arrays(r, one) {
-        w.add_1d(&name, "path", &values, unit, long)?;
-    }
-    w.finish()?;
-    let sj = serde_json::to_value(summary).map_err(std::io::Error::other)?;
-    write_json_atomic(&out.join("summary.json"), &sj)
-}
-
-/// The per-path arrays of `mc.zarr`: `(name, values, units, long name)`.
-pub fn path_arrays(
-    r: &McResult,
-    one_dof: bool,
-) -> Vec<(String, Vec<f64>, &'static str, &'static str)> {
-    let fun = &r.functionals;
-    let k = if one_dof { "theta_max" } else { "theta_k_max" };
-    let mut v = vec![
-        (
-            "path".to_string(),
-            (0..r.paths).map(|i| i as f64).collect(),
-            "1",
-            "path index",
-        ),
-        (
-            k.to_string(),
-            fun.theta_k_max.clone(),
-            "rad",
-            "largest angle of the path over the run",
-        ),
-        (
-            format!("{k}_deg"),
-            fun.theta_k_max.iter().map(|v| v.to_degrees()).collect(),
-            "deg",
-            "largest angle of the path over the run, degrees",
-        ),
-        (
-            format!("t_{k}"),
-            fun.t_theta_k_max.clone(),
-            "s",
-            "time of the largest angle",
-        ),
-    ];
-    if !one_dof {
-        v.push((
-            "theta_h_max".into(),
-            fun.theta_h_max.clone(),
-            "rad",
-            "largest hip angle of the path",
-        ));
-        v.push((
-            "t_theta_h_max".into(),
-            fun.t_theta_h_max.clone(),
-            "s",
-            "time of the largest hip angle",
-        ));
-    }
-    v.push((
-        "exit_time".into(),
-        fun.exit_time.clone(),
-        "s",
-        "time the path left an angle window (NaN: never)",
-    ));
-    v
 }

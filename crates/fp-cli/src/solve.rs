@@ -5,35 +5,20 @@ use std::ops::ControlFlow;
 use std::path::Path;
 
 use fp_core::run::{solve, Frame};
+use fp_io::load_config;
+use fp_io::solution::SolutionWriter;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use miette::{miette, IntoDiagnostic};
-use serde_json::Value;
 
-use crate::output::{store_attrs, write_json_atomic, ZarrWriter};
-use crate::{init_threads, load_config};
-
-/// Times of the frames a problem saves (step 0, every `save_every`, and the last step).
-pub fn frame_times(n_steps: usize, save_every: usize, dt: f64) -> Vec<f64> {
-    let mut t = vec![0.0];
-    for k in 1..=n_steps {
-        if k % save_every.max(1) == 0 || k == n_steps {
-            t.push(k as f64 * dt);
-        }
-    }
-    t
-}
+use crate::init_threads;
 
 pub fn run(path: &Path, out: &Path, threads: Option<usize>, quiet: bool) -> miette::Result<()> {
     let threads = init_threads(threads)?;
     let lc = load_config(path)?;
     let p = &lc.problem;
     p.check_memory(threads).map_err(|e| miette!("{e}"))?;
-    std::fs::create_dir_all(out).into_diagnostic()?;
-    let times = frame_times(p.n_steps, p.save_every_steps, p.dt);
-    let attrs = store_attrs(&lc.source, &lc.config, p);
     let zpath = out.join("solution.zarr");
-    let mut writer =
-        ZarrWriter::create(&zpath, &p.grid, &times, p.full_density, attrs).into_diagnostic()?;
+    let mut writer = SolutionWriter::create(out, &lc.source, p).into_diagnostic()?;
     let bar = if quiet {
         ProgressBar::hidden()
     } else {
@@ -71,12 +56,7 @@ pub fn run(path: &Path, out: &Path, threads: Option<usize>, quiet: bool) -> miet
             return Err(miette!("solve failed: {e}"));
         }
     };
-    if let Some(fr) = &summary.frame {
-        write_frame_path(&mut writer, fr, p.grid.dofs).into_diagnostic()?;
-    }
-    writer.finish().into_diagnostic()?;
-    let sj: Value = serde_json::to_value(&summary).into_diagnostic()?;
-    write_json_atomic(&out.join("summary.json"), &sj).into_diagnostic()?;
+    writer.finish(&summary).into_diagnostic()?;
     if !quiet {
         eprintln!(
             "solved {} steps of {} cells in {:.2} s ({:.3e} cell updates/s, {threads} threads)",
@@ -120,47 +100,3 @@ pub fn run(path: &Path, out: &Path, threads: Option<usize>, quiet: bool) -> miet
     Ok(())
 }
 
-/// The moving frame's path as variables over `time`: each axis's box edges
-/// (`frame_lo_<axis>`, `frame_hi_<axis>`) and the knee-velocity shear `frame_kshear`.
-pub fn write_frame_path(
-    w: &mut ZarrWriter,
-    fr: &fp_core::run::FrameReport,
-    dofs: fp_core::Dofs,
-) -> std::io::Result<()> {
-    let axes: &[(usize, &str, &str)] = match dofs {
-        fp_core::Dofs::Two => &[
-            (0, "theta_h", "rad"),
-            (1, "theta_k", "rad"),
-            (2, "omega_h", "rad/s"),
-            (3, "omega_k", "rad/s"),
-        ],
-        fp_core::Dofs::One => &[(0, "theta", "rad"), (2, "omega", "rad/s")],
-    };
-    for &(a, name, unit) in axes {
-        let lo: Vec<f64> = fr.lo.iter().map(|b| b[a]).collect();
-        let hi: Vec<f64> = fr.hi.iter().map(|b| b[a]).collect();
-        let what = if a == 3 {
-            "moving frame: lower edge of the sheared knee velocity v = omega_k - kshear omega_h"
-        } else {
-            "moving frame: lower edge of the box"
-        };
-        w.add_1d(&format!("frame_lo_{name}"), "time", &lo, unit, what)?;
-        w.add_1d(
-            &format!("frame_hi_{name}"),
-            "time",
-            &hi,
-            unit,
-            &what.replace("lower", "upper"),
-        )?;
-    }
-    if dofs == fp_core::Dofs::Two {
-        w.add_1d(
-            "frame_kshear",
-            "time",
-            &fr.kshear,
-            "1",
-            "moving frame: knee-velocity shear s in omega_k = v + s omega_h",
-        )?;
-    }
-    Ok(())
-}

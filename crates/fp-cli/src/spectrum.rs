@@ -1,19 +1,14 @@
 //! `fpgait spectrum CONFIG --modes K --out DIR`: the spectral analysis of
-//! [`fp_core::spectral`]; writes `DIR/spectrum.json` and `DIR/modes.zarr` (the stationary
-//! measure and the leading eigenmodes as marginals over a `mode` dimension: mode 0 is
-//! the stationary measure, mode k the real part of eigenvector k scaled to max |v| = 1).
+//! [`fp_core::spectral`]; writes `DIR/spectrum.json` and `DIR/modes.zarr`
+//! ([`fp_io::spectrum`]).
 
 use std::path::Path;
 
-use fp_core::layout::Blocking;
-use fp_core::observables::Observables;
-use fp_core::run::Frame;
-use fp_core::spectral::{analyze, Route, SpectrumOptions};
+use fp_core::spectral::{analyze, SpectrumOptions};
+use fp_io::load_config;
 use miette::{miette, IntoDiagnostic};
-use serde_json::json;
 
-use crate::output::{store_attrs, write_json_atomic, ZarrWriter};
-use crate::{init_threads, load_config};
+use crate::init_threads;
 
 #[allow(clippy::too_many_arguments)]
 pub fn run(
@@ -29,34 +24,7 @@ pub fn run(
     init_threads(threads)?;
     let lc = load_config(path)?;
     let p = &lc.problem;
-    let route = match route {
-        None | Some("auto") => None,
-        Some("lu") => Some(Route::Lu),
-        Some("propagator") => Some(Route::Propagator),
-        Some(o) => {
-            return Err(miette!(
-                "`--route` = {o:?}: expected `lu`, `propagator` or `auto`"
-            ))
-        }
-    };
-    if modes == 0 {
-        return Err(miette!("`--modes` = 0: expected at least 1 eigenpair"));
-    }
-    if !(shift.is_finite() && shift > 0.0) {
-        return Err(miette!("`--shift` = {shift}: expected a number > 0 (1/s)"));
-    }
-    if !(epsilon > 0.0 && epsilon < 1.0) {
-        return Err(miette!(
-            "`--epsilon` = {epsilon}: expected a number in (0, 1)"
-        ));
-    }
-    let opts = SpectrumOptions {
-        route,
-        modes,
-        shift,
-        epsilon,
-        ..Default::default()
-    };
+    let opts = SpectrumOptions::from_user(modes, route, shift, epsilon, "--").map_err(|e| miette!("{e}"))?;
     let res = analyze(p, &opts).map_err(|e| match e {
         fp_core::FpError::GridTooLarge { cells, bytes, available } => miette!(
             "the sparse LU of {cells} cells needs about {:.1} GiB, more than the {:.1} GiB available; \
@@ -66,10 +34,7 @@ pub fn run(
         ),
         other => miette!("{other}"),
     })?;
-    std::fs::create_dir_all(out).into_diagnostic()?;
-    write_modes(out, &lc.source, &lc.config, p, &res).into_diagnostic()?;
-    let rj = serde_json::to_value(&res.report).into_diagnostic()?;
-    write_json_atomic(&out.join("spectrum.json"), &rj).into_diagnostic()?;
+    fp_io::spectrum::write_outputs(out, &lc.source, &lc.config, p, &res).into_diagnostic()?;
     if !quiet {
         let r = &res.report;
         eprintln!(
@@ -110,59 +75,3 @@ pub fn run(
     Ok(())
 }
 
-/// `modes.zarr`: stationary measure and the real parts of the eigenvectors as marginals.
-pub fn write_modes(
-    out: &Path,
-    source: &str,
-    config: &fp_core::config::Config,
-    p: &fp_core::config::Problem,
-    res: &fp_core::spectral::SpectrumResult,
-) -> std::io::Result<()> {
-    let g = &p.grid;
-    let blk = Blocking::new(g.n);
-    let mut fields: Vec<Vec<f64>> = Vec::new();
-    if !res.stationary.is_empty() {
-        fields.push(res.stationary.clone());
-    } else {
-        fields.push(vec![f64::NAN; g.cells()]);
-    }
-    for pair in &res.pairs {
-        let m = pair
-            .vec_re
-            .iter()
-            .fold(0.0f64, |a, v| a.max(v.abs()))
-            .max(1e-300);
-        fields.push(pair.vec_re.iter().map(|v| v / m).collect());
-    }
-    let idx: Vec<f64> = (0..fields.len()).map(|i| i as f64).collect();
-    let mut attrs = store_attrs(source, config, p);
-    attrs.insert("eigenvalues".into(), json!(res.report.eigenvalues));
-    attrs.insert(
-        "modes".into(),
-        json!("mode 0: stationary measure; mode k >= 1: Re(eigenvector k) / max|Re|, eigenvalue eigenvalues[k-1]"),
-    );
-    let mut w = ZarrWriter::create_with_lead(
-        &out.join("modes.zarr"),
-        g,
-        ("mode", "1", "mode index"),
-        &idx,
-        false,
-        attrs,
-    )?;
-    let mut tiled = vec![0.0; g.cells()];
-    for (k, f) in fields.iter().enumerate() {
-        blk.to_blocked(f, &mut tiled);
-        let obs = Observables::compute(g, &blk, &tiled, 1.0);
-        w.write_frame(&Frame {
-            index: k,
-            t: k as f64,
-            obs: &obs,
-            density: if g.dofs == fp_core::Dofs::One {
-                Some(f)
-            } else {
-                None
-            },
-        })?;
-    }
-    w.finish()
-}

@@ -523,7 +523,7 @@ pub fn observables_to_lab(frame: &Grid, lab: &Grid, obs: &Observables) -> Observ
 /// Cells per standard deviation of the initial Gaussian along each axis, on the grid the
 /// solve starts on (the fixed grid, or the moving frame's first box); `inf` on a dummy
 /// axis.
-pub fn cells_per_std(problem: &crate::config::Problem) -> [f64; 4] {
+pub fn cells_per_std(problem: &crate::problem::Problem) -> [f64; 4] {
     let lab = &problem.grid;
     let d = match &problem.frame {
         None => lab.d,

@@ -54,6 +54,7 @@ pub mod observables;
 pub mod operator;
 pub mod peclet;
 pub mod preflight;
+pub mod problem;
 pub mod run;
 pub mod scheme;
 pub mod solver;

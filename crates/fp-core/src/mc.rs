@@ -30,7 +30,7 @@ use rand_core::{RngCore, SeedableRng};
 use rayon::prelude::*;
 use serde::Serialize;
 
-use crate::config::Problem;
+use crate::problem::Problem;
 use crate::error::{FpError, Result};
 use crate::grid::{wrap_angle, Axis, Grid};
 use crate::model::Model;
@@ -228,7 +228,7 @@ pub fn monte_carlo_with(
     let blocks: Vec<BlockOut> = blocks.into_iter().collect::<Result<_>>()?;
     let grid = &problem.grid;
     let n_frames = blocks[0].alive.len();
-    let times = frame_times(problem);
+    let times = problem.schedule().times();
     let mut frames = Vec::with_capacity(n_frames);
     for k in 0..n_frames {
         let mut f = McFrame {
@@ -288,19 +288,6 @@ pub fn monte_carlo_with(
     })
 }
 
-/// The saved times of `problem` (step 0, every `save_every_steps`, the last step), as
-/// the solver saves them.
-pub fn frame_times(problem: &Problem) -> Vec<f64> {
-    let every = problem.save_every_steps.max(1);
-    let mut t = vec![0.0];
-    for k in 1..=problem.n_steps {
-        if k % every == 0 || k == problem.n_steps {
-            t.push(k as f64 * problem.dt);
-        }
-    }
-    t
-}
-
 fn run_blocks(
     problem: &Problem,
     paths: usize,
@@ -326,9 +313,9 @@ fn run_block(
 ) -> Result<BlockOut> {
     let grid = &problem.grid;
     let model: &dyn Model = &*problem.model;
-    let every = problem.save_every_steps.max(1);
+    let schedule = problem.schedule();
     let n_steps = problem.n_steps;
-    let n_frames = frame_times(problem).len();
+    let n_frames = schedule.times().len();
     let [nh, nk, nwh, nwk] = grid.n;
     let mut out = BlockOut {
         counts_theta: vec![vec![0; nh * nk]; n_frames],
@@ -448,7 +435,7 @@ fn run_block(
                     }
                 }
             }
-            if k % every == 0 || k == n_steps {
+            if schedule.saves(k) {
                 if alive {
                     record(&mut out, frame, &x);
                 }

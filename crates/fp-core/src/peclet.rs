@@ -8,7 +8,7 @@
 
 use serde::Serialize;
 
-use crate::config::Problem;
+use crate::problem::Problem;
 use crate::grid::{Axis, Grid};
 use crate::model::PlaneCoeffs;
 

@@ -3,7 +3,7 @@
 
 use rayon::prelude::*;
 
-use crate::config::Problem;
+use crate::problem::Problem;
 use crate::model::PlaneCoeffs;
 use crate::operator::cross_diffusion::cross_substeps;
 use crate::scheme::angle_substeps;

@@ -5,7 +5,7 @@ use std::ops::ControlFlow;
 
 use serde::Serialize;
 
-use crate::config::{LimitState, Problem};
+use crate::problem::{LimitState, Problem};
 use crate::error::Result;
 use crate::grid::{Axis, Dofs, Grid};
 use crate::noiseless::noiseless_trajectory;
@@ -259,13 +259,7 @@ pub fn solve_in(
         exit.survival.push(s.survival());
         Ok(())
     };
-    let wall = solver.run(
-        problem.n_steps,
-        problem.save_every_steps,
-        pool,
-        &mut on_save,
-        on_step,
-    )?;
+    let wall = solver.run(problem.schedule(), pool, &mut on_save, on_step)?;
     let diag = *solver.diagnostics();
     let noiseless_state = noiseless_trajectory(
         &*problem.model,

@@ -772,8 +772,8 @@ impl Solver {
         }
     }
 
-    /// Run `n_steps`, calling `on_save` at step 0 and every `save_every` steps (and at the
-    /// last step), and `on_step` after every step; either may stop the run by returning
+    /// Run `schedule.n_steps` steps, calling `on_save` at step 0 and at every step the
+    /// schedule saves, and `on_step` after every step; either may stop the run by returning
     /// `ControlFlow::Break`, which gives [`FpError::Interrupted`].
     ///
     /// With `pool`, every step runs its parallel work on that rayon pool while the loop
@@ -781,8 +781,7 @@ impl Solver {
     /// main thread, where Ctrl-C can be noticed.
     pub fn run(
         &mut self,
-        n_steps: usize,
-        save_every: usize,
+        schedule: crate::problem::SaveSchedule,
         pool: Option<&rayon::ThreadPool>,
         on_save: &mut dyn FnMut(&mut Solver) -> Result<()>,
         on_step: &mut dyn FnMut(&StepInfo) -> ControlFlow<()>,
@@ -791,8 +790,7 @@ impl Solver {
         if self.steps == 0 {
             on_save(self)?;
         }
-        let save_every = save_every.max(1);
-        for k in 1..=n_steps {
+        for k in 1..=schedule.n_steps {
             let info = match pool {
                 Some(p) => p.install(|| self.step())?,
                 None => self.step()?,
@@ -803,7 +801,7 @@ impl Solver {
                     steps: self.steps,
                 });
             }
-            if k % save_every == 0 || k == n_steps {
+            if schedule.saves(k) {
                 on_save(self)?;
             }
         }

@@ -5,7 +5,8 @@
 use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 
-use fp_core::config::{Config, Problem};
+use fp_core::config::Config;
+use fp_core::problem::Problem;
 use fp_core::run::Frame;
 use fp_core::FpError;
 use numpy::ndarray::{ArrayD, IxDyn};
@@ -45,7 +46,7 @@ create_exception!(
 fn to_py(err: FpError, source: Option<(&Path, &str)>) -> PyErr {
     let msg = match (&err, source) {
         (FpError::ConfigSyntax { .. } | FpError::InvalidConfig { .. }, Some((path, src))) => {
-            let report = fp_cli::diagnostics::config_diagnostic(path, src, &err);
+            let report = fp_io::diagnostics::config_diagnostic(path, src, &err);
             let help = report.help().map(|h| h.to_string());
             match help {
                 Some(h) => format!("{report}; {h}"),
@@ -201,26 +202,15 @@ impl Problem_ {
             problem.full_density = true;
         }
         problem.check_memory(threads).map_err(|e| to_py(e, None))?;
-        let times =
-            fp_cli::solve::frame_times(problem.n_steps, problem.save_every_steps, problem.dt);
-        let attrs = fp_cli::output::store_attrs(&self.source, &problem.config, &problem);
+        let times = problem.schedule().times();
+        let attrs = fp_io::store_attrs(&self.source, &problem.config, &problem);
         let mut writer = match &out {
             None => None,
-            Some(dir) => {
-                std::fs::create_dir_all(dir).map_err(|e| {
-                    FpErrorPy::new_err(format!("cannot create {}: {e}", dir.display()))
-                })?;
-                Some(
-                    fp_cli::output::ZarrWriter::create(
-                        &dir.join("solution.zarr"),
-                        &problem.grid,
-                        &times,
-                        problem.full_density,
-                        attrs.clone(),
-                    )
-                    .map_err(|e| FpErrorPy::new_err(e.to_string()))?,
-                )
-            }
+            Some(dir) => Some(
+                fp_io::solution::SolutionWriter::create(dir, &self.source, &problem).map_err(
+                    |e| FpErrorPy::new_err(format!("cannot write {}: {e}", dir.display())),
+                )?,
+            ),
         };
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
@@ -273,16 +263,12 @@ impl Problem_ {
                 return Err(callback_error.unwrap_or_else(|| to_py(e, None)));
             }
         };
-        let summary_json = serde_json::to_value(&summary).unwrap();
-        if let (Some(mut w), Some(dir)) = (writer, &out) {
-            if let Some(fr) = &summary.frame {
-                fp_cli::solve::write_frame_path(&mut w, fr, problem.grid.dofs)
-                    .map_err(|e| FpErrorPy::new_err(e.to_string()))?;
-            }
-            w.finish().map_err(|e| FpErrorPy::new_err(e.to_string()))?;
-            fp_cli::output::write_json_atomic(&dir.join("summary.json"), &summary_json)
-                .map_err(|e| FpErrorPy::new_err(e.to_string()))?;
-        }
+        let summary_json = match writer {
+            Some(w) => w
+                .finish(&summary)
+                .map_err(|e| FpErrorPy::new_err(e.to_string()))?,
+            None => serde_json::to_value(&summary).unwrap(),
+        };
         // Arrays out: stack frames along time (C order), moved into NumPy without copies.
         let g = &problem.grid;
         let nt = frames.len();
@@ -300,7 +286,7 @@ impl Problem_ {
             ArrayD::from_shape_vec(IxDyn(&full), data).ok()
         };
         let d = PyDict::new(py);
-        let dims = fp_cli::output::dims(g);
+        let dims = fp_io::dims(g);
         let (nh, nk, nwh, nwk) = (g.n[0], g.n[1], g.n[2], g.n[3]);
         let vars: Vec<(&str, Option<ArrayD<f64>>)> = match g.dofs {
             fp_core::Dofs::Two => vec![
@@ -377,7 +363,7 @@ impl Problem_ {
             .map_err(|e| to_py(e, None))?;
         let summary = fp_core::mc::summarize(problem, &r);
         if let Some(dir) = &out {
-            fp_cli::mc::write_outputs(dir, &self.source, &problem.config, problem, &r, &summary)
+            fp_io::mc::write_outputs(dir, &self.source, &problem.config, problem, &r, &summary)
                 .map_err(|e| FpErrorPy::new_err(format!("cannot write {}: {e}", dir.display())))?;
         }
         let g = &problem.grid;
@@ -410,7 +396,7 @@ impl Problem_ {
             data.set_item("p_omega", arr(pw, vec![nt, nwh, nwk])?.into_pyarray(py))?;
         }
         let paths_d = PyDict::new(py);
-        for (name, values, _, _) in fp_cli::mc::path_arrays(&r, one) {
+        for (name, values, _, _) in fp_io::mc::path_arrays(&r, one) {
             if name != "path" {
                 paths_d.set_item(name, values.into_pyarray(py))?;
             }
@@ -430,7 +416,7 @@ impl Problem_ {
     /// Spectral analysis of the discrete Kolmogorov operator (`fpgait spectrum`): returns
     /// the `spectrum.json` report as JSON text; with `out`, writes `spectrum.json` and
     /// `modes.zarr` there. `route`: `None`/"auto", "lu" or "propagator". GIL released.
-    #[pyo3(signature = (modes=20, route=None, shift=0.05, epsilon=1e-3, threads=None, out=None))]
+    #[pyo3(signature = (modes=fp_core::spectral::DEFAULT_MODES, route=None, shift=fp_core::spectral::DEFAULT_SHIFT, epsilon=fp_core::spectral::DEFAULT_EPSILON, threads=None, out=None))]
     #[allow(clippy::too_many_arguments)]
     fn spectrum(
         &self,
@@ -443,38 +429,9 @@ impl Problem_ {
         out: Option<PathBuf>,
     ) -> PyResult<String> {
         let threads = threads_or_default(threads)?;
-        let route = match route.as_deref() {
-            None | Some("auto") => None,
-            Some("lu") => Some(fp_core::spectral::Route::Lu),
-            Some("propagator") => Some(fp_core::spectral::Route::Propagator),
-            Some(o) => {
-                return Err(ConfigError::new_err(format!(
-                    "`route` = {o:?}: expected \"lu\", \"propagator\" or \"auto\""
-                )))
-            }
-        };
-        if modes == 0 {
-            return Err(ConfigError::new_err(
-                "`modes` = 0: expected at least 1 eigenpair",
-            ));
-        }
-        if !(shift.is_finite() && shift > 0.0) {
-            return Err(ConfigError::new_err(format!(
-                "`shift` = {shift}: expected a number > 0 (1/s)"
-            )));
-        }
-        if !(epsilon > 0.0 && epsilon < 1.0) {
-            return Err(ConfigError::new_err(format!(
-                "`epsilon` = {epsilon}: expected a number in (0, 1)"
-            )));
-        }
-        let opts = fp_core::spectral::SpectrumOptions {
-            route,
-            modes,
-            shift,
-            epsilon,
-            ..Default::default()
-        };
+        let opts =
+            fp_core::spectral::SpectrumOptions::from_user(modes, route.as_deref(), shift, epsilon, "")
+                .map_err(ConfigError::new_err)?;
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
             .build()
@@ -484,16 +441,7 @@ impl Problem_ {
             .detach(|| pool.install(|| fp_core::spectral::analyze(problem, &opts)))
             .map_err(|e| to_py(e, None))?;
         if let Some(dir) = &out {
-            std::fs::create_dir_all(dir)
-                .and_then(|_| {
-                    fp_cli::spectrum::write_modes(dir, &self.source, &problem.config, problem, &res)
-                })
-                .and_then(|_| {
-                    fp_cli::output::write_json_atomic(
-                        &dir.join("spectrum.json"),
-                        &serde_json::to_value(&res.report).unwrap(),
-                    )
-                })
+            fp_io::spectrum::write_outputs(dir, &self.source, &problem.config, problem, &res)
                 .map_err(|e| FpErrorPy::new_err(format!("cannot write {}: {e}", dir.display())))?;
         }
         serde_json::to_string(&res.report).map_err(|e| FpErrorPy::new_err(e.to_string()))
@@ -717,7 +665,7 @@ impl Problem_ {
                 c.model.kind
             )));
         }
-        let tl = fp_core::config::two_link_parameters(&c.model).map_err(|e| to_py(e, None))?;
+        let tl = fp_core::model::factory::two_link_parameters(&c.model).map_err(|e| to_py(e, None))?;
         let seg = |s: &fp_core::model::two_link::Segment| serde_json::json!({"mass": s.mass, "length": s.length, "com": s.com, "inertia": s.inertia});
         let torque = c
             .noise

@@ -31,7 +31,7 @@
 
 use rayon::prelude::*;
 
-use crate::config::Problem;
+use crate::problem::Problem;
 use crate::error::{FpError, Result};
 use crate::grid::{wrap_angle, Axis};
 

@@ -17,6 +17,7 @@
 //! | `mlp` | [`mlp`] | trained Neural SDE (safetensors + JSON), cached per plane by [`cached`] |
 
 pub mod cached;
+pub mod factory;
 pub mod linear;
 pub mod mlp;
 pub mod single_link;

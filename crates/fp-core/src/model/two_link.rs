@@ -118,9 +118,17 @@ pub enum Preset {
     Prosthetic,
 }
 
+/// Body mass of the presets when a config gives none (kg).
+pub const DEFAULT_BODY_MASS: f64 = 75.0;
+/// Height of the presets when a config gives none (m).
+pub const DEFAULT_HEIGHT: f64 = 1.75;
+/// Gravitational acceleration when a config gives none (m/s²).
+pub const DEFAULT_GRAVITY: f64 = 9.81;
+
 impl TwoLinkModel {
     /// Parameters of a preset, for a body of `body_mass` kg and `height` m (Winter's
-    /// table is per body mass and height; the defaults are 75 kg and 1.75 m).
+    /// table is per body mass and height; the defaults are [`DEFAULT_BODY_MASS`] and
+    /// [`DEFAULT_HEIGHT`]).
     pub fn preset(p: Preset, body_mass: f64, height: f64) -> Self {
         let thigh = Segment::from_fractions(WINTER_THIGH, body_mass, height);
         let shank = match p {
@@ -133,7 +141,7 @@ impl TwoLinkModel {
             },
         };
         TwoLinkModel {
-            gravity: 9.81,
+            gravity: DEFAULT_GRAVITY,
             thigh,
             shank,
             hip: Hip {

@@ -23,7 +23,7 @@
 
 use rayon::prelude::*;
 
-use crate::config::Problem;
+use crate::problem::Problem;
 use crate::grid::{Axis, Grid};
 use crate::model::PlaneCoeffs;
 use crate::operator::chang_cooper::chang_cooper_weights;

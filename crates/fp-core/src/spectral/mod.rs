@@ -27,7 +27,7 @@ pub mod weyl;
 
 pub use assemble::{assemble, Generator};
 
-use crate::config::Problem;
+use crate::problem::Problem;
 use crate::grid::Axis;
 
 /// The cell containing the rest state `x = 0` (or the nearest cell inside the grid): where
@@ -81,17 +81,64 @@ pub struct SpectrumOptions {
     pub max_iter: usize,
 }
 
+/// Default number of eigenpairs (the command line, Python and [`SpectrumOptions::default`]).
+pub const DEFAULT_MODES: usize = 20;
+/// Default shift of the shift-invert (1/s).
+pub const DEFAULT_SHIFT: f64 = 0.05;
+/// Default mode-budget accuracy.
+pub const DEFAULT_EPSILON: f64 = 1e-3;
+
 impl Default for SpectrumOptions {
     fn default() -> Self {
         SpectrumOptions {
             route: None,
-            modes: 20,
-            shift: 0.05,
+            modes: DEFAULT_MODES,
+            shift: DEFAULT_SHIFT,
             tol: 1e-10,
-            epsilon: 1e-3,
+            epsilon: DEFAULT_EPSILON,
             propagator_dt: None,
             max_iter: 200_000,
         }
+    }
+}
+
+impl SpectrumOptions {
+    /// The options a user asked for, checked: `route` is `None`/`"auto"`, `"lu"` or
+    /// `"propagator"`, `modes >= 1`, `shift > 0`, `0 < epsilon < 1`. The message names the
+    /// option as `{flag}name` (`flag = "--"` on the command line, `""` from Python).
+    pub fn from_user(
+        modes: usize,
+        route: Option<&str>,
+        shift: f64,
+        epsilon: f64,
+        flag: &str,
+    ) -> std::result::Result<Self, String> {
+        let route = match route {
+            None | Some("auto") => None,
+            Some("lu") => Some(Route::Lu),
+            Some("propagator") => Some(Route::Propagator),
+            Some(o) => {
+                return Err(format!(
+                    "`{flag}route` = {o:?}: expected \"lu\", \"propagator\" or \"auto\""
+                ))
+            }
+        };
+        if modes == 0 {
+            return Err(format!("`{flag}modes` = 0: expected at least 1 eigenpair"));
+        }
+        if !(shift.is_finite() && shift > 0.0) {
+            return Err(format!("`{flag}shift` = {shift}: expected a number > 0 (1/s)"));
+        }
+        if !(epsilon > 0.0 && epsilon < 1.0) {
+            return Err(format!("`{flag}epsilon` = {epsilon}: expected a number in (0, 1)"));
+        }
+        Ok(SpectrumOptions {
+            route,
+            modes,
+            shift,
+            epsilon,
+            ..Default::default()
+        })
     }
 }
 

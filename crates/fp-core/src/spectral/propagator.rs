@@ -7,7 +7,7 @@ use faer::dyn_stack::{MemStack, StackReq};
 use faer::matrix_free::LinOp;
 use faer::{MatMut, MatRef, Par};
 
-use crate::config::Problem;
+use crate::problem::Problem;
 use crate::layout::Blocking;
 use crate::operator::limiter::Limiter;
 use crate::scheme::{angle_pass, velocity_pass, AngleOrder, Scheme, SchemeParams, Splitting};

@@ -2,7 +2,7 @@
 
 use std::path::Path;
 
-use fp_core::config::{key_at, line_col, locate_key};
+use fp_core::config::span::{key_at, line_col, locate_key};
 use fp_core::FpError;
 use miette::{Diagnostic, NamedSource, SourceSpan};
 use thiserror::Error;

@@ -1,7 +1,7 @@
-//! Writing `solution.zarr` (Zarr v3, layout of DESIGN §7) and `summary.json`, atomically:
-//! everything is written under a temporary name in the output directory and renamed into
-//! place only when complete, so a failed or interrupted run never replaces a good result
-//! with a half-written one.
+//! The Zarr v3 stores (`solution.zarr`, `mc.zarr`, `modes.zarr`; layout in
+//! `docs/outputs.md`): written under a temporary name in the output directory and renamed
+//! into place only when complete ([`crate::atomic`]), so a failed or interrupted run never
+//! replaces a good result with a half-written one.
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -13,51 +13,16 @@ use zarrs::array::{Array, ArrayBuilder};
 use zarrs::filesystem::FilesystemStore;
 use zarrs::group::GroupBuilder;
 
+use crate::atomic::{commit, temp_path};
+
 type Store = FilesystemStore;
-
-/// A temporary path beside `final_path`, unique to this process.
-pub fn temp_path(final_path: &Path) -> PathBuf {
-    let name = final_path
-        .file_name()
-        .map(|s| s.to_string_lossy().to_string())
-        .unwrap_or_default();
-    final_path.with_file_name(format!(".{name}.tmp-{}", std::process::id()))
-}
-
-/// Move `tmp` to `dst`, replacing any previous `dst` (directory or file).
-pub fn commit(tmp: &Path, dst: &Path) -> std::io::Result<()> {
-    if dst.exists() {
-        let old = dst.with_file_name(format!(
-            ".{}.old-{}",
-            dst.file_name().unwrap().to_string_lossy(),
-            std::process::id()
-        ));
-        std::fs::rename(dst, &old)?;
-        std::fs::rename(tmp, dst)?;
-        if old.is_dir() {
-            std::fs::remove_dir_all(&old)?;
-        } else {
-            std::fs::remove_file(&old)?;
-        }
-        Ok(())
-    } else {
-        std::fs::rename(tmp, dst)
-    }
-}
-
-/// Write `value` as pretty JSON to `path` atomically.
-pub fn write_json_atomic(path: &Path, value: &Value) -> std::io::Result<()> {
-    let tmp = temp_path(path);
-    std::fs::write(&tmp, serde_json::to_string_pretty(value)? + "\n")?;
-    commit(&tmp, path)
-}
 
 /// Group attributes of `solution.zarr`: the config (TOML source and parsed), version,
 /// model and scheme.
 pub fn store_attrs(
     source_toml: &str,
     config: &fp_core::config::Config,
-    p: &fp_core::config::Problem,
+    p: &fp_core::problem::Problem,
 ) -> Map<String, Value> {
     let mut attrs = Map::new();
     attrs.insert("fpgait_version".into(), json!(fp_core::VERSION));

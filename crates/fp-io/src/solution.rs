@@ -1,0 +1,110 @@
+//! The output directory of a forward solve: `solution.zarr` (frames streamed as the
+//! solver saves them, then the moving frame's path) and `summary.json`. The `fpgait solve`
+//! command and the Python `solve(..., out=DIR)` both write through [`SolutionWriter`].
+
+use std::path::{Path, PathBuf};
+
+use fp_core::grid::Dofs;
+use fp_core::problem::Problem;
+use fp_core::run::{Frame, FrameReport, SolveSummary};
+use serde_json::Value;
+
+use crate::atomic::write_json_atomic;
+use crate::zarr::{store_attrs, ZarrWriter};
+
+/// Streams one solve into `DIR/solution.zarr` and finishes with `DIR/summary.json`.
+pub struct SolutionWriter {
+    dir: PathBuf,
+    zarr: ZarrWriter,
+    dofs: Dofs,
+}
+
+impl SolutionWriter {
+    /// Create `dir` and the (temporary) store for `problem`'s saved frames; `source` is
+    /// the config text recorded in the store's attributes.
+    pub fn create(dir: &Path, source: &str, problem: &Problem) -> std::io::Result<Self> {
+        std::fs::create_dir_all(dir)?;
+        let attrs = store_attrs(source, &problem.config, problem);
+        let zarr = ZarrWriter::create(
+            &dir.join("solution.zarr"),
+            &problem.grid,
+            &problem.schedule().times(),
+            problem.full_density,
+            attrs,
+        )?;
+        Ok(SolutionWriter {
+            dir: dir.to_path_buf(),
+            zarr,
+            dofs: problem.grid.dofs,
+        })
+    }
+
+    /// Whether each frame must carry the full density.
+    pub fn needs_density(&self) -> bool {
+        self.zarr.needs_density()
+    }
+
+    /// Store one saved frame.
+    pub fn write_frame(&mut self, f: &Frame) -> std::io::Result<()> {
+        self.zarr.write_frame(f)
+    }
+
+    /// Add the moving frame's path (when there is one), move the store into place and
+    /// write `summary.json`; returns the summary as JSON.
+    pub fn finish(mut self, summary: &SolveSummary) -> std::io::Result<Value> {
+        if let Some(fr) = &summary.frame {
+            write_frame_path(&mut self.zarr, fr, self.dofs)?;
+        }
+        self.zarr.finish()?;
+        let sj = serde_json::to_value(summary).map_err(std::io::Error::other)?;
+        write_json_atomic(&self.dir.join("summary.json"), &sj)?;
+        Ok(sj)
+    }
+
+    /// Remove the temporary store (after an error or an interrupt); nothing in `dir` is
+    /// replaced.
+    pub fn abandon(self) {
+        self.zarr.abandon();
+    }
+}
+
+/// The moving frame's path as variables over `time`: each axis's box edges
+/// (`frame_lo_<axis>`, `frame_hi_<axis>`) and the knee-velocity shear `frame_kshear`.
+fn write_frame_path(w: &mut ZarrWriter, fr: &FrameReport, dofs: Dofs) -> std::io::Result<()> {
+    let axes: &[(usize, &str, &str)] = match dofs {
+        Dofs::Two => &[
+            (0, "theta_h", "rad"),
+            (1, "theta_k", "rad"),
+            (2, "omega_h", "rad/s"),
+            (3, "omega_k", "rad/s"),
+        ],
+        Dofs::One => &[(0, "theta", "rad"), (2, "omega", "rad/s")],
+    };
+    for &(a, name, unit) in axes {
+        let lo: Vec<f64> = fr.lo.iter().map(|b| b[a]).collect();
+        let hi: Vec<f64> = fr.hi.iter().map(|b| b[a]).collect();
+        let what = if a == 3 {
+            "moving frame: lower edge of the sheared knee velocity v = omega_k - kshear omega_h"
+        } else {
+            "moving frame: lower edge of the box"
+        };
+        w.add_1d(&format!("frame_lo_{name}"), "time", &lo, unit, what)?;
+        w.add_1d(
+            &format!("frame_hi_{name}"),
+            "time",
+            &hi,
+            unit,
+            &what.replace("lower", "upper"),
+        )?;
+    }
+    if dofs == Dofs::Two {
+        w.add_1d(
+            "frame_kshear",
+            "time",
+            &fr.kshear,
+            "1",
+            "moving frame: knee-velocity shear s in omega_k = v + s omega_h",
+        )?;
+    }
+    Ok(())
+}
