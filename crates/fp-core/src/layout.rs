@@ -134,6 +134,93 @@ impl Blocking {
     }
 }
 
+/// Copy the velocity planes of angle block `(I, J)` out of the blocked buffer into
+/// `planes` (`e0 * e1` planes of `nwh x nwk`, C order), or back when `back` is set.
+///
+/// # Safety
+/// `p` must point to the blocked density of `blk`, and no other task may touch the tiles
+/// of angle block `(ib, jb)` meanwhile.
+pub(crate) unsafe fn copy_angle_block(
+    blk: &Blocking,
+    p: *mut f64,
+    ib: usize,
+    jb: usize,
+    planes: &mut [f64],
+    back: bool,
+) {
+    let [_, _, nwh, nwk] = blk.n;
+    let (e0, e1) = (blk.ext(0, ib), blk.ext(1, jb));
+    let pl = nwh * nwk;
+    for kb in 0..blk.n_blocks(2) {
+        for lb in 0..blk.n_blocks(3) {
+            let t = [ib, jb, kb, lb];
+            let [_, _, e2, e3] = blk.tile_ext(t);
+            let off = blk.tile_offset(t);
+            let tile = std::slice::from_raw_parts_mut(p.add(off), e0 * e1 * e2 * e3);
+            for r01 in 0..e0 * e1 {
+                for r2 in 0..e2 {
+                    let src = (r01 * e2 + r2) * e3;
+                    let dst = r01 * pl + (kb * blk.b[2] + r2) * nwk + lb * blk.b[3];
+                    // Short runs: a plain loop, not a memcpy call per run.
+                    if back {
+                        for (t, &v) in tile[src..src + e3].iter_mut().zip(&planes[dst..dst + e3]) {
+                            *t = v;
+                        }
+                    } else {
+                        for (d, &v) in planes[dst..dst + e3].iter_mut().zip(&tile[src..src + e3]) {
+                            *d = v;
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+
+/// Copy the tiles of velocity block `(kb, lb)` into `tile` as `theta_h x theta_k x lanes`
+/// (lanes = the block's `(omega_h, omega_k)` cells, C order), multiplied by `scale`; with
+/// `back`, copy `tile` into the tiles instead (no scaling).
+///
+/// # Safety
+/// `p` must point to the blocked density of `blk`, and no other task may touch the tiles
+/// of velocity block `(kb, lb)` meanwhile.
+pub(crate) unsafe fn copy_velocity_block(
+    blk: &Blocking,
+    p: *mut f64,
+    kb: usize,
+    lb: usize,
+    tile: &mut [f64],
+    scale: f64,
+    back: bool,
+) {
+    let nk = blk.n[1];
+    let nl = blk.ext(2, kb) * blk.ext(3, lb);
+    for ib in 0..blk.n_blocks(0) {
+        for jb in 0..blk.n_blocks(1) {
+            let t = [ib, jb, kb, lb];
+            let [e0, e1, _, _] = blk.tile_ext(t);
+            let off = blk.tile_offset(t);
+            let cells = std::slice::from_raw_parts_mut(p.add(off), e0 * e1 * nl);
+            for r0 in 0..e0 {
+                for r1 in 0..e1 {
+                    let i = ((ib * blk.b[0] + r0) * nk + jb * blk.b[1] + r1) * nl;
+                    let run = &mut cells[(r0 * e1 + r1) * nl..(r0 * e1 + r1 + 1) * nl];
+                    if back {
+                        for (d, &v) in run.iter_mut().zip(&tile[i..i + nl]) {
+                            *d = v;
+                        }
+                    } else {
+                        for (d, &v) in tile[i..i + nl].iter_mut().zip(run.iter()) {
+                            *d = v * scale;
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
 /// A raw pointer that tasks writing disjoint cells may share.
 #[derive(Clone, Copy)]
 pub(crate) struct SyncPtr(pub(crate) *mut f64);

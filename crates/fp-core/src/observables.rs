@@ -8,7 +8,7 @@ use rayon::prelude::*;
 
 use crate::grid::{Axis, Grid};
 use crate::layout::{Blocking, SyncPtr};
-use crate::scheme::copy_angle_block;
+use crate::layout::copy_angle_block;
 
 /// Marginals and moments of a density at one time.
 #[derive(Debug, Clone, PartialEq)]

@@ -13,9 +13,7 @@ use crate::layout::Blocking;
 use crate::model::Model;
 use crate::observables::Observables;
 use crate::operator::telegraph::{telegraph_update, InitialRate};
-use crate::scheme::{
-    angle_pass, velocity_pass_with, AngleOrder, CrossScheme, SchemeParams, Splitting,
-};
+use crate::scheme::{split_step, CrossScheme, SchemeParams};
 
 /// Mass in the outermost velocity cells above which the domain is reported too small.
 pub const WALL_MASS_WARNING: f64 = 1e-3;
@@ -668,74 +666,15 @@ impl Solver {
     /// `mass_before_renorm`).
     fn splitting_step(&mut self) -> StepInfo {
         let dt = self.dt;
-        let (a, v) = match self.params.splitting {
-            Splitting::Lie => {
-                let a = angle_pass(
-                    &self.grid,
-                    &self.blk,
-                    &mut self.p,
-                    dt,
-                    AngleOrder::Forward,
-                    self.scale,
-                    &self.params,
-                );
-                let v = velocity_pass_with(
-                    &self.grid,
-                    &self.blk,
-                    &*self.model,
-                    &mut self.p,
-                    dt,
-                    dt,
-                    false,
-                    self.params.scheme,
-                    self.params.cross,
-                );
-                (a, v)
-            }
-            Splitting::Strang => {
-                let h = 0.5 * dt;
-                let a = angle_pass(
-                    &self.grid,
-                    &self.blk,
-                    &mut self.p,
-                    h,
-                    AngleOrder::Forward,
-                    self.scale,
-                    &self.params,
-                );
-                let v = velocity_pass_with(
-                    &self.grid,
-                    &self.blk,
-                    &*self.model,
-                    &mut self.p,
-                    h,
-                    dt,
-                    true,
-                    self.params.scheme,
-                    self.params.cross,
-                );
-                let a2 = angle_pass(
-                    &self.grid,
-                    &self.blk,
-                    &mut self.p,
-                    h,
-                    AngleOrder::Reverse,
-                    1.0,
-                    &self.params,
-                );
-                // Fold the second angle pass's own change into the advection record.
-                let mut a = a;
-                a.mass_out += a2.mass_out - a2.mass_in;
-                a.max_courant = a.max_courant.max(a2.max_courant);
-                a.max_substeps = a.max_substeps.max(a2.max_substeps);
-                for (x, y) in a.exit.iter_mut().zip(a2.exit) {
-                    *x += y;
-                }
-                let mut v = v;
-                v.mass_out = a2.mass_out;
-                (a, v)
-            }
-        };
+        let (a, v) = split_step(
+            &self.grid,
+            &self.blk,
+            &*self.model,
+            &mut self.p,
+            dt,
+            self.scale,
+            &self.params,
+        );
         self.steps += 1;
         self.t = self.steps as f64 * dt;
         let mut exits = a.exit;

@@ -10,7 +10,7 @@ use faer::{MatMut, MatRef, Par};
 use crate::problem::Problem;
 use crate::layout::Blocking;
 use crate::operator::limiter::Limiter;
-use crate::scheme::{angle_pass, velocity_pass, AngleOrder, Scheme, SchemeParams, Splitting};
+use crate::scheme::{split_step, Scheme, SchemeParams, Splitting};
 
 /// `x -> P x` for one linear splitting step of length `dt`.
 pub struct Propagator<'a> {
@@ -47,24 +47,14 @@ impl<'a> Propagator<'a> {
         let g = &self.problem.grid;
         buf.resize(g.cells(), 0.0);
         self.blk.to_blocked(x, buf);
-        angle_pass(
-            g,
-            &self.blk,
-            buf,
-            self.dt,
-            AngleOrder::Forward,
-            1.0,
-            &self.params,
-        );
-        velocity_pass(
+        split_step(
             g,
             &self.blk,
             &*self.problem.model,
             buf,
             self.dt,
-            self.dt,
-            false,
-            Scheme::Paper,
+            1.0,
+            &self.params,
         );
         self.blk.to_c_order(buf, y);
     }

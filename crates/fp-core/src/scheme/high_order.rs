@@ -1,0 +1,182 @@
+//! The `high_order` scheme: flux-form semi-Lagrangian remap along the angles
+//! ([`crate::operator::remap`], positive for any Courant number); along each velocity,
+//! upwind-biased drift advection ([`crate::operator::drift_advection`]) then implicit
+//! diffusion ([`crate::operator::diffusion`]); the cross term split into positive parts
+//! ([`crate::operator::cross_diffusion`] on the cell diagonals, or
+//! [`crate::operator::lattice_diffusion`] for any correlation) with the residual central.
+//! Cell averages throughout. Order: second in time (Strang), third in space for smooth
+//! angle transport. Equations and conditions: `docs/method.md`.
+
+use crate::grid::Grid;
+use crate::layout::sum_fixed;
+use crate::model::PlaneCoeffs;
+use crate::operator::cross_diffusion::{
+    cross_diffusion_diagonal, cross_diffusion_explicit, split_cross_diffusion,
+};
+use crate::operator::diffusion::{diffuse_implicit, DiffusionWork};
+use crate::operator::drift_advection::{advect_drift, DriftWork};
+use crate::operator::lattice_diffusion::{lattice_diffusion, split_lattice};
+use crate::operator::remap::remap_lanes;
+
+use super::angle::AngleWork;
+use super::{transpose, CrossScheme, PlaneScratch, PlaneStats, Stages};
+
+/// The `high_order` stages, with the cross-term discretization.
+pub(crate) struct HighOrder {
+    pub cross: CrossScheme,
+}
+
+impl Stages for HighOrder {
+    fn angle_substeps(&self, _c: f64) -> usize {
+        1
+    }
+
+    fn advect_line(
+        &self,
+        rows: &mut [f64],
+        n: usize,
+        nb: usize,
+        c: &[f64],
+        periodic: bool,
+        wk: &mut AngleWork,
+    ) -> (usize, [f64; 2]) {
+        (1, remap_lanes(rows, n, nb, c, periodic, &mut wk.remap))
+    }
+
+    fn velocity_plane(
+        &self,
+        grid: &Grid,
+        c: &mut PlaneCoeffs,
+        plane: &mut [f64],
+        dt_dd: f64,
+        dt_cross: f64,
+        symmetric: bool,
+        wk: &mut PlaneScratch,
+    ) -> PlaneStats {
+        let (nwh, nwk) = (grid.n[2], grid.n[3]);
+        let (dwh, dwk) = (grid.d[2], grid.d[3]);
+        match self.cross {
+            CrossScheme::Diagonal => split_cross_diffusion(
+                nwh,
+                nwk,
+                &c.d34,
+                &mut c.bh,
+                &mut c.dh,
+                &mut c.bk,
+                &mut c.dk,
+                dwh,
+                dwk,
+                &mut wk.split,
+            ),
+            CrossScheme::Lattice => split_lattice(
+                nwh,
+                nwk,
+                &c.d34,
+                &mut c.bh,
+                &mut c.dh,
+                &mut c.bk,
+                &mut c.dk,
+                dwh,
+                dwk,
+                &mut wk.lattice,
+            ),
+        }
+        let mut ho = HoWork {
+            drift: &mut wk.drift,
+            diff: &mut wk.diff,
+            trans: &mut wk.trans,
+        };
+        let nd = ho_drift_diffusion(grid, c, plane, dt_dd, false, &mut ho);
+        let m_dd = sum_fixed(plane);
+        // The positive part of the cross term, then what it cannot carry by the central
+        // mixed difference.
+        let (mut nx, violations, residual) = match self.cross {
+            CrossScheme::Diagonal => (
+                cross_diffusion_diagonal(plane, nwh, nwk, &wk.split, dwh, dwk, dt_cross, &mut wk.q),
+                wk.split.violations,
+                &wk.split.residual,
+            ),
+            CrossScheme::Lattice => (
+                lattice_diffusion(plane, nwh, nwk, &wk.lattice, dt_cross, &mut wk.q),
+                wk.lattice.violations,
+                &wk.lattice.residual,
+            ),
+        };
+        if violations > 0 {
+            nx = nx.max(cross_diffusion_explicit(
+                plane, nwh, nwk, residual, dwh, dwk, dt_cross, &mut wk.q,
+            ));
+        }
+        let nd2 = if symmetric {
+            ho_drift_diffusion(grid, c, plane, dt_dd, true, &mut ho)
+        } else {
+            0
+        };
+        PlaneStats {
+            mass_after_drift_diffusion: m_dd,
+            cross_substeps: nx,
+            drift_substeps: nd.max(nd2),
+            violations,
+        }
+    }
+}
+
+struct HoWork<'a> {
+    drift: &'a mut DriftWork,
+    diff: &'a mut DiffusionWork,
+    trans: &'a mut Vec<f64>,
+}
+
+/// `high_order` stages 3 and 4 on one velocity plane: along `omega_h` drift advection
+/// then diffusion, then the same along `omega_k`; `reverse` runs the mirror image
+/// (`omega_k` diffusion, drift, then `omega_h`), so a forward and a reverse call make a
+/// symmetric (Strang) composition. Returns the largest drift sub-step count.
+fn ho_drift_diffusion(
+    grid: &Grid,
+    coeffs: &PlaneCoeffs,
+    plane: &mut [f64],
+    dt: f64,
+    reverse: bool,
+    w: &mut HoWork,
+) -> usize {
+    let (nwh, nwk) = (grid.n[2], grid.n[3]);
+    let (dwh, dwk) = (grid.d[2], grid.d[3]);
+    let mut ns = 0;
+    let mut along_h = |plane: &mut [f64], w: &mut HoWork| {
+        if nwh > 1 {
+            if reverse {
+                diffuse_implicit(plane, nwh, nwk, &coeffs.dh, dwh, dt, w.diff);
+                ns = ns.max(advect_drift(plane, nwh, nwk, &coeffs.bh, dwh, dt, w.drift));
+            } else {
+                ns = ns.max(advect_drift(plane, nwh, nwk, &coeffs.bh, dwh, dt, w.drift));
+                diffuse_implicit(plane, nwh, nwk, &coeffs.dh, dwh, dt, w.diff);
+            }
+        }
+    };
+    let along_k = |plane: &mut [f64], w: &mut HoWork| -> usize {
+        let mut n = 0;
+        if nwk > 1 {
+            w.trans.resize(nwh * nwk, 0.0);
+            transpose(plane, w.trans, nwh, nwk);
+            if reverse {
+                diffuse_implicit(w.trans, nwk, nwh, &coeffs.dk, dwk, dt, w.diff);
+                n = advect_drift(w.trans, nwk, nwh, &coeffs.bk, dwk, dt, w.drift);
+            } else {
+                n = advect_drift(w.trans, nwk, nwh, &coeffs.bk, dwk, dt, w.drift);
+                diffuse_implicit(w.trans, nwk, nwh, &coeffs.dk, dwk, dt, w.diff);
+            }
+            transpose(w.trans, plane, nwk, nwh);
+        }
+        n
+    };
+    if reverse {
+        let n = along_k(plane, w);
+        along_h(plane, w);
+        ns.max(n)
+    } else {
+        along_h(plane, w);
+        let n = along_k(plane, w);
+        ns.max(n)
+    }
+}
+

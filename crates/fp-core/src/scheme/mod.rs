@@ -1,0 +1,330 @@
+//! One time step of the directional splitting (DESIGN §5), organised in two cache-sized
+//! passes over the density.
+//!
+//! **Lie–Trotter** (the paper's scheme), one step `dt`:
+//!
+//! 1. advect along `theta_h` with speed `omega_h` ([`advection`]), sub-cycled per line;
+//! 2. advect along `theta_k` with speed `omega_k`, the same way;
+//! 3. Chang–Cooper implicit drift–diffusion along `omega_h` ([`chang_cooper`]);
+//! 4. the same along `omega_k`;
+//! 5. explicit cross diffusion `D34` ([`cross_diffusion`]), sub-cycled;
+//! 6. renormalize to unit mass.
+//!
+//! **Strang** (`splitting = "strang"`): stages 1–4 for `dt/2`, stage 5 for `dt`, stages
+//! 4–1 for `dt/2`, then 6.
+//!
+//! **Passes.** Stages 1–2 only move mass within `(theta_h, theta_k)` planes at fixed
+//! velocities; stages 3–5 only within `(omega_h, omega_k)` planes at fixed angles. The
+//! density is stored in 4D tiles ([`crate::layout`]), so both passes read whole,
+//! contiguous tiles: the *angle pass* takes all tiles of one velocity block (the
+//! `theta_h x theta_k` planes of up to 16 velocity cells, a few hundred KiB), runs stages
+//! 1–2 on them in cache with every line vectorized over the block's lanes, and writes
+//! them back; the *velocity pass* takes all tiles of one angle block and runs stages 3–5
+//! on each of its velocity planes, with coefficients computed per plane by the model. A
+//! Lie step therefore reads and writes the density twice (32 bytes per cell).
+//! Renormalization (stage 6) is folded into the next read of the density: the factor
+//! `1/M` is applied while the angle pass copies the tiles in.
+//!
+//! Every line is processed with the same arithmetic regardless of which thread runs it,
+//! and every sum is taken in a fixed order (per tile or plane, then over tiles or planes
+//! in index order), so a step is bitwise identical on any number of threads.
+//!
+//! [`advection`]: crate::operator::advection
+//! [`chang_cooper`]: crate::operator::chang_cooper
+//! [`cross_diffusion`]: crate::operator::cross_diffusion
+
+mod angle;
+mod high_order;
+mod paper;
+mod velocity;
+
+pub use angle::{angle_pass, angle_substeps, AngleOrder};
+pub use velocity::{velocity_pass, velocity_pass_with};
+
+use crate::grid::Grid;
+use crate::layout::Blocking;
+use crate::model::{Model, PlaneCoeffs};
+use crate::operator::chang_cooper::ChangCooperWork;
+use crate::operator::cross_diffusion::CrossSplit;
+use crate::operator::diffusion::DiffusionWork;
+use crate::operator::drift_advection::DriftWork;
+use crate::operator::lattice_diffusion::LatticeSplit;
+use crate::operator::limiter::Limiter;
+
+/// Which discretization the stages use.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Scheme {
+    /// The paper's scheme (DESIGN §5), reproducible: TVD advection sub-cycled along the
+    /// angles, Chang–Cooper implicit Euler along the velocities, explicit central cross
+    /// term. Cell values are point values of the density.
+    #[default]
+    Paper,
+    /// Higher accuracy per cost, still conservative and positive: third-order
+    /// flux-form semi-Lagrangian remap along the angles ([`remap`]); along each velocity
+    /// the drift by third-order upwind-biased advection with SSP-RK2 ([`drift_advection`])
+    /// and the diffusion by implicit central differences, Crank–Nicolson where positive
+    /// ([`diffusion`]); the cross term split into reduced axis diffusions plus a positive
+    /// diagonal diffusion ([`split_cross_diffusion`]); Strang splitting by default. Cell
+    /// values are cell averages (initial condition and moments are taken consistently).
+    ///
+    /// Positivity holds exactly when `|D34| <= D33 dwk/dwh` and `|D34| <= D44 dwh/dwk` at
+    /// every cell (otherwise the excess goes through the central mixed difference and
+    /// negative values are reported, as for the paper scheme); every other stage is
+    /// positive for any `dt`.
+    ///
+    /// Why these: the paper's error is dominated by Chang–Cooper's upwinding at cell
+    /// Péclet numbers of several units and by limiter clipping at the density's peak
+    /// (NUMERICS-NOTES). Separating drift from diffusion removes the first; a remap is
+    /// exact in time for the constant-per-line angle speed, needs no sub-cycling, and its
+    /// positivity-only (FCT) limiter leaves smooth peaks alone, which removes the second.
+    /// This is the combination used by transport codes in atmospheric modelling (Lin–Rood
+    /// FFSL) and kinetic plasma codes (positivity-limited semi-Lagrangian Vlasov solvers).
+    ///
+    /// [`remap`]: crate::operator::remap
+    /// [`drift_advection`]: crate::operator::drift_advection
+    /// [`diffusion`]: crate::operator::diffusion
+    HighOrder,
+}
+
+impl Scheme {
+    /// Whether the density's cell values are cell averages (else point values).
+    pub fn cell_averages(self) -> bool {
+        self == Scheme::HighOrder
+    }
+}
+
+/// Operator-splitting order.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Splitting {
+    /// Lie–Trotter, first order (the paper).
+    #[default]
+    Lie,
+    /// Strang, symmetric: second order in `dt` for smooth problems.
+    Strang,
+}
+
+/// How `high_order` discretizes the correlated part of the velocity diffusion.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CrossScheme {
+    /// Reduced axis diffusions plus the nearest cell diagonal
+    /// ([`split_cross_diffusion`]); positive when the cell aspect ratio suits the
+    /// correlation.
+    #[default]
+    Diagonal,
+    /// Selling's lattice decomposition ([`crate::operator::lattice_diffusion`]):
+    /// positive for any correlation where one stencil fits the plane. Used on moving
+    /// frames, whose cell aspect ratio follows the density rather than the noise.
+    Lattice,
+}
+
+/// Parameters of the splitting scheme.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SchemeParams {
+    pub scheme: Scheme,
+    pub splitting: Splitting,
+    /// Largest Courant number of an advection sub-step (paper: 0.8).
+    pub cfl_max: f64,
+    pub limiter: Limiter,
+    /// Cross-term discretization of `high_order` (ignored by `paper`).
+    pub cross: CrossScheme,
+}
+
+impl Default for SchemeParams {
+    fn default() -> Self {
+        SchemeParams {
+            scheme: Scheme::Paper,
+            splitting: Splitting::Lie,
+            cfl_max: 0.8,
+            limiter: Limiter::VanLeer,
+            cross: CrossScheme::Diagonal,
+        }
+    }
+}
+
+/// Statistics of an angle pass.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct AnglePassInfo {
+    /// `sum p dV` entering the pass (after the pending renormalization).
+    pub mass_in: f64,
+    /// `sum p dV` leaving the pass.
+    pub mass_out: f64,
+    /// Largest sub-step Courant number.
+    pub max_courant: f64,
+    /// Largest number of advection sub-steps on a line (either angle).
+    pub max_substeps: usize,
+    /// Mass (`sum p dV`) that left through the window edges: `theta_h` lower, upper,
+    /// `theta_k` lower, upper (zero on periodic axes).
+    pub exit: [f64; 4],
+}
+
+/// Statistics of a velocity pass.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct VelocityPassInfo {
+    /// `sum p dV` after the Chang–Cooper stages (before cross diffusion).
+    pub mass_after_drift_diffusion: f64,
+    /// `sum p dV` leaving the pass (before renormalization).
+    pub mass_out: f64,
+    /// Smallest density value leaving the pass.
+    pub min_p: f64,
+    /// Mass in the outermost cells of either velocity axis (a domain-too-small alarm).
+    pub wall_mass: f64,
+    /// Largest number of cross-diffusion sub-steps on a plane.
+    pub cross_substeps: usize,
+    /// Largest number of drift-advection sub-steps on a line (`high_order`).
+    pub drift_substeps: usize,
+    /// Cells where the positive cross-diffusion splitting did not apply (`high_order`;
+    /// summed over planes and stages).
+    pub cross_positivity_violations: usize,
+}
+
+
+
+impl SchemeParams {
+    /// The stages of `self.scheme`.
+    pub(crate) fn stages(&self) -> Box<dyn Stages> {
+        match self.scheme {
+            Scheme::Paper => Box::new(paper::Paper {
+                cfl_max: self.cfl_max,
+                limiter: self.limiter,
+            }),
+            Scheme::HighOrder => Box::new(high_order::HighOrder { cross: self.cross }),
+        }
+    }
+}
+
+/// The stages of one discretization, behind which the passes and the splitting
+/// composition are written once: how one line of the angle pass is advected, and stages
+/// 3–5 on one velocity plane. Implemented by [`paper::Paper`] and
+/// [`high_order::HighOrder`].
+pub(crate) trait Stages: Sync {
+    /// Sub-steps the angle advection takes at Courant number `c`.
+    fn angle_substeps(&self, c: f64) -> usize;
+
+    /// Advect `rows` (`n` cells x `nb` lanes, cell-major) along its outer axis with the
+    /// per-lane Courant numbers `c`; returns the sub-step count and the mass that left
+    /// through the lower and upper edges (non-periodic axes).
+    fn advect_line(
+        &self,
+        rows: &mut [f64],
+        n: usize,
+        nb: usize,
+        c: &[f64],
+        periodic: bool,
+        wk: &mut angle::AngleWork,
+    ) -> (usize, [f64; 2]);
+
+    /// Stages 3–5 on one velocity plane (`nwh x nwk`, C order): drift–diffusion along
+    /// `omega_h` then `omega_k` for `dt_dd`, the cross term for `dt_cross`, and with
+    /// `symmetric` the drift–diffusion stages again in reverse order.
+    #[allow(clippy::too_many_arguments)]
+    fn velocity_plane(
+        &self,
+        grid: &Grid,
+        coeffs: &mut PlaneCoeffs,
+        plane: &mut [f64],
+        dt_dd: f64,
+        dt_cross: f64,
+        symmetric: bool,
+        wk: &mut PlaneScratch,
+    ) -> PlaneStats;
+}
+
+/// Per-thread scratch of the velocity stages (both schemes).
+#[derive(Default)]
+pub(crate) struct PlaneScratch {
+    cc: ChangCooperWork,
+    trans: Vec<f64>,
+    q: Vec<f64>,
+    drift: DriftWork,
+    diff: DiffusionWork,
+    split: CrossSplit,
+    lattice: LatticeSplit,
+}
+
+/// What the velocity stages of one plane report.
+pub(crate) struct PlaneStats {
+    pub mass_after_drift_diffusion: f64,
+    pub cross_substeps: usize,
+    pub drift_substeps: usize,
+    pub violations: usize,
+}
+
+/// One splitting step `dt` of the density `p` (blocked layout), after multiplying it by
+/// `scale` (the pending renormalization), leaving it unnormalized.
+///
+/// **Lie**: angle pass `dt`, velocity pass `dt`. **Strang**: angle pass `dt/2`
+/// (`theta_h`, `theta_k`), velocity pass (drift–diffusion `dt/2`, cross `dt`,
+/// drift–diffusion `dt/2` in reverse), angle pass `dt/2` in reverse. The solver and the
+/// spectral propagator both step through this one composition.
+///
+/// Returns the angle record (the second Strang angle pass folded in: its exits, its
+/// Courant numbers, its change of mass) and the velocity record (`mass_out` = the mass
+/// after the whole step).
+pub fn split_step(
+    grid: &Grid,
+    blk: &Blocking,
+    model: &dyn Model,
+    p: &mut [f64],
+    dt: f64,
+    scale: f64,
+    params: &SchemeParams,
+) -> (AnglePassInfo, VelocityPassInfo) {
+    match params.splitting {
+        Splitting::Lie => {
+            let a = angle_pass(grid, blk, p, dt, AngleOrder::Forward, scale, params);
+            let v = velocity_pass_with(
+                grid,
+                blk,
+                model,
+                p,
+                dt,
+                dt,
+                false,
+                params.scheme,
+                params.cross,
+            );
+            (a, v)
+        }
+        Splitting::Strang => {
+            let h = 0.5 * dt;
+            let mut a = angle_pass(grid, blk, p, h, AngleOrder::Forward, scale, params);
+            let mut v = velocity_pass_with(
+                grid,
+                blk,
+                model,
+                p,
+                h,
+                dt,
+                true,
+                params.scheme,
+                params.cross,
+            );
+            let a2 = angle_pass(grid, blk, p, h, AngleOrder::Reverse, 1.0, params);
+            a.mass_out += a2.mass_out - a2.mass_in;
+            a.max_courant = a.max_courant.max(a2.max_courant);
+            a.max_substeps = a.max_substeps.max(a2.max_substeps);
+            for (x, y) in a.exit.iter_mut().zip(a2.exit) {
+                *x += y;
+            }
+            v.mass_out = a2.mass_out;
+            (a, v)
+        }
+    }
+}
+
+/// `dst (cols x rows) = src (rows x cols)^T`, both row-major.
+pub(crate) fn transpose(src: &[f64], dst: &mut [f64], rows: usize, cols: usize) {
+    const B: usize = 8;
+    for i0 in (0..rows).step_by(B) {
+        for j0 in (0..cols).step_by(B) {
+            for i in i0..(i0 + B).min(rows) {
+                for j in j0..(j0 + B).min(cols) {
+                    dst[j * rows + i] = src[i * cols + j];
+                }
+            }
+        }
+    }
+}

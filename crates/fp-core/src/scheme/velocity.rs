@@ -1,0 +1,156 @@
+//! The velocity pass (stages 3–5 of the splitting): drift, diffusion and the cross term
+//! on the `(omega_h, omega_k)` planes of one angle block at a time, with coefficients
+//! filled per plane by the model. The per-plane stages are the scheme's
+//! ([`Stages::velocity_plane`]).
+
+use rayon::prelude::*;
+
+use crate::grid::Grid;
+use crate::layout::{copy_angle_block, sum_fixed, sum_min_fixed, Blocking, SyncPtr};
+use crate::model::{Model, PlaneCoeffs};
+
+use super::{CrossScheme, PlaneScratch, Scheme, SchemeParams, VelocityPassInfo};
+
+/// Per-thread scratch of the velocity pass.
+#[derive(Default)]
+struct PlaneWork {
+    grid_n: [usize; 4],
+    planes: Vec<f64>,
+    coeffs: PlaneCoeffs,
+    scratch: PlaneScratch,
+}
+
+thread_local! {
+    // Kept across passes so no pass allocates fresh buffers; contents never influence
+    // results.
+    static PLANE_WORK: std::cell::RefCell<PlaneWork> = std::cell::RefCell::new(PlaneWork::default());
+}
+
+/// Stages 3–5 on the whole (blocked) density: Chang–Cooper along `omega_h` then
+/// `omega_k` for `dt_dd`, cross diffusion for `dt_cross`; with `symmetric`, the
+/// Chang–Cooper stages are repeated in reverse order after the cross stage (Strang).
+///
+/// One task per angle block `(I, J)`: its velocity planes are copied into scratch,
+/// each plane gets its coefficients from the model and the three stages, and the planes
+/// are copied back.
+pub fn velocity_pass(
+    grid: &Grid,
+    blk: &Blocking,
+    model: &dyn Model,
+    p: &mut [f64],
+    dt_dd: f64,
+    dt_cross: f64,
+    symmetric: bool,
+    scheme: Scheme,
+) -> VelocityPassInfo {
+    velocity_pass_with(
+        grid,
+        blk,
+        model,
+        p,
+        dt_dd,
+        dt_cross,
+        symmetric,
+        scheme,
+        CrossScheme::Diagonal,
+    )
+}
+
+/// [`velocity_pass`] with the `high_order` cross-term discretization chosen.
+#[allow(clippy::too_many_arguments)]
+pub fn velocity_pass_with(
+    grid: &Grid,
+    blk: &Blocking,
+    model: &dyn Model,
+    p: &mut [f64],
+    dt_dd: f64,
+    dt_cross: f64,
+    symmetric: bool,
+    scheme: Scheme,
+    cross: CrossScheme,
+) -> VelocityPassInfo {
+    assert_eq!(p.len(), grid.cells(), "velocity_pass: density length");
+    let params = SchemeParams {
+        scheme,
+        cross,
+        ..Default::default()
+    };
+    let stages = params.stages();
+    let stages = &*stages;
+    let [_nh, _nk, nwh, nwk] = grid.n;
+    let pl = nwh * nwk;
+    let dv = grid.dv();
+    let nbk = blk.n_blocks(1);
+    let ptr = SyncPtr(p.as_mut_ptr());
+    let results: Vec<(f64, f64, f64, f64, usize, usize, usize)> = (0..blk.n_blocks(0) * nbk)
+        .into_par_iter()
+        .map(|u| {
+            PLANE_WORK.with_borrow_mut(|wk| {
+                let ptr = ptr;
+                let (ib, jb) = (u / nbk, u % nbk);
+                let (e0, e1) = (blk.ext(0, ib), blk.ext(1, jb));
+                if wk.grid_n != grid.n {
+                    wk.coeffs = PlaneCoeffs::new(grid);
+                    wk.grid_n = grid.n;
+                }
+                wk.planes.resize(e0 * e1 * pl, 0.0);
+                // SAFETY: this task alone owns the tiles of angle block (ib, jb).
+                unsafe { copy_angle_block(blk, ptr.0, ib, jb, &mut wk.planes, false) };
+                let mut acc = (0.0, 0.0, f64::INFINITY, 0.0, 0usize, 0usize, 0usize);
+                for r01 in 0..e0 * e1 {
+                    let (ih, ik) = (ib * blk.b[0] + r01 / e1, jb * blk.b[1] + r01 % e1);
+                    let plane = &mut wk.planes[r01 * pl..(r01 + 1) * pl];
+                    model.fill_velocity_plane(grid, ih, ik, &mut wk.coeffs);
+                    let st = stages.velocity_plane(
+                        grid,
+                        &mut wk.coeffs,
+                        plane,
+                        dt_dd,
+                        dt_cross,
+                        symmetric,
+                        &mut wk.scratch,
+                    );
+                    let (m_dd, nx) = (st.mass_after_drift_diffusion, st.cross_substeps);
+                    acc.5 = acc.5.max(st.drift_substeps);
+                    acc.6 += st.violations;
+                    let (m_out, mn) = sum_min_fixed(plane);
+                    let mut wall = 0.0;
+                    if nwh > 1 {
+                        wall += sum_fixed(&plane[..nwk]) + sum_fixed(&plane[(nwh - 1) * nwk..]);
+                    }
+                    if nwk > 1 {
+                        for i in 0..nwh {
+                            wall += plane[i * nwk] + plane[i * nwk + nwk - 1];
+                        }
+                    }
+                    acc.0 += m_dd;
+                    acc.1 += m_out;
+                    acc.2 = acc.2.min(mn);
+                    acc.3 += wall;
+                    acc.4 = acc.4.max(nx);
+                }
+                // SAFETY: as above.
+                unsafe { copy_angle_block(blk, ptr.0, ib, jb, &mut wk.planes, true) };
+                acc
+            })
+        })
+        .collect();
+    let mut info = VelocityPassInfo {
+        min_p: f64::INFINITY,
+        ..Default::default()
+    };
+    for (md, mo, mn, wall, nx, nd, nv) in results {
+        info.drift_substeps = info.drift_substeps.max(nd);
+        info.cross_positivity_violations += nv;
+        info.mass_after_drift_diffusion += md;
+        info.mass_out += mo;
+        info.min_p = info.min_p.min(mn);
+        info.wall_mass += wall;
+        info.cross_substeps = info.cross_substeps.max(nx);
+    }
+    info.mass_after_drift_diffusion *= dv;
+    info.mass_out *= dv;
+    info.wall_mass *= dv;
+    info
+}
+
