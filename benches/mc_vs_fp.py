@@ -15,10 +15,9 @@ from __future__ import annotations
 import math
 import time
 
+import fpgait
 import numpy as np
 import xarray  # noqa: F401  (imported up front so no timing includes its import)
-
-import fpgait
 
 K, G = (4.0, 2.25), (0.8, 0.5)
 D = np.array([[0.4, 0.1], [0.1, 0.3]])
@@ -29,7 +28,13 @@ T_END, DT = 0.5, 0.005
 
 def config(n: int, scheme: str, dt: float = DT) -> dict:
     return {
-        "grid": {"n": [n] * 4, "omega_h": [-5.0, 5.0], "omega_k": [-5.0, 5.0], "theta_h": [-2.5, 2.5], "theta_k": [-2.5, 2.5]},
+        "grid": {
+            "n": [n] * 4,
+            "omega_h": [-5.0, 5.0],
+            "omega_k": [-5.0, 5.0],
+            "theta_h": [-2.5, 2.5],
+            "theta_k": [-2.5, 2.5],
+        },
         "model": {"kind": "linear", "stiffness": list(K), "damping": list(G)},
         "noise": {"kind": "white", "diffusion": D.tolist()},
         "initial": {"kind": "gaussian", "mean": MEAN.tolist(), "std": STD.tolist()},
@@ -71,7 +76,10 @@ def exact_knee(n: int) -> np.ndarray:
     DD[2:, 2:] = D
     m, S = MEAN.copy(), np.diag(STD**2)
     h = 1e-4
-    f = lambda m, S: (A @ m, A @ S + S @ A.T + 2 * DD)
+
+    def f(m, S):
+        return (A @ m, A @ S + S @ A.T + 2 * DD)
+
     for _ in range(round(T_END / h)):
         k1 = f(m, S)
         k2 = f(m + h / 2 * k1[0], S + h / 2 * k1[1])
@@ -123,7 +131,9 @@ def main() -> None:
         mc = fpgait.monte_carlo(config(n_hist, "paper"), paths=paths, seed=2)
         w = time.perf_counter() - t0
         pk = mc.to_xarray()["p_theta_k"].isel(time=-1).values
-        print(f"| MC Euler-Maruyama | {paths} paths, {n_hist} bins | {l1(pk, exact_knee(n_hist), n_hist):.4f} | {w:.2f} |")
+        print(
+            f"| MC Euler-Maruyama | {paths} paths, {n_hist} bins | {l1(pk, exact_knee(n_hist), n_hist):.4f} | {w:.2f} |"
+        )
 
 
 if __name__ == "__main__":

@@ -85,7 +85,9 @@ def compare(mc_dir: pathlib.Path, fp_dir: pathlib.Path, rebin: int, store: str =
     }
 
 
-def study(name: str, cfg_path: pathlib.Path, out: pathlib.Path, paths: int, ns: list[int], fixed_n: list[int], rebin: int) -> list[str]:
+def study(
+    name: str, cfg_path: pathlib.Path, out: pathlib.Path, paths: int, ns: list[int], fixed_n: list[int], rebin: int
+) -> list[str]:
     text = cfg_path.read_text()
     cfg = tomllib.loads(text)
     out_n = cfg["grid"].get("frame_output_n") or [64, 720, 32, 28]
@@ -98,7 +100,20 @@ def study(name: str, cfg_path: pathlib.Path, out: pathlib.Path, paths: int, ns: 
     for sub, seed in ((10, 0), (20, 1)):
         target = d / f"mc{sub}"
         if not (target / "summary.json").exists():
-            run(["mc", str(mc_cfg), "--paths", str(paths), "--substeps", str(sub), "--seed", str(seed), "--out", str(target)])
+            run(
+                [
+                    "mc",
+                    str(mc_cfg),
+                    "--paths",
+                    str(paths),
+                    "--substeps",
+                    str(sub),
+                    "--seed",
+                    str(seed),
+                    "--out",
+                    str(target),
+                ]
+            )
     mc10, mc20 = d / "mc10", d / "mc20"
     rows = []
     bias = compare_mc(mc10, mc20, rebin)

@@ -118,7 +118,12 @@ class Scheme:
 
     def initial(self, mean, std):
         g = [np.exp(-0.5 * ((ax - m) / s) ** 2) for ax, m, s in zip((self.th, self.th, self.w, self.w), mean, std)]
-        p = g[0][:, None, None, None] * g[1][None, :, None, None] * g[2][None, None, :, None] * g[3][None, None, None, :]
+        p = (
+            g[0][:, None, None, None]
+            * g[1][None, :, None, None]
+            * g[2][None, None, :, None]
+            * g[3][None, None, None, :]
+        )
         return p / (p.sum() * self.dth**2 * self.dw**2)
 
     def step(self, p):

@@ -85,7 +85,9 @@ def main():
             p05, p50, p95 = np.percentile(d, [5, 50, 95])
             p_out = np.mean((d < 45) | (d > 65))
             i = min(range(len(s["times"])), key=lambda j: abs(s["times"][j] - t))
-            print(f"{t:6.3f}  {p05:6.1f} {p50:5.1f} {p95:5.1f}  {p_out:.3f} | {q['p05'][i]:6.1f} {q['p50'][i]:5.1f} {q['p95'][i]:5.1f}")
+            print(
+                f"{t:6.3f}  {p05:6.1f} {p50:5.1f} {p95:5.1f}  {p_out:.3f} | {q['p05'][i]:6.1f} {q['p50'][i]:5.1f} {q['p95'][i]:5.1f}"
+            )
     if s.get("limit_state"):
         print("FP limit state:", s["limit_state"])
 

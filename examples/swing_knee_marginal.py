@@ -13,11 +13,11 @@ import pathlib
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
 import tomllib  # noqa: E402
 
 import fpgait  # noqa: E402
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
 
 HERE = pathlib.Path(__file__).resolve().parent
 
@@ -42,7 +42,14 @@ def main() -> None:
     q = s["quantiles"]["theta_k_deg"]
     ax.plot(t, q["p50"], color="white", lw=2, label="median")
     ax.fill_between(t, q["p05"], q["p95"], color="white", alpha=0.25, label="5-95 % band")
-    ax.plot(s["noiseless"]["t"], np.degrees([x[1] for x in s["noiseless"]["state"]]), "--", color="orange", lw=2, label="noiseless")
+    ax.plot(
+        s["noiseless"]["t"],
+        np.degrees([x[1] for x in s["noiseless"]["state"]]),
+        "--",
+        color="orange",
+        lw=2,
+        label="noiseless",
+    )
     ax.set_ylim(-40, 110)
     ax.set_xlabel("time since toe-off (s)")
     ax.set_ylabel(r"knee flexion $\theta_k$ (deg)")
@@ -52,7 +59,9 @@ def main() -> None:
     ls = sol.limit_state
     if ls:
         verdict = "reached" if ls["reached"] else "not reached"
-        print(f"limit state {verdict}: P(knee outside {ls['band_deg'][0]}-{ls['band_deg'][1]} deg at t* = {ls['t_star']:.3f} s) = {ls['probability_outside']:.3f}")
+        print(
+            f"limit state {verdict}: P(knee outside {ls['band_deg'][0]}-{ls['band_deg'][1]} deg at t* = {ls['t_star']:.3f} s) = {ls['probability_outside']:.3f}"
+        )
     print(f"wrote {a.out}")
 
 

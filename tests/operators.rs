@@ -68,7 +68,7 @@ fn advection_conserves_mass_and_positivity() {
                 p[nb.min(n * nb - 1)] = 10.0;
                 let m0 = sum(&p);
                 let ns = advect_periodic(&mut p, n, nb, c, 0.8, lim, &mut work);
-                assert_eq!(ns, ((c as f64).abs() / 0.8).ceil() as usize);
+                assert_eq!(ns, (c.abs() / 0.8).ceil() as usize);
                 let m1 = sum(&p);
                 assert!(
                     (m1 - m0).abs() <= 1e-13 * m0,

@@ -14,27 +14,31 @@ the same code the `fpgait` command runs.
 """
 
 from . import config as config
-from . import whiteness as whiteness
-from ._api import Problem as Problem
+from . import identify as identify
 from ._api import MonteCarlo as MonteCarlo
+from ._api import Problem as Problem
+from ._api import Spectrum as Spectrum
 from ._api import check as check
 from ._api import kernel_regression as kernel_regression
 from ._api import monte_carlo as monte_carlo
 from ._api import open_monte_carlo as open_monte_carlo
+from ._api import open_solution as open_solution
 from ._api import peclet_along as peclet_along
 from ._api import peclet_plane as peclet_plane
-from ._api import Spectrum as Spectrum
-from ._api import spectrum as spectrum
-from ._api import open_solution as open_solution
 from ._api import solve as solve
+from ._api import spectrum as spectrum
+from ._core import version as _core_version
 from .exceptions import ConfigError as ConfigError
 from .exceptions import FpError as FpError
 from .exceptions import GridError as GridError
+from .exceptions import IdentifyError as IdentifyError
+from .exceptions import MissingExtraError as MissingExtraError
 from .exceptions import NumericalError as NumericalError
-from .report import report as report
+from .exceptions import TelemetryError as TelemetryError
+from .identify import whiteness as whiteness
 from .progress import ProgressMeter as ProgressMeter
 from .progress import TqdmProgress as TqdmProgress
-from ._core import version as _core_version
+from .report import report as report
 
 __version__ = _core_version()
 
@@ -43,6 +47,10 @@ __all__ = [
     "MonteCarlo",
     "FpError",
     "GridError",
+    "IdentifyError",
+    "MissingExtraError",
+    "TelemetryError",
+    "identify",
     "NumericalError",
     "Problem",
     "ProgressMeter",

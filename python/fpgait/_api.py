@@ -6,12 +6,16 @@ import json
 import os
 import pathlib
 import tomllib
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from . import _core
 from .progress import as_meter
+
+if TYPE_CHECKING:
+    import fpgait
 
 ConfigLike = "str | os.PathLike | Mapping[str, Any] | Problem"
 
@@ -35,7 +39,7 @@ class Problem:
 
     def __init__(
         self,
-        config: "str | os.PathLike | Mapping[str, Any] | fpgait.config.Config",
+        config: str | os.PathLike | Mapping[str, Any] | fpgait.config.Config,
         /,
         *,
         tables: Mapping[str, np.ndarray] | None = None,
@@ -171,7 +175,7 @@ def solve(
     *,
     threads: int | None = None,
     progress=None,
-    out: "str | os.PathLike | None" = None,
+    out: str | os.PathLike | None = None,
     full_density: bool | None = None,
     tables: Mapping[str, np.ndarray] | None = None,
     t_end: float | None = None,
@@ -232,8 +236,16 @@ def _with_frame_path(ds, summary: dict):
     )
     extra = {}
     for a, name, unit in names:
-        extra[f"frame_lo_{name}"] = ("time", lo[:, a], {"units": unit, "long_name": "moving frame: lower edge of the box"})
-        extra[f"frame_hi_{name}"] = ("time", hi[:, a], {"units": unit, "long_name": "moving frame: upper edge of the box"})
+        extra[f"frame_lo_{name}"] = (
+            "time",
+            lo[:, a],
+            {"units": unit, "long_name": "moving frame: lower edge of the box"},
+        )
+        extra[f"frame_hi_{name}"] = (
+            "time",
+            hi[:, a],
+            {"units": unit, "long_name": "moving frame: upper edge of the box"},
+        )
     if "theta_k" in ds.dims:
         extra["frame_kshear"] = (
             "time",
@@ -249,7 +261,7 @@ def check(config, /, *, threads: int | None = None, tables=None) -> dict:
     return _problem(config, tables=tables)._inner.check(threads=threads)
 
 
-def open_solution(path: "str | os.PathLike") -> Solution:
+def open_solution(path: str | os.PathLike) -> Solution:
     """Read a directory written by `fpgait solve` (or `solve(out=...)`)."""
     import xarray as xr
 
@@ -292,7 +304,7 @@ def monte_carlo(
     paths: int = 20000,
     seed: int = 0,
     threads: int | None = None,
-    out: "str | os.PathLike | None" = None,
+    out: str | os.PathLike | None = None,
     tables: Mapping[str, np.ndarray] | None = None,
     substeps: int = 1,
 ) -> MonteCarlo:
@@ -303,7 +315,9 @@ def monte_carlo(
     `substeps` Euler–Maruyama steps are taken per solver step (path maxima and tail
     probabilities need a finer step than the density: check them at 2–10)."""
     prob = _problem(config, tables=tables)
-    raw = prob._inner.monte_carlo(paths, seed=seed, threads=threads, out=None if out is None else str(out), substeps=substeps)
+    raw = prob._inner.monte_carlo(
+        paths, seed=seed, threads=threads, out=None if out is None else str(out), substeps=substeps
+    )
     two_dof = len(prob.shape) == 4
     grid_like = {"dims": ["theta_h", "theta_k", "omega_h", "omega_k"] if two_dof else ["theta", "omega"]}
     centres = _centres(prob)
@@ -357,7 +371,7 @@ def peclet_along(config, states, /, *, tables=None) -> np.ndarray:
     return _problem(config, tables=tables)._inner.peclet_along(s)
 
 
-def open_monte_carlo(path: "str | os.PathLike") -> MonteCarlo:
+def open_monte_carlo(path: str | os.PathLike) -> MonteCarlo:
     """Read a directory written by `fpgait mc` (or `monte_carlo(out=...)`)."""
     import xarray as xr
 
@@ -397,7 +411,7 @@ def spectrum(
     shift: float = 0.05,
     epsilon: float = 1e-3,
     threads: int | None = None,
-    out: "str | os.PathLike | None" = None,
+    out: str | os.PathLike | None = None,
     tables=None,
 ) -> Spectrum:
     """Spectral analysis of the discrete Kolmogorov operator (as `fpgait spectrum`):
@@ -436,7 +450,7 @@ def kernel_regression(
     *,
     bandwidth=None,
     n0: float = 5.0,
-    table: "str | os.PathLike | None" = None,
+    table: str | os.PathLike | None = None,
     tables=None,
 ) -> dict:
     """Local-linear kernel regression of the accelerations on the config's grid, blended

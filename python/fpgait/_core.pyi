@@ -1,6 +1,7 @@
 """Type stubs of the compiled module `fpgait._core` (checked against it by the tests)."""
 
-from typing import Any, Callable, Mapping
+from collections.abc import Callable, Mapping
+from typing import Any
 
 import numpy as np
 

@@ -18,8 +18,9 @@ CLI. Units: SI and radians (rad, rad/s, s, kg, m, kg m², N m s/rad).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
-from typing import Literal, Sequence
+from typing import Literal
 
 
 def _clean(obj):

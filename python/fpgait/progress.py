@@ -5,6 +5,8 @@ with `init()`, `step(fraction)` and `close()`). `TqdmProgress` draws a tqdm bar 
 notebooks too) and imports tqdm only when used.
 """
 
+from ._extras import require
+
 from __future__ import annotations
 
 from typing import Protocol, runtime_checkable
@@ -18,7 +20,7 @@ class ProgressMeter(Protocol):
 
 
 class TqdmProgress:
-    """A tqdm progress bar over the solve's steps (`pip install tqdm`)."""
+    """A tqdm progress bar over the solve's steps (``pip install 'fpgait[progress]'``)."""
 
     def __init__(self, desc: str = "fpgait solve", total: int = 1000) -> None:
         self.desc = desc
@@ -26,11 +28,14 @@ class TqdmProgress:
         self._bar = None
 
     def init(self) -> None:
-        try:
-            from tqdm.auto import tqdm
-        except ImportError as e:  # pragma: no cover - depends on the environment
-            raise ImportError("TqdmProgress needs tqdm: pip install tqdm") from e
-        self._bar = tqdm(total=self.total, desc=self.desc, unit="‰")
+        tqdm = require("tqdm.auto", "TqdmProgress").tqdm
+        # The bar counts fractions of the solve, not items: show the percentage and the
+        # times only (no "units/s" rate).
+        self._bar = tqdm(
+            total=self.total,
+            desc=self.desc,
+            bar_format="{desc}: {percentage:3.0f}%|{bar}| [{elapsed}<{remaining}]",
+        )
 
     def step(self, fraction: float) -> None:
         target = int(round(fraction * self.total))

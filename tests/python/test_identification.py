@@ -14,9 +14,9 @@ import pytest
 torch = pytest.importorskip("torch")
 
 import fpgait  # noqa: E402
-from fpgait import identify, neural_sde, synth, telemetry  # noqa: E402
+from fpgait import identify  # noqa: E402
 from fpgait._core import Problem  # noqa: E402
-
+from fpgait.identify import neural_sde, synth, telemetry  # noqa: E402
 
 # ---------------------------------------------------------------------------------------
 # Telemetry in
@@ -27,7 +27,7 @@ def _gait(n_strides=4, rate=200.0):
     t = np.arange(int(n_strides * 1.1 * rate)) / rate
     ph = (t / 1.1) % 1.0
     hip = 20 * np.sin(2 * np.pi * ph)
-    knee = 15 * np.exp(-((ph - 0.15) / 0.06) ** 2) + 60 * np.exp(-((ph - 0.72) / 0.09) ** 2) + 3
+    knee = 15 * np.exp(-(((ph - 0.15) / 0.06) ** 2)) + 60 * np.exp(-(((ph - 0.72) / 0.09) ** 2)) + 3
     return t, hip, knee
 
 
@@ -94,7 +94,12 @@ def test_bad_telemetry_errors_name_the_problem(tmp_path):
 def test_opensim_mot_reader(tmp_path):
     t, hip, knee = _gait(3)
     lines = [
-        "Coordinates", "version=1", f"nRows={len(t)}", "nColumns=4", "inDegrees=yes", "endheader",
+        "Coordinates",
+        "version=1",
+        f"nRows={len(t)}",
+        "nColumns=4",
+        "inDegrees=yes",
+        "endheader",
         "time\thip_flexion_r\tknee_angle_r\tankle_angle_r",
     ]
     # gait2392 convention: knee flexion negative.
@@ -133,8 +138,9 @@ def trained(tmp_path_factory):
     out = tmp_path_factory.mktemp("nsde")
     synth.write(out / "tel", strides=8, seed=3)
     cfg = fpgait_root() / "examples" / "train.toml"
-    rec = identify.train_from_config(cfg, out / "model", telemetry=out / "tel" / "telemetry.csv",
-                                     figures=True, progress=False)
+    rec = identify.train_from_config(
+        cfg, out / "model", telemetry=out / "tel" / "telemetry.csv", figures=True, progress=False
+    )
     return out, rec
 
 
@@ -193,8 +199,9 @@ def test_rust_mlp_matches_pytorch(trained):
     model = neural_sde.load(out / "model" / "model.safetensors")
     prob = Problem.from_toml((out / "model" / "solve.toml").read_text(), str(out / "model" / "solve.toml"))
     rng = np.random.default_rng(0)
-    X = np.column_stack([rng.uniform(-0.4, 0.7, 400), rng.uniform(0.0, 1.3, 400),
-                         rng.uniform(-1, 5, 400), rng.uniform(-6, 8, 400)])
+    X = np.column_stack(
+        [rng.uniform(-0.4, 0.7, 400), rng.uniform(0.0, 1.3, 400), rng.uniform(-1, 5, 400), rng.uniform(-6, 8, 400)]
+    )
     ev = prob.evaluate(X)
     u = torch.full((400,), 0.5, dtype=torch.float64)
     with torch.no_grad():
@@ -271,9 +278,23 @@ def test_train_config_errors_name_the_key(tmp_path):
 def test_identify_cli_writes_a_table_model_that_solves(trained, tmp_path):
     out, _ = trained
     res = subprocess.run(
-        [sys.executable, "-m", "fpgait.cli", "identify", str(out / "tel" / "telemetry.csv"),
-         "--prior", str(out / "tel" / "prior_1dof.toml"), "--out", str(tmp_path / "hip"), "--n", "48", "32"],
-        capture_output=True, text=True)
+        [
+            sys.executable,
+            "-m",
+            "fpgait.cli",
+            "identify",
+            str(out / "tel" / "telemetry.csv"),
+            "--prior",
+            str(out / "tel" / "prior_1dof.toml"),
+            "--out",
+            str(tmp_path / "hip"),
+            "--n",
+            "48",
+            "32",
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert res.returncode == 0, res.stderr
     rec = json.loads((tmp_path / "hip" / "identify.json").read_text())
     c = rec["comparison"]

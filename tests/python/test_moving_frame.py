@@ -4,11 +4,10 @@ the same numbers from the CLI and the Python API."""
 
 import json
 
+import fpgait
 import numpy as np
 import pytest
 import xarray as xr
-
-import fpgait
 from conftest import DATA
 
 MOVING = DATA / "small_swing_moving.toml"
@@ -52,7 +51,9 @@ def test_python_solve_matches_the_cli_and_carries_the_frame(solve):
     ds = sol.to_xarray()
     assert "frame_kshear" in ds and "frame_lo_omega_k" in ds
     for key in ("p05", "p50", "p95"):
-        np.testing.assert_array_equal(sol.summary["quantiles"]["theta_k_deg"][key], cli["quantiles"]["theta_k_deg"][key])
+        np.testing.assert_array_equal(
+            sol.summary["quantiles"]["theta_k_deg"][key], cli["quantiles"]["theta_k_deg"][key]
+        )
     assert sol.limit_state["probability_outside"] == cli["limit_state"]["probability_outside"]
     store = xr.open_zarr(out / "solution.zarr").load()
     np.testing.assert_array_equal(ds.p_theta_k.values, store.p_theta_k.values)

@@ -8,7 +8,6 @@ import subprocess
 
 import numpy as np
 import xarray as xr
-
 from conftest import ROOT
 
 CONFIG = """

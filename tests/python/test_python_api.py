@@ -10,14 +10,12 @@ import subprocess
 import sys
 import time
 
+import fpgait
 import numpy as np
 import pytest
 import xarray as xr
-
-import fpgait
-from fpgait import _core
-
 from conftest import DATA, ROOT
+from fpgait import _core
 
 SWING = DATA / "small_swing.toml"
 LINEAR = DATA / "small_linear.toml"
@@ -90,7 +88,11 @@ def test_table_model_from_numpy_arrays():
     [
         (lambda t: t.replace("dt = 0.01", "dt = -0.01"), fpgait.ConfigError, ["time.dt", "-0.01", "line 23", "> 0"]),
         (lambda t: t.replace("[time]", "[time]\nbogus = 1"), fpgait.ConfigError, ["unknown field `bogus`", "line 22"]),
-        (lambda t: t.replace("n = [16, 16, 10, 10]", "n = [900, 900, 900, 900]"), fpgait.GridError, ["cells", "available"]),
+        (
+            lambda t: t.replace("n = [16, 16, 10, 10]", "n = [900, 900, 900, 900]"),
+            fpgait.GridError,
+            ["cells", "available"],
+        ),
     ],
 )
 def test_bad_inputs_raise_the_right_class_with_cli_messages(tmp_path, edit, exc, needles):
@@ -168,7 +170,9 @@ def test_ctrl_c_stops_a_solve_promptly_and_leaves_no_output(tmp_path):
     cfg.write_text(SWING.read_text().replace("t_end = 0.1", "t_end = 1000.0"))
     script = tmp_path / "run.py"
     script.write_text(INTERRUPT)
-    p = subprocess.Popen([sys.executable, str(script), str(cfg), str(tmp_path / "o")], stdout=subprocess.PIPE, text=True)
+    p = subprocess.Popen(
+        [sys.executable, str(script), str(cfg), str(tmp_path / "o")], stdout=subprocess.PIPE, text=True
+    )
     p.stdout.readline()  # the solve is running
     t0 = time.monotonic()
     p.send_signal(signal.SIGINT)
@@ -208,7 +212,15 @@ def test_solves_work_in_forked_children():
 
 def test_check_reports_stability_numbers():
     r = fpgait.check(SWING)
-    for k in ("cells", "memory_bytes", "max_courant", "max_advection_substeps", "max_cross_substeps", "peclet_min", "peclet_max"):
+    for k in (
+        "cells",
+        "memory_bytes",
+        "max_courant",
+        "max_advection_substeps",
+        "max_cross_substeps",
+        "peclet_min",
+        "peclet_max",
+    ):
         assert k in r
     assert r["cells"] == 16 * 16 * 10 * 10
 
@@ -217,7 +229,9 @@ def test_console_script_runs_the_rust_cli(tmp_path):
     exe = pathlib.Path(sys.executable).parent / "fpgait"
     r = subprocess.run([str(exe), "check", str(SWING)], capture_output=True, text=True)
     assert r.returncode == 0 and r.stdout.strip().endswith("ok"), r.stderr
-    r = subprocess.run([str(exe), "solve", str(SWING), "--out", str(tmp_path / "o"), "--quiet"], capture_output=True, text=True)
+    r = subprocess.run(
+        [str(exe), "solve", str(SWING), "--out", str(tmp_path / "o"), "--quiet"], capture_output=True, text=True
+    )
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "o" / "summary.json").exists()
 
@@ -226,7 +240,7 @@ def test_stubs_match_the_compiled_module():
     tree = ast.parse((ROOT / "python" / "fpgait" / "_core.pyi").read_text())
     declared = {n.name: n for n in tree.body if isinstance(n, (ast.FunctionDef, ast.ClassDef))}
     public = {k for k in dir(_core) if not k.startswith("_")}
-    assert set(declared) == public, (set(declared) ^ public)
+    assert set(declared) == public, set(declared) ^ public
     for name, node in declared.items():
         obj = getattr(_core, name)
         if isinstance(node, ast.FunctionDef):
@@ -236,7 +250,7 @@ def test_stubs_match_the_compiled_module():
         elif name == "Problem":
             members = {n.name: n for n in node.body if isinstance(n, ast.FunctionDef)}
             real = {k for k in dir(obj) if not k.startswith("_")}
-            assert set(members) == real, (set(members) ^ real)
+            assert set(members) == real, set(members) ^ real
             for m, fn in members.items():
                 attr = getattr(obj, m)
                 if callable(attr) and not isinstance(attr, property):
@@ -248,7 +262,11 @@ def test_stubs_match_the_compiled_module():
 
 def test_example_script_plots_the_knee_marginal(tmp_path):
     png = tmp_path / "knee.png"
-    r = subprocess.run([sys.executable, str(ROOT / "examples" / "swing_knee_marginal.py"), "--coarse", "--out", str(png)], capture_output=True, text=True)
+    r = subprocess.run(
+        [sys.executable, str(ROOT / "examples" / "swing_knee_marginal.py"), "--coarse", "--out", str(png)],
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 0, r.stderr
     assert png.stat().st_size > 20_000
     import matplotlib.image as mpimg
@@ -274,7 +292,11 @@ def test_typed_config_builders_match_the_toml_config():
     b = fpgait.solve(tomllib.loads(SWING.read_text())).to_xarray()
     np.testing.assert_array_equal(a.p_theta.values, b.p_theta.values)
     with pytest.raises(fpgait.ConfigError, match="model.knee.valve"):
-        fpgait.check(Config(grid=cfg.grid, model=TwoLink(knee=Knee(valve=2.0)), noise=cfg.noise, initial=cfg.initial, time=cfg.time))
+        fpgait.check(
+            Config(
+                grid=cfg.grid, model=TwoLink(knee=Knee(valve=2.0)), noise=cfg.noise, initial=cfg.initial, time=cfg.time
+            )
+        )
 
 
 def test_colored_noise_from_python():

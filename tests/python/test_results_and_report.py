@@ -3,15 +3,12 @@ mc.zarr opened by xarray, the report figures (existence and non-blank content), 
 verdict line, Péclet maps."""
 
 import json
-import pathlib
 import subprocess
 
+import fpgait
 import numpy as np
 import pytest
 import xarray as xr
-
-import fpgait
-
 from conftest import DATA
 
 SWING = DATA / "small_swing.toml"
@@ -20,7 +17,9 @@ SWING = DATA / "small_swing.toml"
 @pytest.fixture(scope="module")
 def mc_dir(fpgait_bin, tmp_path_factory):
     out = tmp_path_factory.mktemp("mc")
-    subprocess.run([fpgait_bin, "mc", str(SWING), "--paths", "4000", "--seed", "3", "--out", str(out), "--quiet"], check=True)
+    subprocess.run(
+        [fpgait_bin, "mc", str(SWING), "--paths", "4000", "--seed", "3", "--out", str(out), "--quiet"], check=True
+    )
     return out
 
 
@@ -47,8 +46,14 @@ def test_report_writes_nonblank_figures_and_the_verdict(solve, mc_dir, tmp_path,
     sol = solve(SWING)
     r = fpgait.report(sol, mc_dir, tmp_path / "fig")
     names = {p.name for p in r["figures"]}
-    for stem in ("p_theta_times", "marginal_evolution", "median_band_vs_noiseless", "peclet",
-                 "max_knee_distribution", "fp_vs_mc_marginal"):
+    for stem in (
+        "p_theta_times",
+        "marginal_evolution",
+        "median_band_vs_noiseless",
+        "peclet",
+        "max_knee_distribution",
+        "fp_vs_mc_marginal",
+    ):
         assert f"{stem}.png" in names and f"{stem}.pdf" in names, stem
     import matplotlib.image as mpimg
 
@@ -66,8 +71,22 @@ def test_report_writes_nonblank_figures_and_the_verdict(solve, mc_dir, tmp_path,
     import sys
 
     out = subprocess.run(
-        [sys.executable, "-m", "fpgait.cli", "report", str(sol), "--mc", str(mc_dir), "--out", str(tmp_path / "fig2"), "--format", "png"],
-        capture_output=True, text=True, check=True,
+        [
+            sys.executable,
+            "-m",
+            "fpgait.cli",
+            "report",
+            str(sol),
+            "--mc",
+            str(mc_dir),
+            "--out",
+            str(tmp_path / "fig2"),
+            "--format",
+            "png",
+        ],
+        capture_output=True,
+        text=True,
+        check=True,
     )
     assert "limit state" in out.stdout
     assert (tmp_path / "fig2" / "peclet.png").exists()
@@ -85,7 +104,9 @@ def test_peclet_maps_have_the_paper_definition():
 
 
 def test_mc_rejects_zero_paths(fpgait_bin, tmp_path):
-    r = subprocess.run([fpgait_bin, "mc", str(SWING), "--paths", "0", "--out", str(tmp_path)], capture_output=True, text=True)
+    r = subprocess.run(
+        [fpgait_bin, "mc", str(SWING), "--paths", "0", "--out", str(tmp_path)], capture_output=True, text=True
+    )
     assert r.returncode == 1 and "--paths" in r.stderr
 
 

@@ -6,8 +6,7 @@ import math
 
 import numpy as np
 import pytest
-
-from fpgait.whiteness import autocorrelation, chi2_sf, cumulative_periodogram_test, whiteness
+from fpgait.identify.whiteness import autocorrelation, chi2_sf, cumulative_periodogram_test, whiteness
 
 
 def test_chi2_tail_matches_tables():
@@ -77,13 +76,30 @@ def test_whiteness_subcommand(tmp_path):
     f = tmp_path / "res.csv"
     np.savetxt(f, np.c_[np.arange(3000) * 0.005, rng.standard_normal(3000)], delimiter=",", header="t,r", comments="")
     out = subprocess.run(
-        [sys.executable, "-m", "fpgait.cli", "whiteness", str(f), "--dt", "0.005", "--column", "r", "--json", str(tmp_path / "w.json")],
-        capture_output=True, text=True,
+        [
+            sys.executable,
+            "-m",
+            "fpgait.cli",
+            "whiteness",
+            str(f),
+            "--dt",
+            "0.005",
+            "--column",
+            "r",
+            "--json",
+            str(tmp_path / "w.json"),
+        ],
+        capture_output=True,
+        text=True,
     )
     assert out.returncode == 0, out.stdout + out.stderr
     assert "adequate" in out.stdout
     assert json.loads((tmp_path / "w.json").read_text())["white"] is True
-    bad = subprocess.run([sys.executable, "-m", "fpgait.cli", "whiteness", str(f), "--dt", "0.005", "--column", "q"], capture_output=True, text=True)
+    bad = subprocess.run(
+        [sys.executable, "-m", "fpgait.cli", "whiteness", str(f), "--dt", "0.005", "--column", "q"],
+        capture_output=True,
+        text=True,
+    )
     assert bad.returncode == 1 and "columns are t, r" in bad.stdout
 
 

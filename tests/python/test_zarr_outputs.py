@@ -6,7 +6,6 @@ import json
 import numpy as np
 import pytest
 import xarray as xr
-
 from conftest import DATA
 
 FOUR_D_VARS = {

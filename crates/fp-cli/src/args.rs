@@ -7,10 +7,17 @@ use clap::{Parser, Subcommand};
 /// fpgait: how the swing leg behaves under noise, and how likely it is to leave its
 /// safe range. Solves the 4D Fokker–Planck equation of the stochastic two-link leg.
 #[derive(Debug, Parser)]
-#[command(name = "fpgait", version, about, long_about = None)]
+#[command(name = "fpgait", version, long_about = None)]
 pub struct Cli {
     #[command(subcommand)]
     pub command: Command,
+}
+
+/// The arguments of a subcommand implemented in the Python package, passed on untouched.
+#[derive(Debug, clap::Args)]
+pub struct PythonArgs {
+    #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+    pub args: Vec<String>,
 }
 
 #[derive(Debug, Subcommand)]
@@ -110,4 +117,14 @@ pub enum Command {
         #[arg(long)]
         quiet: bool,
     },
+    /// Figures of a solve, a Monte Carlo run or a spectrum (Python wheel, `[report]` extra).
+    Report(PythonArgs),
+    /// Whiteness tests of residuals: Ljung–Box, periodogram, tau_c (Python wheel).
+    Whiteness(PythonArgs),
+    /// Telemetry: `check` a recording, `synth` synthetic strides (Python wheel, `[identify]`).
+    Telemetry(PythonArgs),
+    /// Train the Neural SDE on telemetry; write the model and a solve config (Python wheel, `[identify]`).
+    Train(PythonArgs),
+    /// Kernel-regression identification of the 1-DOF hip (Python wheel, `[identify]`).
+    Identify(PythonArgs),
 }

@@ -1,7 +1,9 @@
 //! `fpgait`, the command-line driver of `fp-core`.
 //!
 //! `main.rs` only dispatches here, so the Python wheel's console script can run exactly
-//! the same code path. One module per subcommand: [`check`], [`solve`], [`mc`], [`spectrum`], [`converge`].
+//! the same code path. One module per subcommand: [`check`], [`solve`], [`mc`], [`spectrum`], [`converge`];
+//! the clap tree also lists the subcommands of the Python package (`report`, `whiteness`,
+//! `telemetry`, `train`, `identify`), which the wheel's console script runs itself.
 
 pub mod args;
 pub mod check;
@@ -87,6 +89,11 @@ where
             threads,
             quiet,
         ),
+        Command::Report(_) => python_only("report", "report"),
+        Command::Whiteness(_) => python_only("whiteness", "all"),
+        Command::Telemetry(_) => python_only("telemetry", "identify"),
+        Command::Train(_) => python_only("train", "identify"),
+        Command::Identify(_) => python_only("identify", "identify"),
     };
     match res {
         Ok(()) => 0,
@@ -95,6 +102,13 @@ where
             1
         }
     }
+}
+
+/// A subcommand of the Python package run from the cargo binary: say where it lives.
+fn python_only(name: &str, extra: &str) -> miette::Result<()> {
+    Err(miette::miette!(
+        "`fpgait {name}` is part of the Python package: pip install 'fpgait[{extra}]' and run the wheel's `fpgait {name}`"
+    ))
 }
 
 /// Set up the global rayon pool (`--threads`), defaulting to all cores.

@@ -99,4 +99,3 @@ pub fn run(path: &Path, out: &Path, threads: Option<usize>, quiet: bool) -> miet
     }
     Ok(())
 }
-

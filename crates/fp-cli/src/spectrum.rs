@@ -24,7 +24,8 @@ pub fn run(
     init_threads(threads)?;
     let lc = load_config(path)?;
     let p = &lc.problem;
-    let opts = SpectrumOptions::from_user(modes, route, shift, epsilon, "--").map_err(|e| miette!("{e}"))?;
+    let opts = SpectrumOptions::from_user(modes, route, shift, epsilon, "--")
+        .map_err(|e| miette!("{e}"))?;
     let res = analyze(p, &opts).map_err(|e| match e {
         fp_core::FpError::GridTooLarge { cells, bytes, available } => miette!(
             "the sparse LU of {cells} cells needs about {:.1} GiB, more than the {:.1} GiB available; \
@@ -74,4 +75,3 @@ pub fn run(
     }
     Ok(())
 }
-

@@ -106,12 +106,11 @@ impl Blocking {
         // Parallel over angle-plane rows (i0, i1): each writes disjoint cells.
         let ptr = SyncPtr(out.as_mut_ptr());
         c.par_chunks(n2 * n3).enumerate().for_each(|(ab, plane)| {
-            let ptr = ptr;
             let (i0, i1) = (ab / n1, ab % n1);
             for i2 in 0..n2 {
                 for i3 in 0..n3 {
                     // SAFETY: `index` is a bijection onto 0..len; each cell written once.
-                    unsafe { *ptr.0.add(self.index([i0, i1, i2, i3])) = plane[i2 * n3 + i3] };
+                    unsafe { *ptr.get().add(self.index([i0, i1, i2, i3])) = plane[i2 * n3 + i3] };
                 }
             }
         });
@@ -177,7 +176,6 @@ pub(crate) unsafe fn copy_angle_block(
     }
 }
 
-
 /// Copy the tiles of velocity block `(kb, lb)` into `tile` as `theta_h x theta_k x lanes`
 /// (lanes = the block's `(omega_h, omega_k)` cells, C order), multiplied by `scale`; with
 /// `back`, copy `tile` into the tiles instead (no scaling).
@@ -227,6 +225,15 @@ pub(crate) struct SyncPtr(pub(crate) *mut f64);
 // SAFETY: users hand each task a disjoint set of indices (documented at each use).
 unsafe impl Send for SyncPtr {}
 unsafe impl Sync for SyncPtr {}
+
+impl SyncPtr {
+    /// The pointer. A method (not the field) so that a closure captures the whole
+    /// `SyncPtr`, which is `Send`, rather than the bare pointer field.
+    #[inline(always)]
+    pub(crate) fn get(self) -> *mut f64 {
+        self.0
+    }
+}
 
 /// `sum(x)` with eight interleaved partial sums combined in a fixed order: vectorizes
 /// (a single running sum is a serial chain of dependent additions) and gives the same

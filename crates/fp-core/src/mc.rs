@@ -30,10 +30,10 @@ use rand_core::{RngCore, SeedableRng};
 use rayon::prelude::*;
 use serde::Serialize;
 
-use crate::problem::Problem;
 use crate::error::{FpError, Result};
 use crate::grid::{wrap_angle, Axis, Grid};
 use crate::model::Model;
+use crate::problem::Problem;
 
 /// Paths per work unit (fixed, so the reduction order does not depend on threads).
 const BLOCK: usize = 2048;

@@ -7,9 +7,12 @@
 use rayon::prelude::*;
 
 use crate::grid::{Axis, Grid};
-use crate::layout::{Blocking, SyncPtr};
 use crate::layout::copy_angle_block;
+use crate::layout::{Blocking, SyncPtr};
 
+/// Per-plane moment sums `(plane index, [s0, s_wh, s_wk, s_whwh, s_whwk, s_wkwk])` of an
+/// angle block and its contribution to `p_omega`.
+type BlockSums = (Vec<(usize, [f64; 6])>, Vec<f64>);
 /// Marginals and moments of a density at one time.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Observables {
@@ -43,15 +46,14 @@ impl Observables {
         let ptr = SyncPtr(p.as_ptr() as *mut f64);
         // Per angle block: per-plane sums [s0, s_wh, s_wk, s_whwh, s_whwk, s_wkwk] and the
         // block's contribution to p_omega.
-        let per_unit: Vec<(Vec<(usize, [f64; 6])>, Vec<f64>)> = (0..blk.n_blocks(0) * nbk)
+        let per_unit: Vec<BlockSums> = (0..blk.n_blocks(0) * nbk)
             .into_par_iter()
             .map(|u| {
-                let ptr = ptr;
                 let (ib, jb) = (u / nbk, u % nbk);
                 let (e0, e1) = (blk.ext(0, ib), blk.ext(1, jb));
                 let mut planes = vec![0.0; e0 * e1 * pl];
                 // SAFETY: read-only copy out of the tiles of this angle block.
-                unsafe { copy_angle_block(blk, ptr.0, ib, jb, &mut planes, false) };
+                unsafe { copy_angle_block(blk, ptr.get(), ib, jb, &mut planes, false) };
                 let mut acc = vec![0.0; pl];
                 let mut sums = Vec::with_capacity(e0 * e1);
                 for r01 in 0..e0 * e1 {
@@ -202,7 +204,7 @@ fn partial(mj: f64, sj: f64, x0: f64, d: f64, x: f64) -> f64 {
 
 /// Quantile `q` of a 1D marginal density given per cell on a uniform grid starting at
 /// `lo` with width `d`, normalized by its own total: the inverse of the CDF of the
-/// piecewise-linear reconstruction (see [`slopes`]), exact at the faces and second order
+/// piecewise-linear reconstruction (limited slopes), exact at the faces and second order
 /// inside a cell.
 pub fn quantile(marginal: &[f64], lo: f64, d: f64, q: f64) -> f64 {
     let total: f64 = marginal.iter().sum::<f64>() * d;
@@ -232,7 +234,7 @@ pub fn quantile(marginal: &[f64], lo: f64, d: f64, q: f64) -> f64 {
 }
 
 /// Mass of a 1D marginal outside `[a, b]`; partial cells are integrated over the
-/// piecewise-linear reconstruction (see [`slopes`]).
+/// piecewise-linear reconstruction (limited slopes).
 pub fn mass_outside(marginal: &[f64], lo: f64, d: f64, a: f64, b: f64) -> f64 {
     let sl = slopes(marginal, d);
     let mut inside = 0.0;

@@ -8,9 +8,9 @@
 
 use serde::Serialize;
 
-use crate::problem::Problem;
 use crate::grid::{Axis, Grid};
 use crate::model::PlaneCoeffs;
+use crate::problem::Problem;
 
 /// `|w|` below the first edge: diffusion dominated; above the second: drift dominated.
 pub const ZONE_EDGES: [f64; 2] = [0.5, 2.0];

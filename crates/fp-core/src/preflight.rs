@@ -3,9 +3,9 @@
 
 use rayon::prelude::*;
 
-use crate::problem::Problem;
 use crate::model::PlaneCoeffs;
 use crate::operator::cross_diffusion::cross_substeps;
+use crate::problem::Problem;
 use crate::scheme::angle_substeps;
 
 /// Stability and regime numbers of a problem.
@@ -36,13 +36,17 @@ pub struct Preflight {
     pub aspect: f64,
 }
 
+/// Per velocity plane: the numbers `preflight` reduces (Courant and Peclet maxima, sub-step
+/// counts, cross-condition counts, velocity-wall drift).
+type PlaneReport = (f64, f64, f64, usize, usize, usize, [f64; 2]);
+
 /// Compute the [`Preflight`] numbers for `problem` on `threads` threads.
 pub fn preflight(problem: &Problem, threads: usize) -> Preflight {
     let solver_grid = problem.solver_grid();
     let g = &solver_grid;
     let (c, ns) = angle_substeps(g, problem.dt, problem.scheme.cfl_max);
     let [nh, nk, nwh, nwk] = g.n;
-    let per_plane: Vec<(f64, f64, f64, usize, usize, usize, [f64; 2])> = (0..nh * nk)
+    let per_plane: Vec<PlaneReport> = (0..nh * nk)
         .into_par_iter()
         .map_init(
             || PlaneCoeffs::new(g),

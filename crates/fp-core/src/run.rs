@@ -5,11 +5,11 @@ use std::ops::ControlFlow;
 
 use serde::Serialize;
 
-use crate::problem::{LimitState, Problem};
 use crate::error::Result;
 use crate::grid::{Axis, Dofs, Grid};
 use crate::noiseless::noiseless_trajectory;
 use crate::observables::{mass_outside, quantile, Observables};
+use crate::problem::{LimitState, Problem};
 use crate::solver::{initial_gaussian, Diagnostics, Solver, StepInfo};
 
 /// One saved time.

@@ -41,4 +41,3 @@ pub fn write_json_atomic(path: &Path, value: &Value) -> std::io::Result<()> {
     std::fs::write(&tmp, serde_json::to_string_pretty(value)? + "\n")?;
     commit(&tmp, path)
 }
-

@@ -68,6 +68,10 @@ fn to_py(err: FpError, source: Option<(&Path, &str)>) -> PyErr {
     }
 }
 
+/// One saved frame as arrays: `p_theta`, `p_theta_h`, `p_theta_k`, `p_omega`, and the full
+/// density when kept.
+type FrameArrays = (Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>, Option<Vec<f64>>);
+
 /// A validated problem: grid, model, initial condition, time stepping.
 #[pyclass(name = "Problem", module = "fpgait._core", frozen)]
 struct Problem_ {
@@ -217,8 +221,7 @@ impl Problem_ {
             .build()
             .map_err(|e| FpErrorPy::new_err(e.to_string()))?;
         let n_steps = problem.n_steps;
-        let mut frames: Vec<(Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>, Option<Vec<f64>>)> =
-            Vec::new();
+        let mut frames: Vec<FrameArrays> = Vec::new();
         let mut callback_error: Option<PyErr> = None;
         let result = py.detach(|| {
             let mut on_frame = |f: &Frame| -> fp_core::Result<()> {
@@ -272,9 +275,7 @@ impl Problem_ {
         // Arrays out: stack frames along time (C order), moved into NumPy without copies.
         let g = &problem.grid;
         let nt = frames.len();
-        let stack = |sel: &dyn Fn(
-            &(Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>, Option<Vec<f64>>),
-        ) -> Option<&Vec<f64>>,
+        let stack = |sel: &dyn Fn(&FrameArrays) -> Option<&Vec<f64>>,
                      shape: Vec<usize>|
          -> Option<ArrayD<f64>> {
             let mut data = Vec::with_capacity(nt * shape.iter().product::<usize>());
@@ -429,9 +430,14 @@ impl Problem_ {
         out: Option<PathBuf>,
     ) -> PyResult<String> {
         let threads = threads_or_default(threads)?;
-        let opts =
-            fp_core::spectral::SpectrumOptions::from_user(modes, route.as_deref(), shift, epsilon, "")
-                .map_err(ConfigError::new_err)?;
+        let opts = fp_core::spectral::SpectrumOptions::from_user(
+            modes,
+            route.as_deref(),
+            shift,
+            epsilon,
+            "",
+        )
+        .map_err(ConfigError::new_err)?;
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
             .build()
@@ -665,7 +671,8 @@ impl Problem_ {
                 c.model.kind
             )));
         }
-        let tl = fp_core::model::factory::two_link_parameters(&c.model).map_err(|e| to_py(e, None))?;
+        let tl =
+            fp_core::model::factory::two_link_parameters(&c.model).map_err(|e| to_py(e, None))?;
         let seg = |s: &fp_core::model::two_link::Segment| serde_json::json!({"mass": s.mass, "length": s.length, "com": s.com, "inertia": s.inertia});
         let torque = c
             .noise

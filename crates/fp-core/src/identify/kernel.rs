@@ -31,9 +31,9 @@
 
 use rayon::prelude::*;
 
-use crate::problem::Problem;
 use crate::error::{FpError, Result};
 use crate::grid::{wrap_angle, Axis};
+use crate::problem::Problem;
 
 /// Result on the grid (C order over all cells).
 #[derive(Debug, Clone)]

@@ -1,5 +1,5 @@
 //! The model factory: a validated [`Model`] from the `[model]` and `[noise]` tables of a
-//! config. Each kind reads the keys [`accepted_keys`] lists and refuses the others, so a
+//! config. Each kind reads the keys one list (`accepted_keys`) names and refuses the others, so a
 //! key meant for another kind never passes silently.
 
 use std::collections::BTreeMap;
@@ -8,8 +8,7 @@ use std::sync::Arc;
 
 use crate::config::check::{finite, fmt_vec, non_negative, positive};
 use crate::config::{
-    Config, DiffusionSpec, FrameKind, HipConfig, KneeConfig, ModelConfig, ModelKind,
-    SegmentConfig,
+    Config, DiffusionSpec, FrameKind, HipConfig, KneeConfig, ModelConfig, ModelKind, SegmentConfig,
 };
 use crate::error::{FpError, Result};
 use crate::grid::{Dofs, Grid};

@@ -38,6 +38,9 @@
 /// `expm1(x) = 2^k P(r) + (2^k - 1)`, which for `k = 0` is `P(x)` itself, so small
 /// arguments keep full relative accuracy (no cancellation). Arguments below -700 (and
 /// `-inf`, NaN) give `-1`. Accuracy against the C library: a few ulp (tested).
+// The fdlibm constants are kept digit for digit; `max`/`min` (not `clamp`) so that NaN
+// maps to -700 and the result to -1, as documented.
+#[allow(clippy::excessive_precision, clippy::manual_clamp)]
 #[inline(always)]
 pub fn expm1_nonpositive(x: f64) -> f64 {
     const MAGIC: f64 = 6755399441055744.0; // 1.5 * 2^52: round-to-nearest trick

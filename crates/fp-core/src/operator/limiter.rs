@@ -32,7 +32,9 @@ pub enum Limiter {
 }
 
 impl Limiter {
-    /// `phi(r)` itself.
+    /// `phi(r)` itself. `max`/`min` chains rather than `clamp`: a NaN ratio gives 0
+    /// (first-order upwind), never NaN.
+    #[allow(clippy::manual_clamp)]
     pub fn phi(self, r: f64) -> f64 {
         match self {
             Limiter::VanLeer => (r + r.abs()) / (1.0 + r.abs()),

@@ -220,7 +220,11 @@ fn output_grid(g: &GridConfig, grid: Grid) -> Result<Grid> {
     Ok(out)
 }
 
-pub(super) fn build_problem(c: &Config, base_dir: &Path, tables: Option<TableSource>) -> Result<Problem> {
+pub(super) fn build_problem(
+    c: &Config,
+    base_dir: &Path,
+    tables: Option<TableSource>,
+) -> Result<Problem> {
     let grid = build_grid(&c.grid)?;
     if tables.is_some() && c.model.kind != ModelKind::Table {
         return Err(FpError::config(

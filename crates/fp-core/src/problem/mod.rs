@@ -1,6 +1,6 @@
 //! A validated, runnable problem: the grid, the model, the scheme, the initial
 //! condition, the time stepping and the save schedule, built from a
-//! [`Config`](crate::config::Config) by [`Config::build`]. Everything downstream (solver,
+//! [`Config`] by [`Config::build`]. Everything downstream (solver,
 //! Monte Carlo, spectra, identification) takes a [`Problem`], never the TOML layer.
 
 use std::path::Path;

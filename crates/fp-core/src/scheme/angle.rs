@@ -63,14 +63,13 @@ pub fn angle_pass(
         .into_par_iter()
         .map(|u| {
             ANGLE_WORK.with_borrow_mut(|wk| {
-                let ptr = ptr;
                 let (kb, lb) = (u / nbwk, u % nbwk);
                 let (e2, e3) = (blk.ext(2, kb), blk.ext(3, lb));
                 let nl = e2 * e3;
                 wk.tile.resize(nh * nk * nl, 0.0);
                 let tile = &mut wk.tile;
                 // SAFETY: this task alone owns the tiles of velocity block (kb, lb).
-                unsafe { copy_velocity_block(blk, ptr.0, kb, lb, tile, scale, false) };
+                unsafe { copy_velocity_block(blk, ptr.get(), kb, lb, tile, scale, false) };
                 let m_in = sum_fixed(tile);
                 // Courant numbers: theta_h stage over lanes (theta_k, lane), theta_k stage
                 // over lanes (lane).
@@ -164,7 +163,7 @@ pub fn angle_pass(
                 }
                 let m_out = sum_fixed(&wk.tile);
                 // SAFETY: as for the copy in.
-                unsafe { copy_velocity_block(blk, ptr.0, kb, lb, &mut wk.tile, 1.0, true) };
+                unsafe { copy_velocity_block(blk, ptr.get(), kb, lb, &mut wk.tile, 1.0, true) };
                 (m_in, m_out, maxc, maxn, exit)
             })
         })
@@ -205,4 +204,3 @@ pub fn angle_substeps(grid: &Grid, dt: f64, cfl_max: f64) -> (f64, usize) {
     }
     (c, n)
 }
-

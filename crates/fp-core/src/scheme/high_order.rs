@@ -179,4 +179,3 @@ fn ho_drift_diffusion(
         ns.max(n)
     }
 }
-

@@ -65,7 +65,7 @@ pub enum Scheme {
     /// the drift by third-order upwind-biased advection with SSP-RK2 ([`drift_advection`])
     /// and the diffusion by implicit central differences, Crank–Nicolson where positive
     /// ([`diffusion`]); the cross term split into reduced axis diffusions plus a positive
-    /// diagonal diffusion ([`split_cross_diffusion`]); Strang splitting by default. Cell
+    /// diagonal diffusion ([`split_cross_diffusion`](crate::operator::cross_diffusion::split_cross_diffusion)); Strang splitting by default. Cell
     /// values are cell averages (initial condition and moments are taken consistently).
     ///
     /// Positivity holds exactly when `|D34| <= D33 dwk/dwh` and `|D34| <= D44 dwh/dwk` at
@@ -110,7 +110,7 @@ pub enum Splitting {
 #[serde(rename_all = "snake_case")]
 pub enum CrossScheme {
     /// Reduced axis diffusions plus the nearest cell diagonal
-    /// ([`split_cross_diffusion`]); positive when the cell aspect ratio suits the
+    /// ([`split_cross_diffusion`](crate::operator::cross_diffusion::split_cross_diffusion)); positive when the cell aspect ratio suits the
     /// correlation.
     #[default]
     Diagonal,
@@ -179,8 +179,6 @@ pub struct VelocityPassInfo {
     /// summed over planes and stages).
     pub cross_positivity_violations: usize,
 }
-
-
 
 impl SchemeParams {
     /// The stages of `self.scheme`.

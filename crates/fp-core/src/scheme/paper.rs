@@ -62,16 +62,8 @@ impl Stages for Paper {
         let (dwh, dwk) = (grid.d[2], grid.d[3]);
         drift_diffusion(grid, coeffs, plane, dt_dd, false, &mut wk.cc, &mut wk.trans);
         let m_dd = sum_fixed(plane);
-        let nx = cross_diffusion_explicit(
-            plane,
-            nwh,
-            nwk,
-            &coeffs.d34,
-            dwh,
-            dwk,
-            dt_cross,
-            &mut wk.q,
-        );
+        let nx =
+            cross_diffusion_explicit(plane, nwh, nwk, &coeffs.d34, dwh, dwk, dt_cross, &mut wk.q);
         if symmetric {
             drift_diffusion(grid, coeffs, plane, dt_dd, true, &mut wk.cc, &mut wk.trans);
         }
@@ -116,4 +108,3 @@ fn drift_diffusion(
         do_k(plane, cc, tr);
     }
 }
-

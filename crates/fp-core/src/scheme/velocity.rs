@@ -86,7 +86,6 @@ pub fn velocity_pass_with(
         .into_par_iter()
         .map(|u| {
             PLANE_WORK.with_borrow_mut(|wk| {
-                let ptr = ptr;
                 let (ib, jb) = (u / nbk, u % nbk);
                 let (e0, e1) = (blk.ext(0, ib), blk.ext(1, jb));
                 if wk.grid_n != grid.n {
@@ -95,7 +94,7 @@ pub fn velocity_pass_with(
                 }
                 wk.planes.resize(e0 * e1 * pl, 0.0);
                 // SAFETY: this task alone owns the tiles of angle block (ib, jb).
-                unsafe { copy_angle_block(blk, ptr.0, ib, jb, &mut wk.planes, false) };
+                unsafe { copy_angle_block(blk, ptr.get(), ib, jb, &mut wk.planes, false) };
                 let mut acc = (0.0, 0.0, f64::INFINITY, 0.0, 0usize, 0usize, 0usize);
                 for r01 in 0..e0 * e1 {
                     let (ih, ik) = (ib * blk.b[0] + r01 / e1, jb * blk.b[1] + r01 % e1);
@@ -130,7 +129,7 @@ pub fn velocity_pass_with(
                     acc.4 = acc.4.max(nx);
                 }
                 // SAFETY: as above.
-                unsafe { copy_angle_block(blk, ptr.0, ib, jb, &mut wk.planes, true) };
+                unsafe { copy_angle_block(blk, ptr.get(), ib, jb, &mut wk.planes, true) };
                 acc
             })
         })
@@ -153,4 +152,3 @@ pub fn velocity_pass_with(
     info.wall_mass *= dv;
     info
 }
-

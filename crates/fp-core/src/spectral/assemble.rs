@@ -23,10 +23,10 @@
 
 use rayon::prelude::*;
 
-use crate::problem::Problem;
 use crate::grid::{Axis, Grid};
 use crate::model::PlaneCoeffs;
 use crate::operator::chang_cooper::chang_cooper_weights;
+use crate::problem::Problem;
 
 /// A sparse matrix in compressed-column form (sorted rows, no duplicates).
 #[derive(Debug, Clone)]

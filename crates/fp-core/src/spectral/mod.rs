@@ -4,7 +4,7 @@
 //!
 //! Two routes:
 //!
-//! * **`lu`** — the generator `L` is assembled as a sparse matrix ([`assemble`]); the
+//! * **`lu`** — the generator `L` is assembled as a sparse matrix ([`assemble()`]); the
 //!   stationary measure solves `L p = 0`, `sum p dV = 1` with one row of `L` replaced by
 //!   the mass constraint (so the exactly singular `L` causes no failure), by faer's sparse
 //!   LU; the eigenvalues nearest a shift `sigma` come from Krylov–Schur (faer
@@ -27,8 +27,8 @@ pub mod weyl;
 
 pub use assemble::{assemble, Generator};
 
-use crate::problem::Problem;
 use crate::grid::Axis;
+use crate::problem::Problem;
 
 /// The cell containing the rest state `x = 0` (or the nearest cell inside the grid): where
 /// a stationary measure of a damped system is large, so pinning it there is well
@@ -127,10 +127,14 @@ impl SpectrumOptions {
             return Err(format!("`{flag}modes` = 0: expected at least 1 eigenpair"));
         }
         if !(shift.is_finite() && shift > 0.0) {
-            return Err(format!("`{flag}shift` = {shift}: expected a number > 0 (1/s)"));
+            return Err(format!(
+                "`{flag}shift` = {shift}: expected a number > 0 (1/s)"
+            ));
         }
         if !(epsilon > 0.0 && epsilon < 1.0) {
-            return Err(format!("`{flag}epsilon` = {epsilon}: expected a number in (0, 1)"));
+            return Err(format!(
+                "`{flag}epsilon` = {epsilon}: expected a number in (0, 1)"
+            ));
         }
         Ok(SpectrumOptions {
             route,

@@ -7,9 +7,9 @@ use faer::dyn_stack::{MemStack, StackReq};
 use faer::matrix_free::LinOp;
 use faer::{MatMut, MatRef, Par};
 
-use crate::problem::Problem;
 use crate::layout::Blocking;
 use crate::operator::limiter::Limiter;
+use crate::problem::Problem;
 use crate::scheme::{split_step, Scheme, SchemeParams, Splitting};
 
 /// `x -> P x` for one linear splitting step of length `dt`.

@@ -38,11 +38,13 @@ from __future__ import annotations
 import json
 import math
 import warnings
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterable, Mapping
 
 import numpy as np
+
+from ..exceptions import TelemetryError
 
 __all__ = [
     "Telemetry",
@@ -53,10 +55,6 @@ __all__ = [
     "savgol_velocity",
     "detect_swing",
 ]
-
-
-class TelemetryError(ValueError):
-    """Bad telemetry: names the file, the column, the row and what would be valid."""
 
 
 ANGLES = ("theta_h", "theta_k")
@@ -197,8 +195,15 @@ def read_table(
             raise _err(path, f"mapped column(s) {missing} not in the file (has {list(df.columns)})")
         df = df.rename(columns={src: dst for dst, src in columns.items()})
     meta = _metadata_comment(path) if suffix != ".parquet" else {}
-    return _from_frame(df, path, flip=flip, window_s=window_s, max_nan_run=max_nan_run,
-                       swing_threshold_deg=swing_threshold_deg, metadata=meta)
+    return _from_frame(
+        df,
+        path,
+        flip=flip,
+        window_s=window_s,
+        max_nan_run=max_nan_run,
+        swing_threshold_deg=swing_threshold_deg,
+        metadata=meta,
+    )
 
 
 def _metadata_comment(path: Path) -> dict:
@@ -208,7 +213,7 @@ def _metadata_comment(path: Path) -> dict:
     tag = "# fpgait-metadata:"
     if first.startswith(tag):
         try:
-            return json.loads(first[len(tag):])
+            return json.loads(first[len(tag) :])
         except json.JSONDecodeError:
             return {}
     return {}
@@ -472,7 +477,10 @@ def read_opensim(
     except ValueError as e:
         raise _err(path, f"non-numeric data row: {e}") from None
     if arr.ndim != 2 or arr.shape[1] != len(names):
-        raise _err(path, f"data rows have {arr.shape[1] if arr.ndim == 2 else '?'} values, the header names {len(names)} columns")
+        raise _err(
+            path,
+            f"data rows have {arr.shape[1] if arr.ndim == 2 else '?'} values, the header names {len(names)} columns",
+        )
     df = pd.DataFrame(arr, columns=names)
     need = {"time": "time", hip: "hip", knee: "knee"}
     for col, what in need.items():
@@ -485,8 +493,15 @@ def read_opensim(
             if col not in df.columns:
                 raise _err(path, f"no column `{col}` ({dst}); the file has {names}")
             out[dst + suf] = df[col]
-    return _from_frame(out, path, flip=flip, window_s=window_s, max_nan_run=2,
-                       swing_threshold_deg=swing_threshold_deg, metadata={"source": "opensim", **header})
+    return _from_frame(
+        out,
+        path,
+        flip=flip,
+        window_s=window_s,
+        max_nan_run=2,
+        swing_threshold_deg=swing_threshold_deg,
+        metadata={"source": "opensim", **header},
+    )
 
 
 def read_telemetry(path: str | Path, **kwargs) -> Telemetry:

@@ -182,14 +182,11 @@ def whiteness(residuals, dt: float, *, lags: int = 20, alpha: float = 0.01) -> W
         cfg = {"noise": {"kind": "white"}}
     else:
         diff = var * tau if math.isfinite(tau) else float("nan")
-        verdict = (
-            f"residuals are correlated (Ljung-Box p = {p_lb:.2e}, periodogram p = {p_cp:.2e}); "
-            + (
-                f"exponential autocorrelation with tau_c = {tau:.4g} s: use the telegraph model "
-                f'(noise.kind = "colored", noise.tau_c = {tau:.4g})'
-                if math.isfinite(tau)
-                else "no exponential fit (autocorrelation not positive and decaying): the noise model needs more than a correlation time"
-            )
+        verdict = f"residuals are correlated (Ljung-Box p = {p_lb:.2e}, periodogram p = {p_cp:.2e}); " + (
+            f"exponential autocorrelation with tau_c = {tau:.4g} s: use the telegraph model "
+            f'(noise.kind = "colored", noise.tau_c = {tau:.4g})'
+            if math.isfinite(tau)
+            else "no exponential fit (autocorrelation not positive and decaying): the noise model needs more than a correlation time"
         )
         cfg = {"noise": {"kind": "colored", "tau_c": tau}} if math.isfinite(tau) else {}
     return WhitenessReport(

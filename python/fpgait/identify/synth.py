@@ -25,7 +25,7 @@ import numpy as np
 from .telemetry import Telemetry, _stride_ids, write_csv
 
 TRUTH_TOML = """\
-# Truth of the synthetic telemetry (fpgait.synth): SYNTHETIC, not measured.
+# Truth of the synthetic telemetry (fpgait.identify.synth): SYNTHETIC, not measured.
 [model]
 kind = "two_link"
 preset = "adult"
@@ -47,10 +47,11 @@ hip  = { damping = 0.2 }
 knee = { valve = 0.5, flexion_damping = [0.3, 0.3], extension_damping = [0.3, 0.3] }
 """
 
+
 def resolve_two_link(model_toml: str) -> dict:
     """Resolved two-link parameters (``{"model", "torque_std"}``) of a ``[model]`` (+
     ``[noise]``) TOML snippet, by fp-core (presets and validation in one place)."""
-    from .identify import lookup_problem
+    from .configs import lookup_problem
 
     d = tomllib.loads(model_toml)
     return lookup_problem(d["model"], d.get("noise")).two_link_parameters()
@@ -110,8 +111,16 @@ def synthesize(
             n_sw = int(round(swing_duration(v) / dt))
             n_st = int(round(stance_duration(v) / dt))
             x0 = toe_off_mean(v) + TOE_OFF_STD * rng.standard_normal((strides + 1, 4))
-            paths = simulate(prior, chol, torch.as_tensor(x0[:strides], dtype=DTYPE),
-                             torch.full((strides,), float(u), dtype=DTYPE), n_sw * dt, dt, substeps, gen).numpy()
+            paths = simulate(
+                prior,
+                chol,
+                torch.as_tensor(x0[:strides], dtype=DTYPE),
+                torch.full((strides,), float(u), dtype=DTYPE),
+                n_sw * dt,
+                dt,
+                substeps,
+                gen,
+            ).numpy()
             t = 0.0
             for s in range(strides):
                 sw = paths[:, s, :]  # (n_sw + 1, 4): toe-off .. the longest swing
@@ -155,7 +164,7 @@ def synthesize(
     c["omega_k"] = c["omega_k"] + velocity_noise_std * rng.standard_normal(n)
     meta = {
         "synthetic": True,
-        "generator": "fpgait.synth",
+        "generator": "fpgait.identify.synth",
         "truth": truth,
         "truth_toml": truth_toml,
         "rate_hz": rate_hz,
@@ -168,10 +177,20 @@ def synthesize(
         "seed": seed,
     }
     trial_arr = c["trial"].astype(np.int64)
-    return Telemetry(time=c["time"], theta_h=c["theta_h"], theta_k=c["theta_k"], omega_h=c["omega_h"],
-                     omega_k=c["omega_k"], valve=c["valve"], speed=c["speed"], trial=trial_arr,
-                     swing=c["swing"], stride=_stride_ids(c["swing"], trial_arr), velocity_source="recorded",
-                     metadata=meta)
+    return Telemetry(
+        time=c["time"],
+        theta_h=c["theta_h"],
+        theta_k=c["theta_k"],
+        omega_h=c["omega_h"],
+        omega_k=c["omega_k"],
+        valve=c["valve"],
+        speed=c["speed"],
+        trial=trial_arr,
+        swing=c["swing"],
+        stride=_stride_ids(c["swing"], trial_arr),
+        velocity_source="recorded",
+        metadata=meta,
+    )
 
 
 def write(out: str | Path, **kwargs) -> Path:
@@ -185,12 +204,13 @@ def write(out: str | Path, **kwargs) -> Path:
     (out / "prior.toml").write_text(PRIOR_TOML)
     (out / "prior_1dof.toml").write_text(PRIOR_1DOF_TOML)
     (out / "README.txt").write_text(
-        "SYNTHETIC gait telemetry written by fpgait.synth (not measured data).\n"
+        "SYNTHETIC gait telemetry written by fpgait.identify.synth (not measured data).\n"
         "telemetry.csv: fpgait telemetry schema; first line = JSON metadata with the truth.\n"
         "truth.toml: the two-link SDE the swing phases were simulated from.\n"
         "prior.toml: a textbook two-link prior for `fpgait train`; prior_1dof.toml: the\n"
         "single-link hip prior for `fpgait identify`.\n"
-        + json.dumps({k: v for k, v in tel.metadata.items() if k != "truth_toml"}, indent=1) + "\n"
+        + json.dumps({k: v for k, v in tel.metadata.items() if k != "truth_toml"}, indent=1)
+        + "\n"
     )
     return path
 

@@ -41,11 +41,10 @@ from pathlib import Path
 
 import numpy as np
 
-try:
-    import torch
-    from torch import nn
-except ImportError as e:  # pragma: no cover - torch is a declared dependency
-    raise ImportError("fpgait.neural_sde needs PyTorch: pip install torch") from e
+from .._extras import require
+
+torch = require("torch", "fpgait.identify.neural_sde")
+nn = torch.nn
 
 DTYPE = torch.float64
 INPUTS = ["theta_h", "theta_k", "omega_h", "omega_k", "u"]
@@ -104,8 +103,13 @@ class TwoLinkPrior(nn.Module):
         a11, a12, a22 = self.mass_inverse(x[..., 1])
         sh2, sk2 = torque_std[0] ** 2, torque_std[1] ** 2
         return torch.stack(
-            [0.5 * (a11 * a11 * sh2 + a12 * a12 * sk2), 0.5 * (a11 * a12 * sh2 + a12 * a22 * sk2),
-             0.5 * (a12 * a12 * sh2 + a22 * a22 * sk2)], dim=-1)
+            [
+                0.5 * (a11 * a11 * sh2 + a12 * a12 * sk2),
+                0.5 * (a11 * a12 * sh2 + a12 * a22 * sk2),
+                0.5 * (a12 * a12 * sh2 + a22 * a22 * sk2),
+            ],
+            dim=-1,
+        )
 
 
 def _mlp(n_in, hidden, n_out):
@@ -120,8 +124,18 @@ def _mlp(n_in, hidden, n_out):
 class NeuralSDE(nn.Module):
     """Pendulum prior + gated MLP drift correction + Cholesky diffusion network."""
 
-    def __init__(self, prior: TwoLinkPrior, mean, std, *, drift_hidden=(48, 48), diffusion_hidden=(24,),
-                 drift_scale=(10.0, 10.0), diffusion_scale=1.0, gate_radius=3.0):
+    def __init__(
+        self,
+        prior: TwoLinkPrior,
+        mean,
+        std,
+        *,
+        drift_hidden=(48, 48),
+        diffusion_hidden=(24,),
+        drift_scale=(10.0, 10.0),
+        diffusion_scale=1.0,
+        gate_radius=3.0,
+    ):
         super().__init__()
         self.prior = prior
         self.register_buffer("mean", torch.as_tensor(np.asarray(mean, float), dtype=DTYPE))
@@ -208,8 +222,12 @@ def _dataset(tel):
     x = tel.states
     swing = tel.swing[i0] & tel.swing[i1]
     return {
-        "x0": x[i0], "x1": x[i1], "u": tel.valve[i0], "dt": tel.time[i1] - tel.time[i0],
-        "swing": swing, "stride": np.where(swing, tel.stride[i0], -1),
+        "x0": x[i0],
+        "x1": x[i1],
+        "u": tel.valve[i0],
+        "dt": tel.time[i1] - tel.time[i0],
+        "swing": swing,
+        "stride": np.where(swing, tel.stride[i0], -1),
     }
 
 
@@ -278,9 +296,8 @@ def nll_terms(model, x0, x1, u, dt, velocity_noise_std, transition="linearized")
     return 0.5 * q + 0.5 * torch.log(det) + math.log(2 * math.pi)
 
 
-def train(tel, prior_params: dict, cfg: TrainConfig | None = None, *, progress: bool = True,
-          log=None) -> TrainResult:
-    """Fit a :class:`NeuralSDE` to telemetry ``tel`` (:class:`fpgait.telemetry.Telemetry`)."""
+def train(tel, prior_params: dict, cfg: TrainConfig | None = None, *, progress: bool = True, log=None) -> TrainResult:
+    """Fit a :class:`NeuralSDE` to telemetry ``tel`` (:class:`fpgait.identify.telemetry.Telemetry`)."""
     cfg = cfg or TrainConfig()
     torch.manual_seed(cfg.seed)
     if cfg.threads:
@@ -304,13 +321,21 @@ def train(tel, prior_params: dict, cfg: TrainConfig | None = None, *, progress: 
     prior = TwoLinkPrior(prior_params)
     with torch.no_grad():
         a0 = prior(x0[swing[use]], u[swing[use]])
-        r0 = ((x1[swing[use]][:, 2:] - x0[swing[use]][:, 2:]) - a0 * dt[swing[use]].unsqueeze(-1))
-        acc_res = (r0 / dt[swing[use]].unsqueeze(-1))
+        r0 = (x1[swing[use]][:, 2:] - x0[swing[use]][:, 2:]) - a0 * dt[swing[use]].unsqueeze(-1)
+        acc_res = r0 / dt[swing[use]].unsqueeze(-1)
         drift_scale = acc_res.std(0).clamp(min=1.0).tolist()
         # sqrt(var(increment) / dt) ~ the size of B's entries
         diffusion_scale = float(torch.sqrt((r0.var(0) / dt[swing[use]].mean()).mean()).clamp(min=1e-3))
-    model = NeuralSDE(prior, mean, std, drift_hidden=cfg.drift_hidden, diffusion_hidden=cfg.diffusion_hidden,
-                      drift_scale=drift_scale, diffusion_scale=diffusion_scale, gate_radius=cfg.gate_radius)
+    model = NeuralSDE(
+        prior,
+        mean,
+        std,
+        drift_hidden=cfg.drift_hidden,
+        diffusion_hidden=cfg.diffusion_hidden,
+        drift_scale=drift_scale,
+        diffusion_scale=diffusion_scale,
+        gate_radius=cfg.gate_radius,
+    )
     with torch.no_grad():
         # softplus(0.5413) = 1: B starts at diffusion_scale * I (the residuals' scale).
         model.diffusion[-1].weight.mul_(0.1)
@@ -327,8 +352,12 @@ def train(tel, prior_params: dict, cfg: TrainConfig | None = None, *, progress: 
     Uall = T(tel.valve)
     tall = T(tel.time)
     sd_state = T(tel.states[tel.swing].std(0))
-    lo = torch.tensor([math.radians(cfg.theta_range_deg["theta_h"][0]), math.radians(cfg.theta_range_deg["theta_k"][0])], dtype=DTYPE)
-    hi = torch.tensor([math.radians(cfg.theta_range_deg["theta_h"][1]), math.radians(cfg.theta_range_deg["theta_k"][1])], dtype=DTYPE)
+    lo = torch.tensor(
+        [math.radians(cfg.theta_range_deg["theta_h"][0]), math.radians(cfg.theta_range_deg["theta_k"][0])], dtype=DTYPE
+    )
+    hi = torch.tensor(
+        [math.radians(cfg.theta_range_deg["theta_h"][1]), math.radians(cfg.theta_range_deg["theta_k"][1])], dtype=DTYPE
+    )
     wmax = torch.tensor(cfg.omega_max, dtype=DTYPE)
     gen = torch.Generator().manual_seed(cfg.seed + 1)
     dt_mean = float(dt[swing[use]].mean())
@@ -336,7 +365,9 @@ def train(tel, prior_params: dict, cfg: TrainConfig | None = None, *, progress: 
     def rollout_mse():
         if len(starts) == 0 or cfg.lambda_traj == 0:
             return torch.zeros((), dtype=DTYPE)
-        sel = torch.as_tensor(starts[torch.randint(len(starts), (min(cfg.rollout_batch, len(starts)),), generator=gen).numpy()])
+        sel = torch.as_tensor(
+            starts[torch.randint(len(starts), (min(cfg.rollout_batch, len(starts)),), generator=gen).numpy()]
+        )
         x = Xall[sel]
         uu = Uall[sel]
         err = torch.zeros((), dtype=DTYPE)
@@ -350,7 +381,13 @@ def train(tel, prior_params: dict, cfg: TrainConfig | None = None, *, progress: 
     def physics():
         if cfg.lambda_physics == 0:
             return torch.zeros((), dtype=DTYPE)
-        sel = torch.as_tensor(starts[torch.randint(len(starts), (min(cfg.physics_batch, len(starts)),), generator=gen).numpy()]) if len(starts) else torch.arange(min(cfg.physics_batch, len(Xall)))
+        sel = (
+            torch.as_tensor(
+                starts[torch.randint(len(starts), (min(cfg.physics_batch, len(starts)),), generator=gen).numpy()]
+            )
+            if len(starts)
+            else torch.arange(min(cfg.physics_batch, len(Xall)))
+        )
         x = Xall[sel]
         uu = Uall[sel]
         pen = torch.zeros((), dtype=DTYPE)
@@ -386,10 +423,12 @@ def train(tel, prior_params: dict, cfg: TrainConfig | None = None, *, progress: 
         perm = torch.randperm(n, generator=gen)
         sums = np.zeros(4)
         for b in range(steps_per_epoch):
-            idx = perm[b * bs:(b + 1) * bs]
+            idx = perm[b * bs : (b + 1) * bs]
             opt.zero_grad()
             wb = w[idx]
-            nll = (wb * nll_terms(model, x0[idx], x1[idx], u[idx], dt[idx], cfg.velocity_noise_std, cfg.transition)).sum() / wb.sum()
+            nll = (
+                wb * nll_terms(model, x0[idx], x1[idx], u[idx], dt[idx], cfg.velocity_noise_std, cfg.transition)
+            ).sum() / wb.sum()
             mse = rollout_mse()
             phys = physics() if step % cfg.physics_every == 0 else torch.zeros((), dtype=DTYPE)
             loss = cfg.lambda_data * (nll + cfg.lambda_traj * mse) + cfg.lambda_physics * phys
@@ -400,8 +439,9 @@ def train(tel, prior_params: dict, cfg: TrainConfig | None = None, *, progress: 
             sums += [float(loss.detach()), float(nll.detach()), float(mse.detach()), float(phys.detach())]
         sums /= steps_per_epoch
         v = val_nll()
-        history.append({"epoch": epoch, "loss": sums[0], "nll": sums[1], "traj_mse": sums[2],
-                        "physics": sums[3], "val_nll": v})
+        history.append(
+            {"epoch": epoch, "loss": sums[0], "nll": sums[1], "traj_mse": sums[2], "physics": sums[3], "val_nll": v}
+        )
         if bar is not None:
             bar.update(1)
             bar.set_postfix(nll=f"{sums[1]:.3f}", val=f"{v:.3f}")
@@ -418,9 +458,14 @@ def train(tel, prior_params: dict, cfg: TrainConfig | None = None, *, progress: 
     if bar is not None:
         bar.close()
     model.load_state_dict(best[2])
-    return TrainResult(model=model, history=history, best_epoch=best[1], stopped_early=stopped,
-                       wall_s=_time.perf_counter() - t0,
-                       split={"train_strides": train_ids.tolist(), "validation_strides": val_ids.tolist()})
+    return TrainResult(
+        model=model,
+        history=history,
+        best_epoch=best[1],
+        stopped_early=stopped,
+        wall_s=_time.perf_counter() - t0,
+        split={"train_strides": train_ids.tolist(), "validation_strides": val_ids.tolist()},
+    )
 
 
 def export(model: NeuralSDE, path: str | Path, *, valve: float, training: dict | None = None) -> tuple[Path, Path]:
@@ -430,8 +475,11 @@ def export(model: NeuralSDE, path: str | Path, *, valve: float, training: dict |
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tensors = {k: v.detach().contiguous() for k, v in model.state_dict().items()
-               if k.startswith("drift.") or k.startswith("diffusion.")}
+    tensors = {
+        k: v.detach().contiguous()
+        for k, v in model.state_dict().items()
+        if k.startswith("drift.") or k.startswith("diffusion.")
+    }
     save_file(tensors, str(path), metadata={"format": "fpgait-neural-sde"})
     lin = lambda seq, name: [f"{name}.{i}" for i, m in enumerate(seq) if isinstance(m, nn.Linear)]  # noqa: E731
     desc = {
@@ -463,10 +511,16 @@ def load(path: str | Path) -> NeuralSDE:
     desc = json.loads(path.with_suffix(".json").read_text())
     tensors = load_file(str(path))
     hidden = lambda name: [tensors[f"{p}.weight"].shape[0] for p in desc[name]["layers"][:-1]]  # noqa: E731
-    m = NeuralSDE(TwoLinkPrior(desc["prior"]), desc["input_mean"], desc["input_std"],
-                  drift_hidden=hidden("drift"), diffusion_hidden=hidden("diffusion"),
-                  drift_scale=desc["drift_scale"], diffusion_scale=desc["diffusion_scale"],
-                  gate_radius=desc["gate_radius"])
+    m = NeuralSDE(
+        TwoLinkPrior(desc["prior"]),
+        desc["input_mean"],
+        desc["input_std"],
+        drift_hidden=hidden("drift"),
+        diffusion_hidden=hidden("diffusion"),
+        drift_scale=desc["drift_scale"],
+        diffusion_scale=desc["diffusion_scale"],
+        gate_radius=desc["gate_radius"],
+    )
     state = m.state_dict()
     state.update({k: v.to(DTYPE) for k, v in tensors.items()})
     m.load_state_dict(state)
@@ -490,10 +544,12 @@ def simulate(model_accel, model_chol, x0, u, t_end, dt, substeps, gen):
 
 def prior_cholesky(prior: TwoLinkPrior, torque_std):
     """``B = chol(2 D)`` of the pendulum's torque noise, as a function for :func:`simulate`."""
+
     def chol(x, u):
         d = prior.diffusion(x, torque_std)
         l11 = torch.sqrt(2 * d[..., 0])
         l21 = 2 * d[..., 1] / l11
         l22 = torch.sqrt(torch.clamp(2 * d[..., 2] - l21 * l21, min=0.0))
         return l11, l21, l22
+
     return chol

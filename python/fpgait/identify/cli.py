@@ -32,7 +32,7 @@ def _parser() -> argparse.ArgumentParser:
     tr.add_argument("--quiet", action="store_true")
     idf = sub.add_parser("identify", help="kernel regression of the 1-DOF hip acceleration; writes a table model")
     idf.add_argument("telemetry", type=Path)
-    idf.add_argument("--prior", type=Path, required=True, help="TOML with [model] kind = \"single_link\" and [noise]")
+    idf.add_argument("--prior", type=Path, required=True, help='TOML with [model] kind = "single_link" and [noise]')
     idf.add_argument("--out", required=True, type=Path)
     idf.add_argument("--n", type=int, nargs=2, default=[48, 48])
     idf.add_argument("--omega", type=float, nargs=2, default=[-3.0, 7.0])
@@ -43,46 +43,77 @@ def _parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
-    from .identify import IdentifyError
-    from .telemetry import TelemetryError
+    from ..exceptions import IdentifyError, TelemetryError
 
     try:
         if args.cmd == "telemetry" and args.tcmd == "synth":
             from .synth import write
 
-            path = write(args.out, strides=args.strides, speeds=tuple(args.speeds), valves=tuple(args.valves),
-                         rate_hz=args.rate, seed=args.seed)
+            path = write(
+                args.out,
+                strides=args.strides,
+                speeds=tuple(args.speeds),
+                valves=tuple(args.valves),
+                rate_hz=args.rate,
+                seed=args.seed,
+            )
             print(f"wrote SYNTHETIC telemetry {path} (truth in {args.out / 'truth.toml'})")
             return 0
         if args.cmd == "telemetry" and args.tcmd == "check":
             from .telemetry import read_telemetry
 
             t = read_telemetry(args.file, flip=args.flip)
-            print(json.dumps({"samples": len(t), "trials": int(t.trial.max()) + 1, "strides": len(t.segments()),
-                              "swing_fraction": float(t.swing.mean()), "velocity_source": t.velocity_source,
-                              "synthetic": bool(t.metadata.get("synthetic", False))}, indent=1))
+            print(
+                json.dumps(
+                    {
+                        "samples": len(t),
+                        "trials": int(t.trial.max()) + 1,
+                        "strides": len(t.segments()),
+                        "swing_fraction": float(t.swing.mean()),
+                        "velocity_source": t.velocity_source,
+                        "synthetic": bool(t.metadata.get("synthetic", False)),
+                    },
+                    indent=1,
+                )
+            )
             return 0
         if args.cmd == "train":
-            from .identify import train_from_config
+            from .train import train_from_config
 
-            rec = train_from_config(args.config, args.out, telemetry=args.telemetry, figures=not args.no_figures,
-                                    progress=not args.quiet, epochs=args.epochs)
+            rec = train_from_config(
+                args.config,
+                args.out,
+                telemetry=args.telemetry,
+                figures=not args.no_figures,
+                progress=not args.quiet,
+                epochs=args.epochs,
+            )
             msg = {k: rec[k] for k in ("strides", "best_epoch", "stopped_early", "wall_s")}
             if "recovery" in rec:
                 msg["drift_relative_rmse"] = rec["recovery"]["drift_relative_rmse"]
                 msg["diffusion_relative_rmse"] = rec["recovery"]["diffusion_relative_rmse"]
             print(json.dumps(msg))
-            print(f"wrote {args.out / 'model.safetensors'} and {args.out / 'solve.toml'}: run `fpgait solve {args.out / 'solve.toml'} --out DIR`")
+            print(
+                f"wrote {args.out / 'model.safetensors'} and {args.out / 'solve.toml'}: run `fpgait solve {args.out / 'solve.toml'} --out DIR`"
+            )
             return 0
         if args.cmd == "identify":
-            from .identify import identify_hip
+            from .kernel import identify_hip
             from .telemetry import read_telemetry
 
             t = read_telemetry(args.telemetry, flip=args.flip)
-            rec = identify_hip(t, args.prior.read_text(), args.out, n=tuple(args.n), omega=tuple(args.omega),
-                               figures=not args.no_figures)
+            rec = identify_hip(
+                t,
+                args.prior.read_text(),
+                args.out,
+                n=tuple(args.n),
+                omega=tuple(args.omega),
+                figures=not args.no_figures,
+            )
             print(json.dumps(rec["comparison"]))
-            print(f"wrote {args.out / 'solve.toml'} (table model): run `fpgait solve {args.out / 'solve.toml'} --out DIR`")
+            print(
+                f"wrote {args.out / 'solve.toml'} (table model): run `fpgait solve {args.out / 'solve.toml'} --out DIR`"
+            )
             return 0
     except (TelemetryError, IdentifyError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
