@@ -1,4 +1,4 @@
-"""Monte Carlo speed and accuracy per cost (issue 4), in one run:
+"""Monte Carlo speed and accuracy per cost, in one run:
 
 1. paths per second of `fpgait.monte_carlo` against a vectorized NumPy Euler–Maruyama
    loop of the same SDE (linear reference oscillator, same dt, same wrapping/reflection

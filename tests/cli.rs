@@ -1,4 +1,4 @@
-//! The real `fpgait` binary in a temporary directory: good configs produce the DESIGN §7
+//! The real `fpgait` binary in a temporary directory: good configs produce the docs/outputs.md
 //! outputs; bad configs give one message naming key, value, line and what is valid, a
 //! non-zero exit, and no output.
 

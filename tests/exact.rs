@@ -1,4 +1,4 @@
-//! The solver against exact answers (DESIGN §6): Gaussian moments of the linear
+//! The solver against exact answers (docs/method.md, "Exact answers"): Gaussian moments of the linear
 //! oscillator with observed convergence orders (Lie and Strang separately), and bitwise
 //! determinism across thread counts.
 

@@ -1,4 +1,4 @@
-//! Kernel regression (issue 5): recovers a known 1-DOF pendulum acceleration field where
+//! Kernel regression: recovers a known 1-DOF pendulum acceleration field where
 //! the data are, and falls back to the prior far from them.
 
 use fp_core::config::Config;

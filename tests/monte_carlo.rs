@@ -1,4 +1,4 @@
-//! Monte Carlo of the same SDE (DESIGN §6): reproducibility across thread counts, the
+//! Monte Carlo of the same SDE (docs/method.md, "Exact answers"): reproducibility across thread counts, the
 //! exact moments of the linear model within statistical error, and the FP-vs-MC L1
 //! distance of the knee marginal falling with refinement.
 
@@ -39,7 +39,7 @@ band_deg = [-30.0, 10.0]
 }
 
 /// Exact mean and covariance of the reference oscillator at `t` from `p`'s initial
-/// Gaussian (DESIGN §6).
+/// Gaussian (docs/method.md, "Exact answers").
 fn exact_moments(p: &fp_core::problem::Problem, t: f64) -> ([f64; 4], [[f64; 4]; 4]) {
     let mut s0 = [[0.0; 4]; 4];
     for i in 0..4 {

@@ -1,4 +1,4 @@
-//! Spectral analysis against exact answers (DESIGN §6): the OU generator's eigenvalues
+//! Spectral analysis against exact answers (docs/method.md, "Exact answers"): the OU generator's eigenvalues
 //! `{ sum_i n_i mu_i }` and its Gaussian stationary measure; conservation and sign
 //! structure of the assembled operator; LU, propagator and long-time solve agreeing on
 //! the two-link stationary measure.

@@ -31,7 +31,7 @@ _UNITS = {
 class Problem:
     """A validated fpgait problem (grid, model, initial density, time stepping).
 
-    Build it from a config path, TOML text, or a dict with the TOML schema (DESIGN §7).
+    Build it from a config path, TOML text, or a dict with the TOML schema (docs/outputs.md).
     `tables` passes the fields of a `model.kind = "table"` model as float64 NumPy arrays
     (`a3, a4, d33, d34, d44`; 1 DOF: `a, d`), validated like a table file.
     Keyword overrides set `time.t_end`, `time.dt` and `time.splitting`.

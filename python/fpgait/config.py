@@ -1,6 +1,6 @@
 """Typed builders for fpgait configs.
 
-They produce exactly the dict (TOML schema, DESIGN §7) that `solve`, `check` and
+They produce exactly the dict (TOML schema, docs/outputs.md) that `solve`, `check` and
 `Problem` accept; all validation happens in the Rust core, with the same messages as the
 CLI. Units: SI and radians (rad, rad/s, s, kg, m, kg m², N m s/rad).
 
@@ -89,7 +89,7 @@ class Knee:
 
 @dataclass
 class TwoLink:
-    """The two-link swing leg (DESIGN §3); `preset` "adult" (Winter 2009) or "prosthetic"."""
+    """The two-link swing leg (docs/method.md, "The model"); `preset` "adult" (Winter 2009) or "prosthetic"."""
 
     preset: Literal["adult", "prosthetic"] | None = None
     body_mass: float | None = None

@@ -1,4 +1,4 @@
-"""Identification (issue 5): telemetry readers and their errors, the Neural SDE trained on
+"""Identification: telemetry readers and their errors, the Neural SDE trained on
 labelled synthetic telemetry (recovery of drift and diffusion against the known truth,
 FP knee marginal with the learned vs the true model), Rust/PyTorch MLP parity, and the
 1-DOF kernel-regression driver with the Kramers–Moyal comparison."""

@@ -1,4 +1,4 @@
-"""Residual whiteness (issue 5, paper §4): white residuals are accepted, exponentially
+"""Residual whiteness (paper §4): white residuals are accepted, exponentially
 correlated ones are flagged with tau_c recovered; the chi-squared tail against table
 values; bad input is refused with a message."""
 

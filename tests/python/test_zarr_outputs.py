@@ -1,5 +1,5 @@
 """`solution.zarr` opens with xarray.open_zarr with the dims, variables, coordinates and
-attrs of DESIGN §7, and agrees with summary.json."""
+attrs of docs/outputs.md, and agrees with summary.json."""
 
 import json
 

@@ -1,4 +1,4 @@
-//! Exact answers the solver is tested against (DESIGN §6).
+//! Exact answers the solver is tested against (docs/method.md, "Exact answers").
 //!
 //! For linear drift `a = A x` and constant diffusion `D` (zero in the angle block) a
 //! Gaussian stays Gaussian with `m' = A m`, `S' = A S + S A^T + 2 D`. These ODEs are

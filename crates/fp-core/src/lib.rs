@@ -8,7 +8,7 @@
 //! ```
 //!
 //! with `a_1 = omega_h`, `a_2 = omega_k`, periodic angles and zero-flux velocity walls.
-//! `fp-core` solves it by directional splitting (DESIGN §5; [`scheme`]):
+//! `fp-core` solves it by directional splitting (docs/method.md, "The schemes"; [`scheme`]):
 //!
 //! | stage | module | equation | stability limit |
 //! |---|---|---|---|

@@ -1,5 +1,5 @@
 //! Monte Carlo: an Euler–Maruyama ensemble of exactly the SDE the Fokker–Planck solver
-//! takes (DESIGN §6), as the independent check of the density and as the source of path
+//! takes (docs/method.md, "Exact answers"), as the independent check of the density and as the source of path
 //! functionals (the maximum knee angle over the swing) that a density at fixed times
 //! cannot give.
 //!

@@ -47,7 +47,7 @@ pub struct Band {
     pub p95: Vec<f64>,
 }
 
-/// Limit-state result (DESIGN §7).
+/// Limit-state result (docs/outputs.md).
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct LimitStateResult {
     /// Time of the maximum of the knee median (s).

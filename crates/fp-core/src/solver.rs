@@ -18,7 +18,7 @@ use crate::scheme::{split_step, CrossScheme, SchemeParams};
 /// Mass in the outermost velocity cells above which the domain is reported too small.
 pub const WALL_MASS_WARNING: f64 = 1e-3;
 
-/// What one step did (DESIGN §5: mass per stage before renormalization, minimum density,
+/// What one step did (docs/method.md, "The schemes": mass per stage before renormalization, minimum density,
 /// largest Courant number, sub-cycle counts).
 #[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
 pub struct StepInfo {

@@ -2,7 +2,7 @@
 //! misspelt key is refused by construction) and its parse. Building a runnable
 //! [`Problem`](crate::problem::Problem) from it is [`crate::problem`]'s job, the model
 //! factory is [`crate::model::factory`]; keys and defaults are documented in
-//! `docs/config.md`.
+//! the README ("Configs") and `docs/outputs.md`.
 //!
 //! Every error names the key (dotted path, `time.dt`), the value, and what would be
 //! valid; [`span::locate_key`] turns the key into a byte span of the source so drivers can

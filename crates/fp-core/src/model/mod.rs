@@ -10,9 +10,9 @@
 //!
 //! | kind | file | use |
 //! |---|---|---|
-//! | `two_link` | [`two_link`] | thigh–shank swing leg (DESIGN §3) |
+//! | `two_link` | [`two_link`] | thigh–shank swing leg (docs/method.md, "The model") |
 //! | `single_link` | [`single_link`] | 1-DOF hip pendulum |
-//! | `linear` | [`linear`] | exact-solution test model (DESIGN §6) |
+//! | `linear` | [`linear`] | exact-solution test model (docs/method.md, "Exact answers") |
 //! | `table` | [`table`] | fields tabulated on the grid (`.npy`/`.npz`) |
 //! | `mlp` | [`mlp`] | trained Neural SDE (safetensors + JSON), cached per plane by [`cached`] |
 

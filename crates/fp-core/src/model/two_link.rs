@@ -1,5 +1,5 @@
 //! Two-link (thigh–shank) swing leg, hip pivot fixed, relative coordinates
-//! (DESIGN §3).
+//! (docs/method.md, "The model").
 //!
 //! **Equation.** `M(theta) theta'' + h(theta, omega) + G(theta) = Q`, with
 //!

@@ -1,4 +1,4 @@
-//! Periodic TVD advection along an angle (stages 1 and 2 of DESIGN §5).
+//! Periodic TVD advection along an angle (stages 1 and 2 of docs/method.md, "The schemes").
 //!
 //! **Equation.** `p_t + u p_theta = 0` on `[-pi, pi)` with `u` constant along the line
 //! (`u = omega_h` for `theta_h`, `omega_k` for `theta_k`, sampled at the cell centre of the
@@ -16,7 +16,7 @@
 //! ```
 //!
 //! The correction carries the same sign for both directions of `u` (the paper's extra
-//! factor `sign(u)` would make it anti-limited diffusion for `u < 0`; DESIGN §5). Indices
+//! factor `sign(u)` would make it anti-limited diffusion for `u < 0`; docs/method.md, "The schemes"). Indices
 //! wrap modulo `N`, so the support stays on the circle.
 //!
 //! **Stability.** TVD, hence free of new extrema and positive, for `|c| <= 1` with any

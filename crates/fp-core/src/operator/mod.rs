@@ -1,4 +1,4 @@
-//! The split operators of one time step (DESIGN §5), one module each.
+//! The split operators of one time step (docs/method.md, "The schemes"), one module each.
 //!
 //! | stage | module | equation | discretization | stability |
 //! |---|---|---|---|---|

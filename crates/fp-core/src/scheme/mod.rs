@@ -1,4 +1,4 @@
-//! One time step of the directional splitting (DESIGN §5), organised in two cache-sized
+//! One time step of the directional splitting (docs/method.md, "The schemes"), organised in two cache-sized
 //! passes over the density.
 //!
 //! **Lie–Trotter** (the paper's scheme), one step `dt`:
@@ -55,7 +55,7 @@ use crate::operator::limiter::Limiter;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Scheme {
-    /// The paper's scheme (DESIGN §5), reproducible: TVD advection sub-cycled along the
+    /// The paper's scheme (docs/method.md, "The schemes"), reproducible: TVD advection sub-cycled along the
     /// angles, Chang–Cooper implicit Euler along the velocities, explicit central cross
     /// term. Cell values are point values of the density.
     #[default]

@@ -1,5 +1,5 @@
 //! The discrete Kolmogorov (Fokker–Planck) generator `L` as a sparse matrix,
-//! `dp/dt = L p` (DESIGN §5, "Kolmogorov operator").
+//! `dp/dt = L p` (docs/method.md, "The schemes", "Kolmogorov operator").
 //!
 //! **Discretization** (the linear part of the solver's scheme, cell values `p_c`, C-order
 //! index of [`crate::grid::Grid::index`]):
@@ -19,7 +19,7 @@
 //! off-diagonal, non-positive diagonal); the central cross term adds off-diagonal entries
 //! of both signs (`±D34 / (4 dwh dwk)`), as it does in the solver.
 //!
-//! Reference: J. S. Chang, G. Cooper, J. Comput. Phys. 6 (1970) 1–16; DESIGN §5.
+//! Reference: J. S. Chang, G. Cooper, J. Comput. Phys. 6 (1970) 1–16; docs/method.md, "The schemes"
 
 use rayon::prelude::*;
 
