@@ -11,7 +11,7 @@ PY     := $(VENV)/bin/python
 BIN    := target/release/fpgait
 OUT    ?= out
 
-.PHONY: demo test build wheel venv bench fmt clean
+.PHONY: demo test lint build wheel venv bench fmt clean
 
 $(VENV)/.stamp: requirements-dev.txt
 	$(PYTHON) -m venv $(VENV)
@@ -28,7 +28,16 @@ build:
 wheel: venv
 	$(VENV)/bin/pip install --quiet --force-reinstall --no-deps .
 
-test: venv build wheel
+# Formatting, lints with warnings denied, rustdoc, and every integration test wired.
+lint: venv
+	cargo fmt --all --check
+	cargo clippy --workspace --all-targets --release -- -D warnings
+	RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps --quiet
+	$(VENV)/bin/ruff check python tests/python benches examples tools
+	$(VENV)/bin/ruff format --check python tests/python benches examples tools
+	$(PY) tools/check_tests_wired.py
+
+test: venv lint build wheel
 	cargo test --release
 	FPGAIT_BIN=$(BIN) $(PY) -m pytest -q tests/python
 
@@ -53,8 +62,9 @@ bench: venv build wheel
 	cargo run --release -p fp-core --example spectral_scaling -- lu 9 12 15
 	cargo run --release -p fp-core --example spectral_scaling -- propagator 24 36
 
-fmt:
+fmt: venv
 	cargo fmt --all
+	$(VENV)/bin/ruff format python tests/python benches examples tools
 
 clean:
 	cargo clean

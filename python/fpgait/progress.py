@@ -5,11 +5,11 @@ with `init()`, `step(fraction)` and `close()`). `TqdmProgress` draws a tqdm bar 
 notebooks too) and imports tqdm only when used.
 """
 
-from ._extras import require
-
 from __future__ import annotations
 
 from typing import Protocol, runtime_checkable
+
+from ._extras import require
 
 
 @runtime_checkable

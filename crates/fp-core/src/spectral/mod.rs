@@ -370,7 +370,7 @@ pub fn analyze(problem: &Problem, opts: &SpectrumOptions) -> Result<SpectrumResu
     }
     if g.n.iter().take(2).any(|&n| n > 1 && n < 32) {
         warnings.push(
-            "the assembled operator is first order along the angles (upwind, docs/method.md, "The schemes"): on \
+            "the assembled operator is first order along the angles (upwind): on \
              fewer than ~32 angle cells its stationary measure is visibly over-diffused; \
              check the spread against a refined grid"
                 .into(),
