@@ -1,4 +1,5 @@
-"""NumPy reference of the paper scheme (docs/method.md, "The schemes"), Lie splitting, linear model.
+"""NumPy reference of the paper scheme (docs/method.md, "The schemes"), Lie splitting,
+linear model.
 
 The same scheme as fp-core, written the way a careful scientist would vectorize it:
 every stage batched over all lines at once, the (time-independent) Chang–Cooper

@@ -86,7 +86,16 @@ fn bench_passes(c: &mut Criterion) {
                 |b| {
                     b.iter(|| {
                         pl.install(|| {
-                            velocity_pass(&g, &blk, &*model, &mut p, DT, DT, false, Scheme::Paper)
+                            velocity_pass(
+                                &g,
+                                &blk,
+                                &*model,
+                                &mut p,
+                                DT,
+                                DT,
+                                false,
+                                &SchemeParams::default(),
+                            )
                         })
                     })
                 },

@@ -1,6 +1,6 @@
 """Cross-check of examples/swing.toml: an Euler-Maruyama ensemble of the same two-link SDE
-in NumPy (a deliberately independent second implementation of docs/method.md, "The model"), compared with
-the Fokker-Planck knee quantiles of a finished `fpgait solve` run.
+in NumPy (a deliberately independent second implementation of docs/method.md, "The
+model"), compared with the Fokker-Planck knee quantiles of a finished `fpgait solve` run.
 
     python examples/mc_check_swing.py out/swing [--paths 200000]
 

@@ -1,6 +1,6 @@
-//! The solver against exact answers (docs/method.md, "Exact answers"): Gaussian moments of the linear
-//! oscillator with observed convergence orders (Lie and Strang separately), and bitwise
-//! determinism across thread counts.
+//! The solver against exact answers (docs/method.md, "Exact answers"): Gaussian moments of
+//! the linear oscillator with observed convergence orders (Lie and Strang separately), and
+//! bitwise determinism across thread counts.
 
 mod common;
 

@@ -300,3 +300,60 @@ fn gaussian_initial_density_has_unit_mass_and_the_right_moments() {
         );
     }
 }
+
+/// Every `[model]` key belongs to some kinds only: a key of another kind is refused with
+/// its dotted name (never silently ignored), and the kind's own keys pass.
+#[test]
+fn model_keys_of_another_kind_are_refused_by_name() {
+    let cfg = |model: &str, grid: &str, noise: &str| {
+        format!(
+            "[grid]\n{grid}\n[model]\n{model}\n[noise]\n{noise}\n[initial]\nkind = \"gaussian\"\n\
+             mean = [0.1, 0.1, 0.0, 0.0]\nstd = [0.1, 0.1, 0.3, 0.3]\n[time]\nt_end = 0.01\ndt = 0.01\n"
+        )
+    };
+    let grid4 = "n = [8, 8, 8, 8]\nomega_h = [-2.0, 2.0]\nomega_k = [-2.0, 2.0]";
+    let lin = "kind = \"linear\"\nstiffness = [4.0, 4.0]\ndamping = [1.0, 1.0]";
+    let lin_noise = "diffusion = [[0.1, 0.0], [0.0, 0.1]]";
+    let two = "kind = \"two_link\"\npreset = \"adult\"";
+    let two_noise = "torque_std = [0.5, 0.25]";
+    let build = |s: &str| {
+        fp_core::config::Config::from_toml_str(s)
+            .unwrap()
+            .build(std::path::Path::new("."))
+    };
+    assert!(build(&cfg(lin, grid4, lin_noise)).is_ok());
+    assert!(build(&cfg(two, grid4, two_noise)).is_ok());
+    for (model, noise, key) in [
+        (
+            format!("{lin}\nbody_mass = 70.0"),
+            lin_noise,
+            "model.body_mass",
+        ),
+        (
+            format!("{lin}\nknee = {{ valve = 0.5 }}"),
+            lin_noise,
+            "model.knee",
+        ),
+        (
+            format!("{two}\nstiffness = [1.0, 1.0]"),
+            two_noise,
+            "model.stiffness",
+        ),
+        (
+            format!("{two}\nfile = \"w.safetensors\""),
+            two_noise,
+            "model.file",
+        ),
+    ] {
+        match build(&cfg(&model, grid4, noise)) {
+            Err(fp_core::FpError::InvalidConfig {
+                key: k, expected, ..
+            }) => {
+                assert_eq!(k, key);
+                assert!(expected.contains("does not apply"), "{expected}");
+            }
+            Err(e) => panic!("{key}: wrong error {e}"),
+            Ok(_) => panic!("{key}: accepted"),
+        }
+    }
+}

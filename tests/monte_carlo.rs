@@ -1,6 +1,6 @@
-//! Monte Carlo of the same SDE (docs/method.md, "Exact answers"): reproducibility across thread counts, the
-//! exact moments of the linear model within statistical error, and the FP-vs-MC L1
-//! distance of the knee marginal falling with refinement.
+//! Monte Carlo of the same SDE (docs/method.md, "Exact answers"): reproducibility across
+//! thread counts, the exact moments of the linear model within statistical error, and the
+//! FP-vs-MC L1 distance of the knee marginal falling with refinement.
 
 use fp_core::config::Config;
 use fp_core::exact::linear_moments;

@@ -48,7 +48,7 @@ fn run_moving(case: &Case, lab: Grid, dt: f64, fp: FrameParams) -> Outcome {
         s.step().unwrap();
     }
     let own = s.observables();
-    let obs = s.lab_observables(&own);
+    let obs = s.lab_observables(&own).expect("a moving-frame solver");
     let (m, c) = case.exact_moments();
     let active = [0, 1, 2, 3].map(|a| lab.n[a] > 1);
     let mean_err = (0..4)

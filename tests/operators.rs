@@ -1,5 +1,6 @@
-//! Exact-answer tests of each split operator (docs/method.md, "Exact answers"): conservation, positivity,
-//! equilibrium, exactness of special cases. Seeded random inputs, sizes swept.
+//! Exact-answer tests of each split operator (docs/method.md, "Exact answers"):
+//! conservation, positivity, equilibrium, exactness of special cases. Seeded random inputs,
+//! sizes swept.
 
 use fp_core::operator::advection::{advect_periodic, advect_periodic_step, AdvectionWork};
 use fp_core::operator::chang_cooper::{

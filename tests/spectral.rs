@@ -1,7 +1,7 @@
-//! Spectral analysis against exact answers (docs/method.md, "Exact answers"): the OU generator's eigenvalues
-//! `{ sum_i n_i mu_i }` and its Gaussian stationary measure; conservation and sign
-//! structure of the assembled operator; LU, propagator and long-time solve agreeing on
-//! the two-link stationary measure.
+//! Spectral analysis against exact answers (docs/method.md, "Exact answers"): the OU
+//! generator's eigenvalues `{ sum_i n_i mu_i }` and its Gaussian stationary measure;
+//! conservation and sign structure of the assembled operator; LU, propagator and long-time
+//! solve agreeing on the two-link stationary measure.
 
 use fp_core::config::Config;
 use fp_core::spectral::eigen::{eigen_shift_invert, stationary_lu};

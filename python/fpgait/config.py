@@ -89,7 +89,8 @@ class Knee:
 
 @dataclass
 class TwoLink:
-    """The two-link swing leg (docs/method.md, "The model"); `preset` "adult" (Winter 2009) or "prosthetic"."""
+    """The two-link swing leg (docs/method.md, "The model"); `preset` "adult" (Winter
+    2009) or "prosthetic"."""
 
     preset: Literal["adult", "prosthetic"] | None = None
     body_mass: float | None = None

@@ -117,14 +117,14 @@ pub enum Command {
         #[arg(long)]
         quiet: bool,
     },
-    /// Figures of a solve, a Monte Carlo run or a spectrum (Python wheel, `[report]` extra).
+    /// Figures of a solve, a Monte Carlo run or a spectrum (Python wheel).
     Report(PythonArgs),
     /// Whiteness tests of residuals: Ljung–Box, periodogram, tau_c (Python wheel).
     Whiteness(PythonArgs),
-    /// Telemetry: `check` a recording, `synth` synthetic strides (Python wheel, `[identify]`).
+    /// Telemetry: `check` a recording, `synth` synthetic strides (Python wheel).
     Telemetry(PythonArgs),
-    /// Train the Neural SDE on telemetry; write the model and a solve config (Python wheel, `[identify]`).
+    /// Train the Neural SDE on telemetry; write the model and a solve config (Python wheel).
     Train(PythonArgs),
-    /// Kernel-regression identification of the 1-DOF hip (Python wheel, `[identify]`).
+    /// Kernel-regression identification of the 1-DOF hip (Python wheel).
     Identify(PythonArgs),
 }

@@ -89,11 +89,11 @@ where
             threads,
             quiet,
         ),
-        Command::Report(_) => python_only("report", "report"),
-        Command::Whiteness(_) => python_only("whiteness", "all"),
-        Command::Telemetry(_) => python_only("telemetry", "identify"),
-        Command::Train(_) => python_only("train", "identify"),
-        Command::Identify(_) => python_only("identify", "identify"),
+        Command::Report(_) => python_only("report"),
+        Command::Whiteness(_) => python_only("whiteness"),
+        Command::Telemetry(_) => python_only("telemetry"),
+        Command::Train(_) => python_only("train"),
+        Command::Identify(_) => python_only("identify"),
     };
     match res {
         Ok(()) => 0,
@@ -105,9 +105,9 @@ where
 }
 
 /// A subcommand of the Python package run from the cargo binary: say where it lives.
-fn python_only(name: &str, extra: &str) -> miette::Result<()> {
+fn python_only(name: &str) -> miette::Result<()> {
     Err(miette::miette!(
-        "`fpgait {name}` is part of the Python package: pip install 'fpgait[{extra}]' and run the wheel's `fpgait {name}`"
+        "`fpgait {name}` is part of the Python package: pip install 'fpgait[all]' and run the wheel's `fpgait {name}`"
     ))
 }
 

@@ -54,23 +54,11 @@ pub fn run(
             );
         }
         if let Some(mk) = &summary.max_knee {
-            let (verdict, cmp) = if mk.reached {
-                ("limit state reached", ">")
-            } else {
-                ("limit state not reached", "<=")
-            };
             eprintln!(
                 "max knee angle over the swing: median {:.1} deg, 90 % [{:.1}, {:.1}] deg",
                 mk.p50_deg, mk.p05_deg, mk.p95_deg
             );
-            eprintln!(
-                "{verdict}: P(max knee outside {}-{} deg) = {:.4} +- {:.4} {cmp} {}",
-                mk.band_deg[0],
-                mk.band_deg[1],
-                mk.probability_outside,
-                mk.standard_error,
-                mk.threshold
-            );
+            eprintln!("{}", mk.verdict());
         }
         eprintln!(
             "wrote {} and {}",

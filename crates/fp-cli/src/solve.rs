@@ -80,16 +80,7 @@ pub fn run(path: &Path, out: &Path, threads: Option<usize>, quiet: bool) -> miet
             );
         }
         if let Some(ls) = &summary.limit_state {
-            let verdict = if ls.reached {
-                "limit state reached"
-            } else {
-                "limit state not reached"
-            };
-            let cmp = if ls.reached { ">" } else { "<=" };
-            eprintln!(
-                "{verdict}: P(knee outside {}-{} deg at t* = {:.3} s) = {:.3} {cmp} {}",
-                ls.band_deg[0], ls.band_deg[1], ls.t_star, ls.probability_outside, ls.threshold
-            );
+            eprintln!("{}", ls.verdict());
         }
         eprintln!(
             "wrote {} and {}",

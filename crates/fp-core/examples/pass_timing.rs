@@ -5,7 +5,7 @@ use fp_core::model::{
     two_link::{Preset, TwoLinkModel},
     Model, VelDiffusion,
 };
-use fp_core::scheme::{angle_pass, velocity_pass, AngleOrder, Scheme, SchemeParams};
+use fp_core::scheme::{angle_pass, velocity_pass, AngleOrder, SchemeParams};
 use fp_core::solver::gaussian_density;
 use fp_core::Grid;
 use std::sync::Arc;
@@ -75,7 +75,16 @@ fn main() {
             angle_pass(&g, &blk, &mut p, dt, AngleOrder::Forward, 1.0, &params);
             ta = ta.min(t0.elapsed().as_secs_f64());
             let t0 = Instant::now();
-            velocity_pass(&g, &blk, &*m, &mut p, dt, dt, false, Scheme::Paper);
+            velocity_pass(
+                &g,
+                &blk,
+                &*m,
+                &mut p,
+                dt,
+                dt,
+                false,
+                &SchemeParams::default(),
+            );
             tv = tv.min(t0.elapsed().as_secs_f64());
         }
         let mut tg = f64::INFINITY;
@@ -94,7 +103,16 @@ fn main() {
             angle_pass(&g, &blk, &mut p, 0.0, AngleOrder::Forward, 1.0, &params);
             tg = tg.min(t0.elapsed().as_secs_f64());
             let t0 = Instant::now();
-            velocity_pass(&g, &blk, &*zero, &mut p, 0.0, 0.0, false, Scheme::Paper);
+            velocity_pass(
+                &g,
+                &blk,
+                &*zero,
+                &mut p,
+                0.0,
+                0.0,
+                false,
+                &SchemeParams::default(),
+            );
             tv0 = tv0.min(t0.elapsed().as_secs_f64());
         }
         println!("  gather/scatter only {tg:.4} s; velocity pass with dt = 0: {tv0:.4} s");

@@ -1,7 +1,7 @@
-//! Convergence study: one config solved at a ladder of resolutions and time steps, with
-//! the error of the final mean and covariance against the exact Gaussian solution
-//! (linear model, docs/method.md, "Exact answers") or against the finest run (any other model), and the
-//! observed orders. Driven by `fpgait converge` and `fpgait.converge` in Python.
+//! Convergence study: one config solved at a ladder of resolutions and time steps, with the
+//! error of the final mean and covariance against the exact Gaussian solution (linear
+//! model, docs/method.md, "Exact answers") or against the finest run (any other model), and
+//! the observed orders. Driven by `fpgait converge` and `fpgait.converge` in Python.
 
 use std::path::Path;
 

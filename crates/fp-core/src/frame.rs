@@ -457,7 +457,6 @@ pub fn remap_density_in_place(
             .map_init(
                 || (RegridWork::default(), Vec::new(), Vec::new()),
                 |(w, buf, out), task| {
-                    let dst = &dst;
                     let (o, c) = (task / chunks, task % chunks);
                     let mut lost = 0.0;
                     for i in c * LANES..((c + 1) * LANES).min(inner) {
@@ -468,7 +467,7 @@ pub fn remap_density_in_place(
                         lost += regrid_line(buf, src_line(o), out, to_line, positive, w);
                         for (j, &v) in out.iter().enumerate() {
                             // SAFETY: index (o, j, i) belongs to this task's line only.
-                            unsafe { *dst.0.add((o * ma + j) * inner + i) = v };
+                            unsafe { *dst.get().add((o * ma + j) * inner + i) = v };
                         }
                     }
                     lost

@@ -1,7 +1,7 @@
 //! Monte Carlo: an Euler–Maruyama ensemble of exactly the SDE the Fokker–Planck solver
-//! takes (docs/method.md, "Exact answers"), as the independent check of the density and as the source of path
-//! functionals (the maximum knee angle over the swing) that a density at fixed times
-//! cannot give.
+//! takes (docs/method.md, "Exact answers"), as the independent check of the density and as
+//! the source of path functionals (the maximum knee angle over the swing) that a density at
+//! fixed times cannot give.
 //!
 //! **SDE.** `d theta = omega dt`, `d omega = a(x) dt + b(x) dW` with `b b^T = 2 D(x)`
 //! (velocity block), the drift and diffusion evaluated by the same [`Model`] code the
@@ -466,6 +466,24 @@ pub struct MaxKneeResult {
     pub standard_error: f64,
     pub threshold: f64,
     pub reached: bool,
+}
+
+impl MaxKneeResult {
+    /// The verdict line over the whole swing ([`crate::problem::verdict_line`]).
+    pub fn verdict(&self) -> String {
+        crate::problem::verdict_line(
+            self.reached,
+            &format!(
+                "max knee outside {}-{} deg",
+                self.band_deg[0], self.band_deg[1]
+            ),
+            &format!(
+                "{:.4} +- {:.4}",
+                self.probability_outside, self.standard_error
+            ),
+            self.threshold,
+        )
+    }
 }
 
 /// `summary.json` of `fpgait mc` (the keys of the solver's summary where they apply).

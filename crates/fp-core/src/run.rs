@@ -63,6 +63,21 @@ pub struct LimitStateResult {
     pub reached: bool,
 }
 
+impl LimitStateResult {
+    /// The verdict line ([`crate::problem::verdict_line`]).
+    pub fn verdict(&self) -> String {
+        crate::problem::verdict_line(
+            self.reached,
+            &format!(
+                "knee outside {}-{} deg at t* = {:.3} s",
+                self.band_deg[0], self.band_deg[1], self.t_star
+            ),
+            &format!("{:.3}", self.probability_outside),
+            self.threshold,
+        )
+    }
+}
+
 /// Coloured-noise report: correlation time, the largest front speed the telegraph
 /// equation allows along each velocity axis, `sqrt(max D / tau_c)`, and the measured
 /// spreading speed of the `1e-4 .. 1 - 1e-4` quantile range of the velocity marginals
@@ -229,16 +244,17 @@ pub fn solve_in(
             let density = if full { Some(s.lab_density()) } else { None };
             (own, lab, density)
         };
-        let (own, obs, density) = match pool {
+        let (own, lab, density) = match pool {
             Some(p) => p.install(|| measure(s)),
             None => measure(s),
         };
+        let obs = lab.as_ref().unwrap_or(&own);
         let t = s.time();
         let fbox = s.frame_path().and_then(|p| p.last().map(|(_, b)| *b));
         on_frame(&Frame {
             index: times.len(),
             t,
-            obs: &obs,
+            obs,
             density: density.as_deref(),
         })?;
         if let Some(b) = fbox {
@@ -248,9 +264,9 @@ pub fn solve_in(
         moments.mean.push(obs.mean);
         moments.cov.push(obs.cov);
         let g = s.grid();
+        marg_w.push(obs.p_omega.clone());
         marg_h.push((own.p_theta_h, g.lo[0], g.d[0]));
         marg_k.push((own.p_theta_k, g.lo[1], g.d[1]));
-        marg_w.push(obs.p_omega.clone());
         let e = s.exit_probability();
         exit.theta_h_lower.push(e[0]);
         exit.theta_h_upper.push(e[1]);

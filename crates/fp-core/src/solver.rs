@@ -18,8 +18,8 @@ use crate::scheme::{split_step, CrossScheme, SchemeParams};
 /// Mass in the outermost velocity cells above which the domain is reported too small.
 pub const WALL_MASS_WARNING: f64 = 1e-3;
 
-/// What one step did (docs/method.md, "The schemes": mass per stage before renormalization, minimum density,
-/// largest Courant number, sub-cycle counts).
+/// What one step did (docs/method.md, "The schemes": mass per stage before renormalization,
+/// minimum density, largest Courant number, sub-cycle counts).
 #[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
 pub struct StepInfo {
     pub step: usize,
@@ -587,14 +587,14 @@ impl Solver {
         o
     }
 
-    /// [`observables`](Self::observables) as the lab sees them: on a moving frame,
-    /// moments in lab coordinates and marginals remapped onto the lab axes
-    /// ([`crate::frame::observables_to_lab`]); on a fixed grid the same values.
-    pub fn lab_observables(&self, frame_obs: &Observables) -> Observables {
-        match &self.moving {
-            None => frame_obs.clone(),
-            Some(m) => crate::frame::observables_to_lab(&self.grid, &m.lab, frame_obs),
-        }
+    /// [`observables`](Self::observables) as the lab sees them on a moving frame: moments
+    /// in lab coordinates and marginals remapped onto the lab axes
+    /// ([`crate::frame::observables_to_lab`]); `None` on a fixed grid, where they are
+    /// `frame_obs` itself.
+    pub fn lab_observables(&self, frame_obs: &Observables) -> Option<Observables> {
+        self.moving
+            .as_ref()
+            .map(|m| crate::frame::observables_to_lab(&self.grid, &m.lab, frame_obs))
     }
 
     /// The density on the lab grid (C order): [`density`](Self::density) on a fixed

@@ -730,6 +730,13 @@ fn run_cli(py: Python<'_>, argv: Vec<String>) -> u8 {
     py.detach(|| fp_cli::run_args(argv))
 }
 
+/// The limit-state verdict sentence the command prints
+/// (`fp_core::problem::verdict_line`): `event` and `probability` already formatted.
+#[pyfunction]
+fn verdict_line(reached: bool, event: &str, probability: &str, threshold: f64) -> String {
+    fp_core::problem::verdict_line(reached, event, probability, threshold)
+}
+
 /// The version of the Rust core.
 #[pyfunction]
 fn version() -> &'static str {
@@ -741,6 +748,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<Problem_>()?;
     m.add_function(wrap_pyfunction!(run_cli, m)?)?;
     m.add_function(wrap_pyfunction!(version, m)?)?;
+    m.add_function(wrap_pyfunction!(verdict_line, m)?)?;
     m.add("FpError", m.py().get_type::<FpErrorPy>())?;
     m.add("ConfigError", m.py().get_type::<ConfigError>())?;
     m.add("GridError", m.py().get_type::<GridError>())?;

@@ -8,8 +8,8 @@ Model (the same one ``fp-core`` evaluates natively as ``model.kind = "mlp"``, se
     g(z)    = exp(-1/2 sum_i max(0, |z_i| - r)^2)
     B       = s_b [[softplus(n0), 0], [n1, softplus(n2)]],  (n0, n1, n2) = N_b(z),  D = 1/2 B B^T
 
-``a_prior`` is the two-link pendulum (docs/method.md, "The model") with the prior's parameters; ``N_a`` and
-``N_b`` are tanh MLPs. The last drift layer starts at zero, so training starts from the
+``a_prior`` is the two-link pendulum (docs/method.md, "The model") with the prior's
+parameters; ``N_a`` and ``N_b`` are tanh MLPs. The last drift layer starts at zero, so training starts from the
 pendulum, and the gate ``g`` returns the drift to the pendulum outside the data box.
 
 Training objective, by Euler–Maruyama transitions of the sampled data (``dt`` = the
@@ -51,7 +51,8 @@ INPUTS = ["theta_h", "theta_k", "omega_h", "omega_k", "u"]
 
 
 class TwoLinkPrior(nn.Module):
-    """The two-link pendulum drift (docs/method.md, "The model") in PyTorch, differentiable in the state.
+    """The two-link pendulum drift (docs/method.md, "The model") in PyTorch,
+    differentiable in the state.
 
     ``params`` is a ``[model]`` table of ``kind = "two_link"`` with every value explicit
     (``fpgait.Problem.two_link_parameters()["model"]``). Matches ``fp-core``'s

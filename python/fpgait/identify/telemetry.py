@@ -20,8 +20,8 @@ column             unit      meaning
 =================  ========  ==========================================================
 
 Units are read from the suffix: ``_deg`` is degrees (deg/s for rates), none is SI.
-Conventions follow docs/method.md, "Conventions": ``theta_h`` from the downward vertical, flexion positive;
-``theta_k`` knee flexion positive. Models differ on the knee's sign (OpenSim's gait2392
+Conventions (docs/method.md, "Conventions"): ``theta_h`` from the downward vertical,
+flexion positive; ``theta_k`` knee flexion positive. Models differ on the knee's sign (OpenSim's gait2392
 ``knee_angle_r`` is negative in flexion): pass ``flip=["theta_k"]``.
 
 Velocities, when not recorded, come from a Savitzky–Golay differentiator (local cubic

@@ -16,24 +16,20 @@ from .spectrum import spectrum_figures
 def verdict_line(summary: dict, mc_summary: dict | None = None) -> str | None:
     """The one-line answer: from the Monte Carlo maximum-knee distribution when there is
     one, else from the FP knee marginal at `t*`."""
+    from .._core import verdict_line as sentence
+
     mk = (mc_summary or {}).get("max_knee")
     if mk:
-        cmp = ">" if mk["reached"] else "<="
-        word = "limit state reached" if mk["reached"] else "limit state not reached"
         lo, hi = mk["band_deg"]
-        return (
-            f"{word}: P(max knee angle outside {lo:g}-{hi:g} deg) = {mk['probability_outside']:.3f} "
-            f"+- {mk['standard_error']:.3f} {cmp} {mk['threshold']:g} (Monte Carlo)"
-        )
+        p = f"{mk['probability_outside']:.3f} +- {mk['standard_error']:.3f}"
+        event = f"max knee angle outside {lo:g}-{hi:g} deg"
+        return sentence(mk["reached"], event, p, mk["threshold"]) + " (Monte Carlo)"
     ls = summary.get("limit_state")
     if ls:
-        cmp = ">" if ls["reached"] else "<="
-        word = "limit state reached" if ls["reached"] else "limit state not reached"
         lo, hi = ls["band_deg"]
-        return (
-            f"{word}: P(knee outside {lo:g}-{hi:g} deg at t* = {ls['t_star']:.3f} s) = "
-            f"{ls['probability_outside']:.3f} {cmp} {ls['threshold']:g} (Fokker-Planck)"
-        )
+        event = f"knee outside {lo:g}-{hi:g} deg at t* = {ls['t_star']:.3f} s"
+        p = f"{ls['probability_outside']:.3f}"
+        return sentence(ls["reached"], event, p, ls["threshold"]) + " (Fokker-Planck)"
     return None
 
 

@@ -90,6 +90,19 @@ pub enum ModelKind {
     Mlp,
 }
 
+impl ModelKind {
+    /// The name a config spells (`model.kind = "two_link"`), for messages.
+    pub fn name(self) -> &'static str {
+        match self {
+            ModelKind::TwoLink => "two_link",
+            ModelKind::SingleLink => "single_link",
+            ModelKind::Linear => "linear",
+            ModelKind::Table => "table",
+            ModelKind::Mlp => "mlp",
+        }
+    }
+}
+
 #[derive(Debug, Clone, Default, Deserialize, Serialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct SegmentConfig {

@@ -132,16 +132,6 @@ fn accepted_keys(kind: ModelKind) -> &'static [&'static str] {
     }
 }
 
-fn kind_name(kind: ModelKind) -> &'static str {
-    match kind {
-        ModelKind::TwoLink => "two_link",
-        ModelKind::SingleLink => "single_link",
-        ModelKind::Linear => "linear",
-        ModelKind::Table => "table",
-        ModelKind::Mlp => "mlp",
-    }
-}
-
 /// Refuse any `[model]` key that `m.kind` does not read.
 fn check_keys(m: &ModelConfig) -> Result<()> {
     let set = [
@@ -160,7 +150,7 @@ fn check_keys(m: &ModelConfig) -> Result<()> {
         ("description", m.description.is_some()),
     ];
     let ok = accepted_keys(m.kind);
-    let kind = kind_name(m.kind);
+    let kind = m.kind.name();
     for (k, is_set) in set {
         if is_set && !ok.contains(&k) {
             return Err(FpError::config(
@@ -235,10 +225,15 @@ fn diffusion_block(key: &str, spec: &DiffusionSpec, dofs: Dofs) -> Result<VelDif
     Ok(d)
 }
 
-/// The two-link parameters of a `[model]` table: the preset, then the keys that override
-/// it. Shared by `two_link` and by the prior of `mlp`.
+/// The two-link parameters of a `[model]` table (its keys checked): the preset, then the
+/// keys that override it. Used for the prior of `mlp` and by the Python bindings.
 pub fn two_link_parameters(m: &ModelConfig) -> Result<TwoLinkModel> {
     check_keys(m)?;
+    two_link_from(m)
+}
+
+/// [`two_link_parameters`] of a table whose keys are already checked.
+fn two_link_from(m: &ModelConfig) -> Result<TwoLinkModel> {
     let (preset, body_mass, height, gravity) = body(m)?;
     let mut tl = TwoLinkModel::preset(preset, body_mass, height);
     tl.gravity = gravity;
@@ -251,17 +246,11 @@ pub fn two_link_parameters(m: &ModelConfig) -> Result<TwoLinkModel> {
 
 /// The trained Neural SDE of `model.kind = "mlp"`: weights `model.file`, description
 /// `model.description` (default: the weights' path with `.json`), prior from the
-/// description, valve from `model.knee.valve` when set; tabulated per velocity plane.
+/// description, valve from `model.knee.valve` when set; tabulated per velocity plane
+/// (4-axis grids only, checked by the caller).
 fn mlp_model(c: &Config, grid: &Grid, base_dir: &Path) -> Result<Arc<dyn Model>> {
     use crate::model::mlp::{Description, NeuralSdeModel};
     let m = &c.model;
-    if grid.dofs != Dofs::Two {
-        return Err(FpError::config(
-            "model.kind",
-            "\"mlp\"",
-            "a 4-axis grid (`grid.n` with 4 values) for this model",
-        ));
-    }
     let valve = match &m.knee {
         None => None,
         Some(k) => {
@@ -344,11 +333,11 @@ pub(crate) fn build_model(
 ) -> Result<Arc<dyn Model>> {
     let m = &c.model;
     let dofs = grid.dofs;
-    let need_dofs = |want: Dofs, kind: &str| -> Result<()> {
+    let need_dofs = |want: Dofs| -> Result<()> {
         if dofs != want {
             return Err(FpError::config(
                 "model.kind",
-                format!("\"{kind}\""),
+                format!("\"{}\"", m.kind.name()),
                 match want {
                     Dofs::Two => "a 4-axis grid (`grid.n` with 4 values) for this model",
                     Dofs::One => "a 2-axis grid (`grid.n = [n_theta, n_omega]`) for this model",
@@ -359,10 +348,13 @@ pub(crate) fn build_model(
     };
     check_keys(m)?;
     match m.kind {
-        ModelKind::Mlp => mlp_model(c, grid, base_dir),
+        ModelKind::Mlp => {
+            need_dofs(Dofs::Two)?;
+            mlp_model(c, grid, base_dir)
+        }
         ModelKind::TwoLink => {
-            need_dofs(Dofs::Two, "two_link")?;
-            let mut tl = two_link_parameters(m)?;
+            need_dofs(Dofs::Two)?;
+            let mut tl = two_link_from(m)?;
             if c.noise.diffusion.is_some() {
                 return Err(FpError::config(
                     "noise.diffusion",
@@ -383,7 +375,7 @@ pub(crate) fn build_model(
             Ok(Arc::new(tl))
         }
         ModelKind::SingleLink => {
-            need_dofs(Dofs::One, "single_link")?;
+            need_dofs(Dofs::One)?;
             let (preset, body_mass, height, gravity) = body(m)?;
             let tl = TwoLinkModel::preset(preset, body_mass, height);
             let mut sl = SingleLinkModel {

@@ -1,7 +1,7 @@
-//! Linear oscillator: `a_3 = -k_1 theta_h - g_1 omega_h`, `a_4 = -k_2 theta_k - g_2 omega_k`,
-//! constant velocity diffusion. Its Fokker–Planck solution from a Gaussian start is a
-//! Gaussian with `m' = A m`, `S' = A S + S A^T + 2 D` (docs/method.md, "Exact answers"), which is what the
-//! solver is tested against.
+//! Linear oscillator: `a_3 = -k_1 theta_h - g_1 omega_h`, `a_4 = -k_2 theta_k - g_2
+//! omega_k`, constant velocity diffusion. Its Fokker–Planck solution from a Gaussian start
+//! is a Gaussian with `m' = A m`, `S' = A S + S A^T + 2 D` (docs/method.md, "Exact
+//! answers"), which is what the solver is tested against.
 
 use super::{Model, PlaneCoeffs, VelDiffusion};
 use crate::grid::{Axis, Grid};

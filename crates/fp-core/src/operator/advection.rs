@@ -16,8 +16,8 @@
 //! ```
 //!
 //! The correction carries the same sign for both directions of `u` (the paper's extra
-//! factor `sign(u)` would make it anti-limited diffusion for `u < 0`; docs/method.md, "The schemes"). Indices
-//! wrap modulo `N`, so the support stays on the circle.
+//! factor `sign(u)` would make it anti-limited diffusion for `u < 0`; docs/method.md, "The
+//! schemes"). Indices wrap modulo `N`, so the support stays on the circle.
 //!
 //! **Stability.** TVD, hence free of new extrema and positive, for `|c| <= 1` with any
 //! limiter in Sweby's region. The stage sub-cycles each line into

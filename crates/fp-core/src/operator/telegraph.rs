@@ -1,4 +1,5 @@
-//! Coloured noise: the telegraph equation `tau_c p_tt + p_t = L p` (docs/method.md, "The equations").
+//! Coloured noise: the telegraph equation `tau_c p_tt + p_t = L p` (docs/method.md, "The
+//! equations").
 //!
 //! **Equation.** With exponentially correlated noise (correlation time `tau_c`) the
 //! density obeys `tau_c p_tt + p_t = L p`, `L` the Fokker–Planck operator, equivalently

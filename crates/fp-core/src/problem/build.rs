@@ -229,8 +229,8 @@ pub(super) fn build_problem(
     if tables.is_some() && c.model.kind != ModelKind::Table {
         return Err(FpError::config(
             "model.kind",
-            format!("{:?}", c.model.kind),
-            "`table` when table arrays are passed",
+            format!("\"{}\"", c.model.kind.name()),
+            "\"table\" when table arrays are passed",
         ));
     }
     let model = build_model(c, &grid, base_dir, tables)?;

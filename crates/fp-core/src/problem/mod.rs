@@ -44,6 +44,18 @@ pub struct LimitState {
     pub threshold: f64,
 }
 
+/// The one-line verdict every driver prints:
+/// `limit state reached: P(<event>) = <probability> > <threshold>` (or `not reached`,
+/// `<=`). `probability` is already formatted (with its standard error when it has one).
+pub fn verdict_line(reached: bool, event: &str, probability: &str, threshold: f64) -> String {
+    let (word, cmp) = if reached {
+        ("limit state reached", ">")
+    } else {
+        ("limit state not reached", "<=")
+    };
+    format!("{word}: P({event}) = {probability} {cmp} {threshold}")
+}
+
 impl Problem {
     /// When the solver saves a frame: step 0, every `save_every_steps`, and the last step.
     pub fn schedule(&self) -> SaveSchedule {

@@ -11,11 +11,11 @@ use crate::grid::Grid;
 use crate::layout::sum_fixed;
 use crate::model::PlaneCoeffs;
 use crate::operator::cross_diffusion::{
-    cross_diffusion_diagonal, cross_diffusion_explicit, split_cross_diffusion,
+    cross_diffusion_diagonal, cross_diffusion_explicit, split_cross_diffusion, CrossSplit,
 };
 use crate::operator::diffusion::{diffuse_implicit, DiffusionWork};
 use crate::operator::drift_advection::{advect_drift, DriftWork};
-use crate::operator::lattice_diffusion::{lattice_diffusion, split_lattice};
+use crate::operator::lattice_diffusion::{lattice_diffusion, split_lattice, LatticeSplit};
 use crate::operator::remap::remap_lanes;
 
 use super::angle::AngleWork;
@@ -55,32 +55,11 @@ impl Stages for HighOrder {
     ) -> PlaneStats {
         let (nwh, nwk) = (grid.n[2], grid.n[3]);
         let (dwh, dwk) = (grid.d[2], grid.d[3]);
-        match self.cross {
-            CrossScheme::Diagonal => split_cross_diffusion(
-                nwh,
-                nwk,
-                &c.d34,
-                &mut c.bh,
-                &mut c.dh,
-                &mut c.bk,
-                &mut c.dk,
-                dwh,
-                dwk,
-                &mut wk.split,
-            ),
-            CrossScheme::Lattice => split_lattice(
-                nwh,
-                nwk,
-                &c.d34,
-                &mut c.bh,
-                &mut c.dh,
-                &mut c.bk,
-                &mut c.dk,
-                dwh,
-                dwk,
-                &mut wk.lattice,
-            ),
-        }
+        let cross: &mut dyn PositiveCross = match self.cross {
+            CrossScheme::Diagonal => &mut wk.split,
+            CrossScheme::Lattice => &mut wk.lattice,
+        };
+        cross.split(c, nwh, nwk, dwh, dwk);
         let mut ho = HoWork {
             drift: &mut wk.drift,
             diff: &mut wk.diff,
@@ -90,21 +69,18 @@ impl Stages for HighOrder {
         let m_dd = sum_fixed(plane);
         // The positive part of the cross term, then what it cannot carry by the central
         // mixed difference.
-        let (mut nx, violations, residual) = match self.cross {
-            CrossScheme::Diagonal => (
-                cross_diffusion_diagonal(plane, nwh, nwk, &wk.split, dwh, dwk, dt_cross, &mut wk.q),
-                wk.split.violations,
-                &wk.split.residual,
-            ),
-            CrossScheme::Lattice => (
-                lattice_diffusion(plane, nwh, nwk, &wk.lattice, dt_cross, &mut wk.q),
-                wk.lattice.violations,
-                &wk.lattice.residual,
-            ),
-        };
+        let mut nx = cross.apply(plane, nwh, nwk, dwh, dwk, dt_cross, &mut wk.q);
+        let violations = cross.violations();
         if violations > 0 {
             nx = nx.max(cross_diffusion_explicit(
-                plane, nwh, nwk, residual, dwh, dwk, dt_cross, &mut wk.q,
+                plane,
+                nwh,
+                nwk,
+                cross.residual(),
+                dwh,
+                dwk,
+                dt_cross,
+                &mut wk.q,
             ));
         }
         let nd2 = if symmetric {
@@ -118,6 +94,82 @@ impl Stages for HighOrder {
             drift_substeps: nd.max(nd2),
             violations,
         }
+    }
+}
+
+/// A positive splitting of the velocity-plane cross term: [`split`](Self::split) reduces
+/// the axis diffusions of the plane's coefficients and keeps the off-axis weights,
+/// [`apply`](Self::apply) takes the positive off-axis step, and what the split could not
+/// carry is [`residual`](Self::residual) (a `D34` for the central difference) on
+/// [`violations`](Self::violations) cells.
+trait PositiveCross {
+    fn split(&mut self, c: &mut PlaneCoeffs, nwh: usize, nwk: usize, dwh: f64, dwk: f64);
+    #[allow(clippy::too_many_arguments)]
+    fn apply(
+        &self,
+        plane: &mut [f64],
+        nwh: usize,
+        nwk: usize,
+        dwh: f64,
+        dwk: f64,
+        dt: f64,
+        q: &mut Vec<f64>,
+    ) -> usize;
+    fn violations(&self) -> usize;
+    fn residual(&self) -> &[f64];
+}
+
+/// The cell-diagonal stencil ([`split_cross_diffusion`], [`cross_diffusion_diagonal`]).
+impl PositiveCross for CrossSplit {
+    fn split(&mut self, c: &mut PlaneCoeffs, nwh: usize, nwk: usize, dwh: f64, dwk: f64) {
+        split_cross_diffusion(
+            nwh, nwk, &c.d34, &mut c.bh, &mut c.dh, &mut c.bk, &mut c.dk, dwh, dwk, self,
+        );
+    }
+    fn apply(
+        &self,
+        plane: &mut [f64],
+        nwh: usize,
+        nwk: usize,
+        dwh: f64,
+        dwk: f64,
+        dt: f64,
+        q: &mut Vec<f64>,
+    ) -> usize {
+        cross_diffusion_diagonal(plane, nwh, nwk, self, dwh, dwk, dt, q)
+    }
+    fn violations(&self) -> usize {
+        self.violations
+    }
+    fn residual(&self) -> &[f64] {
+        &self.residual
+    }
+}
+
+/// Selling's lattice stencil ([`split_lattice`], [`lattice_diffusion`]).
+impl PositiveCross for LatticeSplit {
+    fn split(&mut self, c: &mut PlaneCoeffs, nwh: usize, nwk: usize, dwh: f64, dwk: f64) {
+        split_lattice(
+            nwh, nwk, &c.d34, &mut c.bh, &mut c.dh, &mut c.bk, &mut c.dk, dwh, dwk, self,
+        );
+    }
+    fn apply(
+        &self,
+        plane: &mut [f64],
+        nwh: usize,
+        nwk: usize,
+        _dwh: f64,
+        _dwk: f64,
+        dt: f64,
+        q: &mut Vec<f64>,
+    ) -> usize {
+        lattice_diffusion(plane, nwh, nwk, self, dt, q)
+    }
+    fn violations(&self) -> usize {
+        self.violations
+    }
+    fn residual(&self) -> &[f64] {
+        &self.residual
     }
 }
 

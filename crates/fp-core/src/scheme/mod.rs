@@ -1,5 +1,5 @@
-//! One time step of the directional splitting (docs/method.md, "The schemes"), organised in two cache-sized
-//! passes over the density.
+//! One time step of the directional splitting (docs/method.md, "The schemes"), organised in
+//! two cache-sized passes over the density.
 //!
 //! **Lie–Trotter** (the paper's scheme), one step `dt`:
 //!
@@ -39,7 +39,7 @@ mod paper;
 mod velocity;
 
 pub use angle::{angle_pass, angle_substeps, AngleOrder};
-pub use velocity::{velocity_pass, velocity_pass_with};
+pub use velocity::velocity_pass;
 
 use crate::grid::Grid;
 use crate::layout::Blocking;
@@ -55,9 +55,9 @@ use crate::operator::limiter::Limiter;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Scheme {
-    /// The paper's scheme (docs/method.md, "The schemes"), reproducible: TVD advection sub-cycled along the
-    /// angles, Chang–Cooper implicit Euler along the velocities, explicit central cross
-    /// term. Cell values are point values of the density.
+    /// The paper's scheme (docs/method.md, "The schemes"), reproducible: TVD advection
+    /// sub-cycled along the angles, Chang–Cooper implicit Euler along the velocities,
+    /// explicit central cross term. Cell values are point values of the density.
     #[default]
     Paper,
     /// Higher accuracy per cost, still conservative and positive: third-order
@@ -273,33 +273,13 @@ pub fn split_step(
     match params.splitting {
         Splitting::Lie => {
             let a = angle_pass(grid, blk, p, dt, AngleOrder::Forward, scale, params);
-            let v = velocity_pass_with(
-                grid,
-                blk,
-                model,
-                p,
-                dt,
-                dt,
-                false,
-                params.scheme,
-                params.cross,
-            );
+            let v = velocity_pass(grid, blk, model, p, dt, dt, false, params);
             (a, v)
         }
         Splitting::Strang => {
             let h = 0.5 * dt;
             let mut a = angle_pass(grid, blk, p, h, AngleOrder::Forward, scale, params);
-            let mut v = velocity_pass_with(
-                grid,
-                blk,
-                model,
-                p,
-                h,
-                dt,
-                true,
-                params.scheme,
-                params.cross,
-            );
+            let mut v = velocity_pass(grid, blk, model, p, h, dt, true, params);
             let a2 = angle_pass(grid, blk, p, h, AngleOrder::Reverse, 1.0, params);
             a.mass_out += a2.mass_out - a2.mass_in;
             a.max_courant = a.max_courant.max(a2.max_courant);

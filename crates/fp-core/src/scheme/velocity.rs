@@ -9,7 +9,7 @@ use crate::grid::Grid;
 use crate::layout::{copy_angle_block, sum_fixed, sum_min_fixed, Blocking, SyncPtr};
 use crate::model::{Model, PlaneCoeffs};
 
-use super::{CrossScheme, PlaneScratch, Scheme, SchemeParams, VelocityPassInfo};
+use super::{PlaneScratch, SchemeParams, VelocityPassInfo};
 
 /// Per-thread scratch of the velocity pass.
 #[derive(Default)]
@@ -32,7 +32,8 @@ thread_local! {
 ///
 /// One task per angle block `(I, J)`: its velocity planes are copied into scratch,
 /// each plane gets its coefficients from the model and the three stages, and the planes
-/// are copied back.
+/// are copied back. The stages are `params.scheme`'s (with `params.cross`).
+#[allow(clippy::too_many_arguments)]
 pub fn velocity_pass(
     grid: &Grid,
     blk: &Blocking,
@@ -41,40 +42,9 @@ pub fn velocity_pass(
     dt_dd: f64,
     dt_cross: f64,
     symmetric: bool,
-    scheme: Scheme,
-) -> VelocityPassInfo {
-    velocity_pass_with(
-        grid,
-        blk,
-        model,
-        p,
-        dt_dd,
-        dt_cross,
-        symmetric,
-        scheme,
-        CrossScheme::Diagonal,
-    )
-}
-
-/// [`velocity_pass`] with the `high_order` cross-term discretization chosen.
-#[allow(clippy::too_many_arguments)]
-pub fn velocity_pass_with(
-    grid: &Grid,
-    blk: &Blocking,
-    model: &dyn Model,
-    p: &mut [f64],
-    dt_dd: f64,
-    dt_cross: f64,
-    symmetric: bool,
-    scheme: Scheme,
-    cross: CrossScheme,
+    params: &SchemeParams,
 ) -> VelocityPassInfo {
     assert_eq!(p.len(), grid.cells(), "velocity_pass: density length");
-    let params = SchemeParams {
-        scheme,
-        cross,
-        ..Default::default()
-    };
     let stages = params.stages();
     let stages = &*stages;
     let [_nh, _nk, nwh, nwk] = grid.n;

@@ -19,7 +19,8 @@
 //! off-diagonal, non-positive diagonal); the central cross term adds off-diagonal entries
 //! of both signs (`±D34 / (4 dwh dwk)`), as it does in the solver.
 //!
-//! Reference: J. S. Chang, G. Cooper, J. Comput. Phys. 6 (1970) 1–16; docs/method.md, "The schemes"
+//! Reference: J. S. Chang, G. Cooper, J. Comput. Phys. 6 (1970) 1–16; docs/method.md, "The
+//! schemes"
 
 use rayon::prelude::*;
 

@@ -2,11 +2,11 @@
 //!
 //! `N(Lambda) = #{k : |lambda_k| <= Lambda}` over the computed eigenvalues. For the
 //! Ornstein–Uhlenbeck generator in `d` phase-space dimensions the spectrum is the lattice
-//! `{ sum_i n_i mu_i }` (docs/method.md, "Exact answers"), whose counting function grows like `Lambda^d`; that
-//! is the Weyl-type prediction the fitted exponent is compared with (for a second-order
-//! elliptic operator the classical Weyl law would give `d/2`; the Kolmogorov operator of a
-//! damped mechanical system is hypoelliptic and its low-lying spectrum is OU-like near a
-//! stable rest state).
+//! `{ sum_i n_i mu_i }` (docs/method.md, "Exact answers"), whose counting function grows
+//! like `Lambda^d`; that is the Weyl-type prediction the fitted exponent is compared with
+//! (for a second-order elliptic operator the classical Weyl law would give `d/2`; the
+//! Kolmogorov operator of a damped mechanical system is hypoelliptic and its low-lying
+//! spectrum is OU-like near a stable rest state).
 //!
 //! **Mode budget.** A density written as `sum_k c_k e^{lambda_k t} v_k` and observed from
 //! `t_min` on (e.g. the first saved frame) needs the modes with
