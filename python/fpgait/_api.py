@@ -118,15 +118,16 @@ def _problem(config, **kw) -> Problem:
     return Problem(config, **kw)
 
 
-class Solution:
-    """The result of a solve: the fields of `solution.zarr` and the `summary.json` dict."""
+class _Result:
+    """A result read like its output directory: a dataset (the Zarr store's variables)
+    and the `summary.json` dict."""
 
     def __init__(self, dataset, summary: dict) -> None:
         self._ds = dataset
         self.summary = summary
 
     def to_xarray(self):
-        """The `xarray.Dataset` (same dims, variables, coordinates, attrs as solution.zarr)."""
+        """The `xarray.Dataset` (same dims, variables, coordinates, attrs as the store)."""
         return self._ds
 
     @property
@@ -134,7 +135,11 @@ class Solution:
         return self.summary.get("limit_state")
 
     def __repr__(self) -> str:
-        return f"<fpgait.Solution {dict(self._ds.sizes)}>"
+        return f"<fpgait.{type(self).__name__} {dict(self._ds.sizes)}>"
+
+
+class Solution(_Result):
+    """The result of a solve: the fields of `solution.zarr` and the `summary.json` dict."""
 
 
 def _dataset(raw: dict):
@@ -165,6 +170,8 @@ def _dataset(raw: dict):
     for name, arr in raw["data"].items():
         unit = _UNITS[name][0 if two_dof else 1] or _UNITS[name][0]
         data_vars[name] = (var_dims[name], arr, {"units": unit, "long_name": f"probability density {name}"})
+    for name, dim, values, units, long_name in raw.get("series", []):
+        data_vars[name] = (dim, values, {"units": units, "long_name": long_name})
     attrs = json.loads(raw["attrs"])
     return xr.Dataset(data_vars, coords=coords, attrs=attrs)
 
@@ -218,41 +225,7 @@ def solve(
     finally:
         if meter is not None:
             meter.close()
-    summary = json.loads(raw["summary"])
-    return Solution(_with_frame_path(_dataset(raw), summary), summary)
-
-
-def _with_frame_path(ds, summary: dict):
-    """Add the moving frame's path (the variables `solution.zarr` stores): box edges
-    `frame_lo_<axis>`, `frame_hi_<axis>` and the knee-velocity shear `frame_kshear`."""
-    frame = summary.get("frame")
-    if not frame:
-        return ds
-    lo, hi = np.asarray(frame["lo"]), np.asarray(frame["hi"])
-    names = (
-        [(0, "theta_h", "rad"), (1, "theta_k", "rad"), (2, "omega_h", "rad/s"), (3, "omega_k", "rad/s")]
-        if "theta_k" in ds.dims
-        else [(0, "theta", "rad"), (2, "omega", "rad/s")]
-    )
-    extra = {}
-    for a, name, unit in names:
-        extra[f"frame_lo_{name}"] = (
-            "time",
-            lo[:, a],
-            {"units": unit, "long_name": "moving frame: lower edge of the box"},
-        )
-        extra[f"frame_hi_{name}"] = (
-            "time",
-            hi[:, a],
-            {"units": unit, "long_name": "moving frame: upper edge of the box"},
-        )
-    if "theta_k" in ds.dims:
-        extra["frame_kshear"] = (
-            "time",
-            np.asarray(frame["kshear"]),
-            {"units": "1", "long_name": "moving frame: knee-velocity shear s in omega_k = v + s omega_h"},
-        )
-    return ds.assign(extra)
+    return Solution(_dataset(raw), json.loads(raw["summary"]))
 
 
 def check(config, /, *, threads: int | None = None, tables=None) -> dict:
@@ -271,22 +244,15 @@ def open_solution(path: str | os.PathLike) -> Solution:
     return Solution(ds, summary)
 
 
-class MonteCarlo:
+class MonteCarlo(_Result):
     """An Euler–Maruyama ensemble of the same SDE: histogram densities on the FP grid
     (`.to_xarray()`, the variables of `mc.zarr`), per-path functionals (`.paths`, e.g.
     `theta_k_max`) and the `summary.json` dict (`.summary`)."""
 
-    def __init__(self, dataset, paths: dict, summary: dict) -> None:
-        self._ds = dataset
-        self.paths = paths
-        self.summary = summary
-
-    def to_xarray(self):
-        return self._ds
-
     @property
-    def limit_state(self) -> dict | None:
-        return self.summary.get("limit_state")
+    def paths(self) -> dict:
+        """The per-path functionals (the dataset's variables over `path`)."""
+        return {k: self._ds[k].values for k in self._ds.data_vars if self._ds[k].dims == ("path",)}
 
     @property
     def max_knee(self) -> dict | None:
@@ -326,13 +292,11 @@ def monte_carlo(
             "dims": grid_like["dims"],
             "coords": {**centres, "time": raw["times"]},
             "data": raw["data"],
+            "series": raw["series"],
             "attrs": json.dumps({"method": "euler_maruyama", "paths": paths, "seed": seed}),
         }
     )
-    for name, arr in raw["paths"].items():
-        ds[name] = ("path", arr)
-    summary = json.loads(raw["summary"])
-    return MonteCarlo(ds, dict(raw["paths"]), summary)
+    return MonteCarlo(ds, json.loads(raw["summary"]))
 
 
 def _centres(prob: Problem) -> dict:
@@ -378,8 +342,7 @@ def open_monte_carlo(path: str | os.PathLike) -> MonteCarlo:
     p = pathlib.Path(path)
     ds = xr.open_zarr(p / "mc.zarr")
     summary = json.loads((p / "summary.json").read_text()) if (p / "summary.json").exists() else {}
-    paths = {k: ds[k].values for k in ds.data_vars if ds[k].dims == ("path",)}
-    return MonteCarlo(ds, paths, summary)
+    return MonteCarlo(ds, summary)
 
 
 class Spectrum:
@@ -406,17 +369,18 @@ def spectrum(
     config,
     /,
     *,
-    modes: int = 20,
+    modes: int | None = None,
     route: str | None = None,
-    shift: float = 0.05,
-    epsilon: float = 1e-3,
+    shift: float | None = None,
+    epsilon: float | None = None,
     threads: int | None = None,
     out: str | os.PathLike | None = None,
     tables=None,
 ) -> Spectrum:
     """Spectral analysis of the discrete Kolmogorov operator (as `fpgait spectrum`):
     stationary measure, the `modes` eigenvalues nearest `shift`, Weyl-law fit, mode
-    budget. `route`: "lu" (sparse LU + shift-invert Krylov–Schur), "propagator"
+    budget; `modes`, `shift`, `epsilon` left at None take the defaults of
+    `fpgait spectrum` (20, 0.05 1/s, 1e-3). `route`: "lu" (sparse LU + shift-invert Krylov–Schur), "propagator"
     (matrix-free, for grids too large to factor) or None (choose by memory). With `out`,
     `spectrum.json` and `modes.zarr` are written there; otherwise into a temporary
     directory that is read back into memory."""
@@ -430,9 +394,8 @@ def spectrum(
         tmp = tempfile.TemporaryDirectory(prefix="fpgait-spectrum-")
         out = tmp.name
     try:
-        report = json.loads(
-            prob._inner.spectrum(modes=modes, route=route, shift=shift, epsilon=epsilon, threads=threads, out=str(out))
-        )
+        given = {k: v for k, v in {"modes": modes, "shift": shift, "epsilon": epsilon}.items() if v is not None}
+        report = json.loads(prob._inner.spectrum(route=route, threads=threads, out=str(out), **given))
         ds = xr.open_zarr(pathlib.Path(out) / "modes.zarr")
         if tmp is not None:
             ds = ds.load()

@@ -41,10 +41,10 @@ class Problem:
     ) -> dict[str, Any]: ...
     def spectrum(
         self,
-        modes: int = 20,
+        modes: int = ...,
         route: str | None = None,
-        shift: float = 0.05,
-        epsilon: float = 1e-3,
+        shift: float = ...,
+        epsilon: float = ...,
         threads: int | None = None,
         out: str | None = None,
     ) -> str: ...

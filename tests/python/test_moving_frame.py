@@ -57,6 +57,12 @@ def test_python_solve_matches_the_cli_and_carries_the_frame(solve):
     assert sol.limit_state["probability_outside"] == cli["limit_state"]["probability_outside"]
     store = xr.open_zarr(out / "solution.zarr").load()
     np.testing.assert_array_equal(ds.p_theta_k.values, store.p_theta_k.values)
+    # The frame's path: the store's variables, values and attributes.
+    frame_vars = sorted(v for v in store.data_vars if v.startswith("frame_"))
+    assert frame_vars == sorted(v for v in ds.data_vars if v.startswith("frame_"))
+    for v in frame_vars:
+        np.testing.assert_array_equal(ds[v].values, store[v].values)
+        assert ds[v].attrs == store[v].attrs, v
 
 
 def test_frame_keys_need_the_moving_frame():

@@ -37,6 +37,10 @@ def test_mc_store_opens_with_xarray_and_matches_python(mc_dir):
     # Python on 1 thread: bitwise the same ensemble as the CLI on all cores.
     mc = fpgait.monte_carlo(SWING, paths=4000, seed=3, threads=1)
     np.testing.assert_array_equal(mc.paths["theta_k_max"], ds["theta_k_max"].values)
+    path_vars = {v for v in ds.data_vars if ds[v].dims == ("path",)}
+    assert set(mc.paths) == path_vars
+    for v in path_vars:
+        assert mc.to_xarray()[v].attrs == ds[v].attrs, v
     np.testing.assert_array_equal(mc.to_xarray()["p_theta_k"].values, ds["p_theta_k"].values)
     assert mc.max_knee == s["max_knee"]
     assert 0.0 <= mc.max_knee["probability_outside"] <= 1.0

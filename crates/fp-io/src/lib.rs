@@ -18,4 +18,4 @@ pub mod zarr;
 
 pub use atomic::write_json_atomic;
 pub use load::{load_config, LoadedConfig};
-pub use zarr::{dims, store_attrs, ZarrWriter};
+pub use zarr::{dims, store_attrs, Series, ZarrWriter};

@@ -10,7 +10,7 @@ use fp_core::run::Frame;
 use serde_json::json;
 
 use crate::atomic::write_json_atomic;
-use crate::zarr::{store_attrs, ZarrWriter};
+use crate::zarr::{store_attrs, Series, ZarrWriter};
 
 /// Write `out/mc.zarr` and `out/summary.json` for an ensemble (the CLI and Python share
 /// this).
@@ -52,41 +52,42 @@ pub fn write_outputs(
             density: joint.as_deref(),
         })?;
     }
-    for (name, values, unit, long) in path_arrays(r, one) {
-        w.add_1d(&name, "path", &values, unit, long)?;
+    for series in path_series(r, one) {
+        w.add_series(&series)?;
     }
     w.finish()?;
     let sj = serde_json::to_value(summary).map_err(std::io::Error::other)?;
     write_json_atomic(&out.join("summary.json"), &sj)
 }
 
-/// The per-path arrays of `mc.zarr`: `(name, values, units, long name)`.
-pub fn path_arrays(
-    r: &McResult,
-    one_dof: bool,
-) -> Vec<(String, Vec<f64>, &'static str, &'static str)> {
+/// The per-path variables of `mc.zarr` (over the `path` dimension; the first is the
+/// `path` index itself).
+pub fn path_series(r: &McResult, one_dof: bool) -> Vec<Series> {
     let fun = &r.functionals;
     let k = if one_dof { "theta_max" } else { "theta_k_max" };
+    let s = |name: String, values: Vec<f64>, units, long: &str| {
+        Series::new(name, "path", values, units, long)
+    };
     let mut v = vec![
-        (
-            "path".to_string(),
+        s(
+            "path".into(),
             (0..r.paths).map(|i| i as f64).collect(),
             "1",
             "path index",
         ),
-        (
-            k.to_string(),
+        s(
+            k.into(),
             fun.theta_k_max.clone(),
             "rad",
             "largest angle of the path over the run",
         ),
-        (
+        s(
             format!("{k}_deg"),
             fun.theta_k_max.iter().map(|v| v.to_degrees()).collect(),
             "deg",
             "largest angle of the path over the run, degrees",
         ),
-        (
+        s(
             format!("t_{k}"),
             fun.t_theta_k_max.clone(),
             "s",
@@ -94,20 +95,20 @@ pub fn path_arrays(
         ),
     ];
     if !one_dof {
-        v.push((
+        v.push(s(
             "theta_h_max".into(),
             fun.theta_h_max.clone(),
             "rad",
             "largest hip angle of the path",
         ));
-        v.push((
+        v.push(s(
             "t_theta_h_max".into(),
             fun.t_theta_h_max.clone(),
             "s",
             "time of the largest hip angle",
         ));
     }
-    v.push((
+    v.push(s(
         "exit_time".into(),
         fun.exit_time.clone(),
         "s",

@@ -10,7 +10,7 @@ use fp_core::run::{Frame, FrameReport, SolveSummary};
 use serde_json::Value;
 
 use crate::atomic::write_json_atomic;
-use crate::zarr::{store_attrs, ZarrWriter};
+use crate::zarr::{store_attrs, Series, ZarrWriter};
 
 /// Streams one solve into `DIR/solution.zarr` and finishes with `DIR/summary.json`.
 pub struct SolutionWriter {
@@ -53,7 +53,9 @@ impl SolutionWriter {
     /// write `summary.json`; returns the summary as JSON.
     pub fn finish(mut self, summary: &SolveSummary) -> std::io::Result<Value> {
         if let Some(fr) = &summary.frame {
-            write_frame_path(&mut self.zarr, fr, self.dofs)?;
+            for series in frame_path_series(fr, self.dofs) {
+                self.zarr.add_series(&series)?;
+            }
         }
         self.zarr.finish()?;
         let sj = serde_json::to_value(summary).map_err(std::io::Error::other)?;
@@ -70,8 +72,8 @@ impl SolutionWriter {
 
 /// The moving frame's path as variables over `time`: each axis's box edges
 /// (`frame_lo_<axis>`, `frame_hi_<axis>`) and the knee-velocity shear `frame_kshear`.
-fn write_frame_path(w: &mut ZarrWriter, fr: &FrameReport, dofs: Dofs) -> std::io::Result<()> {
-    let axes: &[(usize, &str, &str)] = match dofs {
+pub fn frame_path_series(fr: &FrameReport, dofs: Dofs) -> Vec<Series> {
+    let axes: &[(usize, &str, &'static str)] = match dofs {
         Dofs::Two => &[
             (0, "theta_h", "rad"),
             (1, "theta_k", "rad"),
@@ -80,6 +82,7 @@ fn write_frame_path(w: &mut ZarrWriter, fr: &FrameReport, dofs: Dofs) -> std::io
         ],
         Dofs::One => &[(0, "theta", "rad"), (2, "omega", "rad/s")],
     };
+    let mut out = Vec::new();
     for &(a, name, unit) in axes {
         let lo: Vec<f64> = fr.lo.iter().map(|b| b[a]).collect();
         let hi: Vec<f64> = fr.hi.iter().map(|b| b[a]).collect();
@@ -88,23 +91,29 @@ fn write_frame_path(w: &mut ZarrWriter, fr: &FrameReport, dofs: Dofs) -> std::io
         } else {
             "moving frame: lower edge of the box"
         };
-        w.add_1d(&format!("frame_lo_{name}"), "time", &lo, unit, what)?;
-        w.add_1d(
-            &format!("frame_hi_{name}"),
+        out.push(Series::new(
+            format!("frame_lo_{name}"),
             "time",
-            &hi,
+            lo,
             unit,
-            &what.replace("lower", "upper"),
-        )?;
+            what,
+        ));
+        out.push(Series::new(
+            format!("frame_hi_{name}"),
+            "time",
+            hi,
+            unit,
+            what.replace("lower", "upper"),
+        ));
     }
     if dofs == Dofs::Two {
-        w.add_1d(
+        out.push(Series::new(
             "frame_kshear",
             "time",
-            &fr.kshear,
+            fr.kshear.clone(),
             "1",
             "moving frame: knee-velocity shear s in omega_k = v + s omega_h",
-        )?;
+        ));
     }
-    Ok(())
+    out
 }

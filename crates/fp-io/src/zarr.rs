@@ -64,6 +64,36 @@ fn err<E: std::fmt::Display>(e: E) -> std::io::Error {
     std::io::Error::other(e.to_string())
 }
 
+/// A 1D variable of a store besides the densities, with its attributes. The Python API
+/// builds the same variables from these, so both carry one definition.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Series {
+    pub name: String,
+    /// Its dimension (`time`, `path`).
+    pub dim: &'static str,
+    pub values: Vec<f64>,
+    pub units: &'static str,
+    pub long_name: String,
+}
+
+impl Series {
+    pub fn new(
+        name: impl Into<String>,
+        dim: &'static str,
+        values: Vec<f64>,
+        units: &'static str,
+        long_name: impl Into<String>,
+    ) -> Self {
+        Series {
+            name: name.into(),
+            dim,
+            values,
+            units,
+            long_name: long_name.into(),
+        }
+    }
+}
+
 /// Streams frames into a Zarr v3 store under a temporary name.
 pub struct ZarrWriter {
     store: Arc<Store>,
@@ -277,17 +307,10 @@ impl ZarrWriter {
         Ok(())
     }
 
-    /// Add a 1D array `name` over a new dimension `dim` (written at once), e.g. the
-    /// per-path functionals of a Monte Carlo store.
-    pub fn add_1d(
-        &mut self,
-        name: &str,
-        dim: &str,
-        values: &[f64],
-        unit: &str,
-        long: &str,
-    ) -> std::io::Result<()> {
-        self.coord(name, &[dim], values, unit, long)
+    /// Add a 1D variable over its own dimension (written at once), e.g. the per-path
+    /// functionals of a Monte Carlo store or the moving frame's path over `time`.
+    pub fn add_series(&mut self, s: &Series) -> std::io::Result<()> {
+        self.coord(&s.name, &[s.dim], &s.values, s.units, &s.long_name)
     }
 
     /// Whether the writer needs the full density in each frame.

@@ -72,6 +72,24 @@ fn to_py(err: FpError, source: Option<(&Path, &str)>) -> PyErr {
 /// density when kept.
 type FrameArrays = (Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>, Option<Vec<f64>>);
 
+/// The store's 1D variables ([`fp_io::Series`]) as `(name, dim, values, units, long_name)`
+/// tuples, so Python builds them with the writer's own names and attributes.
+fn series_list(py: Python<'_>, series: Vec<fp_io::Series>) -> PyResult<Bound<'_, PyList>> {
+    let items = series
+        .into_iter()
+        .map(|s| {
+            (
+                s.name,
+                s.dim,
+                s.values.into_pyarray(py),
+                s.units,
+                s.long_name,
+            )
+        })
+        .collect::<Vec<_>>();
+    PyList::new(py, items)
+}
+
 /// A validated problem: grid, model, initial condition, time stepping.
 #[pyclass(name = "Problem", module = "fpgait._core", frozen)]
 struct Problem_ {
@@ -317,6 +335,11 @@ impl Problem_ {
             }
         }
         d.set_item("data", data)?;
+        let series = match &summary.frame {
+            Some(fr) => fp_io::solution::frame_path_series(fr, g.dofs),
+            None => Vec::new(),
+        };
+        d.set_item("series", series_list(py, series)?)?;
         let axes: Vec<fp_core::Axis> = match g.dofs {
             fp_core::Dofs::Two => vec![
                 fp_core::Axis::ThetaH,
@@ -396,15 +419,9 @@ impl Problem_ {
             data.set_item("p_theta_k", arr(pk, vec![nt, nk])?.into_pyarray(py))?;
             data.set_item("p_omega", arr(pw, vec![nt, nwh, nwk])?.into_pyarray(py))?;
         }
-        let paths_d = PyDict::new(py);
-        for (name, values, _, _) in fp_io::mc::path_arrays(&r, one) {
-            if name != "path" {
-                paths_d.set_item(name, values.into_pyarray(py))?;
-            }
-        }
         let d = PyDict::new(py);
         d.set_item("data", data)?;
-        d.set_item("paths", paths_d)?;
+        d.set_item("series", series_list(py, fp_io::mc::path_series(&r, one))?)?;
         let times: Vec<f64> = r.frames.iter().map(|f| f.t).collect();
         d.set_item("times", times.into_pyarray(py))?;
         d.set_item(
