@@ -9,7 +9,7 @@ use std::sync::Arc;
 use common::{case_1dof, case_4d, Case};
 
 use fp_core::exact::linear_moments;
-use fp_core::scheme::{SchemeParams, Splitting};
+use fp_core::scheme::{Scheme, SchemeParams, Splitting};
 use fp_core::solver::{gaussian_density, Solver};
 use fp_core::Grid;
 
@@ -55,10 +55,10 @@ fn run(case: &Case, grid: Grid, dt: f64, splitting: Splitting) -> (f64, f64) {
     (ev, em)
 }
 
-/// Declared convergence order of the paper scheme in combined grid-and-dt refinement:
-/// first order (Lie in time; the limiter at extrema and Chang–Cooper at large Péclet in
-/// space). Strang improves the time error only, so the combined order stays 1.
-const DECLARED_ORDER: f64 = 1.0;
+/// Declared convergence order of the paper scheme in combined grid-and-dt refinement: the
+/// smaller of its space order and the splitting's time order, first order either way
+/// (Strang improves the time error only, the space order stays 1).
+const DECLARED_ORDER: f64 = Scheme::Paper.space_order();
 /// Margin below the declared order an observed slope may fall (pre-asymptotic range).
 const ORDER_MARGIN: f64 = 0.2;
 

@@ -112,7 +112,11 @@ fn remap_is_third_order_on_smooth_data() {
     let o1 = (errs[0] / errs[1]).log2();
     let o2 = (errs[1] / errs[2]).log2();
     eprintln!("remap L1 errors {errs:?}, orders {o1:.2} {o2:.2}");
-    assert!(o1 > 2.7 && o2 > 2.7, "orders {o1} {o2} ({errs:?})");
+    let declared = fp_core::operator::remap::SPACE_ORDER;
+    assert!(
+        o1 > declared - 0.3 && o2 > declared - 0.3,
+        "orders {o1} {o2} ({errs:?})"
+    );
 }
 
 #[test]
@@ -176,7 +180,11 @@ fn drift_advection_converges_at_second_order() {
     }
     let o = (errs[1] / errs[2]).log2();
     eprintln!("drift advection L1 errors {errs:?}, order {o:.2}");
-    assert!(o > 1.8, "order {o} ({errs:?})");
+    use fp_core::operator::drift_advection::{SPACE_ORDER, TIME_ORDER};
+    assert!(
+        o > SPACE_ORDER.min(TIME_ORDER) - 0.2,
+        "order {o} ({errs:?})"
+    );
 }
 
 #[test]
@@ -238,7 +246,8 @@ fn crank_nicolson_diffusion_is_second_order_in_time() {
     }
     let o = (errs[1] / errs[2]).log2();
     eprintln!("Crank-Nicolson errors {errs:?}, order {o:.2}");
-    assert!(o > 1.9, "order {o} ({errs:?})");
+    let declared = fp_core::operator::diffusion::TIME_ORDER;
+    assert!(o > declared - 0.1, "order {o} ({errs:?})");
 }
 
 fn split_for(
@@ -332,7 +341,8 @@ fn cross_splitting_is_consistent_at_second_order() {
     }
     let o = (errs[1] / errs[2]).log2();
     eprintln!("cross splitting consistency errors {errs:?}, order {o:.2}");
-    assert!(o > 1.8, "order {o} ({errs:?})");
+    let declared = fp_core::operator::cross_diffusion::SPACE_ORDER;
+    assert!(o > declared - 0.2, "order {o} ({errs:?})");
 }
 
 fn params(scheme: Scheme) -> SchemeParams {
@@ -368,9 +378,9 @@ fn run_case(case: &Case, grid: Grid, dt: f64, scheme: Scheme) -> (f64, f64, f64)
     )
 }
 
-/// Declared order of the `high_order` scheme in space: 2 (third-order advection, second
-/// order diffusion and cross term, cell-average moments).
-const DECLARED_SPACE_ORDER: f64 = 2.0;
+/// Declared order of the `high_order` scheme in space ([`Scheme::space_order`]), and how far
+/// below it an observed slope may fall (pre-asymptotic range).
+const DECLARED_SPACE_ORDER: f64 = Scheme::HighOrder.space_order();
 const ORDER_MARGIN: f64 = 0.3;
 
 #[test]
@@ -416,7 +426,8 @@ fn high_order_strang_is_second_order_in_time() {
     }
     let o = (ev[0] / ev[1]).log2();
     eprintln!("1-DOF high_order time errors {ev:?}, order {o:.2}");
-    assert!(o > 1.7, "time order {o} ({ev:?})");
+    let declared = Splitting::Strang.time_order();
+    assert!(o > declared - 0.3, "time order {o} ({ev:?})");
 }
 
 #[test]

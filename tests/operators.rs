@@ -462,7 +462,9 @@ fn cross_diffusion_is_second_order_in_space() {
         errs.push(e);
     }
     let order = (errs[1] / errs[2]).log2();
-    assert!(order > 1.8, "observed order {order} ({errs:?})");
+    // Measured 2.0; the margin covers the pre-asymptotic range.
+    let declared = fp_core::operator::cross_diffusion::SPACE_ORDER;
+    assert!(order > declared - 0.2, "observed order {order} ({errs:?})");
 }
 
 #[test]

@@ -47,6 +47,46 @@ pub struct Band {
     pub p95: Vec<f64>,
 }
 
+/// An angle marginal at each saved time, with the lower edge and cell width of the grid
+/// it is on.
+pub(crate) type MarginalSeries = [(Vec<f64>, f64, f64)];
+
+impl Band {
+    /// The quantiles of a marginal series, in degrees ([`quantile`]).
+    pub(crate) fn of(m: &MarginalSeries) -> Band {
+        let q = |qq: f64| {
+            m.iter()
+                .map(|(mm, lo, d)| quantile(mm, *lo, *d, qq).to_degrees())
+                .collect()
+        };
+        Band {
+            p05: q(0.05),
+            p50: q(0.5),
+            p95: q(0.95),
+        }
+    }
+}
+
+/// The `quantiles` of a summary: `theta_h_deg` and `theta_k_deg` (1 DOF: `theta_deg`
+/// from `marg_h`).
+pub(crate) fn angle_quantiles(
+    dofs: Dofs,
+    marg_h: &MarginalSeries,
+    marg_k: &MarginalSeries,
+) -> std::collections::BTreeMap<String, Band> {
+    let mut q = std::collections::BTreeMap::new();
+    match dofs {
+        Dofs::Two => {
+            q.insert("theta_h_deg".to_string(), Band::of(marg_h));
+            q.insert("theta_k_deg".to_string(), Band::of(marg_k));
+        }
+        Dofs::One => {
+            q.insert("theta_deg".to_string(), Band::of(marg_h));
+        }
+    }
+    q
+}
+
 /// Limit-state result (docs/outputs.md).
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct LimitStateResult {
@@ -283,28 +323,7 @@ pub fn solve_in(
         &times,
         problem.dt / 4.0,
     );
-    let mut quantiles = std::collections::BTreeMap::new();
-    let band_of = |m: &Vec<(Vec<f64>, f64, f64)>| -> Band {
-        let q = |qq: f64| {
-            m.iter()
-                .map(|(mm, lo, d)| quantile(mm, *lo, *d, qq).to_degrees())
-                .collect()
-        };
-        Band {
-            p05: q(0.05),
-            p50: q(0.5),
-            p95: q(0.95),
-        }
-    };
-    match grid.dofs {
-        Dofs::Two => {
-            quantiles.insert("theta_h_deg".to_string(), band_of(&marg_h));
-            quantiles.insert("theta_k_deg".to_string(), band_of(&marg_k));
-        }
-        Dofs::One => {
-            quantiles.insert("theta_deg".to_string(), band_of(&marg_h));
-        }
-    }
+    let quantiles = angle_quantiles(grid.dofs, &marg_h, &marg_k);
     let limit_state = problem.limit_state.map(|ls| {
         let exit_k: Vec<f64> = exit
             .theta_k_lower
@@ -507,7 +526,7 @@ fn front_speeds(grid: &Grid, times: &[f64], p_omega: &[Vec<f64>]) -> [f64; 2] {
 pub(crate) fn limit_state(
     ls: &LimitState,
     times: &[f64],
-    marg_k: &[(Vec<f64>, f64, f64)],
+    marg_k: &MarginalSeries,
     exit_k: &[f64],
     band: &Band,
 ) -> LimitStateResult {

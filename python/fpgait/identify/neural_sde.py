@@ -36,15 +36,21 @@ import copy
 import json
 import math
 import time as _time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .._extras import require
 
+if TYPE_CHECKING:
+    from .telemetry import Telemetry
+
 torch = require("torch", "fpgait.identify.neural_sde")
 nn = torch.nn
+Tensor = torch.Tensor
 
 DTYPE = torch.float64
 INPUTS = ["theta_h", "theta_k", "omega_h", "omega_k", "u"]
@@ -59,7 +65,7 @@ class TwoLinkPrior(nn.Module):
     ``TwoLinkModel::accel`` to rounding (tested).
     """
 
-    def __init__(self, params: dict):
+    def __init__(self, params: dict) -> None:
         super().__init__()
         self.params = copy.deepcopy(params)
         t, s = params["thigh"], params["shank"]
@@ -69,7 +75,7 @@ class TwoLinkPrior(nn.Module):
         self.hip = params["hip"]
         self.knee = params["knee"]
 
-    def mass_inverse(self, theta_k):
+    def mass_inverse(self, theta_k: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         beta = self.m2 * self.l1 * self.c2
         cb = beta * torch.cos(theta_k)
         m22 = self.i2 + self.m2 * self.c2**2
@@ -78,14 +84,14 @@ class TwoLinkPrior(nn.Module):
         det = m11 * m22 - m12 * m12
         return m22 / det, -m12 / det, m11 / det  # (Mi11, Mi12 = Mi21, Mi22)
 
-    def knee_damping(self, omega_k, u):
+    def knee_damping(self, omega_k: Tensor, u: Tensor) -> Tensor:
         fd, ed = self.knee["flexion_damping"], self.knee["extension_damping"]
         cf = fd[0] + u * (fd[1] - fd[0])
         ce = ed[0] + u * (ed[1] - ed[0])
         s = 0.5 * (1.0 + torch.tanh(omega_k / self.knee["blend_speed"]))
         return ce + s * (cf - ce)
 
-    def forward(self, x, u):
+    def forward(self, x: Tensor, u: Tensor) -> Tensor:
         th, tk, wh, wk = x.unbind(-1)
         a11, a12, a22 = self.mass_inverse(tk)
         beta = self.m2 * self.l1 * self.c2
@@ -99,7 +105,7 @@ class TwoLinkPrior(nn.Module):
         r2 = tau_k - bs * wh * wh - g2
         return torch.stack([a11 * r1 + a12 * r2, a12 * r1 + a22 * r2], dim=-1)
 
-    def diffusion(self, x, torque_std):
+    def diffusion(self, x: Tensor, torque_std: Sequence[float]) -> Tensor:
         """``(D33, D34, D44)`` of generalized-torque noise ``torque_std``."""
         a11, a12, a22 = self.mass_inverse(x[..., 1])
         sh2, sk2 = torque_std[0] ** 2, torque_std[1] ** 2
@@ -113,7 +119,7 @@ class TwoLinkPrior(nn.Module):
         )
 
 
-def _mlp(n_in, hidden, n_out):
+def _mlp(n_in: int, hidden: Sequence[int], n_out: int) -> nn.Sequential:
     layers, k = [], n_in
     for h in hidden:
         layers += [nn.Linear(k, h, dtype=DTYPE), nn.Tanh()]
@@ -151,27 +157,27 @@ class NeuralSDE(nn.Module):
         self.gate_radius = float(gate_radius)
         self.drift_hidden, self.diffusion_hidden = list(drift_hidden), list(diffusion_hidden)
 
-    def _z(self, x, u):
+    def _z(self, x: Tensor, u: Tensor) -> Tensor:
         return (torch.cat([x, u.unsqueeze(-1)], dim=-1) - self.mean) / self.std
 
-    def gate(self, z):
+    def gate(self, z: Tensor) -> Tensor:
         e = torch.clamp(z.abs() - self.gate_radius, min=0.0)
         return torch.exp(-0.5 * (e * e).sum(-1))
 
-    def accel(self, x, u):
+    def accel(self, x: Tensor, u: Tensor) -> Tensor:
         """Velocity drift ``(a3, a4)`` at states ``x`` ``(n, 4)`` and valve ``u`` ``(n,)``."""
         z = self._z(x, u)
         corr = self.drift(z) * torch.as_tensor(self.drift_scale, dtype=DTYPE)
         return self.prior(x, u) + self.gate(z).unsqueeze(-1) * corr
 
-    def cholesky(self, x, u):
+    def cholesky(self, x: Tensor, u: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """``(l11, l21, l22)`` of ``B``; ``D = 1/2 B B^T``."""
         n = self.diffusion(self._z(x, u))
         s = self.diffusion_scale
         sp = nn.functional.softplus
         return s * sp(n[..., 0]), s * n[..., 1], s * sp(n[..., 2])
 
-    def diffusion_matrix(self, x, u):
+    def diffusion_matrix(self, x: Tensor, u: Tensor) -> Tensor:
         """``(D33, D34, D44)``."""
         l11, l21, l22 = self.cholesky(x, u)
         return torch.stack([0.5 * l11 * l11, 0.5 * l11 * l21, 0.5 * (l21 * l21 + l22 * l22)], dim=-1)
@@ -216,7 +222,7 @@ class TrainResult:
     split: dict
 
 
-def _dataset(tel):
+def _dataset(tel: Telemetry) -> dict:
     """Transitions ``x_n -> x_{n+1}`` within one trial: states, valve, ``dt``, whether
     both samples are swing, and the swing stride (``-1`` otherwise)."""
     i0, i1 = tel.transitions()
@@ -232,7 +238,7 @@ def _dataset(tel):
     }
 
 
-def em_step(x, a, chol, h, e):
+def em_step(x: Tensor, a: Tensor, chol: tuple[Tensor, Tensor, Tensor], h: float, e: Tensor) -> Tensor:
     """One Euler–Maruyama step of ``d theta = omega dt``, ``d omega = a dt + B dW``:
     ``chol = (l11, l21, l22)`` of ``B``, ``e`` standard normals ``(n, 2)``, step ``h``."""
     l11, l21, l22 = chol
@@ -241,7 +247,7 @@ def em_step(x, a, chol, h, e):
     return torch.cat([x[:, :2] + x[:, 2:] * h, x[:, 2:] + a * h + dw], dim=-1)
 
 
-def _split_strides(strides, fraction, seed):
+def _split_strides(strides: np.ndarray, fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
     ids = np.unique(strides[strides >= 0])
     rng = np.random.default_rng(seed)
     rng.shuffle(ids)
@@ -249,7 +255,15 @@ def _split_strides(strides, fraction, seed):
     return np.sort(ids[n_val:]), np.sort(ids[:n_val])
 
 
-def nll_terms(model, x0, x1, u, dt, velocity_noise_std, transition="linearized"):
+def nll_terms(
+    model: NeuralSDE,
+    x0: Tensor,
+    x1: Tensor,
+    u: Tensor,
+    dt: float,
+    velocity_noise_std: float,
+    transition: str = "linearized",
+) -> Tensor:
     """Per-transition Gaussian negative log-likelihood of one sampled step.
 
     ``"euler"``: the Euler–Maruyama transition ``N(a dt, G dt)``, ``G = B B^T``. Its mean and
@@ -297,7 +311,9 @@ def nll_terms(model, x0, x1, u, dt, velocity_noise_std, transition="linearized")
     return 0.5 * q + 0.5 * torch.log(det) + math.log(2 * math.pi)
 
 
-def train(tel, prior_params: dict, cfg: TrainConfig | None = None, *, progress: bool = True, log=None) -> TrainResult:
+def train(
+    tel: Telemetry, prior_params: dict, cfg: TrainConfig | None = None, *, progress: bool = True, log=None
+) -> TrainResult:
     """Fit a :class:`NeuralSDE` to telemetry ``tel`` (:class:`fpgait.identify.telemetry.Telemetry`)."""
     cfg = cfg or TrainConfig()
     torch.manual_seed(cfg.seed)
@@ -528,7 +544,16 @@ def load(path: str | Path) -> NeuralSDE:
     return m
 
 
-def simulate(model_accel, model_chol, x0, u, t_end, dt, substeps, gen):
+def simulate(
+    model_accel: Callable[[Tensor, Tensor], Tensor],
+    model_chol: Callable[[Tensor, Tensor], tuple[Tensor, Tensor, Tensor]],
+    x0: Tensor,
+    u: Tensor,
+    t_end: float,
+    dt: float,
+    substeps: int,
+    gen: torch.Generator,
+) -> Tensor:
     """Euler–Maruyama paths of ``d omega = a dt + B dW`` from ``x0`` ``(n, 4)``, valve
     ``u`` ``(n,)``: returns ``(steps + 1, n, 4)`` at the output interval ``dt``."""
     h = dt / substeps
@@ -543,10 +568,12 @@ def simulate(model_accel, model_chol, x0, u, t_end, dt, substeps, gen):
     return torch.stack(out)
 
 
-def prior_cholesky(prior: TwoLinkPrior, torque_std):
+def prior_cholesky(
+    prior: TwoLinkPrior, torque_std: Sequence[float]
+) -> Callable[[Tensor, Tensor], tuple[Tensor, Tensor, Tensor]]:
     """``B = chol(2 D)`` of the pendulum's torque noise, as a function for :func:`simulate`."""
 
-    def chol(x, u):
+    def chol(x: Tensor, u: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         d = prior.diffusion(x, torque_std)
         l11 = torch.sqrt(2 * d[..., 0])
         l21 = 2 * d[..., 1] / l11

@@ -36,6 +36,12 @@
 
 use super::limiter::Limiter;
 
+/// Order in the cell size this operator is built for: TVD flux-limited Lax–Wendroff: second
+/// order in space and time where the limiter is inactive (first order at extrema).
+pub const SPACE_ORDER: f64 = 2.0;
+/// Order in the time step (see [`SPACE_ORDER`]).
+pub const TIME_ORDER: f64 = 2.0;
+
 /// Scratch buffers of the advection kernel (grown on demand, reused across calls).
 #[derive(Debug, Default, Clone)]
 pub struct AdvectionWork {

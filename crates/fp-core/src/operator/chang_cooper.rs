@@ -31,6 +31,13 @@
 //! References: J. S. Chang, G. Cooper, J. Comput. Phys. 6 (1970) 1–16; E. W. Larsen,
 //! C. D. Levermore, G. C. Pomraning, J. G. Sanderson, J. Comput. Phys. 61 (1985) 359–390.
 
+/// Order in the cell size this operator is built for: second order in the cell width where
+/// the cell Peclet number is small (first order, upwind, where it is large); implicit
+/// Euler, first order in time.
+pub const SPACE_ORDER: f64 = 2.0;
+/// Order in the time step (see [`SPACE_ORDER`]).
+pub const TIME_ORDER: f64 = 1.0;
+
 /// `expm1(x)` for `x <= 0`, branch-free so that loops over faces vectorize.
 ///
 /// Range reduction `x = k ln2 + r`, `|r| <= ln2 / 2` (Cody–Waite split of `ln2`), a

@@ -23,6 +23,13 @@
 //! discussion in W. Hundsdorfer, J. Verwer, *Numerical Solution of Time-Dependent
 //! Advection–Diffusion–Reaction Equations*, Springer 2003, §III.
 
+/// Order in the cell size this operator is built for: central mixed difference, second
+/// order in the cell sizes; explicit Euler sub-steps, first order in time (the positive
+/// diagonal part is SSP-RK2, second order).
+pub const SPACE_ORDER: f64 = 2.0;
+/// Order in the time step (see [`SPACE_ORDER`]).
+pub const TIME_ORDER: f64 = 1.0;
+
 /// Number of explicit sub-steps for the largest `|D34|` of a plane.
 #[inline]
 pub fn cross_substeps(max_abs_d34: f64, dt: f64, dwh: f64, dwk: f64) -> usize {

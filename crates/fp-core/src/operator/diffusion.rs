@@ -22,6 +22,13 @@
 //! W. Hundsdorfer, J. Verwer, *Numerical Solution of Time-Dependent
 //! Advection–Diffusion–Reaction Equations*, Springer 2003, §I.2 and §IV.
 
+/// Order in the cell size this operator is built for: central second differences, second
+/// order in space; Crank–Nicolson, second order in time where it keeps positivity (first
+/// order on the lines that need a larger theta).
+pub const SPACE_ORDER: f64 = 2.0;
+/// Order in the time step (see [`SPACE_ORDER`]).
+pub const TIME_ORDER: f64 = 2.0;
+
 /// Scratch buffers of the diffusion kernel.
 #[derive(Debug, Default, Clone)]
 pub struct DiffusionWork {

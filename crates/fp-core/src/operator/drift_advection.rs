@@ -30,6 +30,13 @@
 //! C.-W. Shu, S. Osher, J. Comput. Phys. 77 (1988) 439–471 (SSP Runge–Kutta);
 //! S. T. Zalesak, J. Comput. Phys. 31 (1979) 335–362.
 
+/// Order in the cell size this operator is built for: the kappa = 1/3 reconstruction is
+/// third order in space, SSP-RK2 second order in time, where the positivity limiter is
+/// inactive.
+pub const SPACE_ORDER: f64 = 3.0;
+/// Order in the time step (see [`SPACE_ORDER`]).
+pub const TIME_ORDER: f64 = 2.0;
+
 /// Largest outflow Courant number of a sub-step.
 pub const DRIFT_CFL: f64 = 0.8;
 

@@ -48,6 +48,12 @@
 //! for anisotropic diffusion); J. H. Conway, N. J. A. Sloane, Proc. R. Soc. A 436 (1992)
 //! 55–68 (superbases and Voronoi's reduction).
 
+/// Order in the cell size this operator is built for: flux-form second differences along
+/// the lattice directions, second order in the cell sizes; SSP-RK2, second order in time.
+pub const SPACE_ORDER: f64 = 2.0;
+/// Order in the time step (see [`SPACE_ORDER`]).
+pub const TIME_ORDER: f64 = 2.0;
+
 /// Selling's obtuse superbase of the symmetric positive definite `a` (index units).
 /// At most 64 reduction steps (a semi-definite tensor may not reduce further; the
 /// weights then show it by going negative).

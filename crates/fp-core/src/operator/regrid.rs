@@ -44,6 +44,10 @@
 //! A. Staniforth, Q. J. R. Meteorol. Soc. 128 (2002) 2801–2820 (remapping through the
 //! cumulative mass).
 
+/// Order in the cell size this operator is built for: monotone cubic Hermite primitive with
+/// fourth-order node slopes: third order in the cell width where the limiter is inactive.
+pub const SPACE_ORDER: f64 = 3.0;
+
 /// Scratch buffers of the 1D remap.
 #[derive(Debug, Default, Clone)]
 pub struct RegridWork {
@@ -237,7 +241,10 @@ mod tests {
         }
         let o1 = (errs[0] / errs[1]).log2();
         let o2 = (errs[1] / errs[2]).log2();
-        assert!(o1 > 2.6 && o2 > 2.6, "orders {o1} {o2} errors {errs:?}");
+        assert!(
+            o1 > SPACE_ORDER - 0.4 && o2 > SPACE_ORDER - 0.4,
+            "orders {o1} {o2} errors {errs:?}"
+        );
     }
 
     #[test]

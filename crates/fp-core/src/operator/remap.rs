@@ -43,6 +43,13 @@
 //! (QUICKEST); S.-J. Lin, R. B. Rood, Mon. Weather Rev. 124 (1996) 2046–2070 (flux-form
 //! semi-Lagrangian transport); S. T. Zalesak, J. Comput. Phys. 31 (1979) 335–362 (FCT).
 
+/// Order in the cell size this operator is built for: the parabolic (QUICKEST) fractional
+/// flux: third order in space and time for a constant speed along the line, where the FCT
+/// limiter is inactive.
+pub const SPACE_ORDER: f64 = 3.0;
+/// Order in the time step (see [`SPACE_ORDER`]).
+pub const TIME_ORDER: f64 = 3.0;
+
 /// Scratch buffers of the remap kernel.
 #[derive(Debug, Default, Clone)]
 pub struct RemapWork {

@@ -92,6 +92,26 @@ impl Scheme {
     pub fn cell_averages(self) -> bool {
         self == Scheme::HighOrder
     }
+
+    /// Order in the cell size the scheme is built for on smooth solutions: `paper` 1 (its
+    /// limiter at extrema and Chang–Cooper's upwinding at large Peclet numbers),
+    /// `high_order` 2 (third-order transport, second-order diffusion and cross term).
+    pub const fn space_order(self) -> f64 {
+        match self {
+            Scheme::Paper => 1.0,
+            Scheme::HighOrder => 2.0,
+        }
+    }
+}
+
+impl Splitting {
+    /// Order in the time step: Lie 1, Strang 2 (smooth problems).
+    pub const fn time_order(self) -> f64 {
+        match self {
+            Splitting::Lie => 1.0,
+            Splitting::Strang => 2.0,
+        }
+    }
 }
 
 /// Operator-splitting order.

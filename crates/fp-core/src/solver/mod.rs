@@ -7,13 +7,18 @@ use std::time::Instant;
 use rayon::prelude::*;
 
 use crate::error::{FpError, Result};
-use crate::frame::{choose_box, initial_box, FrameBox, FrameParams, ShearedModel};
-use crate::grid::{alloc_density, wrap_angle, Axis, Grid};
+use crate::grid::{alloc_density, Grid};
 use crate::layout::Blocking;
 use crate::model::Model;
 use crate::observables::Observables;
 use crate::operator::telegraph::{telegraph_update, InitialRate};
-use crate::scheme::{split_step, CrossScheme, SchemeParams};
+use crate::scheme::{split_step, SchemeParams};
+
+mod initial;
+mod moving;
+
+pub use initial::{gaussian_cell_averages, gaussian_density, initial_gaussian};
+use moving::MovingFrame;
 
 /// Mass in the outermost velocity cells above which the domain is reported too small.
 pub const WALL_MASS_WARNING: f64 = 1e-3;
@@ -146,182 +151,6 @@ impl Diagnostics {
     }
 }
 
-/// A Gaussian with diagonal covariance sampled at the cell centres (periodic angles by
-/// their nearest periodic image of the mean), normalized so `sum p dV = 1`: the initial
-/// condition of the `paper` scheme, whose cell values are point values.
-pub fn gaussian_density(grid: &Grid, mean: [f64; 4], std: [f64; 4]) -> Vec<f64> {
-    gaussian(grid, mean, std, false)
-}
-
-/// The cell averages of a Gaussian with diagonal covariance (periodic angles wrapped),
-/// normalized so `sum p dV = 1`: the initial condition of the `high_order` scheme, whose
-/// cell values are cell averages. Each axis factor is integrated over the cell by
-/// 8-point Gauss–Legendre quadrature on 4 sub-intervals (error far below 1e-12 for cells
-/// up to two standard deviations wide).
-pub fn gaussian_cell_averages(grid: &Grid, mean: [f64; 4], std: [f64; 4]) -> Vec<f64> {
-    gaussian(grid, mean, std, true)
-}
-
-/// [`gaussian_density`] or [`gaussian_cell_averages`] as `scheme` needs.
-pub fn initial_gaussian(
-    grid: &Grid,
-    mean: [f64; 4],
-    std: [f64; 4],
-    scheme: crate::scheme::Scheme,
-) -> Vec<f64> {
-    gaussian(grid, mean, std, scheme.cell_averages())
-}
-
-fn gaussian(grid: &Grid, mean: [f64; 4], std: [f64; 4], averages: bool) -> Vec<f64> {
-    let [_nh, nk, nwh, nwk] = grid.n;
-    let pl = nwh * nwk;
-    // Gauss–Legendre nodes and weights on [-1, 1], 8 points.
-    const X: [f64; 4] = [
-        0.183_434_642_495_649_8,
-        0.525_532_409_916_329,
-        0.796_666_477_413_626_7,
-        0.960_289_856_497_536_3,
-    ];
-    const W: [f64; 4] = [
-        0.362_683_783_378_362,
-        0.313_706_645_877_887_3,
-        0.222_381_034_453_374_5,
-        0.101_228_536_290_376_3,
-    ];
-    let axis_vals = |ax: Axis| -> Vec<f64> {
-        let a = ax as usize;
-        let wrap = a < 2 && grid.periodic[a];
-        let g = |x: f64| -> f64 {
-            let mut dx = x - mean[a];
-            if wrap {
-                dx = wrap_angle(dx);
-            }
-            (-0.5 * (dx / std[a]).powi(2)).exp()
-        };
-        (0..grid.n[a])
-            .map(|j| {
-                if grid.n[a] == 1 {
-                    return 1.0;
-                }
-                if !averages {
-                    return g(grid.centre(ax, j));
-                }
-                const SUB: usize = 4;
-                let h = grid.d[a] / SUB as f64;
-                let mut s = 0.0;
-                for q in 0..SUB {
-                    let c = grid.face(ax, j) + (q as f64 + 0.5) * h;
-                    for k in 0..4 {
-                        s += W[k] * (g(c - 0.5 * h * X[k]) + g(c + 0.5 * h * X[k]));
-                    }
-                }
-                s * 0.5 / SUB as f64
-            })
-            .collect()
-    };
-    let g: Vec<Vec<f64>> = [Axis::ThetaH, Axis::ThetaK, Axis::OmegaH, Axis::OmegaK]
-        .into_iter()
-        .map(axis_vals)
-        .collect();
-    let mut p = alloc_density(grid.cells());
-    if grid.kshear != 0.0 {
-        // Sheared knee velocity (moving frame): `omega_k = v + s omega_h`, so the velocity
-        // factor `g_3(omega_h) g_4(v + s omega_h)` is not a product over the grid axes;
-        // its cell averages are taken by the same Gauss–Legendre rule in both directions.
-        let pw = sheared_velocity_factor(grid, mean, std, averages, &X, &W);
-        p.par_chunks_mut(pl).enumerate().for_each(|(ip, plane)| {
-            let (a, b) = (ip / nk, ip % nk);
-            let ab = g[0][a] * g[1][b];
-            for (v, &w) in plane.iter_mut().zip(&pw) {
-                *v = ab * w;
-            }
-        });
-    } else {
-        p.par_chunks_mut(pl).enumerate().for_each(|(ip, plane)| {
-            let (a, b) = (ip / nk, ip % nk);
-            let ab = g[0][a] * g[1][b];
-            for i in 0..nwh {
-                for j in 0..nwk {
-                    plane[i * nwk + j] = ab * g[2][i] * g[3][j];
-                }
-            }
-        });
-    }
-    let s: f64 = p
-        .par_chunks(pl)
-        .map(|c| c.iter().sum::<f64>())
-        .collect::<Vec<_>>()
-        .iter()
-        .sum();
-    let f = 1.0 / (s * grid.dv());
-    p.par_iter_mut().for_each(|v| *v *= f);
-    p
-}
-
-/// Cell values of `exp(-(w - m_3)^2 / 2 s_3^2 - (v + k w - m_4)^2 / 2 s_4^2)` on the
-/// `(omega_h, v)` plane of a sheared grid (`k = grid.kshear`): centre values, or cell
-/// averages by 8-point Gauss–Legendre on 4 sub-intervals per direction.
-fn sheared_velocity_factor(
-    grid: &Grid,
-    mean: [f64; 4],
-    std: [f64; 4],
-    averages: bool,
-    x: &[f64; 4],
-    w: &[f64; 4],
-) -> Vec<f64> {
-    let (nwh, nwk) = (grid.n[2], grid.n[3]);
-    let k = grid.kshear;
-    let f = |wh: f64, v: f64| -> f64 {
-        let a = (wh - mean[2]) / std[2];
-        let b = (v + k * wh - mean[3]) / std[3];
-        (-0.5 * (a * a + b * b)).exp()
-    };
-    const SUB: usize = 4;
-    // Nodes and weights on [0, 1] of the composite rule.
-    let mut nodes = Vec::with_capacity(8 * SUB);
-    for q in 0..SUB {
-        for i in 0..4 {
-            for sgn in [-1.0, 1.0] {
-                nodes.push((
-                    (q as f64 + 0.5 + sgn * 0.5 * x[i]) / SUB as f64,
-                    w[i] * 0.5 / SUB as f64,
-                ));
-            }
-        }
-    }
-    let mut out = vec![0.0; nwh * nwk];
-    out.par_chunks_mut(nwk).enumerate().for_each(|(i, row)| {
-        for (j, r) in row.iter_mut().enumerate() {
-            if !averages {
-                *r = f(grid.centre(Axis::OmegaH, i), grid.centre(Axis::OmegaK, j));
-                continue;
-            }
-            let (a0, b0) = (grid.face(Axis::OmegaH, i), grid.face(Axis::OmegaK, j));
-            let mut s = 0.0;
-            for &(u, wu) in &nodes {
-                let wh = a0 + u * grid.d[2];
-                for &(t, wt) in &nodes {
-                    s += wu * wt * f(wh, b0 + t * grid.d[3]);
-                }
-            }
-            *r = s;
-        }
-    });
-    out
-}
-
-/// The model as a frame with shear `s` sees it.
-fn frame_model(inner: &Arc<dyn Model>, s: f64) -> Arc<dyn Model> {
-    if s == 0.0 {
-        inner.clone()
-    } else {
-        Arc::new(ShearedModel {
-            inner: inner.clone(),
-            s,
-        })
-    }
-}
-
 /// The splitting solver for one problem: owns the density and advances it.
 pub struct Solver {
     grid: Grid,
@@ -346,21 +175,6 @@ pub struct Solver {
     /// the others are a moving frame's box edges, whose outflow is leak.
     exit_edges: [bool; 4],
     moving: Option<MovingFrame>,
-}
-
-/// State of a moving-frame solve ([`crate::frame`]).
-struct MovingFrame {
-    /// The lab domain: windows, output axes.
-    lab: Grid,
-    params: FrameParams,
-    /// The model in lab coordinates (the solver's `model` is its sheared view).
-    inner: Arc<dyn Model>,
-    /// Frames used so far, `(time from which it is used, box)`; the last is the current
-    /// one (never empty).
-    path: Vec<(f64, FrameBox)>,
-    /// Remap buffers (C order), kept so updates do not allocate.
-    buf: Vec<f64>,
-    spare: Vec<f64>,
 }
 
 /// State of a telegraph (coloured-noise) solve: the rate and the previous density.
@@ -407,106 +221,6 @@ impl Solver {
             exit_edges: [true; 4],
             moving: None,
         }
-    }
-
-    /// A solver on a moving frame over the lab domain `lab`, starting from the Gaussian
-    /// with diagonal covariance `(mean, std)` at `t = 0` ([`crate::frame`]).
-    pub fn moving(
-        lab: Grid,
-        model: Arc<dyn Model>,
-        params: SchemeParams,
-        dt: f64,
-        mean: [f64; 4],
-        std: [f64; 4],
-        frame: FrameParams,
-    ) -> Self {
-        let b = initial_box(&lab, &*model, mean, std, dt, &frame);
-        let grid = b.grid(&lab, frame.n);
-        let p0 = initial_gaussian(&grid, mean, std, params.scheme);
-        let view = frame_model(&model, b.kshear);
-        // The cell aspect ratio follows the density, not the noise: the cross term needs
-        // the lattice stencil to stay positive.
-        let params = SchemeParams {
-            cross: CrossScheme::Lattice,
-            ..params
-        };
-        let mut s = Solver::new(grid, view, params, dt, p0);
-        s.exit_edges = b.exit_edges(&lab);
-        s.moving = Some(MovingFrame {
-            lab,
-            params: frame,
-            inner: model,
-            path: vec![(0.0, b)],
-            buf: Vec::new(),
-            spare: Vec::new(),
-        });
-        s
-    }
-
-    /// The moving frame's boxes so far, `(time from which each is used, box)`; `None` on
-    /// a fixed grid.
-    pub fn frame_path(&self) -> Option<&[(f64, FrameBox)]> {
-        self.moving.as_ref().map(|m| &m.path[..])
-    }
-
-    /// Move to the box chosen from the current moments (no-op when it is unchanged).
-    fn update_frame(&mut self) {
-        let obs = self.observables();
-        let (kshear, lab_grid) = {
-            let m = self.moving.as_ref().unwrap();
-            (self.grid.kshear, m.lab.clone())
-        };
-        let (mean, cov) = crate::frame::to_lab(obs.mean, obs.cov, kshear);
-        let (b, view) = {
-            let m = self.moving.as_ref().unwrap();
-            let horizon = m.params.update_every as f64 * self.dt;
-            let current = m.path.last().map(|(_, b)| *b);
-            let b = choose_box(
-                &lab_grid,
-                &*m.inner,
-                mean,
-                cov,
-                horizon,
-                &m.params,
-                current.as_ref(),
-            );
-            if Some(b) == current {
-                return;
-            }
-            (b, frame_model(&m.inner, b.kshear))
-        };
-        let new_grid = b.grid(&lab_grid, self.grid.n);
-        self.apply_scale();
-        let m = self.moving.as_mut().unwrap();
-        let (mut c, mut spare) = (std::mem::take(&mut m.buf), std::mem::take(&mut m.spare));
-        c.resize(self.p.len(), 0.0);
-        self.blk.to_c_order(&self.p, &mut c);
-        // A telegraph density may be negative: remap it without the positivity limiter.
-        let positive = self.telegraph.is_none();
-        let lost = crate::frame::remap_density_in_place(
-            &self.grid, &new_grid, &mut c, &mut spare, positive,
-        );
-        self.blk.to_blocked(&c, &mut self.p);
-        if let Some(tel) = self.telegraph.as_mut() {
-            self.blk.to_c_order(&tel.v, &mut c);
-            crate::frame::remap_density_in_place(&self.grid, &new_grid, &mut c, &mut spare, false);
-            self.blk.to_blocked(&c, &mut tel.v);
-        }
-        let m = self.moving.as_mut().unwrap();
-        m.buf = c;
-        m.spare = spare;
-        // Restore the mass that fell outside the new box (the leak) at the next read.
-        let kept = self.survival - lost;
-        if lost != 0.0 && kept > 0.0 {
-            self.scale = self.survival / kept;
-        }
-        self.diag.frame_leak_mass += lost;
-        self.diag.frame_updates += 1;
-        self.grid = new_grid;
-        self.model = view;
-        self.exit_edges = b.exit_edges(&lab_grid);
-        let t = self.t;
-        self.moving.as_mut().unwrap().path.push((t, b));
     }
 
     /// Turn this solver into a telegraph-equation solver with correlation time `tau_c`
@@ -587,36 +301,12 @@ impl Solver {
         o
     }
 
-    /// [`observables`](Self::observables) as the lab sees them on a moving frame: moments
-    /// in lab coordinates and marginals remapped onto the lab axes
-    /// ([`crate::frame::observables_to_lab`]); `None` on a fixed grid, where they are
-    /// `frame_obs` itself.
-    pub fn lab_observables(&self, frame_obs: &Observables) -> Option<Observables> {
-        self.moving
-            .as_ref()
-            .map(|m| crate::frame::observables_to_lab(&self.grid, &m.lab, frame_obs))
-    }
-
-    /// The density on the lab grid (C order): [`density`](Self::density) on a fixed
-    /// grid, remapped from the moving frame otherwise.
-    pub fn lab_density(&mut self) -> Vec<f64> {
-        let d = self.density();
-        match &self.moving {
-            None => d,
-            Some(m) => crate::frame::remap_density(&self.grid, &m.lab, &d, true).0,
-        }
-    }
-
     /// Advance one step `dt`.
     ///
     /// # Errors
     /// [`FpError::NonFiniteDensity`] if the density stops being finite.
     pub fn step(&mut self) -> Result<StepInfo> {
-        if let Some(m) = &self.moving {
-            if self.steps > 0 && self.steps % m.params.update_every == 0 {
-                self.update_frame();
-            }
-        }
+        self.update_frame_if_due();
         let info = if self.telegraph.is_some() {
             self.telegraph_step()
         } else {

@@ -1,0 +1,77 @@
+//! `Problem.monte_carlo`: the Euler–Maruyama ensemble, histograms and per-path
+//! variables as NumPy arrays (and `mc.zarr` when asked).
+
+use std::path::PathBuf;
+
+use numpy::ndarray::{ArrayD, IxDyn};
+use numpy::IntoPyArray;
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+
+use crate::errors::{to_py, FpErrorPy};
+use crate::util::{series_list, threads_or_default};
+use crate::Problem_;
+
+pub(crate) fn monte_carlo(
+    this: &Problem_,
+    py: Python<'_>,
+    paths: usize,
+    seed: u64,
+    threads: Option<usize>,
+    out: Option<PathBuf>,
+    substeps: usize,
+) -> PyResult<Py<PyAny>> {
+    let threads = threads_or_default(threads)?;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .map_err(|e| FpErrorPy::new_err(e.to_string()))?;
+    let problem = &this.problem;
+    let r = py
+        .detach(|| fp_core::mc::monte_carlo_with(problem, paths, seed, substeps, Some(&pool)))
+        .map_err(|e| to_py(e, None))?;
+    let summary = fp_core::mc::summarize(problem, &r);
+    if let Some(dir) = &out {
+        fp_io::mc::write_outputs(dir, &this.source, &problem.config, problem, &r, &summary)
+            .map_err(|e| FpErrorPy::new_err(format!("cannot write {}: {e}", dir.display())))?;
+    }
+    let g = &problem.grid;
+    let nt = r.frames.len();
+    let one = g.dofs == fp_core::Dofs::One;
+    let (nh, nk, nwh, nwk) = (g.n[0], g.n[1], g.n[2], g.n[3]);
+    let mut st: [Vec<f64>; 5] = Default::default();
+    for k in 0..nt {
+        let m = r.marginals(g, k);
+        for (a, b) in st.iter_mut().zip(m.iter()) {
+            a.extend_from_slice(b);
+        }
+        if one {
+            st[4].extend(r.joint(g, k));
+        }
+    }
+    let arr = |v: Vec<f64>, shape: Vec<usize>| -> PyResult<ArrayD<f64>> {
+        ArrayD::from_shape_vec(IxDyn(&shape), v).map_err(|e| FpErrorPy::new_err(e.to_string()))
+    };
+    let data = PyDict::new(py);
+    let [pt, ph, pk, pw, pj] = st;
+    if one {
+        data.set_item("p_theta", arr(ph, vec![nt, nh])?.into_pyarray(py))?;
+        data.set_item("p_omega", arr(pw, vec![nt, nwh])?.into_pyarray(py))?;
+        data.set_item("p", arr(pj, vec![nt, nh, nwh])?.into_pyarray(py))?;
+    } else {
+        data.set_item("p_theta", arr(pt, vec![nt, nh, nk])?.into_pyarray(py))?;
+        data.set_item("p_theta_h", arr(ph, vec![nt, nh])?.into_pyarray(py))?;
+        data.set_item("p_theta_k", arr(pk, vec![nt, nk])?.into_pyarray(py))?;
+        data.set_item("p_omega", arr(pw, vec![nt, nwh, nwk])?.into_pyarray(py))?;
+    }
+    let d = PyDict::new(py);
+    d.set_item("data", data)?;
+    d.set_item("series", series_list(py, fp_io::mc::path_series(&r, one))?)?;
+    let times: Vec<f64> = r.frames.iter().map(|f| f.t).collect();
+    d.set_item("times", times.into_pyarray(py))?;
+    d.set_item(
+        "summary",
+        serde_json::to_string(&summary).map_err(|e| FpErrorPy::new_err(e.to_string()))?,
+    )?;
+    Ok(d.into_any().unbind())
+}
