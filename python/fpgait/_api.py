@@ -284,43 +284,8 @@ def monte_carlo(
     raw = prob._inner.monte_carlo(
         paths, seed=seed, threads=threads, out=None if out is None else str(out), substeps=substeps
     )
-    two_dof = len(prob.shape) == 4
-    grid_like = {"dims": ["theta_h", "theta_k", "omega_h", "omega_k"] if two_dof else ["theta", "omega"]}
-    centres = _centres(prob)
-    ds = _dataset(
-        {
-            "dims": grid_like["dims"],
-            "coords": {**centres, "time": raw["times"]},
-            "data": raw["data"],
-            "series": raw["series"],
-            "attrs": json.dumps({"method": "euler_maruyama", "paths": paths, "seed": seed}),
-        }
-    )
+    ds = _dataset({**raw, "attrs": json.dumps({"method": "euler_maruyama", "paths": paths, "seed": seed})})
     return MonteCarlo(ds, json.loads(raw["summary"]))
-
-
-def _centres(prob: Problem) -> dict:
-    """Cell centres per axis of a problem's grid (rad, rad/s), from its config."""
-    cfg = tomllib.loads(prob.config_toml)
-    g = cfg["grid"]
-    n = g["n"]
-    out = {}
-    if len(n) == 4:
-        spans = {
-            "theta_h": g.get("theta_h", [-np.pi, np.pi]),
-            "theta_k": g.get("theta_k", [-np.pi, np.pi]),
-            "omega_h": g["omega_h"],
-            "omega_k": g["omega_k"],
-        }
-        names = ["theta_h", "theta_k", "omega_h", "omega_k"]
-    else:
-        spans = {"theta": g.get("theta", [-np.pi, np.pi]), "omega": g["omega"]}
-        names = ["theta", "omega"]
-    for name, m in zip(names, n):
-        lo, hi = spans[name]
-        d = (hi - lo) / m
-        out[name] = lo + (np.arange(m) + 0.5) * d
-    return out
 
 
 def peclet_plane(config, theta_h: float, theta_k: float = 0.0, /, *, tables=None) -> dict:

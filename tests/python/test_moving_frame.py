@@ -72,3 +72,21 @@ def test_frame_keys_need_the_moving_frame():
     bad = MOVING.read_text().replace('frame = "moving"', 'frame = "moving"\nframe_span = 0.5')
     with pytest.raises(fpgait.ConfigError, match=r"grid\.frame_span.*\[2, 20\]"):
         fpgait.check(bad)
+
+
+def test_monte_carlo_of_a_moving_frame_config_is_on_the_lab_output_axes():
+    # The histograms are on the lab axes of `grid.frame_output_n`, not on `grid.n`.
+    text = MOVING.read_text().replace('frame = "moving"', 'frame = "moving"\nframe_output_n = [16, 20, 12, 14]')
+    mc = fpgait.monte_carlo(text, paths=500, seed=1, threads=1)
+    ds = mc.to_xarray()
+    assert dict(ds.sizes) == {
+        "time": ds.sizes["time"],
+        "theta_h": 16,
+        "theta_k": 20,
+        "omega_h": 12,
+        "omega_k": 14,
+        "path": 500,
+    }
+    sol = fpgait.solve(text, threads=1).to_xarray()
+    for axis in ("theta_h", "theta_k", "omega_h", "omega_k"):
+        np.testing.assert_array_equal(ds[axis].values, sol[axis].values)

@@ -9,7 +9,7 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
 use crate::errors::{to_py, FpErrorPy};
-use crate::util::{series_list, threads_or_default};
+use crate::util::{series_list, set_grid_coords, threads_or_default};
 use crate::Problem_;
 
 pub(crate) fn monte_carlo(
@@ -67,8 +67,7 @@ pub(crate) fn monte_carlo(
     let d = PyDict::new(py);
     d.set_item("data", data)?;
     d.set_item("series", series_list(py, fp_io::mc::path_series(&r, one))?)?;
-    let times: Vec<f64> = r.frames.iter().map(|f| f.t).collect();
-    d.set_item("times", times.into_pyarray(py))?;
+    set_grid_coords(py, &d, g, r.frames.iter().map(|f| f.t).collect())?;
     d.set_item(
         "summary",
         serde_json::to_string(&summary).map_err(|e| FpErrorPy::new_err(e.to_string()))?,

@@ -9,10 +9,10 @@ use fp_core::FpError;
 use numpy::ndarray::{ArrayD, IxDyn};
 use numpy::IntoPyArray;
 use pyo3::prelude::*;
-use pyo3::types::{PyDict, PyList};
+use pyo3::types::PyDict;
 
 use crate::errors::{to_py, FpErrorPy};
-use crate::util::{series_list, threads_or_default};
+use crate::util::{series_list, set_grid_coords, threads_or_default};
 use crate::Problem_;
 
 /// One saved frame as arrays: `p_theta`, `p_theta_h`, `p_theta_k`, `p_omega`, and the full
@@ -116,7 +116,6 @@ pub(crate) fn solve(
         ArrayD::from_shape_vec(IxDyn(&full), data).ok()
     };
     let d = PyDict::new(py);
-    let dims = fp_io::dims(g);
     let (nh, nk, nwh, nwk) = (g.n[0], g.n[1], g.n[2], g.n[3]);
     let vars: Vec<(&str, Option<ArrayD<f64>>)> = match g.dofs {
         fp_core::Dofs::Two => vec![
@@ -151,22 +150,7 @@ pub(crate) fn solve(
         None => Vec::new(),
     };
     d.set_item("series", series_list(py, series)?)?;
-    let axes: Vec<fp_core::Axis> = match g.dofs {
-        fp_core::Dofs::Two => vec![
-            fp_core::Axis::ThetaH,
-            fp_core::Axis::ThetaK,
-            fp_core::Axis::OmegaH,
-            fp_core::Axis::OmegaK,
-        ],
-        fp_core::Dofs::One => vec![fp_core::Axis::ThetaH, fp_core::Axis::OmegaH],
-    };
-    let coords = PyDict::new(py);
-    for (name, ax) in dims.iter().zip(axes) {
-        coords.set_item(*name, g.centres(ax).into_pyarray(py))?;
-    }
-    coords.set_item("time", times.into_pyarray(py))?;
-    d.set_item("coords", coords)?;
-    d.set_item("dims", PyList::new(py, &dims)?)?;
+    set_grid_coords(py, &d, g, times)?;
     d.set_item("summary", serde_json::to_string(&summary_json).unwrap())?;
     d.set_item("attrs", serde_json::to_string(&attrs).unwrap())?;
     Ok(d.into_any().unbind())

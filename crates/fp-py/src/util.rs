@@ -2,7 +2,7 @@
 
 use numpy::IntoPyArray;
 use pyo3::prelude::*;
-use pyo3::types::PyList;
+use pyo3::types::{PyDict, PyList};
 
 use crate::errors::ConfigError;
 
@@ -49,4 +49,28 @@ pub(crate) fn json_to_py(py: Python<'_>, v: &serde_json::Value) -> PyResult<Py<P
     Ok(json
         .call_method1("loads", (serde_json::to_string(v).unwrap(),))?
         .unbind())
+}
+
+/// `d["coords"]` (cell centres per axis of `g` and `time`) and `d["dims"]` (the axis names
+/// of the stores, [`fp_io::dims`]): the coordinates of the dataset Python builds.
+pub(crate) fn set_grid_coords(
+    py: Python<'_>,
+    d: &Bound<'_, PyDict>,
+    g: &fp_core::Grid,
+    times: Vec<f64>,
+) -> PyResult<()> {
+    use fp_core::Axis;
+    let axes: &[Axis] = match g.dofs {
+        fp_core::Dofs::Two => &[Axis::ThetaH, Axis::ThetaK, Axis::OmegaH, Axis::OmegaK],
+        fp_core::Dofs::One => &[Axis::ThetaH, Axis::OmegaH],
+    };
+    let dims = fp_io::dims(g);
+    let coords = PyDict::new(py);
+    for (name, &ax) in dims.iter().zip(axes) {
+        coords.set_item(*name, g.centres(ax).into_pyarray(py))?;
+    }
+    coords.set_item("time", times.into_pyarray(py))?;
+    d.set_item("coords", coords)?;
+    d.set_item("dims", PyList::new(py, &dims)?)?;
+    Ok(())
 }
