@@ -161,14 +161,7 @@ pub(crate) fn peclet_along(
     py: Python<'_>,
     states: PyReadonlyArrayDyn<f64>,
 ) -> PyResult<Py<PyAny>> {
-    let a = states.as_array();
-    if a.ndim() != 2 || a.shape()[1] != 4 {
-        return Err(ConfigError::new_err(format!(
-            "`states` must have shape (n, 4), got {:?}",
-            a.shape()
-        )));
-    }
-    let xs: Vec<[f64; 4]> = a.outer_iter().map(|r| [r[0], r[1], r[2], r[3]]).collect();
+    let xs = states_4(&states)?;
     let w = fp_core::peclet::peclet_along(&this.problem, &xs);
     let flat: Vec<f64> = w.iter().flat_map(|v| v.iter().copied()).collect();
     Ok(ArrayD::from_shape_vec(IxDyn(&[xs.len(), 2]), flat)
@@ -183,19 +176,12 @@ pub(crate) fn evaluate(
     py: Python<'_>,
     states: PyReadonlyArrayDyn<f64>,
 ) -> PyResult<Py<PyAny>> {
-    let a = states.as_array();
-    if a.ndim() != 2 || a.shape()[1] != 4 {
-        return Err(ConfigError::new_err(format!(
-            "`states` must have shape (n, 4), got {:?}",
-            a.shape()
-        )));
-    }
-    let n = a.shape()[0];
+    let xs = states_4(&states)?;
+    let n = xs.len();
     let m = &this.problem.model;
     let mut acc = Vec::with_capacity(2 * n);
     let mut dif = Vec::with_capacity(3 * n);
-    for r in a.outer_iter() {
-        let x = [r[0], r[1], r[2], r[3]];
+    for &x in &xs {
         acc.extend_from_slice(&m.accel(x));
         let d = m.diffusion(x);
         dif.extend_from_slice(&[d.d33, d.d34, d.d44]);
@@ -248,4 +234,16 @@ pub(crate) fn two_link_parameters(this: &Problem_, py: Python<'_>) -> PyResult<P
         "torque_std": torque,
     });
     json_to_py(py, &v)
+}
+
+/// The rows of a `(n, 4)` state array, or a `ConfigError` naming the shape it has.
+fn states_4(states: &PyReadonlyArrayDyn<f64>) -> PyResult<Vec<[f64; 4]>> {
+    let a = states.as_array();
+    if a.ndim() != 2 || a.shape()[1] != 4 {
+        return Err(ConfigError::new_err(format!(
+            "`states` must have shape (n, 4), got {:?}",
+            a.shape()
+        )));
+    }
+    Ok(a.outer_iter().map(|r| [r[0], r[1], r[2], r[3]]).collect())
 }
