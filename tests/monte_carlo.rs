@@ -8,6 +8,10 @@ use fp_core::mc::{monte_carlo, summarize};
 use fp_core::model::linear::LinearModel;
 
 fn config(n: usize, scheme: &str, t_end: f64, dt: f64) -> Config {
+    config_with_noise(n, scheme, t_end, dt, "kind = \"white\"")
+}
+
+fn config_with_noise(n: usize, scheme: &str, t_end: f64, dt: f64, noise: &str) -> Config {
     Config::from_toml_str(&format!(
         r#"
 [grid]
@@ -21,7 +25,7 @@ kind = "linear"
 stiffness = [4.0, 2.25]
 damping = [0.8, 0.5]
 [noise]
-kind = "white"
+{noise}
 diffusion = [[0.4, 0.1], [0.1, 0.3]]
 [initial]
 kind = "gaussian"
@@ -259,4 +263,118 @@ fn substeps_are_the_finer_step_and_reduce_the_bias() {
     let (e1, e10) = (err(1), err(10));
     eprintln!("EM variance error at dt = 0.05: {e1:.4}; with 10 substeps: {e10:.4}");
     assert!(e10 < 0.5 * e1, "{e1} -> {e10}");
+}
+
+/// Exact covariance of the linear oscillator driven by Ornstein–Uhlenbeck noise: the
+/// augmented state `y = (theta, omega, eta)` (6D) is linear, `dy = A y dt + G dW` with
+/// `d omega = (A_x x + L eta) dt`, `d eta = -eta / tau dt + dW / tau`; its covariance
+/// obeys `S' = A S + S A^T + G G^T`, integrated here by RK4 (`h = 1e-4`).
+fn colored_exact_cov(
+    p: &fp_core::problem::Problem,
+    d: [[f64; 2]; 2],
+    tau: f64,
+    t: f64,
+) -> [[f64; 6]; 6] {
+    type M = [[f64; 6]; 6];
+    let ax = LinearModel::reference_oscillator().drift_matrix();
+    let l11 = (2.0 * d[0][0]).sqrt();
+    let l21 = 2.0 * d[0][1] / l11;
+    let l22 = (2.0 * d[1][1] - l21 * l21).sqrt();
+    let mut a: M = [[0.0; 6]; 6];
+    for i in 0..4 {
+        for j in 0..4 {
+            a[i][j] = ax[i][j];
+        }
+    }
+    a[2][4] = l11;
+    a[3][4] = l21;
+    a[3][5] = l22;
+    a[4][4] = -1.0 / tau;
+    a[5][5] = -1.0 / tau;
+    let q = 1.0 / (tau * tau);
+    let f = |s: &M| -> M {
+        let mut ds = [[0.0; 6]; 6];
+        for i in 0..6 {
+            for j in 0..6 {
+                let mut v = if i == j && i >= 4 { q } else { 0.0 };
+                for k in 0..6 {
+                    v += a[i][k] * s[k][j] + s[i][k] * a[j][k];
+                }
+                ds[i][j] = v;
+            }
+        }
+        ds
+    };
+    let mut s: M = [[0.0; 6]; 6];
+    for i in 0..4 {
+        s[i][i] = p.initial_std[i] * p.initial_std[i];
+    }
+    s[4][4] = 0.5 / tau;
+    s[5][5] = 0.5 / tau;
+    let h = 1e-4;
+    let steps = (t / h).round() as usize;
+    let add = |s: &M, k: &M, c: f64| -> M {
+        let mut o = *s;
+        for i in 0..6 {
+            for j in 0..6 {
+                o[i][j] += c * k[i][j];
+            }
+        }
+        o
+    };
+    for _ in 0..steps {
+        let k1 = f(&s);
+        let k2 = f(&add(&s, &k1, 0.5 * h));
+        let k3 = f(&add(&s, &k2, 0.5 * h));
+        let k4 = f(&add(&s, &k3, h));
+        for i in 0..6 {
+            for j in 0..6 {
+                s[i][j] += h / 6.0 * (k1[i][j] + 2.0 * k2[i][j] + 2.0 * k3[i][j] + k4[i][j]);
+            }
+        }
+    }
+    s
+}
+
+/// `noise.kind = "colored"`: the ensemble is the Ornstein–Uhlenbeck-driven SDE. Its
+/// variances match the exact augmented-state covariance (and differ clearly from the
+/// white-noise ones), and the ensemble is the same on 1 and 2 threads.
+#[test]
+fn colored_noise_ensemble_matches_the_ou_driven_oscillator() {
+    let (t_end, dt, tau) = (0.6, 0.002, 0.25);
+    let noise = format!("kind = \"colored\"\ntau_c = {tau}");
+    let p = config_with_noise(8, "paper", t_end, dt, &noise)
+        .build(std::path::Path::new("."))
+        .unwrap();
+    assert!(p.telegraph.is_some());
+    let n = 100_000;
+    let r = monte_carlo(&p, n, 3, None).unwrap();
+    let f = r.frames.last().unwrap();
+    let se = colored_exact_cov(&p, [[0.4, 0.1], [0.1, 0.3]], tau, t_end);
+    let (_, white) = exact_moments(&p, t_end);
+    for i in 0..4 {
+        let rel = (f.cov[i][i] - se[i][i]) / se[i][i];
+        // Statistical error 4 sqrt(2/n) = 1.8 %, plus the Euler step (h / tau = 0.8 %
+        // of the correlation time): under 1 % here.
+        assert!(
+            rel.abs() < 0.03,
+            "variance {i}: {} vs exact {} ({rel:+.4})",
+            f.cov[i][i],
+            se[i][i]
+        );
+        eprintln!(
+            "var {i}: mc {:.5} colored exact {:.5} white exact {:.5}",
+            f.cov[i][i], se[i][i], white[i][i]
+        );
+    }
+    // The coloured velocity variances are well below the white ones at this tau_c.
+    assert!(
+        se[3][3] < 0.85 * white[3][3],
+        "{} vs {}",
+        se[3][3],
+        white[3][3]
+    );
+    let b = monte_carlo(&p, 4096, 3, Some(&pool(2))).unwrap();
+    let a = monte_carlo(&p, 4096, 3, Some(&pool(1))).unwrap();
+    assert_eq!(a.functionals.theta_k_max, b.functionals.theta_k_max);
 }

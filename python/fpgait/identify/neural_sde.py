@@ -6,7 +6,7 @@ Model (the same one ``fp-core`` evaluates natively as ``model.kind = "mlp"``, se
     d theta = omega dt
     d omega = [a_prior(x; u) + g(z) s_a * N_a(z)] dt + B(x) dW,     z = (x - mean) / std
     g(z)    = exp(-1/2 sum_i max(0, |z_i| - r)^2)
-    B       = s_b [[softplus(n0), 0], [n1, softplus(n2)]],  (n0, n1, n2) = N_b(z),  D = 1/2 B B^T
+    B       = diag(c) s_b [[softplus(n0), 0], [n1, softplus(n2)]],  (n0, n1, n2) = N_b(z),  D = 1/2 B B^T
 
 ``a_prior`` is the two-link pendulum (docs/method.md, "The model") with the prior's
 parameters; ``N_a`` and ``N_b`` are tanh MLPs. The last drift layer starts at zero, so training starts from the
@@ -142,6 +142,7 @@ class NeuralSDE(nn.Module):
         drift_scale=(10.0, 10.0),
         diffusion_scale=1.0,
         gate_radius=3.0,
+        diffusion_gain=(1.0, 1.0),
     ):
         super().__init__()
         self.prior = prior
@@ -155,6 +156,7 @@ class NeuralSDE(nn.Module):
         self.drift_scale = [float(v) for v in drift_scale]
         self.diffusion_scale = float(diffusion_scale)
         self.gate_radius = float(gate_radius)
+        self.diffusion_gain = [float(v) for v in diffusion_gain]
         self.drift_hidden, self.diffusion_hidden = list(drift_hidden), list(diffusion_hidden)
 
     def _z(self, x: Tensor, u: Tensor) -> Tensor:
@@ -174,8 +176,9 @@ class NeuralSDE(nn.Module):
         """``(l11, l21, l22)`` of ``B``; ``D = 1/2 B B^T``."""
         n = self.diffusion(self._z(x, u))
         s = self.diffusion_scale
+        ch, ck = self.diffusion_gain
         sp = nn.functional.softplus
-        return s * sp(n[..., 0]), s * n[..., 1], s * sp(n[..., 2])
+        return ch * s * sp(n[..., 0]), ck * s * n[..., 1], ck * s * sp(n[..., 2])
 
     def diffusion_matrix(self, x: Tensor, u: Tensor) -> Tensor:
         """``(D33, D34, D44)``."""
@@ -231,6 +234,7 @@ def _dataset(tel: Telemetry) -> dict:
     return {
         "x0": x[i0],
         "x1": x[i1],
+
         "u": tel.valve[i0],
         "dt": tel.time[i1] - tel.time[i0],
         "swing": swing,
@@ -265,6 +269,7 @@ def nll_terms(
     transition: str = "linearized",
 ) -> Tensor:
     """Per-transition Gaussian negative log-likelihood of one sampled step.
+
 
     ``"euler"``: the Euler–Maruyama transition ``N(a dt, G dt)``, ``G = B B^T``. Its mean and
     covariance are biased by ``O(J dt)`` where the velocity Jacobian ``J = da/d omega`` is
@@ -485,9 +490,31 @@ def train(
     )
 
 
-def export(model: NeuralSDE, path: str | Path, *, valve: float, training: dict | None = None) -> tuple[Path, Path]:
-    """Write ``path`` (safetensors, float64) and ``path.with_suffix('.json')`` (the
-    description ``fp-core`` reads)."""
+class _PriorModel:
+    """A prior with the ``accel(x, u)`` interface of :class:`NeuralSDE`."""
+
+    def __init__(self, prior: TwoLinkPrior) -> None:
+        self.prior = prior
+
+    def accel(self, x: Tensor, u: Tensor) -> Tensor:
+        return self.prior(x, u)
+
+
+def prior_as_model(prior: TwoLinkPrior) -> _PriorModel:
+    """``prior`` behind the ``accel(x, u)`` interface the residual tools take."""
+    return _PriorModel(prior)
+
+
+def export(
+    model: NeuralSDE,
+    path: str | Path,
+    *,
+    valve: float,
+    training: dict | None = None,
+    description: str | Path | None = None,
+) -> tuple[Path, Path]:
+    """Write ``path`` (safetensors, float64) and the description ``fp-core`` reads
+    (``description``, default ``path.with_suffix('.json')``)."""
     from safetensors.torch import save_file
 
     path = Path(path)
@@ -511,21 +538,22 @@ def export(model: NeuralSDE, path: str | Path, *, valve: float, training: dict |
         "drift_scale": model.drift_scale,
         "diffusion_scale": model.diffusion_scale,
         "gate_radius": model.gate_radius,
+        "diffusion_gain": model.diffusion_gain,
         "valve": float(valve),
         "prior": model.prior.params,
         "training": training or {},
     }
-    jpath = path.with_suffix(".json")
+    jpath = Path(description) if description is not None else path.with_suffix(".json")
     jpath.write_text(json.dumps(desc, indent=2))
     return path, jpath
 
 
-def load(path: str | Path) -> NeuralSDE:
+def load(path: str | Path, description: str | Path | None = None) -> NeuralSDE:
     """Read an exported model back into PyTorch."""
     from safetensors.torch import load_file
 
     path = Path(path)
-    desc = json.loads(path.with_suffix(".json").read_text())
+    desc = json.loads(Path(description or path.with_suffix(".json")).read_text())
     tensors = load_file(str(path))
     hidden = lambda name: [tensors[f"{p}.weight"].shape[0] for p in desc[name]["layers"][:-1]]  # noqa: E731
     m = NeuralSDE(
@@ -537,6 +565,7 @@ def load(path: str | Path) -> NeuralSDE:
         drift_scale=desc["drift_scale"],
         diffusion_scale=desc["diffusion_scale"],
         gate_radius=desc["gate_radius"],
+        diffusion_gain=desc.get("diffusion_gain", (1.0, 1.0)),
     )
     state = m.state_dict()
     state.update({k: v.to(DTYPE) for k, v in tensors.items()})
@@ -553,17 +582,33 @@ def simulate(
     dt: float,
     substeps: int,
     gen: torch.Generator,
+    tau_c: float | None = None,
 ) -> Tensor:
     """Euler–Maruyama paths of ``d omega = a dt + B dW`` from ``x0`` ``(n, 4)``, valve
-    ``u`` ``(n,)``: returns ``(steps + 1, n, 4)`` at the output interval ``dt``."""
+    ``u`` ``(n,)``: returns ``(steps + 1, n, 4)`` at the output interval ``dt``.
+
+    With ``tau_c``, the noise is coloured as ``fpgait mc`` simulates it: the force
+    ``B eta`` with ``eta`` an Ornstein–Uhlenbeck process, ``d eta = -eta / tau_c dt +
+    dW / tau_c``, started stationary and advanced exactly (docs/method.md, "Coloured
+    noise")."""
     h = dt / substeps
     steps = int(round(t_end / dt))
     x = x0.clone()
     out = [x.clone()]
+    if tau_c is not None:
+        rho = math.exp(-h / tau_c)
+        s_eta = math.sqrt(0.5 / tau_c)
+        eta = s_eta * torch.randn((len(x), 2), dtype=DTYPE, generator=gen)
     for _ in range(steps):
         for _ in range(substeps):
             e = torch.randn((len(x), 2), dtype=DTYPE, generator=gen)
-            x = em_step(x, model_accel(x, u), model_chol(x, u), h, e)
+            if tau_c is None:
+                x = em_step(x, model_accel(x, u), model_chol(x, u), h, e)
+            else:
+                l11, l21, l22 = model_chol(x, u)
+                f = torch.stack([l11 * eta[:, 0], l21 * eta[:, 0] + l22 * eta[:, 1]], dim=-1)
+                x = torch.cat([x[:, :2] + x[:, 2:] * h, x[:, 2:] + (model_accel(x, u) + f) * h], dim=-1)
+                eta = rho * eta + s_eta * math.sqrt(1 - rho * rho) * e
         out.append(x.clone())
     return torch.stack(out)
 

@@ -37,6 +37,14 @@ kind = "white"
 torque_std = [0.5, 0.25]
 """
 
+
+def colored_truth(tau_c: float, truth_toml: str = TRUTH_TOML) -> str:
+    """``truth_toml`` with its torque noise coloured: an Ornstein–Uhlenbeck force of
+    correlation time ``tau_c`` (s) and the same intensity."""
+    if 'kind = "white"' not in truth_toml:
+        raise ValueError("the truth's [noise] must be white to be coloured")
+    return truth_toml.replace('kind = "white"', f'kind = "colored"\ntau_c = {float(tau_c)!r}')
+
 #: A "textbook" prior for identification: the same segments, generic joint damping, no
 #: valve dependence. The network learns the difference.
 PRIOR_TOML = """\
@@ -92,13 +100,24 @@ def synthesize(
     velocity_noise_std=0.005,
     seed=0,
     truth_toml: str = TRUTH_TOML,
+    tau_c: float | None = None,
+    toe_off_std=None,
 ) -> Telemetry:
-    """Generate the telemetry (one trial per speed x valve condition)."""
+    """Generate the telemetry (one trial per speed x valve condition). ``tau_c``: the
+    torque noise is coloured with that correlation time (:func:`colored_truth`);
+    ``toe_off_std``: the stride-to-stride spread of the toe-off state (default
+    :data:`TOE_OFF_STD`)."""
     import torch
 
     from .neural_sde import DTYPE, TwoLinkPrior, prior_cholesky, simulate
 
+    if tau_c is not None:
+        truth_toml = colored_truth(tau_c, truth_toml)
+    spread = TOE_OFF_STD if toe_off_std is None else np.asarray(toe_off_std, dtype=float)
     truth = resolve_two_link(truth_toml)
+    truth_tau = tomllib.loads(truth_toml).get("noise", {}).get("tau_c")
+    if truth_tau is not None:
+        truth["tau_c"] = float(truth_tau)
     prior = TwoLinkPrior(truth["model"])
     chol = prior_cholesky(prior, truth["torque_std"])
     rng = np.random.default_rng(seed)
@@ -110,7 +129,7 @@ def synthesize(
         for u in valves:
             n_sw = int(round(swing_duration(v) / dt))
             n_st = int(round(stance_duration(v) / dt))
-            x0 = toe_off_mean(v) + TOE_OFF_STD * rng.standard_normal((strides + 1, 4))
+            x0 = toe_off_mean(v) + spread * rng.standard_normal((strides + 1, 4))
             paths = simulate(
                 prior,
                 chol,
@@ -120,6 +139,7 @@ def synthesize(
                 dt,
                 substeps,
                 gen,
+                tau_c=truth.get("tau_c"),
             ).numpy()
             t = 0.0
             for s in range(strides):
@@ -175,6 +195,7 @@ def synthesize(
         "valves": list(valves),
         "strides_per_condition": strides,
         "seed": seed,
+        "toe_off_std": [float(v) for v in spread],
     }
     trial_arr = c["trial"].astype(np.int64)
     return Telemetry(
@@ -193,13 +214,17 @@ def synthesize(
     )
 
 
-def write(out: str | Path, **kwargs) -> Path:
-    """Synthesize and write ``out/telemetry.csv`` (+ ``truth.toml``, ``prior.toml``)."""
+def write(out: str | Path, *, gyro: bool = True, **kwargs) -> Path:
+    """Synthesize and write ``out/telemetry.csv`` (+ ``truth.toml``, ``prior.toml``).
+    ``gyro=False`` leaves the rate columns out, as from a motion-capture lab: readers then
+    differentiate the angles."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     tel = synthesize(**kwargs)
+    if not gyro:
+        tel.metadata["velocity_noise_std"] = None
     path = out / "telemetry.csv"
-    write_csv(tel, path)
+    write_csv(tel, path, rates=gyro)
     (out / "truth.toml").write_text(tel.metadata["truth_toml"])
     (out / "prior.toml").write_text(PRIOR_TOML)
     (out / "prior_1dof.toml").write_text(PRIOR_1DOF_TOML)

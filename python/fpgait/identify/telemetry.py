@@ -1,4 +1,5 @@
-"""Gait telemetry in: schema, readers (CSV, Parquet, OpenSim ``.mot``/``.sto``), velocity
+"""Gait telemetry in: schema, readers (CSV, Parquet, OpenSim ``.mot``/``.sto``, C3D in
+:mod:`fpgait.identify.c3d`), velocity
 estimation and swing/stance segmentation.
 
 Schema (one row per sample; CSV or Parquet, column names case-sensitive):
@@ -504,20 +505,40 @@ def read_opensim(
     )
 
 
-def read_telemetry(path: str | Path, **kwargs) -> Telemetry:
-    """Read telemetry by extension: ``.csv``/``.parquet`` (:func:`read_table`) or
-    ``.mot``/``.sto`` (:func:`read_opensim`)."""
-    suffix = Path(path).suffix.lower()
+def read_telemetry(path, **kwargs) -> Telemetry:
+    """Read telemetry by extension: ``.csv``/``.parquet`` (:func:`read_table`),
+    ``.mot``/``.sto`` (:func:`read_opensim`) or ``.c3d``
+    (:func:`fpgait.identify.c3d.read_c3d`; a list of C3D files is read as one telemetry,
+    a trial per file and side)."""
+    if isinstance(path, (list, tuple)):
+        if not path:
+            raise TelemetryError("no telemetry file given")
+        if not all(Path(p).suffix.lower() == ".c3d" for p in path):
+            raise TelemetryError(f"several files are read together only as C3D files; got {[str(p) for p in path]}")
+        suffix = ".c3d"
+    else:
+        suffix = Path(path).suffix.lower()
+    if suffix == ".c3d":
+        from .c3d import read_c3d
+
+        unknown = set(kwargs) - {"sides", "valve", "speed", "window_s"}
+        if unknown:
+            raise TelemetryError(f"{sorted(unknown)}: not options of the C3D reader (sides, valve, speed, window_s)")
+        return read_c3d(path, **kwargs)
     if suffix in (".mot", ".sto"):
         return read_opensim(path, **kwargs)
     return read_table(path, **kwargs)
 
 
-def write_csv(tel: Telemetry, path: str | Path, metadata: Mapping | None = None) -> None:
-    """Write telemetry in the schema, with a ``# fpgait-metadata:`` JSON first line."""
+def write_csv(tel: Telemetry, path: str | Path, metadata: Mapping | None = None, *, rates: bool = True) -> None:
+    """Write telemetry in the schema, with a ``# fpgait-metadata:`` JSON first line;
+    ``rates=False`` leaves the angular-velocity columns out."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     meta = dict(tel.metadata if metadata is None else metadata)
+    frame = tel.to_frame()
+    if not rates:
+        frame = frame.drop(columns=list(RATES))
     with open(path, "w", encoding="utf-8") as f:
         f.write("# fpgait-metadata: " + json.dumps(meta) + "\n")
-        tel.to_frame().to_csv(f, index=False, float_format="%.8g")
+        frame.to_csv(f, index=False, float_format="%.8g")

@@ -151,7 +151,7 @@ def train_from_config(
             tc_fields[k] = tuple(net[k])
     if "gate_radius" in net:
         tc_fields["gate_radius"] = float(net["gate_radius"])
-    vn = data.get("velocity_noise_std", tel.metadata.get("velocity_noise_std", 0.0))
+    vn = data.get("velocity_noise_std", tel.metadata.get("velocity_noise_std")) or 0.0
     tc_fields["velocity_noise_std"] = float(vn)
     if epochs is not None:
         tc_fields["epochs"] = int(epochs)

@@ -1,6 +1,16 @@
 //! The stepping kernel: Euler–Maruyama paths of one block, with the boundary treatment
 //! of the FP domain (periodic angles wrapped, windows absorbing with the exit time kept,
 //! velocity walls reflecting), counted into the block's histograms at the saved times.
+//!
+//! **Coloured noise** (`noise.kind = "colored"`): the force is `L(x) eta` with `L L^T = 2 D(x)`
+//! and `eta` a 2D Ornstein–Uhlenbeck process of correlation time `tau_c`,
+//! `d eta = -eta / tau_c dt + dW / tau_c` (stationary covariance `I / (2 tau_c)`, so the
+//! force's autocovariance is `(D / tau_c) exp(-|s| / tau_c)` and tends to white noise of
+//! diffusion `D` as `tau_c -> 0`). `eta` starts stationary and is advanced exactly,
+//! `eta <- rho eta + sqrt((1 - rho^2) / (2 tau_c)) z`, `rho = exp(-h / tau_c)`; the
+//! velocities take `omega += (a + L eta) h` (weak order 1; the step `h` should be a small
+//! fraction of `tau_c`). This is the SDE the telegraph equation approximates
+//! (docs/method.md, "Coloured noise").
 
 use crate::error::{FpError, Result};
 use crate::grid::{wrap_angle, Axis};
@@ -48,12 +58,23 @@ pub(super) fn run_block(
         grid.periodic[a]
             || (x >= grid.lo[a] && x < grid.hi(if a == 0 { Axis::ThetaH } else { Axis::ThetaK }))
     };
+    // Coloured noise: (rho, the stationary std of eta, the innovation std) per step.
+    let ou = problem.telegraph.map(|(tau, _)| {
+        let rho = (-dt / tau).exp();
+        let var = 0.5 / tau;
+        (rho, var.sqrt(), (var * (1.0 - rho * rho)).sqrt())
+    });
     for path in range {
         let mut rng = path_rng(seed, path);
         let mut x = [0.0f64; 4];
         let (z0, z1) = normal_pair(&mut rng);
         let (z2, z3) = normal_pair(&mut rng);
         let z = [z0, z1, z2, z3];
+        let mut eta = [0.0f64; 2];
+        if let Some((_, s0, _)) = ou {
+            let (e0, e1) = normal_pair(&mut rng);
+            eta = [s0 * e0, s0 * e1];
+        }
         for a in 0..4 {
             if grid.n[a] > 1 {
                 x[a] = problem.initial_mean[a] + problem.initial_std[a] * z[a];
@@ -97,12 +118,22 @@ pub(super) fn run_block(
                     let l21 = if l11 > 0.0 { 2.0 * d.d34 / l11 } else { 0.0 };
                     let l22 = (2.0 * d.d44 - l21 * l21).max(0.0).sqrt();
                     let (n1, n2) = normal_pair(&mut rng);
+                    // The noise increments: white `L sqrt(h) z`, or coloured `L eta h`
+                    // (eta then advanced exactly by its own normals `z`).
+                    let (f1, f2) = match ou {
+                        None => (sq * l11 * n1, sq * (l21 * n1 + l22 * n2)),
+                        Some((rho, _, s1)) => {
+                            let f = (dt * l11 * eta[0], dt * (l21 * eta[0] + l22 * eta[1]));
+                            eta = [rho * eta[0] + s1 * n1, rho * eta[1] + s1 * n2];
+                            f
+                        }
+                    };
                     let w = [x[2], x[3]];
                     x[0] += w[0] * dt;
-                    x[2] += a[0] * dt + sq * l11 * n1;
+                    x[2] += a[0] * dt + f1;
                     if two {
                         x[1] += w[1] * dt;
-                        x[3] += a[1] * dt + sq * (l21 * n1 + l22 * n2);
+                        x[3] += a[1] * dt + f2;
                     }
                     for a in 0..2 {
                         if grid.n[a] > 1 && grid.periodic[a] {

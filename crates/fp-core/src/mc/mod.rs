@@ -8,7 +8,11 @@
 //! solver uses. **Scheme.** Euler–Maruyama with the solver's `dt` (or `dt / substeps`,
 //! [`monte_carlo_with`]):
 //! `theta += omega dt`, `omega += a dt + L sqrt(dt) z`, `L` the Cholesky factor of `2 D`,
-//! `z` standard normal by Marsaglia's polar method (weak order 1).
+//! `z` standard normal by Marsaglia's polar method (weak order 1). With
+//! `noise.kind = "colored"` the force is `b(x) eta` with `eta` an Ornstein–Uhlenbeck
+//! process of correlation time `tau_c` (the physical coloured-noise SDE whose density the
+//! telegraph equation approximates; see `kernel`), so the Monte Carlo and the telegraph
+//! solve of one config can be compared.
 //!
 //! **Boundaries, matching the FP domain.** Periodic angles are wrapped to `[-pi, pi)`; a
 //! path that leaves an angle window is absorbed there (its exit time recorded), which is

@@ -10,9 +10,14 @@
 //! ```text
 //! a(x)   = a_prior(x; u) + g(z) * s_a ⊙ N_a(z)                 (velocity drift)
 //! g(z)   = exp(-1/2 sum_i max(0, |z_i| - r)^2)                 (data gate)
-//! B(x)   = s_b [[softplus(n0), 0], [n1, softplus(n2)]],  (n0, n1, n2) = N_b(z)
+//! B(x)   = diag(c) s_b [[softplus(n0), 0], [n1, softplus(n2)]],  (n0, n1, n2) = N_b(z)
 //! D(x)   = 1/2 B B^T                                           (velocity diffusion)
 //! ```
+//!
+//! `c = (c_h, c_k)` (`diffusion_gain`, default `(1, 1)`) rescales the noise of each joint
+//! without retraining: the trainer sets it from the noise-intensity fit on the residuals
+//! (docs/identification.md), which corrects what a one-step likelihood cannot see
+//! (smoothed velocities, correlated noise).
 //!
 //! so the correction fades to zero outside the box of `r` standard deviations of the
 //! training inputs and the drift reverts to the pendulum there (the paper's Fig. 2
@@ -128,6 +133,9 @@ pub struct Description {
     pub diffusion_scale: f64,
     /// `r`, in standard deviations of the training inputs.
     pub gate_radius: f64,
+    /// `c`, the per-joint gain on the diffusion network's factor `B` (default `[1, 1]`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub diffusion_gain: Option<[f64; 2]>,
     /// Valve setting used when the config does not set `model.knee.valve`.
     pub valve: f64,
     /// The pendulum prior: a `[model]` table of `kind = "two_link"` (resolved SI values).
@@ -148,6 +156,7 @@ pub struct NeuralSdeModel {
     pub diffusion: Mlp,
     pub drift_scale: [f64; 2],
     pub diffusion_scale: f64,
+    pub diffusion_gain: [f64; 2],
     pub gate_radius: f64,
 }
 
@@ -264,6 +273,12 @@ impl NeuralSdeModel {
                 d.drift_scale, d.diffusion_scale, d.gate_radius
             )));
         }
+        let gain = d.diffusion_gain.unwrap_or([1.0, 1.0]);
+        if !gain.iter().all(|g| g.is_finite() && *g > 0.0) {
+            return Err(bad(format!(
+                "description `diffusion_gain` = {gain:?}: expected 2 finite values > 0"
+            )));
+        }
         let u = valve.unwrap_or(d.valve);
         if !(0.0..=1.0).contains(&u) {
             return Err(bad(format!("valve {u} outside [0, 1]")));
@@ -344,6 +359,7 @@ impl NeuralSdeModel {
             diffusion: net(&d.diffusion, 3, "diffusion")?,
             drift_scale: d.drift_scale,
             diffusion_scale: d.diffusion_scale,
+            diffusion_gain: gain,
             gate_radius: d.gate_radius,
         })
     }
@@ -365,7 +381,12 @@ impl Model for NeuralSdeModel {
         let mut n = [0.0; 3];
         self.diffusion.forward(&z, &mut n);
         let s = self.diffusion_scale;
-        let (l11, l21, l22) = (s * softplus(n[0]), s * n[1], s * softplus(n[2]));
+        let [ch, ck] = self.diffusion_gain;
+        let (l11, l21, l22) = (
+            ch * s * softplus(n[0]),
+            ck * s * n[1],
+            ck * s * softplus(n[2]),
+        );
         VelDiffusion {
             d33: 0.5 * l11 * l11,
             d34: 0.5 * l11 * l21,
