@@ -8,14 +8,11 @@ from pathlib import Path
 
 from ..exceptions import IdentifyError
 
-#: The grid of the written solve config when ``[solve]`` does not give one: the shipped
-#: swing example's windows, a little coarser.
+#: The written solve config where ``[solve]`` does not say: 32 cells per axis on the
+#: moving grid; the lab boxes come from the identified model's predicted reach
+#: (:func:`fpgait.identify.train.grid_from_reach`).
 SOLVE_DEFAULTS = {
-    "n": [40, 40, 24, 24],
-    "theta_h": [-0.5, 0.8],
-    "theta_k": [-0.3, 1.5],
-    "omega_h": [-1.5, 6.0],
-    "omega_k": [-7.0, 9.0],
+    "n": [32, 32, 32, 32],
     "dt": 0.005,
     "save_every": 0.025,
     "band_deg": [45.0, 65.0],
@@ -73,7 +70,9 @@ def solve_config(model: dict, noise: dict | None, init_mean, init_std, t_end: fl
     cfg = {
         "grid": {
             "n": [int(v) for v in s["n"]],
-            **{k: list(s[k]) for k in ("theta_h", "theta_k", "omega_h", "omega_k")},
+            **{k: [float(v) for v in s[k]] for k in ("theta_h", "theta_k", "omega_h", "omega_k")},
+            **({"frame": s["frame"]} if "frame" in s else {}),
+            **({"frame_output_n": [int(v) for v in s["frame_output_n"]]} if "frame_output_n" in s else {}),
         },
         "model": model,
         "initial": {"kind": "gaussian", "mean": [float(v) for v in init_mean], "std": [float(v) for v in init_std]},

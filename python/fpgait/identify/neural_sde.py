@@ -206,7 +206,11 @@ class TrainConfig:
     validation_fraction: float = 0.2
     patience: int = 10
     velocity_noise_std: float = 0.0
-    transition: str = "linearized"
+    #: Angle sensor noise (rad) for the ``"angles"`` transition; None: estimated.
+    angle_noise_std: float | None = None
+    #: ``"linearized"``, ``"euler"``, ``"angles"``, or ``"auto"``: ``"angles"`` when the
+    #: telemetry's rates were differentiated from its angles, else ``"linearized"``.
+    transition: str = "auto"
     drift_hidden: tuple = (48, 48)
     diffusion_hidden: tuple = (24,)
     gate_radius: float = 3.0
@@ -223,17 +227,25 @@ class TrainResult:
     stopped_early: bool
     wall_s: float
     split: dict
+    transition: str = "linearized"
+    angle_noise_std: float | None = None
 
 
 def _dataset(tel: Telemetry) -> dict:
     """Transitions ``x_n -> x_{n+1}`` within one trial: states, valve, ``dt``, whether
-    both samples are swing, and the swing stride (``-1`` otherwise)."""
+    both samples are swing, and the swing stride (``-1`` otherwise); ``xm`` is
+    ``x_{n-1}`` and ``has_prev`` whether it is in the same trial (the angle transition
+    needs three samples)."""
     i0, i1 = tel.transitions()
     x = tel.states
     swing = tel.swing[i0] & tel.swing[i1]
+    im = np.maximum(i0 - 1, 0)
+    has_prev = (i0 >= 1) & (tel.trial[im] == tel.trial[i0])
     return {
         "x0": x[i0],
         "x1": x[i1],
+        "xm": x[im],
+        "has_prev": has_prev,
 
         "u": tel.valve[i0],
         "dt": tel.time[i1] - tel.time[i0],
@@ -249,6 +261,13 @@ def em_step(x: Tensor, a: Tensor, chol: tuple[Tensor, Tensor, Tensor], h: float,
     e = e * math.sqrt(h)
     dw = torch.stack([l11 * e[:, 0], l21 * e[:, 0] + l22 * e[:, 1]], dim=-1)
     return torch.cat([x[:, :2] + x[:, 2:] * h, x[:, 2:] + a * h + dw], dim=-1)
+
+
+def resolve_transition(transition: str, tel: Telemetry) -> str:
+    """``"auto"``: ``"angles"`` for differentiated rates, ``"linearized"`` for recorded ones."""
+    if transition == "auto":
+        return "linearized" if tel.velocity_source == "recorded" else "angles"
+    return transition
 
 
 def _split_strides(strides: np.ndarray, fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -267,8 +286,20 @@ def nll_terms(
     dt: float,
     velocity_noise_std: float,
     transition: str = "linearized",
+    xm: Tensor | None = None,
+    angle_noise_std: float = 0.0,
 ) -> Tensor:
     """Per-transition Gaussian negative log-likelihood of one sampled step.
+
+    ``"angles"`` (telemetry without recorded rates): the second difference of the angles,
+    ``r = (theta_{n+1} - 2 theta_n + theta_{n-1}) / dt - a(x_n) dt``, with covariance
+    ``2/3 G dt + 6 s^2 / dt^2 I`` (the force averaged by the tent kernel centred on
+    ``t_n``, plus the angle sensor's noise ``s = angle_noise_std`` twice differenced);
+    the differentiated velocities enter only ``a(x_n)``: the one-step difference of
+    smoothed rates, which the other transitions take as the velocity increment, is a
+    smoothed acceleration, and fitting it gave a hip drift error of 8 rad/s^2 (RMS over
+    the swing) on synthetic telemetry where this transition gives 2
+    (docs/identification.md, "Without gyroscopes").
 
 
     ``"euler"``: the Euler–Maruyama transition ``N(a dt, G dt)``, ``G = B B^T``. Its mean and
@@ -285,6 +316,13 @@ def nll_terms(
     l11, l21, l22 = model.cholesky(x0, u)
     g11, g12, g22 = l11 * l11, l11 * l21, l21 * l21 + l22 * l22
     h = dt.unsqueeze(-1)
+    if transition == "angles":
+        r = (x1[:, :2] - 2 * x0[:, :2] + xm[:, :2]) / h - a * h
+        m = 6.0 * angle_noise_std**2 / (dt * dt)
+        s11, s12, s22 = 2 / 3 * g11 * dt + m, 2 / 3 * g12 * dt, 2 / 3 * g22 * dt + m
+        det = torch.clamp(s11 * s22 - s12 * s12, min=1e-300)
+        q = (s22 * r[:, 0] ** 2 - 2 * s12 * r[:, 0] * r[:, 1] + s11 * r[:, 1] ** 2) / det
+        return 0.5 * q + 0.5 * torch.log(det) + math.log(2 * math.pi)
     mean = a * h
     c11, c12, c22 = g11 * dt, g12 * dt, g22 * dt
     if transition == "linearized":
@@ -307,7 +345,7 @@ def nll_terms(
         c12 = c12 + d2 * (jg12 + jg21)
         c22 = c22 + d2 * 2 * jg22
     elif transition != "euler":
-        raise ValueError(f"transition = {transition!r}: expected 'euler' or 'linearized'")
+        raise ValueError(f"transition = {transition!r}: expected 'euler', 'linearized' or 'angles'")
     r = (x1[:, 2:] - x0[:, 2:]) - mean
     m = 2.0 * velocity_noise_std**2
     s11, s12, s22 = c11 + m, c12, c22 + m
@@ -325,15 +363,19 @@ def train(
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     d = _dataset(tel)
+    transition = resolve_transition(cfg.transition, tel)
     train_ids, val_ids = _split_strides(d["stride"], cfg.validation_fraction, cfg.seed)
     swing = d["swing"]
+    if transition == "angles":
+        swing = swing & d["has_prev"]
     in_train = swing & np.isin(d["stride"], train_ids)
     in_val = swing & np.isin(d["stride"], val_ids)
     # Training uses the training strides' swing and every stance transition (with the
     # small weight lambda_stance, as the paper does); validation scores swing only.
-    use = in_train | ~swing
+    use = in_train | (~swing & (d["has_prev"] | (transition != "angles")))
     T = lambda a: torch.tensor(np.array(a, dtype=np.float64))  # noqa: E731
     x0, x1, u, dt = T(d["x0"][use]), T(d["x1"][use]), T(d["u"][use]), T(d["dt"][use])
+    xm, vxm = T(d["xm"][use]), T(d["xm"][in_val])
     w = T(np.where(swing[use], 1.0, cfg.lambda_stance))
     vx0, vx1, vu, vdt = T(d["x0"][in_val]), T(d["x1"][in_val]), T(d["u"][in_val]), T(d["dt"][in_val])
     # Normalization and scales from the swing training data.
@@ -341,6 +383,17 @@ def train(
     mean, std = xs.mean(0), xs.std(0)
     std = np.where(std > 1e-9, std, 1.0)
     prior = TwoLinkPrior(prior_params)
+    angle_noise = cfg.angle_noise_std
+    if transition == "angles" and angle_noise is None:
+        # The angle sensor's noise, estimated once: the white-noise residual fit of the
+        # prior on the training strides (fpgait.identify.noise).
+        from . import noise as _noise
+
+        series, h = _noise.residual_series(prior_as_model(prior), tel, train_ids, "angles")
+        mean_r = np.mean(np.concatenate(series), axis=0)
+        fits = [_noise._fit([r[:, j] - mean_r[j] for r in series], "angles", h, False) for j in range(2)]
+        angle_noise = float(np.mean([f.sensor_std for f in fits]))
+    angle_noise = float(angle_noise or 0.0)
     with torch.no_grad():
         a0 = prior(x0[swing[use]], u[swing[use]])
         r0 = (x1[swing[use]][:, 2:] - x0[swing[use]][:, 2:]) - a0 * dt[swing[use]].unsqueeze(-1)
@@ -423,7 +476,7 @@ def train(
 
     def val_nll():
         with torch.no_grad():
-            return float(nll_terms(model, vx0, vx1, vu, vdt, cfg.velocity_noise_std, cfg.transition).mean())
+            return float(nll_terms(model, vx0, vx1, vu, vdt, cfg.velocity_noise_std, transition, vxm, angle_noise).mean())
 
     history = []
     best = (math.inf, 0, copy.deepcopy(model.state_dict()))
@@ -449,7 +502,9 @@ def train(
             opt.zero_grad()
             wb = w[idx]
             nll = (
-                wb * nll_terms(model, x0[idx], x1[idx], u[idx], dt[idx], cfg.velocity_noise_std, cfg.transition)
+                wb * nll_terms(
+                    model, x0[idx], x1[idx], u[idx], dt[idx], cfg.velocity_noise_std, transition, xm[idx], angle_noise
+                )
             ).sum() / wb.sum()
             mse = rollout_mse()
             phys = physics() if step % cfg.physics_every == 0 else torch.zeros((), dtype=DTYPE)
@@ -487,6 +542,8 @@ def train(
         stopped_early=stopped,
         wall_s=_time.perf_counter() - t0,
         split={"train_strides": train_ids.tolist(), "validation_strides": val_ids.tolist()},
+        transition=transition,
+        angle_noise_std=angle_noise if transition == "angles" else None,
     )
 
 

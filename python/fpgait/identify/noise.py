@@ -294,3 +294,37 @@ def fit_noise(series: list[np.ndarray], source: str, h: float, *, alpha: float =
         verdict=verdict,
     )
 
+
+
+def velocity_error_std(tel, strides, sensor_std, window_s: float = 0.05) -> list[float]:
+    """Standard deviation of the error of differentiated (Savitzky–Golay) rates, per joint,
+    on the swing of ``strides``: from the difference to the central difference
+    ``(theta_{n+1} - theta_{n-1}) / (2 h)`` (unbiased to ``O(h^2)``, with sensor noise
+    variance ``s^2 / (2 h^2)``), ``var(e_SG) = var(w_SG - w_cd) - s^2 / (2 h^2) +
+    2 s^2 sum_k c_k d_k`` with ``c`` the differentiator's and ``d`` the central
+    difference's weights (their shared sensor noise). ``sensor_std``: the angles' noise
+    (rad, from :func:`fit_noise`)."""
+    from scipy.signal import savgol_coeffs
+
+    out = []
+    for j in range(2):
+        diffs = []
+        h = None
+        for s in strides:
+            idx = np.flatnonzero(tel.stride == s)
+            if len(idx) < 3:
+                continue
+            h = float(np.median(np.diff(tel.time[idx])))
+            th = tel.states[idx, j]
+            cd = (th[2:] - th[:-2]) / (2 * h)
+            diffs.append(tel.states[idx[1:-1], 2 + j] - cd)
+        if h is None:
+            raise ValueError("no stride with at least 3 swing samples")
+        win = max(5, int(round(window_s / h)) | 1)
+        c = savgol_coeffs(win, 3, deriv=1, delta=h, use="dot")
+        mid = win // 2
+        shared = (c[mid + 1] - c[mid - 1]) / (2 * h)
+        s2 = float(sensor_std[j]) ** 2
+        v = float(np.var(np.concatenate(diffs))) - s2 / (2 * h * h) + 2 * s2 * shared
+        out.append(math.sqrt(max(v, 0.0)))
+    return out

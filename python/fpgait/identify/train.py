@@ -19,24 +19,27 @@ configs.
     [solve]                         # the FP problem written to DIR/solve.toml
     valve = 0.5                     # the valve to solve for
     speed = 1.2                     # optional: toe-off states of this speed only
-    n = [40, 40, 24, 24]
-    theta_h = [-0.5, 0.8]
-    theta_k = [-0.3, 1.5]
-    omega_h = [-1.5, 6.0]
-    omega_k = [-7.0, 9.0]
+    n = [32, 32, 32, 32]            # cells per axis (default), on the moving grid
     dt = 0.005
+    # theta_h, theta_k, omega_h, omega_k = [lo, hi]: the lab boxes; default: where the
+    # identified model's paths go, plus margins
 
-and writes ``DIR/model.safetensors`` + ``DIR/model.json`` (weights and description),
-``DIR/solve.toml`` (``model.kind = "mlp"``; ``fpgait solve DIR/solve.toml`` runs it),
-``DIR/training.json`` (losses, split, timing, and — for synthetic telemetry — drift and
-diffusion recovery errors against the truth), and with ``--figures`` Fig. 3 (telemetry vs
-forecast) and the residual autocorrelation.
+and writes ``DIR/model.safetensors`` (weights), ``DIR/model.json`` and
+``DIR/model_colored.json`` (descriptions: the same networks with the white and the
+coloured noise intensity), ``DIR/solve.toml`` (``model.kind = "mlp"`` with the noise
+kind the residual test chose; ``fpgait solve DIR/solve.toml`` runs it),
+``DIR/solve_white.toml`` and ``DIR/solve_colored.toml`` (both alternatives),
+``DIR/training.json`` (losses, split, timing, the noise fit with both likelihoods, the
+calibration on the held-out strides, and — for synthetic telemetry — drift and
+diffusion recovery errors against the truth), and with ``--figures`` Fig. 3 (telemetry
+vs forecast), the residual autocorrelation and the calibration figure.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import tomllib
 from pathlib import Path
 
@@ -60,6 +63,8 @@ KNOWN = {
         "theta_k",
         "omega_h",
         "omega_k",
+        "frame",
+        "frame_output_n",
         "dt",
         "save_every",
         "band_deg",
@@ -136,14 +141,10 @@ def train_from_config(
         columns=data.get("columns") or None,
         **({"window_s": data["window_s"]} if "window_s" in data else {}),
     )
-    if tel.velocity_source != "recorded":
-        import warnings
-
-        warnings.warn(
-            "velocities were differentiated from angles (Savitzky–Golay): the smoothing biases "
-            "the identified diffusion low; record angular rates (gyroscopes) where possible",
-            stacklevel=2,
-        )
+    solve = {**SOLVE_DEFAULTS, **cfg.get("solve", {})}
+    valve = float(solve.get("valve", float(np.median(tel.valve))))
+    speed = solve.get("speed")
+    x0 = _solve_toe_offs(tel, valve, speed)  # [solve] errors before training
     tc_fields = dict(cfg.get("training", {}))
     net = cfg.get("network", {})
     for k in ("drift_hidden", "diffusion_hidden"):
@@ -157,15 +158,6 @@ def train_from_config(
         tc_fields["epochs"] = int(epochs)
     tcfg = ns.TrainConfig(**tc_fields)
     res = ns.train(tel, prior, tcfg, progress=progress)
-    solve = {**SOLVE_DEFAULTS, **cfg.get("solve", {})}
-    valve = float(solve.get("valve", float(np.median(tel.valve))))
-    speed = solve.get("speed")
-    x0 = toe_off_states(tel, valve, speed)
-    if len(x0) < 3:
-        raise IdentifyError(
-            f"[solve] valve = {valve}, speed = {speed}: only {len(x0)} strides in the telemetry "
-            f"(valves present: {sorted(set(np.round(tel.valve, 6)))})"
-        )
     durations = [
         tel.time[idx[-1]] - tel.time[idx[0]] for idx in tel.segments() if abs(tel.valve[idx[0]] - valve) < 1e-9
     ]
@@ -177,6 +169,8 @@ def train_from_config(
         "swing_samples": int(tel.swing.sum()),
         "strides": len(tel.segments()),
         "velocity_source": tel.velocity_source,
+        "transition": res.transition,
+        "angle_noise_std": res.angle_noise_std,
         "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(tcfg).items()},
         "best_epoch": res.best_epoch,
         "stopped_early": res.stopped_early,
@@ -185,50 +179,161 @@ def train_from_config(
         "split": res.split,
     }
     strides = res.split["validation_strides"]
-    if "truth" in tel.metadata:
-        record["recovery"] = recovery(res.model, tel, tel.metadata["truth"], strides)
     whiteness = residual_whiteness(res.model, tel, strides)
     record["whiteness"] = {
         name: {k: getattr(w, k) for k in ("white", "ljung_box_p", "periodogram_p", "tau_c", "verdict")}
         for name, w in whiteness.items()
     }
-    wpath, _ = ns.export(
-        res.model,
-        out / "model.safetensors",
-        valve=valve,
-        training={k: record[k] for k in ("telemetry", "synthetic", "best_epoch", "wall_s")},
-    )
+    # The noise: white or coloured, its intensity, by the exact residual likelihood on
+    # strides the drift was not fitted to (fpgait.identify.noise); the per-joint gains
+    # of the diffusion network follow from the intensity.
+    noise_fit, gains, fit_on = fit_model_noise(res.model, tel, res.split)
+    record["noise"] = {**noise_fit.to_dict(), "strides_used": fit_on, "gains": gains}
+    kind = noise_fit.kind
+    tau_c = noise_fit.tau_c
+    res.model.diffusion_gain = gains[kind]
+    if "truth" in tel.metadata:
+        record["recovery"] = recovery(res.model, tel, tel.metadata["truth"], strides)
     init_mean = x0.mean(0)
     init_std = np.maximum(x0.std(0), [0.02, 0.02, 0.1, 0.1])
-    synthetic = " (SYNTHETIC)" if record["synthetic"] else ""
-    write_config(
-        out / "solve.toml",
-        solve_config(
-            {"kind": "mlp", "file": wpath.name, "knee": {"valve": valve}}, None, init_mean, init_std, t_end, solve
-        ),
-        f"Written by `fpgait train {config.name}`: the trained Neural SDE at valve {valve}, initial state\n"
-        f"= mean/std of {len(x0)} toe-off states of the telemetry{synthetic}.",
+    from .calibration import calibrate
+
+    s_angle = noise_fit.colored["sensor_std"] if kind == "colored" else noise_fit.white["sensor_std"]
+    if tel.velocity_source == "recorded":
+        s_rate = [float(vn)] * 2
+    else:
+        from .noise import velocity_error_std
+
+        s_rate = velocity_error_std(tel, strides, s_angle, data.get("window_s", 0.05))
+    record["velocity_error_std"] = s_rate
+    cal = calibrate(
+        res.model,
+        tel,
+        strides,
+        tau_c=tau_c,
+        sensor_std=s_angle,
+        start_std=[*s_angle, *s_rate],
+        initial=(init_mean, init_std),
+        seed=tcfg.seed,
     )
+    record["calibration"] = cal
+    training = {k: record[k] for k in ("telemetry", "synthetic", "best_epoch", "wall_s")}
+    descriptions = {}
+    for k in ("white", "colored"):
+        if k == "colored" and not math.isfinite(noise_fit.colored["tau_c"]):
+            continue
+        res.model.diffusion_gain = gains[k]
+        desc = out / ("model.json" if k == "white" else "model_colored.json")
+        wpath, _ = ns.export(
+            res.model, out / "model.safetensors", valve=valve, training={**training, "noise": k}, description=desc
+        )
+        descriptions[k] = desc.name
+    res.model.diffusion_gain = gains[kind]
+    grid = grid_from_reach(cal["population"]["reach"], solve)
+    synthetic = " (SYNTHETIC)" if record["synthetic"] else ""
+    head = (
+        f"Written by `fpgait train {config.name}`: the trained Neural SDE at valve {valve}, initial state\n"
+        f"= mean/std of {len(x0)} toe-off states of the telemetry{synthetic}."
+    )
+    for k, desc in descriptions.items():
+        model = {"kind": "mlp", "file": wpath.name, "description": desc, "knee": {"valve": valve}}
+        noise = {"kind": "colored", "tau_c": float(noise_fit.colored["tau_c"])} if k == "colored" else None
+        text = solve_config(model, noise, init_mean, init_std, t_end, {**solve, **grid})
+        note = f"{k} noise (the residual test chose {kind}: {noise_fit.verdict})"
+        write_config(out / f"solve_{k}.toml", text, head + f"\nNoise: {note}.")
+        if k == kind:
+            write_config(out / "solve.toml", text, head + f"\nNoise: {note}.\nCalibration: {cal['verdict']}.")
     if "truth" in tel.metadata:
         truth = tel.metadata["truth"]
+        tnoise = {"kind": "white", "torque_std": list(truth["torque_std"])}
+        if truth.get("tau_c"):
+            tnoise = {"kind": "colored", "tau_c": float(truth["tau_c"]), "torque_std": list(truth["torque_std"])}
         write_config(
             out / "solve_truth.toml",
-            solve_config(
-                _with_valve(truth["model"], valve),
-                {"kind": "white", "torque_std": list(truth["torque_std"])},
-                init_mean,
-                init_std,
-                t_end,
-                solve,
-            ),
+            solve_config(_with_valve(truth["model"], valve), tnoise, init_mean, init_std, t_end, {**solve, **grid}),
             "The SYNTHETIC telemetry's true two-link SDE, same grid and initial state as solve.toml.",
         )
-    (out / "training.json").write_text(json.dumps(record, indent=1))
+    (out / "training.json").write_text(json.dumps(record, indent=1, default=_json_default))
     if figures:
-        from ..report.identification import identification_figures
+        from ..report.identification import calibration_figure, identification_figures
 
-        identification_figures(res.model, tel, strides, whiteness, out, synthetic=record["synthetic"])
+        identification_figures(res.model, tel, strides, whiteness, out, synthetic=record["synthetic"], tau_c=tau_c)
+        calibration_figure(cal, out / "calibration", synthetic=record["synthetic"])
     return record
+
+
+def _json_default(v):
+    if isinstance(v, np.generic):
+        return v.item()
+    raise TypeError(f"not JSON serializable: {type(v).__name__}")
+
+
+def _solve_toe_offs(tel, valve: float, speed) -> np.ndarray:
+    """The toe-off states the solve starts from, or an error naming what is missing."""
+    if speed is not None and not np.any(np.isfinite(tel.speed)):
+        raise IdentifyError(
+            f"[solve] speed = {speed}: the telemetry has no `speed` column (or it is empty); "
+            "remove `speed` from [solve] or add the column"
+        )
+    x0 = toe_off_states(tel, valve, speed)
+    if len(x0) < 3:
+        valves = ", ".join(f"{v:g}" for v in sorted(set(np.round(tel.valve, 6).tolist())))
+        what = f"valve = {valve:g}" + (f", speed = {speed:g}" if speed is not None else "")
+        extra = ""
+        if speed is not None:
+            speeds = ", ".join(f"{v:g}" for v in sorted(set(np.round(tel.speed[np.isfinite(tel.speed)], 6).tolist())))
+            extra = f"; speeds present: {speeds}"
+        raise IdentifyError(
+            f"[solve] {what}: only {len(x0)} strides in the telemetry have it (at least 3 needed); "
+            f"valves present: {valves}{extra}"
+        )
+    return x0
+
+
+#: Strides held out for the noise fit: fewer than this and all strides are used.
+MIN_NOISE_STRIDES = 10
+
+
+def fit_model_noise(model, tel, split: dict):
+    """:func:`fpgait.identify.noise.fit_noise` of ``model``'s angle residuals, on the
+    validation strides (all strides when fewer than :data:`MIN_NOISE_STRIDES` are held
+    out), and the per-joint diffusion gains that give the network's mean diffusion on
+    those strides the fitted intensity, for each noise kind."""
+    import torch
+
+    from . import noise as _noise
+
+    val = split["validation_strides"]
+    use, fit_on = (val, "validation") if len(val) >= MIN_NOISE_STRIDES else (val + split["train_strides"], "all")
+    series, h = _noise.residual_series(model, tel, use, "angles")
+    fit = _noise.fit_noise(series, "angles", h)
+    sel = np.isin(tel.stride, use)
+    model.diffusion_gain = [1.0, 1.0]
+    with torch.no_grad():
+        d = model.diffusion_matrix(torch.as_tensor(tel.states[sel]), torch.as_tensor(tel.valve[sel])).numpy()
+    net = [float(d[:, 0].mean()), float(d[:, 2].mean())]
+    gains = {
+        "white": [math.sqrt(fit.white["diffusion"][j] / net[j]) for j in range(2)],
+        "colored": [math.sqrt(fit.colored["diffusion"][j] / net[j]) for j in range(2)],
+    }
+    return fit, gains, fit_on
+
+
+def grid_from_reach(reach: dict, solve: dict) -> dict:
+    """The lab domain of the written solve: the box the predicted paths reached plus a
+    margin of 20 % of its extent per side (angles), 25 % (velocities), on the moving
+    grid (the cells follow the density); the knee marginal written in 0.5 deg bins.
+    Boxes given in ``[solve]`` are kept."""
+    lo, hi = np.asarray(reach["lo"], float), np.asarray(reach["hi"], float)
+    ext = hi - lo
+    margin = np.array([0.2, 0.2, 0.25, 0.25]) * ext
+    names = ("theta_h", "theta_k", "omega_h", "omega_k")
+    user = {k: solve[k] for k in names if k in solve}
+    box = {k: [float(lo[i] - margin[i]), float(hi[i] + margin[i])] for i, k in enumerate(names)}
+    box.update(user)
+    knee_deg = math.degrees(box["theta_k"][1] - box["theta_k"][0])
+    out_n = [64, min(192, max(64, math.ceil(knee_deg / 0.5))), 48, 64]
+    return {**box, "frame": solve.get("frame", "moving"), "frame_output_n": solve.get("frame_output_n", out_n)}
 
 
 def model_residuals(model, tel, strides) -> np.ndarray:

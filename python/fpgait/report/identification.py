@@ -12,10 +12,13 @@ import numpy as np
 from ._style import _BLUE, _ORANGE, _SKY, _mpl, _save
 
 
-def identification_figures(model, tel, strides, whiteness, out, *, synthetic=False, formats=("png", "pdf")):
-    """Fig. 3 (telemetry vs model forecast on held-out strides) and the residual
-    autocorrelation with its whiteness verdicts (``whiteness``: joint -> WhitenessReport,
-    from :func:`fpgait.identify.residual_whiteness`)."""
+def identification_figures(
+    model, tel, strides, whiteness, out, *, synthetic=False, formats=("png", "pdf"), tau_c=None
+):
+    """Fig. 3 (telemetry vs model forecast on held-out strides; coloured noise when
+    ``tau_c`` is given) and the residual autocorrelation with its whiteness verdicts
+    (``whiteness``: joint -> WhitenessReport, from
+    :func:`fpgait.identify.residual_whiteness`)."""
     import torch
 
     from ..identify.neural_sde import DTYPE, simulate
@@ -33,7 +36,7 @@ def identification_figures(model, tel, strides, whiteness, out, *, synthetic=Fal
         x0 = torch.as_tensor(np.repeat(tel.states[idx[:1]], 200, 0))
         u = torch.full((200,), float(tel.valve[idx[0]]), dtype=DTYPE)
         with torch.no_grad():
-            paths = simulate(model.accel, model.cholesky, x0, u, (len(idx) - 1) * dt, dt, 5, gen).numpy()
+            paths = simulate(model.accel, model.cholesky, x0, u, (len(idx) - 1) * dt, dt, 5, gen, tau_c=tau_c).numpy()
             det = simulate(
                 model.accel,
                 lambda x, uu: tuple(torch.zeros(len(x), dtype=DTYPE) for _ in range(3)),
@@ -80,6 +83,49 @@ def identification_figures(model, tel, strides, whiteness, out, *, synthetic=Fal
     axes[0].legend(frameon=False, fontsize=8)
     paths_written += _save(fig, out, "residual_acf", formats)
     return paths_written
+
+
+def calibration_figure(cal: dict, out, *, synthetic=False, formats=("png", "pdf")):
+    """The calibration of an identified model on held-out strides
+    (:func:`fpgait.identify.calibration.calibrate`): coverage of the 5–95 % bands by
+    phase of the swing, the PIT histogram of the peak knee flexion, and the population
+    peak-knee band against the observed peaks."""
+    plt = _mpl()
+    out = pathlib.Path(out)
+    fig, axes = plt.subplots(1, 3, figsize=(12.5, 3.6))
+    ax = axes[0]
+    cov = cal["coverage_by_phase"]
+    ph = (np.arange(len(cov["knee"])) + 0.5) / len(cov["knee"]) * 100
+    ax.axhline(90, color="0.5", lw=1, ls="--", label="nominal 90 %")
+    ax.plot(ph, 100 * np.asarray(cov["knee"]), "o-", color=_BLUE, label="knee")
+    ax.plot(ph, 100 * np.asarray(cov["hip"]), "s-", color=_ORANGE, label="hip")
+    ax.set_ylim(0, 102)
+    ax.set_xlabel("phase of the swing (%)")
+    ax.set_ylabel("held-out angles inside the 5–95 % band (%)")
+    ax.legend(frameon=False, fontsize=8)
+    ax = axes[1]
+    hist = np.asarray(cal["peak_knee_deg"]["pit_histogram"], float)
+    ax.bar(np.arange(10) / 10 + 0.05, hist, width=0.09, color=_SKY)
+    ax.axhline(hist.sum() / 10, color="0.4", ls="--", lw=1, label="calibrated (uniform)")
+    ax.set_xlabel("PIT of the observed peak knee flexion")
+    ax.set_ylabel("strides")
+    ax.set_title(f"CRPS {cal['peak_knee_deg']['crps_deg']:.2f} deg", fontsize=9)
+    ax.legend(frameon=False, fontsize=8)
+    ax = axes[2]
+    pk = np.sort(np.asarray(cal["peak_knee_deg"].get("observed", []), float))
+    pop = cal.get("population")
+    if pop is not None:
+        lo, hi = pop["peak_knee_band_deg"]
+        ax.axvspan(lo, hi, color=_SKY, alpha=0.4, lw=0, label=f"predicted 5–95 % ({pop['covered']:.0%} covered)")
+    if len(pk):
+        ax.plot(pk, (np.arange(len(pk)) + 0.5) / len(pk), "k.", ms=4, label="observed peaks (ECDF)")
+    ax.set_xlabel("peak knee flexion (deg)")
+    ax.set_ylabel("fraction of strides")
+    ax.legend(frameon=False, fontsize=8, loc="upper left")
+    title = cal["verdict"]
+    fig.suptitle(("SYNTHETIC telemetry: " if synthetic else "") + title[:140] + ("…" if len(title) > 140 else ""), fontsize=8)
+    fig.tight_layout()
+    return _save(fig, out.parent, out.stem, formats)
 
 
 def acceleration_surface(n, omega, res, states, acc, out_stem, formats=("png", "pdf")):
