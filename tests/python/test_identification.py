@@ -228,8 +228,9 @@ def test_fp_knee_marginal_learned_vs_true(trained):
     def shrink(path):
         cfg = tomllib.loads(path.read_text())
         cfg["grid"]["n"] = [24, 24, 16, 16]
-        if "file" in cfg["model"]:
-            cfg["model"]["file"] = str(path.parent / cfg["model"]["file"])
+        for key in ("file", "description"):
+            if key in cfg["model"]:
+                cfg["model"][key] = str(path.parent / cfg["model"][key])
         return cfg
 
     true = fpgait.solve(shrink(out / "model" / "solve_truth.toml"))

@@ -31,11 +31,27 @@ pub fn run(
     }
     std::fs::create_dir_all(out).into_diagnostic()?;
     if !quiet {
+        let noise = match p.telegraph {
+            Some((tau, _)) => format!(
+                ", coloured noise (Ornstein-Uhlenbeck force, tau_c = {:.4} s)",
+                tau
+            ),
+            None => String::new(),
+        };
         eprintln!(
-            "monte carlo: {paths} Euler-Maruyama paths x {} steps of dt = {} s on {threads} threads (seed {seed})",
+            "monte carlo: {paths} Euler-Maruyama paths x {} steps of dt = {} s on {threads} threads (seed {seed}){noise}",
             p.n_steps * substeps,
             p.dt / substeps as f64
         );
+        if let Some((tau, _)) = p.telegraph {
+            let h = p.dt / substeps as f64;
+            if h > 0.1 * tau {
+                eprintln!(
+                    "warning: the step {h:.3e} s is more than a tenth of tau_c = {tau:.3e} s: \
+                     raise --substeps for an accurate coloured-noise ensemble"
+                );
+            }
+        }
     }
     let r = monte_carlo_with(p, paths, seed, substeps, None)
         .map_err(|e| miette!("monte carlo failed: {e}"))?;

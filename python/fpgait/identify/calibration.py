@@ -78,6 +78,7 @@ def calibrate(
     sensor_std=(0.0, 0.0),
     start_std=None,
     initial: tuple | None = None,
+    population_strides=None,
     paths: int = 200,
     population_paths: int = 4000,
     seed: int = 0,
@@ -86,13 +87,15 @@ def calibrate(
     on the swing of ``strides`` of ``tel``. ``sensor_std``: the angle sensor's noise
     (rad; hip, knee); ``start_std``: the measurement error of the toe-off state (4
     values); ``initial = (mean, std)``: the Gaussian toe-off state of the solve config,
-    for the population spread."""
+    for the population spread, compared with the held-out ``population_strides`` (those
+    of the solve's valve and speed; default all of ``strides``)."""
     rng = np.random.default_rng(seed + 1)
     s_obs = np.asarray(sensor_std, float)
     strides = [int(s) for s in strides]
     inside = {"knee": np.zeros(PHASES), "hip": np.zeros(PHASES)}
     count = np.zeros(PHASES)
     pit, crps, obs_peak, pred_std = [], [], [], []
+    peak_of = {}
     for k, s in enumerate(strides):
         idx = np.flatnonzero(tel.stride == s)
         if len(idx) < 5:
@@ -114,6 +117,7 @@ def calibrate(
         pit.append(float(np.mean(peaks < y)))
         crps.append(_crps(peaks, y))
         obs_peak.append(y)
+        peak_of[s] = y
         pred_std.append(float(np.std(peaks)))
     if not obs_peak:
         raise ValueError("no held-out stride with at least 5 swing samples")
@@ -138,22 +142,27 @@ def calibrate(
     }
     if initial is not None:
         mean, std = (np.asarray(v, float) for v in initial)
+        pop_ids = [s for s in (strides if population_strides is None else population_strides) if s in peak_of]
         rng = np.random.default_rng(seed)
         x0 = mean + std * rng.standard_normal((population_paths, 4))
-        durations = [np.ptp(tel.time[tel.stride == s]) for s in strides]
-        dt = float(np.median(np.diff(tel.time[tel.stride == strides[0]])))
+        ids = pop_ids or strides
+        durations = [np.ptp(tel.time[tel.stride == s]) for s in ids]
+        dt = float(np.median(np.diff(tel.time[tel.stride == ids[0]])))
         t_end = float(np.median(durations))
-        x = _paths(model, x0, float(np.median(tel.valve[tel.swing])), t_end, dt, tau_c, 1, seed + 10_000)
+        u = float(tel.valve[tel.stride == ids[0]][0])
+        x = _paths(model, x0, u, t_end, dt, tau_c, 1, seed + 10_000)
         peaks = np.degrees(x[:, :, 1].max(axis=0))
         lo, hi = np.percentile(peaks, [5, 95])
-        obs = np.asarray(obs_peak)
+        obs = np.asarray([peak_of[s] for s in pop_ids])
         q_obs = np.percentile(obs, [5, 95]) if len(obs) >= 20 else [math.nan, math.nan]
         out["population"] = {
             "paths": population_paths,
             "peak_knee_band_deg": [float(lo), float(hi)],
             "peak_knee_std_deg": float(np.std(peaks)),
+            "observed_strides": len(obs),
+            "observed_std_deg": float(np.std(obs, ddof=1)) if len(obs) > 2 else math.nan,
             "observed_band_deg": [float(q_obs[0]), float(q_obs[1])],
-            "covered": float(np.mean((obs >= lo) & (obs <= hi))),
+            "covered": float(np.mean((obs >= lo) & (obs <= hi))) if len(obs) else math.nan,
             "reach": {"lo": x.min(axis=(0, 1)).tolist(), "hi": x.max(axis=(0, 1)).tolist()},
         }
     out["flags"] = flags(out)
@@ -171,15 +180,15 @@ def flags(cal: dict) -> list[str]:
                 f"the {name}'s 5-95 % band covers only {worst:.0%} of the held-out strides at phase "
                 f"{c.index(worst) / PHASES:.0%}-{(c.index(worst) + 1) / PHASES:.0%} of the swing (nominal 90 %)"
             )
-    pk = cal["peak_knee_deg"]
     pop = cal.get("population")
-    if pop is not None and math.isfinite(pk["observed_std"]) and pk["observed_std"] > 0:
-        ratio = pop["peak_knee_std_deg"] / pk["observed_std"]
+    obs_std = pop.get("observed_std_deg", math.nan) if pop is not None else math.nan
+    if pop is not None and math.isfinite(obs_std) and obs_std > 0:
+        ratio = pop["peak_knee_std_deg"] / obs_std
         if not (1 / FLAG_FACTOR <= ratio <= FLAG_FACTOR):
             f.append(
                 f"the predicted peak-knee spread is {ratio:.2f}x the observed strides' "
-                f"({pop['peak_knee_std_deg']:.2f} vs {pk['observed_std']:.2f} deg standard deviation; "
-                f"limit {FLAG_FACTOR:g}x either way)"
+                f"({pop['peak_knee_std_deg']:.2f} vs {obs_std:.2f} deg standard deviation over "
+                f"{pop['observed_strides']} held-out strides of the solve's condition; limit {FLAG_FACTOR:g}x either way)"
             )
     return f
 

@@ -8,11 +8,13 @@ from pathlib import Path
 
 from ..exceptions import IdentifyError
 
-#: The written solve config where ``[solve]`` does not say: 32 cells per axis on the
-#: moving grid; the lab boxes come from the identified model's predicted reach
+#: The written solve config where ``[solve]`` does not say: 24 cells per axis on the
+#: moving grid (0.4 standard deviations per cell; the moving frame evaluates the networks
+#: on its moved cells every step: 82 s for 24^4 on 2 cores, over 4 min for 32^4); the
+#: lab boxes come from the identified model's predicted reach
 #: (:func:`fpgait.identify.train.grid_from_reach`).
 SOLVE_DEFAULTS = {
-    "n": [32, 32, 32, 32],
+    "n": [24, 24, 24, 24],
     "dt": 0.005,
     "save_every": 0.025,
     "band_deg": [45.0, 65.0],

@@ -11,6 +11,8 @@ Model (the same one ``fp-core`` evaluates natively as ``model.kind = "mlp"``, se
 ``a_prior`` is the two-link pendulum (docs/method.md, "The model") with the prior's
 parameters; ``N_a`` and ``N_b`` are tanh MLPs. The last drift layer starts at zero, so training starts from the
 pendulum, and the gate ``g`` returns the drift to the pendulum outside the data box.
+``c`` (``diffusion_gain``, 1 while training) is set afterwards from the likelihood of the
+measured angles (:mod:`fpgait.identify.kalman`).
 
 Training objective, by Euler–Maruyama transitions of the sampled data (``dt`` = the
 sampling interval)::
@@ -246,7 +248,6 @@ def _dataset(tel: Telemetry) -> dict:
         "x1": x[i1],
         "xm": x[im],
         "has_prev": has_prev,
-
         "u": tel.valve[i0],
         "dt": tel.time[i1] - tel.time[i0],
         "swing": swing,
@@ -385,14 +386,10 @@ def train(
     prior = TwoLinkPrior(prior_params)
     angle_noise = cfg.angle_noise_std
     if transition == "angles" and angle_noise is None:
-        # The angle sensor's noise, estimated once: the white-noise residual fit of the
-        # prior on the training strides (fpgait.identify.noise).
-        from . import noise as _noise
+        # The angle sensor's noise, estimated once from the prior's residuals.
+        from .sensors import angle_noise_std
 
-        series, h = _noise.residual_series(prior_as_model(prior), tel, train_ids, "angles")
-        mean_r = np.mean(np.concatenate(series), axis=0)
-        fits = [_noise._fit([r[:, j] - mean_r[j] for r in series], "angles", h, False) for j in range(2)]
-        angle_noise = float(np.mean([f.sensor_std for f in fits]))
+        angle_noise = angle_noise_std(prior_as_model(prior), tel, train_ids)
     angle_noise = float(angle_noise or 0.0)
     with torch.no_grad():
         a0 = prior(x0[swing[use]], u[swing[use]])
@@ -476,7 +473,9 @@ def train(
 
     def val_nll():
         with torch.no_grad():
-            return float(nll_terms(model, vx0, vx1, vu, vdt, cfg.velocity_noise_std, transition, vxm, angle_noise).mean())
+            return float(
+                nll_terms(model, vx0, vx1, vu, vdt, cfg.velocity_noise_std, transition, vxm, angle_noise).mean()
+            )
 
     history = []
     best = (math.inf, 0, copy.deepcopy(model.state_dict()))
@@ -502,7 +501,8 @@ def train(
             opt.zero_grad()
             wb = w[idx]
             nll = (
-                wb * nll_terms(
+                wb
+                * nll_terms(
                     model, x0[idx], x1[idx], u[idx], dt[idx], cfg.velocity_noise_std, transition, xm[idx], angle_noise
                 )
             ).sum() / wb.sum()

@@ -45,6 +45,7 @@ def colored_truth(tau_c: float, truth_toml: str = TRUTH_TOML) -> str:
         raise ValueError("the truth's [noise] must be white to be coloured")
     return truth_toml.replace('kind = "white"', f'kind = "colored"\ntau_c = {float(tau_c)!r}')
 
+
 #: A "textbook" prior for identification: the same segments, generic joint damping, no
 #: valve dependence. The network learns the difference.
 PRIOR_TOML = """\

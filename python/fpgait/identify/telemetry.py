@@ -521,9 +521,14 @@ def read_telemetry(path, **kwargs) -> Telemetry:
     if suffix == ".c3d":
         from .c3d import read_c3d
 
+        # Options of the table readers that are empty are fine (the trainer passes them).
+        kwargs = {k: v for k, v in kwargs.items() if not (k in ("flip", "columns") and not v)}
         unknown = set(kwargs) - {"sides", "valve", "speed", "window_s"}
         if unknown:
-            raise TelemetryError(f"{sorted(unknown)}: not options of the C3D reader (sides, valve, speed, window_s)")
+            raise TelemetryError(
+                f"{sorted(unknown)}: not options of the C3D reader (sides, valve, speed, window_s); "
+                "Plug-in Gait angles are flexion positive, as fpgait's"
+            )
         return read_c3d(path, **kwargs)
     if suffix in (".mot", ".sto"):
         return read_opensim(path, **kwargs)

@@ -5,7 +5,7 @@ configs.
 ``fpgait train CONFIG.toml --out DIR`` reads a training config::
 
     [data]
-    telemetry = "telemetry.csv"     # relative to the config; or --telemetry PATH
+    telemetry = "telemetry.csv"     # relative to the config (or a list of C3D files); or --telemetry
     flip = []                       # e.g. ["theta_k"]
     columns = {}                    # schema name -> file column
     velocity_noise_std = 0.02       # rad/s, gyro noise; default: the file's metadata, else 0
@@ -19,7 +19,7 @@ configs.
     [solve]                         # the FP problem written to DIR/solve.toml
     valve = 0.5                     # the valve to solve for
     speed = 1.2                     # optional: toe-off states of this speed only
-    n = [32, 32, 32, 32]            # cells per axis (default), on the moving grid
+    n = [24, 24, 24, 24]            # cells per axis (default), on the moving grid
     dt = 0.005
     # theta_h, theta_k, omega_h, omega_k = [lo, hi]: the lab boxes; default: where the
     # identified model's paths go, plus margins
@@ -74,18 +74,25 @@ KNOWN = {
 }
 
 
-def toe_off_states(tel, valve: float, speed: float | None = None) -> np.ndarray:
-    """First swing sample of each stride at ``valve`` (and ``speed``)."""
-    segs = tel.segments()
-    rows = []
-    for idx in segs:
+def _condition_segments(tel, valve: float, speed: float | None = None, strides=None) -> list[np.ndarray]:
+    """The swing segments at ``valve`` (and ``speed``), of ``strides`` when given."""
+    keep = None if strides is None else set(int(s) for s in strides)
+    out = []
+    for idx in tel.segments():
         i = idx[0]
+        if keep is not None and int(tel.stride[i]) not in keep:
+            continue
         if abs(tel.valve[i] - valve) > 1e-9:
             continue
         if speed is not None and not (abs(tel.speed[i] - speed) < 1e-9):
             continue
-        rows.append(tel.states[i])
-    return np.array(rows)
+        out.append(idx)
+    return out
+
+
+def toe_off_states(tel, valve: float, speed: float | None = None) -> np.ndarray:
+    """First swing sample of each stride at ``valve`` (and ``speed``)."""
+    return np.array([tel.states[idx[0]] for idx in _condition_segments(tel, valve, speed)])
 
 
 def load_train_config(path: Path) -> dict:
@@ -134,7 +141,8 @@ def train_from_config(
     if tpath is None:
         if "telemetry" not in data:
             raise IdentifyError(f"{config}: missing `data.telemetry` (or pass --telemetry PATH)")
-        tpath = config.parent / data["telemetry"]
+        given = data["telemetry"]
+        tpath = [config.parent / t for t in given] if isinstance(given, list) else config.parent / given
     tel = _tel.read_telemetry(
         tpath,
         flip=data.get("flip", []),
@@ -163,7 +171,7 @@ def train_from_config(
     ]
     t_end = float(solve.get("t_end", round(float(np.median(durations)) / solve["dt"]) * solve["dt"]))
     record = {
-        "telemetry": str(tpath),
+        "telemetry": [str(t) for t in tpath] if isinstance(tpath, list) else str(tpath),
         "synthetic": bool(tel.metadata.get("synthetic", False)),
         "samples": len(tel),
         "swing_samples": int(tel.swing.sum()),
@@ -184,13 +192,13 @@ def train_from_config(
         name: {k: getattr(w, k) for k in ("white", "ljung_box_p", "periodogram_p", "tau_c", "verdict")}
         for name, w in whiteness.items()
     }
-    # The noise: white or coloured, its intensity, by the exact residual likelihood on
-    # strides the drift was not fitted to (fpgait.identify.noise); the per-joint gains
-    # of the diffusion network follow from the intensity.
-    noise_fit, gains, fit_on = fit_model_noise(res.model, tel, res.split)
-    record["noise"] = {**noise_fit.to_dict(), "strides_used": fit_on, "gains": gains}
-    kind = noise_fit.kind
-    tau_c = noise_fit.tau_c
+    # The noise: white or coloured and its intensity, by the likelihood of the measured
+    # angles (fpgait.identify.kalman); the per-joint gains of the diffusion network
+    # follow from the intensity.
+    res.model, noise_fit, gains = fit_model_noise(res.model, tel, res.split)
+    record["noise"] = {**noise_fit, "gains": gains}
+    kind = noise_fit["kind"]
+    tau_c = noise_fit["colored"]["tau_c"] if kind == "colored" else None
     res.model.diffusion_gain = gains[kind]
     if "truth" in tel.metadata:
         record["recovery"] = recovery(res.model, tel, tel.metadata["truth"], strides)
@@ -198,11 +206,11 @@ def train_from_config(
     init_std = np.maximum(x0.std(0), [0.02, 0.02, 0.1, 0.1])
     from .calibration import calibrate
 
-    s_angle = noise_fit.colored["sensor_std"] if kind == "colored" else noise_fit.white["sensor_std"]
+    s_angle = noise_fit[kind]["sensor_std"]
     if tel.velocity_source == "recorded":
-        s_rate = [float(vn)] * 2
+        s_rate = noise_fit[kind]["rate_std"]
     else:
-        from .noise import velocity_error_std
+        from .sensors import velocity_error_std
 
         s_rate = velocity_error_std(tel, strides, s_angle, data.get("window_s", 0.05))
     record["velocity_error_std"] = s_rate
@@ -214,14 +222,13 @@ def train_from_config(
         sensor_std=s_angle,
         start_std=[*s_angle, *s_rate],
         initial=(init_mean, init_std),
+        population_strides=[int(tel.stride[i[0]]) for i in _condition_segments(tel, valve, speed, strides)],
         seed=tcfg.seed,
     )
     record["calibration"] = cal
     training = {k: record[k] for k in ("telemetry", "synthetic", "best_epoch", "wall_s")}
     descriptions = {}
     for k in ("white", "colored"):
-        if k == "colored" and not math.isfinite(noise_fit.colored["tau_c"]):
-            continue
         res.model.diffusion_gain = gains[k]
         desc = out / ("model.json" if k == "white" else "model_colored.json")
         wpath, _ = ns.export(
@@ -237,9 +244,14 @@ def train_from_config(
     )
     for k, desc in descriptions.items():
         model = {"kind": "mlp", "file": wpath.name, "description": desc, "knee": {"valve": valve}}
-        noise = {"kind": "colored", "tau_c": float(noise_fit.colored["tau_c"])} if k == "colored" else None
+        noise = {"kind": "colored", "tau_c": float(noise_fit["colored"]["tau_c"])} if k == "colored" else None
         text = solve_config(model, noise, init_mean, init_std, t_end, {**solve, **grid})
-        note = f"{k} noise (the residual test chose {kind}: {noise_fit.verdict})"
+        note = f"{k} noise (the likelihood-ratio test chose {kind}: {noise_fit['verdict']})"
+        if k == "colored":
+            note += (
+                ".\nFor coloured noise `fpgait mc` (the Ornstein-Uhlenbeck-driven SDE) is the reference;"
+                "\nthe telegraph solve approximates its density and need not stay positive"
+            )
         write_config(out / f"solve_{k}.toml", text, head + f"\nNoise: {note}.")
         if k == kind:
             write_config(out / "solve.toml", text, head + f"\nNoise: {note}.\nCalibration: {cal['verdict']}.")
@@ -290,33 +302,23 @@ def _solve_toe_offs(tel, valve: float, speed) -> np.ndarray:
     return x0
 
 
-#: Strides held out for the noise fit: fewer than this and all strides are used.
-MIN_NOISE_STRIDES = 10
-
-
 def fit_model_noise(model, tel, split: dict):
-    """:func:`fpgait.identify.noise.fit_noise` of ``model``'s angle residuals, on the
-    validation strides (all strides when fewer than :data:`MIN_NOISE_STRIDES` are held
-    out), and the per-joint diffusion gains that give the network's mean diffusion on
-    those strides the fitted intensity, for each noise kind."""
+    """The noise of the trained ``model`` (:func:`fpgait.identify.kalman.identify_noise`):
+    the model with its drift as refined there, the record, and the per-joint diffusion
+    gains of each noise kind (the intensity over the network's own, mean over the swing)."""
     import torch
 
-    from . import noise as _noise
+    from . import kalman
 
-    val = split["validation_strides"]
-    use, fit_on = (val, "validation") if len(val) >= MIN_NOISE_STRIDES else (val + split["train_strides"], "all")
-    series, h = _noise.residual_series(model, tel, use, "angles")
-    fit = _noise.fit_noise(series, "angles", h)
-    sel = np.isin(tel.stride, use)
-    model.diffusion_gain = [1.0, 1.0]
+    m, rec = kalman.identify_noise(model, tel, split["train_strides"], split["validation_strides"])
+    gains = {k: rec[k]["gain"] for k in ("white", "colored")}
+    sel = tel.swing
     with torch.no_grad():
-        d = model.diffusion_matrix(torch.as_tensor(tel.states[sel]), torch.as_tensor(tel.valve[sel])).numpy()
+        d = m.diffusion_matrix(torch.as_tensor(tel.states[sel]), torch.as_tensor(tel.valve[sel])).numpy()
     net = [float(d[:, 0].mean()), float(d[:, 2].mean())]
-    gains = {
-        "white": [math.sqrt(fit.white["diffusion"][j] / net[j]) for j in range(2)],
-        "colored": [math.sqrt(fit.colored["diffusion"][j] / net[j]) for j in range(2)],
-    }
-    return fit, gains, fit_on
+    for k in ("white", "colored"):
+        rec[k]["diffusion"] = [net[j] * gains[k][j] ** 2 for j in range(2)]
+    return m, rec, gains
 
 
 def grid_from_reach(reach: dict, solve: dict) -> dict:

@@ -12,9 +12,7 @@ import numpy as np
 from ._style import _BLUE, _ORANGE, _SKY, _mpl, _save
 
 
-def identification_figures(
-    model, tel, strides, whiteness, out, *, synthetic=False, formats=("png", "pdf"), tau_c=None
-):
+def identification_figures(model, tel, strides, whiteness, out, *, synthetic=False, formats=("png", "pdf"), tau_c=None):
     """Fig. 3 (telemetry vs model forecast on held-out strides; coloured noise when
     ``tau_c`` is given) and the residual autocorrelation with its whiteness verdicts
     (``whiteness``: joint -> WhitenessReport, from
@@ -123,7 +121,9 @@ def calibration_figure(cal: dict, out, *, synthetic=False, formats=("png", "pdf"
     ax.set_ylabel("fraction of strides")
     ax.legend(frameon=False, fontsize=8, loc="upper left")
     title = cal["verdict"]
-    fig.suptitle(("SYNTHETIC telemetry: " if synthetic else "") + title[:140] + ("…" if len(title) > 140 else ""), fontsize=8)
+    fig.suptitle(
+        ("SYNTHETIC telemetry: " if synthetic else "") + title[:140] + ("…" if len(title) > 140 else ""), fontsize=8
+    )
     fig.tight_layout()
     return _save(fig, out.parent, out.stem, formats)
 

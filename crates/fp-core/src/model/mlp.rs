@@ -14,16 +14,16 @@
 //! D(x)   = 1/2 B B^T                                           (velocity diffusion)
 //! ```
 //!
-//! `c = (c_h, c_k)` (`diffusion_gain`, default `(1, 1)`) rescales the noise of each joint
-//! without retraining: the trainer sets it from the noise-intensity fit on the residuals
-//! (docs/identification.md), which corrects what a one-step likelihood cannot see
-//! (smoothed velocities, correlated noise).
-//!
 //! so the correction fades to zero outside the box of `r` standard deviations of the
 //! training inputs and the drift reverts to the pendulum there (the paper's Fig. 2
 //! argument), and `D` is symmetric positive definite by construction (a Cholesky factor
 //! with positive diagonal). `a_prior` is [`TwoLinkModel::accel`] with the prior's
 //! parameters and the valve `u`.
+//!
+//! `c = (c_h, c_k)` (`diffusion_gain`, default `(1, 1)`) rescales the noise of each joint
+//! without retraining: the trainer sets it from the noise fit on the measured angles
+//! (docs/identification.md), which corrects what a one-step likelihood cannot see
+//! (smoothed velocities, correlated noise).
 //!
 //! **Files.** Weights in a safetensors file (F64 or F32 tensors), and a JSON description
 //! beside it (same stem, `.json`) naming the layers, the normalization, the scales, the
