@@ -93,6 +93,8 @@ def main(argv=None) -> int:
                 msg["drift_relative_rmse"] = rec["recovery"]["drift_relative_rmse"]
                 msg["diffusion_relative_rmse"] = rec["recovery"]["diffusion_relative_rmse"]
             print(json.dumps(msg))
+            print(f"noise: {rec['noise']['verdict']}")
+            print(f"calibration: {rec['calibration']['verdict']}")
             print(
                 f"wrote {args.out / 'model.safetensors'} and {args.out / 'solve.toml'}: run `fpgait solve {args.out / 'solve.toml'} --out DIR`"
             )
