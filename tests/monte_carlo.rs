@@ -355,9 +355,9 @@ fn colored_noise_ensemble_matches_the_ou_driven_oscillator() {
     for i in 0..4 {
         let rel = (f.cov[i][i] - se[i][i]) / se[i][i];
         // Statistical error 4 sqrt(2/n) = 1.8 %, plus the Euler step (h / tau = 0.8 %
-        // of the correlation time): under 1 % here.
+        // of the correlation time): at most 0.8 % measured.
         assert!(
-            rel.abs() < 0.03,
+            rel.abs() < 0.025,
             "variance {i}: {} vs exact {} ({rel:+.4})",
             f.cov[i][i],
             se[i][i]

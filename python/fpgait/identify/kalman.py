@@ -252,11 +252,11 @@ def fit(
     def val(p, k):
         return p[k].clamp(*bounds[k]).exp()
 
-    def _ll(p):
+    def _ll(p, strides=st):
         tau = p["log_tau"].clamp(lo_tau, hi_tau).exp() if colored else None
         return loglik(
             model,
-            st,
+            strides,
             val(p, "log_g"),
             val(p, "log_s"),
             tau,
@@ -277,9 +277,7 @@ def fit(
         for step in range(steps + 1):
             if monitor is not None and step % monitor_every == 0:
                 with torch.no_grad():
-                    tau = p["log_tau"].clamp(lo_tau, hi_tau).exp() if colored else None
-                    r = val(p, "log_r") if rates else None
-                    v = float(loglik(model, monitor, val(p, "log_g"), val(p, "log_s"), tau, start_std, rate_std=r))
+                    v = float(_ll(p, monitor))
                 if v > watch[0]:
                     watch[0] = v
                     best[1:] = [{k: t.detach().clone() for k, t in p.items()}, [q.detach().clone() for q in drift]]
@@ -312,7 +310,6 @@ def fit(
         bp = best[1]
         if not math.isfinite(best[0]):
             best[0] = float(_ll(bp))
-    bp = best[1]
     params = NoiseParams(
         gain=[float(v) for v in val(bp, "log_g")],
         sensor_std=[float(v) for v in val(bp, "log_s")],
