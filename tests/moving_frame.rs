@@ -328,7 +328,9 @@ fn swing_against_monte_carlo_converges_with_the_cells() {
     .unwrap();
     let with_n = |n: &str, moving: bool| -> String {
         text.lines()
-            .filter(|l| !l.starts_with("frame") && !l.starts_with("n ="))
+            .filter(|l| {
+                !l.starts_with("frame") && !l.starts_with("n =") && !l.starts_with("definition")
+            })
             .map(|l| {
                 if l == "[grid]" {
                     format!(

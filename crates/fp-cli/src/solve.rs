@@ -22,7 +22,10 @@ pub fn run(path: &Path, out: &Path, threads: Option<usize>, quiet: bool) -> miet
     let bar = if quiet {
         ProgressBar::hidden()
     } else {
-        let b = ProgressBar::with_draw_target(Some(p.n_steps as u64), ProgressDrawTarget::stderr());
+        let b = ProgressBar::with_draw_target(
+            Some(p.total_steps() as u64),
+            ProgressDrawTarget::stderr(),
+        );
         b.set_style(
             ProgressStyle::with_template(
                 "{spinner} {msg} [{bar:30}] {pos}/{len} steps  {elapsed_precise} ETA {eta_precise}",
@@ -79,8 +82,27 @@ pub fn run(path: &Path, out: &Path, threads: Option<usize>, quiet: bool) -> miet
                 summary.times[i], q.p50[i], q.p05[i], q.p95[i]
             );
         }
-        if let Some(ls) = &summary.limit_state {
-            eprintln!("{}", ls.verdict());
+        if let (Some(o), Some(ls)) = (&summary.over_swing, &summary.limit_state) {
+            eprintln!(
+                "knee at t* = {:.3} s: P(outside {}-{} deg) = {:.4} (the at-t* definition)",
+                ls.t_star, ls.band_deg[0], ls.band_deg[1], ls.probability_outside
+            );
+            eprintln!(
+                "max knee over the swing: P(above {} deg) = {:.4}, P(never reaches {} deg) = {:.4}",
+                o.band_deg[1], o.p_above, o.band_deg[0], o.p_below
+            );
+        }
+        if let Some(fp) = &summary.first_passage {
+            let cdf: Vec<String> = fp
+                .levels_deg
+                .iter()
+                .zip(&fp.cdf)
+                .map(|(l, c)| format!("{l}: {c:.3}"))
+                .collect();
+            eprintln!("P(max knee <= L deg): {}", cdf.join(", "));
+        }
+        if let Some(v) = summary.verdict() {
+            eprintln!("{v}");
         }
         eprintln!(
             "wrote {} and {}",

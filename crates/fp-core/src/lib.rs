@@ -43,6 +43,7 @@ pub mod config;
 pub mod convergence;
 pub mod error;
 pub mod exact;
+pub mod first_passage;
 pub mod frame;
 pub mod grid;
 pub mod identify;

@@ -10,7 +10,7 @@ use crate::grid::{Axis, Dofs, Grid};
 use crate::noiseless::noiseless_trajectory;
 use crate::observables::{mass_outside, quantile, Observables};
 use crate::problem::{LimitState, Problem};
-use crate::solver::{initial_gaussian, Diagnostics, Solver, StepInfo};
+use crate::solver::{Diagnostics, Solver, StepInfo};
 
 /// One saved time.
 pub struct Frame<'a> {
@@ -90,6 +90,8 @@ pub(crate) fn angle_quantiles(
 /// Limit-state result (docs/outputs.md).
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct LimitStateResult {
+    /// `"at_peak_median"`: the probability at one instant, `t*`.
+    pub definition: &'static str,
     /// Time of the maximum of the knee median (s).
     pub t_star: f64,
     pub band_deg: [f64; 2],
@@ -152,11 +154,30 @@ pub struct SolveSummary {
     pub threads: usize,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub limit_state: Option<LimitStateResult>,
+    /// The limit state over the whole swing (`analysis.limit_state.definition =
+    /// "over_swing"`), from barrier solves ([`crate::first_passage`]).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub over_swing: Option<crate::first_passage::OverSwingResult>,
+    /// The maximum-knee distribution at `analysis.first_passage.levels_deg`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub first_passage: Option<crate::first_passage::MaxKneeDistribution>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub telegraph: Option<TelegraphReport>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub frame: Option<FrameReport>,
     pub warnings: Vec<String>,
+}
+
+impl SolveSummary {
+    /// The verdict line of the limit-state definition the config chose (the
+    /// over-the-swing one when it was computed), if there is a limit state.
+    pub fn verdict(&self) -> Option<String> {
+        match (&self.over_swing, &self.limit_state) {
+            (Some(o), _) => Some(o.verdict()),
+            (None, Some(l)) => Some(l.verdict()),
+            _ => None,
+        }
+    }
 }
 
 #[derive(Debug, Clone, Default, Serialize)]
@@ -225,38 +246,9 @@ pub fn solve_in(
     let grid = problem.grid.clone();
     // Everything parallel runs on `pool` when one is given: a process that forked after
     // using rayon's global pool would deadlock on it (Python data loaders fork).
-    let build = || {
-        let s = match problem.frame {
-            None => Solver::new(
-                grid.clone(),
-                problem.model.clone(),
-                problem.scheme,
-                problem.dt,
-                initial_gaussian(
-                    &grid,
-                    problem.initial_mean,
-                    problem.initial_std,
-                    problem.scheme.scheme,
-                ),
-            ),
-            Some(fp) => Solver::moving(
-                grid.clone(),
-                problem.model.clone(),
-                problem.scheme,
-                problem.dt,
-                problem.initial_mean,
-                problem.initial_std,
-                fp,
-            ),
-        };
-        match problem.telegraph {
-            Some((tau, rate)) => s.with_telegraph(tau, rate),
-            None => s,
-        }
-    };
     let mut solver = match pool {
-        Some(p) => p.install(build),
-        None => build(),
+        Some(p) => p.install(|| Solver::for_problem(problem)),
+        None => Solver::for_problem(problem),
     };
     let mut times = Vec::new();
     let mut moments = Moments::default();
@@ -317,6 +309,15 @@ pub fn solve_in(
     };
     let wall = solver.run(problem.schedule(), pool, &mut on_save, on_step)?;
     let diag = *solver.diagnostics();
+    let cells = solver.grid().cells();
+    drop(solver);
+    let solves = crate::first_passage::solve_levels(problem, pool, problem.n_steps, on_step)?;
+    let over_swing = problem
+        .limit_state
+        .filter(|ls| ls.definition == crate::problem::LimitDefinition::OverSwing)
+        .and_then(|ls| crate::first_passage::over_swing(&ls, &solves));
+    let first_passage = (!problem.first_passage_levels_deg.is_empty())
+        .then(|| crate::first_passage::max_knee(&problem.first_passage_levels_deg, &solves));
     let noiseless_state = noiseless_trajectory(
         &*problem.model,
         problem.initial_mean,
@@ -437,8 +438,9 @@ pub fn solve_in(
         updates: diag.frame_updates,
         leak_mass: diag.frame_leak_mass,
     });
-    let cells = solver.grid().cells();
     Ok(SolveSummary {
+        over_swing,
+        first_passage,
         frame,
         version: crate::VERSION.to_string(),
         model: problem.model.name().to_string(),
@@ -544,6 +546,7 @@ pub(crate) fn limit_state(
     }
     let p = probs[i_star];
     LimitStateResult {
+        definition: "at_peak_median",
         t_star: times[i_star],
         band_deg: ls.band_deg,
         threshold: ls.threshold,

@@ -49,7 +49,7 @@ pub(crate) fn solve(
         .num_threads(threads)
         .build()
         .map_err(|e| FpErrorPy::new_err(e.to_string()))?;
-    let n_steps = problem.n_steps;
+    let n_steps = problem.total_steps();
     let mut frames: Vec<FrameArrays> = Vec::new();
     let mut callback_error: Option<PyErr> = None;
     let result = py.detach(|| {

@@ -14,11 +14,21 @@ from .spectrum import spectrum_figures
 
 
 def verdict_line(summary: dict, mc_summary: dict | None = None) -> str | None:
-    """The one-line answer: from the Monte Carlo maximum-knee distribution when there is
-    one, else from the FP knee marginal at `t*`."""
+    """The one-line answer. The Fokker-Planck limit state over the swing when the config
+    asked for it (with the Monte Carlo's value beside it when there is one), else the
+    Monte Carlo maximum-knee distribution, else the FP knee marginal at `t*`; the line
+    names the definition it applies."""
     from .._core import verdict_line as sentence
 
     mk = (mc_summary or {}).get("max_knee")
+    ov = summary.get("over_swing")
+    if ov:
+        lo, hi = ov["band_deg"]
+        event = f"max knee angle outside {lo:g}-{hi:g} deg over the swing"
+        how = "Fokker-Planck"
+        if mk:
+            how += f"; Monte Carlo {mk['probability_outside']:.3f} +- {mk['standard_error']:.3f}"
+        return sentence(ov["reached"], event, f"{ov['probability_outside']:.3f}", ov["threshold"]) + f" ({how})"
     if mk:
         lo, hi = mk["band_deg"]
         p = f"{mk['probability_outside']:.3f} +- {mk['standard_error']:.3f}"
@@ -206,6 +216,22 @@ def report(
         ax.set_xlabel(r"max$_t\,\theta_k$ (deg)")
         ax.set_ylabel("density (1/deg)")
         figs += _save(fig, out, "max_knee_distribution", formats)
+
+    fpd = summary.get("first_passage")
+    if fpd and two_dof:
+        fig, ax = plt.subplots(figsize=(6, 4), constrained_layout=True)
+        if mc is not None and "theta_k_max_deg" in mc:
+            kmax = np.sort(mc["theta_k_max_deg"].values)
+            ax.plot(kmax, np.arange(1, kmax.size + 1) / kmax.size, color=_GREY, lw=1.2, label="Monte Carlo")
+        ax.plot(fpd["levels_deg"], fpd["cdf"], "o-", color=_BLUE, lw=1.5, label="Fokker-Planck (barrier solves)")
+        ls = summary.get("limit_state")
+        if ls:
+            ax.axvspan(*ls["band_deg"], color=_GREEN, alpha=0.12, label="safe band")
+        ax.set_xlabel(r"knee level $L$ (deg)")
+        ax.set_ylabel(r"P(max$_t\,\theta_k \leq L$)")
+        ax.set_title("Distribution of the maximum knee angle over the swing", fontsize=9)
+        ax.legend(fontsize=8)
+        figs += _save(fig, out, "max_knee_cdf", formats)
 
     if mc is not None:
         ls = summary.get("limit_state")

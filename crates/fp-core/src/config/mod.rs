@@ -241,6 +241,15 @@ pub struct OutputConfig {
 #[serde(deny_unknown_fields)]
 pub struct AnalysisConfig {
     pub limit_state: Option<LimitStateConfig>,
+    pub first_passage: Option<FirstPassageConfig>,
+}
+
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct FirstPassageConfig {
+    /// Knee levels (deg) of the maximum-knee distribution `P(max theta_k <= L)`, one
+    /// barrier solve each.
+    pub levels_deg: Vec<f64>,
 }
 
 #[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
@@ -250,6 +259,9 @@ pub struct LimitStateConfig {
     pub band_deg: Option<[f64; 2]>,
     /// Largest acceptable probability outside the band; default 0.05.
     pub threshold: Option<f64>,
+    /// `"at_peak_median"` (default: at the time of the largest knee median) or
+    /// `"over_swing"` (the maximum knee angle over the whole swing).
+    pub definition: Option<String>,
 }
 
 impl Config {

@@ -12,7 +12,7 @@ use crate::model::factory::{build_model, TableSource};
 use crate::operator::limiter::Limiter;
 use crate::scheme::{SchemeParams, Splitting};
 
-use super::{LimitState, Problem};
+use super::{LimitDefinition, LimitState, Problem};
 
 fn build_grid(g: &GridConfig) -> Result<Grid> {
     match g.n.len() {
@@ -359,10 +359,45 @@ pub(super) fn build_problem(
                     "the knee limit state needs a 2-DOF (4-axis) grid",
                 ));
             }
+            let definition =
+                match ls.definition.as_deref() {
+                    None | Some("at_peak_median") => LimitDefinition::AtPeakMedian,
+                    Some("over_swing") => LimitDefinition::OverSwing,
+                    Some(o) => return Err(FpError::config(
+                        "analysis.limit_state.definition",
+                        format!("\"{o}\""),
+                        "\"at_peak_median\" (P(knee outside band) at the time of the largest knee \
+                         median) or \"over_swing\" (the maximum knee angle over the swing)",
+                    )),
+                };
             Some(LimitState {
                 band_deg: band,
                 threshold: thr,
+                definition,
             })
+        }
+    };
+    let first_passage_levels_deg = match &c.analysis.first_passage {
+        None => Vec::new(),
+        Some(fp) => {
+            if grid.dofs != Dofs::Two {
+                return Err(FpError::config(
+                    "analysis.first_passage",
+                    "set",
+                    "the knee's first passage needs a 2-DOF (4-axis) grid",
+                ));
+            }
+            if fp.levels_deg.is_empty()
+                || fp.levels_deg.iter().any(|l| !l.is_finite())
+                || fp.levels_deg.windows(2).any(|w| w[0] >= w[1])
+            {
+                return Err(FpError::config(
+                    "analysis.first_passage.levels_deg",
+                    fmt_vec(&fp.levels_deg),
+                    "one or more finite knee angles in degrees, increasing",
+                ));
+            }
+            fp.levels_deg.clone()
         }
     };
     let telegraph = match c.noise.kind {
@@ -416,6 +451,7 @@ pub(super) fn build_problem(
         save_every_steps,
         full_density: c.output.full_density,
         limit_state,
+        first_passage_levels_deg,
         config: c.clone(),
     })
 }

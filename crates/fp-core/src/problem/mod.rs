@@ -29,6 +29,9 @@ pub struct Problem {
     pub save_every_steps: usize,
     pub full_density: bool,
     pub limit_state: Option<LimitState>,
+    /// Knee levels (deg) at which the maximum-knee distribution is computed by barrier
+    /// solves (`analysis.first_passage.levels_deg`; empty: none).
+    pub first_passage_levels_deg: Vec<f64>,
     /// Coloured noise: `(tau_c, initial rate)` of the telegraph equation.
     pub telegraph: Option<(f64, crate::operator::telegraph::InitialRate)>,
     /// Moving-frame settings (`grid.frame = "moving"`); `grid` is then the lab domain.
@@ -42,6 +45,20 @@ pub struct Problem {
 pub struct LimitState {
     pub band_deg: [f64; 2],
     pub threshold: f64,
+    /// Which probability the verdict applies.
+    pub definition: LimitDefinition,
+}
+
+/// The two limit-state questions (`analysis.limit_state.definition`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LimitDefinition {
+    /// `P(theta_k(t*) outside band)` at the time `t*` of the largest knee median (the
+    /// paper's definition; the default).
+    AtPeakMedian,
+    /// `P(max_t theta_k > hi) + P(max_t theta_k < lo)`: the knee exceeds the band at some
+    /// time of the swing, or never reaches it ([`crate::first_passage`]).
+    OverSwing,
 }
 
 /// The one-line verdict every driver prints:
@@ -57,6 +74,12 @@ pub fn verdict_line(reached: bool, event: &str, probability: &str, threshold: f6
 }
 
 impl Problem {
+    /// Steps of the whole solve: the solve itself and one barrier solve per first-passage
+    /// level ([`crate::first_passage::levels_needed`]), for progress bars.
+    pub fn total_steps(&self) -> usize {
+        self.n_steps * (1 + crate::first_passage::levels_needed(self).len())
+    }
+
     /// When the solver saves a frame: step 0, every `save_every_steps`, and the last step.
     pub fn schedule(&self) -> SaveSchedule {
         SaveSchedule {

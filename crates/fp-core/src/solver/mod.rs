@@ -223,6 +223,40 @@ impl Solver {
         }
     }
 
+    /// The solver of `problem` at `t = 0`: its Gaussian initial density on the fixed
+    /// grid, or on the moving frame's first box, and the telegraph state for coloured
+    /// noise.
+    pub fn for_problem(problem: &crate::problem::Problem) -> Self {
+        let grid = problem.grid.clone();
+        let s = match problem.frame {
+            None => Solver::new(
+                grid.clone(),
+                problem.model.clone(),
+                problem.scheme,
+                problem.dt,
+                initial_gaussian(
+                    &grid,
+                    problem.initial_mean,
+                    problem.initial_std,
+                    problem.scheme.scheme,
+                ),
+            ),
+            Some(fp) => Solver::moving(
+                grid,
+                problem.model.clone(),
+                problem.scheme,
+                problem.dt,
+                problem.initial_mean,
+                problem.initial_std,
+                fp,
+            ),
+        };
+        match problem.telegraph {
+            Some((tau, rate)) => s.with_telegraph(tau, rate),
+            None => s,
+        }
+    }
+
     /// Turn this solver into a telegraph-equation solver with correlation time `tau_c`
     /// (s) ([`crate::operator::telegraph`]).
     ///
