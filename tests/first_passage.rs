@@ -151,3 +151,94 @@ fn swing_max_knee_distribution_matches_monte_carlo() {
         );
     }
 }
+
+/// The small coupled oscillator (correlated noise, so the cross term is in the scheme)
+/// with knee and hip windows.
+fn coupled_problem() -> Problem {
+    Config::from_toml_str(
+        r#"
+[grid]
+n = [8, 14, 8, 10]
+theta_h = [-2.0, 2.0]
+theta_k = [-1.5, 1.5]
+omega_h = [-3.0, 3.0]
+omega_k = [-3.0, 3.0]
+[model]
+kind = "linear"
+stiffness = [4.0, 2.25]
+damping = [0.8, 0.5]
+[noise]
+kind = "white"
+diffusion = [[0.4, 0.1], [0.1, 0.3]]
+[initial]
+kind = "gaussian"
+mean = [0.3, -0.2, 0.0, 0.5]
+std = [0.45, 0.4, 0.6, 0.5]
+[time]
+t_end = 0.5
+dt = 0.01
+"#,
+    )
+    .unwrap()
+    .build(std::path::Path::new("."))
+    .unwrap()
+}
+
+#[test]
+fn backward_solution_is_the_exact_adjoint_of_the_forward_scheme() {
+    use fp_core::risk::{dot, BarrierScheme};
+    let p = coupled_problem();
+    let s = BarrierScheme::new(&p, 0.4).unwrap();
+    let u = s.backward();
+    let (umin, umax) = u
+        .iter()
+        .fold((f64::MAX, f64::MIN), |(a, b), &v| (a.min(v), b.max(v)));
+    eprintln!("u in [{umin:.3e}, {umax:.6}]");
+    let dv = s.grid.dv();
+    // Several initial densities: the config's Gaussian and two single cells.
+    let gauss = fp_core::solver::gaussian_density(&s.grid, p.initial_mean, p.initial_std);
+    let mut worst = 0.0f64;
+    for p0 in [
+        gauss,
+        {
+            let mut v = vec![0.0; s.grid.cells()];
+            v[s.grid.index([4, 10, 4, 8])] = 1.0 / dv;
+            v
+        },
+        {
+            let mut v = vec![0.0; s.grid.cells()];
+            v[s.grid.index([2, 6, 5, 7])] = 1.0 / dv;
+            v
+        },
+    ] {
+        let fwd = s.forward(&p0);
+        let adj = dv * dot(&u, &p0);
+        eprintln!("forward {fwd:.15} adjoint {adj:.15}");
+        assert!(fwd > 1e-3, "the test case should hit the barrier ({fwd})");
+        worst = worst.max((fwd - adj).abs());
+    }
+    assert!(worst < 1e-12, "adjoint mismatch {worst:e}");
+}
+
+#[test]
+fn backward_risk_at_five_states_matches_forward_solves_and_mc() {
+    use fp_core::risk::{dot, BarrierScheme};
+    let base = knee_problem(2.25, 0.5, 0.3, 1.0);
+    let level = 0.5;
+    let s = BarrierScheme::new(&base, level).unwrap();
+    let u = s.backward();
+    let dv = s.grid.dv();
+    let starts = [[0.0, 0.6], [0.2, 0.0], [-0.3, 1.2], [0.3, 0.5], [0.1, -0.4]];
+    for (k, [th, w]) in starts.into_iter().enumerate() {
+        let mut p = base.clone();
+        p.initial_mean = [0.0, th, 0.0, w];
+        p.initial_std = [0.3, 0.03, 0.3, 0.1];
+        let p0 = fp_core::solver::gaussian_density(&s.grid, p.initial_mean, p.initial_std);
+        let backward = dv * dot(&u, &p0);
+        let forward = fp_exceedance(&p, &[level])[0];
+        let mc = mc_exceedance(&p, &[level], 200_000, 11 + k as u64)[0];
+        eprintln!("start ({th}, {w}): backward {backward:.4}  forward {forward:.4}  MC {mc:.4}");
+        assert!((backward - forward).abs() < 0.01, "backward vs forward");
+        assert!((backward - mc).abs() < 0.01, "backward vs MC");
+    }
+}

@@ -39,6 +39,7 @@ from .identify import whiteness as whiteness
 from .progress import ProgressMeter as ProgressMeter
 from .progress import TqdmProgress as TqdmProgress
 from .report import report as report
+from .sweep import sweep as sweep
 
 __version__ = _core_version()
 
@@ -66,6 +67,7 @@ __all__ = [
     "report",
     "Spectrum",
     "spectrum",
+    "sweep",
     "whiteness",
     "solve",
 ]

@@ -1,6 +1,6 @@
 """The `fpgait` console script of the wheel: the Rust CLI's own code path, in process,
 plus the Python-only subcommands (`report`, `whiteness`, `telemetry`, `train`,
-`identify`), which the Rust command tree lists in `fpgait --help` too."""
+`identify`, `sweep`), which the Rust command tree lists in `fpgait --help` too."""
 
 import sys
 
@@ -15,6 +15,7 @@ PYTHON_COMMANDS = {
     "telemetry": "identify",
     "train": "identify",
     "identify": "identify",
+    "sweep": "sweep",
 }
 
 
@@ -27,6 +28,10 @@ def _python_command(args: list[str]) -> int:
         from .report import main as report_main
 
         return report_main(args[1:])
+    if name == "sweep":
+        from .sweep import main as sweep_main
+
+        return sweep_main(args[1:])
     if name == "whiteness":
         from .identify.whiteness import main as whiteness_main
 

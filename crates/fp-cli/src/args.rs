@@ -117,6 +117,27 @@ pub enum Command {
         #[arg(long)]
         quiet: bool,
     },
+    /// Backward Kolmogorov risk of every initial state: P(max knee outside the limit
+    /// state's band before t_end | state at t = 0); writes DIR/risk.zarr and DIR/risk.json.
+    Risk {
+        /// The TOML config (needs `[analysis.limit_state]`).
+        config: PathBuf,
+        /// Output directory (created if missing).
+        #[arg(long)]
+        out: PathBuf,
+        /// Cells per axis of the risk grid over the config's domain, four comma-separated
+        /// counts (default: the config's grid.n).
+        #[arg(long, value_delimiter = ',')]
+        cells: Option<Vec<usize>>,
+        /// Worker threads (default: all cores).
+        #[arg(long, env = "FPGAIT_NUM_THREADS")]
+        threads: Option<usize>,
+        /// No report on stderr.
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// Valve (or any config key) sweeps on Dask: risk map and recommended setting (Python wheel).
+    Sweep(PythonArgs),
     /// Figures of a solve, a Monte Carlo run or a spectrum (Python wheel).
     Report(PythonArgs),
     /// Whiteness tests of residuals: Ljung–Box, periodogram, tau_c (Python wheel).

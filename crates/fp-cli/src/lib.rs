@@ -1,14 +1,15 @@
 //! `fpgait`, the command-line driver of `fp-core`.
 //!
 //! `main.rs` only dispatches here, so the Python wheel's console script can run exactly
-//! the same code path. One module per subcommand: [`check`], [`solve`], [`mc`], [`spectrum`], [`converge`];
+//! the same code path. One module per subcommand: [`check`], [`solve`], [`mc`], [`spectrum`], [`converge`], [`risk`];
 //! the clap tree also lists the subcommands of the Python package (`report`, `whiteness`,
-//! `telemetry`, `train`, `identify`), which the wheel's console script runs itself.
+//! `telemetry`, `train`, `identify`, `sweep`), which the wheel's console script runs itself.
 
 pub mod args;
 pub mod check;
 pub mod converge;
 pub mod mc;
+pub mod risk;
 pub mod solve;
 pub mod spectrum;
 
@@ -89,6 +90,14 @@ where
             threads,
             quiet,
         ),
+        Command::Risk {
+            config,
+            out,
+            cells,
+            threads,
+            quiet,
+        } => risk::run(&config, &out, cells.as_deref(), threads, quiet),
+        Command::Sweep(_) => python_only("sweep"),
         Command::Report(_) => python_only("report"),
         Command::Whiteness(_) => python_only("whiteness"),
         Command::Telemetry(_) => python_only("telemetry"),

@@ -78,7 +78,7 @@ pub fn barrier_problem(problem: &Problem, level: f64) -> Result<Problem> {
 }
 
 /// `P(theta_k(0) > level)` of the initial Gaussian.
-fn initial_tail(problem: &Problem, level: f64) -> f64 {
+pub(crate) fn initial_tail(problem: &Problem, level: f64) -> f64 {
     let a = knee_axis(problem) as usize;
     let (m, s) = (problem.initial_mean[a], problem.initial_std[a]);
     0.5 * libm::erfc((level - m) / (s * std::f64::consts::SQRT_2))

@@ -56,6 +56,7 @@ pub mod operator;
 pub mod peclet;
 pub mod preflight;
 pub mod problem;
+pub mod risk;
 pub mod run;
 pub mod scheme;
 pub mod solver;

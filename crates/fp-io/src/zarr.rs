@@ -140,7 +140,6 @@ impl ZarrWriter {
             .store_metadata()
             .map_err(err)?;
         let nt = times.len() as u64;
-        let d = dims(grid);
         let full = full_density || grid.dofs == Dofs::One;
         let mut w = ZarrWriter {
             store,
@@ -152,25 +151,7 @@ impl ZarrWriter {
         };
         // Coordinates.
         w.coord(lead_name, &[lead_name], times, lead_unit, lead_long)?;
-        let axes: Vec<Axis> = match grid.dofs {
-            Dofs::Two => vec![Axis::ThetaH, Axis::ThetaK, Axis::OmegaH, Axis::OmegaK],
-            Dofs::One => vec![Axis::ThetaH, Axis::OmegaH],
-        };
-        let mut deg_names = Vec::new();
-        for (name, ax) in d.iter().zip(&axes) {
-            let c = grid.centres(*ax);
-            let is_angle = name.starts_with("theta");
-            let (unit, unit_deg) = if is_angle {
-                ("rad", "deg")
-            } else {
-                ("rad/s", "deg/s")
-            };
-            w.coord(name, &[name], &c, unit, name)?;
-            let cd: Vec<f64> = c.iter().map(|v| v.to_degrees()).collect();
-            let dn = format!("{name}_deg");
-            w.coord(&dn, &[name], &cd, unit_deg, &format!("{name} in degrees"))?;
-            deg_names.push(dn);
-        }
+        let deg_names = w.axis_coords()?;
         let n = |ax: Axis| grid.n[ax as usize] as u64;
         let mut vars: Vec<(String, Vec<&str>, Vec<u64>, &str)> = Vec::new();
         match grid.dofs {
@@ -257,6 +238,94 @@ impl ZarrWriter {
             w.arrays.push((name, a));
         }
         Ok(w)
+    }
+
+    /// A store with the grid's axis coordinates (radians and `_deg` twins) and no
+    /// variables yet; add whole arrays with [`add_array`](Self::add_array).
+    pub fn create_plain(
+        dst: &Path,
+        grid: &Grid,
+        attrs: Map<String, Value>,
+    ) -> std::io::Result<Self> {
+        let tmp = temp_path(dst);
+        if tmp.exists() {
+            std::fs::remove_dir_all(&tmp)?;
+        }
+        std::fs::create_dir_all(&tmp)?;
+        let store = Arc::new(FilesystemStore::new(&tmp).map_err(err)?);
+        GroupBuilder::new()
+            .attributes(attrs)
+            .build(store.clone(), "/")
+            .map_err(err)?
+            .store_metadata()
+            .map_err(err)?;
+        let mut w = ZarrWriter {
+            store,
+            tmp,
+            dst: dst.to_path_buf(),
+            grid: grid.clone(),
+            full: false,
+            arrays: Vec::new(),
+        };
+        w.axis_coords()?;
+        Ok(w)
+    }
+
+    /// The axis coordinates of the grid and their `_deg` twins; returns the twins' names.
+    fn axis_coords(&mut self) -> std::io::Result<Vec<String>> {
+        let grid = self.grid.clone();
+        let axes: Vec<Axis> = match grid.dofs {
+            Dofs::Two => vec![Axis::ThetaH, Axis::ThetaK, Axis::OmegaH, Axis::OmegaK],
+            Dofs::One => vec![Axis::ThetaH, Axis::OmegaH],
+        };
+        let mut deg_names = Vec::new();
+        for (name, ax) in dims(&grid).iter().zip(&axes) {
+            let c = grid.centres(*ax);
+            let (unit, unit_deg) = if name.starts_with("theta") {
+                ("rad", "deg")
+            } else {
+                ("rad/s", "deg/s")
+            };
+            self.coord(name, &[name], &c, unit, name)?;
+            let cd: Vec<f64> = c.iter().map(|v| v.to_degrees()).collect();
+            let dn = format!("{name}_deg");
+            self.coord(&dn, &[name], &cd, unit_deg, &format!("{name} in degrees"))?;
+            deg_names.push(dn);
+        }
+        Ok(deg_names)
+    }
+
+    /// Store a whole array `name` (C order, one chunk) over `dims` with `shape`.
+    pub fn add_array(
+        &mut self,
+        name: &str,
+        dims: &[&str],
+        shape: Vec<u64>,
+        values: &[f64],
+        units: &str,
+        long_name: &str,
+    ) -> std::io::Result<()> {
+        let coords: Vec<String> = dims
+            .iter()
+            .filter(|d| d.starts_with("theta") || d.starts_with("omega"))
+            .map(|d| format!("{d}_deg"))
+            .collect();
+        let attrs =
+            json!({"units": units, "long_name": long_name, "coordinates": coords.join(" ")});
+        let zero = vec![0u64; shape.len()];
+        let a = ArrayBuilder::new(
+            shape.clone(),
+            shape,
+            zarrs::array::data_type::float64(),
+            f64::NAN,
+        )
+        .dimension_names(Some(dims.to_vec()))
+        .attributes(attrs.as_object().unwrap().clone())
+        .build(self.store.clone(), &format!("/{name}"))
+        .map_err(err)?;
+        a.store_metadata_opt(&meta_opts()).map_err(err)?;
+        a.store_chunk(&zero, values).map_err(err)?;
+        Ok(())
     }
 
     fn coord(

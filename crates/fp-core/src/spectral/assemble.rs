@@ -88,6 +88,17 @@ impl Generator {
 
 /// Assemble `L` for `problem`'s grid and model (see the module docs).
 pub fn assemble(problem: &Problem) -> Generator {
+    assemble_parts(problem, true)
+}
+
+/// The velocity part of `L` alone (Chang–Cooper and cross term, no angle advection):
+/// the backward risk scheme advances the angles by its own second-order step
+/// ([`crate::risk`]).
+pub fn assemble_velocity(problem: &Problem) -> Generator {
+    assemble_parts(problem, false)
+}
+
+fn assemble_parts(problem: &Problem, angles: bool) -> Generator {
     let g = &problem.grid;
     let [nh, nk, nwh, nwk] = g.n;
     let n = g.cells();
@@ -101,35 +112,52 @@ pub fn assemble(problem: &Problem) -> Generator {
                 let (ih, ik) = (ip / nk, ip % nk);
                 problem.model.fill_velocity_plane(g, ih, ik, co);
                 let mut t = Vec::with_capacity(30 * nwh * nwk);
-                plane_entries(g, ih, ik, co, &mut t);
+                plane_entries(g, ih, ik, co, angles, &mut t);
                 t
             },
         )
         .collect();
-    let mut trip: Vec<(usize, usize, f64)> = per_plane.into_iter().flatten().collect();
-    trip.par_sort_unstable_by_key(|&(r, c, _)| (c, r));
-    let mut col_ptr = vec![0usize; n + 1];
-    let mut row_idx = Vec::with_capacity(trip.len());
-    let mut val = Vec::with_capacity(trip.len());
-    let mut last: Option<(usize, usize)> = None;
-    for (r, c, v) in trip {
-        if last == Some((r, c)) {
-            *val.last_mut().unwrap() += v;
-        } else {
-            row_idx.push(r);
-            val.push(v);
-            col_ptr[c + 1] += 1;
-            last = Some((r, c));
+    Generator::from_triplets(n, per_plane.into_iter().flatten().collect())
+}
+
+impl Generator {
+    /// The matrix of `(row, col, value)` entries (duplicates summed).
+    pub fn from_triplets(n: usize, mut trip: Vec<(usize, usize, f64)>) -> Generator {
+        trip.par_sort_unstable_by_key(|&(r, c, _)| (c, r));
+        let mut col_ptr = vec![0usize; n + 1];
+        let mut row_idx = Vec::with_capacity(trip.len());
+        let mut val = Vec::with_capacity(trip.len());
+        let mut last: Option<(usize, usize)> = None;
+        for (r, c, v) in trip {
+            if last == Some((r, c)) {
+                *val.last_mut().unwrap() += v;
+            } else {
+                row_idx.push(r);
+                val.push(v);
+                col_ptr[c + 1] += 1;
+                last = Some((r, c));
+            }
+        }
+        for c in 0..n {
+            col_ptr[c + 1] += col_ptr[c];
+        }
+        Generator {
+            n,
+            col_ptr,
+            row_idx,
+            val,
         }
     }
-    for c in 0..n {
-        col_ptr[c + 1] += col_ptr[c];
-    }
-    Generator {
-        n,
-        col_ptr,
-        row_idx,
-        val,
+
+    /// `y = A^T x` (a gather over the columns of `A`, in parallel; fixed order per entry).
+    pub fn matvec_transpose(&self, x: &[f64], y: &mut [f64]) {
+        y.par_iter_mut().enumerate().for_each(|(c, v)| {
+            let mut s = 0.0;
+            for k in self.col_ptr[c]..self.col_ptr[c + 1] {
+                s += self.val[k] * x[self.row_idx[k]];
+            }
+            *v = s;
+        });
     }
 }
 
@@ -139,13 +167,14 @@ fn plane_entries(
     ih: usize,
     ik: usize,
     co: &PlaneCoeffs,
+    angles: bool,
     t: &mut Vec<(usize, usize, f64)>,
 ) {
     let [nh, nk, nwh, nwk] = g.n;
     let idx = |a: usize, b: usize, i: usize, j: usize| g.index([a, b, i, j]);
     // Angle advection, upwind: the flux out of the source cell along its velocity.
     for (axis, na, dth) in [(0usize, nh, g.d[0]), (1, nk, g.d[1])] {
-        if na < 2 {
+        if na < 2 || !angles {
             continue;
         }
         let here = if axis == 0 { ih } else { ik };

@@ -25,7 +25,7 @@ pub mod eigen;
 pub mod propagator;
 pub mod weyl;
 
-pub use assemble::{assemble, Generator};
+pub use assemble::{assemble, assemble_velocity, Generator};
 
 use crate::grid::Axis;
 use crate::problem::Problem;
