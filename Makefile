@@ -1,6 +1,7 @@
 # fpgait: two commands for a newcomer on a fresh machine.
 #   make demo   solve the shipped swing-phase and linear examples, identify a model from
-#               (synthetic) telemetry and solve with it
+#               (synthetic) telemetry and solve with it, map the risk of toe-off states,
+#               sweep the knee valve at two walking speeds and recommend a setting
 #   make test   build everything and run every test (Rust and Python)
 # Each target installs what it needs (a virtual environment in .venv from PyPI, the
 # fpgait wheel built from this checkout by maturin).
@@ -45,6 +46,8 @@ demo: build wheel
 	$(BIN) check examples/swing.toml
 	$(BIN) solve examples/swing.toml --out $(OUT)/swing
 	$(BIN) mc examples/swing.toml --paths 50000 --substeps 10 --out $(OUT)/swing_mc
+	$(BIN) risk examples/swing.toml --out $(OUT)/swing_risk
+	$(PY) -m fpgait.cli report $(OUT)/swing_risk --out $(OUT)/figures_risk --format png
 	$(BIN) solve examples/linear.toml --out $(OUT)/linear
 	$(PY) examples/swing_knee_marginal.py --out $(OUT)/knee_marginal.png
 	$(BIN) spectrum examples/hanging_leg.toml --modes 12 --out $(OUT)/spectrum
@@ -54,11 +57,13 @@ demo: build wheel
 	$(BIN) solve $(OUT)/neural_sde/solve.toml --out $(OUT)/neural_sde/solve --quiet
 	$(PY) -m fpgait.cli identify $(OUT)/telemetry/telemetry.csv --prior $(OUT)/telemetry/prior_1dof.toml --out $(OUT)/hip_kernel
 	$(PY) -m fpgait.cli report $(OUT)/swing --mc $(OUT)/swing_mc --out $(OUT)/figures
+	$(PY) -m fpgait.cli sweep examples/valve_sweep.toml --out $(OUT)/valve_sweep --workers 2
 
 bench: venv build wheel
 	cargo bench -p fp-core --bench operators
 	$(PY) benches/mc_vs_fp.py
 	FPGAIT_BIN=$(BIN) $(PY) benches/moving_frame_study.py
+	$(PY) benches/sweep_scaling.py
 	cargo run --release -p fp-core --example spectral_scaling -- lu 9 12 15
 	cargo run --release -p fp-core --example spectral_scaling -- propagator 24 36
 

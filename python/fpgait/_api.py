@@ -6,7 +6,7 @@ import json
 import os
 import pathlib
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -398,3 +398,65 @@ def kernel_regression(
         else:
             np.savez(table, a3=out["a3"], a4=out["a4"], d33=out["d33"], d34=out["d34"], d44=out["d44"])
     return out
+
+
+class Risk:
+    """Result of `risk`: `.report` (the `risk.json` dict) and `.dataset` (the
+    `risk.zarr` dataset: `risk`, `p_above`, `p_below` over the grid at t = 0 and
+    `risk_toe_off` over the toe-off plane at the initial hip state)."""
+
+    def __init__(self, report: dict, dataset) -> None:
+        self.report = report
+        self.dataset = dataset
+
+    def to_xarray(self):
+        return self.dataset
+
+    def __repr__(self) -> str:
+        return (
+            f"<fpgait.Risk P(outside band) = {self.report['probability_outside']:.4f} on {self.report['cells']} cells>"
+        )
+
+
+def risk(
+    config,
+    /,
+    *,
+    cells: Sequence[int] | None = None,
+    hips: Sequence[Sequence[float]] = (),
+    threads: int | None = None,
+    out: str | os.PathLike | None = None,
+    tables=None,
+) -> Risk:
+    """The backward Kolmogorov risk of every initial state (as `fpgait risk`):
+    `P(max knee outside the limit state's band before t_end | state at t = 0)`, one
+    backward solve per band edge, the exact discrete adjoint of a linear forward scheme
+    (docs/method.md, "Backward Kolmogorov risk"). `cells`: cells per axis of the risk grid
+    over the config's domain (default `grid.n`). `hips`: `(theta_h, omega_h)` hip states
+    of the toe-off maps (default the initial mean's). With `out`, `risk.zarr` and `risk.json`
+    are written there; otherwise into a temporary directory read back into memory."""
+    import tempfile
+
+    import xarray as xr
+
+    prob = _problem(config, tables=tables)
+    tmp = None
+    if out is None:
+        tmp = tempfile.TemporaryDirectory(prefix="fpgait-risk-")
+        out = tmp.name
+    try:
+        report = json.loads(
+            prob._inner.risk(
+                str(out),
+                cells=None if cells is None else tuple(int(c) for c in cells),
+                hips=[(float(a), float(b)) for a, b in hips],
+                threads=threads,
+            )
+        )
+        ds = xr.open_zarr(pathlib.Path(out) / "risk.zarr")
+        if tmp is not None:
+            ds = ds.load()
+    finally:
+        if tmp is not None:
+            tmp.cleanup()
+    return Risk(report, ds)

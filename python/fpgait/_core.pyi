@@ -48,6 +48,13 @@ class Problem:
         threads: int | None = None,
         out: str | None = None,
     ) -> str: ...
+    def risk(
+        self,
+        out: str,
+        cells: tuple[int, int, int, int] | None = None,
+        hips: list[tuple[float, float]] = ...,
+        threads: int | None = None,
+    ) -> str: ...
     def kernel_regression(
         self,
         states: np.ndarray,

@@ -32,12 +32,13 @@ import numpy as np
 from ._extras import require
 from .exceptions import ConfigError
 
-KINDS = ("solve", "mc")
+KINDS = ("solve", "mc", "risk")
 STATUS_PENDING, STATUS_DONE, STATUS_FAILED = 0, 1, 2
 #: Per-point results of each kind (all probabilities in [0, 1]).
 RESULTS = {
     "solve": ("risk", "p_over_swing", "p_above", "p_below", "p_at_t_star", "knee_peak_median_deg"),
     "mc": ("risk", "standard_error", "knee_peak_median_deg"),
+    "risk": ("risk", "p_above", "p_below"),
 }
 
 
@@ -114,7 +115,7 @@ def _load_base(base) -> tuple[dict, str]:
         raise ConfigError(f"base config {p}: {e}") from None
 
 
-def _run_point(cfg: dict, base_dir: str, kind: str, threads: int, mc: dict) -> dict:
+def _run_point(cfg: dict, base_dir: str, kind: str, threads: int, opts: dict) -> dict:
     """One sweep point (runs on a worker): the results of RESULTS[kind], or `error`."""
     from . import _core
     from ._api import MonteCarlo, Problem, Solution, _dataset  # noqa: F401
@@ -122,13 +123,20 @@ def _run_point(cfg: dict, base_dir: str, kind: str, threads: int, mc: dict) -> d
     try:
         prob = Problem.__new__(Problem)
         prob._inner = _core.Problem.from_json(json.dumps(cfg), base_dir, None)
+        if kind == "risk":
+            import tempfile
+
+            cells = opts.get("cells")
+            with tempfile.TemporaryDirectory(prefix="fpgait-risk-") as tmp:
+                r = json.loads(prob._inner.risk(tmp, cells=None if cells is None else tuple(cells), threads=threads))
+            return {"risk": r["probability_outside"], "p_above": r["p_above"], "p_below": r["p_below"]}
         if kind == "mc":
             raw = prob._inner.monte_carlo(
-                int(mc.get("paths", 20000)),
-                seed=int(mc.get("seed", 0)),
+                int(opts.get("paths", 20000)),
+                seed=int(opts.get("seed", 0)),
                 threads=threads,
                 out=None,
-                substeps=int(mc.get("substeps", 10)),
+                substeps=int(opts.get("substeps", 10)),
             )
             s = json.loads(raw["summary"])
             mk = s.get("max_knee") or {}
@@ -182,7 +190,7 @@ def _client(client, workers: int | None):
     distributed = require("distributed", "fpgait.sweep")
     if client is None:
         n = workers or max(1, min(os.cpu_count() or 1, 4))
-        cluster = distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
+        cluster = distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0")
         return distributed.Client(cluster), True
     if isinstance(client, str):
         return distributed.Client(client), True
@@ -197,9 +205,9 @@ def sweep(
     out: str | os.PathLike | None = None,
     kind: str = "solve",
     workers: int | None = None,
-    threads_per_point: int = 1,
+    threads_per_point: int | None = None,
     overrides: Mapping[str, Any] | None = None,
-    mc: Mapping[str, Any] | None = None,
+    options: Mapping[str, Any] | None = None,
     progress: bool = True,
     on_point: Callable[[tuple, dict], None] | None = None,
 ):
@@ -215,8 +223,13 @@ def sweep(
     out : directory of `sweep.zarr` (written point by point; rerunning skips finished
         points). Default: a temporary directory.
     kind : "solve" (Fokker–Planck: the limit state's probability, over the swing when
-        the config defines it so) or "mc" (Monte Carlo: `mc = {paths, seed, substeps}`).
+        the config defines it so), "mc" (Monte Carlo: `options = {paths, seed,
+        substeps}`) or "risk" (the backward Kolmogorov map's probability of the initial
+        density: `options = {cells}`).
     overrides : fixed overrides applied to every point (`{"grid.n": [20, 20, 20, 20]}`).
+    threads_per_point : threads of each solve; default the cores over the LocalCluster's
+        workers, and 1 on a cluster given by address or client (results are bitwise the
+        same for any value).
     on_point : called with `(index, result)` after each point is written.
 
     Returns
@@ -245,7 +258,7 @@ def sweep(
         "kind": kind,
         "base_config": json.dumps(cfg0),
         "axes": json.dumps([{"name": a.name, "key": a.key, "values": a.values} for a in ax]),
-        "mc": json.dumps(dict(mc or {})),
+        "options": json.dumps(dict(options or {})),
     }
     fresh = True
     if store.exists():
@@ -265,6 +278,11 @@ def sweep(
     computed = 0
     if todo:
         cl, owned = _client(client, workers)
+        threads = threads_per_point
+        if threads is None:
+            local = client is None
+            n = len(cl.scheduler_info().get("workers", {})) or 1
+            threads = max(1, (os.cpu_count() or 1) // n) if local else 1
         try:
             futures = {}
             for idx in todo:
@@ -272,7 +290,7 @@ def sweep(
                 for a, i in zip(ax, idx):
                     set_key(cfg, a.key, a.values[i])
                 f = cl.submit(
-                    _run_point, cfg, base_dir, kind, threads_per_point, dict(mc or {}), pure=False, key=f"point-{idx}"
+                    _run_point, cfg, base_dir, kind, threads, dict(options or {}), pure=False, key=f"point-{idx}"
                 )
                 futures[f] = idx
             distributed = require("distributed", "fpgait.sweep")
@@ -373,11 +391,24 @@ def risk_figure(ds, threshold: float, path: pathlib.Path, valve: str = "valve") 
         if np.nanmin(risk.values) < threshold < np.nanmax(risk.values) and min(len(v), len(o)) > 1:
             cs = ax.contour(v, o, risk.values.T, levels=[threshold], colors="w", linewidths=1.5)
             ax.clabel(cs, fmt={threshold: f"{threshold:g}"}, fontsize=8)
+        best = [int(np.nanargmin(c)) if np.isfinite(c).any() else None for c in risk.values.T]
+        ax.plot(
+            [v[b] for b in best if b is not None],
+            [oo for oo, b in zip(o, best) if b is not None],
+            "w*",
+            ms=14,
+            label="least risk",
+        )
+        ax.legend(fontsize=8, loc="upper left")
         ax.set_ylabel(others[0])
     else:
         for combo in itertools.product(*(range(ds.sizes[d]) for d in others)):
             lab = ", ".join(f"{d}={ds[d].values[i]}" for d, i in zip(others, combo)) or "risk"
-            ax.plot(v, risk.isel(dict(zip(others, combo))).values, "o-", label=lab)
+            r = risk.isel(dict(zip(others, combo))).values
+            (line,) = ax.plot(v, r, "o-", label=lab)
+            if np.isfinite(r).any():
+                b = int(np.nanargmin(r))
+                ax.plot(v[b], r[b], "*", ms=14, color=line.get_color())
         ax.axhline(threshold, color="k", lw=0.8, ls="--", label=f"threshold {threshold:g}")
         ax.set_ylabel("P(limit state)")
         ax.legend(fontsize=8)
@@ -393,8 +424,9 @@ def risk_figure(ds, threshold: float, path: pathlib.Path, valve: str = "valve") 
 
 
 def load_sweep_file(path) -> dict:
-    """A sweep file (TOML): `base`, `kind`, `[axes]`, optional `[set]`, `[mc]`,
-    `[check]` (`paths`, `seed`, `substeps` of the Monte Carlo check)."""
+    """A sweep file (TOML): `base`, `kind`, `[axes]`, optional `[set]` (fixed overrides),
+    `[options]` (of the kind: Monte Carlo `paths`, `seed`, `substeps`; risk `cells`),
+    `[check]` (`paths`, `seed`, `substeps` of the Monte Carlo check of the decision)."""
     p = pathlib.Path(path)
     if not p.exists():
         raise FileNotFoundError(f"sweep file not found: {p}")
@@ -402,10 +434,10 @@ def load_sweep_file(path) -> dict:
         d = tomllib.loads(p.read_text())
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"sweep file {p}: {e}") from None
-    unknown = set(d) - {"base", "kind", "axes", "set", "mc", "check"}
+    unknown = set(d) - {"base", "kind", "axes", "set", "options", "check"}
     if unknown:
         raise ConfigError(
-            f"sweep file {p}: unknown key(s) {', '.join(sorted(unknown))}; valid: base, kind, axes, set, mc, check"
+            f"sweep file {p}: unknown key(s) {', '.join(sorted(unknown))}; valid: base, kind, axes, set, options, check"
         )
     if "base" not in d or "axes" not in d:
         raise ConfigError(f"sweep file {p}: needs `base` (the config path) and an `[axes]` table")
@@ -426,7 +458,7 @@ def run_sweep_file(path, out, *, scheduler: str | None = None, workers: int | No
         kind=d.get("kind", "solve"),
         workers=workers,
         overrides=d.get("set"),
-        mc=d.get("mc"),
+        options=d.get("options"),
         progress=progress,
     )
     cfg0, base_dir = _load_base(d["base"])
@@ -460,10 +492,13 @@ def run_sweep_file(path, out, *, scheduler: str | None = None, workers: int | No
             r = _run_point(cfg, base_dir, "mc", os.cpu_count() or 1, check)
             item["mc_check"] = {k: r.get(k) for k in ("risk", "standard_error", "error") if k in r}
         report["decision"] = dec
+        report["verdict"] = None
         try:
             report["figures"] = risk_figure(ds, threshold, out / "risk_map", valve.name)
         except Exception as e:  # a missing matplotlib must not lose the sweep
             report["figures_error"] = str(e)
+    if "decision" in report:
+        report["verdict"] = decision_line(report)
     (out / "sweep.json").write_text(json.dumps(report, indent=2))
     return report
 
@@ -493,11 +528,32 @@ def verdict_lines(report: dict) -> list[str]:
     return lines
 
 
+def decision_line(report: dict) -> str | None:
+    """The one verdict line of a valve sweep: the settings that keep the risk at most the
+    threshold under every condition swept, or that none does."""
+    dec = report.get("decision") or []
+    if not dec:
+        return None
+    thr = report["threshold"]
+    sets = [set(d["safe"]) for d in dec]
+    common = sorted(set.intersection(*sets)) if sets else []
+    conds = len(dec)
+    where = "" if conds == 1 else f" at all {conds} conditions swept"
+    if common:
+        return f"valve decision: u in {{{', '.join(f'{v:g}' for v in common)}}} keeps P(max knee outside band) <= {thr}{where}"
+    worst = max(dec, key=lambda d: d["best_risk"] if d["best_risk"] is not None else math.inf)
+    at = ", ".join(f"{k} = {v}" for k, v in worst["at"].items())
+    return (
+        f"valve decision: no setting keeps P(max knee outside band) <= {thr}{where}; "
+        f"at {at} the least risk is {worst['best_risk']:.3f} (u = {worst['best_valve']:g})"
+    )
+
+
 def main(argv: list[str]) -> int:
     import argparse
 
     ap = argparse.ArgumentParser(prog="fpgait sweep", description="Sweep config keys on Dask; the valve decision.")
-    ap.add_argument("sweep_file", help="the sweep TOML (base, kind, [axes], [set], [mc], [check])")
+    ap.add_argument("sweep_file", help="the sweep TOML (base, kind, [axes], [set], [options], [check])")
     ap.add_argument("--out", required=True, help="output directory (sweep.zarr, sweep.json, risk_map.png)")
     ap.add_argument("--scheduler", help="address of a running Dask scheduler (default: a LocalCluster)")
     ap.add_argument("--workers", type=int, help="LocalCluster worker processes (default: the cores, at most 4)")
@@ -520,5 +576,8 @@ def main(argv: list[str]) -> int:
         print(f"failed point {k}: {v}", file=sys.stderr)
     for line in verdict_lines(rep):
         print(line, file=sys.stderr)
-    print(f"wrote {rep['store']} and {pathlib.Path(a.out) / 'sweep.json'}", file=sys.stderr)
+    print(f"wrote {rep['store']}, {pathlib.Path(a.out) / 'sweep.json'} and the risk map", file=sys.stderr)
+    line = decision_line(rep)
+    if line:
+        print(line, file=sys.stderr)
     return 0

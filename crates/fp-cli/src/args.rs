@@ -129,6 +129,10 @@ pub enum Command {
         /// counts (default: the config's grid.n).
         #[arg(long, value_delimiter = ',')]
         cells: Option<Vec<usize>>,
+        /// A hip state `THETA_H,OMEGA_H` (rad, rad/s) of a toe-off map; repeat for several
+        /// (default: the initial mean's).
+        #[arg(long, allow_hyphen_values = true)]
+        hip: Vec<String>,
         /// Worker threads (default: all cores).
         #[arg(long, env = "FPGAIT_NUM_THREADS")]
         threads: Option<usize>,

@@ -12,10 +12,31 @@ pub fn run(
     path: &Path,
     out: &Path,
     cells: Option<&[usize]>,
+    hip: &[String],
     threads: Option<usize>,
     quiet: bool,
 ) -> miette::Result<()> {
     init_threads(threads)?;
+    let hips = hip
+        .iter()
+        .map(|h| {
+            let v: Vec<f64> = h
+                .split(',')
+                .map(|x| x.trim().parse::<f64>())
+                .collect::<Result<_, _>>()
+                .map_err(|_| {
+                    miette!(
+                        "`--hip` = {h:?}: expected THETA_H,OMEGA_H (two numbers, rad and rad/s)"
+                    )
+                })?;
+            match v[..] {
+                [a, b] if a.is_finite() && b.is_finite() => Ok([a, b]),
+                _ => Err(miette!(
+                    "`--hip` = {h:?}: expected THETA_H,OMEGA_H (two numbers, rad and rad/s)"
+                )),
+            }
+        })
+        .collect::<miette::Result<Vec<[f64; 2]>>>()?;
     let lc = load_config(path)?;
     let cells = match cells {
         None => None,
@@ -31,7 +52,7 @@ pub fn run(
         .check_memory(rayon::current_num_threads())
         .map_err(|e| miette!("{e}"))?;
     let map = fp_core::risk::risk_map(&p).map_err(|e| miette!("{e}"))?;
-    fp_io::risk::write_outputs(out, &lc.source, &lc.config, &p, &map).into_diagnostic()?;
+    fp_io::risk::write_outputs(out, &lc.source, &lc.config, &p, &map, &hips).into_diagnostic()?;
     if !quiet {
         let r = &map.report;
         eprintln!(

@@ -32,22 +32,35 @@ pub fn toe_off_map(map: &RiskMap, ih: usize, iwh: usize) -> Vec<f64> {
     out
 }
 
-/// Write `out/risk.zarr` and `out/risk.json`.
+/// Write `out/risk.zarr` and `out/risk.json`; the toe-off maps are taken at the hip
+/// cells nearest each of `hips` (`(theta_h, omega_h)`; empty: the initial mean's).
 pub fn write_outputs(
     out: &Path,
     source: &str,
     config: &fp_core::config::Config,
     p: &fp_core::problem::Problem,
     map: &RiskMap,
+    hips: &[[f64; 2]],
 ) -> std::io::Result<()> {
     std::fs::create_dir_all(out)?;
     let g = &map.grid;
-    let (ih, iwh) = nearest_hip_cells(g, p.initial_mean);
-    let hip = [g.centre(Axis::ThetaH, ih), g.centre(Axis::OmegaH, iwh)];
+    let wanted: Vec<[f64; 2]> = if hips.is_empty() {
+        vec![[p.initial_mean[0], p.initial_mean[2]]]
+    } else {
+        hips.to_vec()
+    };
+    let cells: Vec<(usize, usize)> = wanted
+        .iter()
+        .map(|h| nearest_hip_cells(g, [h[0], 0.0, h[1], 0.0]))
+        .collect();
+    let hip_states: Vec<[f64; 2]> = cells
+        .iter()
+        .map(|&(ih, iwh)| [g.centre(Axis::ThetaH, ih), g.centre(Axis::OmegaH, iwh)])
+        .collect();
     let mut attrs = store_attrs(source, config, p);
     let report = serde_json::to_value(&map.report).map_err(std::io::Error::other)?;
     attrs.insert("risk".into(), report.clone());
-    attrs.insert("toe_off_hip_state".into(), json!(hip));
+    attrs.insert("toe_off_hip_states".into(), json!(hip_states));
     let mut w = ZarrWriter::create_plain(&out.join("risk.zarr"), g, attrs)?;
     let dims4 = ["theta_h", "theta_k", "omega_h", "omega_k"];
     let shape4: Vec<u64> = g.n.iter().map(|&n| n as u64).collect();
@@ -76,20 +89,39 @@ pub fn write_outputs(
         "1",
         &format!("P(knee never reaches {lo} deg before t_end | state at t = 0)"),
     )?;
+    let maps: Vec<f64> = cells
+        .iter()
+        .flat_map(|&(ih, iwh)| toe_off_map(map, ih, iwh))
+        .collect();
     w.add_array(
         "risk_toe_off",
-        &["theta_k", "omega_k"],
-        vec![g.n[1] as u64, g.n[3] as u64],
-        &toe_off_map(map, ih, iwh),
+        &["hip_state", "theta_k", "omega_k"],
+        vec![cells.len() as u64, g.n[1] as u64, g.n[3] as u64],
+        &maps,
         "1",
-        &format!(
-            "risk over the toe-off plane at theta_h = {:.3} rad, omega_h = {:.3} rad/s",
-            hip[0], hip[1]
-        ),
+        "risk over the toe-off plane (knee angle, knee rate) at each hip state",
+    )?;
+    let th: Vec<f64> = hip_states.iter().map(|h| h[0]).collect();
+    let wh: Vec<f64> = hip_states.iter().map(|h| h[1]).collect();
+    w.add_array(
+        "hip_theta_h",
+        &["hip_state"],
+        vec![th.len() as u64],
+        &th,
+        "rad",
+        "thigh angle of each toe-off map (the nearest cell centre)",
+    )?;
+    w.add_array(
+        "hip_omega_h",
+        &["hip_state"],
+        vec![wh.len() as u64],
+        &wh,
+        "rad/s",
+        "thigh rate of each toe-off map (the nearest cell centre)",
     )?;
     w.finish()?;
     let mut r = report;
-    r["toe_off_hip_state"] = json!(hip);
+    r["toe_off_hip_states"] = json!(hip_states);
     r["grid_n"] = json!(g.n);
     write_json_atomic(&out.join("risk.json"), &r)
 }

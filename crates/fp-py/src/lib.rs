@@ -17,6 +17,7 @@ use pyo3::types::PyDict;
 mod errors;
 mod fields;
 mod mc;
+mod risk;
 mod solve;
 mod spectrum;
 mod util;
@@ -186,6 +187,22 @@ impl Problem_ {
         out: Option<PathBuf>,
     ) -> PyResult<String> {
         spectrum::spectrum(self, py, modes, route, shift, epsilon, threads, out)
+    }
+
+    /// Backward Kolmogorov risk map (`fpgait risk`): writes `risk.zarr` and `risk.json`
+    /// into `out` and returns the report as JSON text. `cells`: cells per axis of the
+    /// risk grid over the config's domain (default the config's `grid.n`); `hips`: the
+    /// `(theta_h, omega_h)` of the toe-off maps (default the initial mean's). GIL released.
+    #[pyo3(signature = (out, cells=None, hips=Vec::new(), threads=None))]
+    fn risk(
+        &self,
+        py: Python<'_>,
+        out: PathBuf,
+        cells: Option<[usize; 4]>,
+        hips: Vec<[f64; 2]>,
+        threads: Option<usize>,
+    ) -> PyResult<String> {
+        risk::risk(self, py, out, cells, hips, threads)
     }
 
     /// Local-linear kernel regression of the accelerations on the grid with this

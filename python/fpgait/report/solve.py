@@ -61,13 +61,20 @@ def report(
 
     plt = _mpl()
     sdir = pathlib.Path(solution_dir)
+    if not (sdir / "solution.zarr").exists() and (sdir / "risk.zarr").exists():
+        from .risk import risk_figures
+
+        out = pathlib.Path(out) if out is not None else sdir / "figures"
+        out.mkdir(parents=True, exist_ok=True)
+        return {"figures": risk_figures(sdir, out, formats), "verdict": None}
     if not (sdir / "solution.zarr").exists() and (sdir / "spectrum.json").exists():
         out = pathlib.Path(out) if out is not None else sdir / "figures"
         out.mkdir(parents=True, exist_ok=True)
         return {"figures": spectrum_figures(sdir, out, formats), "verdict": None}
     if not (sdir / "solution.zarr").exists():
         raise FileNotFoundError(
-            f"{sdir} holds neither solution.zarr (fpgait solve) nor spectrum.json (fpgait spectrum)"
+            f"{sdir} holds none of solution.zarr (fpgait solve), spectrum.json (fpgait spectrum), "
+            "risk.zarr (fpgait risk)"
         )
     ds = xr.open_zarr(sdir / "solution.zarr")
     summary = json.loads((sdir / "summary.json").read_text())
