@@ -186,6 +186,8 @@ class Time:
 class LimitState:
     band_deg: Sequence[float] | None = None
     threshold: float | None = None
+    #: "at_peak_median" (default) or "over_swing" (the maximum knee over the swing).
+    definition: str | None = None
 
 
 @dataclass
@@ -197,6 +199,8 @@ class Config:
     noise: TorqueNoise | Diffusion | None = None
     full_density: bool | None = None
     limit_state: LimitState | None = None
+    #: Knee levels (deg) of the maximum-knee distribution (`analysis.first_passage`).
+    max_knee_levels_deg: Sequence[float] | None = None
 
     def to_dict(self) -> dict:
         d = {
@@ -210,7 +214,9 @@ class Config:
         if self.full_density is not None:
             d["output"] = {"full_density": self.full_density}
         if self.limit_state is not None:
-            d["analysis"] = {"limit_state": _clean(self.limit_state)}
+            d.setdefault("analysis", {})["limit_state"] = _clean(self.limit_state)
+        if self.max_knee_levels_deg is not None:
+            d.setdefault("analysis", {})["first_passage"] = {"levels_deg": list(self.max_knee_levels_deg)}
         return d
 
 

@@ -150,7 +150,7 @@ def _run_point(cfg: dict, base_dir: str, kind: str, threads: int, opts: dict) ->
     except Exception as e:  # the point's error is recorded; the sweep goes on
         return {"error": f"{type(e).__name__}: {e}"}
     ls = s.get("limit_state") or {}
-    ov = s.get("over_swing") or {}
+    ov = ls.get("over_swing") or {}
     at = ls.get("probability_outside", math.nan)
     over = ov.get("probability_outside", math.nan)
     return {

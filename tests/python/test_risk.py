@@ -74,7 +74,7 @@ def test_risk_refuses_bad_input_with_one_line(fpgait_bin, tmp_path):
 def test_over_swing_limit_state_and_max_knee_distribution_of_a_solve(tmp_path):
     text = CFG.read_text() + "\n[analysis.first_passage]\nlevels_deg = [40.0, 45.0, 55.0, 65.0]\n"
     s = fpgait.solve(text, threads=1).summary
-    ov, fp = s["over_swing"], s["first_passage"]
+    ov, fp = s["limit_state"]["over_swing"], s["first_passage"]
     assert ov["definition"] == "over_swing" and s["limit_state"]["definition"] == "at_peak_median"
     assert fp["levels_deg"] == [40.0, 45.0, 55.0, 65.0]
     # A CDF: increasing; the over-swing probability is made of the band-edge solves.

@@ -34,7 +34,7 @@ def _one_by_one(valves, speeds):
             set_key(cfg, "model.knee.valve", v)
             set_key(cfg, "initial.mean", m)
             s = fpgait.solve(cfg, threads=1).summary
-            out[i, j] = s["over_swing"]["probability_outside"]
+            out[i, j] = s["limit_state"]["over_swing"]["probability_outside"]
     return out
 
 

@@ -82,7 +82,11 @@ pub fn run(path: &Path, out: &Path, threads: Option<usize>, quiet: bool) -> miet
                 summary.times[i], q.p50[i], q.p05[i], q.p95[i]
             );
         }
-        if let (Some(o), Some(ls)) = (&summary.over_swing, &summary.limit_state) {
+        if let Some((o, ls)) = summary
+            .limit_state
+            .as_ref()
+            .and_then(|ls| ls.over_swing.as_ref().map(|o| (o, ls)))
+        {
             eprintln!(
                 "knee at t* = {:.3} s: P(outside {}-{} deg) = {:.4} (the at-t* definition)",
                 ls.t_star, ls.band_deg[0], ls.band_deg[1], ls.probability_outside

@@ -103,6 +103,10 @@ pub struct LimitStateResult {
     pub max_probability: f64,
     /// `probability_outside > threshold`.
     pub reached: bool,
+    /// The limit state over the whole swing (`analysis.limit_state.definition =
+    /// "over_swing"`), from barrier solves ([`crate::first_passage`]).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub over_swing: Option<crate::first_passage::OverSwingResult>,
 }
 
 impl LimitStateResult {
@@ -154,10 +158,6 @@ pub struct SolveSummary {
     pub threads: usize,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub limit_state: Option<LimitStateResult>,
-    /// The limit state over the whole swing (`analysis.limit_state.definition =
-    /// "over_swing"`), from barrier solves ([`crate::first_passage`]).
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub over_swing: Option<crate::first_passage::OverSwingResult>,
     /// The maximum-knee distribution at `analysis.first_passage.levels_deg`.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub first_passage: Option<crate::first_passage::MaxKneeDistribution>,
@@ -172,11 +172,11 @@ impl SolveSummary {
     /// The verdict line of the limit-state definition the config chose (the
     /// over-the-swing one when it was computed), if there is a limit state.
     pub fn verdict(&self) -> Option<String> {
-        match (&self.over_swing, &self.limit_state) {
-            (Some(o), _) => Some(o.verdict()),
-            (None, Some(l)) => Some(l.verdict()),
-            _ => None,
-        }
+        self.limit_state.as_ref().map(|l| {
+            l.over_swing
+                .as_ref()
+                .map_or_else(|| l.verdict(), |o| o.verdict())
+        })
     }
 }
 
@@ -325,7 +325,7 @@ pub fn solve_in(
         problem.dt / 4.0,
     );
     let quantiles = angle_quantiles(grid.dofs, &marg_h, &marg_k);
-    let limit_state = problem.limit_state.map(|ls| {
+    let mut limit_state = problem.limit_state.map(|ls| {
         let exit_k: Vec<f64> = exit
             .theta_k_lower
             .iter()
@@ -334,6 +334,9 @@ pub fn solve_in(
             .collect();
         limit_state(&ls, &times, &marg_k, &exit_k, &quantiles["theta_k_deg"])
     });
+    if let Some(l) = limit_state.as_mut() {
+        l.over_swing = over_swing;
+    }
     let telegraph = problem.telegraph.map(|(tau, rate)| {
         let (mut d33, mut d44) = (0.0f64, 0.0f64);
         for ih in 0..grid.n[0] {
@@ -439,7 +442,6 @@ pub fn solve_in(
         leak_mass: diag.frame_leak_mass,
     });
     Ok(SolveSummary {
-        over_swing,
         first_passage,
         frame,
         version: crate::VERSION.to_string(),
@@ -553,5 +555,6 @@ pub(crate) fn limit_state(
         probability_outside: p,
         max_probability: probs.iter().cloned().fold(0.0, f64::max),
         reached: p > ls.threshold,
+        over_swing: None,
     }
 }

@@ -21,7 +21,7 @@ def verdict_line(summary: dict, mc_summary: dict | None = None) -> str | None:
     from .._core import verdict_line as sentence
 
     mk = (mc_summary or {}).get("max_knee")
-    ov = summary.get("over_swing")
+    ov = (summary.get("limit_state") or {}).get("over_swing")
     if ov:
         lo, hi = ov["band_deg"]
         event = f"max knee angle outside {lo:g}-{hi:g} deg over the swing"
