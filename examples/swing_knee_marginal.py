@@ -30,6 +30,9 @@ def main() -> None:
     cfg = tomllib.loads((HERE / "swing.toml").read_text())
     if a.coarse:
         cfg["grid"]["n"] = [24, 24, 16, 16]
+    # The knee marginal needs the solve only, not the first-passage (barrier) solves.
+    cfg["analysis"].pop("first_passage", None)
+    cfg["analysis"]["limit_state"].pop("definition", None)
     sol = fpgait.solve(cfg, progress="tqdm" if not a.coarse else None)
     ds = sol.to_xarray()
     s = sol.summary

@@ -16,7 +16,7 @@
 //! ```
 //!
 //! with `L_v` the Chang–Cooper and cross-term part of the generator of
-//! [`crate::spectral::assemble`] and `f` the outflow rate through the barrier face
+//! [`mod@crate::spectral::assemble`] and `f` the outflow rate through the barrier face
 //! (`omega_k / d theta_k` on the last knee row where `omega_k > 0`; window edges use the
 //! upwind outflow flux). Its exact adjoint is
 //!
