@@ -48,9 +48,15 @@ scheme = "high_order"
     .unwrap()
 }
 
-/// `P(max theta_k > level)` from `paths` Euler–Maruyama paths (`dt / 10` steps).
-fn mc_exceedance(p: &Problem, levels: &[f64], paths: usize, seed: u64) -> Vec<f64> {
-    let r = monte_carlo_with(p, paths, seed, 5, Some(&pool())).unwrap();
+/// `P(max theta_k > level)` from `paths` Euler–Maruyama paths of `dt / substeps`.
+fn mc_exceedance(
+    p: &Problem,
+    levels: &[f64],
+    paths: usize,
+    seed: u64,
+    substeps: usize,
+) -> Vec<f64> {
+    let r = monte_carlo_with(p, paths, seed, substeps, Some(&pool())).unwrap();
     levels
         .iter()
         .map(|&l| {
@@ -76,7 +82,7 @@ fn compare(p: &Problem, levels: &[f64], tol: f64) {
     let t0 = std::time::Instant::now();
     let fp = fp_exceedance(p, levels);
     let t1 = std::time::Instant::now();
-    let mc = mc_exceedance(p, levels, 1_000_000, 7);
+    let mc = mc_exceedance(p, levels, 1_000_000, 7, 5);
     eprintln!(
         "FP {:.1} s, MC {:.1} s",
         (t1 - t0).as_secs_f64(),
@@ -136,7 +142,9 @@ fn swing_max_knee_distribution_matches_monte_carlo() {
         .map(|d| d.to_radians())
         .collect();
     let fp = fp_exceedance(&p, &levels);
-    let mc = mc_exceedance(&p, &levels, 400_000, 3);
+    // The maximum of the Euler–Maruyama paths moves by ~0.004 between dt/5 and dt/10
+    // steps at 55 deg (its weak error): the reference needs fine steps.
+    let mc = mc_exceedance(&p, &levels, 200_000, 3, 20);
     for ((l, a), b) in levels.iter().zip(&fp).zip(&mc) {
         eprintln!(
             "max knee <= {:.0} deg: FP {:.4}  MC {:.4}",
@@ -236,7 +244,7 @@ fn backward_risk_at_five_states_matches_forward_solves_and_mc() {
         let p0 = fp_core::solver::gaussian_density(&s.grid, p.initial_mean, p.initial_std);
         let backward = dv * dot(&u, &p0);
         let forward = fp_exceedance(&p, &[level])[0];
-        let mc = mc_exceedance(&p, &[level], 200_000, 11 + k as u64)[0];
+        let mc = mc_exceedance(&p, &[level], 200_000, 11 + k as u64, 5)[0];
         eprintln!("start ({th}, {w}): backward {backward:.4}  forward {forward:.4}  MC {mc:.4}");
         assert!((backward - forward).abs() < 0.01, "backward vs forward");
         assert!((backward - mc).abs() < 0.01, "backward vs MC");

@@ -118,20 +118,18 @@ def _load_base(base) -> tuple[dict, str]:
 def _run_point(cfg: dict, base_dir: str, kind: str, threads: int, opts: dict) -> dict:
     """One sweep point (runs on a worker): the results of RESULTS[kind], or `error`."""
     from . import _core
-    from ._api import MonteCarlo, Problem, Solution, _dataset  # noqa: F401
 
     try:
-        prob = Problem.__new__(Problem)
-        prob._inner = _core.Problem.from_json(json.dumps(cfg), base_dir, None)
+        inner = _core.Problem.from_json(json.dumps(cfg), base_dir, None)
         if kind == "risk":
             import tempfile
 
             cells = opts.get("cells")
             with tempfile.TemporaryDirectory(prefix="fpgait-risk-") as tmp:
-                r = json.loads(prob._inner.risk(tmp, cells=None if cells is None else tuple(cells), threads=threads))
+                r = json.loads(inner.risk(tmp, cells=None if cells is None else tuple(cells), threads=threads))
             return {"risk": r["probability_outside"], "p_above": r["p_above"], "p_below": r["p_below"]}
         if kind == "mc":
-            raw = prob._inner.monte_carlo(
+            raw = inner.monte_carlo(
                 int(opts.get("paths", 20000)),
                 seed=int(opts.get("seed", 0)),
                 threads=threads,
@@ -145,7 +143,7 @@ def _run_point(cfg: dict, base_dir: str, kind: str, threads: int, opts: dict) ->
                 "standard_error": mk.get("standard_error", math.nan),
                 "knee_peak_median_deg": max(s["quantiles"]["theta_k_deg"]["p50"]),
             }
-        raw = prob._inner.solve(threads=threads, progress=None, out=None, full_density=False)
+        raw = inner.solve(threads=threads, progress=None, out=None, full_density=False)
         s = json.loads(raw["summary"])
     except Exception as e:  # the point's error is recorded; the sweep goes on
         return {"error": f"{type(e).__name__}: {e}"}
