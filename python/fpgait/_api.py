@@ -349,25 +349,38 @@ def spectrum(
     (matrix-free, for grids too large to factor) or None (choose by memory). With `out`,
     `spectrum.json` and `modes.zarr` are written there; otherwise into a temporary
     directory that is read back into memory."""
+    prob = _problem(config, tables=tables)
+    given = {k: v for k, v in {"modes": modes, "shift": shift, "epsilon": epsilon}.items() if v is not None}
+    report, ds = _written(
+        out,
+        "spectrum",
+        "modes.zarr",
+        lambda d: prob._inner.spectrum(route=route, threads=threads, out=d, **given),
+    )
+    return Spectrum(report, ds)
+
+
+def _written(out, prefix: str, store: str, run):
+    """Run `run(dir)` (a core call that writes `store` into `dir` and returns its report
+    as JSON text) into `out`, or into a temporary directory whose store is read back into
+    memory; returns `(report, dataset)`."""
     import tempfile
 
     import xarray as xr
 
-    prob = _problem(config, tables=tables)
     tmp = None
     if out is None:
-        tmp = tempfile.TemporaryDirectory(prefix="fpgait-spectrum-")
+        tmp = tempfile.TemporaryDirectory(prefix=f"fpgait-{prefix}-")
         out = tmp.name
     try:
-        given = {k: v for k, v in {"modes": modes, "shift": shift, "epsilon": epsilon}.items() if v is not None}
-        report = json.loads(prob._inner.spectrum(route=route, threads=threads, out=str(out), **given))
-        ds = xr.open_zarr(pathlib.Path(out) / "modes.zarr")
+        report = json.loads(run(str(out)))
+        ds = xr.open_zarr(pathlib.Path(out) / store)
         if tmp is not None:
             ds = ds.load()
     finally:
         if tmp is not None:
             tmp.cleanup()
-    return Spectrum(report, ds)
+    return report, ds
 
 
 def kernel_regression(
@@ -435,28 +448,16 @@ def risk(
     over the config's domain (default `grid.n`). `hips`: `(theta_h, omega_h)` hip states
     of the toe-off maps (default the initial mean's). With `out`, `risk.zarr` and `risk.json`
     are written there; otherwise into a temporary directory read back into memory."""
-    import tempfile
-
-    import xarray as xr
-
     prob = _problem(config, tables=tables)
-    tmp = None
-    if out is None:
-        tmp = tempfile.TemporaryDirectory(prefix="fpgait-risk-")
-        out = tmp.name
-    try:
-        report = json.loads(
-            prob._inner.risk(
-                str(out),
-                cells=None if cells is None else tuple(int(c) for c in cells),
-                hips=[(float(a), float(b)) for a, b in hips],
-                threads=threads,
-            )
-        )
-        ds = xr.open_zarr(pathlib.Path(out) / "risk.zarr")
-        if tmp is not None:
-            ds = ds.load()
-    finally:
-        if tmp is not None:
-            tmp.cleanup()
+    report, ds = _written(
+        out,
+        "risk",
+        "risk.zarr",
+        lambda d: prob._inner.risk(
+            d,
+            cells=None if cells is None else tuple(int(c) for c in cells),
+            hips=[(float(a), float(b)) for a, b in hips],
+            threads=threads,
+        ),
+    )
     return Risk(report, ds)

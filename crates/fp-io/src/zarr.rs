@@ -127,31 +127,11 @@ impl ZarrWriter {
         attrs: Map<String, Value>,
     ) -> std::io::Result<Self> {
         let (lead_name, lead_unit, lead_long) = lead;
-        let tmp = temp_path(dst);
-        if tmp.exists() {
-            std::fs::remove_dir_all(&tmp)?;
-        }
-        std::fs::create_dir_all(&tmp)?;
-        let store = Arc::new(FilesystemStore::new(&tmp).map_err(err)?);
-        GroupBuilder::new()
-            .attributes(attrs)
-            .build(store.clone(), "/")
-            .map_err(err)?
-            .store_metadata()
-            .map_err(err)?;
         let nt = times.len() as u64;
         let full = full_density || grid.dofs == Dofs::One;
-        let mut w = ZarrWriter {
-            store,
-            tmp,
-            dst: dst.to_path_buf(),
-            grid: grid.clone(),
-            full,
-            arrays: Vec::new(),
-        };
-        // Coordinates.
+        let (mut w, deg_names) = Self::open(dst, grid, attrs)?;
+        w.full = full;
         w.coord(lead_name, &[lead_name], times, lead_unit, lead_long)?;
-        let deg_names = w.axis_coords()?;
         let n = |ax: Axis| grid.n[ax as usize] as u64;
         let mut vars: Vec<(String, Vec<&str>, Vec<u64>, &str)> = Vec::new();
         match grid.dofs {
@@ -247,6 +227,16 @@ impl ZarrWriter {
         grid: &Grid,
         attrs: Map<String, Value>,
     ) -> std::io::Result<Self> {
+        Ok(Self::open(dst, grid, attrs)?.0)
+    }
+
+    /// The group under its temporary name with its attributes and the axis coordinates;
+    /// also returns the names of the `_deg` coordinates.
+    fn open(
+        dst: &Path,
+        grid: &Grid,
+        attrs: Map<String, Value>,
+    ) -> std::io::Result<(Self, Vec<String>)> {
         let tmp = temp_path(dst);
         if tmp.exists() {
             std::fs::remove_dir_all(&tmp)?;
@@ -267,8 +257,8 @@ impl ZarrWriter {
             full: false,
             arrays: Vec::new(),
         };
-        w.axis_coords()?;
-        Ok(w)
+        let deg = w.axis_coords()?;
+        Ok((w, deg))
     }
 
     /// The axis coordinates of the grid and their `_deg` twins; returns the twins' names.
