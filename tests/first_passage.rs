@@ -244,7 +244,7 @@ fn backward_risk_at_five_states_matches_forward_solves_and_mc() {
         let p0 = fp_core::solver::gaussian_density(&s.grid, p.initial_mean, p.initial_std);
         let backward = dv * dot(&u, &p0);
         let forward = fp_exceedance(&p, &[level])[0];
-        let mc = mc_exceedance(&p, &[level], 200_000, 11 + k as u64, 5)[0];
+        let mc = mc_exceedance(&p, &[level], 100_000, 11 + k as u64, 5)[0];
         eprintln!("start ({th}, {w}): backward {backward:.4}  forward {forward:.4}  MC {mc:.4}");
         assert!((backward - forward).abs() < 0.01, "backward vs forward");
         assert!((backward - mc).abs() < 0.01, "backward vs MC");

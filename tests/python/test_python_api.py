@@ -113,6 +113,18 @@ def test_bad_inputs_raise_the_right_class_with_cli_messages(tmp_path, edit, exc,
 def test_dict_config_errors():
     with pytest.raises(fpgait.ConfigError, match="unknown field `nope`"):
         fpgait.solve({"grid": {"n": [8, 8], "omega": [-1, 1]}, "nope": 1})
+    # Errors of a dict name the key path, never a position in an internal JSON text.
+    import tomllib
+
+    base = tomllib.loads(SWING.read_text())
+    bad = {**base, "grid": {**base["grid"], "n": "sixteen"}}
+    with pytest.raises(fpgait.ConfigError) as e:
+        fpgait.solve(bad)
+    assert "`grid.n`" in str(e.value) and "line 1" not in str(e.value)
+    missing = {k: v for k, v in base.items() if k != "model"}
+    with pytest.raises(fpgait.ConfigError) as e:
+        fpgait.solve(missing)
+    assert "missing field `model`" in str(e.value) and "column" not in str(e.value)
     with pytest.raises(TypeError):
         fpgait.solve(42)
     with pytest.raises(FileNotFoundError):
@@ -156,7 +168,10 @@ def test_an_exception_in_the_callback_stops_the_solve(tmp_path):
 
 
 INTERRUPT = """
-import sys, fpgait
+import signal, sys, fpgait
+# A child started in the background by a non-interactive shell inherits SIGINT ignored,
+# and Python then installs no KeyboardInterrupt handler: restore it, Ctrl-C's default.
+signal.signal(signal.SIGINT, signal.default_int_handler)
 try:
     fpgait.solve(sys.argv[1], out=sys.argv[2], progress=lambda f: print(f, flush=True))
 except KeyboardInterrupt:

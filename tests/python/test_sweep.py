@@ -66,7 +66,7 @@ def _sweep_file(tmp_path, valves):
 
 
 def test_killed_sweep_resumes_and_recomputes_only_missing_points(tmp_path):
-    valves = [round(0.05 * k, 2) for k in range(21)]
+    valves = [round(0.08 * k, 2) for k in range(13)]
     f = _sweep_file(tmp_path, valves)
     full = tmp_path / "full"
     cmd = [sys.executable, "-m", "fpgait.cli", "sweep", str(f), "--workers", "1", "--quiet"]

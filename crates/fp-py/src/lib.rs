@@ -64,6 +64,26 @@ fn build(
     Ok(Problem_ { problem, source })
 }
 
+/// A config from the JSON text of a Python dict. Errors name the dotted key path of the
+/// bad value (`grid.n`), not a position in the JSON text the user never saw.
+fn config_from_json(text: &str) -> PyResult<Config> {
+    let de = &mut serde_json::Deserializer::from_str(text);
+    serde_path_to_error::deserialize(de).map_err(|e| {
+        let msg = e.inner().to_string();
+        // serde_json appends " at line L column C" (of the internal JSON text).
+        let msg = match msg.rsplit_once(" at line ") {
+            Some((m, _)) => m.to_string(),
+            None => msg,
+        };
+        let path = e.path().to_string();
+        ConfigError::new_err(if path == "." || path.is_empty() {
+            format!("invalid config: {msg} (at the top level)")
+        } else {
+            format!("invalid config: `{path}`: {msg}")
+        })
+    })
+}
+
 #[pymethods]
 impl Problem_ {
     /// Parse TOML text (`path` is used in messages and resolves relative table files).
@@ -88,8 +108,7 @@ impl Problem_ {
         base_dir: PathBuf,
         tables: Option<&Bound<'_, PyDict>>,
     ) -> PyResult<Self> {
-        let config: Config = serde_json::from_str(&text)
-            .map_err(|e| ConfigError::new_err(format!("invalid config: {e}")))?;
+        let config = config_from_json(&text)?;
         let toml_text = toml::to_string(&config).unwrap_or_default();
         build(
             config,
