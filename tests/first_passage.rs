@@ -104,14 +104,14 @@ fn free_flight_exceedance_matches_a_million_paths() {
     // theta'' = noise: the knee drifts up at 0.6 rad/s and spreads; levels below, at and
     // beyond the mean's reach.
     let p = knee_problem(0.0, 0.0, 0.2, 0.6);
-    compare(&p, &[0.1, 0.3, 0.5, 0.7], 0.005);
+    compare(&p, &[0.1, 0.3, 0.5, 0.7], 0.003);
 }
 
 #[test]
 fn linear_oscillator_exceedance_matches_a_million_paths() {
     // A damped oscillator: the knee rises to a maximum and comes back, the swing's shape.
     let p = knee_problem(2.25, 0.5, 0.3, 1.0);
-    compare(&p, &[0.2, 0.35, 0.5, 0.7], 0.005);
+    compare(&p, &[0.2, 0.35, 0.5, 0.7], 0.003);
 }
 
 #[test]
@@ -246,7 +246,7 @@ fn backward_risk_at_five_states_matches_forward_solves_and_mc() {
         let forward = fp_exceedance(&p, &[level])[0];
         let mc = mc_exceedance(&p, &[level], 100_000, 11 + k as u64, 5)[0];
         eprintln!("start ({th}, {w}): backward {backward:.4}  forward {forward:.4}  MC {mc:.4}");
-        assert!((backward - forward).abs() < 0.01, "backward vs forward");
+        assert!((backward - forward).abs() < 0.002, "backward vs forward");
         assert!((backward - mc).abs() < 0.01, "backward vs MC");
     }
 }

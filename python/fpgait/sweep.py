@@ -459,9 +459,9 @@ def run_sweep_file(path, out, *, scheduler: str | None = None, workers: int | No
         options=d.get("options"),
         progress=progress,
     )
-    cfg0, base_dir = _load_base(d["base"])
-    for k, v in (d.get("set") or {}).items():
-        set_key(cfg0, k, v)
+    # The base config with the fixed overrides, as the sweep applied them.
+    cfg0 = json.loads(ds.attrs["base_config"])
+    base_dir = str(pathlib.Path(d["base"]).parent)
     ls = (cfg0.get("analysis") or {}).get("limit_state") or {}
     threshold = float(ls.get("threshold", 0.05))
     report = {

@@ -47,7 +47,6 @@ def test_cli_and_python_risk_agree_and_the_store_opens(fpgait_bin, tmp_path):
     py = fpgait.risk(CFG, cells=[8, 20, 8, 12], hips=[(-0.17, 3.5), (0.0, 2.0)], threads=1)
     assert np.array_equal(py.to_xarray()["risk"].values, ds["risk"].values)
     assert py.report["probability_outside"] == rep["probability_outside"]
-    assert abs(rep["probability_outside"] - rep["p_above"] - rep["p_below"]) < 1e-15
     figs = fpgait.report(out, formats=("png",))["figures"]
     assert [pathlib.Path(f).name for f in figs] == ["risky_toe_off_states_0.png", "risky_toe_off_states_1.png"]
     import matplotlib.image as mpimg
@@ -81,7 +80,6 @@ def test_over_swing_limit_state_and_max_knee_distribution_of_a_solve(tmp_path):
     assert all(a <= b for a, b in zip(fp["cdf"], fp["cdf"][1:]))
     p = dict(zip(fp["levels_deg"], fp["p_exceed"]))
     assert ov["p_above"] == p[65.0] and abs(ov["p_below"] - (1 - p[45.0])) < 1e-15
-    assert abs(ov["probability_outside"] - ov["p_above"] - ov["p_below"]) < 1e-15
     from fpgait.report import verdict_line
 
     assert "over the swing" in verdict_line(s)

@@ -209,11 +209,17 @@ pub fn solve_levels(
     Ok(out)
 }
 
+/// The solve of `level` (deg) among `solves` ([`solve_levels`] records the levels as
+/// given, so they compare exactly).
+fn at_level(solves: &[Exceedance], level: f64) -> Option<&Exceedance> {
+    solves.iter().find(|s| s.level_deg == level)
+}
+
 /// The maximum-knee distribution at `levels` (deg) from the solves.
 pub fn max_knee(levels: &[f64], solves: &[Exceedance]) -> MaxKneeDistribution {
     let pick: Vec<Exceedance> = levels
         .iter()
-        .filter_map(|l| solves.iter().find(|s| (s.level_deg - l).abs() < 1e-9))
+        .filter_map(|&l| at_level(solves, l))
         .cloned()
         .collect();
     MaxKneeDistribution {
@@ -226,12 +232,7 @@ pub fn max_knee(levels: &[f64], solves: &[Exceedance]) -> MaxKneeDistribution {
 
 /// The over-the-swing limit state from the solves at the band's edges.
 pub fn over_swing(ls: &LimitState, solves: &[Exceedance]) -> Option<OverSwingResult> {
-    let at = |l: f64| {
-        solves
-            .iter()
-            .find(|s| (s.level_deg - l).abs() < 1e-9)
-            .map(|s| s.probability)
-    };
+    let at = |l: f64| at_level(solves, l).map(|s| s.probability);
     let (lo, hi) = (at(ls.band_deg[0])?, at(ls.band_deg[1])?);
     let p_below = (1.0 - lo).max(0.0);
     let p = hi + p_below;
