@@ -40,6 +40,7 @@
 #![warn(rustdoc::broken_intra_doc_links)]
 
 pub mod config;
+pub mod control;
 pub mod convergence;
 pub mod error;
 pub mod exact;

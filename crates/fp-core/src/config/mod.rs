@@ -32,6 +32,9 @@ pub struct Config {
     pub output: OutputConfig,
     #[serde(default)]
     pub analysis: AnalysisConfig,
+    /// Risk-optimal valve control (`fpgait control`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub control: Option<ControlConfig>,
 }
 
 #[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
@@ -124,6 +127,9 @@ pub struct HipConfig {
 #[serde(deny_unknown_fields)]
 pub struct KneeConfig {
     pub valve: Option<f64>,
+    /// `linear` only: the knee damping rate `g_2` (1/s) at `u = 0` and `u = 1`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub damping: Option<[f64; 2]>,
     pub flexion_damping: Option<[f64; 2]>,
     pub extension_damping: Option<[f64; 2]>,
     pub blend_speed: Option<f64>,
@@ -242,6 +248,25 @@ pub struct OutputConfig {
 pub struct AnalysisConfig {
     pub limit_state: Option<LimitStateConfig>,
     pub first_passage: Option<FirstPassageConfig>,
+}
+
+/// `[control]` of a config.
+#[derive(Debug, Clone, Default, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct ControlConfig {
+    /// `"feedback"` (default: `u(t, x)` on the grid) or `"schedule"` (`u(t)`).
+    pub kind: Option<String>,
+    /// The admissible valve settings in `[0, 1]` (default five: 0, 0.25, 0.5, 0.75, 1).
+    pub values: Option<Vec<f64>>,
+    /// Or an interval `[a, b]` sampled at `points` settings (default 11).
+    pub interval: Option<[f64; 2]>,
+    pub points: Option<usize>,
+    /// Weight of the effort `E[(1/T) int u^2 dt]` in the cost (default 0).
+    pub effort: Option<f64>,
+    /// Schedule only: weight of `sum_k (u_k - u_{k-1})^2` (default 0).
+    pub rate: Option<f64>,
+    /// Schedule only: number of constant phases over the swing (default 8).
+    pub phases: Option<usize>,
 }
 
 #[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]

@@ -37,6 +37,7 @@ fn reflect(mut w: f64, lo: f64, hi: f64) -> f64 {
 
 pub(super) fn run_block(
     problem: &Problem,
+    closed: Option<&super::ClosedLoop>,
     range: std::ops::Range<usize>,
     seed: u64,
     substeps: usize,
@@ -104,8 +105,15 @@ pub(super) fn run_block(
             for sub in 0..substeps {
                 let step = (k - 1) * substeps + sub + 1;
                 if alive {
-                    let a = model.accel(x);
-                    let d = model.diffusion(x);
+                    let m: &dyn Model = match closed {
+                        None => model,
+                        Some(c) => {
+                            let t0 = (step - 1) as f64 * dt;
+                            &*c.models[c.policy.valve_index(t0, &x, kmax)]
+                        }
+                    };
+                    let a = m.accel(x);
+                    let d = m.diffusion(x);
                     if !(a[0].is_finite() && a[1].is_finite()) {
                         return Err(FpError::NonFinitePath {
                             path,

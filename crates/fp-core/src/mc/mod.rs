@@ -40,6 +40,9 @@ mod kernel;
 mod streams;
 mod summary;
 
+use std::sync::Arc;
+
+use crate::model::Model;
 use histogram::BlockOut;
 use kernel::run_block;
 pub use summary::{sample_quantile, summarize, MaxKneeResult, McSummary, McTiming};
@@ -100,6 +103,20 @@ impl McResult {
     }
 }
 
+/// A valve policy the closed-loop Monte Carlo follows: the index of the setting to use
+/// at time `t` in state `x`, given the knee maximum so far (which tells whether the band's
+/// lower edge has been reached).
+pub trait ValvePolicy: Sync {
+    fn valve_index(&self, t: f64, x: &[f64; 4], knee_max: f64) -> usize;
+}
+
+/// The closed loop: one model per valve setting and the policy choosing among them at
+/// every Euler–Maruyama step (from the state at the step's start).
+pub struct ClosedLoop<'a> {
+    pub models: &'a [Arc<dyn Model>],
+    pub policy: &'a dyn ValvePolicy,
+}
+
 /// Run `paths` Euler–Maruyama paths of `problem` from its Gaussian initial condition,
 /// saving histograms at the solver's frame times, on `pool` when given.
 ///
@@ -139,7 +156,34 @@ pub fn monte_carlo_with(
             "at least 1 Euler-Maruyama step per solver step",
         ));
     }
-    let run = || run_blocks(problem, paths, seed, substeps);
+    monte_carlo_impl(problem, None, paths, seed, substeps, pool)
+}
+
+/// As [`monte_carlo_with`], with the valve chosen along each path by `closed.policy`
+/// (the problem's own model is not used).
+pub fn monte_carlo_closed_loop(
+    problem: &Problem,
+    closed: &ClosedLoop,
+    paths: usize,
+    seed: u64,
+    substeps: usize,
+    pool: Option<&rayon::ThreadPool>,
+) -> Result<McResult> {
+    if paths == 0 || substeps == 0 {
+        return monte_carlo_with(problem, paths, seed, substeps, pool);
+    }
+    monte_carlo_impl(problem, Some(closed), paths, seed, substeps, pool)
+}
+
+fn monte_carlo_impl(
+    problem: &Problem,
+    closed: Option<&ClosedLoop>,
+    paths: usize,
+    seed: u64,
+    substeps: usize,
+    pool: Option<&rayon::ThreadPool>,
+) -> Result<McResult> {
+    let run = || run_blocks(problem, closed, paths, seed, substeps);
     let start = Instant::now();
     let (blocks, threads) = match pool {
         Some(p) => (p.install(run), p.current_num_threads()),
@@ -211,6 +255,7 @@ pub fn monte_carlo_with(
 
 fn run_blocks(
     problem: &Problem,
+    closed: Option<&ClosedLoop>,
     paths: usize,
     seed: u64,
     substeps: usize,
@@ -221,7 +266,7 @@ fn run_blocks(
         .map(|b| {
             let lo = b * BLOCK;
             let hi = (lo + BLOCK).min(paths);
-            run_block(problem, lo..hi, seed, substeps)
+            run_block(problem, closed, lo..hi, seed, substeps)
         })
         .collect()
 }

@@ -59,6 +59,14 @@ fn hip(base: Hip, c: &Option<HipConfig>) -> Result<Hip> {
 fn knee(base: Knee, c: &Option<KneeConfig>) -> Result<Knee> {
     let mut k = base;
     if let Some(c) = c {
+        if c.damping.is_some() {
+            return Err(FpError::config(
+                "model.knee.damping",
+                "set",
+                "`flexion_damping` and `extension_damping` (N m s/rad) for this model; \
+                 `model.knee.damping` is the `linear` model's",
+            ));
+        }
         if let Some(v) = c.valve {
             if !(0.0..=1.0).contains(&v) {
                 return Err(FpError::config(
@@ -99,6 +107,58 @@ fn knee(base: Knee, c: &Option<KneeConfig>) -> Result<Knee> {
     Ok(k)
 }
 
+/// `linear` with `[model.knee]`: the knee damping rate `g_2 = g(0) + u (g(1) - g(0))` of
+/// valve setting `u` (default 0.5), so the valve can be controlled on the exact-solution
+/// model; at a fixed setting the model stays linear.
+fn linear_knee_damping(kc: &KneeConfig, dof: usize) -> Result<f64> {
+    if dof != 2 {
+        return Err(FpError::config(
+            "model.knee",
+            "set",
+            "a 2-DOF grid: the knee valve acts on the knee",
+        ));
+    }
+    for (key, set) in [
+        ("model.knee.flexion_damping", kc.flexion_damping.is_some()),
+        (
+            "model.knee.extension_damping",
+            kc.extension_damping.is_some(),
+        ),
+        ("model.knee.blend_speed", kc.blend_speed.is_some()),
+    ] {
+        if set {
+            return Err(FpError::config(
+                key,
+                "set",
+                "only `valve` and `damping` under `[model.knee]` for `model.kind = \"linear\"`",
+            ));
+        }
+    }
+    let d = kc.damping.ok_or_else(|| {
+        FpError::config(
+            "model.knee.damping",
+            "missing",
+            "two knee damping rates >= 0 (1/s) at valve u = 0 and u = 1",
+        )
+    })?;
+    if !(d[0].is_finite() && d[1].is_finite() && d[0] >= 0.0 && d[1] >= 0.0) {
+        return Err(FpError::config(
+            "model.knee.damping",
+            fmt_vec(&d),
+            "two knee damping rates >= 0 (1/s) at valve u = 0 and u = 1",
+        ));
+    }
+    let u = kc.valve.unwrap_or(0.5);
+    if !(0.0..=1.0).contains(&u) {
+        return Err(FpError::config(
+            "model.knee.valve",
+            u,
+            "a valve setting in [0, 1]",
+        ));
+    }
+    Ok(d[0] + u * (d[1] - d[0]))
+}
+
 fn preset(m: &ModelConfig) -> Result<Preset> {
     match m.preset.as_deref() {
         None | Some("adult") => Ok(Preset::Adult),
@@ -126,7 +186,7 @@ fn accepted_keys(kind: ModelKind) -> &'static [&'static str] {
             "knee",
         ],
         ModelKind::SingleLink => &["preset", "body_mass", "height", "gravity", "thigh", "hip"],
-        ModelKind::Linear => &["stiffness", "damping"],
+        ModelKind::Linear => &["stiffness", "damping", "knee"],
         ModelKind::Table => &["file", "files"],
         ModelKind::Mlp => &["knee", "file", "description"],
     }
@@ -257,6 +317,7 @@ fn mlp_model(c: &Config, grid: &Grid, base_dir: &Path) -> Result<Arc<dyn Model>>
             if k.flexion_damping.is_some()
                 || k.extension_damping.is_some()
                 || k.blend_speed.is_some()
+                || k.damping.is_some()
             {
                 return Err(FpError::config(
                     "model.knee",
@@ -435,11 +496,14 @@ pub(crate) fn build_model(
                 )
             })?;
             let d = diffusion_block("noise.diffusion", spec, dofs)?;
-            let (stiffness, damping) = if n == 2 {
+            let (stiffness, mut damping) = if n == 2 {
                 ([k[0], k[1]], [g[0], g[1]])
             } else {
                 ([k[0], 0.0], [g[0], 0.0])
             };
+            if let Some(kc) = &m.knee {
+                damping[1] = linear_knee_damping(kc, n)?;
+            }
             Ok(Arc::new(LinearModel {
                 stiffness,
                 damping,

@@ -1,0 +1,306 @@
+//! Dynamic programming on the controlled chain: the Hamilton–Jacobi–Bellman step, policy
+//! evaluation, and the exact forward (adjoint) step (docs/method.md, "Risk-optimal valve
+//! control").
+//!
+//! **Equation.** `-V_t = min_u (L_u^* V + c(x, u))` on `[0, T]` with the objective's
+//! terminal and boundary values; `V(0, x)` is the least expected cost from `x`.
+//!
+//! **Scheme.** Backward in time with the chain's explicit step
+//! `V_n(x) = min_u [V_{n+1}(x) + h ((Q_u V_{n+1})(x) + r(x) + c_u(x))]`, `r` the absorbed
+//! rates times their values. Monotone and stable for `h max|Q_u(x, x)| <= 1`
+//! ([`super::chain`]); the minimizer is taken cell by cell, ties to the lowest control
+//! index, so the result is the same on any thread count.
+//!
+//! **Over the swing** the event "the knee exceeds `hi`, or never reaches `lo`" needs one
+//! bit of memory, whether `lo` has been reached: two value functions, `V_a` (reached:
+//! the barrier at `hi` is worth 1, the horizon 0) and `V_b` (not yet: the horizon is
+//! worth 1, leaving the domain 1). `V_b` lives on the knee cells below `lo` (a face of
+//! the grid); on the cells above it takes `V_a`'s values after every step, which is the
+//! switch of mode when the chain jumps across `lo`.
+
+use rayon::prelude::*;
+
+use super::chain::{multi_index, Chain};
+
+/// What the value function prices.
+#[derive(Debug, Clone)]
+pub enum Objective {
+    /// Leaving the band over the horizon: the knee crosses the barrier (the upper face of
+    /// the knee window, `hi`), or it never reaches knee cell `k_lo` (the band's lower
+    /// edge is that cell's lower face). Two modes: 0 = `lo` reached, 1 = not yet.
+    OverSwing { k_lo: usize },
+    /// A terminal cost per cell at the horizon and the value of leaving the domain
+    /// (one mode).
+    Terminal { terminal: Vec<f64>, exit_value: f64 },
+}
+
+impl Objective {
+    pub fn modes(&self) -> usize {
+        match self {
+            Objective::OverSwing { .. } => 2,
+            Objective::Terminal { .. } => 1,
+        }
+    }
+}
+
+/// The time grid of a dynamic program: `slices` control intervals of `per_slice`
+/// sub-steps `h`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Timing {
+    pub h: f64,
+    pub per_slice: usize,
+    pub slices: usize,
+}
+
+impl Timing {
+    /// Sub-steps of at most `1 / max_rate` (times 0.99) inside control intervals of
+    /// `slice_dt`.
+    pub fn new(chain: &Chain, slice_dt: f64, slices: usize) -> Timing {
+        let per_slice = ((slice_dt * chain.max_rate / 0.99).ceil() as usize).max(1);
+        Timing {
+            h: slice_dt / per_slice as f64,
+            per_slice,
+            slices,
+        }
+    }
+    pub fn steps(&self) -> usize {
+        self.per_slice * self.slices
+    }
+}
+
+/// A dynamic program: the chain, the objective and the time grid.
+pub struct Dp<'a> {
+    pub chain: &'a Chain,
+    pub objective: Objective,
+    pub timing: Timing,
+}
+
+/// The control of one backward step: minimize, or a given control per (mode, cell).
+pub enum Pick<'a> {
+    Min,
+    Fixed(&'a (dyn Fn(usize, usize) -> usize + Sync)),
+}
+
+/// The result of the minimizing backward pass.
+pub struct Optimum {
+    /// `V(0)` per mode.
+    pub value: Vec<Vec<f64>>,
+    /// The minimizer at the first sub-step of every control interval:
+    /// `[slice][mode][cell]`, flattened.
+    pub policy: Vec<u8>,
+}
+
+impl<'a> Dp<'a> {
+    /// `(barrier value, exit value)` of mode `m`.
+    fn absorbed(&self, m: usize) -> (f64, f64) {
+        match (&self.objective, m) {
+            (Objective::OverSwing { .. }, 0) => (1.0, 0.0),
+            (Objective::OverSwing { .. }, _) => (1.0, 1.0),
+            (Objective::Terminal { exit_value, .. }, _) => (0.0, *exit_value),
+        }
+    }
+
+    /// The values at the horizon, per mode.
+    pub fn terminal(&self) -> Vec<Vec<f64>> {
+        let g = &self.chain.grid;
+        match &self.objective {
+            Objective::OverSwing { k_lo } => {
+                let a = vec![0.0; g.cells()];
+                let b = (0..g.cells())
+                    .map(|c| {
+                        if multi_index(g, c)[1] < *k_lo {
+                            1.0
+                        } else {
+                            0.0
+                        }
+                    })
+                    .collect();
+                vec![a, b]
+            }
+            Objective::Terminal { terminal, .. } => vec![terminal.clone()],
+        }
+    }
+
+    /// Mode switch: mode 1 takes mode 0's values (or, forward, hands its mass to mode 0)
+    /// on the knee cells at and above `k_lo`.
+    fn switch(&self, v: &mut [Vec<f64>], forward: bool) {
+        if let Objective::OverSwing { k_lo } = self.objective {
+            let g = &self.chain.grid;
+            let (a, b) = v.split_at_mut(1);
+            let (a, b) = (&mut a[0], &mut b[0]);
+            for c in 0..g.cells() {
+                if multi_index(g, c)[1] >= k_lo {
+                    if forward {
+                        a[c] += b[c];
+                        b[c] = 0.0;
+                    } else {
+                        b[c] = a[c];
+                    }
+                }
+            }
+        }
+    }
+
+    /// One backward step `v -> out`; the chosen control per cell goes to `arg`.
+    pub fn step_back(
+        &self,
+        v: &[Vec<f64>],
+        out: &mut [Vec<f64>],
+        arg: &mut [Vec<u8>],
+        pick: &Pick,
+        with_cost: bool,
+    ) {
+        let ch = self.chain;
+        let h = self.timing.h;
+        let nu = ch.values.len();
+        for m in 0..v.len() {
+            let (vb, ve) = self.absorbed(m);
+            let vm = &v[m];
+            out[m]
+                .par_iter_mut()
+                .zip(arg[m].par_iter_mut())
+                .enumerate()
+                .for_each(|(x, (o, a))| {
+                    let base = vm[x] + h * (ch.barrier[x] * vb + ch.exit[x] * ve);
+                    let val = |iu: usize| {
+                        let c = if with_cost { ch.cost[iu][x] } else { 0.0 };
+                        base + h * (ch.apply_at(iu, x, vm) + c)
+                    };
+                    match pick {
+                        Pick::Fixed(f) => {
+                            let iu = f(m, x);
+                            *a = iu as u8;
+                            *o = val(iu);
+                        }
+                        Pick::Min => {
+                            let (mut best, mut bi) = (f64::INFINITY, 0usize);
+                            for iu in 0..nu {
+                                let q = val(iu);
+                                if q < best {
+                                    best = q;
+                                    bi = iu;
+                                }
+                            }
+                            *a = bi as u8;
+                            *o = best;
+                        }
+                    }
+                });
+        }
+        self.switch(out, false);
+        if let Objective::OverSwing { k_lo } = self.objective {
+            let g = &self.chain.grid;
+            let (a, b) = arg.split_at_mut(1);
+            for c in 0..g.cells() {
+                if multi_index(g, c)[1] >= k_lo {
+                    b[0][c] = a[0][c];
+                }
+            }
+        }
+    }
+
+    /// The minimizing backward pass from the horizon to `t = 0`.
+    pub fn optimum(&self) -> Optimum {
+        let n = self.chain.grid.cells();
+        let modes = self.objective.modes();
+        let mut v = self.terminal();
+        let mut w = vec![vec![0.0; n]; modes];
+        let mut arg = vec![vec![0u8; n]; modes];
+        let mut policy = vec![0u8; self.timing.slices * modes * n];
+        for step in (0..self.timing.steps()).rev() {
+            self.step_back(&v, &mut w, &mut arg, &Pick::Min, true);
+            std::mem::swap(&mut v, &mut w);
+            if step % self.timing.per_slice == 0 {
+                let s = step / self.timing.per_slice;
+                for (m, a) in arg.iter().enumerate() {
+                    policy[(s * modes + m) * n..(s * modes + m + 1) * n].copy_from_slice(a);
+                }
+            }
+        }
+        Optimum { value: v, policy }
+    }
+
+    /// The value at `t = 0` of the policy `f(step, mode, cell) -> control index` (with
+    /// the running cost or without: the probability alone).
+    pub fn evaluate(
+        &self,
+        f: &(dyn Fn(usize, usize, usize) -> usize + Sync),
+        with_cost: bool,
+    ) -> Vec<Vec<f64>> {
+        self.evaluate_from(self.terminal(), 0, self.timing.steps(), f, with_cost)
+    }
+
+    /// Backward from `v` at step `to` down to step `from`.
+    pub fn evaluate_from(
+        &self,
+        mut v: Vec<Vec<f64>>,
+        from: usize,
+        to: usize,
+        f: &(dyn Fn(usize, usize, usize) -> usize + Sync),
+        with_cost: bool,
+    ) -> Vec<Vec<f64>> {
+        let n = self.chain.grid.cells();
+        let modes = v.len();
+        let mut w = vec![vec![0.0; n]; modes];
+        let mut arg = vec![vec![0u8; n]; modes];
+        for step in (from..to).rev() {
+            let g = |m: usize, x: usize| f(step, m, x);
+            self.step_back(&v, &mut w, &mut arg, &Pick::Fixed(&g), with_cost);
+            std::mem::swap(&mut v, &mut w);
+        }
+        v
+    }
+
+    /// The density `p0` (cell values) split into the modes it starts in.
+    pub fn initial_modes(&self, p0: &[f64]) -> Vec<Vec<f64>> {
+        match self.objective {
+            Objective::OverSwing { .. } => {
+                let mut v = vec![vec![0.0; p0.len()], p0.to_vec()];
+                self.switch(&mut v, true);
+                v
+            }
+            Objective::Terminal { .. } => vec![p0.to_vec()],
+        }
+    }
+
+    /// Forward from `p` (per mode, cell values) over steps `from..to` with control `iu`
+    /// everywhere; returns the cost accrued (absorptions and running cost, times `dV`).
+    pub fn forward(
+        &self,
+        p: &mut [Vec<f64>],
+        from: usize,
+        to: usize,
+        iu: usize,
+        with_cost: bool,
+    ) -> f64 {
+        let ch = self.chain;
+        let h = self.timing.h;
+        let dv = ch.grid.dv();
+        let mut scratch = vec![0.0; ch.grid.cells()];
+        let mut acc = 0.0;
+        for _ in from..to {
+            for (m, pm) in p.iter_mut().enumerate() {
+                let (vb, ve) = self.absorbed(m);
+                let mut s = 0.0;
+                for x in 0..pm.len() {
+                    let c = if with_cost { ch.cost[iu][x] } else { 0.0 };
+                    s += pm[x] * (ch.barrier[x] * vb + ch.exit[x] * ve + c);
+                }
+                acc += h * dv * s;
+                ch.forward_step(iu, h, pm, &mut scratch);
+            }
+            self.switch(p, true);
+        }
+        acc
+    }
+
+    /// `sum_m <p_m, v_m> dV`.
+    pub fn pair(&self, p: &[Vec<f64>], v: &[Vec<f64>]) -> f64 {
+        let dv = self.chain.grid.dv();
+        p.iter()
+            .zip(v)
+            .map(|(a, b)| crate::risk::dot(a, b))
+            .sum::<f64>()
+            * dv
+    }
+}

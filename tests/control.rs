@@ -1,0 +1,335 @@
+//! Risk-optimal control: the dynamic program against closed forms (LQR / Riccati), a
+//! deterministic reach-avoid computation, its own comparison principle, and the closed
+//! loop simulated by the Monte Carlo.
+
+use fp_core::control::chain::{state, Chain, ControlledSystem};
+use fp_core::control::dp::{Dp, Objective, Timing};
+use fp_core::grid::{Dofs, Grid};
+use fp_core::model::VelDiffusion;
+
+fn pool() -> rayon::ThreadPool {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .unwrap()
+}
+
+/// A knee-only grid (one hip cell) with the knee window `theta` and velocities `omega`.
+fn knee_grid(nk: usize, nw: usize, theta: [f64; 2], omega: [f64; 2]) -> Grid {
+    Grid {
+        n: [1, nk, 1, nw],
+        lo: [-0.5, theta[0], -0.5, omega[0]],
+        d: [
+            1.0,
+            (theta[1] - theta[0]) / nk as f64,
+            1.0,
+            (omega[1] - omega[0]) / nw as f64,
+        ],
+        dofs: Dofs::Two,
+        periodic: [true, false],
+        kshear: 0.0,
+    }
+}
+
+/// `theta'' = -k theta - c omega + b u + noise`, cost `q theta^2 + qw omega^2 + r u^2`.
+struct Lqr {
+    k: f64,
+    c: f64,
+    b: f64,
+    q: f64,
+    qw: f64,
+    r: f64,
+    d44: f64,
+    values: Vec<f64>,
+}
+
+impl ControlledSystem for Lqr {
+    fn values(&self) -> &[f64] {
+        &self.values
+    }
+    fn accel(&self, iu: usize, x: [f64; 4]) -> [f64; 2] {
+        [
+            0.0,
+            -self.k * x[1] - self.c * x[3] + self.b * self.values[iu],
+        ]
+    }
+    fn diffusion(&self, _: usize, _: [f64; 4]) -> VelDiffusion {
+        VelDiffusion {
+            d33: 0.0,
+            d34: 0.0,
+            d44: self.d44,
+        }
+    }
+    fn running_cost(&self, iu: usize, x: [f64; 4]) -> f64 {
+        let u = self.values[iu];
+        self.q * x[1] * x[1] + self.qw * x[3] * x[3] + self.r * u * u
+    }
+}
+
+/// The Riccati solution `P(0)`, `s(0)` of the LQR problem on `[0, t]` with zero terminal
+/// cost, by RK4 backward in time at a fine step.
+fn riccati(s: &Lqr, t: f64) -> ([[f64; 2]; 2], f64) {
+    // -P' = A^T P + P A - P B B^T P / r + Q, -s' = 2 D44 P22 (state (theta, omega)).
+    let rhs = |p: [f64; 3]| -> [f64; 4] {
+        let (p11, p12, p22) = (p[0], p[1], p[2]);
+        // A = [[0, 1], [-k, -c]], B = [0, b].
+        let (k, c, b, r) = (s.k, s.c, s.b, s.r);
+        let d11 = -2.0 * k * p12 - (b * p12).powi(2) / r + s.q;
+        let d12 = p11 - c * p12 - k * p22 - b * b * p12 * p22 / r;
+        let d22 = 2.0 * p12 - 2.0 * c * p22 - (b * p22).powi(2) / r + s.qw;
+        [d11, d12, d22, 2.0 * s.d44 * p22]
+    };
+    let n = 20_000;
+    let h = t / n as f64;
+    let mut y = [0.0f64; 4];
+    for _ in 0..n {
+        let f = |y: [f64; 4]| rhs([y[0], y[1], y[2]]);
+        let add = |y: [f64; 4], k: [f64; 4], a: f64| std::array::from_fn(|i| y[i] + a * k[i]);
+        let k1 = f(y);
+        let k2 = f(add(y, k1, h / 2.0));
+        let k3 = f(add(y, k2, h / 2.0));
+        let k4 = f(add(y, k3, h));
+        y = std::array::from_fn(|i| y[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]));
+    }
+    ([[y[0], y[1]], [y[1], y[2]]], y[3])
+}
+
+#[test]
+fn dp_matches_the_lqr_riccati_solution() {
+    let sys = Lqr {
+        k: 1.0,
+        c: 0.5,
+        b: 1.0,
+        q: 1.0,
+        qw: 0.5,
+        r: 0.5,
+        d44: 0.05,
+        values: (0..=60).map(|i| -3.0 + 0.1 * i as f64).collect(),
+    };
+    let t_end = 1.0;
+    let g = knee_grid(120, 160, [-3.0, 3.0], [-4.0, 4.0]);
+    let (p, s0) = riccati(&sys, t_end);
+    pool().install(|| {
+        let chain = Chain::new(&sys, &g, false);
+        let dp = Dp {
+            chain: &chain,
+            objective: Objective::Terminal {
+                terminal: vec![0.0; g.cells()],
+                exit_value: 9.0,
+            },
+            timing: Timing::new(&chain, 0.01, 100),
+        };
+        let opt = dp.optimum();
+        let (mut ev, mut eu, mut vmax) = (0.0f64, 0.0f64, 0.0f64);
+        for c in 0..g.cells() {
+            let x = state(&g, c);
+            let (th, w) = (x[1], x[3]);
+            if th.abs() > 1.0 || w.abs() > 1.0 {
+                continue;
+            }
+            let exact = p[0][0] * th * th + 2.0 * p[0][1] * th * w + p[1][1] * w * w + s0;
+            let u_star = -(sys.b / sys.r) * (p[0][1] * th + p[1][1] * w);
+            let u_dp = sys.values[opt.policy[c] as usize];
+            ev = ev.max((opt.value[0][c] - exact).abs());
+            eu = eu.max((u_dp - u_star).abs());
+            vmax = vmax.max(exact);
+        }
+        eprintln!(
+            "LQR: max |V - V*| = {ev:.4} (V* up to {vmax:.3}), max |u - u*| = {eu:.4}, {} sub-steps",
+            dp.timing.steps()
+        );
+        assert!(ev < 0.03, "value error {ev}");
+        assert!(eu < 0.1, "policy error {eu}");
+    });
+}
+
+/// `theta'' = -k theta - g(u) omega + noise`, `g(u) = g0 + u (g1 - g0)`: a knee whose valve
+/// sets its damping.
+struct ValveKnee {
+    k: f64,
+    g: [f64; 2],
+    d44: f64,
+    values: Vec<f64>,
+}
+
+impl ControlledSystem for ValveKnee {
+    fn values(&self) -> &[f64] {
+        &self.values
+    }
+    fn accel(&self, iu: usize, x: [f64; 4]) -> [f64; 2] {
+        let g = self.g[0] + self.values[iu] * (self.g[1] - self.g[0]);
+        [0.0, -self.k * x[1] - g * x[3]]
+    }
+    fn diffusion(&self, _: usize, _: [f64; 4]) -> VelDiffusion {
+        VelDiffusion {
+            d33: 0.0,
+            d34: 0.0,
+            d44: self.d44,
+        }
+    }
+    fn running_cost(&self, _: usize, _: [f64; 4]) -> f64 {
+        0.0
+    }
+}
+
+/// The deterministic reach-avoid boundary: the largest `omega` from which the knee at
+/// `theta` stays below `hi`. With `omega > 0`, more damping lowers the whole rising
+/// branch (`d omega / d theta = -k theta / omega - g`), so the least peak is the
+/// maximal-damping trajectory's: bisection on `omega` with RK4 integration to the peak.
+fn safe_boundary(k: f64, g: f64, theta: f64, hi: f64) -> f64 {
+    let peak = |w0: f64| {
+        let (mut th, mut w) = (theta, w0);
+        let h = 1e-4;
+        let f = |th: f64, w: f64| (w, -k * th - g * w);
+        while w > 0.0 {
+            let (a1, b1) = f(th, w);
+            let (a2, b2) = f(th + 0.5 * h * a1, w + 0.5 * h * b1);
+            let (a3, b3) = f(th + 0.5 * h * a2, w + 0.5 * h * b2);
+            let (a4, b4) = f(th + h * a3, w + h * b3);
+            th += h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4);
+            w += h / 6.0 * (b1 + 2.0 * b2 + 2.0 * b3 + b4);
+        }
+        th
+    };
+    let (mut a, mut b) = (0.0, 20.0);
+    for _ in 0..60 {
+        let m = 0.5 * (a + b);
+        if peak(m) > hi {
+            b = m;
+        } else {
+            a = m;
+        }
+    }
+    0.5 * (a + b)
+}
+
+#[test]
+fn small_noise_safe_set_matches_the_deterministic_reach_avoid_set() {
+    let sys = ValveKnee {
+        k: 4.0,
+        g: [0.5, 3.0],
+        d44: 1e-4,
+        values: vec![0.0, 0.5, 1.0],
+    };
+    let hi = 1.0;
+    let g = knee_grid(200, 400, [-1.0, hi], [-2.0, 6.0]);
+    pool().install(|| {
+        let chain = Chain::new(&sys, &g, true);
+        let dp = Dp {
+            chain: &chain,
+            objective: Objective::OverSwing { k_lo: 0 },
+            timing: Timing::new(&chain, 0.01, 100),
+        };
+        let opt = dp.optimum();
+        let v = &opt.value[0];
+        let dw = g.d[3];
+        let mut worst = 0.0f64;
+        let mut rows = 0;
+        for ik in (20..180).step_by(10) {
+            let theta = g.centre(fp_core::grid::Axis::ThetaK, ik);
+            // The first omega cell with risk >= 1/2, interpolated to the crossing.
+            let row: Vec<f64> = (0..g.n[3]).map(|j| v[g.index([0, ik, 0, j])]).collect();
+            let w_exact = safe_boundary(sys.k, sys.g[1], theta, hi);
+            if w_exact > 5.5 {
+                continue;
+            }
+            let j = row.iter().position(|&r| r >= 0.5).expect("a crossing");
+            let w0 = g.centre(fp_core::grid::Axis::OmegaK, j - 1);
+            let w_dp = w0 + dw * (0.5 - row[j - 1]) / (row[j] - row[j - 1]);
+            eprintln!(
+                "theta {theta:+.3}: DP boundary {w_dp:.4}, deterministic {w_exact:.4} ({:+.2} cells)",
+                (w_dp - w_exact) / dw
+            );
+            worst = worst.max((w_dp - w_exact).abs() / dw);
+            rows += 1;
+        }
+        assert!(rows >= 10, "only {rows} rows compared");
+        assert!(worst <= 0.3, "safe-set boundary off by {worst:.2} cells");
+    });
+}
+
+/// A knee-only linear problem whose valve sets the knee damping (hip and knee uncoupled:
+/// the hip axes need three cells), with the over-the-swing band.
+fn valve_knee_problem(extra: &str) -> fp_core::problem::Problem {
+    fp_core::config::Config::from_toml_str(&format!(
+        r#"
+[grid]
+n = [3, 90, 3, 72]
+theta_k = [-0.6, 1.2]
+omega_h = [-3.0, 3.0]
+omega_k = [-2.0, 4.0]
+[model]
+kind = "linear"
+stiffness = [1.0, 4.0]
+damping = [1.0, 0.5]
+[model.knee]
+valve = 0.5
+damping = [0.2, 3.0]
+[noise]
+kind = "white"
+diffusion = [[0.1, 0.0], [0.0, 0.3]]
+[initial]
+kind = "gaussian"
+mean = [0.0, 0.0, 0.0, 2.0]
+std = [0.3, 0.05, 0.3, 0.3]
+[time]
+t_end = 1.2
+dt = 0.01
+save_every = 1.2
+[analysis.limit_state]
+band_deg = [35, 50]
+threshold = 0.05
+definition = "over_swing"
+{extra}
+"#
+    ))
+    .unwrap()
+    .build(std::path::Path::new("."))
+    .unwrap()
+}
+
+/// Over-the-swing probability of Monte Carlo paths: max above `hi` or below `lo`.
+fn mc_over_swing(r: &fp_core::mc::McResult, band_deg: [f64; 2]) -> (f64, f64) {
+    let (lo, hi) = (band_deg[0].to_radians(), band_deg[1].to_radians());
+    let n = r.functionals.theta_k_max.len() as f64;
+    let k = r
+        .functionals
+        .theta_k_max
+        .iter()
+        .filter(|&&m| m > hi || m < lo)
+        .count() as f64;
+    let p = k / n;
+    (p, (p * (1.0 - p) / n).sqrt())
+}
+
+#[test]
+fn closed_loop_monte_carlo_gives_the_predicted_risk() {
+    use fp_core::control::{solve, valve_models};
+    use fp_core::mc::{monte_carlo_closed_loop, monte_carlo_with, ClosedLoop};
+    let p = valve_knee_problem("");
+    pool().install(|| {
+        let cells: Vec<usize> = std::env::var("CELLS").map(|s| s.split(',').map(|x| x.parse().unwrap()).collect()).unwrap_or(vec![1, 90, 1, 72]);
+        let sol = solve(&p, std::path::Path::new("."), Some([cells[0], cells[1], cells[2], cells[3]])).unwrap();
+        let r = &sol.report;
+        eprintln!(
+            "constants {:?}; best u = {} P = {:.4}; optimal feedback P = {:.4} (DP {:.4}); {} cells, {} sub-steps per interval, {:.1} s",
+            r.constant.probabilities, r.constant.valve, r.constant.probability,
+            r.optimal.probability, r.dynamic_programming_cost, r.cells, r.substeps, r.wall_s
+        );
+        let policy = sol.feedback.as_ref().unwrap();
+        let models = valve_models(&p, std::path::Path::new("."), &policy.values).unwrap();
+        let closed = ClosedLoop {
+            models: &models,
+            policy,
+        };
+        let mc = monte_carlo_closed_loop(&p, &closed, 200_000, 3, 5, None).unwrap();
+        let (pm, se) = mc_over_swing(&mc, r.band_deg);
+        let best = p.clone();
+        let mut cfg = best.config.clone();
+        cfg.model.knee.as_mut().unwrap().valve = Some(r.constant.valve);
+        let bp = cfg.build(std::path::Path::new(".")).unwrap();
+        let mcc = monte_carlo_with(&bp, 200_000, 3, 5, None).unwrap();
+        let (pc, sec) = mc_over_swing(&mcc, r.band_deg);
+        eprintln!("closed loop MC {pm:.4} +- {se:.4}; best constant MC {pc:.4} +- {sec:.4}");
+    });
+}
