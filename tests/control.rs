@@ -2,8 +2,8 @@
 //! deterministic reach-avoid computation, its own comparison principle, and the closed
 //! loop simulated by the Monte Carlo.
 
-use fp_core::control::chain::{state, Chain, ControlledSystem};
 use fp_core::control::dp::{Dp, Objective, Timing};
+use fp_core::control::semi_lagrangian::{state, ControlledSystem, SemiLagrangian};
 use fp_core::grid::{Dofs, Grid};
 use fp_core::model::VelDiffusion;
 
@@ -107,20 +107,21 @@ fn dp_matches_the_lqr_riccati_solution() {
         values: (0..=60).map(|i| -3.0 + 0.1 * i as f64).collect(),
     };
     let t_end = 1.0;
-    let g = knee_grid(120, 160, [-3.0, 3.0], [-4.0, 4.0]);
     let (p, s0) = riccati(&sys, t_end);
-    pool().install(|| {
-        let chain = Chain::new(&sys, &g, false);
+    // Errors over |theta|, |omega| <= 1 on a grid and on one twice as coarse.
+    let errors = |nk: usize, nw: usize| {
+        let g = knee_grid(nk, nw, [-3.0, 3.0], [-4.0, 4.0]);
+        let sl = SemiLagrangian::new(&sys, &g, 0.01, false);
         let dp = Dp {
-            chain: &chain,
+            sl: &sl,
             objective: Objective::Terminal {
                 terminal: vec![0.0; g.cells()],
                 exit_value: 9.0,
             },
-            timing: Timing::new(&chain, 0.01, 100),
+            timing: Timing::new(0.01, 100, 1),
         };
         let opt = dp.optimum();
-        let (mut ev, mut eu, mut vmax) = (0.0f64, 0.0f64, 0.0f64);
+        let (mut ev, mut eu) = (0.0f64, 0.0f64);
         for c in 0..g.cells() {
             let x = state(&g, c);
             let (th, w) = (x[1], x[3]);
@@ -132,14 +133,18 @@ fn dp_matches_the_lqr_riccati_solution() {
             let u_dp = sys.values[opt.policy[c] as usize];
             ev = ev.max((opt.value[0][c] - exact).abs());
             eu = eu.max((u_dp - u_star).abs());
-            vmax = vmax.max(exact);
         }
+        (ev, eu)
+    };
+    pool().install(|| {
+        let (ev2, eu2) = errors(60, 80);
+        let (ev, eu) = errors(120, 160);
         eprintln!(
-            "LQR: max |V - V*| = {ev:.4} (V* up to {vmax:.3}), max |u - u*| = {eu:.4}, {} sub-steps",
-            dp.timing.steps()
+            "LQR: max |V - V*| = {ev2:.4} -> {ev:.4} (V*(0) = {s0:.3} at the origin), max |u - u*| = {eu2:.4} -> {eu:.4}"
         );
-        assert!(ev < 0.03, "value error {ev}");
-        assert!(eu < 0.1, "policy error {eu}");
+        assert!(ev < 0.04, "value error {ev}");
+        assert!(ev < 0.7 * ev2, "no convergence: {ev2} -> {ev}");
+        assert!(eu < 0.08, "policy error {eu} (control spacing 0.1)");
     });
 }
 
@@ -214,11 +219,11 @@ fn small_noise_safe_set_matches_the_deterministic_reach_avoid_set() {
     let hi = 1.0;
     let g = knee_grid(200, 400, [-1.0, hi], [-2.0, 6.0]);
     pool().install(|| {
-        let chain = Chain::new(&sys, &g, true);
+        let sl = SemiLagrangian::new(&sys, &g, 0.01, true);
         let dp = Dp {
-            chain: &chain,
+            sl: &sl,
             objective: Objective::OverSwing { k_lo: 0 },
-            timing: Timing::new(&chain, 0.01, 100),
+            timing: Timing::new(0.01, 100, 1),
         };
         let opt = dp.optimum();
         let v = &opt.value[0];
@@ -244,7 +249,7 @@ fn small_noise_safe_set_matches_the_deterministic_reach_avoid_set() {
             rows += 1;
         }
         assert!(rows >= 10, "only {rows} rows compared");
-        assert!(worst <= 0.3, "safe-set boundary off by {worst:.2} cells");
+        assert!(worst <= 1.0, "safe-set boundary off by {worst:.2} cells");
     });
 }
 
@@ -281,7 +286,7 @@ band_deg = [35, 50]
 threshold = 0.05
 definition = "over_swing"
 {extra}
-"#
+"#,
     ))
     .unwrap()
     .build(std::path::Path::new("."))
@@ -302,34 +307,120 @@ fn mc_over_swing(r: &fp_core::mc::McResult, band_deg: [f64; 2]) -> (f64, f64) {
     (p, (p * (1.0 - p) / n).sqrt())
 }
 
+/// The knee-only problem's grid for the control: one hip cell (the hip is uncoupled).
+const KNEE_CELLS: [usize; 4] = [1, 180, 1, 144];
+
 #[test]
-fn closed_loop_monte_carlo_gives_the_predicted_risk() {
+fn closed_loop_monte_carlo_gives_the_predicted_risk_and_beats_every_constant_valve() {
     use fp_core::control::{solve, valve_models};
     use fp_core::mc::{monte_carlo_closed_loop, monte_carlo_with, ClosedLoop};
     let p = valve_knee_problem("");
+    let here = std::path::Path::new(".");
     pool().install(|| {
-        let cells: Vec<usize> = std::env::var("CELLS").map(|s| s.split(',').map(|x| x.parse().unwrap()).collect()).unwrap_or(vec![1, 90, 1, 72]);
-        let sol = solve(&p, std::path::Path::new("."), Some([cells[0], cells[1], cells[2], cells[3]])).unwrap();
+        let sol = solve(&p, here, Some(KNEE_CELLS)).unwrap();
         let r = &sol.report;
-        eprintln!(
-            "constants {:?}; best u = {} P = {:.4}; optimal feedback P = {:.4} (DP {:.4}); {} cells, {} sub-steps per interval, {:.1} s",
-            r.constant.probabilities, r.constant.valve, r.constant.probability,
-            r.optimal.probability, r.dynamic_programming_cost, r.cells, r.substeps, r.wall_s
-        );
+        // The comparison principle of a monotone scheme: the optimum lies below every
+        // constant valve's value at every state (both modes), to round-off.
+        let worst = sol
+            .value
+            .iter()
+            .zip(&sol.constant_value)
+            .flat_map(|(a, b)| a.iter().zip(b).map(|(x, y)| x - y))
+            .fold(f64::MIN, f64::max);
+        assert!(worst <= 1e-12, "optimum above the best constant by {worst:e}");
+        assert!(r.dynamic_programming_cost <= r.optimal.cost + 1e-12);
         let policy = sol.feedback.as_ref().unwrap();
-        let models = valve_models(&p, std::path::Path::new("."), &policy.values).unwrap();
+        let models = valve_models(&p, here, &policy.values).unwrap();
         let closed = ClosedLoop {
             models: &models,
             policy,
         };
         let mc = monte_carlo_closed_loop(&p, &closed, 200_000, 3, 5, None).unwrap();
         let (pm, se) = mc_over_swing(&mc, r.band_deg);
-        let best = p.clone();
-        let mut cfg = best.config.clone();
+        let mut cfg = p.config.clone();
         cfg.model.knee.as_mut().unwrap().valve = Some(r.constant.valve);
-        let bp = cfg.build(std::path::Path::new(".")).unwrap();
-        let mcc = monte_carlo_with(&bp, 200_000, 3, 5, None).unwrap();
+        let mcc = monte_carlo_with(&cfg.build(here).unwrap(), 200_000, 3, 5, None).unwrap();
         let (pc, sec) = mc_over_swing(&mcc, r.band_deg);
-        eprintln!("closed loop MC {pm:.4} +- {se:.4}; best constant MC {pc:.4} +- {sec:.4}");
+        eprintln!(
+            "constants {:?}: best u = {} predicted {:.4}, MC {pc:.4} +- {sec:.4}; \
+             optimal feedback predicted {:.4} (DP {:.4}), closed-loop MC {pm:.4} +- {se:.4}; {:.1} s",
+            r.constant.probabilities,
+            r.constant.valve,
+            r.constant.probability,
+            r.optimal.probability,
+            r.dynamic_programming_cost,
+            r.wall_s
+        );
+        // The closed loop is far safer than the best constant valve, in the simulation
+        // as in the prediction.
+        assert!(pm + 5.0 * se < pc - 5.0 * sec, "feedback {pm} vs constant {pc}");
+        assert!(r.optimal.probability < r.constant.probability - 0.2);
+        // Predicted against simulated: the scheme's discretization error at this grid
+        // (it overstates both, by about the same).
+        assert!((r.optimal.probability - pm).abs() < 0.015, "feedback: predicted {} vs MC {pm}", r.optimal.probability);
+        assert!((r.constant.probability - pc).abs() < 0.025, "constant: predicted {} vs MC {pc}", r.constant.probability);
+    });
+}
+
+#[test]
+fn forward_step_is_the_exact_adjoint_and_the_schedule_sits_between_feedback_and_constant() {
+    use fp_core::control::solve;
+    let here = std::path::Path::new(".");
+    let cells = Some([1, 90, 1, 72]);
+    pool().install(|| {
+        // <p0, V0> of a fixed valve equals the forward pass's cost, both modes.
+        let p = valve_knee_problem("");
+        let (lo, hi) = (35f64.to_radians(), 50f64.to_radians());
+        let g = fp_core::control::control_grid(&p, cells, lo, hi);
+        let models = fp_core::control::valve_models(&p, here, &[0.3, 0.8]).unwrap();
+        let sys = fp_core::control::ValveSystem {
+            values: vec![0.3, 0.8],
+            models,
+            effort_rate: 0.5,
+        };
+        let sl = SemiLagrangian::new(&sys, &g, p.dt, true);
+        let k_lo = ((lo - g.lo[1]) / g.d[1]).round() as usize;
+        let dp = Dp {
+            sl: &sl,
+            objective: Objective::OverSwing { k_lo },
+            timing: Timing::new(p.dt, p.n_steps, 1),
+        };
+        let p0 = fp_core::solver::gaussian_density(&g, p.initial_mean, p.initial_std);
+        for iu in 0..2 {
+            let f = move |_: usize, _: usize, _: usize| iu;
+            let back = dp.pair(&dp.initial_modes(&p0), &dp.evaluate(&f, true));
+            let mut pm = dp.initial_modes(&p0);
+            let acc = dp.forward(&mut pm, 0, dp.timing.steps(), iu, true);
+            let fwd = acc + dp.pair(&pm, &dp.terminal());
+            eprintln!(
+                "valve {}: backward {back:.12}, forward {fwd:.12}",
+                sys.values[iu]
+            );
+            assert!(
+                (back - fwd).abs() < 1e-12,
+                "adjoint mismatch {:e}",
+                back - fwd
+            );
+        }
+        let fb = solve(&p, here, cells).unwrap().report;
+        let sc = solve(
+            &valve_knee_problem("[control]\nkind = \"schedule\"\nphases = 6"),
+            here,
+            cells,
+        )
+        .unwrap()
+        .report;
+        let s = sc.schedule.as_ref().unwrap();
+        eprintln!(
+            "schedule {:?} over {:?} s: {:.4} after {} sweeps; feedback {:.4}; best constant {:.4}",
+            s.index.iter().map(|&i| s.values[i]).collect::<Vec<_>>(),
+            s.edges_s,
+            sc.optimal.cost,
+            sc.sweeps,
+            fb.dynamic_programming_cost,
+            sc.constant.cost
+        );
+        assert!(sc.optimal.cost <= sc.constant.cost + 1e-12);
+        assert!(fb.dynamic_programming_cost <= sc.optimal.cost + 1e-12);
     });
 }

@@ -1,26 +1,25 @@
-//! Dynamic programming on the controlled chain: the Hamilton–Jacobi–Bellman step, policy
+//! Dynamic programming with the semi-Lagrangian step: the Hamilton–Jacobi–Bellman step, policy
 //! evaluation, and the exact forward (adjoint) step (docs/method.md, "Risk-optimal valve
 //! control").
 //!
 //! **Equation.** `-V_t = min_u (L_u^* V + c(x, u))` on `[0, T]` with the objective's
 //! terminal and boundary values; `V(0, x)` is the least expected cost from `x`.
 //!
-//! **Scheme.** Backward in time with the chain's explicit step
-//! `V_n(x) = min_u [V_{n+1}(x) + h ((Q_u V_{n+1})(x) + r(x) + c_u(x))]`, `r` the absorbed
-//! rates times their values. Monotone and stable for `h max|Q_u(x, x)| <= 1`
-//! ([`super::chain`]); the minimizer is taken cell by cell, ties to the lowest control
-//! index, so the result is the same on any thread count.
+//! **Scheme.** Backward in time with the semi-Lagrangian step
+//! `V_n(x) = min_u [(S_u V_{n+1})(x) + h c_u(x)]` ([`super::semi_lagrangian`]): monotone,
+//! with no step-size condition. The minimizer is taken cell by cell, ties to the lowest
+//! control index, so the result is the same on any thread count.
 //!
 //! **Over the swing** the event "the knee exceeds `hi`, or never reaches `lo`" needs one
 //! bit of memory, whether `lo` has been reached: two value functions, `V_a` (reached:
 //! the barrier at `hi` is worth 1, the horizon 0) and `V_b` (not yet: the horizon is
 //! worth 1, leaving the domain 1). `V_b` lives on the knee cells below `lo` (a face of
 //! the grid); on the cells above it takes `V_a`'s values after every step, which is the
-//! switch of mode when the chain jumps across `lo`.
+//! switch of mode when a step carries the knee across `lo`.
 
 use rayon::prelude::*;
 
-use super::chain::{multi_index, Chain};
+use super::semi_lagrangian::{multi_index, Node, Nodes, SemiLagrangian};
 
 /// What the value function prices.
 #[derive(Debug, Clone)]
@@ -44,7 +43,7 @@ impl Objective {
 }
 
 /// The time grid of a dynamic program: `slices` control intervals of `per_slice`
-/// sub-steps `h`.
+/// steps `h` (the step of the semi-Lagrangian scheme).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Timing {
     pub h: f64,
@@ -53,10 +52,8 @@ pub struct Timing {
 }
 
 impl Timing {
-    /// Sub-steps of at most `1 / max_rate` (times 0.99) inside control intervals of
-    /// `slice_dt`.
-    pub fn new(chain: &Chain, slice_dt: f64, slices: usize) -> Timing {
-        let per_slice = ((slice_dt * chain.max_rate / 0.99).ceil() as usize).max(1);
+    pub fn new(slice_dt: f64, slices: usize, per_slice: usize) -> Timing {
+        let per_slice = per_slice.max(1);
         Timing {
             h: slice_dt / per_slice as f64,
             per_slice,
@@ -68,9 +65,10 @@ impl Timing {
     }
 }
 
-/// A dynamic program: the chain, the objective and the time grid.
+/// A dynamic program: the step, the objective and the time grid (`timing.h` must be
+/// the step's `dt`).
 pub struct Dp<'a> {
-    pub chain: &'a Chain,
+    pub sl: &'a SemiLagrangian,
     pub objective: Objective,
     pub timing: Timing,
 }
@@ -102,7 +100,7 @@ impl<'a> Dp<'a> {
 
     /// The values at the horizon, per mode.
     pub fn terminal(&self) -> Vec<Vec<f64>> {
-        let g = &self.chain.grid;
+        let g = &self.sl.grid;
         match &self.objective {
             Objective::OverSwing { k_lo } => {
                 let a = vec![0.0; g.cells()];
@@ -125,7 +123,7 @@ impl<'a> Dp<'a> {
     /// on the knee cells at and above `k_lo`.
     fn switch(&self, v: &mut [Vec<f64>], forward: bool) {
         if let Objective::OverSwing { k_lo } = self.objective {
-            let g = &self.chain.grid;
+            let g = &self.sl.grid;
             let (a, b) = v.split_at_mut(1);
             let (a, b) = (&mut a[0], &mut b[0]);
             for c in 0..g.cells() {
@@ -150,9 +148,9 @@ impl<'a> Dp<'a> {
         pick: &Pick,
         with_cost: bool,
     ) {
-        let ch = self.chain;
+        let sl = self.sl;
         let h = self.timing.h;
-        let nu = ch.values.len();
+        let nu = sl.values.len();
         for m in 0..v.len() {
             let (vb, ve) = self.absorbed(m);
             let vm = &v[m];
@@ -160,36 +158,42 @@ impl<'a> Dp<'a> {
                 .par_iter_mut()
                 .zip(arg[m].par_iter_mut())
                 .enumerate()
-                .for_each(|(x, (o, a))| {
-                    let base = vm[x] + h * (ch.barrier[x] * vb + ch.exit[x] * ve);
-                    let val = |iu: usize| {
-                        let c = if with_cost { ch.cost[iu][x] } else { 0.0 };
-                        base + h * (ch.apply_at(iu, x, vm) + c)
-                    };
-                    match pick {
-                        Pick::Fixed(f) => {
-                            let iu = f(m, x);
-                            *a = iu as u8;
-                            *o = val(iu);
-                        }
-                        Pick::Min => {
-                            let (mut best, mut bi) = (f64::INFINITY, 0usize);
-                            for iu in 0..nu {
-                                let q = val(iu);
-                                if q < best {
-                                    best = q;
-                                    bi = iu;
-                                }
+                .for_each_init(
+                    || (Nodes::with_capacity(64), Nodes::with_capacity(64)),
+                    |(buf, other), (x, (o, a))| {
+                        let sw = match self.objective {
+                            Objective::OverSwing { k_lo } if m == 1 => Some((k_lo, &v[0][..])),
+                            _ => None,
+                        };
+                        let mut val = |iu: usize| {
+                            let c = if with_cost { sl.cost(iu, x) } else { 0.0 };
+                            sl.expect(iu, x, vm, (vb, ve), sw, buf, other) + h * c
+                        };
+                        match pick {
+                            Pick::Fixed(f) => {
+                                let iu = f(m, x);
+                                *a = iu as u8;
+                                *o = val(iu);
                             }
-                            *a = bi as u8;
-                            *o = best;
+                            Pick::Min => {
+                                let (mut best, mut bi) = (f64::INFINITY, 0usize);
+                                for iu in 0..nu {
+                                    let q = val(iu);
+                                    if q < best {
+                                        best = q;
+                                        bi = iu;
+                                    }
+                                }
+                                *a = bi as u8;
+                                *o = best;
+                            }
                         }
-                    }
-                });
+                    },
+                );
         }
         self.switch(out, false);
         if let Objective::OverSwing { k_lo } = self.objective {
-            let g = &self.chain.grid;
+            let g = &self.sl.grid;
             let (a, b) = arg.split_at_mut(1);
             for c in 0..g.cells() {
                 if multi_index(g, c)[1] >= k_lo {
@@ -201,7 +205,7 @@ impl<'a> Dp<'a> {
 
     /// The minimizing backward pass from the horizon to `t = 0`.
     pub fn optimum(&self) -> Optimum {
-        let n = self.chain.grid.cells();
+        let n = self.sl.grid.cells();
         let modes = self.objective.modes();
         let mut v = self.terminal();
         let mut w = vec![vec![0.0; n]; modes];
@@ -239,7 +243,7 @@ impl<'a> Dp<'a> {
         f: &(dyn Fn(usize, usize, usize) -> usize + Sync),
         with_cost: bool,
     ) -> Vec<Vec<f64>> {
-        let n = self.chain.grid.cells();
+        let n = self.sl.grid.cells();
         let modes = v.len();
         let mut w = vec![vec![0.0; n]; modes];
         let mut arg = vec![vec![0u8; n]; modes];
@@ -264,7 +268,8 @@ impl<'a> Dp<'a> {
     }
 
     /// Forward from `p` (per mode, cell values) over steps `from..to` with control `iu`
-    /// everywhere; returns the cost accrued (absorptions and running cost, times `dV`).
+    /// everywhere (`p <- S_u^T p`, a serial scatter in a fixed order); returns the cost
+    /// accrued (exits at their values and the running cost, times `dV`).
     pub fn forward(
         &self,
         p: &mut [Vec<f64>],
@@ -273,21 +278,46 @@ impl<'a> Dp<'a> {
         iu: usize,
         with_cost: bool,
     ) -> f64 {
-        let ch = self.chain;
+        let sl = self.sl;
         let h = self.timing.h;
-        let dv = ch.grid.dv();
-        let mut scratch = vec![0.0; ch.grid.cells()];
+        let dv = sl.grid.dv();
+        let n = sl.grid.cells();
+        let modes = p.len();
+        let mut next = vec![vec![0.0; n]; modes];
+        let (mut buf, mut other) = (Nodes::with_capacity(64), Nodes::with_capacity(64));
         let mut acc = 0.0;
         for _ in from..to {
-            for (m, pm) in p.iter_mut().enumerate() {
+            next.iter_mut()
+                .for_each(|v| v.iter_mut().for_each(|x| *x = 0.0));
+            for m in 0..modes {
                 let (vb, ve) = self.absorbed(m);
-                let mut s = 0.0;
-                for x in 0..pm.len() {
-                    let c = if with_cost { ch.cost[iu][x] } else { 0.0 };
-                    s += pm[x] * (ch.barrier[x] * vb + ch.exit[x] * ve + c);
+                let sw = match self.objective {
+                    Objective::OverSwing { k_lo } if m == 1 => Some(k_lo),
+                    _ => None,
+                };
+                for x in 0..n {
+                    let px = p[m][x];
+                    if px == 0.0 {
+                        continue;
+                    }
+                    if with_cost {
+                        acc += h * dv * sl.cost(iu, x) * px;
+                    }
+                    sl.step_nodes(iu, x, sw, &mut buf, &mut other);
+                    for (nodes, target, vb, ve) in [(&buf, m, vb, ve), (&other, 0, 1.0, 0.0)] {
+                        for &(node, w) in nodes.iter() {
+                            match node {
+                                Node::Cell(i) => next[target][i] += w * px,
+                                Node::Barrier => acc += dv * w * px * vb,
+                                Node::Exit => acc += dv * w * px * ve,
+                                Node::Switch => unreachable!("switch nodes are resolved"),
+                            }
+                        }
+                    }
                 }
-                acc += h * dv * s;
-                ch.forward_step(iu, h, pm, &mut scratch);
+            }
+            for (a, b) in p.iter_mut().zip(next.iter_mut()) {
+                std::mem::swap(a, b);
             }
             self.switch(p, true);
         }
@@ -296,7 +326,7 @@ impl<'a> Dp<'a> {
 
     /// `sum_m <p_m, v_m> dV`.
     pub fn pair(&self, p: &[Vec<f64>], v: &[Vec<f64>]) -> f64 {
-        let dv = self.chain.grid.dv();
+        let dv = self.sl.grid.dv();
         p.iter()
             .zip(v)
             .map(|(a, b)| crate::risk::dot(a, b))

@@ -2,7 +2,7 @@
 //! `u(t)` over the swing, that minimizes the probability of the limit state (plus an
 //! optional effort penalty) (docs/method.md, "Risk-optimal valve control").
 //!
-//! * [`chain`]: the controlled Markov chain (Kushner–Dupuis) of the swing SDE, monotone;
+//! * [`semi_lagrangian`]: the monotone semi-Lagrangian step of the swing SDE;
 //! * [`dp`]: the dynamic-programming (Hamilton–Jacobi–Bellman) step, policy evaluation
 //!   and the exact forward step;
 //! * this module: the valve problem of a config (its admissible settings, models, grid,
@@ -20,8 +20,8 @@
 //! best replaces it. `J` never increases; the sweeps stop when no phase changes (a
 //! coordinate-wise minimum, started from the best constant valve).
 
-pub mod chain;
 pub mod dp;
+pub mod semi_lagrangian;
 
 use std::path::Path;
 use std::sync::Arc;
@@ -35,8 +35,8 @@ use crate::grid::{Axis, Grid};
 use crate::mc::ValvePolicy;
 use crate::model::{Model, VelDiffusion};
 use crate::problem::{LimitDefinition, Problem};
-use chain::{Chain, ControlledSystem};
 use dp::{Dp, Objective, Timing};
+use semi_lagrangian::{ControlledSystem, SemiLagrangian};
 
 /// Feedback on the state or an open-loop schedule.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -396,14 +396,14 @@ pub fn solve(
         models,
         effort_rate: spec.effort / horizon,
     };
-    let chain = Chain::new(&sys, &grid, over);
+    let sl = SemiLagrangian::new(&sys, &grid, problem.dt, over);
     let k_lo = ((lo - grid.lo[1]) / grid.d[1]).round() as usize;
     let objective = if over {
         Objective::OverSwing { k_lo }
     } else {
         let terminal = (0..grid.cells())
             .map(|c| {
-                let k = chain::multi_index(&grid, c)[1];
+                let k = semi_lagrangian::multi_index(&grid, c)[1];
                 if k < k_lo || k >= k_lo + ((hi - lo) / grid.d[1]).round() as usize {
                     1.0
                 } else {
@@ -416,9 +416,9 @@ pub fn solve(
             exit_value: 1.0,
         }
     };
-    let timing = Timing::new(&chain, problem.dt, slices);
+    let timing = Timing::new(problem.dt, slices, 1);
     let dp = Dp {
-        chain: &chain,
+        sl: &sl,
         objective,
         timing,
     };

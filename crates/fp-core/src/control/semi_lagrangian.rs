@@ -1,0 +1,429 @@
+//! The monotone semi-Lagrangian step of the controlled swing SDE: the one-step
+//! expectation the dynamic program minimizes (docs/method.md, "Risk-optimal valve
+//! control").
+//!
+//! **Equation.** For each admissible control `u`, the backward operator of
+//! `d theta = omega dt`, `d omega = a(x, u) dt + sigma(x, u) dW` (`sigma sigma^T = 2 D`),
+//! `-V_t = omega . grad_theta V + a . grad_omega V + D : grad_omega^2 V + c(x, u)`.
+//!
+//! **Discretization (Camilli–Falcone).** Over a step `dt` the state moves along the
+//! drift and by `+-sqrt(p dt)` times each of the `p` columns `sigma_k` of the Cholesky
+//! factor of `2 D` (`p = 2` with both velocity axes, 1 with one):
+//!
+//! ```text
+//! y_k^+- = (theta + (omega + a dt / 2 +- sqrt(p dt) sigma_k / 2) dt,
+//!           omega + a_mid dt +- sqrt(p dt) sigma_k),
+//! (S_u V)(x) = (1 / 2p) sum_k [V(y_k^+) + V(y_k^-)],     V_n = min_u [S_u V_{n+1} + dt c_u],
+//! ```
+//!
+//! with `V` between cell centres by multilinear interpolation and `a_mid = a + (dt / 2)
+//! (f . grad) a` the drift at the midpoint of the deterministic step (`f` the whole
+//! drift, the gradient by central differences on the grid). The step's mean matches the
+//! SDE's to `O(dt^3)` and its covariance, `theta`–`omega` included, to `O(dt^2)`. Boundaries: a periodic angle wraps; an
+//! angle window's faces carry the value of leaving through them (the knee window's upper
+//! face, the barrier, and every other exit), interpolated between the last centre and
+//! the face, so a foot point beyond a face takes the face's value; a velocity foot point
+//! beyond the last centre takes that centre's value (the reflecting wall).
+//!
+//! **Properties.** Every weight is non-negative and they sum to one, so `S_u` is monotone
+//! and a value that is a probability stays in `[0, 1]` exactly, with no step-size
+//! condition; minimizing over `u` cell by cell keeps both. The forward step
+//! `p_{n+1} = S_u^T p_n` (the same weights, scattered) is its exact adjoint.
+//!
+//! **Order.** One in `dt`, plus the interpolation error `O(dx^2 / dt)` (numerical
+//! diffusion of at most `dx^2 / (8 dt)` per axis, against `|speed| dx / 2` for an upwind
+//! Markov chain): convergent to the viscosity solution of the Hamilton–Jacobi–Bellman
+//! equation as `dt -> 0` with `dx^2 / dt -> 0` (monotone, stable, consistent). Reference:
+//! F. Camilli, M. Falcone, RAIRO Modél. Math. Anal. Numér. 29 (1995) 97–122; M. Falcone,
+//! R. Ferretti, *Semi-Lagrangian Approximation Schemes for Linear and Hamilton–Jacobi
+//! Equations* (SIAM 2014), ch. 8; G. Barles, P. E. Souganidis, Asymptotic Anal. 4
+//! (1991) 271–283.
+
+use rayon::prelude::*;
+
+use crate::grid::{Axis, Grid};
+use crate::model::VelDiffusion;
+
+/// A system with a finite set of admissible controls, as the step sees it.
+pub trait ControlledSystem: Sync {
+    /// The admissible control values.
+    fn values(&self) -> &[f64];
+    /// Velocity drift `a(x, u)` for control `values()[iu]` (rad/s²).
+    fn accel(&self, iu: usize, x: [f64; 4]) -> [f64; 2];
+    /// Velocity diffusion block `D(x, u)` (rad²/s³).
+    fn diffusion(&self, iu: usize, x: [f64; 4]) -> VelDiffusion;
+    /// Running cost per unit time at `x` under control `iu`.
+    fn running_cost(&self, iu: usize, x: [f64; 4]) -> f64;
+}
+
+/// Where an interpolation node sits: a cell, or a face of leaving.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Node {
+    Cell(usize),
+    /// The knee window's upper face when it is the barrier.
+    Barrier,
+    /// Any other face of an angle window.
+    Exit,
+    /// The band's lower edge in the "not yet reached" mode: the value there is the
+    /// other mode's.
+    Switch,
+}
+
+/// Per control and cell: the drift, the Cholesky factor `(l11, l21, l22)` of `2 D` and
+/// the running cost.
+#[derive(Debug, Clone, Copy, Default)]
+struct Coef {
+    a: [f64; 2],
+    /// The drift at the midpoint of the deterministic step (second order).
+    a_mid: [f64; 2],
+    l: [f64; 3],
+    cost: f64,
+}
+
+/// The step of a [`ControlledSystem`] on a grid with step `dt`.
+pub struct SemiLagrangian {
+    pub grid: Grid,
+    pub values: Vec<f64>,
+    pub dt: f64,
+    /// Whether the knee window's upper face is the barrier.
+    pub knee_barrier: bool,
+    coef: Vec<Vec<Coef>>,
+}
+
+/// At most 2 nodes per axis, 4 axes: 16 per foot point.
+pub type Nodes = Vec<(Node, f64)>;
+
+impl SemiLagrangian {
+    pub fn new(sys: &dyn ControlledSystem, grid: &Grid, dt: f64, knee_barrier: bool) -> Self {
+        let g = grid;
+        let coef = (0..sys.values().len())
+            .map(|iu| {
+                let mut co: Vec<Coef> = (0..g.cells())
+                    .into_par_iter()
+                    .map(|c| {
+                        let x = state(g, c);
+                        let d = sys.diffusion(iu, x);
+                        let l11 = (2.0 * d.d33).max(0.0).sqrt();
+                        let l21 = if l11 > 0.0 { 2.0 * d.d34 / l11 } else { 0.0 };
+                        let l22 = (2.0 * d.d44 - l21 * l21).max(0.0).sqrt();
+                        let a = sys.accel(iu, x);
+                        Coef {
+                            a,
+                            a_mid: a,
+                            l: [l11, l21, l22],
+                            cost: sys.running_cost(iu, x),
+                        }
+                    })
+                    .collect();
+                // The drift at the step's midpoint, a + (dt / 2) (f . grad) a, with the
+                // gradient by central differences on the grid (one-sided at the edges).
+                let mid: Vec<[f64; 2]> = (0..g.cells())
+                    .into_par_iter()
+                    .map(|c| {
+                        let m = multi_index(g, c);
+                        let x = state(g, c);
+                        let f = [x[2], x[3], co[c].a[0], co[c].a[1]];
+                        let mut out = co[c].a;
+                        for ax in 0..4 {
+                            let n = g.n[ax];
+                            if n < 2 || f[ax] == 0.0 {
+                                continue;
+                            }
+                            let at = |i: usize| {
+                                let mut mm = m;
+                                mm[ax] = i;
+                                co[g.index(mm)].a
+                            };
+                            let periodic = ax < 2 && g.periodic[ax];
+                            let (lo, hi, span) = if periodic {
+                                ((m[ax] + n - 1) % n, (m[ax] + 1) % n, 2.0)
+                            } else if m[ax] == 0 {
+                                (0, 1, 1.0)
+                            } else if m[ax] == n - 1 {
+                                (n - 2, n - 1, 1.0)
+                            } else {
+                                (m[ax] - 1, m[ax] + 1, 2.0)
+                            };
+                            let (al, ah) = (at(lo), at(hi));
+                            for k in 0..2 {
+                                out[k] += 0.5 * dt * f[ax] * (ah[k] - al[k]) / (span * g.d[ax]);
+                            }
+                        }
+                        out
+                    })
+                    .collect();
+                for (c, m) in co.iter_mut().zip(mid) {
+                    c.a_mid = m;
+                }
+                co
+            })
+            .collect();
+        SemiLagrangian {
+            grid: grid.clone(),
+            values: sys.values().to_vec(),
+            dt,
+            knee_barrier,
+            coef,
+        }
+    }
+
+    /// The running cost of control `iu` at cell `x` (per unit time).
+    #[inline]
+    pub fn cost(&self, iu: usize, x: usize) -> f64 {
+        self.coef[iu][x].cost
+    }
+
+    /// The foot points of cell `c` under control `iu`, each with weight `1 / (2p)`.
+    pub fn feet(&self, iu: usize, c: usize) -> Vec<[f64; 4]> {
+        let g = &self.grid;
+        let x = state(g, c);
+        let k = &self.coef[iu][c];
+        let dt = self.dt;
+        let (two_h, two_k) = (g.n[2] > 1, g.n[3] > 1);
+        let mut base = x;
+        for a in 0..2 {
+            if g.n[a] > 1 {
+                base[a] = x[a] + (x[2 + a] + 0.5 * k.a[a] * dt) * dt;
+            }
+            if g.n[2 + a] > 1 {
+                base[2 + a] = x[2 + a] + k.a_mid[a] * dt;
+            }
+        }
+        let cols: Vec<[f64; 2]> = match (two_h, two_k) {
+            (true, true) => vec![[k.l[0], k.l[1]], [0.0, k.l[2]]],
+            (true, false) => vec![[k.l[0], 0.0]],
+            (false, true) => vec![[0.0, (k.l[1] * k.l[1] + k.l[2] * k.l[2]).sqrt()]],
+            (false, false) => vec![],
+        };
+        if cols.is_empty() {
+            return vec![base];
+        }
+        let s = (cols.len() as f64 * dt).sqrt();
+        let mut out = Vec::with_capacity(2 * cols.len());
+        for col in cols {
+            for sign in [1.0, -1.0] {
+                // The noise moves the angles too, by dt / 2 times its velocity shift
+                // (the covariance of theta and omega over the step is D dt^2).
+                let mut y = base;
+                for a in 0..2 {
+                    y[2 + a] += sign * s * col[a];
+                    if g.n[a] > 1 {
+                        y[a] += 0.5 * dt * sign * s * col[a];
+                    }
+                }
+                out.push(y);
+            }
+        }
+        out
+    }
+
+    /// The interpolation nodes and weights of the point `y` (appended to `out`). With
+    /// `switch = Some(k)` (the "band not yet reached" mode) the knee window ends at the
+    /// lower face of knee cell `k`, and that face is a [`Node::Switch`].
+    ///
+    /// A window face is a node only for a point moving out through it (its velocity along
+    /// the axis pointing out) or beyond it; otherwise the value is held constant from the
+    /// last centre to the face (nothing leaves by a face it moves away from).
+    pub fn nodes(
+        &self,
+        y: [f64; 4],
+        acc: [f64; 2],
+        w0: f64,
+        switch: Option<usize>,
+        out: &mut Nodes,
+    ) {
+        let g = &self.grid;
+        // Per axis: up to two (index or face, weight).
+        let mut per: [[(Result<usize, Node>, f64); 2]; 4] = [[(Ok(0), 0.0); 2]; 4];
+        let mut cnt = [1usize; 4];
+        for a in 0..4 {
+            let n = if a == 1 {
+                switch.unwrap_or(g.n[1])
+            } else {
+                g.n[a]
+            };
+            if g.n[a] < 2 {
+                per[a][0] = (Ok(0), 1.0);
+                continue;
+            }
+            let s = (y[a] - g.lo[a]) / g.d[a] - 0.5;
+            let pair = |s: f64| -> [(Result<usize, Node>, f64); 2] {
+                let i0 = s.floor();
+                let f = s - i0;
+                let i0 = i0 as isize;
+                let w = |i: isize| -> usize {
+                    if a < 2 && g.periodic[a] {
+                        i.rem_euclid(n as isize) as usize
+                    } else {
+                        i.clamp(0, n as isize - 1) as usize
+                    }
+                };
+                [(Ok(w(i0)), 1.0 - f), (Ok(w(i0 + 1)), f)]
+            };
+            if a >= 2 {
+                per[a] = pair(s.clamp(0.0, (n - 1) as f64));
+                cnt[a] = 2;
+            } else if g.periodic[a] {
+                per[a] = pair(s);
+                cnt[a] = 2;
+            } else {
+                let top = if a == 1 && switch.is_some() {
+                    Node::Switch
+                } else if a == 1 && self.knee_barrier {
+                    Node::Barrier
+                } else {
+                    Node::Exit
+                };
+                let nf = n as f64;
+                let w = y[2 + a];
+                if s >= nf - 0.5 {
+                    per[a][0] = (Err(top), 1.0);
+                } else if s <= -0.5 {
+                    per[a][0] = (Err(Node::Exit), 1.0);
+                } else if s > nf - 1.0 {
+                    // Between the last centre and the face: the face's value if the
+                    // motion carries the point through it (rise w^2 / 2|acc| under the
+                    // braking acceleration), else the last centre's.
+                    let gap = (nf - 0.5 - s) * g.d[a];
+                    if w > 0.0 && (acc[a] >= 0.0 || w * w >= 2.0 * -acc[a] * gap) {
+                        per[a][0] = (Err(top), 1.0);
+                    } else {
+                        per[a][0] = (Ok(n - 1), 1.0);
+                    }
+                } else if s < 0.0 {
+                    let gap = (s + 0.5) * g.d[a];
+                    if w < 0.0 && (acc[a] <= 0.0 || w * w >= 2.0 * acc[a] * gap) {
+                        per[a][0] = (Err(Node::Exit), 1.0);
+                    } else {
+                        per[a][0] = (Ok(0), 1.0);
+                    }
+                } else {
+                    per[a] = pair(s);
+                    cnt[a] = 2;
+                }
+            }
+        }
+        for i0 in 0..cnt[0] {
+            for i1 in 0..cnt[1] {
+                for i2 in 0..cnt[2] {
+                    for i3 in 0..cnt[3] {
+                        let parts = [per[0][i0], per[1][i1], per[2][i2], per[3][i3]];
+                        let w = w0 * parts.iter().map(|p| p.1).product::<f64>();
+                        if w == 0.0 {
+                            continue;
+                        }
+                        let mut face = None;
+                        let mut m = [0usize; 4];
+                        for (a, p) in parts.iter().enumerate() {
+                            match p.0 {
+                                Ok(i) => m[a] = i,
+                                // Precedence: a barrier or switch crossing decides.
+                                Err(f @ (Node::Barrier | Node::Switch)) => face = Some(f),
+                                Err(f) => {
+                                    if face.is_none() {
+                                        face = Some(f)
+                                    }
+                                }
+                            }
+                        }
+                        out.push((face.unwrap_or(Node::Cell(g.index(m))), w));
+                    }
+                }
+            }
+        }
+    }
+
+    /// The nodes of one step from cell `c` under control `iu` (weights sum to 1). With
+    /// `switch = Some(k)` (see [`nodes`](Self::nodes)), each [`Node::Switch`] weight is
+    /// resolved at once into the other mode's nodes of the same foot point, its knee
+    /// angle raised to the switching face; those go to `other`.
+    pub fn step_nodes(
+        &self,
+        iu: usize,
+        c: usize,
+        switch: Option<usize>,
+        out: &mut Nodes,
+        other: &mut Nodes,
+    ) {
+        out.clear();
+        other.clear();
+        let feet = self.feet(iu, c);
+        let w0 = 1.0 / feet.len() as f64;
+        let acc = self.coef[iu][c].a_mid;
+        for y in feet {
+            let start = out.len();
+            self.nodes(y, acc, w0, switch, out);
+            if let Some(k) = switch {
+                let face = self.grid.lo[1] + k as f64 * self.grid.d[1];
+                let ws: f64 = out[start..]
+                    .iter()
+                    .filter(|n| n.0 == Node::Switch)
+                    .map(|n| n.1)
+                    .sum();
+                if ws > 0.0 {
+                    out.retain(|n| n.0 != Node::Switch);
+                    let mut z = y;
+                    z[1] = z[1].max(face);
+                    self.nodes(z, acc, ws, None, other);
+                }
+            }
+        }
+    }
+
+    /// `(S_u V)(c)` with the barrier worth `vb` and every other exit `ve`; with a switch
+    /// (see [`step_nodes`](Self::step_nodes)), the nodes beyond it read `v_other`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn expect(
+        &self,
+        iu: usize,
+        c: usize,
+        v: &[f64],
+        (vb, ve): (f64, f64),
+        switch: Option<(usize, &[f64])>,
+        buf: &mut Nodes,
+        other: &mut Nodes,
+    ) -> f64 {
+        self.step_nodes(iu, c, switch.map(|s| s.0), buf, other);
+        let val = |nodes: &Nodes, v: &[f64], vb: f64, ve: f64| -> f64 {
+            nodes
+                .iter()
+                .map(|&(n, w)| {
+                    w * match n {
+                        Node::Cell(i) => v[i],
+                        Node::Barrier => vb,
+                        Node::Exit => ve,
+                        Node::Switch => unreachable!("switch nodes are resolved"),
+                    }
+                })
+                .sum()
+        };
+        let mut s = val(buf, v, vb, ve);
+        if let Some((_, va)) = switch {
+            // The other mode is "band reached": barrier 1, exits 0.
+            s += val(other, va, 1.0, 0.0);
+        }
+        s
+    }
+}
+
+/// The state at the centre of cell `c`.
+pub fn state(g: &Grid, c: usize) -> [f64; 4] {
+    let m = multi_index(g, c);
+    [
+        g.centre(Axis::ThetaH, m[0]),
+        g.centre(Axis::ThetaK, m[1]),
+        g.centre(Axis::OmegaH, m[2]),
+        g.centre(Axis::OmegaK, m[3]),
+    ]
+}
+
+/// The multi-index of cell `c`.
+pub fn multi_index(g: &Grid, c: usize) -> [usize; 4] {
+    let [_, nk, nwh, nwk] = g.n;
+    [
+        c / (nwk * nwh * nk),
+        (c / (nwk * nwh)) % nk,
+        (c / nwk) % nwh,
+        c % nwk,
+    ]
+}
