@@ -293,15 +293,17 @@ definition = "over_swing"
     .unwrap()
 }
 
-/// Over-the-swing probability of Monte Carlo paths: max above `hi` or below `lo`.
+/// Over-the-swing probability of Monte Carlo paths: max above `hi` or below `lo`, or
+/// left the domain.
 fn mc_over_swing(r: &fp_core::mc::McResult, band_deg: [f64; 2]) -> (f64, f64) {
     let (lo, hi) = (band_deg[0].to_radians(), band_deg[1].to_radians());
-    let n = r.functionals.theta_k_max.len() as f64;
-    let k = r
-        .functionals
+    let f = &r.functionals;
+    let n = f.theta_k_max.len() as f64;
+    let k = f
         .theta_k_max
         .iter()
-        .filter(|&&m| m > hi || m < lo)
+        .zip(&f.exit_time)
+        .filter(|(&m, e)| m > hi || m < lo || !e.is_nan())
         .count() as f64;
     let p = k / n;
     (p, (p * (1.0 - p) / n).sqrt())

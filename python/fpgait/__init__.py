@@ -26,6 +26,8 @@ from ._api import open_monte_carlo as open_monte_carlo
 from ._api import open_solution as open_solution
 from ._api import peclet_along as peclet_along
 from ._api import peclet_plane as peclet_plane
+from ._api import Control as Control
+from ._api import control as control
 from ._api import risk as risk
 from ._api import solve as solve
 from ._api import spectrum as spectrum
@@ -69,6 +71,8 @@ __all__ = [
     "report",
     "Spectrum",
     "risk",
+    "control",
+    "Control",
     "Risk",
     "spectrum",
     "sweep",

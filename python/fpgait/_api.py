@@ -273,16 +273,24 @@ def monte_carlo(
     out: str | os.PathLike | None = None,
     tables: Mapping[str, np.ndarray] | None = None,
     substeps: int = 1,
+    policy: str | os.PathLike | None = None,
 ) -> MonteCarlo:
     """Monte Carlo of the config's SDE (Euler–Maruyama with the config's `dt`, the same
     drift and diffusion code as the solver; periodic angles wrapped, windows absorbing,
     velocity walls reflecting). The same seed gives bitwise the same ensemble on any
     thread count. With `out`, writes `mc.zarr` and `summary.json` as `fpgait mc` does.
     `substeps` Euler–Maruyama steps are taken per solver step (path maxima and tail
-    probabilities need a finer step than the density: check them at 2–10)."""
+    probabilities need a finer step than the density: check them at 2–10). With `policy`
+    (an output directory of `control`, as `fpgait mc --policy`), the valve follows that
+    policy along each path: the closed loop."""
     prob = _problem(config, tables=tables)
     raw = prob._inner.monte_carlo(
-        paths, seed=seed, threads=threads, out=None if out is None else str(out), substeps=substeps
+        paths,
+        seed=seed,
+        threads=threads,
+        out=None if out is None else str(out),
+        substeps=substeps,
+        policy=None if policy is None else str(policy),
     )
     ds = _dataset({**raw, "attrs": json.dumps({"method": "euler_maruyama", "paths": paths, "seed": seed})})
     return MonteCarlo(ds, json.loads(raw["summary"]))
@@ -381,6 +389,58 @@ def _written(out, prefix: str, store: str, run):
         if tmp is not None:
             tmp.cleanup()
     return report, ds
+
+
+class Control:
+    """Result of `control`: `.report` (the `control.json` dict: `optimal` and the best
+    `constant` valve's probability and cost, the schedule for `kind = "schedule"`) and
+    `.dataset` (the `policy.zarr` dataset: `valve_index` over time, mode and grid, with
+    `valve_values`; `risk_optimal` and `risk_constant` at t = 0; the toe-off maps)."""
+
+    def __init__(self, report: dict, dataset) -> None:
+        self.report = report
+        self.dataset = dataset
+
+    def to_xarray(self):
+        return self.dataset
+
+    def __repr__(self) -> str:
+        r = self.report
+        return (
+            f"<fpgait.Control {r['kind']}: P = {r['optimal']['probability']:.4f} "
+            f"vs best constant u = {r['constant']['valve']:g}: {r['constant']['probability']:.4f}>"
+        )
+
+
+def control(
+    config,
+    /,
+    *,
+    cells: Sequence[int] | None = None,
+    threads: int | None = None,
+    out: str | os.PathLike | None = None,
+    tables=None,
+) -> Control:
+    """The risk-optimal valve (as `fpgait control`): a feedback `u(t, x)` or a schedule
+    `u(t)` (the config's `[control]`) minimizing the limit-state probability (plus the
+    optional penalties) by dynamic programming with a monotone semi-Lagrangian scheme
+    (docs/method.md, "Risk-optimal valve control"), and every constant setting for
+    comparison. `cells`: cells per axis of the control grid over the config's domain
+    (default `grid.n`). With `out`, `policy.zarr` and `control.json` are written there
+    (simulate the closed loop with `monte_carlo(config, policy=out)`); otherwise into a
+    temporary directory read back into memory."""
+    prob = _problem(config, tables=tables)
+    report, ds = _written(
+        out,
+        "control",
+        "policy.zarr",
+        lambda d: prob._inner.control(
+            d,
+            cells=None if cells is None else tuple(int(c) for c in cells),
+            threads=threads,
+        ),
+    )
+    return Control(report, ds)
 
 
 def kernel_regression(

@@ -38,6 +38,7 @@ class Problem:
         threads: int | None = None,
         out: str | None = None,
         substeps: int = 1,
+        policy: str | None = None,
     ) -> dict[str, Any]: ...
     def spectrum(
         self,
@@ -53,6 +54,12 @@ class Problem:
         out: str,
         cells: tuple[int, int, int, int] | None = None,
         hips: list[tuple[float, float]] = ...,
+        threads: int | None = None,
+    ) -> str: ...
+    def control(
+        self,
+        out: str,
+        cells: tuple[int, int, int, int] | None = None,
         threads: int | None = None,
     ) -> str: ...
     def kernel_regression(

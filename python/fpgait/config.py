@@ -85,6 +85,8 @@ class Knee:
     flexion_damping: Sequence[float] | None = None  # N m s/rad at u = 0 and u = 1
     extension_damping: Sequence[float] | None = None
     blend_speed: float | None = None  # rad/s
+    #: `linear` only: the knee damping rate (1/s) at u = 0 and u = 1.
+    damping: Sequence[float] | None = None
 
 
 @dataclass
@@ -122,6 +124,9 @@ class Linear:
 
     stiffness: Sequence[float]
     damping: Sequence[float]
+    #: A knee valve (`Knee(valve=..., damping=[g0, g1])`): the knee damping rate becomes
+    #: `g0 + u (g1 - g0)`, so the valve can be controlled on the linear model.
+    knee: Knee | None = None
     kind: str = field(default="linear", init=False)
 
 
@@ -191,6 +196,21 @@ class LimitState:
 
 
 @dataclass
+class Control:
+    """`[control]`: the admissible valve settings (`values`, or `interval` sampled at
+    `points`), feedback `u(t, x)` or a schedule `u(t)` over `phases`, and the optional
+    effort (and, for a schedule, rate-of-change) penalties."""
+
+    kind: Literal["feedback", "schedule"] | None = None
+    values: Sequence[float] | None = None
+    interval: Sequence[float] | None = None
+    points: int | None = None
+    effort: float | None = None
+    rate: float | None = None
+    phases: int | None = None
+
+
+@dataclass
 class Config:
     grid: Grid | Grid1D
     model: TwoLink | SingleLink | Linear | Table
@@ -201,6 +221,7 @@ class Config:
     limit_state: LimitState | None = None
     #: Knee levels (deg) of the maximum-knee distribution (`analysis.first_passage`).
     max_knee_levels_deg: Sequence[float] | None = None
+    control: Control | None = None
 
     def to_dict(self) -> dict:
         d = {
@@ -217,11 +238,14 @@ class Config:
             d.setdefault("analysis", {})["limit_state"] = _clean(self.limit_state)
         if self.max_knee_levels_deg is not None:
             d.setdefault("analysis", {})["first_passage"] = {"levels_deg": list(self.max_knee_levels_deg)}
+        if self.control is not None:
+            d["control"] = _clean(self.control)
         return d
 
 
 __all__ = [
     "Config",
+    "Control",
     "Diffusion",
     "Gaussian",
     "Grid",

@@ -83,6 +83,10 @@ pub enum Command {
         /// Output directory (created if missing).
         #[arg(long)]
         out: PathBuf,
+        /// Simulate the closed loop: the valve follows the policy in this output directory
+        /// of `fpgait control`.
+        #[arg(long)]
+        policy: Option<PathBuf>,
         /// Worker threads (default: all cores).
         #[arg(long, env = "FPGAIT_NUM_THREADS")]
         threads: Option<usize>,
@@ -133,6 +137,25 @@ pub enum Command {
         /// (default: the initial mean's).
         #[arg(long, allow_hyphen_values = true)]
         hip: Vec<String>,
+        /// Worker threads (default: all cores).
+        #[arg(long, env = "FPGAIT_NUM_THREADS")]
+        threads: Option<usize>,
+        /// No report on stderr.
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// Risk-optimal valve: feedback u(t, x) or a schedule u(t) minimizing P(limit state)
+    /// by dynamic programming; writes DIR/policy.zarr and DIR/control.json.
+    Control {
+        /// The TOML config (needs `[analysis.limit_state]`; `[control]` optional).
+        config: PathBuf,
+        /// Output directory (created if missing).
+        #[arg(long)]
+        out: PathBuf,
+        /// Cells per axis of the control grid over the config's domain, four
+        /// comma-separated counts (default: the config's grid.n).
+        #[arg(long, value_delimiter = ',')]
+        cells: Option<Vec<usize>>,
         /// Worker threads (default: all cores).
         #[arg(long, env = "FPGAIT_NUM_THREADS")]
         threads: Option<usize>,

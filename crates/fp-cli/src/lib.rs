@@ -7,6 +7,7 @@
 
 pub mod args;
 pub mod check;
+pub mod control;
 pub mod converge;
 pub mod mc;
 pub mod risk;
@@ -68,9 +69,26 @@ where
             seed,
             substeps,
             out,
+            policy,
             threads,
             quiet,
-        } => mc::run(&config, &out, paths, seed, substeps, threads, quiet),
+        } => mc::run(
+            &config,
+            &out,
+            paths,
+            seed,
+            substeps,
+            policy.as_deref(),
+            threads,
+            quiet,
+        ),
+        Command::Control {
+            config,
+            out,
+            cells,
+            threads,
+            quiet,
+        } => control::run(&config, &out, cells.as_deref(), threads, quiet),
         Command::Spectrum {
             config,
             modes,

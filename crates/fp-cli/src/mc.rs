@@ -3,7 +3,7 @@
 
 use std::path::Path;
 
-use fp_core::mc::{monte_carlo_with, summarize};
+use fp_core::mc::{monte_carlo_closed_loop, monte_carlo_with, summarize, ClosedLoop};
 use fp_io::load_config;
 use miette::{miette, IntoDiagnostic};
 
@@ -15,6 +15,7 @@ pub fn run(
     paths: usize,
     seed: u64,
     substeps: usize,
+    policy: Option<&Path>,
     threads: Option<usize>,
     quiet: bool,
 ) -> miette::Result<()> {
@@ -53,9 +54,38 @@ pub fn run(
             }
         }
     }
-    let r = monte_carlo_with(p, paths, seed, substeps, None)
-        .map_err(|e| miette!("monte carlo failed: {e}"))?;
-    let summary = summarize(p, &r);
+    let loaded = match policy {
+        None => None,
+        Some(dir) => {
+            let lp = fp_io::policy::read_policy(dir).map_err(|e| miette!("`--policy`: {e}"))?;
+            let base = path.parent().unwrap_or(Path::new("."));
+            let models = fp_core::control::valve_models(p, base, lp.values())
+                .map_err(|e| miette!("`--policy`: {e}"))?;
+            if !quiet {
+                eprintln!(
+                    "closed loop: the valve follows the policy in {} ({} settings)",
+                    dir.display(),
+                    lp.values().len()
+                );
+            }
+            Some((lp, models))
+        }
+    };
+    let r = match &loaded {
+        None => monte_carlo_with(p, paths, seed, substeps, None),
+        Some((lp, models)) => {
+            let closed = ClosedLoop {
+                models,
+                policy: lp.as_policy(),
+            };
+            monte_carlo_closed_loop(p, &closed, paths, seed, substeps, None)
+        }
+    }
+    .map_err(|e| miette!("monte carlo failed: {e}"))?;
+    let mut summary = summarize(p, &r);
+    if let Some(dir) = policy {
+        summary.policy = Some(dir.display().to_string());
+    }
     let zpath = out.join("mc.zarr");
     fp_io::mc::write_outputs(out, &lc.source, &lc.config, p, &r, &summary).into_diagnostic()?;
     if !quiet {

@@ -38,15 +38,7 @@ pub fn run(
         })
         .collect::<miette::Result<Vec<[f64; 2]>>>()?;
     let lc = load_config(path)?;
-    let cells = match cells {
-        None => None,
-        Some(&[a, b, c, d]) if a >= 3 && b >= 3 && c >= 3 && d >= 3 => Some([a, b, c, d]),
-        Some(v) => {
-            return Err(miette!(
-                "`--cells` = {v:?}: expected four comma-separated cell counts >= 3 (theta_h, theta_k, omega_h, omega_k)"
-            ))
-        }
-    };
+    let cells = parse_cells(cells)?;
     let p = fp_core::risk::risk_problem(&lc.problem, cells);
     p.grid
         .check_memory(rayon::current_num_threads())
@@ -102,4 +94,15 @@ pub fn run(
         );
     }
     Ok(())
+}
+
+/// `--cells a,b,c,d`: four cell counts >= 3.
+pub fn parse_cells(cells: Option<&[usize]>) -> miette::Result<Option<[usize; 4]>> {
+    match cells {
+        None => Ok(None),
+        Some(&[a, b, c, d]) if a >= 3 && b >= 3 && c >= 3 && d >= 3 => Ok(Some([a, b, c, d])),
+        Some(v) => Err(miette!(
+            "`--cells` = {v:?}: expected four comma-separated cell counts >= 3 (theta_h, theta_k, omega_h, omega_k)"
+        )),
+    }
 }

@@ -12,6 +12,7 @@ pub mod atomic;
 pub mod diagnostics;
 pub mod load;
 pub mod mc;
+pub mod policy;
 pub mod risk;
 pub mod solution;
 pub mod spectrum;

@@ -318,6 +318,47 @@ impl ZarrWriter {
         Ok(())
     }
 
+    /// Store a `uint8` array `name` over `dims` with `shape`, in chunks of `chunk`
+    /// (C order; `values` the whole array).
+    pub fn add_array_u8(
+        &mut self,
+        name: &str,
+        dims: &[&str],
+        shape: Vec<u64>,
+        chunk: Vec<u64>,
+        values: &[u8],
+        long_name: &str,
+    ) -> std::io::Result<()> {
+        let attrs = json!({"units": "1", "long_name": long_name});
+        let a = ArrayBuilder::new(
+            shape.clone(),
+            chunk.clone(),
+            zarrs::array::data_type::uint8(),
+            0u8,
+        )
+        .dimension_names(Some(dims.to_vec()))
+        .attributes(attrs.as_object().unwrap().clone())
+        .build(self.store.clone(), &format!("/{name}"))
+        .map_err(err)?;
+        a.store_metadata_opt(&meta_opts()).map_err(err)?;
+        // Chunks split the leading axes only: each is a contiguous run of `values`.
+        let inner: u64 = chunk.iter().product();
+        let lead: Vec<u64> = shape.iter().zip(&chunk).map(|(s, c)| s / c).collect();
+        let n_chunks: u64 = lead.iter().product();
+        for k in 0..n_chunks {
+            let mut idx = vec![0u64; shape.len()];
+            let mut r = k;
+            for a in (0..shape.len()).rev() {
+                idx[a] = r % lead[a];
+                r /= lead[a];
+            }
+            let s = (k * inner) as usize;
+            a.store_chunk(&idx, &values[s..s + inner as usize])
+                .map_err(err)?;
+        }
+        Ok(())
+    }
+
     fn coord(
         &mut self,
         name: &str,

@@ -14,6 +14,7 @@ use numpy::PyReadonlyArrayDyn;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
+mod control;
 mod errors;
 mod fields;
 mod mc;
@@ -30,6 +31,9 @@ use util::{json_to_py, threads_or_default};
 struct Problem_ {
     problem: Problem,
     source: String,
+    /// The directory relative model files resolve against (the valve models of the
+    /// control are rebuilt from the config).
+    base: PathBuf,
 }
 
 fn build(
@@ -61,7 +65,11 @@ fn build(
         }
     }
     .map_err(|e| to_py(e, src))?;
-    Ok(Problem_ { problem, source })
+    Ok(Problem_ {
+        problem,
+        source,
+        base: base.to_path_buf(),
+    })
 }
 
 /// A config from the JSON text of a Python dict. Errors name the dotted key path of the
@@ -177,7 +185,8 @@ impl Problem_ {
     /// densities on the FP grid, stacked over time, and per-path functionals), `coords`,
     /// `summary` (JSON text). With `out`, writes `mc.zarr` and `summary.json` there as
     /// `fpgait mc` does. The GIL is released while the paths run.
-    #[pyo3(signature = (paths, seed=0, threads=None, out=None, substeps=1))]
+    #[allow(clippy::too_many_arguments)]
+    #[pyo3(signature = (paths, seed=0, threads=None, out=None, substeps=1, policy=None))]
     fn monte_carlo(
         &self,
         py: Python<'_>,
@@ -186,8 +195,9 @@ impl Problem_ {
         threads: Option<usize>,
         out: Option<PathBuf>,
         substeps: usize,
+        policy: Option<PathBuf>,
     ) -> PyResult<Py<PyAny>> {
-        mc::monte_carlo(self, py, paths, seed, threads, out, substeps)
+        mc::monte_carlo(self, py, paths, seed, threads, out, substeps, policy)
     }
 
     /// Spectral analysis of the discrete Kolmogorov operator (`fpgait spectrum`): returns
@@ -222,6 +232,20 @@ impl Problem_ {
         threads: Option<usize>,
     ) -> PyResult<String> {
         risk::risk(self, py, out, cells, hips, threads)
+    }
+
+    /// Risk-optimal valve control (`fpgait control`): writes `policy.zarr` and
+    /// `control.json` into `out` and returns the report as JSON text. `cells`: cells per
+    /// axis of the control grid over the config's domain. GIL released.
+    #[pyo3(signature = (out, cells=None, threads=None))]
+    fn control(
+        &self,
+        py: Python<'_>,
+        out: PathBuf,
+        cells: Option<[usize; 4]>,
+        threads: Option<usize>,
+    ) -> PyResult<String> {
+        control::control(self, py, out, cells, threads)
     }
 
     /// Local-linear kernel regression of the accelerations on the grid with this

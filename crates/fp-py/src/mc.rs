@@ -12,6 +12,7 @@ use crate::errors::{to_py, FpErrorPy};
 use crate::util::{series_list, set_grid_coords, threads_or_default};
 use crate::Problem_;
 
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn monte_carlo(
     this: &Problem_,
     py: Python<'_>,
@@ -20,6 +21,7 @@ pub(crate) fn monte_carlo(
     threads: Option<usize>,
     out: Option<PathBuf>,
     substeps: usize,
+    policy: Option<PathBuf>,
 ) -> PyResult<Py<PyAny>> {
     let threads = threads_or_default(threads)?;
     let pool = rayon::ThreadPoolBuilder::new()
@@ -27,10 +29,37 @@ pub(crate) fn monte_carlo(
         .build()
         .map_err(|e| FpErrorPy::new_err(e.to_string()))?;
     let problem = &this.problem;
+    let loaded = match &policy {
+        None => None,
+        Some(dir) => {
+            let lp = fp_io::policy::read_policy(dir)
+                .map_err(|e| crate::errors::ConfigError::new_err(format!("policy: {e}")))?;
+            let models = fp_core::control::valve_models(problem, &this.base, lp.values())
+                .map_err(|e| to_py(e, None))?;
+            Some((lp, models))
+        }
+    };
     let r = py
-        .detach(|| fp_core::mc::monte_carlo_with(problem, paths, seed, substeps, Some(&pool)))
+        .detach(|| match &loaded {
+            None => fp_core::mc::monte_carlo_with(problem, paths, seed, substeps, Some(&pool)),
+            Some((lp, models)) => {
+                let closed = fp_core::mc::ClosedLoop {
+                    models,
+                    policy: lp.as_policy(),
+                };
+                fp_core::mc::monte_carlo_closed_loop(
+                    problem,
+                    &closed,
+                    paths,
+                    seed,
+                    substeps,
+                    Some(&pool),
+                )
+            }
+        })
         .map_err(|e| to_py(e, None))?;
-    let summary = fp_core::mc::summarize(problem, &r);
+    let mut summary = fp_core::mc::summarize(problem, &r);
+    summary.policy = policy.as_ref().map(|d| d.display().to_string());
     if let Some(dir) = &out {
         fp_io::mc::write_outputs(dir, &this.source, &problem.config, problem, &r, &summary)
             .map_err(|e| FpErrorPy::new_err(format!("cannot write {}: {e}", dir.display())))?;

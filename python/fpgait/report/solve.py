@@ -67,6 +67,12 @@ def report(
         out = pathlib.Path(out) if out is not None else sdir / "figures"
         out.mkdir(parents=True, exist_ok=True)
         return {"figures": risk_figures(sdir, out, formats), "verdict": None}
+    if not (sdir / "solution.zarr").exists() and (sdir / "policy.zarr").exists():
+        from .control import control_figures
+
+        out = pathlib.Path(out) if out is not None else sdir / "figures"
+        out.mkdir(parents=True, exist_ok=True)
+        return {"figures": control_figures(sdir, out, formats), "verdict": None}
     if not (sdir / "solution.zarr").exists() and (sdir / "spectrum.json").exists():
         out = pathlib.Path(out) if out is not None else sdir / "figures"
         out.mkdir(parents=True, exist_ok=True)
@@ -74,7 +80,7 @@ def report(
     if not (sdir / "solution.zarr").exists():
         raise FileNotFoundError(
             f"{sdir} holds none of solution.zarr (fpgait solve), spectrum.json (fpgait spectrum), "
-            "risk.zarr (fpgait risk)"
+            "risk.zarr (fpgait risk), policy.zarr (fpgait control)"
         )
     ds = xr.open_zarr(sdir / "solution.zarr")
     summary = json.loads((sdir / "summary.json").read_text())

@@ -13,7 +13,8 @@
 //! **Over the swing** the event "the knee exceeds `hi`, or never reaches `lo`" needs one
 //! bit of memory, whether `lo` has been reached: two value functions, `V_a` (reached:
 //! the barrier at `hi` is worth 1, the horizon 0) and `V_b` (not yet: the horizon is
-//! worth 1, leaving the domain 1). `V_b` lives on the knee cells below `lo` (a face of
+//! worth 1). Leaving the domain through any other face is worth 1 in both (the state
+//! has left what the model covers; the Monte Carlo counts such paths the same way). `V_b` lives on the knee cells below `lo` (a face of
 //! the grid); on the cells above it takes `V_a`'s values after every step, which is the
 //! switch of mode when a step carries the knee across `lo`.
 
@@ -92,7 +93,7 @@ impl<'a> Dp<'a> {
     /// `(barrier value, exit value)` of mode `m`.
     fn absorbed(&self, m: usize) -> (f64, f64) {
         match (&self.objective, m) {
-            (Objective::OverSwing { .. }, 0) => (1.0, 0.0),
+            // Leaving the domain counts as leaving the band (as the Monte Carlo counts it).
             (Objective::OverSwing { .. }, _) => (1.0, 1.0),
             (Objective::Terminal { exit_value, .. }, _) => (0.0, *exit_value),
         }
@@ -158,38 +159,35 @@ impl<'a> Dp<'a> {
                 .par_iter_mut()
                 .zip(arg[m].par_iter_mut())
                 .enumerate()
-                .for_each_init(
-                    || (Nodes::with_capacity(64), Nodes::with_capacity(64)),
-                    |(buf, other), (x, (o, a))| {
-                        let sw = match self.objective {
-                            Objective::OverSwing { k_lo } if m == 1 => Some((k_lo, &v[0][..])),
-                            _ => None,
-                        };
-                        let mut val = |iu: usize| {
-                            let c = if with_cost { sl.cost(iu, x) } else { 0.0 };
-                            sl.expect(iu, x, vm, (vb, ve), sw, buf, other) + h * c
-                        };
-                        match pick {
-                            Pick::Fixed(f) => {
-                                let iu = f(m, x);
-                                *a = iu as u8;
-                                *o = val(iu);
-                            }
-                            Pick::Min => {
-                                let (mut best, mut bi) = (f64::INFINITY, 0usize);
-                                for iu in 0..nu {
-                                    let q = val(iu);
-                                    if q < best {
-                                        best = q;
-                                        bi = iu;
-                                    }
-                                }
-                                *a = bi as u8;
-                                *o = best;
-                            }
+                .for_each(|(x, (o, a))| {
+                    let sw = match self.objective {
+                        Objective::OverSwing { k_lo } if m == 1 => Some((k_lo, &v[0][..])),
+                        _ => None,
+                    };
+                    let val = |iu: usize| {
+                        let c = if with_cost { sl.cost(iu, x) } else { 0.0 };
+                        sl.expect(iu, x, vm, (vb, ve), sw) + h * c
+                    };
+                    match pick {
+                        Pick::Fixed(f) => {
+                            let iu = f(m, x);
+                            *a = iu as u8;
+                            *o = val(iu);
                         }
-                    },
-                );
+                        Pick::Min => {
+                            let (mut best, mut bi) = (f64::INFINITY, 0usize);
+                            for iu in 0..nu {
+                                let q = val(iu);
+                                if q < best {
+                                    best = q;
+                                    bi = iu;
+                                }
+                            }
+                            *a = bi as u8;
+                            *o = best;
+                        }
+                    }
+                });
         }
         self.switch(out, false);
         if let Objective::OverSwing { k_lo } = self.objective {
@@ -304,7 +302,7 @@ impl<'a> Dp<'a> {
                         acc += h * dv * sl.cost(iu, x) * px;
                     }
                     sl.step_nodes(iu, x, sw, &mut buf, &mut other);
-                    for (nodes, target, vb, ve) in [(&buf, m, vb, ve), (&other, 0, 1.0, 0.0)] {
+                    for (nodes, target, vb, ve) in [(&buf, m, vb, ve), (&other, 0, 1.0, 1.0)] {
                         for &(node, w) in nodes.iter() {
                             match node {
                                 Node::Cell(i) => next[target][i] += w * px,

@@ -103,10 +103,10 @@ impl ControlSpec {
             }
             (None, None) => vec![0.0, 0.25, 0.5, 0.75, 1.0],
         };
-        if c.points.is_some() && c.interval.is_none() {
+        if let (Some(n), None) = (c.points, c.interval) {
             return Err(FpError::config(
                 "control.points",
-                c.points.unwrap(),
+                n,
                 "`control.points` goes with `control.interval`",
             ));
         }

@@ -173,8 +173,9 @@ impl SemiLagrangian {
         self.coef[iu][x].cost
     }
 
-    /// The foot points of cell `c` under control `iu`, each with weight `1 / (2p)`.
-    pub fn feet(&self, iu: usize, c: usize) -> Vec<[f64; 4]> {
+    /// The foot points of cell `c` under control `iu` (the first `count` of the array),
+    /// each with weight `1 / count`.
+    pub fn feet(&self, iu: usize, c: usize) -> ([[f64; 4]; 4], usize) {
         let g = &self.grid;
         let x = state(g, c);
         let k = &self.coef[iu][c];
@@ -189,32 +190,36 @@ impl SemiLagrangian {
                 base[2 + a] = x[2 + a] + k.a_mid[a] * dt;
             }
         }
-        let cols: Vec<[f64; 2]> = match (two_h, two_k) {
-            (true, true) => vec![[k.l[0], k.l[1]], [0.0, k.l[2]]],
-            (true, false) => vec![[k.l[0], 0.0]],
-            (false, true) => vec![[0.0, (k.l[1] * k.l[1] + k.l[2] * k.l[2]).sqrt()]],
-            (false, false) => vec![],
+        let (cols, nc): ([[f64; 2]; 2], usize) = match (two_h, two_k) {
+            (true, true) => ([[k.l[0], k.l[1]], [0.0, k.l[2]]], 2),
+            (true, false) => ([[k.l[0], 0.0], [0.0; 2]], 1),
+            (false, true) => (
+                [[0.0, (k.l[1] * k.l[1] + k.l[2] * k.l[2]).sqrt()], [0.0; 2]],
+                1,
+            ),
+            (false, false) => ([[0.0; 2]; 2], 0),
         };
-        if cols.is_empty() {
-            return vec![base];
+        let mut out = [base; 4];
+        if nc == 0 {
+            return (out, 1);
         }
-        let s = (cols.len() as f64 * dt).sqrt();
-        let mut out = Vec::with_capacity(2 * cols.len());
-        for col in cols {
+        let s = (nc as f64 * dt).sqrt();
+        let mut m = 0;
+        for col in cols.iter().take(nc) {
             for sign in [1.0, -1.0] {
                 // The noise moves the angles too, by dt / 2 times its velocity shift
                 // (the covariance of theta and omega over the step is D dt^2).
-                let mut y = base;
+                let y = &mut out[m];
                 for a in 0..2 {
                     y[2 + a] += sign * s * col[a];
                     if g.n[a] > 1 {
                         y[a] += 0.5 * dt * sign * s * col[a];
                     }
                 }
-                out.push(y);
+                m += 1;
             }
         }
-        out
+        (out, m)
     }
 
     /// The interpolation nodes and weights of the point `y` (appended to `out`). With
@@ -231,6 +236,19 @@ impl SemiLagrangian {
         w0: f64,
         switch: Option<usize>,
         out: &mut Nodes,
+    ) {
+        self.visit(y, acc, w0, switch, &mut |n, w| out.push((n, w)));
+    }
+
+    /// As [`nodes`](Self::nodes), handing each node and weight to `f`.
+    #[inline]
+    pub fn visit(
+        &self,
+        y: [f64; 4],
+        acc: [f64; 2],
+        w0: f64,
+        switch: Option<usize>,
+        f: &mut impl FnMut(Node, f64),
     ) {
         let g = &self.grid;
         // Per axis: up to two (index or face, weight).
@@ -303,30 +321,41 @@ impl SemiLagrangian {
                 }
             }
         }
-        for i0 in 0..cnt[0] {
-            for i1 in 0..cnt[1] {
-                for i2 in 0..cnt[2] {
-                    for i3 in 0..cnt[3] {
-                        let parts = [per[0][i0], per[1][i1], per[2][i2], per[3][i3]];
-                        let w = w0 * parts.iter().map(|p| p.1).product::<f64>();
-                        if w == 0.0 {
-                            continue;
+        // Per axis: (rank, offset, weight), rank 0 a cell (offset = index x stride),
+        // 1 an exit, 2 the barrier, 3 the switch; a combination's node is its highest
+        // rank (a barrier or switch crossing decides over an exit).
+        let stride = [g.n[1] * g.n[2] * g.n[3], g.n[2] * g.n[3], g.n[3], 1];
+        let mut ent = [[(0u8, 0usize, 0.0f64); 2]; 4];
+        for a in 0..4 {
+            for k in 0..cnt[a] {
+                let (node, w) = per[a][k];
+                ent[a][k] = match node {
+                    Ok(i) => (0, i * stride[a], w),
+                    Err(Node::Exit) => (1, 0, w),
+                    Err(Node::Barrier) => (2, 0, w),
+                    Err(_) => (3, 0, w),
+                };
+            }
+        }
+        let node_of = |rank: u8, off: usize| match rank {
+            0 => Node::Cell(off),
+            1 => Node::Exit,
+            2 => Node::Barrier,
+            _ => Node::Switch,
+        };
+        for &(r0, o0, w0a) in &ent[0][..cnt[0]] {
+            let wa = w0 * w0a;
+            for &(r1, o1, w1) in &ent[1][..cnt[1]] {
+                let wb = wa * w1;
+                let (rb, ob) = (r0.max(r1), o0 + o1);
+                for &(r2, o2, w2) in &ent[2][..cnt[2]] {
+                    let wc = wb * w2;
+                    let (rc, oc) = (rb.max(r2), ob + o2);
+                    for &(r3, o3, w3) in &ent[3][..cnt[3]] {
+                        let w = wc * w3;
+                        if w != 0.0 {
+                            f(node_of(rc.max(r3), oc + o3), w);
                         }
-                        let mut face = None;
-                        let mut m = [0usize; 4];
-                        for (a, p) in parts.iter().enumerate() {
-                            match p.0 {
-                                Ok(i) => m[a] = i,
-                                // Precedence: a barrier or switch crossing decides.
-                                Err(f @ (Node::Barrier | Node::Switch)) => face = Some(f),
-                                Err(f) => {
-                                    if face.is_none() {
-                                        face = Some(f)
-                                    }
-                                }
-                            }
-                        }
-                        out.push((face.unwrap_or(Node::Cell(g.index(m))), w));
                     }
                 }
             }
@@ -347,10 +376,10 @@ impl SemiLagrangian {
     ) {
         out.clear();
         other.clear();
-        let feet = self.feet(iu, c);
-        let w0 = 1.0 / feet.len() as f64;
+        let (feet, nf) = self.feet(iu, c);
+        let w0 = 1.0 / nf as f64;
         let acc = self.coef[iu][c].a_mid;
-        for y in feet {
+        for &y in feet.iter().take(nf) {
             let start = out.len();
             self.nodes(y, acc, w0, switch, out);
             if let Some(k) = switch {
@@ -371,8 +400,8 @@ impl SemiLagrangian {
     }
 
     /// `(S_u V)(c)` with the barrier worth `vb` and every other exit `ve`; with a switch
-    /// (see [`step_nodes`](Self::step_nodes)), the nodes beyond it read `v_other`.
-    #[allow(clippy::too_many_arguments)]
+    /// (see [`step_nodes`](Self::step_nodes)), the nodes beyond it read `v_other` (the
+    /// "band reached" mode: barrier and exits 1).
     pub fn expect(
         &self,
         iu: usize,
@@ -380,27 +409,28 @@ impl SemiLagrangian {
         v: &[f64],
         (vb, ve): (f64, f64),
         switch: Option<(usize, &[f64])>,
-        buf: &mut Nodes,
-        other: &mut Nodes,
     ) -> f64 {
-        self.step_nodes(iu, c, switch.map(|s| s.0), buf, other);
-        let val = |nodes: &Nodes, v: &[f64], vb: f64, ve: f64| -> f64 {
-            nodes
-                .iter()
-                .map(|&(n, w)| {
-                    w * match n {
-                        Node::Cell(i) => v[i],
-                        Node::Barrier => vb,
-                        Node::Exit => ve,
-                        Node::Switch => unreachable!("switch nodes are resolved"),
-                    }
-                })
-                .sum()
-        };
-        let mut s = val(buf, v, vb, ve);
-        if let Some((_, va)) = switch {
-            // The other mode is "band reached": barrier 1, exits 0.
-            s += val(other, va, 1.0, 0.0);
+        let (feet, nf) = self.feet(iu, c);
+        let w0 = 1.0 / nf as f64;
+        let acc = self.coef[iu][c].a_mid;
+        let mut s = 0.0;
+        for &y in feet.iter().take(nf) {
+            let mut ws = 0.0;
+            self.visit(y, acc, w0, switch.map(|x| x.0), &mut |n, w| match n {
+                Node::Cell(i) => s += w * v[i],
+                Node::Barrier => s += w * vb,
+                Node::Exit => s += w * ve,
+                Node::Switch => ws += w,
+            });
+            if ws > 0.0 {
+                let (k, va) = switch.expect("switch nodes only with a switch");
+                let mut z = y;
+                z[1] = z[1].max(self.grid.lo[1] + k as f64 * self.grid.d[1]);
+                self.visit(z, acc, ws, None, &mut |n, w| match n {
+                    Node::Cell(i) => s += w * va[i],
+                    _ => s += w,
+                });
+            }
         }
         s
     }

@@ -60,6 +60,9 @@ pub struct McSummary {
     pub max_knee: Option<MaxKneeResult>,
     pub timing: McTiming,
     pub threads: usize,
+    /// Closed loop: the control directory whose policy the valve followed.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub policy: Option<String>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -160,5 +163,6 @@ pub fn summarize(problem: &Problem, r: &McResult) -> McSummary {
                 * (problem.n_steps as f64 * problem.dt / r.dt).round(),
         },
         threads: r.threads,
+        policy: None,
     }
 }

@@ -1,0 +1,93 @@
+//! `fpgait control CONFIG --out DIR`: the risk-optimal valve of [`fp_core::control`];
+//! writes `DIR/policy.zarr` and `DIR/control.json` ([`fp_io::policy`]).
+
+use std::path::Path;
+
+use fp_io::load_config;
+use miette::{miette, IntoDiagnostic};
+
+use crate::init_threads;
+
+pub fn run(
+    path: &Path,
+    out: &Path,
+    cells: Option<&[usize]>,
+    threads: Option<usize>,
+    quiet: bool,
+) -> miette::Result<()> {
+    init_threads(threads)?;
+    let lc = load_config(path)?;
+    let cells = crate::risk::parse_cells(cells)?;
+    let base = path.parent().unwrap_or(Path::new("."));
+    let sol = fp_core::control::solve(&lc.problem, base, cells).map_err(|e| miette!("{e}"))?;
+    fp_io::policy::write_outputs(out, &lc.source, &lc.config, &lc.problem, &sol)
+        .into_diagnostic()?;
+    if !quiet {
+        let r = &sol.report;
+        let event = match r.definition {
+            fp_core::problem::LimitDefinition::OverSwing => format!(
+                "max knee outside {}-{} deg over the swing",
+                r.band_deg[0], r.band_deg[1]
+            ),
+            fp_core::problem::LimitDefinition::AtPeakMedian => format!(
+                "knee outside {}-{} deg at t* = {:.3} s",
+                r.band_deg[0], r.band_deg[1], r.horizon_s
+            ),
+        };
+        let kind = match r.kind {
+            fp_core::control::ControlKind::Feedback => "feedback u(t, x)",
+            fp_core::control::ControlKind::Schedule => "schedule u(t)",
+        };
+        eprintln!(
+            "valve control ({kind}, {} settings) on {} cells, {} intervals of {} s, in {:.2} s",
+            r.values.len(),
+            r.cells,
+            (r.horizon_s / r.control_interval_s).round(),
+            r.control_interval_s,
+            r.wall_s
+        );
+        eprintln!(
+            "best constant valve u = {}: P({event}) = {:.4}",
+            r.constant.valve, r.constant.probability
+        );
+        eprintln!(
+            "optimal {kind}: P({event}) = {:.4}, {:.4} below the best constant valve (cost {:.4} vs {:.4})",
+            r.optimal.probability,
+            r.constant.probability - r.optimal.probability,
+            r.optimal.cost,
+            r.constant.cost
+        );
+        if let Some(s) = &r.schedule {
+            let u: Vec<String> = s
+                .index
+                .iter()
+                .map(|&i| format!("{}", s.values[i]))
+                .collect();
+            eprintln!("schedule per phase: [{}]", u.join(", "));
+        }
+        let cps = r.cells_per_initial_std;
+        let worst = cps
+            .iter()
+            .cloned()
+            .filter(|v| *v > 0.0)
+            .fold(f64::MAX, f64::min);
+        if worst < 2.0 {
+            eprintln!(
+                "warning: {worst:.1} cells per initial standard deviation on the coarsest axis: \
+                 the probabilities overstate the risk (the ranking of settings holds); \
+                 refine with --cells, and check the policy by simulation"
+            );
+        }
+        eprintln!(
+            "check the policy by simulation: fpgait mc {} --policy {} --out DIR",
+            path.display(),
+            out.display()
+        );
+        eprintln!(
+            "wrote {} and {}",
+            out.join("policy.zarr").display(),
+            out.join("control.json").display()
+        );
+    }
+    Ok(())
+}
