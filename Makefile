@@ -57,6 +57,9 @@ demo: build wheel
 	$(BIN) solve $(OUT)/neural_sde/solve.toml --out $(OUT)/neural_sde/solve --quiet
 	$(PY) -m fpgait.cli identify $(OUT)/telemetry/telemetry.csv --prior $(OUT)/telemetry/prior_1dof.toml --out $(OUT)/hip_kernel
 	$(PY) -m fpgait.cli report $(OUT)/swing --mc $(OUT)/swing_mc --out $(OUT)/figures
+	$(BIN) control examples/swing.toml --cells 12,32,12,32 --out $(OUT)/swing_control
+	$(BIN) mc examples/swing.toml --policy $(OUT)/swing_control --paths 50000 --substeps 10 --out $(OUT)/swing_control_mc
+	$(PY) -m fpgait.cli report $(OUT)/swing_control --out $(OUT)/figures_control --format png
 	$(PY) -m fpgait.cli sweep examples/valve_sweep.toml --out $(OUT)/valve_sweep --workers 2
 
 bench: venv build wheel
@@ -64,6 +67,7 @@ bench: venv build wheel
 	$(PY) benches/mc_vs_fp.py
 	FPGAIT_BIN=$(BIN) $(PY) benches/moving_frame_study.py
 	$(PY) benches/sweep_scaling.py
+	$(PY) benches/control_step.py
 	cargo run --release -p fp-core --example spectral_scaling -- lu 9 12 15
 	cargo run --release -p fp-core --example spectral_scaling -- propagator 24 36
 

@@ -104,7 +104,7 @@ fn dp_matches_the_lqr_riccati_solution() {
         qw: 0.5,
         r: 0.5,
         d44: 0.05,
-        values: (0..=60).map(|i| -3.0 + 0.1 * i as f64).collect(),
+        values: (0..=40).map(|i| -2.0 + 0.1 * i as f64).collect(),
     };
     let t_end = 1.0;
     let (p, s0) = riccati(&sys, t_end);

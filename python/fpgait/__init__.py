@@ -15,19 +15,19 @@ the same code the `fpgait` command runs.
 
 from . import config as config
 from . import identify as identify
+from ._api import Control as Control
 from ._api import MonteCarlo as MonteCarlo
 from ._api import Problem as Problem
 from ._api import Risk as Risk
 from ._api import Spectrum as Spectrum
 from ._api import check as check
+from ._api import control as control
 from ._api import kernel_regression as kernel_regression
 from ._api import monte_carlo as monte_carlo
 from ._api import open_monte_carlo as open_monte_carlo
 from ._api import open_solution as open_solution
 from ._api import peclet_along as peclet_along
 from ._api import peclet_plane as peclet_plane
-from ._api import Control as Control
-from ._api import control as control
 from ._api import risk as risk
 from ._api import solve as solve
 from ._api import spectrum as spectrum

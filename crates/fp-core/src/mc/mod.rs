@@ -4,7 +4,7 @@
 //! fixed times cannot give.
 //!
 //! **SDE.** `d theta = omega dt`, `d omega = a(x) dt + b(x) dW` with `b b^T = 2 D(x)`
-//! (velocity block), the drift and diffusion evaluated by the same [`Model`](crate::model::Model) code the
+//! (velocity block), the drift and diffusion evaluated by the same [`Model`] code the
 //! solver uses. **Scheme.** Euler–Maruyama with the solver's `dt` (or `dt / substeps`,
 //! [`monte_carlo_with`]):
 //! `theta += omega dt`, `omega += a dt + L sqrt(dt) z`, `L` the Cholesky factor of `2 D`,
