@@ -330,9 +330,9 @@ fn model_keys_of_another_kind_are_refused_by_name() {
             "model.body_mass",
         ),
         (
-            format!("{lin}\nknee = {{ valve = 0.5 }}"),
+            format!("{lin}\nhip = {{ damping = 0.5 }}"),
             lin_noise,
-            "model.knee",
+            "model.hip",
         ),
         (
             format!("{two}\nstiffness = [1.0, 1.0]"),
@@ -356,4 +356,26 @@ fn model_keys_of_another_kind_are_refused_by_name() {
             Ok(_) => panic!("{key}: accepted"),
         }
     }
+    // The linear model's knee valve needs its damping range; the two-link knee refuses
+    // the linear model's key.
+    for (model, noise, key) in [
+        (
+            format!("{lin}\nknee = {{ valve = 0.5 }}"),
+            lin_noise,
+            "model.knee.damping",
+        ),
+        (
+            format!("{two}\nknee = {{ valve = 0.5, damping = [0.1, 1.0] }}"),
+            two_noise,
+            "model.knee.damping",
+        ),
+    ] {
+        match build(&cfg(&model, grid4, noise)) {
+            Err(fp_core::FpError::InvalidConfig { key: k, .. }) => assert_eq!(k, key),
+            Err(e) => panic!("{key}: wrong error {e}"),
+            Ok(_) => panic!("{key}: accepted"),
+        }
+    }
+    let valved = format!("{lin}\nknee = {{ valve = 0.25, damping = [0.2, 1.0] }}");
+    assert!(build(&cfg(&valved, grid4, lin_noise)).is_ok());
 }
