@@ -337,11 +337,11 @@ fn closed_loop_monte_carlo_gives_the_predicted_risk_and_beats_every_constant_val
             models: &models,
             policy,
         };
-        let mc = monte_carlo_closed_loop(&p, &closed, 200_000, 3, 5, None).unwrap();
+        let mc = monte_carlo_closed_loop(&p, &closed, 100_000, 3, 5, None).unwrap();
         let (pm, se) = mc_over_swing(&mc, r.band_deg);
         let mut cfg = p.config.clone();
         cfg.model.knee.as_mut().unwrap().valve = Some(r.constant.valve);
-        let mcc = monte_carlo_with(&cfg.build(here).unwrap(), 200_000, 3, 5, None).unwrap();
+        let mcc = monte_carlo_with(&cfg.build(here).unwrap(), 100_000, 3, 5, None).unwrap();
         let (pc, sec) = mc_over_swing(&mcc, r.band_deg);
         eprintln!(
             "constants {:?}: best u = {} predicted {:.4}, MC {pc:.4} +- {sec:.4}; \

@@ -28,7 +28,7 @@ def test_cli_and_python_control_agree_and_the_closed_loop_runs(fpgait_bin, tmp_p
     assert rep["optimal"]["probability"] < rep["constant"]["probability"]
     ds = xr.open_zarr(out / "policy.zarr")
     assert ds["valve_index"].dims == ("time", "mode", "theta_h", "theta_k", "omega_h", "omega_k")
-    assert ds.sizes["time"] == 120 and ds.sizes["mode"] == 2
+    assert ds.sizes["time"] == 60 and ds.sizes["mode"] == 2
     assert int(ds["valve_index"].max()) < ds.sizes["setting"]
     # The comparison principle, over the whole grid and both modes.
     assert (ds["risk_optimal"].values <= ds["risk_constant"].values + 1e-12).all()

@@ -65,12 +65,7 @@ pub fn run(
                 .collect();
             eprintln!("schedule per phase: [{}]", u.join(", "));
         }
-        let cps = r.cells_per_initial_std;
-        let worst = cps
-            .iter()
-            .cloned()
-            .filter(|v| *v > 0.0)
-            .fold(f64::MAX, f64::min);
+        let worst = crate::risk::coarsest(r.cells_per_initial_std);
         if worst < 2.0 {
             eprintln!(
                 "warning: {worst:.1} cells per initial standard deviation on the coarsest axis: \

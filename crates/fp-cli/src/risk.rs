@@ -56,11 +56,7 @@ pub fn run(
             r.band_deg[1], r.p_above, r.band_deg[0], r.p_below, r.risk_range[0], r.risk_range[1]
         );
         let cps = r.cells_per_initial_std;
-        let worst = cps
-            .iter()
-            .cloned()
-            .filter(|v| *v > 0.0)
-            .fold(f64::MAX, f64::min);
+        let worst = coarsest(cps);
         if worst < 2.0 {
             eprintln!(
                 "warning: the risk grid has {:.1}-{:.1} cells per initial standard deviation \
@@ -105,4 +101,13 @@ pub fn parse_cells(cells: Option<&[usize]>) -> miette::Result<Option<[usize; 4]>
             "`--cells` = {v:?}: expected four comma-separated cell counts >= 3 (theta_h, theta_k, omega_h, omega_k)"
         )),
     }
+}
+
+/// The fewest cells per initial standard deviation over the active axes.
+pub fn coarsest(cells_per_std: [f64; 4]) -> f64 {
+    cells_per_std
+        .iter()
+        .cloned()
+        .filter(|v| *v > 0.0)
+        .fold(f64::MAX, f64::min)
 }

@@ -11,7 +11,7 @@ use fp_core::mc::ValvePolicy;
 use serde_json::{json, Value};
 
 use crate::atomic::write_json_atomic;
-use crate::risk::nearest_hip_cells;
+use crate::risk::{nearest_hip_cells, toe_off};
 use crate::zarr::{store_attrs, ZarrWriter};
 
 /// A policy read from a control directory.
@@ -33,20 +33,6 @@ impl LoadedPolicy {
             LoadedPolicy::Schedule(p) => p,
         }
     }
-}
-
-/// `values` (per mode, C order on `g`) at the hip cells `(ih, iwh)`: `(mode, theta_k,
-/// omega_k)`.
-fn toe_off<T: Copy>(g: &Grid, values: &[Vec<T>], ih: usize, iwh: usize) -> Vec<T> {
-    let mut out = Vec::with_capacity(values.len() * g.n[1] * g.n[3]);
-    for v in values {
-        for ik in 0..g.n[1] {
-            for j in 0..g.n[3] {
-                out.push(v[g.index([ih, ik, iwh, j])]);
-            }
-        }
-    }
-    out
 }
 
 /// Write `out/policy.zarr` and `out/control.json`.

@@ -21,12 +21,18 @@ pub fn nearest_hip_cells(g: &Grid, x: [f64; 4]) -> (usize, usize) {
 
 /// The toe-off map `risk(theta_k, omega_k)` at hip cells `(ih, iwh)` (C order).
 pub fn toe_off_map(map: &RiskMap, ih: usize, iwh: usize) -> Vec<f64> {
-    let g = &map.grid;
-    let (nk, nwk) = (g.n[1], g.n[3]);
-    let mut out = Vec::with_capacity(nk * nwk);
-    for ik in 0..nk {
-        for j in 0..nwk {
-            out.push(map.risk[g.index([ih, ik, iwh, j])]);
+    toe_off(&map.grid, std::slice::from_ref(&map.risk), ih, iwh)
+}
+
+/// Each of `values` (C order on `g`) at the hip cells `(ih, iwh)`, stacked:
+/// `(len(values), theta_k, omega_k)`.
+pub fn toe_off(g: &Grid, values: &[Vec<f64>], ih: usize, iwh: usize) -> Vec<f64> {
+    let mut out = Vec::with_capacity(values.len() * g.n[1] * g.n[3]);
+    for v in values {
+        for ik in 0..g.n[1] {
+            for j in 0..g.n[3] {
+                out.push(v[g.index([ih, ik, iwh, j])]);
+            }
         }
     }
     out

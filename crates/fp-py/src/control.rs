@@ -5,8 +5,8 @@ use std::path::PathBuf;
 
 use pyo3::prelude::*;
 
-use crate::errors::{to_py, ConfigError, FpErrorPy};
-use crate::util::threads_or_default;
+use crate::errors::{to_py, FpErrorPy};
+use crate::util::{check_cells, pool};
 use crate::Problem_;
 
 pub(crate) fn control(
@@ -16,16 +16,8 @@ pub(crate) fn control(
     cells: Option<[usize; 4]>,
     threads: Option<usize>,
 ) -> PyResult<String> {
-    if let Some(n) = cells.filter(|n| n.iter().any(|&v| v < 3)) {
-        return Err(ConfigError::new_err(format!(
-            "cells = {n:?}: expected four cell counts >= 3 (theta_h, theta_k, omega_h, omega_k)"
-        )));
-    }
-    let threads = threads_or_default(threads)?;
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(threads)
-        .build()
-        .map_err(|e| FpErrorPy::new_err(e.to_string()))?;
+    check_cells(cells)?;
+    let (pool, _) = pool(threads)?;
     let p = &this.problem;
     let base = &this.base;
     let sol = py

@@ -74,3 +74,23 @@ pub(crate) fn set_grid_coords(
     d.set_item("dims", PyList::new(py, &dims)?)?;
     Ok(())
 }
+
+/// `cells` of a backward grid (`risk`, `control`): four counts >= 3, or none.
+pub(crate) fn check_cells(cells: Option<[usize; 4]>) -> PyResult<()> {
+    if let Some(n) = cells.filter(|n| n.iter().any(|&v| v < 3)) {
+        return Err(ConfigError::new_err(format!(
+            "cells = {n:?}: expected four cell counts >= 3 (theta_h, theta_k, omega_h, omega_k)"
+        )));
+    }
+    Ok(())
+}
+
+/// A thread pool of `threads` (default [`threads_or_default`]) and its size.
+pub(crate) fn pool(threads: Option<usize>) -> PyResult<(rayon::ThreadPool, usize)> {
+    let threads = threads_or_default(threads)?;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .map_err(|e| crate::errors::FpErrorPy::new_err(e.to_string()))?;
+    Ok((pool, threads))
+}

@@ -10,6 +10,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from ._style import _mpl, _save
+from .risk import initial_ellipses
 
 
 def control_figures(cdir: pathlib.Path, out: pathlib.Path, formats: Sequence[str]) -> list[pathlib.Path]:
@@ -62,20 +63,9 @@ def control_figures(cdir: pathlib.Path, out: pathlib.Path, formats: Sequence[str
         if np.nanmin(r) < thr < np.nanmax(r):
             ax.contour(th, w, r.T, levels=[thr], colors="c", linewidths=1.2)
     fig.colorbar(m, ax=list(axes[1:]), label="P(limit state | toe-off state)")
-    init = cfg.get("initial") or {}
     panels = list(axes[1:]) + ([axes[0]] if "valve_toe_off" in ds else [])
     for ax in panels:
-        if "mean" in init and "std" in init:
-            mu, sd = init["mean"], init["std"]
-            a = np.linspace(0, 2 * np.pi, 200)
-            for k in (1, 2):
-                ax.plot(
-                    np.degrees(mu[1] + k * sd[1] * np.cos(a)),
-                    mu[3] + k * sd[3] * np.sin(a),
-                    color="w",
-                    lw=1,
-                    ls="-" if k == 1 else "--",
-                )
+        initial_ellipses(ax, cfg)
         ax.set_xlabel("knee angle at toe-off (deg)")
         ax.set_ylabel("knee rate at toe-off (rad/s)")
     return _save(fig, out, "valve_policy", formats)

@@ -39,19 +39,8 @@ def _one_map(plt, r, th, w, hip, rep, cfg, out, formats, suffix):
     if np.nanmin(r) < thr < np.nanmax(r):
         cs = ax.contour(th, w, r.T, levels=[thr], colors="c", linewidths=1.5)
         ax.clabel(cs, fmt={thr: f"P = {thr:g}"}, fontsize=8)
-    init = cfg.get("initial") or {}
-    if "mean" in init and "std" in init:
-        mu, sd = init["mean"], init["std"]
-        a = np.linspace(0, 2 * np.pi, 200)
-        for k in (1, 2):
-            ax.plot(
-                np.degrees(mu[1] + k * sd[1] * np.cos(a)),
-                mu[3] + k * sd[3] * np.sin(a),
-                color="w",
-                lw=1,
-                ls="-" if k == 1 else "--",
-            )
-        ax.plot(np.degrees(mu[1]), mu[3], "w+", ms=10, label="initial mean, 1 and 2 sigma")
+    if initial_ellipses(ax, cfg):
+        ax.plot([], [], "w+", ms=10, label="initial mean, 1 and 2 sigma")
         ax.legend(fontsize=8, loc="upper left")
     ax.set_xlabel("knee angle at toe-off (deg)")
     ax.set_ylabel("knee rate at toe-off (rad/s)")
@@ -61,3 +50,23 @@ def _one_map(plt, r, th, w, hip, rep, cfg, out, formats, suffix):
         fontsize=9,
     )
     return _save(fig, out, "risky_toe_off_states" + suffix, formats)
+
+
+def initial_ellipses(ax, cfg: dict) -> bool:
+    """The config's initial Gaussian over the toe-off plane (knee angle in deg, knee rate):
+    its mean and 1- and 2-sigma ellipses, in white; False when the config has none."""
+    init = cfg.get("initial") or {}
+    if "mean" not in init or "std" not in init:
+        return False
+    mu, sd = init["mean"], init["std"]
+    a = np.linspace(0, 2 * np.pi, 200)
+    for k in (1, 2):
+        ax.plot(
+            np.degrees(mu[1] + k * sd[1] * np.cos(a)),
+            mu[3] + k * sd[3] * np.sin(a),
+            color="w",
+            lw=1,
+            ls="-" if k == 1 else "--",
+        )
+    ax.plot(np.degrees(mu[1]), mu[3], "w+", ms=10)
+    return True
