@@ -426,3 +426,38 @@ fn forward_step_is_the_exact_adjoint_and_the_schedule_sits_between_feedback_and_
         assert!(fb.dynamic_programming_cost <= sc.optimal.cost + 1e-12);
     });
 }
+
+#[test]
+fn at_peak_objective_ends_at_the_noiseless_peak_and_keeps_the_comparison_principle() {
+    use fp_core::control::solve;
+    let mut cfg = valve_knee_problem("").config.clone();
+    cfg.analysis.limit_state.as_mut().unwrap().definition = Some("at_peak_median".into());
+    let p = cfg.build(std::path::Path::new(".")).unwrap();
+    pool().install(|| {
+        let sol = solve(&p, std::path::Path::new("."), Some([1, 90, 1, 72])).unwrap();
+        let r = &sol.report;
+        // The knee of theta'' = -4 theta - g omega from (0, 2) at the config's valve
+        // (g = 0.2 + 0.5 * 2.8) peaks at atan(w_d / (zeta w_n)) / w_d.
+        let (wn, g) = (2.0f64, 0.2 + 0.5 * 2.8);
+        let zeta = g / (2.0 * wn);
+        let wd = wn * (1.0 - zeta * zeta).sqrt();
+        let t_peak = (wd / (zeta * wn)).atan() / wd;
+        eprintln!(
+            "horizon {:.3} s (peak {t_peak:.4} s): optimal {:.4}, best constant u = {} {:.4}",
+            r.horizon_s, r.optimal.probability, r.constant.valve, r.constant.probability
+        );
+        assert!((r.horizon_s - t_peak).abs() <= p.dt);
+        assert_eq!(sol.value.len(), 1);
+        let worst = sol.value[0]
+            .iter()
+            .zip(&sol.constant_value[0])
+            .map(|(a, b)| a - b)
+            .fold(f64::MIN, f64::max);
+        assert!(
+            worst <= 1e-12,
+            "optimum above the best constant by {worst:e}"
+        );
+        assert!(r.optimal.probability < r.constant.probability);
+        assert!(sol.value[0].iter().all(|v| (0.0..=1.0).contains(v)));
+    });
+}
