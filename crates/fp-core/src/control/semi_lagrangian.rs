@@ -251,90 +251,80 @@ impl SemiLagrangian {
         f: &mut impl FnMut(Node, f64),
     ) {
         let g = &self.grid;
-        // Per axis: up to two (index or face, weight).
-        let mut per: [[(Result<usize, Node>, f64); 2]; 4] = [[(Ok(0), 0.0); 2]; 4];
+        // Per axis: up to two (rank, offset, weight), rank 0 a cell (offset = index x
+        // stride), 1 an exit, 2 the barrier, 3 the switch; a combination's node is its
+        // highest rank (a barrier or switch crossing decides over an exit).
+        const EXIT: u8 = 1;
+        let stride = [g.n[1] * g.n[2] * g.n[3], g.n[2] * g.n[3], g.n[3], 1];
+        let mut ent = [[(0u8, 0usize, 1.0f64); 2]; 4];
         let mut cnt = [1usize; 4];
         for a in 0..4 {
+            if g.n[a] < 2 {
+                continue;
+            }
             let n = if a == 1 {
                 switch.unwrap_or(g.n[1])
             } else {
                 g.n[a]
             };
-            if g.n[a] < 2 {
-                per[a][0] = (Ok(0), 1.0);
-                continue;
-            }
+            let st = stride[a];
             let s = (y[a] - g.lo[a]) / g.d[a] - 0.5;
-            let pair = |s: f64| -> [(Result<usize, Node>, f64); 2] {
+            // Linear weights between centres floor(s) and floor(s) + 1 (wrapped or
+            // clamped indices).
+            let mut pair = |s: f64, wrap: bool| {
                 let i0 = s.floor();
                 let f = s - i0;
                 let i0 = i0 as isize;
-                let w = |i: isize| -> usize {
-                    if a < 2 && g.periodic[a] {
-                        i.rem_euclid(n as isize) as usize
-                    } else {
-                        i.clamp(0, n as isize - 1) as usize
-                    }
+                let (j0, j1) = if wrap {
+                    (
+                        i0.rem_euclid(n as isize) as usize,
+                        (i0 + 1).rem_euclid(n as isize) as usize,
+                    )
+                } else {
+                    let last = n as isize - 1;
+                    (i0.clamp(0, last) as usize, (i0 + 1).clamp(0, last) as usize)
                 };
-                [(Ok(w(i0)), 1.0 - f), (Ok(w(i0 + 1)), f)]
+                ent[a] = [(0, j0 * st, 1.0 - f), (0, j1 * st, f)];
+                cnt[a] = 2;
             };
             if a >= 2 {
-                per[a] = pair(s.clamp(0.0, (n - 1) as f64));
-                cnt[a] = 2;
+                pair(s.clamp(0.0, (n - 1) as f64), false);
             } else if g.periodic[a] {
-                per[a] = pair(s);
-                cnt[a] = 2;
+                pair(s, true);
             } else {
-                let top = if a == 1 && switch.is_some() {
-                    Node::Switch
+                let top: u8 = if a == 1 && switch.is_some() {
+                    3
                 } else if a == 1 && self.knee_barrier {
-                    Node::Barrier
+                    2
                 } else {
-                    Node::Exit
+                    EXIT
                 };
                 let nf = n as f64;
                 let w = y[2 + a];
                 if s >= nf - 0.5 {
-                    per[a][0] = (Err(top), 1.0);
+                    ent[a][0] = (top, 0, 1.0);
                 } else if s <= -0.5 {
-                    per[a][0] = (Err(Node::Exit), 1.0);
+                    ent[a][0] = (EXIT, 0, 1.0);
                 } else if s > nf - 1.0 {
                     // Between the last centre and the face: the face's value if the
                     // motion carries the point through it (rise w^2 / 2|acc| under the
                     // braking acceleration), else the last centre's.
                     let gap = (nf - 0.5 - s) * g.d[a];
-                    if w > 0.0 && (acc[a] >= 0.0 || w * w >= 2.0 * -acc[a] * gap) {
-                        per[a][0] = (Err(top), 1.0);
+                    ent[a][0] = if w > 0.0 && (acc[a] >= 0.0 || w * w >= 2.0 * -acc[a] * gap) {
+                        (top, 0, 1.0)
                     } else {
-                        per[a][0] = (Ok(n - 1), 1.0);
-                    }
+                        (0, (n - 1) * st, 1.0)
+                    };
                 } else if s < 0.0 {
                     let gap = (s + 0.5) * g.d[a];
-                    if w < 0.0 && (acc[a] <= 0.0 || w * w >= 2.0 * acc[a] * gap) {
-                        per[a][0] = (Err(Node::Exit), 1.0);
+                    ent[a][0] = if w < 0.0 && (acc[a] <= 0.0 || w * w >= 2.0 * acc[a] * gap) {
+                        (EXIT, 0, 1.0)
                     } else {
-                        per[a][0] = (Ok(0), 1.0);
-                    }
+                        (0, 0, 1.0)
+                    };
                 } else {
-                    per[a] = pair(s);
-                    cnt[a] = 2;
+                    pair(s, false);
                 }
-            }
-        }
-        // Per axis: (rank, offset, weight), rank 0 a cell (offset = index x stride),
-        // 1 an exit, 2 the barrier, 3 the switch; a combination's node is its highest
-        // rank (a barrier or switch crossing decides over an exit).
-        let stride = [g.n[1] * g.n[2] * g.n[3], g.n[2] * g.n[3], g.n[3], 1];
-        let mut ent = [[(0u8, 0usize, 0.0f64); 2]; 4];
-        for a in 0..4 {
-            for k in 0..cnt[a] {
-                let (node, w) = per[a][k];
-                ent[a][k] = match node {
-                    Ok(i) => (0, i * stride[a], w),
-                    Err(Node::Exit) => (1, 0, w),
-                    Err(Node::Barrier) => (2, 0, w),
-                    Err(_) => (3, 0, w),
-                };
             }
         }
         let node_of = |rank: u8, off: usize| match rank {
