@@ -293,20 +293,11 @@ definition = "over_swing"
     .unwrap()
 }
 
-/// Over-the-swing probability of Monte Carlo paths: max above `hi` or below `lo`, or
-/// left the domain.
-fn mc_over_swing(r: &fp_core::mc::McResult, band_deg: [f64; 2]) -> (f64, f64) {
-    let (lo, hi) = (band_deg[0].to_radians(), band_deg[1].to_radians());
-    let f = &r.functionals;
-    let n = f.theta_k_max.len() as f64;
-    let k = f
-        .theta_k_max
-        .iter()
-        .zip(&f.exit_time)
-        .filter(|(&m, e)| m > hi || m < lo || !e.is_nan())
-        .count() as f64;
-    let p = k / n;
-    (p, (p * (1.0 - p) / n).sqrt())
+/// The Monte Carlo's own over-the-swing probability (max above `hi` or below `lo`, or
+/// left the domain) and its standard error.
+fn mc_over_swing(p: &fp_core::problem::Problem, r: &fp_core::mc::McResult) -> (f64, f64) {
+    let mk = fp_core::mc::summarize(p, r).max_knee.unwrap();
+    (mk.probability_outside, mk.standard_error)
 }
 
 /// The knee-only problem's grid for the control: one hip cell (the hip is uncoupled).
@@ -338,11 +329,12 @@ fn closed_loop_monte_carlo_gives_the_predicted_risk_and_beats_every_constant_val
             policy,
         };
         let mc = monte_carlo_closed_loop(&p, &closed, 100_000, 3, 5, None).unwrap();
-        let (pm, se) = mc_over_swing(&mc, r.band_deg);
+        let (pm, se) = mc_over_swing(&p, &mc);
         let mut cfg = p.config.clone();
         cfg.model.knee.as_mut().unwrap().valve = Some(r.constant.valve);
-        let mcc = monte_carlo_with(&cfg.build(here).unwrap(), 100_000, 3, 5, None).unwrap();
-        let (pc, sec) = mc_over_swing(&mcc, r.band_deg);
+        let bp = cfg.build(here).unwrap();
+        let mcc = monte_carlo_with(&bp, 100_000, 3, 5, None).unwrap();
+        let (pc, sec) = mc_over_swing(&bp, &mcc);
         eprintln!(
             "constants {:?}: best u = {} predicted {:.4}, MC {pc:.4} +- {sec:.4}; \
              optimal feedback predicted {:.4} (DP {:.4}), closed-loop MC {pm:.4} +- {se:.4}; {:.1} s",
@@ -360,7 +352,7 @@ fn closed_loop_monte_carlo_gives_the_predicted_risk_and_beats_every_constant_val
         // Predicted against simulated: the scheme's discretization error at this grid
         // (it overstates both, by about the same).
         assert!((r.optimal.probability - pm).abs() < 0.015, "feedback: predicted {} vs MC {pm}", r.optimal.probability);
-        assert!((r.constant.probability - pc).abs() < 0.025, "constant: predicted {} vs MC {pc}", r.constant.probability);
+        assert!((r.constant.probability - pc).abs() < 0.016, "constant: predicted {} vs MC {pc}", r.constant.probability);
     });
 }
 

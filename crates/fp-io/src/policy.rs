@@ -50,7 +50,7 @@ pub fn write_outputs(
     let mut attrs = store_attrs(source, config, p);
     attrs.insert("control".into(), report.clone());
     let mut meta = policy_meta(sol);
-    meta["modes_meaning"] = if modes_of(sol) == 2 {
+    meta["modes_meaning"] = if sol.value.len() == 2 {
         json!(["the knee has reached the band's lower edge", "not yet"])
     } else {
         json!(["one mode: the band at t*"])
@@ -177,10 +177,6 @@ pub fn write_outputs(
     let mut rep = report;
     rep["policy"] = meta;
     write_json_atomic(&out.join("control.json"), &rep)
-}
-
-fn modes_of(sol: &ControlSolution) -> usize {
-    sol.value.len()
 }
 
 fn policy_meta(sol: &ControlSolution) -> Value {

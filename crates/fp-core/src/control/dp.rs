@@ -14,9 +14,10 @@
 //! bit of memory, whether `lo` has been reached: two value functions, `V_a` (reached:
 //! the barrier at `hi` is worth 1, the horizon 0) and `V_b` (not yet: the horizon is
 //! worth 1). Leaving the domain through any other face is worth 1 in both (the state
-//! has left what the model covers; the Monte Carlo counts such paths the same way). `V_b` lives on the knee cells below `lo` (a face of
-//! the grid); on the cells above it takes `V_a`'s values after every step, which is the
-//! switch of mode when a step carries the knee across `lo`.
+//! has left what the model covers; the Monte Carlo counts such paths the same way).
+//! `V_b` lives on the knee cells below `lo` (a face of the grid); on the cells above it
+//! takes `V_a`'s values after every step, which is the switch of mode when a step
+//! carries the knee across `lo`.
 
 use rayon::prelude::*;
 
@@ -120,21 +121,36 @@ impl<'a> Dp<'a> {
         }
     }
 
+    /// The cells at and above knee cell `k_lo` (where mode 1 is mode 0), as contiguous
+    /// runs of the C-order index: one per hip angle cell.
+    fn above_lo(&self) -> impl Iterator<Item = std::ops::Range<usize>> + '_ {
+        let g = &self.sl.grid;
+        let k_lo = match self.objective {
+            Objective::OverSwing { k_lo } => k_lo,
+            Objective::Terminal { .. } => g.n[1],
+        };
+        let plane = g.n[2] * g.n[3];
+        (0..g.n[0]).map(move |ih| {
+            let base = ih * g.n[1] * plane;
+            base + k_lo.min(g.n[1]) * plane..base + g.n[1] * plane
+        })
+    }
+
     /// Mode switch: mode 1 takes mode 0's values (or, forward, hands its mass to mode 0)
     /// on the knee cells at and above `k_lo`.
-    fn switch(&self, v: &mut [Vec<f64>], forward: bool) {
-        if let Objective::OverSwing { k_lo } = self.objective {
-            let g = &self.sl.grid;
-            let (a, b) = v.split_at_mut(1);
-            let (a, b) = (&mut a[0], &mut b[0]);
-            for c in 0..g.cells() {
-                if multi_index(g, c)[1] >= k_lo {
-                    if forward {
-                        a[c] += b[c];
-                        b[c] = 0.0;
-                    } else {
-                        b[c] = a[c];
-                    }
+    fn switch<T: Copy + std::ops::AddAssign + Default>(&self, v: &mut [Vec<T>], forward: bool) {
+        if v.len() < 2 {
+            return;
+        }
+        let (a, b) = v.split_at_mut(1);
+        let (a, b) = (&mut a[0], &mut b[0]);
+        for r in self.above_lo() {
+            for c in r {
+                if forward {
+                    a[c] += b[c];
+                    b[c] = T::default();
+                } else {
+                    b[c] = a[c];
                 }
             }
         }
@@ -190,15 +206,7 @@ impl<'a> Dp<'a> {
                 });
         }
         self.switch(out, false);
-        if let Objective::OverSwing { k_lo } = self.objective {
-            let g = &self.sl.grid;
-            let (a, b) = arg.split_at_mut(1);
-            for c in 0..g.cells() {
-                if multi_index(g, c)[1] >= k_lo {
-                    b[0][c] = a[0][c];
-                }
-            }
-        }
+        self.switch(arg, false);
     }
 
     /// The minimizing backward pass from the horizon to `t = 0`.
