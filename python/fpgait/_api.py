@@ -272,17 +272,24 @@ def monte_carlo(
     threads: int | None = None,
     out: str | os.PathLike | None = None,
     tables: Mapping[str, np.ndarray] | None = None,
-    substeps: int = 1,
+    substeps: int | None = None,
     policy: str | os.PathLike | None = None,
+    scheme: str = "weak2",
+    crossing: bool = True,
 ) -> MonteCarlo:
-    """Monte Carlo of the config's SDE (Euler–Maruyama with the config's `dt`, the same
-    drift and diffusion code as the solver; periodic angles wrapped, windows absorbing,
-    velocity walls reflecting). The same seed gives bitwise the same ensemble on any
-    thread count. With `out`, writes `mc.zarr` and `summary.json` as `fpgait mc` does.
-    `substeps` Euler–Maruyama steps are taken per solver step (path maxima and tail
-    probabilities need a finer step than the density: check them at 2–10). With `policy`
-    (an output directory of `control`, as `fpgait mc --policy`), the valve follows that
-    policy along each path: the closed loop."""
+    """Monte Carlo of the config's SDE (the same drift and diffusion code as the solver;
+    periodic angles wrapped, windows absorbing, velocity walls reflecting). The same seed
+    gives bitwise the same ensemble on any thread count. With `out`, writes `mc.zarr` and
+    `summary.json` as `fpgait mc` does.
+
+    `scheme`: "weak2" (Platen's weak order-2 scheme, the default) or "em"
+    (Euler–Maruyama). `substeps`: fixed steps per solver step (step = dt / substeps); with
+    `None` the step is halved until the time-step bias of every reported probability is
+    below a third of its standard error, and `.summary["step_control"]` records the levels
+    and bias bounds. `crossing`: the exit-time correction between steps (window crossings
+    and knee maxima inside a step). With `policy` (an output directory of `control`, as
+    `fpgait mc --policy`), the valve follows that policy along each path: the closed
+    loop."""
     prob = _problem(config, tables=tables)
     raw = prob._inner.monte_carlo(
         paths,
@@ -291,9 +298,13 @@ def monte_carlo(
         out=None if out is None else str(out),
         substeps=substeps,
         policy=None if policy is None else str(policy),
+        scheme=scheme,
+        crossing=crossing,
     )
-    ds = _dataset({**raw, "attrs": json.dumps({"method": "euler_maruyama", "paths": paths, "seed": seed})})
-    return MonteCarlo(ds, json.loads(raw["summary"]))
+    summary = json.loads(raw["summary"])
+    attrs = {"method": summary["method"], "scheme": summary["scheme"], "paths": paths, "seed": seed}
+    ds = _dataset({**raw, "attrs": json.dumps(attrs)})
+    return MonteCarlo(ds, summary)
 
 
 def peclet_plane(config, theta_h: float, theta_k: float = 0.0, /, *, tables=None) -> dict:

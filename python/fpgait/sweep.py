@@ -34,10 +34,11 @@ from .exceptions import ConfigError
 
 KINDS = ("solve", "mc", "risk")
 STATUS_PENDING, STATUS_DONE, STATUS_FAILED = 0, 1, 2
-#: Per-point results of each kind (all probabilities in [0, 1]).
+#: Per-point results of each kind (all probabilities in [0, 1]; `step_bias` is the Monte
+#: Carlo's time-step bias bound, NaN with a fixed `substeps`).
 RESULTS = {
     "solve": ("risk", "p_over_swing", "p_above", "p_below", "p_at_t_star", "knee_peak_median_deg"),
-    "mc": ("risk", "standard_error", "knee_peak_median_deg"),
+    "mc": ("risk", "standard_error", "step_bias", "knee_peak_median_deg"),
     "risk": ("risk", "p_above", "p_below"),
 }
 
@@ -134,13 +135,15 @@ def _run_point(cfg: dict, base_dir: str, kind: str, threads: int, opts: dict) ->
                 seed=int(opts.get("seed", 0)),
                 threads=threads,
                 out=None,
-                substeps=int(opts.get("substeps", 10)),
+                substeps=None if opts.get("substeps") is None else int(opts["substeps"]),
+                scheme=str(opts.get("scheme", "weak2")),
             )
             s = json.loads(raw["summary"])
             mk = s.get("max_knee") or {}
             return {
                 "risk": mk.get("probability_outside", math.nan),
                 "standard_error": mk.get("standard_error", math.nan),
+                "step_bias": mk.get("bias", math.nan),
                 "knee_peak_median_deg": max(s["quantiles"]["theta_k_deg"]["p50"]),
             }
         raw = inner.solve(threads=threads, progress=None, out=None, full_density=False)
@@ -222,8 +225,9 @@ def sweep(
         points). Default: a temporary directory.
     kind : "solve" (Fokker–Planck: the limit state's probability, over the swing when
         the config defines it so), "mc" (Monte Carlo: `options = {paths, seed,
-        substeps}`) or "risk" (the backward Kolmogorov map's probability of the initial
-        density: `options = {cells}`).
+        scheme, substeps}`; without `substeps` the step control chooses the step) or
+        "risk" (the backward Kolmogorov map's probability of the initial density:
+        `options = {cells}`).
     overrides : fixed overrides applied to every point (`{"grid.n": [20, 20, 20, 20]}`).
     threads_per_point : threads of each solve; default the cores over the LocalCluster's
         workers, and 1 on a cluster given by address or client (results are bitwise the
@@ -423,7 +427,8 @@ def risk_figure(ds, threshold: float, path: pathlib.Path, valve: str = "valve") 
 
 def load_sweep_file(path) -> dict:
     """A sweep file (TOML): `base`, `kind`, `[axes]`, optional `[set]` (fixed overrides),
-    `[options]` (of the kind: Monte Carlo `paths`, `seed`, `substeps`; risk `cells`),
+    `[options]` (of the kind: Monte Carlo `paths`, `seed`, `scheme`, `substeps` (absent: the
+    automatic step control); risk `cells`),
     `[check]` (`paths`, `seed`, `substeps` of the Monte Carlo check of the decision)."""
     p = pathlib.Path(path)
     if not p.exists():
@@ -488,7 +493,7 @@ def run_sweep_file(path, out, *, scheduler: str | None = None, workers: int | No
                 if a.name in item["at"]:
                     set_key(cfg, a.key, a.values[a.labels.index(item["at"][a.name])])
             r = _run_point(cfg, base_dir, "mc", os.cpu_count() or 1, check)
-            item["mc_check"] = {k: r.get(k) for k in ("risk", "standard_error", "error") if k in r}
+            item["mc_check"] = {k: r.get(k) for k in ("risk", "standard_error", "step_bias", "error") if k in r}
         report["decision"] = dec
         report["verdict"] = None
         try:

@@ -66,7 +66,8 @@ pub enum Command {
         #[arg(long, env = "FPGAIT_NUM_THREADS")]
         threads: Option<usize>,
     },
-    /// Monte Carlo (Euler–Maruyama) of the same SDE; write DIR/mc.zarr and DIR/summary.json.
+    /// Monte Carlo of the same SDE (weak order-2 scheme, step chosen automatically by its
+    /// bias estimate); write DIR/mc.zarr and DIR/summary.json.
     Mc {
         /// The TOML config.
         config: PathBuf,
@@ -76,10 +77,19 @@ pub enum Command {
         /// Seed of the counter-based random streams (same seed, same paths on any N).
         #[arg(long, default_value_t = 0)]
         seed: u64,
-        /// Euler–Maruyama steps per solver step (EM step = time.dt / substeps); path
-        /// maxima need a finer step than the density.
-        #[arg(long, default_value_t = 1)]
-        substeps: usize,
+        /// Time-stepping scheme: `weak2` (Platen's weak order-2 scheme) or `em`
+        /// (Euler–Maruyama, weak order 1).
+        #[arg(long, default_value = "weak2")]
+        scheme: String,
+        /// Fixed Monte Carlo steps per solver step (step = time.dt / substeps). Without it
+        /// the step is halved until the time-step bias of every reported probability is
+        /// below a third of its standard error.
+        #[arg(long)]
+        substeps: Option<usize>,
+        /// Turn off the exit-time correction between steps (window crossings and knee
+        /// maxima inside a step).
+        #[arg(long)]
+        no_crossing_correction: bool,
         /// Output directory (created if missing).
         #[arg(long)]
         out: PathBuf,

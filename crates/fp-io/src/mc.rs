@@ -28,7 +28,15 @@ pub fn write_outputs(
     let mut attrs = store_attrs(source, config, p);
     attrs.insert(
         "method".into(),
-        json!({"name": "euler_maruyama", "paths": paths, "seed": r.seed, "dt": r.dt}),
+        json!({
+            "name": r.options.scheme.method(),
+            "scheme": r.options.scheme,
+            "substeps": r.options.substeps,
+            "crossing_correction": r.options.crossing,
+            "paths": paths,
+            "seed": r.seed,
+            "dt": r.dt,
+        }),
     );
     let zpath = out.join("mc.zarr");
     let one = p.grid.dofs == fp_core::grid::Dofs::One;

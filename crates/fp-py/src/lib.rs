@@ -180,13 +180,15 @@ impl Problem_ {
         solve::solve(self, py, threads, progress, out, full_density)
     }
 
-    /// Monte Carlo (Euler–Maruyama) of the same SDE with `paths` paths from `seed`
-    /// (bitwise the same on any thread count). Returns a dict with `data` (histogram
-    /// densities on the FP grid, stacked over time, and per-path functionals), `coords`,
-    /// `summary` (JSON text). With `out`, writes `mc.zarr` and `summary.json` there as
-    /// `fpgait mc` does. The GIL is released while the paths run.
+    /// Monte Carlo of the same SDE with `paths` paths from `seed` (bitwise the same on any
+    /// thread count): `scheme` "weak2" or "em", `substeps` fixed steps per solver step or
+    /// `None` for the automatic step control, `crossing` the exit-time correction. Returns
+    /// a dict with `data` (histogram densities on the FP grid, stacked over time, and
+    /// per-path functionals), `coords`, `summary` (JSON text). With `out`, writes
+    /// `mc.zarr` and `summary.json` there as `fpgait mc` does. The GIL is released while
+    /// the paths run.
     #[allow(clippy::too_many_arguments)]
-    #[pyo3(signature = (paths, seed=0, threads=None, out=None, substeps=1, policy=None))]
+    #[pyo3(signature = (paths, seed=0, threads=None, out=None, substeps=None, policy=None, scheme="weak2", crossing=true))]
     fn monte_carlo(
         &self,
         py: Python<'_>,
@@ -194,10 +196,17 @@ impl Problem_ {
         seed: u64,
         threads: Option<usize>,
         out: Option<PathBuf>,
-        substeps: usize,
+        substeps: Option<usize>,
         policy: Option<PathBuf>,
+        scheme: &str,
+        crossing: bool,
     ) -> PyResult<Py<PyAny>> {
-        mc::monte_carlo(self, py, paths, seed, threads, out, substeps, policy)
+        let opts = mc::Stepping {
+            scheme,
+            substeps,
+            crossing,
+        };
+        mc::monte_carlo(self, py, paths, seed, threads, out, &opts, policy)
     }
 
     /// Spectral analysis of the discrete Kolmogorov operator (`fpgait spectrum`): returns

@@ -1,5 +1,5 @@
-//! `Problem.monte_carlo`: the Euler–Maruyama ensemble, histograms and per-path
-//! variables as NumPy arrays (and `mc.zarr` when asked).
+//! `Problem.monte_carlo`: the ensemble (weak2 or Euler–Maruyama, fixed step or step
+//! control), histograms and per-path variables as NumPy arrays (and `mc.zarr` when asked).
 
 use std::path::PathBuf;
 
@@ -12,6 +12,14 @@ use crate::errors::{to_py, FpErrorPy};
 use crate::util::{series_list, set_grid_coords, threads_or_default};
 use crate::Problem_;
 
+/// The stepping options of `Problem.monte_carlo`.
+pub(crate) struct Stepping<'a> {
+    pub(crate) scheme: &'a str,
+    /// `None`: automatic step control.
+    pub(crate) substeps: Option<usize>,
+    pub(crate) crossing: bool,
+}
+
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn monte_carlo(
     this: &Problem_,
@@ -20,10 +28,27 @@ pub(crate) fn monte_carlo(
     seed: u64,
     threads: Option<usize>,
     out: Option<PathBuf>,
-    substeps: usize,
+    stepping: &Stepping,
     policy: Option<PathBuf>,
 ) -> PyResult<Py<PyAny>> {
     let threads = threads_or_default(threads)?;
+    let scheme: fp_core::mc::McScheme = stepping.scheme.parse().map_err(|_| {
+        crate::errors::ConfigError::new_err(format!(
+            "scheme = {:?}: expected one of \"em\", \"weak2\"",
+            stepping.scheme
+        ))
+    })?;
+    if stepping.substeps == Some(0) {
+        return Err(crate::errors::ConfigError::new_err(
+            "substeps = 0: expected at least 1 Monte Carlo step per solver step, or None for \
+             the automatic step control",
+        ));
+    }
+    let opts = fp_core::mc::McOptions {
+        scheme,
+        substeps: stepping.substeps.unwrap_or(1),
+        crossing: stepping.crossing,
+    };
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()
@@ -39,26 +64,38 @@ pub(crate) fn monte_carlo(
             Some((lp, models))
         }
     };
-    let r = py
-        .detach(|| match &loaded {
-            None => fp_core::mc::monte_carlo_with(problem, paths, seed, substeps, Some(&pool)),
-            Some((lp, models)) => {
-                let closed = fp_core::mc::ClosedLoop {
-                    models,
-                    policy: lp.as_policy(),
-                };
-                fp_core::mc::monte_carlo_closed_loop(
+    let (r, control) = py
+        .detach(|| {
+            let closed = loaded.as_ref().map(|(lp, models)| fp_core::mc::ClosedLoop {
+                models,
+                policy: lp.as_policy(),
+            });
+            match stepping.substeps {
+                Some(_) => fp_core::mc::monte_carlo_opts(
                     problem,
-                    &closed,
+                    closed.as_ref(),
                     paths,
                     seed,
-                    substeps,
+                    &opts,
                     Some(&pool),
                 )
+                .map(|r| (r, None)),
+                None => fp_core::mc::monte_carlo_auto(
+                    problem,
+                    closed.as_ref(),
+                    paths,
+                    seed,
+                    &opts,
+                    Some(&pool),
+                )
+                .map(|(r, c)| (r, Some(c))),
             }
         })
         .map_err(|e| to_py(e, None))?;
     let mut summary = fp_core::mc::summarize(problem, &r);
+    if let Some(c) = &control {
+        c.attach(&mut summary);
+    }
     summary.policy = policy.as_ref().map(|d| d.display().to_string());
     if let Some(dir) = &out {
         fp_io::mc::write_outputs(dir, &this.source, &problem.config, problem, &r, &summary)

@@ -1,16 +1,17 @@
-//! The stepping kernel: Euler–Maruyama paths of one block, with the boundary treatment
-//! of the FP domain (periodic angles wrapped, windows absorbing with the exit time kept,
-//! velocity walls reflecting), counted into the block's histograms at the saved times.
+//! The stepping kernel: the paths of one block, with the boundary treatment of the FP
+//! domain (periodic angles wrapped, windows absorbing with the exit time kept, velocity
+//! walls reflecting), counted into the block's histograms at the saved times. The one-step
+//! maps live in [`super::scheme`]; this file owns the path loop, the boundaries and the
+//! per-path functionals.
 //!
-//! **Coloured noise** (`noise.kind = "colored"`): the force is `L(x) eta` with `L L^T = 2 D(x)`
-//! and `eta` a 2D Ornstein–Uhlenbeck process of correlation time `tau_c`,
-//! `d eta = -eta / tau_c dt + dW / tau_c` (stationary covariance `I / (2 tau_c)`, so the
-//! force's autocovariance is `(D / tau_c) exp(-|s| / tau_c)` and tends to white noise of
-//! diffusion `D` as `tau_c -> 0`). `eta` starts stationary and is advanced exactly,
-//! `eta <- rho eta + sqrt((1 - rho^2) / (2 tau_c)) z`, `rho = exp(-h / tau_c)`; the
-//! velocities take `omega += (a + L eta) h` (weak order 1; the step `h` should be a small
-//! fraction of `tau_c`). This is the SDE the telegraph equation approximates
-//! (docs/method.md, "Coloured noise").
+//! **Exit-time correction** (`crossing`): between two steps the angle is a `C^1` path
+//! (the noise enters the velocity), so a window edge or the knee maximum can be crossed
+//! inside a step that ends back inside. With the correction on, each step's angle path
+//! is taken as the cubic Hermite interpolant of its end values and end velocities — the
+//! conditional mean path of the integrated Brownian motion given both ends, exact for a
+//! constant acceleration — and its interior extrema are checked against the window edges
+//! (an exit at the interpolant's first crossing) and enter the path maxima
+//! (docs/method.md, "Monte Carlo").
 
 use crate::error::{FpError, Result};
 use crate::grid::{wrap_angle, Axis};
@@ -18,7 +19,24 @@ use crate::model::Model;
 use crate::problem::Problem;
 
 use super::histogram::BlockOut;
+use super::scheme::{Noise, Step};
 use super::streams::{normal_pair, path_rng};
+use super::McScheme;
+
+/// How a block is stepped.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct Stepping {
+    pub(super) scheme: McScheme,
+    /// Steps per solver step.
+    pub(super) substeps: usize,
+    /// Random draws of the fine step consumed per step: `1` normally, `c > 1` for the
+    /// coupled coarse run of step control (its Brownian increments are the sums of `c`
+    /// fine ones, so the two runs share their random numbers).
+    pub(super) coarsen: usize,
+    pub(super) crossing: bool,
+    /// Keep each path's knee angle at every saved time (NaN once it has left).
+    pub(super) record_knee: bool,
+}
 
 /// Reflect `w` into `[lo, hi]`.
 #[inline]
@@ -35,12 +53,93 @@ fn reflect(mut w: f64, lo: f64, hi: f64) -> f64 {
     w.clamp(lo, hi)
 }
 
+/// The cubic Hermite interpolant on one step, `p(s)` for `s` in `[0, 1]`, from the end
+/// values `t0, t1` and the end slopes `m0 = h omega_0`, `m1 = h omega_1`.
+#[derive(Clone, Copy)]
+struct Hermite {
+    c: [f64; 4],
+}
+
+impl Hermite {
+    fn new(t0: f64, t1: f64, m0: f64, m1: f64) -> Self {
+        let d = t1 - t0;
+        Hermite {
+            c: [t0, m0, 3.0 * d - 2.0 * m0 - m1, m0 + m1 - 2.0 * d],
+        }
+    }
+
+    #[inline]
+    fn at(&self, s: f64) -> f64 {
+        let c = &self.c;
+        c[0] + s * (c[1] + s * (c[2] + s * c[3]))
+    }
+
+    /// The interior stationary points in `(0, 1)` (at most two).
+    fn stationary(&self) -> [Option<f64>; 2] {
+        let (a, b, c) = (3.0 * self.c[3], 2.0 * self.c[2], self.c[1]);
+        let inside = |s: f64| if s > 0.0 && s < 1.0 { Some(s) } else { None };
+        if a.abs() < 1e-14 * (b.abs() + c.abs()) {
+            if b == 0.0 {
+                return [None, None];
+            }
+            return [inside(-c / b), None];
+        }
+        let disc = b * b - 4.0 * a * c;
+        if disc < 0.0 {
+            return [None, None];
+        }
+        // Numerically stable roots of a s^2 + b s + c.
+        let q = -0.5 * (b + b.signum() * disc.sqrt());
+        let r1 = q / a;
+        let r2 = if q != 0.0 { c / q } else { r1 };
+        [inside(r1), inside(r2)]
+    }
+
+    /// The interior maximum above `floor` (value, s), if any.
+    fn max_above(&self, floor: f64) -> Option<(f64, f64)> {
+        let mut best: Option<(f64, f64)> = None;
+        for s in self.stationary().into_iter().flatten() {
+            let v = self.at(s);
+            if v > best.map_or(floor, |b| b.0) {
+                best = Some((v, s));
+            }
+        }
+        best
+    }
+
+    /// The first `s` in `(0, 1]` where the interpolant leaves `[lo, hi)`, given `p(0)`
+    /// inside and either an interior extremum or `p(1)` outside: bisection to 1e-6.
+    fn first_exit(&self, lo: f64, hi: f64) -> Option<f64> {
+        let out = |v: f64| v < lo || v >= hi;
+        let mut first: Option<f64> = None;
+        for s in self.stationary().into_iter().flatten() {
+            if out(self.at(s)) && first.is_none_or(|f| s < f) {
+                first = Some(s);
+            }
+        }
+        if first.is_none() && out(self.at(1.0)) {
+            first = Some(1.0);
+        }
+        let mut b = first?;
+        let mut a = 0.0;
+        for _ in 0..20 {
+            let m = 0.5 * (a + b);
+            if out(self.at(m)) {
+                b = m;
+            } else {
+                a = m;
+            }
+        }
+        Some(b)
+    }
+}
+
 pub(super) fn run_block(
     problem: &Problem,
     closed: Option<&super::ClosedLoop>,
     range: std::ops::Range<usize>,
     seed: u64,
-    substeps: usize,
+    how: Stepping,
 ) -> Result<BlockOut> {
     let grid = &problem.grid;
     let model: &dyn Model = &*problem.model;
@@ -49,33 +148,34 @@ pub(super) fn run_block(
     let n_frames = schedule.times().len();
     let mut out = BlockOut::new(grid, n_frames);
     let two = grid.n[1] > 1;
+    let substeps = how.substeps;
     let dt = problem.dt / substeps as f64;
-    let sq = dt.sqrt();
     let (wlo, whi) = (
         [grid.lo[2], grid.lo[3]],
         [grid.hi(Axis::OmegaH), grid.hi(Axis::OmegaK)],
     );
-    let inside_angle = |x: f64, a: usize| -> bool {
-        grid.periodic[a]
-            || (x >= grid.lo[a] && x < grid.hi(if a == 0 { Axis::ThetaH } else { Axis::ThetaK }))
+    let (alo, ahi) = (
+        [grid.lo[0], grid.lo[1]],
+        [grid.hi(Axis::ThetaH), grid.hi(Axis::ThetaK)],
+    );
+    let windowed = [!grid.periodic[0], two && !grid.periodic[1]];
+    let inside_angle = |x: f64, a: usize| -> bool { !windowed[a] || (x >= alo[a] && x < ahi[a]) };
+    let noise = Noise::new(problem.telegraph.map(|(tau, _)| tau), dt, how.coarsen);
+    let stepper = Step {
+        scheme: how.scheme,
+        dt,
+        two,
+        varies: model.diffusion_varies_with_velocity(),
+        periodic: [grid.periodic[0], grid.periodic[1]],
     };
-    // Coloured noise: (rho, the stationary std of eta, the innovation std) per step.
-    let ou = problem.telegraph.map(|(tau, _)| {
-        let rho = (-dt / tau).exp();
-        let var = 0.5 / tau;
-        (rho, var.sqrt(), (var * (1.0 - rho * rho)).sqrt())
-    });
+    let knee = if two { 1 } else { 0 };
     for path in range {
         let mut rng = path_rng(seed, path);
         let mut x = [0.0f64; 4];
         let (z0, z1) = normal_pair(&mut rng);
         let (z2, z3) = normal_pair(&mut rng);
         let z = [z0, z1, z2, z3];
-        let mut eta = [0.0f64; 2];
-        if let Some((_, s0, _)) = ou {
-            let (e0, e1) = normal_pair(&mut rng);
-            eta = [s0 * e0, s0 * e1];
-        }
+        let mut eta = noise.initial(&mut rng);
         for a in 0..4 {
             if grid.n[a] > 1 {
                 x[a] = problem.initial_mean[a] + problem.initial_std[a] * z[a];
@@ -93,84 +193,97 @@ pub(super) fn run_block(
         }
         let mut alive = inside_angle(x[0], 0) && (!two || inside_angle(x[1], 1));
         let mut exit_time = if alive { f64::NAN } else { 0.0 };
-        let knee = if two { 1 } else { 0 };
         let (mut kmax, mut tk) = (x[knee], 0.0);
         let (mut hmax, mut th) = (x[0], 0.0);
         let mut frame = 0;
-        if alive {
-            out.record(grid, frame, &x);
-        }
+        let record = |out: &mut BlockOut, frame: usize, x: &[f64; 4], alive: bool| {
+            if alive {
+                out.record(grid, frame, x);
+            }
+            if how.record_knee {
+                out.func
+                    .knee_frames
+                    .push(if alive { x[knee] as f32 } else { f32::NAN });
+            }
+        };
+        record(&mut out, frame, &x, alive);
         frame += 1;
         for k in 1..=n_steps {
             for sub in 0..substeps {
                 let step = (k - 1) * substeps + sub + 1;
-                if alive {
-                    let m: &dyn Model = match closed {
-                        None => model,
-                        Some(c) => {
-                            let t0 = (step - 1) as f64 * dt;
-                            &*c.models[c.policy.valve_index(t0, &x, kmax)]
-                        }
-                    };
-                    let a = m.accel(x);
-                    let d = m.diffusion(x);
-                    if !(a[0].is_finite() && a[1].is_finite()) {
-                        return Err(FpError::NonFinitePath {
-                            path,
-                            t: step as f64 * dt,
-                            state: x,
-                        });
+                if !alive {
+                    continue;
+                }
+                let t0 = (step - 1) as f64 * dt;
+                let m: &dyn Model = match closed {
+                    None => model,
+                    Some(c) => &*c.models[c.policy.valve_index(t0, &x, kmax)],
+                };
+                let draws = noise.draw(&mut rng, stepper.needs_sign());
+                let x0 = x;
+                let Some(x1) = stepper.advance(m, &x0, &mut eta, &noise, &draws) else {
+                    return Err(FpError::NonFinitePath {
+                        path,
+                        t: step as f64 * dt,
+                        state: x0,
+                    });
+                };
+                x = x1;
+                // Unwrapped angle ends of the step, for the crossing check.
+                let ends = [x[0], x[1]];
+                for a in 0..2 {
+                    if grid.n[a] > 1 && grid.periodic[a] {
+                        x[a] = wrap_angle(x[a]);
                     }
-                    // Cholesky factor of 2 D (velocity block).
-                    let l11 = (2.0 * d.d33).max(0.0).sqrt();
-                    let l21 = if l11 > 0.0 { 2.0 * d.d34 / l11 } else { 0.0 };
-                    let l22 = (2.0 * d.d44 - l21 * l21).max(0.0).sqrt();
-                    let (n1, n2) = normal_pair(&mut rng);
-                    // The noise increments: white `L sqrt(h) z`, or coloured `L eta h`
-                    // (eta then advanced exactly by its own normals `z`).
-                    let (f1, f2) = match ou {
-                        None => (sq * l11 * n1, sq * (l21 * n1 + l22 * n2)),
-                        Some((rho, _, s1)) => {
-                            let f = (dt * l11 * eta[0], dt * (l21 * eta[0] + l22 * eta[1]));
-                            eta = [rho * eta[0] + s1 * n1, rho * eta[1] + s1 * n2];
-                            f
-                        }
-                    };
-                    let w = [x[2], x[3]];
-                    x[0] += w[0] * dt;
-                    x[2] += a[0] * dt + f1;
-                    if two {
-                        x[1] += w[1] * dt;
-                        x[3] += a[1] * dt + f2;
+                    if grid.n[2 + a] > 1 {
+                        x[2 + a] = reflect(x[2 + a], wlo[a], whi[a]);
                     }
-                    for a in 0..2 {
-                        if grid.n[a] > 1 && grid.periodic[a] {
-                            x[a] = wrap_angle(x[a]);
-                        }
-                        if grid.n[2 + a] > 1 {
-                            x[2 + a] = reflect(x[2 + a], wlo[a], whi[a]);
+                }
+                let t = step as f64 * dt;
+                let n_ang = if two { 2 } else { 1 };
+                let cubic = |a: usize| Hermite::new(x0[a], ends[a], dt * x0[2 + a], dt * x[2 + a]);
+                if how.crossing {
+                    let mut first: Option<f64> = None;
+                    for a in 0..n_ang {
+                        if windowed[a] {
+                            if let Some(s) = cubic(a).first_exit(alo[a], ahi[a]) {
+                                first = Some(first.map_or(s, |f: f64| f.min(s)));
+                            }
                         }
                     }
-                    let t = step as f64 * dt;
-                    if !(inside_angle(x[0], 0) && (!two || inside_angle(x[1], 1))) {
+                    if let Some(s) = first {
                         alive = false;
-                        exit_time = t;
-                    } else {
-                        if x[knee] > kmax {
-                            kmax = x[knee];
-                            tk = t;
-                        }
-                        if x[0] > hmax {
-                            hmax = x[0];
-                            th = t;
-                        }
+                        exit_time = t0 + s * dt;
+                        continue;
                     }
+                    if let Some((v, s)) = cubic(knee).max_above(kmax) {
+                        kmax = v;
+                        tk = t0 + s * dt;
+                    }
+                    if knee != 0 {
+                        if let Some((v, s)) = cubic(0).max_above(hmax) {
+                            hmax = v;
+                            th = t0 + s * dt;
+                        }
+                    } else {
+                        (hmax, th) = (kmax, tk);
+                    }
+                } else if !(inside_angle(x[0], 0) && (!two || inside_angle(x[1], 1))) {
+                    alive = false;
+                    exit_time = t;
+                    continue;
+                }
+                if x[knee] > kmax {
+                    kmax = x[knee];
+                    tk = t;
+                }
+                if x[0] > hmax {
+                    hmax = x[0];
+                    th = t;
                 }
             }
             if schedule.saves(k) {
-                if alive {
-                    out.record(grid, frame, &x);
-                }
+                record(&mut out, frame, &x, alive);
                 frame += 1;
             }
         }

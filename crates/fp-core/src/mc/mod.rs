@@ -1,14 +1,16 @@
-//! Monte Carlo: an Euler–Maruyama ensemble of exactly the SDE the Fokker–Planck solver
-//! takes (docs/method.md, "Exact answers"), as the independent check of the density and as
-//! the source of path functionals (the maximum knee angle over the swing) that a density at
+//! Monte Carlo: an ensemble of exactly the SDE the Fokker–Planck solver takes
+//! (docs/method.md, "Monte Carlo"), as the independent check of the density and as the
+//! source of path functionals (the maximum knee angle over the swing) that a density at
 //! fixed times cannot give.
 //!
 //! **SDE.** `d theta = omega dt`, `d omega = a(x) dt + b(x) dW` with `b b^T = 2 D(x)`
 //! (velocity block), the drift and diffusion evaluated by the same [`Model`] code the
-//! solver uses. **Scheme.** Euler–Maruyama with the solver's `dt` (or `dt / substeps`,
-//! [`monte_carlo_with`]):
-//! `theta += omega dt`, `omega += a dt + L sqrt(dt) z`, `L` the Cholesky factor of `2 D`,
-//! `z` standard normal by Marsaglia's polar method (weak order 1). With
+//! solver uses. **Schemes** ([`McScheme`], the one-step maps in `scheme`): Euler–Maruyama
+//! (`em`, weak order 1) and Platen's weak order-2 scheme (`weak2`), with the solver's `dt`
+//! divided by `substeps`; `L` the Cholesky factor of `2 D`, `z` standard normal by
+//! Marsaglia's polar method. [`monte_carlo_auto`] chooses the step: it halves it until the
+//! time-step bias of every reported probability, estimated from two step sizes with common
+//! random numbers, is below a third of its standard error (`step_control`). With
 //! `noise.kind = "colored"` the force is `b(x) eta` with `eta` an Ornstein–Uhlenbeck
 //! process of correlation time `tau_c` (the physical coloured-noise SDE whose density the
 //! telegraph equation approximates; see `kernel`), so the Monte Carlo and the telegraph
@@ -16,7 +18,8 @@
 //!
 //! **Boundaries, matching the FP domain.** Periodic angles are wrapped to `[-pi, pi)`; a
 //! path that leaves an angle window is absorbed there (its exit time recorded), which is
-//! what the window's outflow edge does to the density. Velocities are reflected at the
+//! what the window's outflow edge does to the density; with the crossing correction a
+//! crossing inside a step counts too (`kernel`). Velocities are reflected at the
 //! domain walls (`omega -> 2 hi - omega`), the path-wise counterpart of the zero-flux walls.
 //!
 //! **Reproducibility.** Path `i` draws its normals from ChaCha8 stream `i` of the seed
@@ -37,6 +40,8 @@ use crate::problem::Problem;
 
 mod histogram;
 mod kernel;
+mod scheme;
+mod step_control;
 mod streams;
 mod summary;
 
@@ -44,8 +49,84 @@ use std::sync::Arc;
 
 use crate::model::Model;
 use histogram::BlockOut;
-use kernel::run_block;
+use kernel::{run_block, Stepping};
+pub use step_control::{
+    monte_carlo_auto, monte_carlo_coupled, ProbabilityCheck, StepControl, StepLevel, MAX_SUBSTEPS,
+};
 pub use summary::{sample_quantile, summarize, MaxKneeResult, McSummary, McTiming};
+
+/// The time-stepping scheme of the ensemble.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub enum McScheme {
+    /// Euler–Maruyama, weak order 1.
+    #[serde(rename = "em")]
+    EulerMaruyama,
+    /// Platen's explicit weak order-2 scheme (stochastic Heun for velocity-independent
+    /// diffusion).
+    #[serde(rename = "weak2")]
+    Weak2,
+}
+
+impl McScheme {
+    /// The weak order `p` (the step-control rule uses the conservative `p = 1` bound).
+    pub fn weak_order(self) -> u32 {
+        match self {
+            McScheme::EulerMaruyama => 1,
+            McScheme::Weak2 => 2,
+        }
+    }
+
+    /// The `summary.json` `method` name.
+    pub fn method(self) -> &'static str {
+        match self {
+            McScheme::EulerMaruyama => "euler_maruyama",
+            McScheme::Weak2 => "platen_weak2",
+        }
+    }
+}
+
+impl std::str::FromStr for McScheme {
+    type Err = FpError;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "em" | "euler_maruyama" => Ok(McScheme::EulerMaruyama),
+            "weak2" => Ok(McScheme::Weak2),
+            _ => Err(FpError::config("--scheme", s, "one of em, weak2")),
+        }
+    }
+}
+
+/// How the ensemble is stepped.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct McOptions {
+    pub scheme: McScheme,
+    /// Steps per solver step (the step is `dt / substeps`).
+    pub substeps: usize,
+    /// The exit-time correction between steps (the cubic Hermite path of each step is
+    /// checked against the window edges and enters the path maxima).
+    pub crossing: bool,
+}
+
+impl McOptions {
+    /// The default of `fpgait mc`: weak2 with the crossing correction at `substeps`.
+    pub fn weak2(substeps: usize) -> Self {
+        McOptions {
+            scheme: McScheme::Weak2,
+            substeps,
+            crossing: true,
+        }
+    }
+
+    /// Plain Euler–Maruyama at `substeps`, no crossing correction
+    /// ([`monte_carlo_with`]).
+    pub fn em(substeps: usize) -> Self {
+        McOptions {
+            scheme: McScheme::EulerMaruyama,
+            substeps,
+            crossing: false,
+        }
+    }
+}
 
 /// Paths per work unit (fixed, so the reduction order does not depend on threads).
 const BLOCK: usize = 2048;
@@ -78,6 +159,10 @@ pub struct PathFunctionals {
     pub t_theta_h_max: Vec<f64>,
     /// Time the path left an angle window (s), NaN if it never did.
     pub exit_time: Vec<f64>,
+    /// Step control only: each path's knee angle at every saved time, path-major (NaN
+    /// once the path has left).
+    #[serde(skip)]
+    pub knee_frames: Vec<f32>,
 }
 
 /// The ensemble's result.
@@ -85,7 +170,9 @@ pub struct PathFunctionals {
 pub struct McResult {
     pub paths: usize,
     pub seed: u64,
+    /// The Monte Carlo step (the solver's `dt / substeps`).
     pub dt: f64,
+    pub options: McOptions,
     pub frames: Vec<McFrame>,
     pub functionals: PathFunctionals,
     pub wall_s: f64,
@@ -146,17 +233,40 @@ pub fn monte_carlo_with(
     substeps: usize,
     pool: Option<&rayon::ThreadPool>,
 ) -> Result<McResult> {
+    monte_carlo_opts(problem, None, paths, seed, &McOptions::em(substeps), pool)
+}
+
+/// The ensemble with the scheme, step and crossing correction of `opts`, open loop
+/// (`closed = None`) or with the valve chosen along each path by a policy.
+///
+/// # Errors
+/// As [`monte_carlo`]; `substeps = 0` is refused.
+pub fn monte_carlo_opts(
+    problem: &Problem,
+    closed: Option<&ClosedLoop>,
+    paths: usize,
+    seed: u64,
+    opts: &McOptions,
+    pool: Option<&rayon::ThreadPool>,
+) -> Result<McResult> {
     if paths == 0 {
         return Err(FpError::config("--paths", 0, "at least 1 path"));
     }
-    if substeps == 0 {
+    if opts.substeps == 0 {
         return Err(FpError::config(
             "--substeps",
             0,
-            "at least 1 Euler-Maruyama step per solver step",
+            "at least 1 Monte Carlo step per solver step",
         ));
     }
-    monte_carlo_impl(problem, None, paths, seed, substeps, pool)
+    let how = Stepping {
+        scheme: opts.scheme,
+        substeps: opts.substeps,
+        coarsen: 1,
+        crossing: opts.crossing,
+        record_knee: false,
+    };
+    monte_carlo_impl(problem, closed, paths, seed, how, *opts, pool)
 }
 
 /// As [`monte_carlo_with`], with the valve chosen along each path by `closed.policy`
@@ -169,21 +279,28 @@ pub fn monte_carlo_closed_loop(
     substeps: usize,
     pool: Option<&rayon::ThreadPool>,
 ) -> Result<McResult> {
-    if paths == 0 || substeps == 0 {
-        return monte_carlo_with(problem, paths, seed, substeps, pool);
-    }
-    monte_carlo_impl(problem, Some(closed), paths, seed, substeps, pool)
+    monte_carlo_opts(
+        problem,
+        Some(closed),
+        paths,
+        seed,
+        &McOptions::em(substeps),
+        pool,
+    )
 }
 
+/// The ensemble stepped as `how`; `options` is what the result reports (the fine
+/// run's options for a coupled coarse run).
 fn monte_carlo_impl(
     problem: &Problem,
     closed: Option<&ClosedLoop>,
     paths: usize,
     seed: u64,
-    substeps: usize,
+    how: Stepping,
+    options: McOptions,
     pool: Option<&rayon::ThreadPool>,
 ) -> Result<McResult> {
-    let run = || run_blocks(problem, closed, paths, seed, substeps);
+    let run = || run_blocks(problem, closed, paths, seed, how);
     let start = Instant::now();
     let (blocks, threads) = match pool {
         Some(p) => (p.install(run), p.current_num_threads()),
@@ -241,11 +358,13 @@ fn monte_carlo_impl(
         functionals.theta_h_max.extend(b.func.theta_h_max);
         functionals.t_theta_h_max.extend(b.func.t_theta_h_max);
         functionals.exit_time.extend(b.func.exit_time);
+        functionals.knee_frames.extend(b.func.knee_frames);
     }
     Ok(McResult {
         paths,
         seed,
-        dt: problem.dt / substeps as f64,
+        dt: problem.dt / how.substeps as f64,
+        options,
         frames,
         functionals,
         wall_s,
@@ -258,7 +377,7 @@ fn run_blocks(
     closed: Option<&ClosedLoop>,
     paths: usize,
     seed: u64,
-    substeps: usize,
+    how: Stepping,
 ) -> Vec<Result<BlockOut>> {
     let n_blocks = paths.div_ceil(BLOCK);
     (0..n_blocks)
@@ -266,7 +385,7 @@ fn run_blocks(
         .map(|b| {
             let lo = b * BLOCK;
             let hi = (lo + BLOCK).min(paths);
-            run_block(problem, closed, lo..hi, seed, substeps)
+            run_block(problem, closed, lo..hi, seed, how)
         })
         .collect()
 }

@@ -22,6 +22,9 @@ pub struct MaxKneeResult {
     pub standard_error: f64,
     pub threshold: f64,
     pub reached: bool,
+    /// The time-step bias bound of `probability_outside` from the step control.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub bias: Option<f64>,
 }
 
 impl MaxKneeResult {
@@ -33,10 +36,16 @@ impl MaxKneeResult {
                 "max knee outside {}-{} deg",
                 self.band_deg[0], self.band_deg[1]
             ),
-            &format!(
-                "{:.4} +- {:.4}",
-                self.probability_outside, self.standard_error
-            ),
+            &match self.bias {
+                None => format!(
+                    "{:.4} +- {:.4}",
+                    self.probability_outside, self.standard_error
+                ),
+                Some(b) => format!(
+                    "{:.4} +- {:.4} (step bias <= {:.4})",
+                    self.probability_outside, self.standard_error, b
+                ),
+            },
             self.threshold,
         )
     }
@@ -48,6 +57,12 @@ pub struct McSummary {
     pub version: String,
     pub model: String,
     pub method: &'static str,
+    /// `em` or `weak2`.
+    pub scheme: super::McScheme,
+    /// Monte Carlo steps per solver step (`dt` below is the solver's `dt / substeps`).
+    pub substeps: usize,
+    /// Whether the exit-time (crossing) correction was on.
+    pub crossing_correction: bool,
     pub paths: usize,
     pub seed: u64,
     pub dt: f64,
@@ -63,6 +78,9 @@ pub struct McSummary {
     /// Closed loop: the control directory whose policy the valve followed.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub policy: Option<String>,
+    /// Automatic step control: the levels tried and the bias bounds of the result.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub step_control: Option<super::StepControl>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -135,6 +153,7 @@ pub fn summarize(problem: &Problem, r: &McResult) -> McSummary {
                 standard_error: (out * (1.0 - out) / r.paths as f64).sqrt(),
                 threshold: ls.threshold,
                 reached: out > ls.threshold,
+                bias: None,
             };
             (Some(res), Some(mk))
         }
@@ -143,7 +162,10 @@ pub fn summarize(problem: &Problem, r: &McResult) -> McSummary {
     McSummary {
         version: crate::VERSION.to_string(),
         model: problem.model.name().to_string(),
-        method: "euler_maruyama",
+        method: r.options.scheme.method(),
+        scheme: r.options.scheme,
+        substeps: r.options.substeps,
+        crossing_correction: r.options.crossing,
         paths: r.paths,
         seed: r.seed,
         dt: r.dt,
@@ -164,5 +186,6 @@ pub fn summarize(problem: &Problem, r: &McResult) -> McSummary {
         },
         threads: r.threads,
         policy: None,
+        step_control: None,
     }
 }
