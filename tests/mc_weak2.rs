@@ -70,7 +70,21 @@ fn knee(
     t_end: f64,
     dt: f64,
 ) -> Problem {
-    build(&format!(
+    build(&knee_toml(k, g, d44, window, mean, std, t_end, dt))
+}
+
+#[allow(clippy::too_many_arguments)]
+fn knee_toml(
+    k: f64,
+    g: f64,
+    d44: f64,
+    window: [f64; 2],
+    mean: [f64; 2],
+    std: [f64; 2],
+    t_end: f64,
+    dt: f64,
+) -> String {
+    format!(
         r#"
 [grid]
 n = [3, 16, 3, 16]
@@ -94,7 +108,7 @@ dt = {dt}
 save_every = {t_end}
 "#,
         mean[0], mean[1], std[0], std[1]
-    ))
+    )
 }
 
 /// Final mean and variance of the four coordinates.
@@ -213,4 +227,209 @@ fn coupled_runs_share_their_brownian_increments() {
         let plain = monte_carlo_opts(&p, None, 4096, 5, &o, None).unwrap();
         assert_eq!(plain.functionals.theta_k_max, fine.functionals.theta_k_max);
     }
+}
+
+fn exit_fraction(r: &McResult) -> f64 {
+    r.functionals
+        .exit_time
+        .iter()
+        .filter(|e| !e.is_nan())
+        .count() as f64
+        / r.paths as f64
+}
+
+fn run(p: &Problem, scheme: McScheme, substeps: usize, crossing: bool, paths: usize) -> McResult {
+    let o = McOptions {
+        scheme,
+        substeps,
+        crossing,
+    };
+    monte_carlo_opts(p, None, paths, 3, &o, Some(&pool(2))).unwrap()
+}
+
+/// A noiseless oscillator path `theta_k = 0.3 sin 2t` (closed form): its peak 0.3 at
+/// `t = pi/4` falls midway between two weak2 steps (`h = (pi/4) / 15.5`), and a window
+/// edge at `0.2` is crossed at `t = asin(2/3) / 2`.
+///
+/// * With the crossing correction the recorded maximum is the peak to the scheme's error
+///   (6e-5 at this step), and a window edge 1.8e-4 below the peak is crossed: exit
+///   probability 1, the exact answer. Without it the discrete maximum misses the peak by
+///   `0.3 (1 - cos(h))`, and the same edge is never crossed: probability 0.
+/// * The exit time through `0.2`: without the correction the end of the step, half a step
+///   late for either scheme. With it the interpolant's crossing: within 3 % of a step of
+///   the exact time for weak2; for Euler–Maruyama within its own first-order path error
+///   (0.32 steps measured).
+#[test]
+fn crossing_correction_against_the_noiseless_oscillator() {
+    let h = std::f64::consts::FRAC_PI_4 / 15.5;
+    let path = |window: [f64; 2], dt: f64| {
+        let t_end = dt * (1.2 / dt).round();
+        knee(4.0, 0.0, 1e-14, window, [0.0, 0.6], [1e-9, 1e-9], t_end, dt)
+    };
+    let peak = |r: &McResult| r.functionals.theta_k_max[0];
+    let wide = path([-1.0, 1.0], h);
+    let (with, without) = (
+        run(&wide, McScheme::Weak2, 1, true, 64),
+        run(&wide, McScheme::Weak2, 1, false, 64),
+    );
+    let miss = 0.3 * (1.0 - h.cos());
+    eprintln!(
+        "peak 0.3: with correction {:.6}, without {:.6} (closed-form miss {miss:.2e})",
+        peak(&with),
+        peak(&without)
+    );
+    assert!((peak(&with) - 0.3).abs() < 1e-4, "{}", peak(&with));
+    // The scheme's phase error (2.6e-3 rad here) moves its peak off the midpoint a little.
+    let seen = peak(&with) - peak(&without);
+    assert!((seen - miss).abs() < 0.15 * miss, "{seen} vs {miss}");
+    let edge = 0.3 - 1.8e-4;
+    let narrow = path([-1.0, edge], h);
+    assert_eq!(
+        exit_fraction(&run(&narrow, McScheme::Weak2, 1, true, 64)),
+        1.0
+    );
+    assert_eq!(
+        exit_fraction(&run(&narrow, McScheme::Weak2, 1, false, 64)),
+        0.0
+    );
+    // Exit time through 0.2, at a step that puts the crossing mid-step.
+    let t_exact = (2.0f64 / 3.0).asin() / 2.0;
+    for (scheme, dt, tol) in [
+        (McScheme::Weak2, t_exact / 7.5, 0.03),
+        (McScheme::EulerMaruyama, t_exact / 60.5, 0.4),
+    ] {
+        let p = path([-1.0, 0.2], dt);
+        let t = |c: bool| run(&p, scheme, 1, c, 64).functionals.exit_time[0];
+        let (tc, tn) = (t(true), t(false));
+        eprintln!("{scheme:?} exit time: exact {t_exact:.5}, corrected {tc:.5}, step end {tn:.5} (h = {dt:.4})");
+        assert!((tc - t_exact).abs() < tol * dt, "{tc} vs {t_exact}");
+        assert!(
+            (tn - t_exact - 0.5 * dt).abs() < 0.05 * dt,
+            "{tn} vs {t_exact}"
+        );
+    }
+}
+
+/// A damped knee oscillator with noise, window edge at the median of the maximum knee
+/// angle: the exit probability by the end. The correction only adds exits (path by path,
+/// on the same random numbers) for either scheme, and at the coarse step it moves weak2
+/// toward the reference (weak2 with the correction at a sixteenth of the step).
+#[test]
+fn crossing_correction_with_noise() {
+    let knee_at = |hi: f64| {
+        knee(
+            4.0,
+            1.0,
+            0.02,
+            [-1.0, hi],
+            [0.0, 0.6],
+            [0.02, 0.05],
+            1.5,
+            0.1,
+        )
+    };
+    let (n, edge) = (200_000, 0.2183);
+    let p = knee_at(edge);
+    let reference = exit_fraction(&run(&p, McScheme::Weak2, 16, true, n));
+    for scheme in [McScheme::EulerMaruyama, McScheme::Weak2] {
+        let (a, b) = (run(&p, scheme, 1, false, n), run(&p, scheme, 1, true, n));
+        let more = a
+            .functionals
+            .exit_time
+            .iter()
+            .zip(&b.functionals.exit_time)
+            .all(|(u, c)| u.is_nan() || (!c.is_nan() && c <= u));
+        assert!(
+            more,
+            "{scheme:?}: the correction lost an exit or delayed one"
+        );
+        let (pa, pb) = (exit_fraction(&a), exit_fraction(&b));
+        eprintln!("{scheme:?} h = 0.1: P(exit) {pa:.4} without, {pb:.4} with the correction; reference {reference:.4}");
+        assert!(pb > pa);
+        if scheme == McScheme::Weak2 {
+            assert!((pb - reference).abs() < (pa - reference).abs());
+        }
+    }
+}
+
+/// The step control on the noisy knee oscillator with a limit state (band 6–12 deg):
+/// every level but the accepted one fails the rule for some probability, the accepted
+/// one meets it for all (bias bound plus its standard error at most a third of the
+/// standard error), the result is the accepted level's fine run bitwise, and the whole
+/// control is the same on 1 and 2 threads. weak2 converges; Euler–Maruyama needs a finer
+/// step (here it is still refining at dt/64, where the control stops and says so).
+#[test]
+fn step_control_meets_its_rule() {
+    let mut toml = knee_toml(
+        4.0,
+        1.0,
+        0.02,
+        [-1.0, 1.0],
+        [0.0, 0.6],
+        [0.02, 0.05],
+        1.5,
+        0.1,
+    );
+    toml.push_str("[analysis.limit_state]\nband_deg = [6.0, 12.0]\n");
+    let p = build(&toml);
+    const PATHS: usize = 10_000;
+    let mut accepted = Vec::new();
+    for scheme in [McScheme::Weak2, McScheme::EulerMaruyama] {
+        let o = McOptions {
+            scheme,
+            substeps: 1,
+            crossing: true,
+        };
+        let (r, sc) = monte_carlo_auto(&p, None, PATHS, 4, &o, Some(&pool(2))).unwrap();
+        for l in &sc.levels {
+            let names: Vec<&String> = l.checks.keys().collect();
+            eprintln!(
+                "{scheme:?} dt/{}: accepted {} {:?}",
+                l.substeps, l.accepted, l.checks
+            );
+            assert_eq!(
+                names,
+                ["exited_by_end", "limit_state_at_t_star", "max_knee_outside"]
+            );
+            assert_eq!(l.accepted, l.checks.values().all(|c| c.ok));
+            for c in l.checks.values() {
+                assert_eq!(c.ok, c.bias + c.bias_se <= c.standard_error / 3.0);
+                assert_eq!(c.bias, (c.coarse - c.fine).abs());
+            }
+        }
+        let last = sc.levels.last().unwrap();
+        assert_eq!(sc.converged, last.accepted);
+        assert!(sc.converged || sc.substeps == fp_core::mc::MAX_SUBSTEPS);
+        assert!(scheme == McScheme::EulerMaruyama || sc.converged);
+        assert!(sc.levels[..sc.levels.len() - 1].iter().all(|l| !l.accepted));
+        assert_eq!(sc.substeps, last.substeps);
+        let fixed = monte_carlo_opts(
+            &p,
+            None,
+            PATHS,
+            4,
+            &McOptions {
+                substeps: sc.substeps,
+                ..o
+            },
+            None,
+        )
+        .unwrap();
+        assert_eq!(fixed.functionals.theta_k_max, r.functionals.theta_k_max);
+        let (r1, sc1) = monte_carlo_auto(&p, None, PATHS, 4, &o, Some(&pool(1))).unwrap();
+        assert_eq!(r1.functionals.theta_k_max, r.functionals.theta_k_max);
+        assert_eq!(sc1.levels, sc.levels);
+        let mut summary = fp_core::mc::summarize(&p, &r);
+        sc.attach(&mut summary);
+        let mk = summary.max_knee.as_ref().unwrap();
+        assert_eq!(mk.bias, Some(sc.bias["max_knee_outside"]));
+        assert!(mk.verdict().contains("step bias <="), "{}", mk.verdict());
+        accepted.push(sc.substeps);
+    }
+    assert!(
+        accepted[1] > accepted[0],
+        "EM dt/{} vs weak2 dt/{}",
+        accepted[1],
+        accepted[0]
+    );
 }

@@ -29,7 +29,8 @@ def test_mc_store_opens_with_xarray_and_matches_python(mc_dir):
         assert v in ds, v
     assert ds["theta_k_max"].dims == ("path",) and ds.sizes["path"] == 4000
     s = json.loads((mc_dir / "summary.json").read_text())
-    assert s["paths"] == 4000 and s["seed"] == 3 and s["method"] == "euler_maruyama"
+    assert s["paths"] == 4000 and s["seed"] == 3 and s["method"] == "platen_weak2"
+    assert s["scheme"] == "weak2" and s["step_control"]["converged"]
     # Histogram densities integrate to the fraction of paths still inside.
     d = np.deg2rad(float(ds["theta_k_deg"][1] - ds["theta_k_deg"][0]))
     mass = ds["p_theta_k"].sum("theta_k").values * d

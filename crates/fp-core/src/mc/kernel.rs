@@ -295,3 +295,26 @@ pub(super) fn run_block(
     }
     Ok(out)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::Hermite;
+
+    /// The interpolant of a parabola is the parabola: its interior maximum and the
+    /// first crossing of a level below it are exact.
+    #[test]
+    fn hermite_of_a_parabola_is_exact() {
+        // theta(t) = 0.3 t - 0.5 t^2 on [0, 0.5]: max 0.045 at t = 0.3.
+        let (h, f, df) = (0.5, |t: f64| 0.3 * t - 0.5 * t * t, |t: f64| 0.3 - t);
+        let c = Hermite::new(f(0.0), f(h), h * df(0.0), h * df(h));
+        let (v, s) = c.max_above(f64::NEG_INFINITY).unwrap();
+        assert!(
+            (v - 0.045).abs() < 1e-15 && (s * h - 0.3).abs() < 1e-12,
+            "{v} {s}"
+        );
+        let s = c.first_exit(-1.0, 0.04).unwrap();
+        let t = 0.3 - (0.045f64 - 0.04).sqrt() * 2f64.sqrt();
+        assert!((s * h - t).abs() < 1e-6, "{} vs {t}", s * h);
+        assert!(c.first_exit(-1.0, 0.05).is_none());
+    }
+}

@@ -6,23 +6,29 @@
 //! * **`em`** — Euler–Maruyama: `theta += omega h`, `omega += a h + L dW`.
 //!   Weak order 1.
 //! * **`weak2`** — Platen's explicit (derivative-free) weak order-2 scheme (Kloeden &
-//!   Platen 1992, eq. 15.1.3), with Gaussian increments `dW = sqrt(h) z`:
-//!   predictor `Y = x + F(x) h + L(x) dW` (`F = (omega, a)`), then
-//!   `x+ = x + (F(x) + F(Y)) h / 2 + (1/4) sum_j [(b_j(R+_j) + b_j(R-_j) + 2 b_j) dW_j
-//!   + sum_{r != j} (b_j(U+_r) + b_j(U-_r) - 2 b_j) dW_j]
-//!   + (1/4) sum_j [(b_j(R+_j) - b_j(R-_j)) (dW_j^2 - h)
-//!   + sum_{r != j} (b_j(U+_r) - b_j(U-_r)) (dW_j dW_r + V_rj)] / sqrt(h)`,
-//!   `R+-_j = x + F h +- b_j sqrt(h)`, `U+-_r = x +- b_r sqrt(h)`, `b_j` the columns of
-//!   `L`, `V_12 = -V_21 = +-h` with probability 1/2. When `D` does not depend on the
-//!   velocities (every built-in model but `mlp`/`table` with velocity-dependent `D`) the
-//!   `R` differences and the `U` terms vanish identically, and the scheme is the stochastic
-//!   Heun step `x+ = x + (F(x) + F(Y)) h / 2 + (L(x) + L(x + F h)) dW / 2`, two drift and
-//!   two diffusion evaluations per step. Weak order 2 for drift and diffusion with
-//!   bounded derivatives up to order 6 (Kloeden & Platen, Theorem 14.5.2); the reflecting
-//!   velocity walls and absorbing windows are applied after the step, as for `em`.
-//!   Coloured noise: the trapezoidal (Heun) step of `x` with `eta` at both ends of the step,
-//!   `x+ = x + (F(x, eta_n) + F(x + F(x, eta_n) h, eta_{n+1})) h / 2` (the forcing is
-//!   continuous in time, so the step is second order for the OU-driven system).
+//!   Platen 1992, eq. 15.1.3), with Gaussian increments `dW = sqrt(h) z`, written out
+//!   below. Weak order 2 for drift and diffusion with bounded derivatives up to order 6
+//!   (Kloeden & Platen, Theorem 14.5.2); the reflecting velocity walls and absorbing
+//!   windows are applied after the step, as for `em`.
+//!
+//! ```text
+//! Y     = x + F(x) h + L(x) dW,          F = (omega, a)
+//! x+    = x + (F(x) + F(Y)) h / 2
+//!       + 1/4 sum_j [ (b_j(R+_j) + b_j(R-_j) + 2 b_j) dW_j
+//!                     + sum_{r != j} (b_j(U+_r) + b_j(U-_r) - 2 b_j) dW_j ]
+//!       + 1/4 sum_j [ (b_j(R+_j) - b_j(R-_j)) (dW_j^2 - h)
+//!                     + sum_{r != j} (b_j(U+_r) - b_j(U-_r)) (dW_j dW_r + V_rj) ] / sqrt(h)
+//! R+-_j = x + F(x) h +- b_j sqrt(h),     U+-_r = x +- b_r sqrt(h)
+//! ```
+//!
+//! `b_j` are the columns of `L`, `V_12 = -V_21 = +-h` with probability 1/2. When `D` does
+//! not depend on the velocities (every built-in model; `table` and `mlp` models may)
+//! the `R` differences and the `U` terms vanish identically and the scheme is the
+//! stochastic Heun step `x+ = x + (F(x) + F(Y)) h / 2 + (L(x) + L(x + F h)) dW / 2`: two
+//! drift and two diffusion evaluations per step. Coloured noise: the trapezoidal (Heun)
+//! step of `x` with `eta` at both ends of the step,
+//! `x+ = x + (F(x, eta_n) + F(x + F(x, eta_n) h, eta_{n+1})) h / 2` (the forcing is
+//! continuous in time, so the step is second order for the OU-driven system).
 //!
 //! References: P. E. Kloeden, E. Platen, *Numerical Solution of Stochastic Differential
 //! Equations*, Springer 1992, §14.2 and §15.1; E. Platen, "An introduction to numerical
