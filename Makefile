@@ -45,7 +45,7 @@ test: venv lint build wheel
 demo: build wheel
 	$(BIN) check examples/swing.toml
 	$(BIN) solve examples/swing.toml --out $(OUT)/swing
-	$(BIN) mc examples/swing.toml --paths 50000 --substeps 10 --out $(OUT)/swing_mc
+	$(BIN) mc examples/swing.toml --paths 50000 --out $(OUT)/swing_mc
 	$(BIN) risk examples/swing.toml --out $(OUT)/swing_risk
 	$(PY) -m fpgait.cli report $(OUT)/swing_risk --out $(OUT)/figures_risk --format png
 	$(BIN) solve examples/linear.toml --out $(OUT)/linear
@@ -58,7 +58,7 @@ demo: build wheel
 	$(PY) -m fpgait.cli identify $(OUT)/telemetry/telemetry.csv --prior $(OUT)/telemetry/prior_1dof.toml --out $(OUT)/hip_kernel
 	$(PY) -m fpgait.cli report $(OUT)/swing --mc $(OUT)/swing_mc --out $(OUT)/figures
 	$(BIN) control examples/swing.toml --cells 12,32,12,32 --out $(OUT)/swing_control
-	$(BIN) mc examples/swing.toml --policy $(OUT)/swing_control --paths 50000 --substeps 10 --out $(OUT)/swing_control_mc
+	$(BIN) mc examples/swing.toml --policy $(OUT)/swing_control --paths 50000 --out $(OUT)/swing_control_mc
 	$(PY) -m fpgait.cli report $(OUT)/swing_control --out $(OUT)/figures_control --format png
 	$(PY) -m fpgait.cli sweep examples/valve_sweep.toml --out $(OUT)/valve_sweep --workers 2
 
@@ -68,6 +68,7 @@ bench: venv build wheel
 	FPGAIT_BIN=$(BIN) $(PY) benches/moving_frame_study.py
 	$(PY) benches/sweep_scaling.py
 	$(PY) benches/control_step.py
+	$(PY) benches/mc_schemes.py
 	cargo run --release -p fp-core --example spectral_scaling -- lu 9 12 15
 	cargo run --release -p fp-core --example spectral_scaling -- propagator 24 36
 

@@ -34,7 +34,7 @@ def main():
         intervals = round(r["horizon_s"] / r["control_interval_s"])
         nu = len(r["values"])
         setting_steps = intervals * (nu + nu + 1)  # constants, minimization, evaluation
-        closed = fpgait.monte_carlo(BASE, paths=a.paths, substeps=10, policy=d)
+        closed = fpgait.monte_carlo(BASE, paths=a.paths, substeps=10, scheme="em", policy=d)
     # A forward step of the same problem on the same fixed grid.
     with open(BASE, "rb") as f:
         base = tomllib.load(f)
@@ -50,7 +50,7 @@ def main():
     u = r["constant"]["valve"]
     const_cfg = copy.deepcopy(base)
     const_cfg["model"]["knee"]["valve"] = u
-    const = fpgait.monte_carlo(const_cfg, paths=a.paths, substeps=10)
+    const = fpgait.monte_carlo(const_cfg, paths=a.paths, substeps=10, scheme="em")
     print(f"grid {cells} ({r['cells']} cells), {nu} settings, {intervals} intervals of {r['control_interval_s']} s")
     print(f"control solve: {wall:.1f} s; per interval and setting {wall / setting_steps * 1e3:.2f} ms")
     print(f"forward step (high_order, fixed grid): {fwd * 1e3:.2f} ms")

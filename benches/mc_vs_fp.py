@@ -103,7 +103,7 @@ def main() -> None:
     print("| implementation | paths | wall (s) | paths/s | ratio |\n|---|---|---|---|---|")
     paths = 200_000
     t0 = time.perf_counter()
-    mc = fpgait.monte_carlo(config(n_hist, "paper"), paths=paths, seed=1)
+    mc = fpgait.monte_carlo(config(n_hist, "paper"), paths=paths, seed=1, scheme="em", substeps=1)
     t_rs = time.perf_counter() - t0
     t0 = time.perf_counter()
     numpy_em(paths, n_hist)
@@ -128,7 +128,7 @@ def main() -> None:
             print(f"| FP {scheme} | {n}^4 cells | {l1(pk, exact_knee(n), n):.4f} | {w:.2f} |")
     for paths in (10_000, 100_000, 1_000_000):
         t0 = time.perf_counter()
-        mc = fpgait.monte_carlo(config(n_hist, "paper"), paths=paths, seed=2)
+        mc = fpgait.monte_carlo(config(n_hist, "paper"), paths=paths, seed=2, scheme="em", substeps=1)
         w = time.perf_counter() - t0
         pk = mc.to_xarray()["p_theta_k"].isel(time=-1).values
         print(

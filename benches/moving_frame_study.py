@@ -3,7 +3,7 @@
 For `examples/swing.toml` (knee window) and `examples/swing_noisy.toml` (twice the torque
 noise, full circle) this runs, with the `fpgait` binary:
 
-* the Monte Carlo of the same SDE (`fpgait mc`, `--paths` paths, `--substeps 10`, i.e.
+* the Monte Carlo of the same SDE (`fpgait mc --scheme em`, `--paths` paths, `--substeps 10`, i.e.
   dt = 0.5 ms) and, with another seed, at `--substeps 20` to bound its time-step bias;
 * the FP on the moving frame at several cell counts, and on the fixed grid;
 
@@ -106,6 +106,8 @@ def study(
                     str(mc_cfg),
                     "--paths",
                     str(paths),
+                    "--scheme",
+                    "em",
                     "--substeps",
                     str(sub),
                     "--seed",
@@ -134,7 +136,20 @@ def study(
             mc_fixed_cfg = d / f"{mc_fixed.name}.toml"
             mc_fixed_cfg.write_text(with_grid(text, n, "fixed", n))
             if not (mc_fixed / "summary.json").exists():
-                run(["mc", str(mc_fixed_cfg), "--paths", str(paths), "--substeps", "10", "--out", str(mc_fixed)])
+                run(
+                    [
+                        "mc",
+                        str(mc_fixed_cfg),
+                        "--paths",
+                        str(paths),
+                        "--substeps",
+                        "10",
+                        "--scheme",
+                        "em",
+                        "--out",
+                        str(mc_fixed),
+                    ]
+                )
             r = compare(mc_fixed, target, 1)
         else:
             r = compare(mc10, target, rebin)

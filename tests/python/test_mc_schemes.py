@@ -42,7 +42,7 @@ def test_bad_scheme_options_are_refused_clearly(fpgait_bin, tmp_path):
         capture_output=True,
         text=True,
     )
-    assert r.returncode != 0 and "`--scheme` = \"rk4\": expected one of em, weak2" in r.stderr
+    assert r.returncode != 0 and '`--scheme` = "rk4": expected one of em, weak2' in r.stderr
     assert "Traceback" not in r.stderr and not (tmp_path / "x").exists()
 
 
