@@ -528,3 +528,78 @@ fn high_order_is_bitwise_identical_on_1_and_2_threads() {
     let b = run_on(2);
     assert!(a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()));
 }
+
+/// The two negativity diagnostics describe one field: on the 4D oscillator (correlated
+/// noise, so the `paper` scheme's explicit cross stage undershoots) `min_density < 0`
+/// comes with a positive `max_negative_mass` between `|min| dV` and `|min|` times the
+/// domain volume; the positive `high_order` scheme has neither.
+#[test]
+fn negative_mass_and_min_density_agree() {
+    let case = case_4d();
+    for scheme in [Scheme::Paper, Scheme::HighOrder] {
+        let grid = Grid::two_dof([12; 4], [-5.0, 5.0], [-5.0, 5.0]).unwrap();
+        let dv = grid.dv();
+        let vol = dv * grid.cells() as f64;
+        let p0 = initial_gaussian(&grid, case.mean, case.std, scheme);
+        let mut s = Solver::new(grid, Arc::new(case.model.clone()), params(scheme), 0.05, p0);
+        for _ in 0..10 {
+            s.step().unwrap();
+        }
+        let d = s.diagnostics();
+        eprintln!(
+            "{scheme:?}: min density {:.3e}, max negative mass {:.3e}",
+            d.min_density, d.max_negative_mass
+        );
+        if d.min_density < 0.0 {
+            assert!(d.max_negative_mass >= -d.min_density * dv * (1.0 - 1e-12));
+            assert!(d.max_negative_mass <= -d.min_density * vol);
+        } else {
+            assert_eq!(d.max_negative_mass, 0.0);
+        }
+        assert_eq!(scheme == Scheme::Paper, d.min_density < 0.0, "{scheme:?}");
+    }
+}
+
+/// A model whose drift turns non-finite in one region: the solve stops at the step it
+/// happens with the stage, the cell and its state named. (The `paper` scheme: the
+/// `high_order` drift limiter maps a NaN velocity to a zero flux, so its density stays
+/// finite.)
+#[test]
+fn a_non_finite_density_names_the_step_stage_and_cell() {
+    struct Blows;
+    impl fp_core::model::Model for Blows {
+        fn name(&self) -> &str {
+            "blows"
+        }
+        fn accel(&self, x: [f64; 4]) -> [f64; 2] {
+            let bad = if x[0] > 1.0 { f64::NAN } else { 0.0 };
+            [-x[0] - 0.5 * x[2] + bad, -x[1] - 0.5 * x[3]]
+        }
+        fn diffusion(&self, _x: [f64; 4]) -> fp_core::model::VelDiffusion {
+            fp_core::model::VelDiffusion {
+                d33: 0.2,
+                d34: 0.0,
+                d44: 0.2,
+            }
+        }
+        fn diffusion_varies_with_velocity(&self) -> bool {
+            false
+        }
+    }
+    let grid = Grid::two_dof([8; 4], [-3.0, 3.0], [-3.0, 3.0]).unwrap();
+    let p0 = initial_gaussian(&grid, [0.0; 4], [0.5; 4], Scheme::Paper);
+    let mut s = Solver::new(grid, Arc::new(Blows), params(Scheme::Paper), 0.05, p0);
+    let e = s.step().unwrap_err().to_string();
+    eprintln!("{e}");
+    assert!(e.contains("at step 1"), "{e}");
+    assert!(
+        e.contains("after the velocity (drift-diffusion and cross) stages"),
+        "{e}"
+    );
+    assert!(e.contains("first non-finite value at cell [5, "), "{e}");
+    assert!(
+        // Cell 5 of 8 on the periodic hip circle: centre -pi + 5.5 (2 pi / 8).
+        e.contains("state (theta_h, theta_k, omega_h, omega_k) = (1.1781"),
+        "{e}"
+    );
+}

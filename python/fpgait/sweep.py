@@ -493,7 +493,11 @@ def run_sweep_file(path, out, *, scheduler: str | None = None, workers: int | No
                 if a.name in item["at"]:
                     set_key(cfg, a.key, a.values[a.labels.index(item["at"][a.name])])
             r = _run_point(cfg, base_dir, "mc", os.cpu_count() or 1, check)
-            item["mc_check"] = {k: r.get(k) for k in ("risk", "standard_error", "step_bias", "error") if k in r}
+            item["mc_check"] = {
+                k: (None if isinstance(r.get(k), float) and math.isnan(r[k]) else r.get(k))
+                for k in ("risk", "standard_error", "step_bias", "error")
+                if k in r
+            }
         report["decision"] = dec
         report["verdict"] = None
         try:

@@ -237,17 +237,68 @@ fn check_range(key: &str, r: [f64; 2]) -> Result<()> {
     Ok(())
 }
 
-/// Memory available to this process: `MemAvailable` from `/proc/meminfo`, or `None`
-/// where that cannot be read (then no limit is enforced).
+/// Memory available to this process, in bytes: the smallest of `MemAvailable` from
+/// `/proc/meminfo` and the room left under the process's cgroup memory limit (v2
+/// `memory.max - memory.current`, v1 `memory.limit_in_bytes - memory.usage_in_bytes`),
+/// since in a container the cgroup limit is what kills the process.
+/// `FPGAIT_MEMORY_LIMIT_BYTES` overrides both. `None` where nothing can be read (then no
+/// limit is enforced).
 pub fn available_memory_bytes() -> Option<u64> {
     if let Ok(v) = std::env::var("FPGAIT_MEMORY_LIMIT_BYTES") {
         return v.trim().parse().ok();
     }
-    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
-    for line in text.lines() {
-        if let Some(rest) = line.strip_prefix("MemAvailable:") {
-            let kb: u64 = rest.trim().trim_end_matches("kB").trim().parse().ok()?;
-            return Some(kb * 1024);
+    let meminfo = std::fs::read_to_string("/proc/meminfo")
+        .ok()
+        .and_then(|t| mem_available(&t));
+    let cgroup = std::fs::read_to_string("/proc/self/cgroup")
+        .ok()
+        .and_then(|t| cgroup_room(&t, std::path::Path::new("/sys/fs/cgroup")));
+    match (meminfo, cgroup) {
+        (Some(a), Some(b)) => Some(a.min(b)),
+        (a, b) => a.or(b),
+    }
+}
+
+/// `MemAvailable` of a `/proc/meminfo` text, in bytes.
+fn mem_available(meminfo: &str) -> Option<u64> {
+    let rest = meminfo
+        .lines()
+        .find_map(|l| l.strip_prefix("MemAvailable:"))?;
+    let kb: u64 = rest.trim().trim_end_matches("kB").trim().parse().ok()?;
+    Some(kb * 1024)
+}
+
+/// The room under the cgroup memory limit of the process whose `/proc/self/cgroup` is
+/// `cgroup`, with the cgroup filesystem mounted at `root`: v2 (`0::/path`, files
+/// `root/path/memory.max` and `memory.current`) or v1 (a `memory` controller line, files
+/// `root/memory/path/memory.limit_in_bytes` and `memory.usage_in_bytes`). `None` without
+/// a limit (`max`, or v1's "unlimited" value near `u64::MAX`) or when the files cannot be
+/// read.
+pub fn cgroup_room(cgroup: &str, root: &std::path::Path) -> Option<u64> {
+    let read = |p: std::path::PathBuf| -> Option<u64> {
+        std::fs::read_to_string(p).ok()?.trim().parse().ok()
+    };
+    for line in cgroup.lines() {
+        let mut parts = line.splitn(3, ':');
+        let (_, ctrl, path) = (parts.next()?, parts.next()?, parts.next()?);
+        let rel = path.trim_start_matches('/');
+        if ctrl.is_empty() {
+            // v2 (or the v2 line of a hybrid setup): "max" or no file means no limit here.
+            let dir = root.join(rel);
+            if let Some(limit) = read(dir.join("memory.max")) {
+                let used = read(dir.join("memory.current")).unwrap_or(0);
+                return Some(limit.saturating_sub(used));
+            }
+            continue;
+        }
+        if ctrl.split(',').any(|c| c == "memory") {
+            let dir = root.join("memory").join(rel);
+            let limit = read(dir.join("memory.limit_in_bytes"))?;
+            if limit >= 1 << 60 {
+                return None;
+            }
+            let used = read(dir.join("memory.usage_in_bytes")).unwrap_or(0);
+            return Some(limit.saturating_sub(used));
         }
     }
     None
@@ -285,4 +336,35 @@ pub fn alloc_density(len: usize) -> Vec<f64> {
         }
     }
     v
+}
+
+#[cfg(test)]
+mod tests {
+    use super::cgroup_room;
+
+    fn write(dir: &std::path::Path, file: &str, text: &str) {
+        std::fs::create_dir_all(dir).unwrap();
+        std::fs::write(dir.join(file), text).unwrap();
+    }
+
+    /// The room under a cgroup limit, v2 and v1, from a fake cgroup filesystem.
+    #[test]
+    fn cgroup_limits_v1_and_v2() {
+        let root = std::env::temp_dir().join(format!("fpgait-cgroup-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&root);
+        let v2 = root.join("job");
+        write(&v2, "memory.max", "1073741824\n");
+        write(&v2, "memory.current", "73741824\n");
+        assert_eq!(cgroup_room("0::/job\n", &root), Some(1_000_000_000));
+        write(&v2, "memory.max", "max\n");
+        assert_eq!(cgroup_room("0::/job\n", &root), None);
+        let v1 = root.join("memory").join("docker").join("abc");
+        write(&v1, "memory.limit_in_bytes", "536870912\n");
+        write(&v1, "memory.usage_in_bytes", "36870912\n");
+        let text = "12:cpu,cpuacct:/docker/abc\n4:memory:/docker/abc\n";
+        assert_eq!(cgroup_room(text, &root), Some(500_000_000));
+        write(&v1, "memory.limit_in_bytes", "9223372036854771712\n");
+        assert_eq!(cgroup_room(text, &root), None);
+        std::fs::remove_dir_all(&root).unwrap();
+    }
 }

@@ -361,7 +361,7 @@ pub fn solve_in(
         }
     });
     let mut warnings = Vec::new();
-    if diag.max_negative_mass > 0.0 {
+    if diag.max_negative_mass > 0.0 && problem.telegraph.is_some() {
         warnings.push(format!(
             "the telegraph solution has negative values (largest negative mass {:.3e}); they are kept, not clipped",
             diag.max_negative_mass
@@ -392,10 +392,11 @@ pub fn solve_in(
             100.0 * pf.peclet_fraction_above_2
         ));
     }
-    if diag.min_density < 0.0 {
+    if diag.min_density < 0.0 && problem.telegraph.is_none() {
         warnings.push(format!(
-            "the explicit cross-diffusion stage produced negative density values (min {:.3e})",
-            diag.min_density
+            "the explicit cross-diffusion stage produced negative density values (min {:.3e}, \
+             largest negative mass {:.3e}); they are kept, not clipped",
+            diag.min_density, diag.max_negative_mass
         ));
     }
     if diag.max_cross_positivity_violations > 0 && problem.frame.is_some() {

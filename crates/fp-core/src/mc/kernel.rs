@@ -55,16 +55,25 @@ fn reflect(mut w: f64, lo: f64, hi: f64) -> f64 {
 
 /// The cubic Hermite interpolant on one step, `p(s)` for `s` in `[0, 1]`, from the end
 /// values `t0, t1` and the end slopes `m0 = h omega_0`, `m1 = h omega_1`.
+///
+/// `p(s) = (1 - s) t0 + s t1 + s (1 - s) [(1 - s)(m0 - d) - s (m1 - d)]`, `d = t1 - t0`, so
+/// `p` stays within `slack = max(|m0 - d|, |m1 - d|) / 4` of the chord: steps whose ends
+/// are farther than that from a level are decided without the cubic.
 #[derive(Clone, Copy)]
 struct Hermite {
     c: [f64; 4],
+    lo: f64,
+    hi: f64,
 }
 
 impl Hermite {
     fn new(t0: f64, t1: f64, m0: f64, m1: f64) -> Self {
         let d = t1 - t0;
+        let slack = 0.25 * (m0 - d).abs().max((m1 - d).abs());
         Hermite {
             c: [t0, m0, 3.0 * d - 2.0 * m0 - m1, m0 + m1 - 2.0 * d],
+            lo: t0.min(t1) - slack,
+            hi: t0.max(t1) + slack,
         }
     }
 
@@ -97,6 +106,9 @@ impl Hermite {
 
     /// The interior maximum above `floor` (value, s), if any.
     fn max_above(&self, floor: f64) -> Option<(f64, f64)> {
+        if self.hi <= floor {
+            return None;
+        }
         let mut best: Option<(f64, f64)> = None;
         for s in self.stationary().into_iter().flatten() {
             let v = self.at(s);
@@ -110,6 +122,9 @@ impl Hermite {
     /// The first `s` in `(0, 1]` where the interpolant leaves `[lo, hi)`, given `p(0)`
     /// inside and either an interior extremum or `p(1)` outside: bisection to 1e-6.
     fn first_exit(&self, lo: f64, hi: f64) -> Option<f64> {
+        if self.lo >= lo && self.hi < hi {
+            return None;
+        }
         let out = |v: f64| v < lo || v >= hi;
         let mut first: Option<f64> = None;
         for s in self.stationary().into_iter().flatten() {
@@ -307,6 +322,7 @@ mod tests {
         // theta(t) = 0.3 t - 0.5 t^2 on [0, 0.5]: max 0.045 at t = 0.3.
         let (h, f, df) = (0.5, |t: f64| 0.3 * t - 0.5 * t * t, |t: f64| 0.3 - t);
         let c = Hermite::new(f(0.0), f(h), h * df(0.0), h * df(h));
+        assert!(c.hi >= 0.045 && c.lo <= 0.0);
         let (v, s) = c.max_above(f64::NEG_INFINITY).unwrap();
         assert!(
             (v - 0.045).abs() < 1e-15 && (s * h - 0.3).abs() < 1e-12,

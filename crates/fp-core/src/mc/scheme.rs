@@ -91,7 +91,15 @@ impl Noise {
 
     /// The draws of one step: per fine draw one normal pair (and one sign word when
     /// `sign`), combined so the step's increment is the sum of the fine ones.
+    #[inline(always)]
     pub(super) fn draw(&self, rng: &mut ChaCha8Rng, sign: bool) -> Draws {
+        if self.coarsen == 1 && !sign && self.ou.is_none() {
+            let (a, b) = normal_pair(rng);
+            return Draws {
+                n: [a, b],
+                sign: 1.0,
+            };
+        }
         let mut n = [0.0; 2];
         let mut s = 1.0;
         for i in 0..self.coarsen {
@@ -165,8 +173,55 @@ impl Step {
         chol(m.diffusion(self.eval_state(y)))
     }
 
+    /// The noise terms of Platen's scheme for a velocity-dependent `D` (kept out of line:
+    /// eight extra diffusion evaluations per step).
+    #[inline(never)]
+    #[allow(clippy::too_many_arguments)]
+    fn platen_noise(
+        &self,
+        m: &dyn Model,
+        x: &[f64; 4],
+        drift: &[f64; 4],
+        b: [[f64; 2]; 2],
+        dw: [f64; 2],
+        sign: f64,
+    ) -> [f64; 2] {
+        let h = self.dt;
+        let sq = h.sqrt();
+        let cols = |l: [f64; 3]| [[l[0], l[1]], [0.0, l[2]]];
+        let nj = if self.two { 2 } else { 1 };
+        let shift = |s: [f64; 4], v: [f64; 2], c: f64| {
+            [s[0], s[1], s[2] + c * v[0] * sq, s[3] + c * v[1] * sq]
+        };
+        let col = |s: [f64; 4], j: usize| cols(self.chol_at(m, s))[j];
+        let v12 = sign * h;
+        let mut out = [0.0; 2];
+        for j in 0..nj {
+            let rp = col(shift(*drift, b[j], 1.0), j);
+            let rm = col(shift(*drift, b[j], -1.0), j);
+            for c in 0..2 {
+                out[c] += 0.25 * (rp[c] + rm[c] + 2.0 * b[j][c]) * dw[j]
+                    + 0.25 * (rp[c] - rm[c]) * (dw[j] * dw[j] - h) / sq;
+            }
+            for r in 0..nj {
+                if r == j {
+                    continue;
+                }
+                let up = col(shift(*x, b[r], 1.0), j);
+                let um = col(shift(*x, b[r], -1.0), j);
+                let v = if r < j { v12 } else { -v12 };
+                for c in 0..2 {
+                    out[c] += 0.25 * (up[c] + um[c] - 2.0 * b[j][c]) * dw[j]
+                        + 0.25 * (up[c] - um[c]) * (dw[j] * dw[r] + v) / sq;
+                }
+            }
+        }
+        out
+    }
+
     /// Advance `x` by one step (`eta` too, for coloured noise). `None` when the model
     /// returns a non-finite drift.
+    #[inline(always)]
     pub(super) fn advance(
         &self,
         m: &dyn Model,
@@ -179,7 +234,11 @@ impl Step {
         let mut y = *x;
         match (self.scheme, noise.ou) {
             (McScheme::EulerMaruyama, None) => {
-                let a = self.accel(m, *x)?;
+                // `x` is already wrapped: no `eval_state` on this hot path.
+                let a = m.accel(*x);
+                if !(a[0].is_finite() && a[1].is_finite()) {
+                    return None;
+                }
                 let [l11, l21, l22] = chol(m.diffusion(*x));
                 let sq = h.sqrt();
                 let [n1, n2] = dr.n;
@@ -249,34 +308,7 @@ impl Step {
                     let g1 = [l1[0] * dw[0], l1[1] * dw[0] + l1[2] * dw[1]];
                     [0.5 * (g0[0] + g1[0]), 0.5 * (g0[1] + g1[1])]
                 } else {
-                    let nj = if self.two { 2 } else { 1 };
-                    let shift = |s: [f64; 4], v: [f64; 2], c: f64| {
-                        [s[0], s[1], s[2] + c * v[0] * sq, s[3] + c * v[1] * sq]
-                    };
-                    let col = |s: [f64; 4], j: usize| cols(self.chol_at(m, s))[j];
-                    let v12 = dr.sign * h;
-                    let mut out = [0.0; 2];
-                    for j in 0..nj {
-                        let rp = col(shift(drift, b[j], 1.0), j);
-                        let rm = col(shift(drift, b[j], -1.0), j);
-                        for c in 0..2 {
-                            out[c] += 0.25 * (rp[c] + rm[c] + 2.0 * b[j][c]) * dw[j]
-                                + 0.25 * (rp[c] - rm[c]) * (dw[j] * dw[j] - h) / sq;
-                        }
-                        for r in 0..nj {
-                            if r == j {
-                                continue;
-                            }
-                            let up = col(shift(*x, b[r], 1.0), j);
-                            let um = col(shift(*x, b[r], -1.0), j);
-                            let v = if r < j { v12 } else { -v12 };
-                            for c in 0..2 {
-                                out[c] += 0.25 * (up[c] + um[c] - 2.0 * b[j][c]) * dw[j]
-                                    + 0.25 * (up[c] - um[c]) * (dw[j] * dw[r] + v) / sq;
-                            }
-                        }
-                    }
-                    out
+                    self.platen_noise(m, x, &drift, b, dw, dr.sign)
                 };
                 y[0] += 0.5 * (x[2] + yb[2]) * h;
                 y[2] += 0.5 * (a0[0] + a1[0]) * h + noise[0];

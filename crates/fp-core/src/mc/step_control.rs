@@ -153,6 +153,13 @@ pub fn monte_carlo_coupled(
     opts: &McOptions,
     pool: Option<&rayon::ThreadPool>,
 ) -> Result<(McResult, McResult)> {
+    if paths == 0 {
+        return Err(crate::error::FpError::config(
+            "--paths",
+            0,
+            "at least 1 path",
+        ));
+    }
     if opts.substeps == 0 || opts.substeps % 2 == 1 {
         return Err(crate::error::FpError::config(
             "substeps",

@@ -189,6 +189,12 @@ pub struct VelocityPassInfo {
     pub mass_out: f64,
     /// Smallest density value leaving the pass.
     pub min_p: f64,
+    /// `sum max(-p, 0) dV` leaving the pass: the mass of the negative values whose
+    /// smallest is `min_p` (zero exactly when `min_p >= 0`).
+    pub negative_mass: f64,
+    /// The first cell `(i_theta_h, i_theta_k, i_omega_h, i_omega_k)` (in block order)
+    /// holding a non-finite value after the pass.
+    pub non_finite: Option<[usize; 4]>,
     /// Mass in the outermost cells of either velocity axis (a domain-too-small alarm).
     pub wall_mass: f64,
     /// Largest number of cross-diffusion sub-steps on a plane.

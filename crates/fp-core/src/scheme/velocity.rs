@@ -11,6 +11,20 @@ use crate::model::{Model, PlaneCoeffs};
 
 use super::{PlaneScratch, SchemeParams, VelocityPassInfo};
 
+/// What one angle block's planes add to the pass statistics.
+#[derive(Clone, Copy)]
+struct BlockAcc {
+    mass_dd: f64,
+    mass_out: f64,
+    min_p: f64,
+    wall: f64,
+    cross_substeps: usize,
+    drift_substeps: usize,
+    violations: usize,
+    negative: f64,
+    non_finite: Option<[usize; 4]>,
+}
+
 /// Per-thread scratch of the velocity pass.
 #[derive(Default)]
 struct PlaneWork {
@@ -52,7 +66,7 @@ pub fn velocity_pass(
     let dv = grid.dv();
     let nbk = blk.n_blocks(1);
     let ptr = SyncPtr(p.as_mut_ptr());
-    let results: Vec<(f64, f64, f64, f64, usize, usize, usize)> = (0..blk.n_blocks(0) * nbk)
+    let results: Vec<BlockAcc> = (0..blk.n_blocks(0) * nbk)
         .into_par_iter()
         .map(|u| {
             PLANE_WORK.with_borrow_mut(|wk| {
@@ -65,7 +79,17 @@ pub fn velocity_pass(
                 wk.planes.resize(e0 * e1 * pl, 0.0);
                 // SAFETY: this task alone owns the tiles of angle block (ib, jb).
                 unsafe { copy_angle_block(blk, ptr.get(), ib, jb, &mut wk.planes, false) };
-                let mut acc = (0.0, 0.0, f64::INFINITY, 0.0, 0usize, 0usize, 0usize);
+                let mut acc = BlockAcc {
+                    mass_dd: 0.0,
+                    mass_out: 0.0,
+                    min_p: f64::INFINITY,
+                    wall: 0.0,
+                    cross_substeps: 0,
+                    drift_substeps: 0,
+                    violations: 0,
+                    negative: 0.0,
+                    non_finite: None,
+                };
                 for r01 in 0..e0 * e1 {
                     let (ih, ik) = (ib * blk.b[0] + r01 / e1, jb * blk.b[1] + r01 % e1);
                     let plane = &mut wk.planes[r01 * pl..(r01 + 1) * pl];
@@ -80,9 +104,16 @@ pub fn velocity_pass(
                         &mut wk.scratch,
                     );
                     let (m_dd, nx) = (st.mass_after_drift_diffusion, st.cross_substeps);
-                    acc.5 = acc.5.max(st.drift_substeps);
-                    acc.6 += st.violations;
+                    acc.drift_substeps = acc.drift_substeps.max(st.drift_substeps);
+                    acc.violations += st.violations;
                     let (m_out, mn) = sum_min_fixed(plane);
+                    if !m_out.is_finite() && acc.non_finite.is_none() {
+                        let q = plane.iter().position(|v| !v.is_finite()).unwrap_or(0);
+                        acc.non_finite = Some([ih, ik, q / nwk, q % nwk]);
+                    }
+                    if mn < 0.0 {
+                        acc.negative += plane.iter().map(|v| (-v).max(0.0)).sum::<f64>();
+                    }
                     let mut wall = 0.0;
                     if nwh > 1 {
                         wall += sum_fixed(&plane[..nwk]) + sum_fixed(&plane[(nwh - 1) * nwk..]);
@@ -92,11 +123,11 @@ pub fn velocity_pass(
                             wall += plane[i * nwk] + plane[i * nwk + nwk - 1];
                         }
                     }
-                    acc.0 += m_dd;
-                    acc.1 += m_out;
-                    acc.2 = acc.2.min(mn);
-                    acc.3 += wall;
-                    acc.4 = acc.4.max(nx);
+                    acc.mass_dd += m_dd;
+                    acc.mass_out += m_out;
+                    acc.min_p = acc.min_p.min(mn);
+                    acc.wall += wall;
+                    acc.cross_substeps = acc.cross_substeps.max(nx);
                 }
                 // SAFETY: as above.
                 unsafe { copy_angle_block(blk, ptr.get(), ib, jb, &mut wk.planes, true) };
@@ -108,17 +139,20 @@ pub fn velocity_pass(
         min_p: f64::INFINITY,
         ..Default::default()
     };
-    for (md, mo, mn, wall, nx, nd, nv) in results {
-        info.drift_substeps = info.drift_substeps.max(nd);
-        info.cross_positivity_violations += nv;
-        info.mass_after_drift_diffusion += md;
-        info.mass_out += mo;
-        info.min_p = info.min_p.min(mn);
-        info.wall_mass += wall;
-        info.cross_substeps = info.cross_substeps.max(nx);
+    for a in results {
+        info.drift_substeps = info.drift_substeps.max(a.drift_substeps);
+        info.cross_positivity_violations += a.violations;
+        info.mass_after_drift_diffusion += a.mass_dd;
+        info.mass_out += a.mass_out;
+        info.min_p = info.min_p.min(a.min_p);
+        info.wall_mass += a.wall;
+        info.cross_substeps = info.cross_substeps.max(a.cross_substeps);
+        info.negative_mass += a.negative;
+        info.non_finite = info.non_finite.or(a.non_finite);
     }
     info.mass_after_drift_diffusion *= dv;
     info.mass_out *= dv;
     info.wall_mass *= dv;
+    info.negative_mass *= dv;
     info
 }

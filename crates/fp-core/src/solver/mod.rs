@@ -38,7 +38,9 @@ pub struct StepInfo {
     pub max_advection_substeps: usize,
     pub cross_substeps: usize,
     pub wall_mass: f64,
-    /// Mass of the negative values (`sum max(-p, 0) dV`; telegraph solves only).
+    /// Mass of the negative values, `sum max(-p, 0) dV`, of the same field whose smallest
+    /// value is `min_p` (the velocity pass's output; the telegraph update's for coloured
+    /// noise): zero exactly when `min_p >= 0`.
     pub negative_mass: f64,
     /// Mass that left through angle-window edges during this step.
     pub exit_mass: f64,
@@ -47,6 +49,9 @@ pub struct StepInfo {
     pub mass_expected: f64,
     /// Largest drift-advection sub-step count (`high_order`).
     pub drift_substeps: usize,
+    /// The first cell holding a non-finite value after the velocity pass, if any.
+    #[serde(skip)]
+    pub non_finite: Option<[usize; 4]>,
     /// Cells where the positive cross splitting did not apply (`high_order`).
     pub cross_positivity_violations: usize,
     /// Mass that crossed a moving frame's non-physical box edges during this step (the
@@ -350,13 +355,49 @@ impl Solver {
             return Err(FpError::NonFiniteDensity {
                 step: self.steps,
                 t: self.t,
-                detail: format!("mass before renormalization = {}", info.mass_before_renorm),
+                detail: self.non_finite_detail(&info),
             });
         }
         // Renormalization (to the surviving mass) is deferred to the next read.
         self.scale = info.mass_expected / info.mass_before_renorm;
         self.diag.record(&info);
         Ok(info)
+    }
+
+    /// Where a step's density stopped being finite: the stage that found it and the first
+    /// such cell (in block order), with its state.
+    fn non_finite_detail(&self, info: &StepInfo) -> String {
+        // In a Strang step the second angle half sees what the velocity pass produced, so
+        // the velocity pass's own record comes first.
+        let stage = if info.non_finite.is_some() {
+            "detected after the velocity (drift-diffusion and cross) stages"
+        } else if !info.mass_after_advection.is_finite() {
+            "angle advection"
+        } else if self.telegraph.is_some() {
+            "telegraph update"
+        } else {
+            "renormalization"
+        };
+        let mut d = format!(
+            "{stage} (mass before renormalization = {})",
+            info.mass_before_renorm
+        );
+        if let Some(c) = info.non_finite {
+            use crate::grid::Axis;
+            let g = &self.grid;
+            let x = [
+                g.centre(Axis::ThetaH, c[0]),
+                g.centre(Axis::ThetaK, c[1]),
+                g.centre(Axis::OmegaH, c[2]),
+                g.centre(Axis::OmegaK, c[3]),
+            ];
+            d.push_str(&format!(
+                "; first non-finite value at cell {c:?}, state (theta_h, theta_k, omega_h, omega_k) = \
+                 ({:.4}, {:.4}, {:.4}, {:.4})",
+                x[0], x[1], x[2], x[3]
+            ));
+        }
+        d
     }
 
     /// One telegraph step ([`crate::operator::telegraph`]): the pending renormalization is
@@ -426,10 +467,11 @@ impl Solver {
             max_advection_substeps: a.max_substeps,
             cross_substeps: v.cross_substeps,
             wall_mass: v.wall_mass,
-            negative_mass: 0.0,
+            negative_mass: v.negative_mass,
             exit_mass,
             mass_expected: self.survival,
             drift_substeps: v.drift_substeps,
+            non_finite: v.non_finite,
             cross_positivity_violations: v.cross_positivity_violations,
             frame_leak,
         }
