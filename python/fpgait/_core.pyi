@@ -37,8 +37,10 @@ class Problem:
         seed: int = 0,
         threads: int | None = None,
         out: str | None = None,
-        substeps: int = 1,
+        substeps: int | None = None,
         policy: str | None = None,
+        scheme: str = "weak2",
+        crossing: bool = True,
     ) -> dict[str, Any]: ...
     def spectrum(
         self,
