@@ -43,6 +43,10 @@ pub enum Command {
         /// No progress bar or report on stderr; errors are still printed.
         #[arg(long)]
         quiet: bool,
+        /// Go on from the checkpoint in DIR (written by `output.checkpoint_every` or by a
+        /// stop on SIGINT/SIGTERM) to the result of a run that never stopped.
+        #[arg(long)]
+        resume: bool,
     },
     /// Convergence study: solve CONFIG at a ladder of cells per axis and time steps for
     /// each scheme; print errors of the final mean and covariance against the exact

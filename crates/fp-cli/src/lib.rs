@@ -54,7 +54,8 @@ where
             out,
             threads,
             quiet,
-        } => solve::run(&config, &out, threads, quiet),
+            resume,
+        } => solve::run(&config, &out, threads, quiet, resume),
         Command::Converge {
             config,
             cells,
@@ -133,7 +134,10 @@ where
         Ok(()) => 0,
         Err(report) => {
             eprintln!("{report:?}");
-            1
+            match report.downcast_ref::<solve::Stopped>() {
+                Some(s) => (128 + s.signal) as u8,
+                None => 1,
+            }
         }
     }
 }

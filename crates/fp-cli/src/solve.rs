@@ -1,10 +1,17 @@
-//! `fpgait solve CONFIG --out DIR`: run, stream frames to `solution.zarr`, write
-//! `summary.json`, print the report.
+//! `fpgait solve CONFIG --out DIR [--resume]`: run, stream frames to `solution.zarr`,
+//! write `summary.json`, print the report. With `output.checkpoint_every` the solve
+//! writes checkpoints as it goes; SIGINT or SIGTERM stops it at the next step boundary
+//! with a checkpoint, a partial store and summary, and the command that resumes it.
 
 use std::ops::ControlFlow;
 use std::path::Path;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::Arc;
+use std::time::Instant;
 
-use fp_core::run::{solve, Frame};
+use fp_core::config::CheckpointEvery;
+use fp_core::run::{solve_checkpointed, Checkpoint, Checkpointing, Frame};
+use fp_io::checkpoint;
 use fp_io::load_config;
 use fp_io::solution::SolutionWriter;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
@@ -12,13 +19,61 @@ use miette::{miette, IntoDiagnostic};
 
 use crate::init_threads;
 
-pub fn run(path: &Path, out: &Path, threads: Option<usize>, quiet: bool) -> miette::Result<()> {
+/// A solve stopped by a signal: the exit status is `128 + signal`, as a shell reports it.
+#[derive(Debug, thiserror::Error, miette::Diagnostic)]
+#[error("{message}")]
+pub struct Stopped {
+    pub signal: i32,
+    pub message: String,
+}
+
+/// SIGINT and SIGTERM set a flag the step loop reads; a second signal while the first
+/// is being handled ends the process at once (status `128 + signal`).
+fn stop_flags() -> miette::Result<Arc<AtomicUsize>> {
+    use signal_hook::consts::{SIGINT, SIGTERM};
+    let which = Arc::new(AtomicUsize::new(0));
+    let seen = Arc::new(AtomicBool::new(false));
+    for sig in [SIGINT, SIGTERM] {
+        signal_hook::flag::register_conditional_shutdown(sig, 128 + sig, seen.clone())
+            .into_diagnostic()?;
+        signal_hook::flag::register(sig, seen.clone()).into_diagnostic()?;
+        signal_hook::flag::register_usize(sig, which.clone(), sig as usize).into_diagnostic()?;
+    }
+    Ok(which)
+}
+
+pub fn run(
+    path: &Path,
+    out: &Path,
+    threads: Option<usize>,
+    quiet: bool,
+    resume: bool,
+) -> miette::Result<()> {
     let threads = init_threads(threads)?;
     let lc = load_config(path)?;
     let p = &lc.problem;
     p.check_memory(threads).map_err(|e| miette!("{e}"))?;
+    let config = checkpoint::config_json(&p.config);
+    let every = p.config.output.checkpoint_every;
+    let from = if resume {
+        Some(checkpoint::read(out, &config).map_err(|e| miette!("{e}"))?)
+    } else {
+        if checkpoint::state_path(out).exists() {
+            return Err(miette!(
+                "{} holds the checkpoint of an unfinished solve: add --resume to go on from it, or \
+                 remove {} to start again",
+                out.display(),
+                checkpoint::dir(out).display()
+            ));
+        }
+        None
+    };
     let zpath = out.join("solution.zarr");
-    let mut writer = SolutionWriter::create(out, &lc.source, p).into_diagnostic()?;
+    let mut writer = match &from {
+        Some(_) => SolutionWriter::resume(out, p),
+        None => SolutionWriter::create_checkpointed(out, &lc.source, p),
+    }
+    .into_diagnostic()?;
     let bar = if quiet {
         ProgressBar::hidden()
     } else {
@@ -33,9 +88,17 @@ pub fn run(path: &Path, out: &Path, threads: Option<usize>, quiet: bool) -> miet
             .unwrap()
             .progress_chars("=> "),
         );
-        b.set_message("solving");
+        b.set_message(if from.is_some() {
+            "resuming"
+        } else {
+            "solving"
+        });
+        if let Some(c) = &from {
+            b.set_position(c.progress.step as u64);
+        }
         b
     };
+    let signal = stop_flags()?;
     let mut problem = p.clone();
     problem.full_density = writer.needs_density();
     let mut on_frame = |f: &Frame| -> fp_core::Result<()> {
@@ -48,18 +111,88 @@ pub fn run(path: &Path, out: &Path, threads: Option<usize>, quiet: bool) -> miet
     };
     let mut on_step = |s: &fp_core::solver::StepInfo| {
         bar.set_position(s.step as u64);
-        ControlFlow::Continue(())
+        if signal.load(Ordering::Relaxed) != 0 {
+            ControlFlow::Break(())
+        } else {
+            ControlFlow::Continue(())
+        }
     };
-    let result = solve(&problem, &mut on_frame, &mut on_step);
+    let mut last_save = Instant::now();
+    let mut due = |s: &fp_core::solver::StepInfo| match every {
+        Some(CheckpointEvery::Steps(n)) => s.step % n == 0,
+        Some(CheckpointEvery::Seconds(t)) => {
+            let now = last_save.elapsed().as_secs_f64() >= t;
+            if now {
+                last_save = Instant::now();
+            }
+            now
+        }
+        None => false,
+    };
+    let mut last: Option<fp_core::run::Progress> = None;
+    let mut save = |c: &Checkpoint| -> fp_core::Result<()> {
+        last = Some(c.progress.clone());
+        checkpoint::write(out, c, &config).map_err(|e| fp_core::FpError::TableFile {
+            path: checkpoint::state_path(out).display().to_string(),
+            detail: e.to_string(),
+        })
+    };
+    let ckpt = Checkpointing {
+        resume: from,
+        due: &mut due,
+        save: &mut save,
+    };
+    let result = solve_checkpointed(&problem, None, &mut on_frame, &mut on_step, Some(ckpt));
     bar.finish_and_clear();
     let summary = match result {
         Ok(s) => s,
+        Err(fp_core::FpError::Interrupted { .. }) if last.is_some() => {
+            let sig = signal.load(Ordering::Relaxed) as i32;
+            let pr = last.expect("a checkpoint was written");
+            let again = format!(
+                "fpgait solve {} --out {} --resume",
+                path.display(),
+                out.display()
+            );
+            let partial = serde_json::json!({
+                "partial": true,
+                "version": fp_core::VERSION,
+                "stopped_by": signal_name(sig),
+                "step": pr.step,
+                "total_steps": pr.total_steps,
+                "phase": pr.phase,
+                "frames_written": pr.frames,
+                "checkpoint": checkpoint::state_path(out).display().to_string(),
+                "resume": again,
+            });
+            writer.stop(partial).into_diagnostic()?;
+            return Err(Stopped {
+                signal: sig,
+                message: format!(
+                    "stopped by {} at step {} of {}: wrote the checkpoint {} and the partial {} \
+                     ({} frames); resume with: {again}",
+                    signal_name(sig),
+                    pr.step,
+                    pr.total_steps,
+                    checkpoint::state_path(out).display(),
+                    zpath.display(),
+                    pr.frames
+                ),
+            }
+            .into());
+        }
         Err(e) => {
-            writer.abandon();
+            // The checkpoint (if any) and its store stay for --resume; without a
+            // checkpoint there is nothing to resume from.
+            if last.is_none() && !resume {
+                writer.abandon();
+                checkpoint::remove(out);
+            }
             return Err(miette!("solve failed: {e}"));
         }
     };
     writer.finish(&summary).into_diagnostic()?;
+    checkpoint::remove(out);
     if !quiet {
         eprintln!(
             "solved {} steps of {} cells in {:.2} s ({:.3e} cell updates/s, {threads} threads)",
@@ -115,4 +248,12 @@ pub fn run(path: &Path, out: &Path, threads: Option<usize>, quiet: bool) -> miet
         );
     }
     Ok(())
+}
+
+fn signal_name(sig: i32) -> &'static str {
+    match sig {
+        signal_hook::consts::SIGINT => "SIGINT",
+        signal_hook::consts::SIGTERM => "SIGTERM",
+        _ => "a signal",
+    }
 }

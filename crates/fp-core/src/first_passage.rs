@@ -31,7 +31,7 @@
 
 use std::ops::ControlFlow;
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::error::{FpError, Result};
 use crate::grid::{Axis, Dofs};
@@ -85,7 +85,7 @@ pub(crate) fn initial_tail(problem: &Problem, level: f64) -> f64 {
 }
 
 /// One barrier solve: `P(max theta_k > level)` and how it is made up.
-#[derive(Debug, Clone, Serialize, PartialEq)]
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct Exceedance {
     pub level_deg: f64,
     /// `P(max_{[0, T]} theta_k > level)`.
@@ -112,19 +112,29 @@ pub fn exceedance(
         None => Solver::for_problem(&bp),
     };
     let wall = solver.run(bp.schedule(), pool, &mut |_| Ok(()), on_step)?;
+    Ok(exceedance_of(problem, level, &solver, wall))
+}
+
+/// The exceedance of `level` (rad) from the finished barrier solve `solver` of `problem`.
+pub(crate) fn exceedance_of(
+    problem: &Problem,
+    level: f64,
+    solver: &Solver,
+    wall: f64,
+) -> Exceedance {
     let e = solver.exit_probability();
     let k = 2 * knee_axis(problem) as usize;
     let q0 = initial_tail(problem, level);
     // The initial density is the Gaussian restricted to the window; what starts beyond
     // the barrier has already exceeded the level.
     let inside = 1.0 - q0;
-    Ok(Exceedance {
+    Exceedance {
         level_deg: level.to_degrees(),
         probability: q0 + inside * e[k + 1],
         initial_beyond: q0,
         other_exits: inside * (e.iter().sum::<f64>() - e[k + 1]),
         wall_s: wall,
-    })
+    }
 }
 
 /// The distribution of the maximum knee angle over `[0, T]` at a ladder of levels.
@@ -185,32 +195,8 @@ pub fn levels_needed(problem: &Problem) -> Vec<f64> {
     v
 }
 
-/// Run one barrier solve per level of [`levels_needed`]; `on_step` sees every step of
-/// every solve, numbered from `first_step` on.
-pub fn solve_levels(
-    problem: &Problem,
-    pool: Option<&rayon::ThreadPool>,
-    first_step: usize,
-    on_step: &mut dyn FnMut(&StepInfo) -> ControlFlow<()>,
-) -> Result<Vec<Exceedance>> {
-    let mut out = Vec::new();
-    for (i, level) in levels_needed(problem).into_iter().enumerate() {
-        let offset = first_step + i * problem.n_steps;
-        let mut shifted = |s: &StepInfo| {
-            on_step(&StepInfo {
-                step: s.step + offset,
-                ..*s
-            })
-        };
-        let mut e = exceedance(problem, level.to_radians(), pool, &mut shifted)?;
-        e.level_deg = level;
-        out.push(e);
-    }
-    Ok(out)
-}
-
-/// The solve of `level` (deg) among `solves` ([`solve_levels`] records the levels as
-/// given, so they compare exactly).
+/// The solve of `level` (deg) among `solves` (the solves record the levels as given,
+/// so they compare exactly).
 fn at_level(solves: &[Exceedance], level: f64) -> Option<&Exceedance> {
     solves.iter().find(|s| s.level_deg == level)
 }

@@ -91,7 +91,7 @@ impl FrameParams {
 }
 
 /// One frame: the box in grid coordinates and the knee-velocity shear.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct FrameBox {
     pub lo: [f64; 4],
     pub hi: [f64; 4],

@@ -3,7 +3,7 @@
 
 use std::ops::ControlFlow;
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::error::Result;
 use crate::grid::{Axis, Dofs, Grid};
@@ -180,7 +180,7 @@ impl SolveSummary {
     }
 }
 
-#[derive(Debug, Clone, Default, Serialize)]
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
 pub struct Moments {
     pub mean: Vec<[f64; 4]>,
     pub cov: Vec<[[f64; 4]; 4]>,
@@ -202,7 +202,7 @@ pub struct MassReport {
 
 /// Probability that has left through angle-window edges by each saved time (zero on the
 /// periodic circle), and what is still inside.
-#[derive(Debug, Clone, Default, Serialize)]
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
 pub struct ExitReport {
     /// Which angle axes are windows, e.g. `["theta_k"]`.
     pub windows: Vec<String>,
@@ -240,84 +240,302 @@ pub fn solve_in(
     on_frame: &mut dyn FnMut(&Frame) -> Result<()>,
     on_step: &mut dyn FnMut(&StepInfo) -> ControlFlow<()>,
 ) -> Result<SolveSummary> {
+    solve_checkpointed(problem, pool, on_frame, on_step, None)
+}
+
+/// Where a checkpointed solve stands: the phase, the solver's state in it, and what
+/// the finished part produced. Restoring it continues to bitwise the same result as a
+/// run that never stopped (docs/method.md, "Checkpoints").
+#[derive(Debug, Clone)]
+pub struct Checkpoint {
+    pub solver: crate::solver::SolverState,
+    pub progress: Progress,
+}
+
+/// The part of a [`Checkpoint`] besides the solver's state.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct Progress {
+    /// `0`: the forward solve; `1 + i`: the barrier solve of the `i`-th level of
+    /// [`crate::first_passage::levels_needed`].
+    pub phase: usize,
+    /// Steps done over all phases (the progress count [`solve`] reports), and their total.
+    pub step: usize,
+    pub total_steps: usize,
+    /// Frames handed to `on_frame` so far.
+    pub frames: usize,
+    /// Wall time spent in the current phase before this checkpoint.
+    pub phase_wall_s: f64,
+    record: Record,
+    forward: Option<ForwardEnd>,
+    levels: Vec<crate::first_passage::Exceedance>,
+}
+
+/// The forward solve's saved-frame series, what the summary is built from.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+struct Record {
+    times: Vec<f64>,
+    moments: Moments,
+    /// Angle marginals on the grid they were computed on (the frame's own, moving or
+    /// not), with that grid's lower edge and cell width.
+    marg_h: Vec<(Vec<f64>, f64, f64)>,
+    marg_k: Vec<(Vec<f64>, f64, f64)>,
+    boxes: Vec<crate::frame::FrameBox>,
+    marg_w: Vec<Vec<f64>>,
+    exit: ExitReport,
+}
+
+/// What the finished forward solve leaves for the summary.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
+struct ForwardEnd {
+    diag: Diagnostics,
+    cells: usize,
+    wall_s: f64,
+}
+
+/// How [`solve_checkpointed`] writes checkpoints.
+pub struct Checkpointing<'a> {
+    /// The checkpoint to continue from.
+    pub resume: Option<Checkpoint>,
+    /// Asked after every step (with the progress count): write a checkpoint now?
+    pub due: &'a mut dyn FnMut(&StepInfo) -> bool,
+    /// Store a checkpoint; it must replace the previous one atomically.
+    pub save: &'a mut dyn FnMut(&Checkpoint) -> Result<()>,
+}
+
+/// As [`solve_in`], writing checkpoints as `ckpt` asks and continuing from
+/// `ckpt.resume`. When `on_step` stops the run, a checkpoint of the last finished step is
+/// written before [`crate::FpError::Interrupted`] is returned, so the run can go on from
+/// there.
+pub fn solve_checkpointed(
+    problem: &Problem,
+    pool: Option<&rayon::ThreadPool>,
+    on_frame: &mut dyn FnMut(&Frame) -> Result<()>,
+    on_step: &mut dyn FnMut(&StepInfo) -> ControlFlow<()>,
+    mut ckpt: Option<Checkpointing>,
+) -> Result<SolveSummary> {
     let threads = pool
         .map(|p| p.current_num_threads())
         .unwrap_or_else(rayon::current_num_threads);
-    let grid = problem.grid.clone();
-    // Everything parallel runs on `pool` when one is given: a process that forked after
-    // using rayon's global pool would deadlock on it (Python data loaders fork).
-    let mut solver = match pool {
-        Some(p) => p.install(|| Solver::for_problem(problem)),
-        None => Solver::for_problem(problem),
+    let levels = crate::first_passage::levels_needed(problem);
+    let resume = ckpt.as_mut().and_then(|c| c.resume.take());
+    let mut d = Driver {
+        pool,
+        full: problem.full_density,
+        on_frame,
+        on_step,
+        ckpt,
+        progress: Progress {
+            total_steps: problem.total_steps(),
+            ..Progress::default()
+        },
     };
-    let mut times = Vec::new();
-    let mut moments = Moments::default();
-    // Angle marginals on the grid they were computed on (the frame's own, moving or not),
-    // with that grid's lower edge and cell width: quantiles and the limit state are taken
-    // from the frame's density itself.
-    let mut marg_h: Vec<(Vec<f64>, f64, f64)> = Vec::new();
-    let mut marg_k: Vec<(Vec<f64>, f64, f64)> = Vec::new();
-    let mut boxes: Vec<crate::frame::FrameBox> = Vec::new();
-    let mut marg_w: Vec<Vec<f64>> = Vec::new();
-    let mut exit = ExitReport::default();
+    let mut state = None;
+    match resume {
+        Some(c) => {
+            if c.progress.total_steps != d.progress.total_steps {
+                return Err(crate::error::FpError::config(
+                    "checkpoint",
+                    format!("{} steps in all", c.progress.total_steps),
+                    format!(
+                        "a checkpoint of this config ({} steps in all)",
+                        d.progress.total_steps
+                    ),
+                ));
+            }
+            d.progress = c.progress;
+            state = Some(c.solver);
+        }
+        None => d.progress.record.exit.windows = exit_windows(&problem.grid),
+    }
+    if d.progress.phase == 0 {
+        let mut solver = install(pool, || Solver::for_problem(problem));
+        if let Some(s) = state.take() {
+            solver.restore(s)?;
+        }
+        let wall = d.steps(&mut solver, problem.schedule(), 0)?;
+        d.progress.forward = Some(ForwardEnd {
+            diag: *solver.diagnostics(),
+            cells: solver.grid().cells(),
+            wall_s: wall,
+        });
+        d.next_phase();
+    }
+    while d.progress.phase <= levels.len() {
+        let i = d.progress.phase - 1;
+        let level = levels[i].to_radians();
+        let bp = crate::first_passage::barrier_problem(problem, level)?;
+        let mut solver = install(pool, || Solver::for_problem(&bp));
+        if let Some(s) = state.take() {
+            solver.restore(s)?;
+        }
+        let wall = d.steps(&mut solver, bp.schedule(), problem.n_steps * (1 + i))?;
+        let mut e = crate::first_passage::exceedance_of(problem, level, &solver, wall);
+        e.level_deg = levels[i];
+        d.progress.levels.push(e);
+        d.next_phase();
+    }
+    let Progress {
+        record,
+        forward,
+        levels: solves,
+        ..
+    } = d.progress;
+    let forward = forward.expect("the forward solve ran");
+    summarize(problem, pool, threads, record, forward, &solves)
+}
+
+/// `f` on `pool` when there is one.
+fn install<T: Send>(pool: Option<&rayon::ThreadPool>, f: impl FnOnce() -> T + Send) -> T {
+    match pool {
+        Some(p) => p.install(f),
+        None => f(),
+    }
+}
+
+/// Which angle axes are windows, by name.
+fn exit_windows(grid: &Grid) -> Vec<String> {
+    let mut w = Vec::new();
     for (a, name) in [(0, "theta_h"), (1, "theta_k")] {
         if grid.n[a] > 1 && !grid.periodic[a] {
-            exit.windows.push(match (grid.dofs, a) {
+            w.push(match (grid.dofs, a) {
                 (Dofs::One, _) => "theta".to_string(),
                 _ => name.to_string(),
             });
         }
     }
-    let full = problem.full_density;
-    let mut on_save = |s: &mut Solver| -> Result<()> {
-        let measure = |s: &mut Solver| {
+    w
+}
+
+/// The time loop of the phases of one solve, with the frames, progress and checkpoints.
+struct Driver<'a, 'b> {
+    pool: Option<&'a rayon::ThreadPool>,
+    full: bool,
+    on_frame: &'a mut dyn FnMut(&Frame) -> Result<()>,
+    on_step: &'a mut dyn FnMut(&StepInfo) -> ControlFlow<()>,
+    ckpt: Option<Checkpointing<'b>>,
+    progress: Progress,
+}
+
+impl Driver<'_, '_> {
+    fn next_phase(&mut self) {
+        self.progress.phase += 1;
+        self.progress.phase_wall_s = 0.0;
+    }
+
+    /// Step `solver` to the end of `schedule` (from wherever it is), the progress count
+    /// starting at `offset`; the forward phase (0) records its frames. Returns the
+    /// phase's wall time (with the time before a resume).
+    fn steps(
+        &mut self,
+        solver: &mut Solver,
+        schedule: crate::problem::SaveSchedule,
+        offset: usize,
+    ) -> Result<f64> {
+        let start = std::time::Instant::now();
+        let forward = self.progress.phase == 0;
+        if forward && solver.steps() == 0 {
+            self.save_frame(solver)?;
+        }
+        for k in solver.steps() + 1..=schedule.n_steps {
+            let info = install(self.pool, || solver.step())?;
+            let shown = StepInfo {
+                step: info.step + offset,
+                ..info
+            };
+            let stop = (self.on_step)(&shown).is_break();
+            if forward && schedule.saves(k) {
+                self.save_frame(solver)?;
+            }
+            self.progress.step = shown.step;
+            if let Some(c) = self.ckpt.as_mut() {
+                if stop || (c.due)(&shown) {
+                    let mut progress = self.progress.clone();
+                    progress.phase_wall_s += start.elapsed().as_secs_f64();
+                    (c.save)(&Checkpoint {
+                        solver: solver.snapshot(),
+                        progress,
+                    })?;
+                }
+            }
+            if stop {
+                return Err(crate::error::FpError::Interrupted {
+                    t: solver.time(),
+                    steps: shown.step,
+                });
+            }
+        }
+        Ok(self.progress.phase_wall_s + start.elapsed().as_secs_f64())
+    }
+
+    /// Measure the forward solve's density, hand the frame to `on_frame` and record it.
+    fn save_frame(&mut self, s: &mut Solver) -> Result<()> {
+        let full = self.full;
+        let (own, lab, density) = install(self.pool, || {
             let own = s.observables();
             let lab = s.lab_observables(&own);
             let density = if full { Some(s.lab_density()) } else { None };
             (own, lab, density)
-        };
-        let (own, lab, density) = match pool {
-            Some(p) => p.install(|| measure(s)),
-            None => measure(s),
-        };
+        });
         let obs = lab.as_ref().unwrap_or(&own);
         let t = s.time();
-        let fbox = s.frame_path().and_then(|p| p.last().map(|(_, b)| *b));
-        on_frame(&Frame {
-            index: times.len(),
+        let r = &mut self.progress.record;
+        (self.on_frame)(&Frame {
+            index: r.times.len(),
             t,
             obs,
             density: density.as_deref(),
         })?;
-        if let Some(b) = fbox {
-            boxes.push(b);
+        self.progress.frames += 1;
+        if let Some(b) = s.frame_path().and_then(|p| p.last().map(|(_, b)| *b)) {
+            r.boxes.push(b);
         }
-        times.push(t);
-        moments.mean.push(obs.mean);
-        moments.cov.push(obs.cov);
+        r.times.push(t);
+        r.moments.mean.push(obs.mean);
+        r.moments.cov.push(obs.cov);
         let g = s.grid();
-        marg_w.push(obs.p_omega.clone());
-        marg_h.push((own.p_theta_h, g.lo[0], g.d[0]));
-        marg_k.push((own.p_theta_k, g.lo[1], g.d[1]));
+        r.marg_w.push(obs.p_omega.clone());
+        r.marg_h.push((own.p_theta_h, g.lo[0], g.d[0]));
+        r.marg_k.push((own.p_theta_k, g.lo[1], g.d[1]));
         let e = s.exit_probability();
-        exit.theta_h_lower.push(e[0]);
-        exit.theta_h_upper.push(e[1]);
-        exit.theta_k_lower.push(e[2]);
-        exit.theta_k_upper.push(e[3]);
-        exit.survival.push(s.survival());
+        r.exit.theta_h_lower.push(e[0]);
+        r.exit.theta_h_upper.push(e[1]);
+        r.exit.theta_k_lower.push(e[2]);
+        r.exit.theta_k_upper.push(e[3]);
+        r.exit.survival.push(s.survival());
         Ok(())
-    };
-    let wall = solver.run(problem.schedule(), pool, &mut on_save, on_step)?;
-    let diag = *solver.diagnostics();
-    let cells = solver.grid().cells();
-    drop(solver);
-    let solves = crate::first_passage::solve_levels(problem, pool, problem.n_steps, on_step)?;
+    }
+}
+
+/// The summary of a finished solve from its forward record and barrier solves.
+fn summarize(
+    problem: &Problem,
+    pool: Option<&rayon::ThreadPool>,
+    threads: usize,
+    record: Record,
+    forward: ForwardEnd,
+    solves: &[crate::first_passage::Exceedance],
+) -> Result<SolveSummary> {
+    let grid = problem.grid.clone();
+    let Record {
+        times,
+        moments,
+        marg_h,
+        marg_k,
+        boxes,
+        marg_w,
+        exit,
+    } = record;
+    let ForwardEnd {
+        diag,
+        cells,
+        wall_s: wall,
+    } = forward;
     let over_swing = problem
         .limit_state
         .filter(|ls| ls.definition == crate::problem::LimitDefinition::OverSwing)
-        .and_then(|ls| crate::first_passage::over_swing(&ls, &solves));
+        .and_then(|ls| crate::first_passage::over_swing(&ls, solves));
     let first_passage = (!problem.first_passage_levels_deg.is_empty())
-        .then(|| crate::first_passage::max_knee(&problem.first_passage_levels_deg, &solves));
+        .then(|| crate::first_passage::max_knee(&problem.first_passage_levels_deg, solves));
     let noiseless_state = noiseless_trajectory(
         &*problem.model,
         problem.initial_mean,

@@ -6,9 +6,11 @@
 //! - [`zarr`]: the Zarr v3 stores (layout in `docs/outputs.md`);
 //! - [`solution`]: the `solve` output directory (`solution.zarr` + `summary.json`);
 //! - [`mc`], [`spectrum`]: the Monte Carlo and spectral output directories;
+//! - [`checkpoint`]: the solver state a stopped solve resumes from;
 //! - [`atomic`]: write-then-rename, so an interrupted run never replaces a good output.
 
 pub mod atomic;
+pub mod checkpoint;
 pub mod diagnostics;
 pub mod load;
 pub mod mc;

@@ -39,6 +39,75 @@ impl SolutionWriter {
         })
     }
 
+    /// As [`create`](Self::create), with the store written inside `dir`'s checkpoint
+    /// ([`crate::checkpoint`]) so that a stopped or killed solve can go on filling it.
+    /// A checkpoint directory without a state (a run killed before its first
+    /// checkpoint) is removed first.
+    pub fn create_checkpointed(
+        dir: &Path,
+        source: &str,
+        problem: &Problem,
+    ) -> std::io::Result<Self> {
+        std::fs::create_dir_all(dir)?;
+        let work = crate::checkpoint::dir(dir);
+        if work.exists() {
+            std::fs::remove_dir_all(&work)?;
+        }
+        std::fs::create_dir_all(&work)?;
+        let attrs = store_attrs(source, &problem.config, problem);
+        let zarr = ZarrWriter::create_at(
+            &work.join("solution.zarr"),
+            &dir.join("solution.zarr"),
+            &problem.grid,
+            &problem.schedule().times(),
+            problem.full_density,
+            attrs,
+        )?;
+        Ok(SolutionWriter {
+            dir: dir.to_path_buf(),
+            zarr,
+            dofs: problem.grid.dofs,
+        })
+    }
+
+    /// The store of a checkpointed solve of `problem` in `dir`, to go on writing frames:
+    /// inside the checkpoint, or `dir/solution.zarr` when the solve was stopped cleanly
+    /// (then it is moved back into the checkpoint first).
+    pub fn resume(dir: &Path, problem: &Problem) -> std::io::Result<Self> {
+        let work = crate::checkpoint::dir(dir).join("solution.zarr");
+        let dst = dir.join("solution.zarr");
+        if !work.exists() {
+            if !is_partial(&dst) {
+                return Err(std::io::Error::other(format!(
+                    "the checkpoint in {} has no solution.zarr, and {} is not the partial store of a                      stopped solve: run without --resume to start again",
+                    crate::checkpoint::dir(dir).display(),
+                    dst.display()
+                )));
+            }
+            std::fs::rename(&dst, &work)?;
+        }
+        let zarr = ZarrWriter::reopen(
+            &work,
+            &dst,
+            &problem.grid,
+            problem.schedule().times().len(),
+            problem.full_density,
+        )?;
+        Ok(SolutionWriter {
+            dir: dir.to_path_buf(),
+            zarr,
+            dofs: problem.grid.dofs,
+        })
+    }
+
+    /// After a stop: move the store, frames so far, to `dir/solution.zarr` marked
+    /// `partial`, and write `partial` (what was done and how to resume) as
+    /// `dir/summary.json`.
+    pub fn stop(self, partial: Value) -> std::io::Result<()> {
+        self.zarr.finish_partial(partial.clone())?;
+        write_json_atomic(&self.dir.join("summary.json"), &partial)
+    }
+
     /// Whether each frame must carry the full density.
     pub fn needs_density(&self) -> bool {
         self.zarr.needs_density()
@@ -116,4 +185,12 @@ pub fn frame_path_series(fr: &FrameReport, dofs: Dofs) -> Vec<Series> {
         ));
     }
     out
+}
+
+/// Whether `store` is the partial `solution.zarr` of a stopped solve.
+pub fn is_partial(store: &Path) -> bool {
+    std::fs::read_to_string(store.join("zarr.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str::<Value>(&t).ok())
+        .is_some_and(|v| v["attributes"].get("partial").is_some())
 }

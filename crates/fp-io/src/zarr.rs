@@ -126,76 +126,75 @@ impl ZarrWriter {
         full_density: bool,
         attrs: Map<String, Value>,
     ) -> std::io::Result<Self> {
+        Self::build(temp_path(dst), dst, grid, lead, times, full_density, attrs)
+    }
+
+    /// As [`create`](Self::create), the store written at `work` (a path that outlives
+    /// this process, e.g. a checkpoint's) until [`finish`](Self::finish) moves it to
+    /// `dst`.
+    pub fn create_at(
+        work: &Path,
+        dst: &Path,
+        grid: &Grid,
+        times: &[f64],
+        full_density: bool,
+        attrs: Map<String, Value>,
+    ) -> std::io::Result<Self> {
+        let lead = ("time", "s", "time");
+        Self::build(
+            work.to_path_buf(),
+            dst,
+            grid,
+            lead,
+            times,
+            full_density,
+            attrs,
+        )
+    }
+
+    /// The store at `work` written by [`create_at`](Self::create_at) for the same grid,
+    /// opened to go on writing frames.
+    pub fn reopen(
+        work: &Path,
+        dst: &Path,
+        grid: &Grid,
+        n_frames: usize,
+        full_density: bool,
+    ) -> std::io::Result<Self> {
+        let store = Arc::new(FilesystemStore::new(work).map_err(err)?);
+        let full = full_density || grid.dofs == Dofs::One;
+        let mut arrays = Vec::new();
+        for (name, ..) in frame_vars(grid, "time", n_frames as u64, full) {
+            let a = Array::open(store.clone(), &format!("/{name}")).map_err(err)?;
+            arrays.push((name, a));
+        }
+        Ok(ZarrWriter {
+            store,
+            tmp: work.to_path_buf(),
+            dst: dst.to_path_buf(),
+            grid: grid.clone(),
+            full,
+            arrays,
+        })
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn build(
+        work: PathBuf,
+        dst: &Path,
+        grid: &Grid,
+        lead: (&str, &str, &str),
+        times: &[f64],
+        full_density: bool,
+        attrs: Map<String, Value>,
+    ) -> std::io::Result<Self> {
         let (lead_name, lead_unit, lead_long) = lead;
         let nt = times.len() as u64;
         let full = full_density || grid.dofs == Dofs::One;
-        let (mut w, deg_names) = Self::open(dst, grid, attrs)?;
+        let (mut w, deg_names) = Self::open_at(work, dst, grid, attrs)?;
         w.full = full;
         w.coord(lead_name, &[lead_name], times, lead_unit, lead_long)?;
-        let n = |ax: Axis| grid.n[ax as usize] as u64;
-        let mut vars: Vec<(String, Vec<&str>, Vec<u64>, &str)> = Vec::new();
-        match grid.dofs {
-            Dofs::Two => {
-                vars.push((
-                    "p_theta".into(),
-                    vec![lead_name, "theta_h", "theta_k"],
-                    vec![nt, n(Axis::ThetaH), n(Axis::ThetaK)],
-                    "1/rad^2",
-                ));
-                vars.push((
-                    "p_theta_h".into(),
-                    vec![lead_name, "theta_h"],
-                    vec![nt, n(Axis::ThetaH)],
-                    "1/rad",
-                ));
-                vars.push((
-                    "p_theta_k".into(),
-                    vec![lead_name, "theta_k"],
-                    vec![nt, n(Axis::ThetaK)],
-                    "1/rad",
-                ));
-                vars.push((
-                    "p_omega".into(),
-                    vec![lead_name, "omega_h", "omega_k"],
-                    vec![nt, n(Axis::OmegaH), n(Axis::OmegaK)],
-                    "s^2/rad^2",
-                ));
-                if full {
-                    vars.push((
-                        "p".into(),
-                        vec![lead_name, "theta_h", "theta_k", "omega_h", "omega_k"],
-                        vec![
-                            nt,
-                            n(Axis::ThetaH),
-                            n(Axis::ThetaK),
-                            n(Axis::OmegaH),
-                            n(Axis::OmegaK),
-                        ],
-                        "s^2/rad^4",
-                    ));
-                }
-            }
-            Dofs::One => {
-                vars.push((
-                    "p_theta".into(),
-                    vec![lead_name, "theta"],
-                    vec![nt, n(Axis::ThetaH)],
-                    "1/rad",
-                ));
-                vars.push((
-                    "p_omega".into(),
-                    vec![lead_name, "omega"],
-                    vec![nt, n(Axis::OmegaH)],
-                    "s/rad",
-                ));
-                vars.push((
-                    "p".into(),
-                    vec![lead_name, "theta", "omega"],
-                    vec![nt, n(Axis::ThetaH), n(Axis::OmegaH)],
-                    "s/rad^2",
-                ));
-            }
-        }
+        let vars = frame_vars(grid, lead_name, nt, full);
         for (name, vd, shape, unit) in vars {
             let mut chunk = shape.clone();
             chunk[0] = 1;
@@ -237,7 +236,16 @@ impl ZarrWriter {
         grid: &Grid,
         attrs: Map<String, Value>,
     ) -> std::io::Result<(Self, Vec<String>)> {
-        let tmp = temp_path(dst);
+        Self::open_at(temp_path(dst), dst, grid, attrs)
+    }
+
+    /// As [`open`](Self::open), the group written at `tmp`.
+    fn open_at(
+        tmp: PathBuf,
+        dst: &Path,
+        grid: &Grid,
+        attrs: Map<String, Value>,
+    ) -> std::io::Result<(Self, Vec<String>)> {
         if tmp.exists() {
             std::fs::remove_dir_all(&tmp)?;
         }
@@ -421,8 +429,25 @@ impl ZarrWriter {
     /// Add consolidated metadata (so `xarray.open_zarr` needs no extra listing) and move
     /// the store into place.
     pub fn finish(self) -> std::io::Result<()> {
+        self.finish_with(|attrs| {
+            attrs.remove("partial");
+        })
+    }
+
+    /// As [`finish`](Self::finish) for a stopped solve: the group attribute `partial`
+    /// says how far it got (the frames not reached stay NaN).
+    pub fn finish_partial(self, partial: Value) -> std::io::Result<()> {
+        self.finish_with(|attrs| {
+            attrs.insert("partial".into(), partial);
+        })
+    }
+
+    fn finish_with(self, edit: impl FnOnce(&mut Map<String, Value>)) -> std::io::Result<()> {
         let root = self.tmp.join("zarr.json");
         let mut meta: Value = serde_json::from_str(&std::fs::read_to_string(&root)?)?;
+        if let Some(a) = meta.get_mut("attributes").and_then(Value::as_object_mut) {
+            edit(a);
+        }
         let mut entries = Map::new();
         for entry in std::fs::read_dir(&self.tmp)? {
             let entry = entry?;
@@ -442,4 +467,80 @@ impl ZarrWriter {
     pub fn abandon(self) {
         let _ = std::fs::remove_dir_all(&self.tmp);
     }
+}
+
+/// The density variables of a store over `lead` (`nt` entries): name, dimensions, shape
+/// and units.
+#[allow(clippy::type_complexity)]
+fn frame_vars<'a>(
+    grid: &Grid,
+    lead_name: &'a str,
+    nt: u64,
+    full: bool,
+) -> Vec<(String, Vec<&'a str>, Vec<u64>, &'static str)> {
+    let n = |ax: Axis| grid.n[ax as usize] as u64;
+    let mut vars: Vec<(String, Vec<&str>, Vec<u64>, &'static str)> = Vec::new();
+    match grid.dofs {
+        Dofs::Two => {
+            vars.push((
+                "p_theta".into(),
+                vec![lead_name, "theta_h", "theta_k"],
+                vec![nt, n(Axis::ThetaH), n(Axis::ThetaK)],
+                "1/rad^2",
+            ));
+            vars.push((
+                "p_theta_h".into(),
+                vec![lead_name, "theta_h"],
+                vec![nt, n(Axis::ThetaH)],
+                "1/rad",
+            ));
+            vars.push((
+                "p_theta_k".into(),
+                vec![lead_name, "theta_k"],
+                vec![nt, n(Axis::ThetaK)],
+                "1/rad",
+            ));
+            vars.push((
+                "p_omega".into(),
+                vec![lead_name, "omega_h", "omega_k"],
+                vec![nt, n(Axis::OmegaH), n(Axis::OmegaK)],
+                "s^2/rad^2",
+            ));
+            if full {
+                vars.push((
+                    "p".into(),
+                    vec![lead_name, "theta_h", "theta_k", "omega_h", "omega_k"],
+                    vec![
+                        nt,
+                        n(Axis::ThetaH),
+                        n(Axis::ThetaK),
+                        n(Axis::OmegaH),
+                        n(Axis::OmegaK),
+                    ],
+                    "s^2/rad^4",
+                ));
+            }
+        }
+        Dofs::One => {
+            vars.push((
+                "p_theta".into(),
+                vec![lead_name, "theta"],
+                vec![nt, n(Axis::ThetaH)],
+                "1/rad",
+            ));
+            vars.push((
+                "p_omega".into(),
+                vec![lead_name, "omega"],
+                vec![nt, n(Axis::OmegaH)],
+                "s/rad",
+            ));
+            vars.push((
+                "p".into(),
+                vec![lead_name, "theta", "omega"],
+                vec![nt, n(Axis::ThetaH), n(Axis::OmegaH)],
+                "s/rad^2",
+            ));
+        }
+    }
+    vars
 }

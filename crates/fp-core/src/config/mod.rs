@@ -241,6 +241,79 @@ pub struct OutputConfig {
     /// Also store the full 4D density at every saved time.
     #[serde(default)]
     pub full_density: bool,
+    /// Write a checkpoint of `fpgait solve` every so many steps (an integer) or so much
+    /// wall time (`"600 s"`, `"10 min"`, `"2 h"`); `fpgait solve --resume` goes on from
+    /// the last one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub checkpoint_every: Option<CheckpointEvery>,
+}
+
+/// How often a solve writes a checkpoint (`output.checkpoint_every`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum CheckpointEvery {
+    Steps(usize),
+    Seconds(f64),
+}
+
+const CHECKPOINT_EVERY: &str =
+    "a number of steps (e.g. 500) or a wall time (e.g. \"600 s\", \"10 min\", \"2 h\")";
+
+impl CheckpointEvery {
+    /// Parse a wall time `"<number> <unit>"`, unit `s`, `min` or `h`.
+    pub fn parse_time(s: &str) -> Option<Self> {
+        let t = s.trim();
+        let split = t.find(|c: char| c.is_alphabetic())?;
+        let (num, unit) = t.split_at(split);
+        let v: f64 = num.trim().parse().ok()?;
+        let factor = match unit.trim() {
+            "s" => 1.0,
+            "min" => 60.0,
+            "h" => 3600.0,
+            _ => return None,
+        };
+        (v.is_finite() && v > 0.0).then_some(CheckpointEvery::Seconds(v * factor))
+    }
+}
+
+impl Serialize for CheckpointEvery {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        match self {
+            CheckpointEvery::Steps(n) => s.serialize_u64(*n as u64),
+            CheckpointEvery::Seconds(v) => s.serialize_str(&format!("{v} s")),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for CheckpointEvery {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        struct V;
+        impl serde::de::Visitor<'_> for V {
+            type Value = CheckpointEvery;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str(CHECKPOINT_EVERY)
+            }
+            fn visit_i64<E: serde::de::Error>(self, v: i64) -> std::result::Result<Self::Value, E> {
+                if v >= 1 {
+                    Ok(CheckpointEvery::Steps(v as usize))
+                } else {
+                    Err(E::custom(format!(
+                        "{v}: expected {CHECKPOINT_EVERY}, at least 1 step"
+                    )))
+                }
+            }
+            fn visit_u64<E: serde::de::Error>(self, v: u64) -> std::result::Result<Self::Value, E> {
+                self.visit_i64(v.min(i64::MAX as u64) as i64)
+            }
+            fn visit_str<E: serde::de::Error>(
+                self,
+                v: &str,
+            ) -> std::result::Result<Self::Value, E> {
+                CheckpointEvery::parse_time(v)
+                    .ok_or_else(|| E::custom(format!("\"{v}\": expected {CHECKPOINT_EVERY}")))
+            }
+        }
+        d.deserialize_any(V)
+    }
 }
 
 #[derive(Debug, Clone, Default, Deserialize, Serialize, PartialEq)]

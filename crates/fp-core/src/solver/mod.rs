@@ -16,9 +16,11 @@ use crate::scheme::{split_step, SchemeParams};
 
 mod initial;
 mod moving;
+mod snapshot;
 
 pub use initial::{gaussian_cell_averages, gaussian_density, initial_gaussian};
 use moving::MovingFrame;
+pub use snapshot::{SolverScalars, SolverState};
 
 /// Mass in the outermost velocity cells above which the domain is reported too small.
 pub const WALL_MASS_WARNING: f64 = 1e-3;
@@ -60,7 +62,7 @@ pub struct StepInfo {
 }
 
 /// Aggregates of [`StepInfo`] over a run.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Diagnostics {
     pub steps: usize,
     /// `max |M_before_renorm - 1|` over steps.
@@ -495,7 +497,8 @@ impl Solver {
         if self.steps == 0 {
             on_save(self)?;
         }
-        for k in 1..=schedule.n_steps {
+        // A restored solver ([`Solver::restore`]) goes on from its own step.
+        for k in self.steps + 1..=schedule.n_steps {
             let info = match pool {
                 Some(p) => p.install(|| self.step())?,
                 None => self.step()?,

@@ -26,13 +26,13 @@ pub(super) fn frame_model(inner: &Arc<dyn Model>, s: f64) -> Arc<dyn Model> {
 /// State of a moving-frame solve ([`crate::frame`]).
 pub(super) struct MovingFrame {
     /// The lab domain: windows, output axes.
-    lab: Grid,
+    pub(super) lab: Grid,
     params: FrameParams,
     /// The model in lab coordinates (the solver's `model` is its sheared view).
-    inner: Arc<dyn Model>,
+    pub(super) inner: Arc<dyn Model>,
     /// Frames used so far, `(time from which it is used, box)`; the last is the current
     /// one (never empty).
-    path: Vec<(f64, FrameBox)>,
+    pub(super) path: Vec<(f64, FrameBox)>,
     /// Remap buffers (C order), kept so updates do not allocate.
     buf: Vec<f64>,
     spare: Vec<f64>,
