@@ -12,7 +12,7 @@ PY     := $(VENV)/bin/python
 BIN    := target/release/fpgait
 OUT    ?= out
 
-.PHONY: demo test lint build wheel venv bench fmt clean
+.PHONY: demo test lint build wheel venv bench fuzz fmt clean
 
 $(VENV)/.stamp: requirements-dev.txt
 	$(PYTHON) -m venv $(VENV)
@@ -71,6 +71,12 @@ bench: venv build wheel
 	$(PY) benches/mc_schemes.py
 	cargo run --release -p fp-core --example spectral_scaling -- lu 9 12 15
 	cargo run --release -p fp-core --example spectral_scaling -- propagator 24 36
+
+# The property-based fuzzers for longer than `make test` runs them (tests/fuzz.rs; the
+# Python side: tests/python/test_telemetry_corpus.py with more hypothesis examples).
+fuzz: venv
+	PROPTEST_CASES=20000 cargo test --release -p fp-core --test fuzz
+	$(PY) -m pytest -q tests/python/test_telemetry_corpus.py --hypothesis-profile=fuzz
 
 fmt: venv
 	cargo fmt --all

@@ -6,6 +6,15 @@ import subprocess
 
 import pytest
 
+try:  # property-based tests: a bounded run in `make test`, a long one in `make fuzz`
+    from hypothesis import settings
+
+    settings.register_profile("ci", max_examples=60, database=None)
+    settings.register_profile("fuzz", max_examples=5000, database=None)
+    settings.load_profile("ci")
+except ImportError:
+    pass
+
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 DATA = ROOT / "tests" / "data"
 

@@ -86,9 +86,7 @@ def test_sigterm_stops_cleanly_with_a_partial_store_and_resumes(fpgait_bin, tmp_
     ref = tmp_path / "ref"
     subprocess.run([fpgait_bin, "solve", str(cfg), "--out", str(ref), "--quiet"], check=True)
     out = tmp_path / "run"
-    proc = subprocess.Popen(
-        [fpgait_bin, "solve", str(cfg), "--out", str(out)], stderr=subprocess.PIPE, text=True
-    )
+    proc = subprocess.Popen([fpgait_bin, "solve", str(cfg), "--out", str(out)], stderr=subprocess.PIPE, text=True)
     # Stop it once frames are being written (the store exists inside the checkpoint).
     assert _wait_for(out / "checkpoint" / "solution.zarr" / "p_theta_k", proc)
     time.sleep(0.05)

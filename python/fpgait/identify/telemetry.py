@@ -131,8 +131,14 @@ def _column(df, name: str, path) -> tuple[np.ndarray, str] | None:
         if col in df.columns:
             try:
                 v = np.asarray(df[col], dtype=np.float64)
-            except (TypeError, ValueError) as e:
-                raise _err(path, f"column `{col}` is not numeric ({e})") from None
+            except (TypeError, ValueError):
+                import pandas as pd
+
+                num = pd.to_numeric(df[col], errors="coerce")
+                i = int(np.flatnonzero(num.isna() & df[col].notna())[0])
+                raise _err(
+                    path, f"column `{col}` row {i} is {df[col].iloc[i]!r}: not a number (decimal point is '.')"
+                ) from None
             return v, unit
     return None
 
@@ -179,6 +185,8 @@ def read_table(
     if not path.exists():
         raise _err(path, "no such file")
     suffix = path.suffix.lower()
+    if suffix in (".csv", ".txt"):
+        _check_text(path)
     try:
         if suffix == ".parquet":
             df = pd.read_parquet(path)
@@ -207,6 +215,32 @@ def read_table(
     )
 
 
+def _check_text(path: Path) -> None:
+    """A text table must be UTF-8, not empty, and end on a whole row (a file cut off
+    while it was written ends inside a row)."""
+    raw = path.read_bytes()
+    if not raw.strip():
+        raise _err(path, "the file is empty")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as e:
+        line = raw[: e.start].count(b"\n") + 1
+        col = e.start - (raw.rfind(b"\n", 0, e.start) + 1) + 1
+        raise _err(
+            path,
+            f"not UTF-8 text: byte 0x{raw[e.start]:02x} at line {line}, column {col}; save the file as UTF-8",
+        ) from None
+    lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
+    if len(lines) >= 2 and not text.endswith(("\n", "\r")):
+        head, last = lines[0].count(","), lines[-1].count(",")
+        where = f"the last row (line {len(text.splitlines())})"
+        if last < head:
+            raise _err(path, f"{where} has {last + 1} of {head + 1} fields: the file looks truncated")
+        warnings.warn(
+            f"{path}: no newline after {where}: if the file was cut off, its last value may be too", stacklevel=3
+        )
+
+
 def _metadata_comment(path: Path) -> dict:
     """``# fpgait-metadata: {json}`` on the first line of a CSV (written by ``synthesize``)."""
     with open(path, encoding="utf-8") as f:
@@ -229,8 +263,18 @@ def _from_frame(df, path, *, flip, window_s, max_nan_run, swing_threshold_deg, m
     if n < 8:
         raise _err(path, f"only {n} rows: too short to be telemetry")
     if "trial" in df.columns:
-        codes, _ = pd.factorize(df["trial"])
+        codes, names = pd.factorize(df["trial"])
         trial = codes.astype(np.int64)
+        starts = np.flatnonzero(np.diff(trial) != 0) + 1
+        seen = set(trial[:1])
+        for i in starts:
+            if trial[i] in seen:
+                raise _err(
+                    path,
+                    f"column `trial` row {i}: trial {names[trial[i]]!r} appears again after other trials; "
+                    "give each trial's rows together",
+                )
+            seen.add(trial[i])
     else:
         trial = np.zeros(n, dtype=np.int64)
     t = np.asarray(df["time"], dtype=np.float64)
@@ -245,6 +289,13 @@ def _from_frame(df, path, *, flip, window_s, max_nan_run, swing_threshold_deg, m
             path,
             f"column `time` is not strictly increasing at row {i + 1} ({t[i]} s then {t[i + 1]} s); "
             "sort the rows, or give each recording its own `trial` id",
+        )
+    steps = np.diff(t)[trial[1:] == trial[:-1]]
+    if steps.size and np.median(steps) > 0.1:
+        raise _err(
+            path,
+            f"column `time` steps by {np.median(steps):g} s (median): gait telemetry is sampled at 10 Hz "
+            "or more; is `time` in milliseconds? It must be in seconds",
         )
     data = {}
     units = {}
@@ -280,13 +331,29 @@ def _from_frame(df, path, *, flip, window_s, max_nan_run, swing_threshold_deg, m
         if name in flip and name in data:
             data[name] = -data[name]
     for name in ANGLES:
+        col = f"{name}_deg" if units[name] == "deg" else name
+        a = np.abs(data[name])
+        i = int(np.nanargmax(a))
         # An angle column in radians with values beyond 2 pi is degrees without the suffix.
-        if units[name] == "rad" and np.nanmax(np.abs(data[name])) > 2 * math.pi:
+        if units[name] == "rad" and a[i] > 2 * math.pi:
             raise _err(
                 path,
-                f"column `{name}` (radians) reaches {np.nanmax(np.abs(data[name])):.1f}: "
-                f"is it in degrees? Name it `{name}_deg`",
+                f"column `{name}` (radians) reaches {data[name][i]:.1f} at row {i}: is it in degrees? "
+                f"Name it `{name}_deg`",
             )
+        if units[name] == "deg" and a[i] > 2 * math.pi:
+            raise _err(
+                path,
+                f"column `{col}` row {i} is {math.degrees(data[name][i]):.6g} deg: a joint angle stays within 360 deg",
+            )
+    knee = np.degrees(data["theta_k"])
+    span = float(np.nanmax(knee) - np.nanmin(knee))
+    if units["theta_k"] == "deg" and 1e-9 < span < 2 * math.pi:
+        raise _err(
+            path,
+            f"column `theta_k_deg` spans only {span:.2f} deg over the recording (a swing knee moves "
+            "tens of degrees): is it in radians? Name it `theta_k`",
+        )
     if not recorded:
         data["omega_h"] = savgol_velocity(t, data["theta_h"], trial, window_s, path)
         data["omega_k"] = savgol_velocity(t, data["theta_k"], trial, window_s, path)
@@ -336,9 +403,19 @@ def _segment(df, path, t, theta_k, trial, threshold_deg) -> np.ndarray:
             raise _err(path, f"column `event` row {i} is {ev[i]!r}: expected 'toe_off', 'heel_strike' or empty")
         swing = np.zeros(len(t), dtype=bool)
         state = False
+        last = (None, -1)
         for i, e in enumerate(ev):
             if i > 0 and trial[i] != trial[i - 1]:
                 state = False
+                last = (None, -1)
+            if e in ("toe_off", "heel_strike"):
+                if last[0] == e:
+                    raise _err(
+                        path,
+                        f"column `event` row {i} is {e!r} again after row {last[1]} with no "
+                        f"{'heel_strike' if e == 'toe_off' else 'toe_off'} between: events out of order",
+                    )
+                last = (e, i)
             if e == "toe_off":
                 state = True
             elif e == "heel_strike":
