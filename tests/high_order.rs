@@ -561,9 +561,9 @@ fn negative_mass_and_min_density_agree() {
 }
 
 /// A model whose drift turns non-finite in one region: the solve stops at the step it
-/// happens with the stage, the cell and its state named. (The `paper` scheme: the
-/// `high_order` drift limiter maps a NaN velocity to a zero flux, so its density stays
-/// finite.)
+/// happens with the velocity plane and its state named, on both schemes (the
+/// `high_order` drift limiter would map a NaN velocity to a zero flux and leave the
+/// density finite, so the model's coefficients themselves are checked).
 #[test]
 fn a_non_finite_density_names_the_step_stage_and_cell() {
     struct Blows;
@@ -586,20 +586,23 @@ fn a_non_finite_density_names_the_step_stage_and_cell() {
             false
         }
     }
-    let grid = Grid::two_dof([8; 4], [-3.0, 3.0], [-3.0, 3.0]).unwrap();
-    let p0 = initial_gaussian(&grid, [0.0; 4], [0.5; 4], Scheme::Paper);
-    let mut s = Solver::new(grid, Arc::new(Blows), params(Scheme::Paper), 0.05, p0);
-    let e = s.step().unwrap_err().to_string();
-    eprintln!("{e}");
-    assert!(e.contains("at step 1"), "{e}");
-    assert!(
-        e.contains("after the velocity (drift-diffusion and cross) stages"),
-        "{e}"
-    );
-    assert!(e.contains("first non-finite value at cell [5, "), "{e}");
-    assert!(
-        // Cell 5 of 8 on the periodic hip circle: centre -pi + 5.5 (2 pi / 8).
-        e.contains("state (theta_h, theta_k, omega_h, omega_k) = (1.1781"),
-        "{e}"
-    );
+    for scheme in [Scheme::Paper, Scheme::HighOrder] {
+        let grid = Grid::two_dof([8; 4], [-3.0, 3.0], [-3.0, 3.0]).unwrap();
+        let p0 = initial_gaussian(&grid, [0.0; 4], [0.5; 4], scheme);
+        let mut s = Solver::new(grid, Arc::new(Blows), params(scheme), 0.05, p0);
+        let e = s.step().unwrap_err().to_string();
+        eprintln!("{scheme:?}: {e}");
+        assert!(e.contains("at step 1"), "{e}");
+        assert!(
+            e.contains(
+                "the model's drift or diffusion is not finite on the velocity plane of cell (5, "
+            ),
+            "{e}"
+        );
+        assert!(
+            // Cell 5 of 8 on the periodic hip circle: centre -pi + 5.5 (2 pi / 8).
+            e.contains("(theta_h, theta_k) = (1.1781"),
+            "{e}"
+        );
+    }
 }

@@ -41,7 +41,9 @@ def test_cli_and_python_control_agree_and_the_closed_loop_runs(fpgait_bin, tmp_p
     # than the best constant valve's.
     mc_dir = tmp_path / "mc"
     r = subprocess.run(
-        [fpgait_bin, "mc", str(CFG), "--policy", str(out), "--paths", "20000", "--out", str(mc_dir)],
+        # A fixed step: this compares the closed loop with the constant valve and the binary
+        # with Python; the step control has its own tests (test_mc_schemes.py).
+        [fpgait_bin, "mc", str(CFG), "--policy", str(out), "--paths", "20000", "--substeps", "2", "--out", str(mc_dir)],
         capture_output=True,
         text=True,
         check=True,
@@ -49,11 +51,11 @@ def test_cli_and_python_control_agree_and_the_closed_loop_runs(fpgait_bin, tmp_p
     assert "closed loop" in r.stderr
     closed = json.loads((mc_dir / "summary.json").read_text())
     assert closed["policy"] == str(out)
-    py_mc = fpgait.monte_carlo(CFG, paths=20000, policy=out, threads=1)
+    py_mc = fpgait.monte_carlo(CFG, paths=20000, substeps=2, policy=out, threads=1)
     assert py_mc.summary["max_knee"] == closed["max_knee"]
     const_cfg = _dict()
     const_cfg["model"]["knee"]["valve"] = rep["constant"]["valve"]
-    const = fpgait.monte_carlo(const_cfg, paths=20000)
+    const = fpgait.monte_carlo(const_cfg, paths=20000, substeps=2)
     p_closed = closed["max_knee"]["probability_outside"]
     p_const = const.summary["max_knee"]["probability_outside"]
     assert p_closed < p_const - 0.2, (p_closed, p_const)
@@ -75,7 +77,7 @@ def test_schedule_from_a_dict_config(tmp_path):
     ds = c.to_xarray()
     assert "valve_schedule" in ds and "valve_index" not in ds
     # The schedule runs as a policy too.
-    mc = fpgait.monte_carlo(cfg, paths=2000, policy=tmp_path / "sched")
+    mc = fpgait.monte_carlo(cfg, paths=2000, substeps=2, policy=tmp_path / "sched")
     assert mc.summary["policy"] == str(tmp_path / "sched")
 
 

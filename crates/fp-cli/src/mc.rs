@@ -4,7 +4,7 @@
 
 use std::path::{Path, PathBuf};
 
-use fp_core::mc::{monte_carlo_auto, monte_carlo_opts, summarize, ClosedLoop, McOptions, McScheme};
+use fp_core::mc::{ensemble, ClosedLoop, McOptions, McScheme};
 use fp_io::load_config;
 use miette::{miette, IntoDiagnostic};
 
@@ -108,24 +108,19 @@ pub fn run(
     });
     let opts = McOptions {
         scheme,
-        substeps: args.substeps.unwrap_or(1),
+        substeps: 1,
         crossing: args.crossing,
     };
-    let (r, control) = match args.substeps {
-        Some(_) => (
-            monte_carlo_opts(p, closed.as_ref(), paths, args.seed, &opts, None),
-            None,
-        ),
-        None => match monte_carlo_auto(p, closed.as_ref(), paths, args.seed, &opts, None) {
-            Ok((r, c)) => (Ok(r), Some(c)),
-            Err(e) => (Err(e), None),
-        },
-    };
-    let r = r.map_err(|e| miette!("monte carlo failed: {e}"))?;
-    let mut summary = summarize(p, &r);
-    if let Some(c) = &control {
-        c.attach(&mut summary);
-    }
+    let (r, mut summary, control) = ensemble(
+        p,
+        closed.as_ref(),
+        paths,
+        args.seed,
+        &opts,
+        args.substeps,
+        None,
+    )
+    .map_err(|e| miette!("monte carlo failed: {e}"))?;
     if let Some(dir) = &args.policy {
         summary.policy = Some(dir.display().to_string());
     }

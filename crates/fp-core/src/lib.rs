@@ -25,7 +25,8 @@
 //! Models (drift and diffusion sources) live in [`model`]; the operators see them only
 //! through [`model::Model::fill_velocity_plane`]. Configs are parsed and validated in
 //! [`config`]; [`run::solve`] is the driver shared by the `fpgait` CLI and the Python
-//! package.
+//! package, and [`run::solve_checkpointed`] the same driver with checkpoints a solve can
+//! be resumed from (docs/method.md, "Checkpoints").
 //!
 //! ```no_run
 //! use fp_core::config::Config;

@@ -46,7 +46,7 @@ pub(crate) fn monte_carlo(
     }
     let opts = fp_core::mc::McOptions {
         scheme,
-        substeps: stepping.substeps.unwrap_or(1),
+        substeps: 1,
         crossing: stepping.crossing,
     };
     let pool = rayon::ThreadPoolBuilder::new()
@@ -64,38 +64,23 @@ pub(crate) fn monte_carlo(
             Some((lp, models))
         }
     };
-    let (r, control) = py
+    let (r, mut summary, _control) = py
         .detach(|| {
             let closed = loaded.as_ref().map(|(lp, models)| fp_core::mc::ClosedLoop {
                 models,
                 policy: lp.as_policy(),
             });
-            match stepping.substeps {
-                Some(_) => fp_core::mc::monte_carlo_opts(
-                    problem,
-                    closed.as_ref(),
-                    paths,
-                    seed,
-                    &opts,
-                    Some(&pool),
-                )
-                .map(|r| (r, None)),
-                None => fp_core::mc::monte_carlo_auto(
-                    problem,
-                    closed.as_ref(),
-                    paths,
-                    seed,
-                    &opts,
-                    Some(&pool),
-                )
-                .map(|(r, c)| (r, Some(c))),
-            }
+            fp_core::mc::ensemble(
+                problem,
+                closed.as_ref(),
+                paths,
+                seed,
+                &opts,
+                stepping.substeps,
+                Some(&pool),
+            )
         })
         .map_err(|e| to_py(e, None))?;
-    let mut summary = fp_core::mc::summarize(problem, &r);
-    if let Some(c) = &control {
-        c.attach(&mut summary);
-    }
     summary.policy = policy.as_ref().map(|d| d.display().to_string());
     if let Some(dir) = &out {
         fp_io::mc::write_outputs(dir, &this.source, &problem.config, problem, &r, &summary)

@@ -51,7 +51,8 @@ use crate::model::Model;
 use histogram::BlockOut;
 use kernel::{run_block, Stepping};
 pub use step_control::{
-    monte_carlo_auto, monte_carlo_coupled, ProbabilityCheck, StepControl, StepLevel, MAX_SUBSTEPS,
+    ensemble, monte_carlo_auto, monte_carlo_coupled, ProbabilityCheck, StepControl, StepLevel,
+    MAX_SUBSTEPS,
 };
 pub use summary::{sample_quantile, summarize, MaxKneeResult, McSummary, McTiming};
 
@@ -249,9 +250,6 @@ pub fn monte_carlo_opts(
     opts: &McOptions,
     pool: Option<&rayon::ThreadPool>,
 ) -> Result<McResult> {
-    if paths == 0 {
-        return Err(FpError::config("--paths", 0, "at least 1 path"));
-    }
     if opts.substeps == 0 {
         return Err(FpError::config(
             "--substeps",
@@ -300,6 +298,9 @@ fn monte_carlo_impl(
     options: McOptions,
     pool: Option<&rayon::ThreadPool>,
 ) -> Result<McResult> {
+    if paths == 0 {
+        return Err(FpError::config("--paths", 0, "at least 1 path"));
+    }
     let run = || run_blocks(problem, closed, paths, seed, how);
     let start = Instant::now();
     let (blocks, threads) = match pool {

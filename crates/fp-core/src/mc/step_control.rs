@@ -153,13 +153,6 @@ pub fn monte_carlo_coupled(
     opts: &McOptions,
     pool: Option<&rayon::ThreadPool>,
 ) -> Result<(McResult, McResult)> {
-    if paths == 0 {
-        return Err(crate::error::FpError::config(
-            "--paths",
-            0,
-            "at least 1 path",
-        ));
-    }
     if opts.substeps == 0 || opts.substeps % 2 == 1 {
         return Err(crate::error::FpError::config(
             "substeps",
@@ -219,13 +212,6 @@ pub fn monte_carlo_auto(
     opts: &McOptions,
     pool: Option<&rayon::ThreadPool>,
 ) -> Result<(McResult, StepControl)> {
-    if paths == 0 {
-        return Err(crate::error::FpError::config(
-            "--paths",
-            0,
-            "at least 1 path",
-        ));
-    }
     let start = Instant::now();
     let mut levels = Vec::new();
     let mut s = 1;
@@ -287,4 +273,42 @@ pub fn monte_carlo_auto(
         }
         s *= 2;
     }
+}
+
+/// The ensemble as `fpgait mc` and the Python `monte_carlo` run it: at the fixed step of
+/// `substeps` when given, else with the step control of this module (`opts.substeps`
+/// is then ignored); the summary carries the control's levels and bias bounds.
+///
+/// # Errors
+/// As [`super::monte_carlo_opts`].
+pub fn ensemble(
+    problem: &Problem,
+    closed: Option<&ClosedLoop>,
+    paths: usize,
+    seed: u64,
+    opts: &McOptions,
+    substeps: Option<usize>,
+    pool: Option<&rayon::ThreadPool>,
+) -> Result<(McResult, McSummary, Option<StepControl>)> {
+    let (r, control) = match substeps {
+        Some(k) => {
+            let o = McOptions {
+                substeps: k,
+                ..*opts
+            };
+            (
+                super::monte_carlo_opts(problem, closed, paths, seed, &o, pool)?,
+                None,
+            )
+        }
+        None => {
+            let (r, c) = monte_carlo_auto(problem, closed, paths, seed, opts, pool)?;
+            (r, Some(c))
+        }
+    };
+    let mut summary = super::summarize(problem, &r);
+    if let Some(c) = &control {
+        c.attach(&mut summary);
+    }
+    Ok((r, summary, control))
 }

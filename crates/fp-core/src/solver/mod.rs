@@ -54,6 +54,9 @@ pub struct StepInfo {
     /// The first cell holding a non-finite value after the velocity pass, if any.
     #[serde(skip)]
     pub non_finite: Option<[usize; 4]>,
+    /// The first angle plane where the model's drift or diffusion was not finite.
+    #[serde(skip)]
+    pub non_finite_model: Option<[usize; 2]>,
     /// Cells where the positive cross splitting did not apply (`high_order`).
     pub cross_positivity_violations: usize,
     /// Mass that crossed a moving frame's non-physical box edges during this step (the
@@ -353,7 +356,9 @@ impl Solver {
         } else {
             self.splitting_step()
         };
-        if !(info.mass_before_renorm.is_finite() && info.mass_before_renorm > 0.0) {
+        if !(info.mass_before_renorm.is_finite() && info.mass_before_renorm > 0.0)
+            || info.non_finite_model.is_some()
+        {
             return Err(FpError::NonFiniteDensity {
                 step: self.steps,
                 t: self.t,
@@ -371,6 +376,16 @@ impl Solver {
     fn non_finite_detail(&self, info: &StepInfo) -> String {
         // In a Strang step the second angle half sees what the velocity pass produced, so
         // the velocity pass's own record comes first.
+        if let Some([ih, ik]) = info.non_finite_model {
+            use crate::grid::Axis;
+            let g = &self.grid;
+            return format!(
+                "the model's drift or diffusion is not finite on the velocity plane of cell \
+                 ({ih}, {ik}), (theta_h, theta_k) = ({:.4}, {:.4})",
+                g.centre(Axis::ThetaH, ih),
+                g.centre(Axis::ThetaK, ik)
+            );
+        }
         let stage = if info.non_finite.is_some() {
             "detected after the velocity (drift-diffusion and cross) stages"
         } else if !info.mass_after_advection.is_finite() {
@@ -474,6 +489,7 @@ impl Solver {
             mass_expected: self.survival,
             drift_substeps: v.drift_substeps,
             non_finite: v.non_finite,
+            non_finite_model: v.non_finite_model,
             cross_positivity_violations: v.cross_positivity_violations,
             frame_leak,
         }
