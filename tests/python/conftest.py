@@ -1,8 +1,10 @@
 """Shared fixtures: the fpgait binary built by `make test` and small configs."""
 
+import json
 import os
 import pathlib
 import subprocess
+import sys
 
 import pytest
 
@@ -41,3 +43,68 @@ def solve(fpgait_bin, tmp_path_factory):
         return cache[key]
 
     return run
+
+
+# The trainings the identification and calibration tests share. Each is a full
+# `fpgait train` run of the shipped examples/train.toml on synthetic telemetry; the
+# extended-Kalman noise fit makes each one minutes long, so they run at once, each in
+# its own process with one torch thread, started when the first is needed.
+TRAININGS = {
+    # 3 speeds x 3 valves x 8 strides with gyroscopes (test_identification.py).
+    "nsde": {"gyro": True, "strides": 8, "seed": 3},
+    # 200 strides of one condition without gyroscopes, coloured and white noise
+    # (test_calibration.py).
+    "colored": {"gyro": False, "strides": 200, "speeds": [1.2], "valves": [0.5], "seed": 11, "tau_c": 0.02},
+    "white": {"gyro": False, "strides": 200, "speeds": [1.2], "valves": [0.5], "seed": 12, "tau_c": None},
+}
+
+_TRAIN = """
+import json, pathlib, sys
+import torch
+torch.set_num_threads(1)
+from fpgait import identify
+from fpgait.identify import synth
+job, out, cfg = json.loads(sys.argv[1]), pathlib.Path(sys.argv[2]), sys.argv[3]
+for k in ("speeds", "valves"):
+    if k in job:
+        job[k] = tuple(job[k])
+synth.write(out / "tel", **job)
+identify.train_from_config(cfg, out / "model", telemetry=out / "tel" / "telemetry.csv", figures=True, progress=False)
+"""
+
+
+class Trainings:
+    """The runs of :data:`TRAININGS`; :meth:`get` waits for one and returns
+    ``(dir, record)`` (``dir/tel`` the telemetry, ``dir/model`` what `fpgait train` wrote,
+    the record as in ``training.json``)."""
+
+    def __init__(self, root: pathlib.Path) -> None:
+        self.dirs, self.procs = {}, {}
+        cfg = str(ROOT / "examples" / "train.toml")
+        for name, job in TRAININGS.items():
+            out = root / name
+            out.mkdir(parents=True)
+            self.dirs[name] = out
+            log = open(out / "train.log", "w")
+            self.procs[name] = subprocess.Popen(
+                [sys.executable, "-c", _TRAIN, json.dumps(job), str(out), cfg], stdout=log, stderr=subprocess.STDOUT
+            )
+
+    def get(self, name: str):
+        out, proc = self.dirs[name], self.procs[name]
+        if proc.wait() != 0:
+            pytest.fail(f"training {name} failed:\n{(out / 'train.log').read_text()[-3000:]}")
+        return out, json.loads((out / "model" / "training.json").read_text())
+
+    def close(self) -> None:
+        for p in self.procs.values():
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+
+
+@pytest.fixture(scope="session")
+def trainings(tmp_path_factory):
+    t = Trainings(tmp_path_factory.mktemp("trainings"))
+    yield t
+    t.close()

@@ -24,24 +24,18 @@ TAU = 0.02
 STRIDES = 200
 
 
-def _run(out, *, tau_c, seed):
-    """Synthetic gyro-less telemetry of one walking condition (1.2 m/s, valve 0.5) and
-    `fpgait train` of the shipped examples/train.toml on it."""
-    synth.write(out / "tel", gyro=False, strides=STRIDES, speeds=(1.2,), valves=(0.5,), seed=seed, tau_c=tau_c)
-    rec = identify.train_from_config(
-        ROOT / "examples" / "train.toml", out / "model", telemetry=out / "tel" / "telemetry.csv", progress=False
-    )
-    return out, rec
+@pytest.fixture(scope="module")
+def colored_run(trainings):
+    """Synthetic gyro-less telemetry of one walking condition (1.2 m/s, valve 0.5) with
+    coloured noise (tau_c = 20 ms, seed 11), and `fpgait train` of the shipped
+    examples/train.toml on it (conftest.TRAININGS)."""
+    return trainings.get("colored")
 
 
 @pytest.fixture(scope="module")
-def colored_run(tmp_path_factory):
-    return _run(tmp_path_factory.mktemp("colored"), tau_c=TAU, seed=11)
-
-
-@pytest.fixture(scope="module")
-def white_run(tmp_path_factory):
-    return _run(tmp_path_factory.mktemp("white"), tau_c=None, seed=12)
+def white_run(trainings):
+    """As `colored_run` with white noise (seed 12)."""
+    return trainings.get("white")
 
 
 def _true_intensity(rec):

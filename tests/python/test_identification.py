@@ -16,7 +16,7 @@ torch = pytest.importorskip("torch")
 import fpgait  # noqa: E402
 from fpgait import identify  # noqa: E402
 from fpgait._core import Problem  # noqa: E402
-from fpgait.identify import neural_sde, synth, telemetry  # noqa: E402
+from fpgait.identify import neural_sde, telemetry  # noqa: E402
 
 # ---------------------------------------------------------------------------------------
 # Telemetry in
@@ -132,16 +132,11 @@ def test_opensim_mot_reader(tmp_path):
 
 
 @pytest.fixture(scope="module")
-def trained(tmp_path_factory):
+def trained(trainings):
     """Synthetic telemetry (3 speeds x 3 valves x 8 strides) and a Neural SDE trained on
-    it through `fpgait train`'s config path (the shipped examples/train.toml)."""
-    out = tmp_path_factory.mktemp("nsde")
-    synth.write(out / "tel", strides=8, seed=3)
-    cfg = fpgait_root() / "examples" / "train.toml"
-    rec = identify.train_from_config(
-        cfg, out / "model", telemetry=out / "tel" / "telemetry.csv", figures=True, progress=False
-    )
-    return out, rec
+    it through `fpgait train`'s config path (the shipped examples/train.toml;
+    conftest.TRAININGS)."""
+    return trainings.get("nsde")
 
 
 def fpgait_root():
