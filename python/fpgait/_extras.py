@@ -9,7 +9,10 @@ from __future__ import annotations
 import functools
 import importlib
 import importlib.metadata
+import math
+import os
 import re
+from pathlib import Path
 from types import ModuleType
 
 from .exceptions import MissingExtraError
@@ -48,3 +51,25 @@ def require_extra(extra: str, what: str) -> None:
     for name, ex in extra_of().items():
         if ex == extra:
             require(name, what)
+
+
+def cpu_budget(cgroup_root: str = "/sys/fs/cgroup") -> int:
+    """CPUs this process may use: its affinity mask, capped by a cgroup CPU quota
+    (``cpu.max`` of cgroup v2, ``cpu.cfs_quota_us / cpu.cfs_period_us`` of v1, under
+    ``cgroup_root``) — what a container or batch scheduler grants, which
+    ``os.cpu_count()`` does not show."""
+    n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    root = Path(cgroup_root)
+    for quota_file, period_file in (
+        (root / "cpu.max", None),
+        (root / "cpu" / "cpu.cfs_quota_us", root / "cpu" / "cpu.cfs_period_us"),
+    ):
+        try:
+            text = quota_file.read_text().split()
+            quota, period = (text[0], text[1]) if period_file is None else (text[0], period_file.read_text())
+            if quota not in ("max", "-1") and float(period) > 0:
+                n = min(n, max(1, math.ceil(float(quota) / float(period))))
+            break
+        except (OSError, ValueError, IndexError):
+            continue
+    return max(1, n)

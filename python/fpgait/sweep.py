@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from ._extras import require
+from ._extras import cpu_budget, require
 from .exceptions import ConfigError
 
 KINDS = ("solve", "mc", "risk")
@@ -190,7 +190,7 @@ def _client(client, workers: int | None):
     new LocalCluster of worker processes (one thread each)."""
     distributed = require("distributed", "fpgait.sweep")
     if client is None:
-        n = workers or max(1, min(os.cpu_count() or 1, 4))
+        n = workers or max(1, min(cpu_budget(), 4))
         cluster = distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0")
         return distributed.Client(cluster), True
     if isinstance(client, str):
@@ -284,7 +284,7 @@ def sweep(
         if threads is None:
             local = client is None
             n = len(cl.scheduler_info().get("workers", {})) or 1
-            threads = max(1, (os.cpu_count() or 1) // n) if local else 1
+            threads = max(1, cpu_budget() // n) if local else 1
         try:
             futures = {}
             for idx in todo:
@@ -492,7 +492,7 @@ def run_sweep_file(path, out, *, scheduler: str | None = None, workers: int | No
             for a in ax_all:
                 if a.name in item["at"]:
                     set_key(cfg, a.key, a.values[a.labels.index(item["at"][a.name])])
-            r = _run_point(cfg, base_dir, "mc", os.cpu_count() or 1, check)
+            r = _run_point(cfg, base_dir, "mc", cpu_budget(), check)
             item["mc_check"] = {
                 k: (None if isinstance(r.get(k), float) and math.isnan(r[k]) else r.get(k))
                 for k in ("risk", "standard_error", "step_bias", "error")

@@ -304,3 +304,23 @@ def test_identify_cli_writes_a_table_model_that_solves(trained, tmp_path):
     sol = fpgait.solve(tmp_path / "hip" / "solve.toml")
     assert sol.summary["model"] == "table"
     assert (tmp_path / "hip" / "fig2_acceleration.png").stat().st_size > 0
+
+
+def test_torch_threads_stay_within_a_cgroup_cpu_quota(tmp_path):
+    """A container's CPU quota caps PyTorch's threads (its default is the machine's
+    cores, which oversubscribes the quota); no quota, or an unreadable one, leaves the
+    affinity mask."""
+    import os
+
+    cores = len(os.sched_getaffinity(0))
+    (tmp_path / "v2").mkdir()
+    (tmp_path / "v2" / "cpu.max").write_text("50000 100000\n")
+    assert fpgait._extras.cpu_budget(tmp_path / "v2") == 1
+    (tmp_path / "v2" / "cpu.max").write_text("max 100000\n")
+    assert fpgait._extras.cpu_budget(tmp_path / "v2") == cores
+    (tmp_path / "v1" / "cpu").mkdir(parents=True)
+    (tmp_path / "v1" / "cpu" / "cpu.cfs_quota_us").write_text("100000\n")
+    (tmp_path / "v1" / "cpu" / "cpu.cfs_period_us").write_text("100000\n")
+    assert fpgait._extras.cpu_budget(tmp_path / "v1") == 1
+    assert fpgait._extras.cpu_budget(tmp_path / "none") == cores
+    assert torch.get_num_threads() <= fpgait._extras.cpu_budget()

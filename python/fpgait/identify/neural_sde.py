@@ -37,6 +37,7 @@ from __future__ import annotations
 import copy
 import json
 import math
+import os
 import time as _time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -45,6 +46,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from .._extras import cpu_budget as _cpu_budget
 from .._extras import require
 
 if TYPE_CHECKING:
@@ -52,6 +54,20 @@ if TYPE_CHECKING:
 
 torch = require("torch", "fpgait.identify.neural_sde")
 nn = torch.nn
+
+
+# PyTorch sizes its thread pool by the machine's cores; in a container with a CPU quota
+# that oversubscribes the quota, and the filter's many small operations then spend their
+# time waiting on each other. Keep within the budget unless the user chose
+# (`OMP_NUM_THREADS`, `FPGAIT_NUM_THREADS`).
+if "FPGAIT_NUM_THREADS" in os.environ:
+    try:
+        torch.set_num_threads(max(1, int(os.environ["FPGAIT_NUM_THREADS"])))
+    except ValueError:
+        pass
+elif "OMP_NUM_THREADS" not in os.environ and torch.get_num_threads() > _cpu_budget():
+    torch.set_num_threads(_cpu_budget())
+
 Tensor = torch.Tensor
 
 DTYPE = torch.float64
