@@ -59,21 +59,28 @@ fn reflect(mut w: f64, lo: f64, hi: f64) -> f64 {
 /// `p(s) = (1 - s) t0 + s t1 + s (1 - s) [(1 - s)(m0 - d) - s (m1 - d)]`, `d = t1 - t0`, so
 /// `p` stays within `slack = max(|m0 - d|, |m1 - d|) / 4` of the chord: steps whose ends
 /// are farther than that from a level are decided without the cubic.
+///
+/// `p` is monotone on `[0, 1]` when both end slopes have the chord's sign and
+/// `m0^2 + m1^2 <= 9 d^2` (Fritsch & Carlson, SIAM J. Numer. Anal. 17 (1980) 238–246):
+/// then its extremes are its ends and it has no interior maximum to look for.
 #[derive(Clone, Copy)]
 struct Hermite {
     c: [f64; 4],
     lo: f64,
     hi: f64,
+    monotone: bool,
 }
 
 impl Hermite {
     fn new(t0: f64, t1: f64, m0: f64, m1: f64) -> Self {
         let d = t1 - t0;
         let slack = 0.25 * (m0 - d).abs().max((m1 - d).abs());
+        let same_sign = (d > 0.0 && m0 >= 0.0 && m1 >= 0.0) || (d < 0.0 && m0 <= 0.0 && m1 <= 0.0);
         Hermite {
             c: [t0, m0, 3.0 * d - 2.0 * m0 - m1, m0 + m1 - 2.0 * d],
             lo: t0.min(t1) - slack,
             hi: t0.max(t1) + slack,
+            monotone: same_sign && m0 * m0 + m1 * m1 <= 9.0 * d * d,
         }
     }
 
@@ -106,7 +113,7 @@ impl Hermite {
 
     /// The interior maximum above `floor` (value, s), if any.
     fn max_above(&self, floor: f64) -> Option<(f64, f64)> {
-        if self.hi <= floor {
+        if self.monotone || self.hi <= floor {
             return None;
         }
         let mut best: Option<(f64, f64)> = None;
@@ -184,6 +191,8 @@ pub(super) fn run_block(
         periodic: [grid.periodic[0], grid.periodic[1]],
     };
     let knee = if two { 1 } else { 0 };
+    let n_ang = if two { 2 } else { 1 };
+    let needs_sign = stepper.needs_sign();
     for path in range {
         let mut rng = path_rng(seed, path);
         let mut x = [0.0f64; 4];
@@ -234,7 +243,7 @@ pub(super) fn run_block(
                     None => model,
                     Some(c) => &*c.models[c.policy.valve_index(t0, &x, kmax)],
                 };
-                let draws = noise.draw(&mut rng, stepper.needs_sign());
+                let draws = noise.draw(&mut rng, needs_sign);
                 let x0 = x;
                 let Some(x1) = stepper.advance(m, &x0, &mut eta, &noise, &draws) else {
                     return Err(FpError::NonFinitePath {
@@ -255,7 +264,6 @@ pub(super) fn run_block(
                     }
                 }
                 let t = step as f64 * dt;
-                let n_ang = if two { 2 } else { 1 };
                 let cubic = |a: usize| Hermite::new(x0[a], ends[a], dt * x0[2 + a], dt * x[2 + a]);
                 if how.crossing {
                     let mut first: Option<f64> = None;
@@ -332,5 +340,21 @@ mod tests {
         let t = 0.3 - (0.045f64 - 0.04).sqrt() * 2f64.sqrt();
         assert!((s * h - t).abs() < 1e-6, "{} vs {t}", s * h);
         assert!(c.first_exit(-1.0, 0.05).is_none());
+        assert!(!c.monotone);
+    }
+
+    /// The monotonicity test: a chord-aligned step is monotone (no interior maximum);
+    /// slopes that overshoot (Fritsch–Carlson circle left) or change sign are not, and
+    /// then the interior maximum is found.
+    #[test]
+    fn monotone_steps_have_no_interior_maximum() {
+        let line = Hermite::new(0.0, 1.0, 1.0, 1.0);
+        assert!(line.monotone && line.max_above(f64::NEG_INFINITY).is_none());
+        let down = Hermite::new(1.0, 0.0, -2.0, -0.5);
+        assert!(down.monotone);
+        let over = Hermite::new(0.0, 1.0, 4.0, 0.0);
+        assert!(!over.monotone);
+        let (v, s) = over.max_above(1.0).unwrap();
+        assert!(v > 1.0 && s > 0.0 && s < 1.0, "{v} {s}");
     }
 }
