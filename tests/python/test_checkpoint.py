@@ -114,13 +114,18 @@ def test_sigterm_stops_cleanly_with_a_partial_store_and_resumes(fpgait_bin, tmp_
     assert "partial" not in xr.open_zarr(out / "solution.zarr").attrs
 
 
-def test_resume_refuses_another_config_and_a_missing_checkpoint(fpgait_bin, tmp_path):
-    cfg = _config(tmp_path)
-    out = tmp_path / "run"
+def _stopped_run(fpgait_bin, cfg, out):
+    """`fpgait solve` stopped by SIGTERM once its first checkpoint exists."""
     proc = subprocess.Popen([fpgait_bin, "solve", str(cfg), "--out", str(out), "--quiet"])
     assert _wait_for(out / "checkpoint" / "state.safetensors", proc)
     proc.send_signal(signal.SIGTERM)
     proc.wait(timeout=60)
+
+
+def test_resume_refuses_another_config_and_a_missing_checkpoint(fpgait_bin, tmp_path):
+    cfg = _config(tmp_path)
+    out = tmp_path / "run"
+    _stopped_run(fpgait_bin, cfg, out)
     other = tmp_path / "other.toml"
     other.write_text(cfg.read_text().replace("valve = 0.5", "valve = 0.75"))
     r = subprocess.run([fpgait_bin, "solve", str(other), "--out", str(out), "--resume"], capture_output=True, text=True)
@@ -152,10 +157,7 @@ def test_the_checkpoint_is_a_safetensors_file_numpy_reads(fpgait_bin, tmp_path):
 
     cfg = _config(tmp_path)
     out = tmp_path / "run"
-    proc = subprocess.Popen([fpgait_bin, "solve", str(cfg), "--out", str(out), "--quiet"])
-    assert _wait_for(out / "checkpoint" / "state.safetensors", proc)
-    proc.send_signal(signal.SIGTERM)
-    proc.wait(timeout=60)
+    _stopped_run(fpgait_bin, cfg, out)
     t = load_file(out / "checkpoint" / "state.safetensors")
     assert t["p"].dtype == np.float64 and t["p"].size == 16 * 16 * 10 * 10
     assert t["progress"].dtype == np.uint8

@@ -23,20 +23,7 @@ impl SolutionWriter {
     /// Create `dir` and the (temporary) store for `problem`'s saved frames; `source` is
     /// the config text recorded in the store's attributes.
     pub fn create(dir: &Path, source: &str, problem: &Problem) -> std::io::Result<Self> {
-        std::fs::create_dir_all(dir)?;
-        let attrs = store_attrs(source, &problem.config, problem);
-        let zarr = ZarrWriter::create(
-            &dir.join("solution.zarr"),
-            &problem.grid,
-            &problem.schedule().times(),
-            problem.full_density,
-            attrs,
-        )?;
-        Ok(SolutionWriter {
-            dir: dir.to_path_buf(),
-            zarr,
-            dofs: problem.grid.dofs,
-        })
+        Self::create_in(dir, source, problem, None)
     }
 
     /// As [`create`](Self::create), with the store written inside `dir`'s checkpoint
@@ -48,21 +35,29 @@ impl SolutionWriter {
         source: &str,
         problem: &Problem,
     ) -> std::io::Result<Self> {
-        std::fs::create_dir_all(dir)?;
         let work = crate::checkpoint::dir(dir);
         if work.exists() {
             std::fs::remove_dir_all(&work)?;
         }
         std::fs::create_dir_all(&work)?;
+        Self::create_in(dir, source, problem, Some(&work.join("solution.zarr")))
+    }
+
+    /// The store written at `work` (default: a temporary name beside its destination).
+    fn create_in(
+        dir: &Path,
+        source: &str,
+        problem: &Problem,
+        work: Option<&Path>,
+    ) -> std::io::Result<Self> {
+        std::fs::create_dir_all(dir)?;
         let attrs = store_attrs(source, &problem.config, problem);
-        let zarr = ZarrWriter::create_at(
-            &work.join("solution.zarr"),
-            &dir.join("solution.zarr"),
-            &problem.grid,
-            &problem.schedule().times(),
-            problem.full_density,
-            attrs,
-        )?;
+        let (dst, times) = (dir.join("solution.zarr"), problem.schedule().times());
+        let (g, full) = (&problem.grid, problem.full_density);
+        let zarr = match work {
+            Some(w) => ZarrWriter::create_at(w, &dst, g, &times, full, attrs)?,
+            None => ZarrWriter::create(&dst, g, &times, full, attrs)?,
+        };
         Ok(SolutionWriter {
             dir: dir.to_path_buf(),
             zarr,
