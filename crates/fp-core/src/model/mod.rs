@@ -176,3 +176,27 @@ pub fn fill_plane_pointwise<M: Model + ?Sized>(
     }
     out.scratch = dc;
 }
+
+/// The first angle plane `(i_theta_h, i_theta_k)` of `grid` on which `model`'s velocity
+/// coefficients ([`Model::fill_velocity_plane`]: drift and diffusion at the faces) are
+/// not all finite, or `None`. The solver runs it once per grid it steps on: a limited
+/// or upwinded stage can turn a NaN coefficient into a zero flux, so the density alone
+/// would not show it.
+pub fn first_non_finite_plane(model: &dyn Model, grid: &Grid) -> Option<[usize; 2]> {
+    use rayon::prelude::*;
+    let nk = grid.n[1];
+    (0..grid.n[0] * nk)
+        .into_par_iter()
+        .map_init(
+            || PlaneCoeffs::new(grid),
+            |c, ip| {
+                model.fill_velocity_plane(grid, ip / nk, ip % nk, c);
+                // An OR of per-value tests without early exit vectorizes.
+                let bad = |v: &[f64]| v.iter().fold(false, |b, x| b | !x.is_finite());
+                (bad(&c.bh) | bad(&c.dh) | bad(&c.bk) | bad(&c.dk) | bad(&c.d34)).then_some(ip)
+            },
+        )
+        .flatten()
+        .min()
+        .map(|ip| [ip / nk, ip % nk])
+}

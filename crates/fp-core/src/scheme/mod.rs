@@ -195,9 +195,6 @@ pub struct VelocityPassInfo {
     /// The first cell `(i_theta_h, i_theta_k, i_omega_h, i_omega_k)` (in block order)
     /// holding a non-finite value after the pass.
     pub non_finite: Option<[usize; 4]>,
-    /// The first angle plane `(i_theta_h, i_theta_k)` where the model's drift or
-    /// diffusion was not finite.
-    pub non_finite_model: Option<[usize; 2]>,
     /// Mass in the outermost cells of either velocity axis (a domain-too-small alarm).
     pub wall_mass: f64,
     /// Largest number of cross-diffusion sub-steps on a plane.

@@ -23,8 +23,6 @@ struct BlockAcc {
     violations: usize,
     negative: f64,
     non_finite: Option<[usize; 4]>,
-    /// The first angle plane whose drift or diffusion from the model is not finite.
-    bad_model: Option<[usize; 2]>,
 }
 
 /// Per-thread scratch of the velocity pass.
@@ -91,18 +89,11 @@ pub fn velocity_pass(
                     violations: 0,
                     negative: 0.0,
                     non_finite: None,
-                    bad_model: None,
                 };
                 for r01 in 0..e0 * e1 {
                     let (ih, ik) = (ib * blk.b[0] + r01 / e1, jb * blk.b[1] + r01 % e1);
                     let plane = &mut wk.planes[r01 * pl..(r01 + 1) * pl];
                     model.fill_velocity_plane(grid, ih, ik, &mut wk.coeffs);
-                    // A limited or upwinded stage can turn a NaN coefficient into a zero
-                    // flux, so the density alone would not show it: check the model's
-                    // output (one sum per coefficient array).
-                    if acc.bad_model.is_none() && !coeffs_finite(&wk.coeffs) {
-                        acc.bad_model = Some([ih, ik]);
-                    }
                     let st = stages.velocity_plane(
                         grid,
                         &mut wk.coeffs,
@@ -158,18 +149,10 @@ pub fn velocity_pass(
         info.cross_substeps = info.cross_substeps.max(a.cross_substeps);
         info.negative_mass += a.negative;
         info.non_finite = info.non_finite.or(a.non_finite);
-        info.non_finite_model = info.non_finite_model.or(a.bad_model);
     }
     info.mass_after_drift_diffusion *= dv;
     info.mass_out *= dv;
     info.wall_mass *= dv;
     info.negative_mass *= dv;
     info
-}
-
-/// Whether every drift and diffusion coefficient of a plane is finite.
-fn coeffs_finite(c: &PlaneCoeffs) -> bool {
-    [&c.bh, &c.dh, &c.bk, &c.dk, &c.d34]
-        .iter()
-        .all(|v| v.iter().sum::<f64>().is_finite())
 }

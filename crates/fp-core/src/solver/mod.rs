@@ -185,6 +185,9 @@ pub struct Solver {
     /// the others are a moving frame's box edges, whose outflow is leak.
     exit_edges: [bool; 4],
     moving: Option<MovingFrame>,
+    /// Whether the model's coefficients were checked finite on the current grid
+    /// ([`crate::model::first_non_finite_plane`]).
+    model_checked: bool,
 }
 
 /// State of a telegraph (coloured-noise) solve: the rate and the previous density.
@@ -230,6 +233,7 @@ impl Solver {
             telegraph: None,
             exit_edges: [true; 4],
             moving: None,
+            model_checked: false,
         }
     }
 
@@ -351,14 +355,27 @@ impl Solver {
     /// [`FpError::NonFiniteDensity`] if the density stops being finite.
     pub fn step(&mut self) -> Result<StepInfo> {
         self.update_frame_if_due();
+        if !self.model_checked {
+            if let Some(plane) = crate::model::first_non_finite_plane(&*self.model, &self.grid) {
+                let info = StepInfo {
+                    non_finite_model: Some(plane),
+                    ..StepInfo::default()
+                };
+                // Reported as the step about to be taken.
+                return Err(FpError::NonFiniteDensity {
+                    step: self.steps + 1,
+                    t: self.t,
+                    detail: self.non_finite_detail(&info),
+                });
+            }
+            self.model_checked = true;
+        }
         let info = if self.telegraph.is_some() {
             self.telegraph_step()
         } else {
             self.splitting_step()
         };
-        if !(info.mass_before_renorm.is_finite() && info.mass_before_renorm > 0.0)
-            || info.non_finite_model.is_some()
-        {
+        if !(info.mass_before_renorm.is_finite() && info.mass_before_renorm > 0.0) {
             return Err(FpError::NonFiniteDensity {
                 step: self.steps,
                 t: self.t,
@@ -489,7 +506,7 @@ impl Solver {
             mass_expected: self.survival,
             drift_substeps: v.drift_substeps,
             non_finite: v.non_finite,
-            non_finite_model: v.non_finite_model,
+            non_finite_model: None,
             cross_positivity_violations: v.cross_positivity_violations,
             frame_leak,
         }

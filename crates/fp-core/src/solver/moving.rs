@@ -143,6 +143,7 @@ impl Solver {
         self.diag.frame_updates += 1;
         self.grid = new_grid;
         self.model = view;
+        self.model_checked = false;
         self.exit_edges = b.exit_edges(&lab_grid);
         let t = self.t;
         self.moving.as_mut().unwrap().path.push((t, b));

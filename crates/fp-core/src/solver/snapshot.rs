@@ -86,6 +86,7 @@ impl Solver {
                 self.exit_edges = b.exit_edges(&m.lab);
                 self.model = frame_model(&m.inner, b.kshear);
                 self.grid = grid;
+                self.model_checked = false;
                 m.path = path;
             }
             _ => return bad("another frame kind (fixed / moving)"),
