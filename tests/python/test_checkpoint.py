@@ -4,7 +4,6 @@ it with a checkpoint, a partial store xarray opens and a partial summary, and a 
 finishes it; a checkpoint of another config is refused with the key named."""
 
 import json
-import os
 import pathlib
 import random
 import signal
@@ -160,5 +159,6 @@ def test_the_checkpoint_is_a_safetensors_file_numpy_reads(fpgait_bin, tmp_path):
     _stopped_run(fpgait_bin, cfg, out)
     t = load_file(out / "checkpoint" / "state.safetensors")
     assert t["p"].dtype == np.float64 and t["p"].size == 16 * 16 * 10 * 10
-    assert t["progress"].dtype == np.uint8
-    assert os.path.getsize(out / "checkpoint" / "state.safetensors") > 8 * t["p"].size
+    assert t["progress"].dtype == np.uint8 and t["progress"].size > 0
+    # The stop happened inside the solve: the density is a normalizable, finite state.
+    assert np.isfinite(t["p"]).all() and t["p"].sum() > 0
