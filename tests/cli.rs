@@ -402,6 +402,57 @@ fn spectrum_refuses_an_lu_that_cannot_fit() {
     assert!(!dir.join("o").join("spectrum.json").exists());
 }
 
+/// `fpgait spectrum --generator second_order` records the generator and its negative
+/// stationary mass; an unknown generator, or the second-order one on the propagator route,
+/// is refused with the flag named and nothing written.
+#[test]
+fn spectrum_second_order_generator_and_bad_generators() {
+    let dir = tmpdir("spectrum-gen");
+    let run = |extra: &[&str], sub: &str| {
+        bin()
+            .args(["spectrum"])
+            .arg(data("small_ou_1dof.toml"))
+            .args(["--modes", "4", "--quiet"])
+            .args(extra)
+            .arg("--out")
+            .arg(dir.join(sub))
+            .output()
+            .unwrap()
+    };
+    let mut reports = Vec::new();
+    for (g, sub) in [("second_order", "so"), ("upwind", "up")] {
+        let out = run(&["--generator", g], sub);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let r: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(dir.join(sub).join("spectrum.json")).unwrap(),
+        )
+        .unwrap();
+        assert_eq!(r["generator"], g);
+        let neg = r["stationary"]["negative_mass"].as_f64().unwrap();
+        assert!((0.0..1e-3).contains(&neg), "{g}: negative mass {neg}");
+        reports.push(r);
+    }
+    // The second-order generator's leading eigenvalues differ from upwind's.
+    assert_ne!(reports[0]["eigenvalues"], reports[1]["eigenvalues"]);
+    for (extra, want) in [
+        (&["--generator", "fourth"][..], "`--generator` = \"fourth\""),
+        (
+            &["--generator", "second_order", "--route", "propagator"][..],
+            "needs `--route` \"lu\"",
+        ),
+    ] {
+        let out = run(extra, "bad");
+        assert!(!out.status.success());
+        let se = String::from_utf8_lossy(&out.stderr);
+        assert!(se.contains(want), "{se}");
+        assert!(!dir.join("bad").join("spectrum.json").exists());
+    }
+}
+
 #[test]
 fn moving_frame_check_and_bad_frame_keys() {
     let out = bin()

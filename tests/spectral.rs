@@ -5,7 +5,9 @@
 
 use fp_core::config::Config;
 use fp_core::spectral::eigen::{eigen_shift_invert, stationary_lu};
-use fp_core::spectral::{assemble, propagator::Propagator, rest_cell};
+use fp_core::spectral::{
+    assemble, assemble_with, propagator::Propagator, rest_cell, GeneratorScheme,
+};
 
 fn ou_1dof(n: usize) -> fp_core::problem::Problem {
     Config::from_toml_str(&format!(
@@ -37,7 +39,36 @@ dt = 0.01
 #[test]
 fn generator_conserves_mass_and_has_metzler_structure_without_cross_term() {
     let p = ou_1dof(24);
-    let l = assemble(&p);
+    // The second-order generator conserves mass too, and its only negative off-diagonal
+    // entries are the angle flux's two documented taps along theta.
+    let l3 = assemble(&p);
+    let cs3 = l3.column_sums();
+    let scale3 = l3.val.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    assert!(cs3.iter().all(|s| s.abs() < 1e-12 * scale3));
+    let g = &p.grid;
+    let nw = g.n[2];
+    for c in 0..l3.n {
+        for k in l3.col_ptr[c]..l3.col_ptr[c + 1] {
+            let (r, v) = (l3.row_idx[k], l3.val[k]);
+            if r != c && v < 0.0 {
+                let (ic, jc) = (c / nw, c % nw);
+                let (ir, jr) = (r / nw, r % nw);
+                assert_eq!(jr, jc, "negative entry off the theta line at ({r}, {c})");
+                let u = g.centre(fp_core::Axis::OmegaH, jc);
+                let step = (ir as isize - ic as isize).rem_euclid(g.n[0] as isize);
+                let (down1, up2) = if u > 0.0 {
+                    (g.n[0] as isize - 1, 2)
+                } else {
+                    (1, g.n[0] as isize - 2)
+                };
+                assert!(step == down1 || step == up2, "step {step} for u = {u}");
+                let rate = u.abs() / g.d[0];
+                let w = if step == down1 { 1.0 / 3.0 } else { 1.0 / 6.0 };
+                assert!((v + w * rate).abs() < 1e-12 * rate, "{v} vs {}", -w * rate);
+            }
+        }
+    }
+    let l = assemble_with(&p, GeneratorScheme::Upwind);
     let cs = l.column_sums();
     let scale = l.val.iter().fold(0.0f64, |m, v| m.max(v.abs()));
     assert!(
@@ -57,47 +88,72 @@ fn generator_conserves_mass_and_has_metzler_structure_without_cross_term() {
     }
 }
 
-#[test]
-fn ou_stationary_measure_is_the_exact_gaussian() {
+/// Largest relative error of the stationary variances of theta and omega on the 1-DOF OU,
+/// and the negative mass of the stationary vector.
+fn ou_stationary_errors(n: usize, scheme: GeneratorScheme) -> (f64, f64) {
     // Stationary covariance of theta'' = -k theta - g omega + noise: var(theta) = D/(g k),
     // var(omega) = D/g.
+    let p = ou_1dof(n);
+    let l = assemble_with(&p, scheme);
+    let (st, res) = stationary_lu(&l, p.grid.dv(), rest_cell(&p)).unwrap();
+    assert!(res < 1e-12, "residual {res}");
+    let g = &p.grid;
+    let (mut m2t, mut m2w, mut mass) = (0.0, 0.0, 0.0);
+    for i in 0..g.n[0] {
+        for j in 0..g.n[2] {
+            let v = st[g.index([i, 0, j, 0])] * g.dv();
+            let (t, w) = (
+                g.centre(fp_core::Axis::ThetaH, i),
+                g.centre(fp_core::Axis::OmegaH, j),
+            );
+            mass += v;
+            m2t += v * t * t;
+            m2w += v * w * w;
+        }
+    }
+    assert!((mass - 1.0).abs() < 1e-12);
+    let (vt, vw) = (0.4 / (0.8 * 4.0), 0.4 / 0.8);
+    let neg = st.iter().map(|v| (-v).max(0.0)).sum::<f64>() * g.dv();
+    eprintln!(
+        "n = {n} {scheme:?}: var theta {:+.4e}, var omega {:+.4e}",
+        (m2t - vt) / vt,
+        (m2w - vw) / vw
+    );
+    (((m2t - vt) / vt).abs().max(((m2w - vw) / vw).abs()), neg)
+}
+
+#[test]
+fn ou_stationary_measure_is_the_exact_gaussian() {
+    // The second-order generator (the default): within 1 % at 64 cells.
+    let r: Vec<(f64, f64)> = [64usize, 128, 256]
+        .iter()
+        .map(|&n| ou_stationary_errors(n, GeneratorScheme::SecondOrder))
+        .collect();
+    let errs: Vec<f64> = r.iter().map(|e| e.0).collect();
+    let orders: Vec<f64> = errs.windows(2).map(|w| (w[0] / w[1]).log2()).collect();
+    eprintln!(
+        "OU stationary variance errors, second order, 64/128/256 cells: {r:?}; orders {orders:?}"
+    );
+    assert!(errs[1] < 0.01, "{errs:?}");
+    assert!(orders.iter().all(|&o| o > 1.9), "orders {orders:?}");
+    assert!(r.iter().all(|e| e.1 < 1e-5), "negative mass {r:?}");
+    // Upwind: first order, non-negative, and far less accurate.
     let mut errs = Vec::new();
     for n in [64usize, 128, 256] {
-        let p = ou_1dof(n);
-        let l = assemble(&p);
-        let (st, res) = stationary_lu(&l, p.grid.dv(), rest_cell(&p)).unwrap();
-        assert!(res < 1e-12, "residual {res}");
-        assert!(
-            st.iter().all(|&v| v > -1e-14),
-            "stationary measure is non-negative"
-        );
-        let g = &p.grid;
-        let (mut m2t, mut m2w, mut mass) = (0.0, 0.0, 0.0);
-        for i in 0..g.n[0] {
-            for j in 0..g.n[2] {
-                let v = st[g.index([i, 0, j, 0])] * g.dv();
-                let (t, w) = (
-                    g.centre(fp_core::Axis::ThetaH, i),
-                    g.centre(fp_core::Axis::OmegaH, j),
-                );
-                mass += v;
-                m2t += v * t * t;
-                m2w += v * w * w;
-            }
-        }
-        assert!((mass - 1.0).abs() < 1e-12);
-        let (vt, vw) = (0.4 / (0.8 * 4.0), 0.4 / 0.8);
-        errs.push(((m2t - vt) / vt).abs().max(((m2w - vw) / vw).abs()));
+        let (e, neg) = ou_stationary_errors(n, GeneratorScheme::Upwind);
+        assert!(neg == 0.0, "upwind stationary measure is non-negative");
+        errs.push(e);
     }
-    eprintln!("OU stationary variance errors {errs:?}");
+    eprintln!("OU stationary variance errors, upwind, 64/128/256 cells: {errs:?}");
     assert!(
         errs[1] < errs[0] && errs[2] < errs[1] && errs[2] < 0.12,
         "{errs:?}"
     );
 }
 
-#[test]
-fn ou_eigenvalues_match_the_lattice_and_converge() {
+/// Largest distance of the computed eigenvalues to the six leading OU lattice points
+/// `{n1 mu + n2 conj(mu)}`, at each cell count.
+fn ou_eigenvalue_errors(ns: &[usize], scheme: GeneratorScheme) -> Vec<f64> {
     // mu = (-g +- sqrt(g^2 - 4k)) / 2 = -0.4 +- 1.96 i.
     let w = (16.0f64 - 0.64).sqrt() / 2.0;
     let exact = [
@@ -108,34 +164,39 @@ fn ou_eigenvalues_match_the_lattice_and_converge() {
         (-0.8, 2.0 * w),
         (-0.8, -2.0 * w),
     ];
-    let mut prev = f64::INFINITY;
-    for n in [48usize, 96, 192] {
-        let p = ou_1dof(n);
-        let l = assemble(&p);
-        let (pairs, conv) = eigen_shift_invert(&l, 20, 0.05, 1e-10).unwrap();
-        assert!(conv >= 6, "converged {conv}");
-        let mut err: f64 = 0.0;
-        for &(re, im) in &exact {
-            let d = pairs
-                .iter()
-                .map(|q| ((q.re - re).powi(2) + (q.im - im).powi(2)).sqrt())
-                .fold(f64::INFINITY, f64::min);
-            err = err.max(d);
-        }
-        let res = pairs.iter().take(6).map(|q| q.residual).fold(0.0, f64::max);
-        eprintln!(
-            "n = {n}: eigenvalue error {err:.4}, residual {res:.2e}; {:?}",
-            pairs
-                .iter()
-                .take(6)
-                .map(|q| (q.re, q.im))
-                .collect::<Vec<_>>()
-        );
-        assert!(res < 1e-6, "residual {res}");
-        assert!(err < prev, "not converging: {err} after {prev}");
-        prev = err;
-    }
-    assert!(prev < 0.06, "eigenvalue error {prev}");
+    ns.iter()
+        .map(|&n| {
+            let p = ou_1dof(n);
+            let l = assemble_with(&p, scheme);
+            let (pairs, conv) = eigen_shift_invert(&l, 20, 0.05, 1e-10).unwrap();
+            assert!(conv >= 6, "converged {conv}");
+            let mut err: f64 = 0.0;
+            for &(re, im) in &exact {
+                let d = pairs
+                    .iter()
+                    .map(|q| ((q.re - re).powi(2) + (q.im - im).powi(2)).sqrt())
+                    .fold(f64::INFINITY, f64::min);
+                err = err.max(d);
+            }
+            let res = pairs.iter().take(6).map(|q| q.residual).fold(0.0, f64::max);
+            eprintln!("{scheme:?} n = {n}: eigenvalue error {err:.3e}, residual {res:.2e}");
+            assert!(res < 1e-6, "residual {res}");
+            err
+        })
+        .collect()
+}
+
+#[test]
+fn ou_eigenvalues_match_the_lattice_and_converge() {
+    // Upwind: first order.
+    let e = ou_eigenvalue_errors(&[48, 96, 192], GeneratorScheme::Upwind);
+    assert!(e[1] < e[0] && e[2] < e[1], "not converging: {e:?}");
+    assert!(e[2] < 0.06, "eigenvalue error {e:?}");
+    // Second order or better, and 20-1000x more accurate at the same cells.
+    let e2 = ou_eigenvalue_errors(&[48, 96], GeneratorScheme::SecondOrder);
+    let order = (e2[0] / e2[1]).log2();
+    eprintln!("second-order generator: observed eigenvalue order {order:.2}");
+    assert!(order > 2.0 && e2[0] < 2e-3 && e2[1] < 1e-4, "{e2:?}");
 }
 
 #[test]

@@ -355,6 +355,7 @@ def spectrum(
     *,
     modes: int | None = None,
     route: str | None = None,
+    generator: str | None = None,
     shift: float | None = None,
     epsilon: float | None = None,
     threads: int | None = None,
@@ -365,7 +366,10 @@ def spectrum(
     stationary measure, the `modes` eigenvalues nearest `shift`, Weyl-law fit, mode
     budget; `modes`, `shift`, `epsilon` left at None take the defaults of
     `fpgait spectrum` (20, 0.05 1/s, 1e-3). `route`: "lu" (sparse LU + shift-invert Krylov–Schur), "propagator"
-    (matrix-free, for grids too large to factor) or None (choose by memory). With `out`,
+    (matrix-free, for grids too large to factor) or None (choose by memory). `generator`:
+    "upwind" (None; monotone, first order along the angles) or "second_order" (the
+    assembled generator at second order, for grids that resolve the density; not
+    monotone, its negative stationary mass is reported). With `out`,
     `spectrum.json` and `modes.zarr` are written there; otherwise into a temporary
     directory that is read back into memory."""
     prob = _problem(config, tables=tables)
@@ -374,7 +378,7 @@ def spectrum(
         out,
         "spectrum",
         "modes.zarr",
-        lambda d: prob._inner.spectrum(route=route, threads=threads, out=d, **given),
+        lambda d: prob._inner.spectrum(route=route, generator=generator, threads=threads, out=d, **given),
     )
     return Spectrum(report, ds)
 

@@ -46,6 +46,7 @@ class Problem:
         self,
         modes: int = ...,
         route: str | None = None,
+        generator: str | None = None,
         shift: float = ...,
         epsilon: float = ...,
         threads: int | None = None,

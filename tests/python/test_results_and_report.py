@@ -144,3 +144,11 @@ def test_spectrum_cli_python_and_figures(fpgait_bin, tmp_path):
         assert f"{stem}.png" in names, stem
     with pytest.raises(fpgait.ConfigError, match="route"):
         fpgait.spectrum(cfg, route="qr")
+    # The second-order generator from Python: the pair within 1e-3 of the exact one.
+    s2 = fpgait.spectrum(cfg, modes=8, generator="second_order")
+    assert s2.report["generator"] == "second_order"
+    ev2 = s2.eigenvalues
+    near = ev2[np.argmin(np.abs(ev2 - (-0.4 + 1.9596j)))]
+    assert abs(near - (-0.4 + 1.9596j)) < 1e-3, near
+    with pytest.raises(fpgait.ConfigError, match="generator"):
+        fpgait.spectrum(cfg, generator="fourth")

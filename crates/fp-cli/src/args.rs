@@ -122,6 +122,10 @@ pub enum Command {
         /// `lu` (sparse LU, shift-invert), `propagator` (matrix-free), or `auto`.
         #[arg(long)]
         route: Option<String>,
+        /// Assembled generator: `upwind` (monotone, first order along the angles; default)
+        /// or `second_order` (for grids that resolve the density; not monotone).
+        #[arg(long)]
+        generator: Option<String>,
         /// Shift sigma of the shift-invert (1/s).
         #[arg(long, default_value_t = fp_core::spectral::DEFAULT_SHIFT)]
         shift: f64,

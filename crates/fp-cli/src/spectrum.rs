@@ -16,6 +16,7 @@ pub fn run(
     out: &Path,
     modes: usize,
     route: Option<&str>,
+    generator: Option<&str>,
     shift: f64,
     epsilon: f64,
     threads: Option<usize>,
@@ -24,7 +25,7 @@ pub fn run(
     init_threads(threads)?;
     let lc = load_config(path)?;
     let p = &lc.problem;
-    let opts = SpectrumOptions::from_user(modes, route, shift, epsilon, "--")
+    let opts = SpectrumOptions::from_user(modes, route, generator, shift, epsilon, "--")
         .map_err(|e| miette!("{e}"))?;
     let res = analyze(p, &opts).map_err(|e| match e {
         fp_core::FpError::GridTooLarge { cells, bytes, available } => miette!(

@@ -211,20 +211,24 @@ impl Problem_ {
 
     /// Spectral analysis of the discrete Kolmogorov operator (`fpgait spectrum`): returns
     /// the `spectrum.json` report as JSON text; with `out`, writes `spectrum.json` and
-    /// `modes.zarr` there. `route`: `None`/"auto", "lu" or "propagator". GIL released.
-    #[pyo3(signature = (modes=fp_core::spectral::DEFAULT_MODES, route=None, shift=fp_core::spectral::DEFAULT_SHIFT, epsilon=fp_core::spectral::DEFAULT_EPSILON, threads=None, out=None))]
+    /// `modes.zarr` there. `route`: `None`/"auto", "lu" or "propagator"; `generator`:
+    /// `None`/"upwind" or "second_order". GIL released.
+    #[pyo3(signature = (modes=fp_core::spectral::DEFAULT_MODES, route=None, generator=None, shift=fp_core::spectral::DEFAULT_SHIFT, epsilon=fp_core::spectral::DEFAULT_EPSILON, threads=None, out=None))]
     #[allow(clippy::too_many_arguments)]
     fn spectrum(
         &self,
         py: Python<'_>,
         modes: usize,
         route: Option<String>,
+        generator: Option<String>,
         shift: f64,
         epsilon: f64,
         threads: Option<usize>,
         out: Option<PathBuf>,
     ) -> PyResult<String> {
-        spectrum::spectrum(self, py, modes, route, shift, epsilon, threads, out)
+        spectrum::spectrum(
+            self, py, modes, route, generator, shift, epsilon, threads, out,
+        )
     }
 
     /// Backward Kolmogorov risk map (`fpgait risk`): writes `risk.zarr` and `risk.json`

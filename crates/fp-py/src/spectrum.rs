@@ -14,15 +14,22 @@ pub(crate) fn spectrum(
     py: Python<'_>,
     modes: usize,
     route: Option<String>,
+    generator: Option<String>,
     shift: f64,
     epsilon: f64,
     threads: Option<usize>,
     out: Option<PathBuf>,
 ) -> PyResult<String> {
     let threads = threads_or_default(threads)?;
-    let opts =
-        fp_core::spectral::SpectrumOptions::from_user(modes, route.as_deref(), shift, epsilon, "")
-            .map_err(ConfigError::new_err)?;
+    let opts = fp_core::spectral::SpectrumOptions::from_user(
+        modes,
+        route.as_deref(),
+        generator.as_deref(),
+        shift,
+        epsilon,
+        "",
+    )
+    .map_err(ConfigError::new_err)?;
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()

@@ -25,7 +25,7 @@ pub mod eigen;
 pub mod propagator;
 pub mod weyl;
 
-pub use assemble::{assemble, assemble_velocity, Generator};
+pub use assemble::{assemble, assemble_velocity, assemble_with, Generator, GeneratorScheme};
 
 use crate::grid::Axis;
 use crate::problem::Problem;
@@ -79,6 +79,9 @@ pub struct SpectrumOptions {
     pub propagator_dt: Option<f64>,
     /// Power-iteration limit of the propagator route's stationary measure.
     pub max_iter: usize,
+    /// Discretization of the assembled generator (route `lu`; the propagator's linear step
+    /// is `upwind`).
+    pub generator: GeneratorScheme,
 }
 
 /// Default number of eigenpairs (the command line, Python and [`SpectrumOptions::default`]).
@@ -98,21 +101,39 @@ impl Default for SpectrumOptions {
             epsilon: DEFAULT_EPSILON,
             propagator_dt: None,
             max_iter: 200_000,
+            generator: GeneratorScheme::default(),
         }
     }
 }
 
 impl SpectrumOptions {
     /// The options a user asked for, checked: `route` is `None`/`"auto"`, `"lu"` or
-    /// `"propagator"`, `modes >= 1`, `shift > 0`, `0 < epsilon < 1`. The message names the
-    /// option as `{flag}name` (`flag = "--"` on the command line, `""` from Python).
+    /// `"propagator"`, `generator` `None`, `"upwind"` or `"second_order"`, `modes >= 1`,
+    /// `shift > 0`, `0 < epsilon < 1`. The message names the option as `{flag}name`
+    /// (`flag = "--"` on the command line, `""` from Python).
     pub fn from_user(
         modes: usize,
         route: Option<&str>,
+        generator: Option<&str>,
         shift: f64,
         epsilon: f64,
         flag: &str,
     ) -> std::result::Result<Self, String> {
+        let generator = match generator {
+            None | Some("upwind") => GeneratorScheme::Upwind,
+            Some("second_order") => GeneratorScheme::SecondOrder,
+            Some(o) => {
+                return Err(format!(
+                    "`{flag}generator` = {o:?}: expected \"upwind\" or \"second_order\""
+                ))
+            }
+        };
+        if generator == GeneratorScheme::SecondOrder && route == Some("propagator") {
+            return Err(format!(
+                "`{flag}generator` = \"second_order\" needs `{flag}route` \"lu\" or \"auto\": \
+                 the propagator is the upwind scheme's step"
+            ));
+        }
         let route = match route {
             None | Some("auto") => None,
             Some("lu") => Some(Route::Lu),
@@ -138,6 +159,7 @@ impl SpectrumOptions {
         }
         Ok(SpectrumOptions {
             route,
+            generator,
             modes,
             shift,
             epsilon,
@@ -152,6 +174,9 @@ pub struct SpectrumReport {
     pub version: String,
     pub model: String,
     pub route: Route,
+    /// Discretization of the operator: the assembled generator's (`lu`), or `upwind` (the
+    /// propagator's linear step).
+    pub generator: GeneratorScheme,
     pub cells: usize,
     pub nnz: usize,
     /// `[[re, im], ...]` sorted by modulus (1/s).
@@ -224,8 +249,13 @@ pub fn analyze(problem: &Problem, opts: &SpectrumOptions) -> Result<SpectrumResu
     let g = &problem.grid;
     let n = g.cells();
     let dims = (0..4).filter(|&a| g.n[a] > 1).count();
-    // nnz estimate before assembly: ~(1 + 2 angles + 4 velocity + 8 cross) per cell.
-    let nnz_est = n * (1 + 2 * 2 + 4 + if dims == 4 { 8 } else { 0 });
+    // nnz estimate before assembly: ~(1 + 2 angles x (1 upwind or 3 third-order
+    // neighbours) + 4 velocity + 8 cross) per cell.
+    let per_angle = match opts.generator {
+        GeneratorScheme::Upwind => 1,
+        GeneratorScheme::SecondOrder => 3,
+    };
+    let nnz_est = n * (1 + 2 * per_angle + 4 + if dims == 4 { 8 } else { 0 });
     let lu_mem = eigen::lu_memory_estimate(n, dims, nnz_est);
     let avail = crate::grid::available_memory_bytes();
     let route = match opts.route {
@@ -255,7 +285,7 @@ pub fn analyze(problem: &Problem, opts: &SpectrumOptions) -> Result<SpectrumResu
     let t0 = Instant::now();
     let (stationary, st_res, st_iter, pairs, converged, nnz) = match route {
         Route::Lu => {
-            let l = assemble(problem);
+            let l = assemble::assemble_with(problem, opts.generator);
             timing.assemble_s = t0.elapsed().as_secs_f64();
             let t1 = Instant::now();
             let (st, res) = if periodic {
@@ -368,11 +398,20 @@ pub fn analyze(problem: &Problem, opts: &SpectrumOptions) -> Result<SpectrumResu
             fit.exponent_fit
         ));
     }
-    if g.n.iter().take(2).any(|&n| n > 1 && n < 32) {
+    let neg_mass = stationary.iter().map(|v| (-v).max(0.0)).sum::<f64>() * g.dv();
+    if neg_mass > 1e-3 {
+        warnings.push(format!(
+            "the stationary vector has negative mass {neg_mass:.2e}: the second-order \
+             generator is not monotone and this grid does not resolve the density; refine \
+             the angle cells or use the upwind generator"
+        ));
+    }
+    let first_order = route == Route::Propagator || opts.generator == GeneratorScheme::Upwind;
+    if first_order && g.n.iter().take(2).any(|&n| n > 1 && n < 32) {
         warnings.push(
-            "the assembled operator is first order along the angles (upwind): on \
-             fewer than ~32 angle cells its stationary measure is visibly over-diffused; \
-             check the spread against a refined grid"
+            "this operator is first order along the angles (upwind): on fewer than ~32 \
+             angle cells its stationary measure is visibly over-diffused; check the spread \
+             against a refined grid"
                 .into(),
         );
     }
@@ -385,6 +424,11 @@ pub fn analyze(problem: &Problem, opts: &SpectrumOptions) -> Result<SpectrumResu
         version: crate::VERSION.to_string(),
         model: problem.model.name().to_string(),
         route,
+        generator: if route == Route::Lu {
+            opts.generator
+        } else {
+            GeneratorScheme::Upwind
+        },
         cells: n,
         nnz,
         eigenvalues: pairs.iter().map(|p| [p.re, p.im]).collect(),
@@ -401,7 +445,7 @@ pub fn analyze(problem: &Problem, opts: &SpectrumOptions) -> Result<SpectrumResu
         stationary: StationaryReport {
             residual: st_res,
             iterations: st_iter,
-            negative_mass: stationary.iter().map(|v| (-v).max(0.0)).sum::<f64>() * g.dv(),
+            negative_mass: neg_mass,
             mean,
             cov,
         },
