@@ -6,7 +6,8 @@ use fp_core::model::{
     Model, VelDiffusion,
 };
 use fp_core::scheme::{angle_pass, velocity_pass, AngleOrder, SchemeParams};
-use fp_core::solver::gaussian_density;
+use fp_core::scheme::{Scheme, Splitting};
+use fp_core::solver::{gaussian_density, Solver};
 use fp_core::Grid;
 use std::sync::Arc;
 use std::time::Instant;
@@ -87,6 +88,16 @@ fn main() {
             );
             tv = tv.min(t0.elapsed().as_secs_f64());
         }
+        // A checksum of the density after the timed passes: equal across builds exactly
+        // when the passes are bitwise the same.
+        let hash = p
+            .iter()
+            .fold(0u64, |h, v| (h ^ v.to_bits()).wrapping_mul(0x100000001b3));
+        let tiny = p
+            .iter()
+            .filter(|v| v.abs() < f64::MIN_POSITIVE && **v != 0.0)
+            .count();
+        println!("  density checksum {hash:016x}, subnormal values {tiny}");
         let mut tg = f64::INFINITY;
         let mut tv0 = f64::INFINITY;
         let zero: Arc<dyn Model> = Arc::new(LinearModel {
@@ -118,5 +129,28 @@ fn main() {
         println!("  gather/scatter only {tg:.4} s; velocity pass with dt = 0: {tv0:.4} s");
         let cells = g.cells() as f64;
         println!("{name} {n}^4: angle {ta:.4} s ({:.1} GB/s eff), velocity {tv:.4} s ({:.1} GB/s eff), step {:.4} s", 16.0 * cells / ta / 1e9, 16.0 * cells / tv / 1e9, ta + tv);
+    }
+    // Whole solver steps (renormalization and diagnostics included) on the linear case.
+    let g = Grid::two_dof([n; 4], [-5.0, 5.0], [-5.0, 5.0]).unwrap();
+    for (name, scheme, splitting) in [
+        ("paper lie", Scheme::Paper, Splitting::Lie),
+        ("high_order strang", Scheme::HighOrder, Splitting::Strang),
+    ] {
+        let params = SchemeParams {
+            scheme,
+            splitting,
+            ..SchemeParams::default()
+        };
+        let p0 = gaussian_density(&g, [0.3, -0.2, 0.0, 0.5], [0.3, 0.3, 0.6, 0.6]);
+        let m: Arc<dyn Model> = Arc::new(LinearModel::reference_oscillator());
+        let mut s = Solver::new(g.clone(), m, params, 0.01, p0);
+        s.step().unwrap();
+        let mut t = f64::INFINITY;
+        for _ in 0..4 {
+            let t0 = Instant::now();
+            s.step().unwrap();
+            t = t.min(t0.elapsed().as_secs_f64());
+        }
+        println!("solver step {name} {n}^4 linear: {t:.4} s");
     }
 }

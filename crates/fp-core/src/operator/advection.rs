@@ -218,6 +218,10 @@ fn step_dispatch(
     }
 }
 
+/// Lanes per strip of [`step_impl`]: the strip's ghost-extended copy, `(n + 4) x STRIP`
+/// values, stays in L1 for lines of up to ~100 cells.
+const STRIP: usize = 32;
+
 #[inline(always)]
 fn step_impl<L: LimitFn>(
     p: &mut [f64],
@@ -226,50 +230,76 @@ fn step_impl<L: LimitFn>(
     periodic: bool,
     work: &mut AdvectionWork,
 ) -> [f64; 2] {
-    work.ext.resize((n + 4) * nb, 0.0);
-    work.flux.resize((n + 1) * nb, 0.0);
+    let w = nb.min(STRIP);
+    work.ext.resize((n + 4) * w, 0.0);
+    work.flux.resize(2 * w, 0.0);
     let AdvectionWork { ext, flux, courant } = work;
-    // Ghost rows: ext row r holds cell r - 2 (mod n on the circle, 0 beyond a window).
-    if periodic {
-        ext[..nb].copy_from_slice(&p[(n - 2) * nb..(n - 1) * nb]);
-        ext[nb..2 * nb].copy_from_slice(&p[(n - 1) * nb..]);
-        ext[(n + 2) * nb..(n + 3) * nb].copy_from_slice(&p[..nb]);
-        ext[(n + 3) * nb..].copy_from_slice(&p[nb..2 * nb]);
-    } else {
-        ext[..2 * nb].fill(0.0);
-        ext[(n + 2) * nb..].fill(0.0);
-    }
-    ext[2 * nb..(n + 2) * nb].copy_from_slice(p);
-    // G_f for face f (between cells f-1 and f), f = 0..=n (on the circle G_n = G_0,
-    // computed from the same values).
-    for f in 0..=n {
-        let e = &ext[f * nb..(f + 4) * nb];
-        let (pm2, rest) = e.split_at(nb);
-        let (pm1, rest) = rest.split_at(nb);
-        let (p0, pp1) = rest.split_at(nb);
-        let g = &mut flux[f * nb..(f + 1) * nb];
-        for l in 0..nb {
-            let c = courant[l];
-            let ac = c.abs();
-            let corr = 0.5 * ac * (1.0 - ac);
-            let up = if c > 0.0 {
-                pm1[l] - pm2[l]
-            } else {
-                pp1[l] - p0[l]
-            };
-            let donor = if c > 0.0 { pm1[l] } else { p0[l] };
-            g[l] = c * donor + corr * L::limited(up, p0[l] - pm1[l]);
-        }
-    }
-    for i in 0..n * nb {
-        p[i] -= flux[i + nb] - flux[i];
-    }
     let mut exit = [0.0; 2];
-    if !periodic {
-        for l in 0..nb {
-            exit[0] += (-flux[l]).max(0.0);
-            exit[1] += flux[n * nb + l].max(0.0);
+    // The lanes in strips of `w`: each strip is copied (with its ghost rows) into `ext`,
+    // its face fluxes computed in order and each cell updated as soon as both of its
+    // faces are known, so the working set is the strip, not the whole block. Every lane
+    // sees the same arithmetic as in one pass over all lanes, and the exits are summed in
+    // lane order: the result does not depend on the strip width.
+    let mut l0 = 0;
+    while l0 < nb {
+        let wl = w.min(nb - l0);
+        let row = |r: usize| r * nb + l0..r * nb + l0 + wl;
+        // Ghost rows: ext row r holds cell r - 2 (mod n on the circle, 0 beyond a window).
+        for r in 0..n {
+            ext[(r + 2) * w..(r + 2) * w + wl].copy_from_slice(&p[row(r)]);
         }
+        if periodic {
+            ext.copy_within(n * w..n * w + wl, 0);
+            ext.copy_within((n + 1) * w..(n + 1) * w + wl, w);
+            ext.copy_within(2 * w..2 * w + wl, (n + 2) * w);
+            ext.copy_within(3 * w..3 * w + wl, (n + 3) * w);
+        } else {
+            ext[..wl].fill(0.0);
+            ext[w..w + wl].fill(0.0);
+            ext[(n + 2) * w..(n + 2) * w + wl].fill(0.0);
+            ext[(n + 3) * w..(n + 3) * w + wl].fill(0.0);
+        }
+        let c = &courant[l0..l0 + wl];
+        let (g_prev, g_cur) = flux.split_at_mut(w);
+        // G_f for face f (between cells f-1 and f), f = 0..=n (on the circle G_n = G_0,
+        // computed from the same values); cell f-1 is updated once G_f is known.
+        for f in 0..=n {
+            let e = &ext[f * w..(f + 4) * w];
+            let (pm2, rest) = e.split_at(w);
+            let (pm1, rest) = rest.split_at(w);
+            let (p0, pp1) = rest.split_at(w);
+            for l in 0..wl {
+                let c = c[l];
+                let ac = c.abs();
+                let corr = 0.5 * ac * (1.0 - ac);
+                let up = if c > 0.0 {
+                    pm1[l] - pm2[l]
+                } else {
+                    pp1[l] - p0[l]
+                };
+                let donor = if c > 0.0 { pm1[l] } else { p0[l] };
+                g_cur[l] = c * donor + corr * L::limited(up, p0[l] - pm1[l]);
+            }
+            if f == 0 {
+                if !periodic {
+                    for &g in &g_cur[..wl] {
+                        exit[0] += (-g).max(0.0);
+                    }
+                }
+            } else {
+                let dst = &mut p[row(f - 1)];
+                for l in 0..wl {
+                    dst[l] -= g_cur[l] - g_prev[l];
+                }
+            }
+            if f == n && !periodic {
+                for &g in &g_cur[..wl] {
+                    exit[1] += g.max(0.0);
+                }
+            }
+            g_prev[..wl].copy_from_slice(&g_cur[..wl]);
+        }
+        l0 += wl;
     }
     exit
 }

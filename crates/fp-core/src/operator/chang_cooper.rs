@@ -45,6 +45,10 @@ pub const TIME_ORDER: f64 = 1.0;
 /// `expm1(x) = 2^k P(r) + (2^k - 1)`, which for `k = 0` is `P(x)` itself, so small
 /// arguments keep full relative accuracy (no cancellation). Arguments below -700 (and
 /// `-inf`, NaN) give `-1`. Accuracy against the C library: a few ulp (tested).
+///
+/// The Horner steps are fused multiply-adds (`mul_add`): one rounding each, the same bits
+/// on every machine (a hardware FMA on x86-64-v3, the C library's correctly rounded
+/// `fma` on older CPUs, where it is slower).
 // The fdlibm constants are kept digit for digit; `max`/`min` (not `clamp`) so that NaN
 // maps to -700 and the result to -1, as documented.
 #[allow(clippy::excessive_precision, clippy::manual_clamp)]
@@ -80,10 +84,10 @@ pub fn expm1_nonpositive(x: f64) -> f64 {
     let mut i = 12;
     while i > 0 {
         i -= 1;
-        q = q * r + C[i];
+        q = q.mul_add(r, C[i]);
     }
-    let p = r + r * r * q; // expm1(r)
-    two_k * p + (two_k - 1.0)
+    let p = (r * r).mul_add(q, r); // expm1(r)
+    two_k.mul_add(p, two_k - 1.0)
 }
 
 /// Chang–Cooper face weights `(A, B)` with `F = A p_j - B p_{j+1}`.
@@ -120,21 +124,59 @@ pub fn peclet(b: f64, d: f64, dw: f64) -> f64 {
 /// Scratch buffers of the Chang–Cooper stage.
 #[derive(Debug, Default, Clone)]
 pub struct ChangCooperWork {
+    /// `lambda A`, `lambda B` at every face, `(n + 1) * nb` each (wall faces zero).
+    wa: Vec<f64>,
+    wb: Vec<f64>,
     /// `g_j = -c'_j` of the forward sweep, `n * nb`.
     g: Vec<f64>,
-    /// `lambda A`, `lambda B` of the lower and upper face of the current row, `nb` each.
-    a_lo: Vec<f64>,
-    b_lo: Vec<f64>,
-    a_hi: Vec<f64>,
-    b_hi: Vec<f64>,
 }
 
+/// `lambda (A, B)` at the faces `b.len()` of one block (see [`chang_cooper_weights`]):
+/// one division per face; with `inv_d = Some(1/D)` (the same `D` at every face) the
+/// Péclet number needs none.
 #[inline(always)]
-fn face_weights(b: &[f64], d: &[f64], dw: f64, lam: f64, a_out: &mut [f64], b_out: &mut [f64]) {
-    for (((&bi, &di), ao), bo) in b.iter().zip(d).zip(a_out.iter_mut()).zip(b_out.iter_mut()) {
-        let (x, y) = chang_cooper_weights(bi, di, dw);
-        *ao = lam * x;
-        *bo = lam * y;
+fn face_weights(
+    b: &[f64],
+    d: &[f64],
+    inv_d: Option<f64>,
+    dw: f64,
+    lam: f64,
+    wa: &mut [f64],
+    wb: &mut [f64],
+) {
+    let lam_over_dw = lam / dw;
+    let weights = |bi: f64, di: f64, dw_over_d: f64| -> (f64, f64) {
+        let ab = bi.abs();
+        // +inf when d == 0, NaN when both vanish (handled below).
+        let s = ab * dw_over_d;
+        let e = expm1_nonpositive(-s);
+        let big = (lam * ab) / (-e);
+        let small = big * (1.0 + e);
+        let central = lam_over_dw * di;
+        let (big, small) = if ab == 0.0 {
+            (central, central)
+        } else {
+            (big, small)
+        };
+        if bi > 0.0 {
+            (big, small)
+        } else {
+            (small, big)
+        }
+    };
+    let it = b.iter().zip(d).zip(wa.iter_mut().zip(wb.iter_mut()));
+    match inv_d {
+        Some(r) => {
+            let dw_over_d = dw * r;
+            for ((&bi, &di), (a, w)) in it {
+                (*a, *w) = weights(bi, di, dw_over_d);
+            }
+        }
+        None => {
+            for ((&bi, &di), (a, w)) in it {
+                (*a, *w) = weights(bi, di, dw / di);
+            }
+        }
     }
 }
 
@@ -142,16 +184,19 @@ fn face_weights(b: &[f64], d: &[f64], dw: f64, lam: f64, a_out: &mut [f64], b_ou
 /// axis (zero-flux walls at both ends). `b` and `d` hold the effective drift and the
 /// diffusion at the `n + 1` faces of each lane (`b[f * nb + l]`); wall faces are ignored.
 ///
-/// The face weights are computed row by row inside the Thomas forward sweep (no
-/// tridiagonal matrix is stored). With `a_f = lambda A_f`, `b_f = lambda B_f`,
-/// `lambda = dt/dw`, row `j` reads `-a_j p_{j-1} + (1 + a_{j+1} + b_j) p_j - b_{j+1} p_{j+1}`
-/// and the sweep is `m_j = 1 + a_{j+1} + b_j - a_j g_{j-1}`, `g_j = b_{j+1} / m_j`,
+/// The face weights of the whole block are computed first, in one flat loop over the
+/// interior faces (one division each; none for the Péclet number when `D` is the same at
+/// every face, as for additive noise), then the Thomas sweep runs over them. With
+/// `a_f = lambda A_f`, `b_f = lambda B_f`, `lambda = dt/dw`, row `j` reads
+/// `-a_j p_{j-1} + (1 + a_{j+1} + b_j) p_j - b_{j+1} p_{j+1}` and the sweep is
+/// `m_j = 1 + a_{j+1} + b_j - a_j g_{j-1}`, `g_j = b_{j+1} / m_j`,
 /// `y_j = (rhs_j + a_j y_{j-1}) / m_j`, then `x_j = y_j + g_j x_{j+1}`: the Thomas
 /// algorithm of [`thomas`](super::thomas) specialised to this M-matrix (`m_j >= 1`,
 /// `g_j >= 0`), vectorized over the lanes.
 ///
 /// # Panics
 /// If the slices do not match `n`, `nb`.
+#[allow(clippy::too_many_arguments)]
 #[track_caller]
 pub fn chang_cooper_implicit(
     p: &mut [f64],
@@ -169,63 +214,65 @@ pub fn chang_cooper_implicit(
         return;
     }
     let lam = dt / dw;
-    work.g.resize(n * nb, 0.0);
-    for v in [
-        &mut work.a_lo,
-        &mut work.b_lo,
-        &mut work.a_hi,
-        &mut work.b_hi,
-    ] {
-        v.clear();
-        v.resize(nb, 0.0);
-    }
-    let ChangCooperWork {
-        g,
-        a_lo,
-        b_lo,
-        a_hi,
-        b_hi,
-    } = work;
-    // Row 0: lower face is the wall (a_0 = b_0 = 0).
-    face_weights(&b[nb..2 * nb], &d[nb..2 * nb], dw, lam, a_hi, b_hi);
+    let nf = (n + 1) * nb;
+    let ChangCooperWork { wa, wb, g } = work;
+    wa.resize(nf, 0.0);
+    wb.resize(nf, 0.0);
+    g.resize(n * nb, 0.0);
+    // Interior faces 1..n; the wall faces carry no flux.
+    let interior = nb..n * nb;
+    let d0 = d[nb];
+    let uniform = d[interior.clone()].iter().fold(true, |u, &x| u & (x == d0));
+    let inv_d = uniform.then(|| 1.0 / d0);
+    face_weights(
+        &b[interior.clone()],
+        &d[interior.clone()],
+        inv_d,
+        dw,
+        lam,
+        &mut wa[interior.clone()],
+        &mut wb[interior],
+    );
+    wa[..nb].fill(0.0);
+    wb[..nb].fill(0.0);
+    wa[n * nb..nf].fill(0.0);
+    wb[n * nb..nf].fill(0.0);
+    // Forward sweep, row 0 (lower face is the wall: a_0 = b_0 = 0).
+    for (((gc, pc), &ah), &bh) in g[..nb]
+        .iter_mut()
+        .zip(p[..nb].iter_mut())
+        .zip(&wa[nb..2 * nb])
+        .zip(&wb[nb..2 * nb])
     {
-        let (g0, p0) = (&mut g[..nb], &mut p[..nb]);
-        for l in 0..nb {
-            let inv = 1.0 / (1.0 + a_hi[l]);
-            g0[l] = b_hi[l] * inv;
-            p0[l] *= inv;
-        }
+        let inv = 1.0 / (1.0 + ah);
+        *gc = bh * inv;
+        *pc *= inv;
     }
     for j in 1..n {
-        std::mem::swap(a_lo, a_hi);
-        std::mem::swap(b_lo, b_hi);
-        if j + 1 < n {
-            face_weights(
-                &b[(j + 1) * nb..(j + 2) * nb],
-                &d[(j + 1) * nb..(j + 2) * nb],
-                dw,
-                lam,
-                a_hi,
-                b_hi,
-            );
-        } else {
-            a_hi.fill(0.0);
-            b_hi.fill(0.0);
-        }
         let (gp, gc) = g[(j - 1) * nb..(j + 1) * nb].split_at_mut(nb);
         let (pp, pc) = p[(j - 1) * nb..(j + 1) * nb].split_at_mut(nb);
-        for l in 0..nb {
-            let m = 1.0 + a_hi[l] + b_lo[l] - a_lo[l] * gp[l];
+        let (a_lo, a_hi) = wa[j * nb..(j + 2) * nb].split_at(nb);
+        let (b_lo, b_hi) = wb[j * nb..(j + 2) * nb].split_at(nb);
+        for (((((((gc, pc), &gp), &pp), &al), &ah), &bl), &bh) in gc
+            .iter_mut()
+            .zip(pc.iter_mut())
+            .zip(gp.iter())
+            .zip(pp.iter())
+            .zip(a_lo)
+            .zip(a_hi)
+            .zip(b_lo)
+            .zip(b_hi)
+        {
+            let m = 1.0 + ah + bl - al * gp;
             let inv = 1.0 / m;
-            gc[l] = b_hi[l] * inv;
-            pc[l] = (pc[l] + a_lo[l] * pp[l]) * inv;
+            *gc = bh * inv;
+            *pc = (*pc + al * pp) * inv;
         }
     }
     for j in (0..n - 1).rev() {
         let (pc, pn) = p[j * nb..(j + 2) * nb].split_at_mut(nb);
-        let gj = &g[j * nb..(j + 1) * nb];
-        for l in 0..nb {
-            pc[l] += gj[l] * pn[l];
+        for ((pc, &pn), &gj) in pc.iter_mut().zip(pn.iter()).zip(&g[j * nb..(j + 1) * nb]) {
+            *pc += gj * pn;
         }
     }
 }
