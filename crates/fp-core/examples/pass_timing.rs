@@ -19,7 +19,9 @@ fn main() {
         .unwrap_or(64);
     let lin: Arc<dyn Model> = Arc::new(LinearModel::reference_oscillator());
     let tl: Arc<dyn Model> = Arc::new(TwoLinkModel::preset(Preset::Adult, 75.0, 1.75));
-    {
+    // PASS_TIMING_SOLVER_ONLY=1: only the whole solver steps at the end.
+    let only_solver = std::env::var_os("PASS_TIMING_SOLVER_ONLY").is_some();
+    if !only_solver {
         use rayon::prelude::*;
         let len = n.pow(4);
         let mut a = fp_core::grid::alloc_density(len);
@@ -52,20 +54,24 @@ fn main() {
             );
         }
     }
-    for (name, m, g, dt) in [
-        (
-            "linear",
-            lin,
-            Grid::two_dof([n; 4], [-5.0, 5.0], [-5.0, 5.0]).unwrap(),
-            0.01,
-        ),
-        (
-            "two_link",
-            tl,
-            Grid::two_dof([n; 4], [-6.0, 10.0], [-12.0, 12.0]).unwrap(),
-            0.005,
-        ),
-    ] {
+    for (name, m, g, dt) in if only_solver {
+        vec![]
+    } else {
+        vec![
+            (
+                "linear",
+                lin,
+                Grid::two_dof([n; 4], [-5.0, 5.0], [-5.0, 5.0]).unwrap(),
+                0.01,
+            ),
+            (
+                "two_link",
+                tl,
+                Grid::two_dof([n; 4], [-6.0, 10.0], [-12.0, 12.0]).unwrap(),
+                0.005,
+            ),
+        ]
+    } {
         let blk = fp_core::layout::Blocking::new(g.n);
         let mut p = gaussian_density(&g, [0.0, 0.5, 0.0, 0.0], [0.5, 0.5, 1.0, 1.0]);
         let params = SchemeParams::default();
@@ -151,6 +157,10 @@ fn main() {
             s.step().unwrap();
             t = t.min(t0.elapsed().as_secs_f64());
         }
-        println!("solver step {name} {n}^4 linear: {t:.4} s");
+        let hash = s
+            .density()
+            .iter()
+            .fold(0u64, |h, v| (h ^ v.to_bits()).wrapping_mul(0x100000001b3));
+        println!("solver step {name} {n}^4 linear: {t:.4} s (density checksum {hash:016x})");
     }
 }

@@ -131,10 +131,13 @@ fn euler_stage(
     ratio: &mut Vec<f64>,
 ) {
     let nf = n + 1;
-    gl.clear();
+    // Every interior face is written below; the wall faces carry no flux.
     gl.resize(nf * nb, 0.0);
-    ga.clear();
     ga.resize(nf * nb, 0.0);
+    for v in [&mut *gl, &mut *ga] {
+        v[..nb].fill(0.0);
+        v[n * nb..].fill(0.0);
+    }
     const A3: f64 = 2.0 / 3.0;
     const B3: f64 = 1.0 / 3.0;
     for f in 1..n {
@@ -163,22 +166,30 @@ fn euler_stage(
             a[l] = 0.5 * c.abs() * (A3 * (p0[l] - pm1[l]) + B3 * up);
         }
     }
+    // Donor-cell update (into `out`, or in place), then the positivity-limited
+    // anti-diffusive fluxes (wall faces carry none: their rows of `ga` are zero).
     let dst: &mut [f64] = match out {
         Some(q) => {
-            q.clear();
-            q.extend_from_slice(p);
+            q.resize(n * nb, 0.0);
+            for i in 0..n {
+                let (g0, g1) = (&gl[i * nb..(i + 1) * nb], &gl[(i + 1) * nb..(i + 2) * nb]);
+                let (x, y) = (&p[i * nb..(i + 1) * nb], &mut q[i * nb..(i + 1) * nb]);
+                for l in 0..nb {
+                    y[l] = x[l] - (g1[l] - g0[l]);
+                }
+            }
             q
         }
-        None => p,
-    };
-    // Donor-cell update, then the positivity-limited anti-diffusive fluxes (wall faces
-    // carry none: their rows of `ga` are zero).
-    for i in 0..n {
-        let (g0, g1) = (&gl[i * nb..(i + 1) * nb], &gl[(i + 1) * nb..(i + 2) * nb]);
-        let x = &mut dst[i * nb..(i + 1) * nb];
-        for l in 0..nb {
-            x[l] -= g1[l] - g0[l];
+        None => {
+            for i in 0..n {
+                let (g0, g1) = (&gl[i * nb..(i + 1) * nb], &gl[(i + 1) * nb..(i + 2) * nb]);
+                let x = &mut p[i * nb..(i + 1) * nb];
+                for l in 0..nb {
+                    x[l] -= g1[l] - g0[l];
+                }
+            }
+            p
         }
-    }
+    };
     super::fct::limit_and_apply(dst, ga, n, nb, false, ratio);
 }

@@ -30,7 +30,6 @@ pub fn limit_and_apply(
     debug_assert_eq!(p.len(), n * nb);
     debug_assert!(ga.len() >= (n + 1) * nb);
     // ratio row r holds cell r - 1 (ghost rows: wrapped or 0).
-    ratio.clear();
     ratio.resize((n + 2) * nb, 0.0);
     for i in 0..n {
         let (a0, a1) = (&ga[i * nb..(i + 1) * nb], &ga[(i + 1) * nb..(i + 2) * nb]);
@@ -45,6 +44,9 @@ pub fn limit_and_apply(
     if periodic {
         ratio.copy_within(n * nb..(n + 1) * nb, 0);
         ratio.copy_within(nb..2 * nb, (n + 1) * nb);
+    } else {
+        ratio[..nb].fill(0.0);
+        ratio[(n + 1) * nb..(n + 2) * nb].fill(0.0);
     }
     for f in 0..=n {
         let (rm, r0) = (

@@ -58,6 +58,7 @@ pub struct RemapWork {
     ratio: Vec<f64>,
     shift: Vec<i64>,
     frac: Vec<f64>,
+    strip: Vec<f64>,
 }
 
 /// Remap an `(n x nb)` block along its outer axis (lanes contiguous) by Courant number
@@ -87,25 +88,62 @@ pub fn remap_lanes(
         work.shift.push(k as i64);
         work.frac.push(ci - k);
     }
-    if work.shift.iter().any(|&k| k != 0) {
-        shift_lanes(p, n, nb, periodic, work, &mut exit);
+    let do_shift = work.shift.iter().any(|&k| k != 0);
+    let do_frac = work.frac.iter().any(|&s| s != 0.0);
+    if !(do_shift || do_frac) {
+        return exit;
     }
-    if work.frac.iter().any(|&s| s != 0.0) {
-        fractional_step(p, n, nb, periodic, work, &mut exit);
+    if nb <= STRIP {
+        if do_shift {
+            shift_lanes(p, n, nb, periodic, work, 0, &mut exit);
+        }
+        if do_frac {
+            fractional_step(p, n, nb, periodic, work, 0, &mut exit);
+        }
+        return exit;
     }
+    // Wide blocks in strips of lanes, each copied into a contiguous buffer, so that the
+    // kernels' ghost, flux and ratio rows stay in cache. Lanes are independent and the
+    // exits are summed in lane order, so the result is that of one pass over all lanes.
+    let mut strip = std::mem::take(&mut work.strip);
+    let mut l0 = 0;
+    while l0 < nb {
+        let w = STRIP.min(nb - l0);
+        strip.clear();
+        for r in 0..n {
+            strip.extend_from_slice(&p[r * nb + l0..r * nb + l0 + w]);
+        }
+        if do_shift {
+            shift_lanes(&mut strip, n, w, periodic, work, l0, &mut exit);
+        }
+        if do_frac {
+            fractional_step(&mut strip, n, w, periodic, work, l0, &mut exit);
+        }
+        for r in 0..n {
+            p[r * nb + l0..r * nb + l0 + w].copy_from_slice(&strip[r * w..(r + 1) * w]);
+        }
+        l0 += w;
+    }
+    work.strip = strip;
     exit
 }
 
+/// Lanes per strip of [`remap_lanes`] on wide blocks.
+const STRIP: usize = 32;
+
 /// Part 1: `p[i] <- p[i - k]` per lane.
+/// Lanes `0..nb` of `p` are lanes `l0..l0 + nb` of the caller's block (for `work.shift`).
 fn shift_lanes(
     p: &mut [f64],
     n: usize,
     nb: usize,
     periodic: bool,
     work: &mut RemapWork,
+    l0: usize,
     exit: &mut [f64; 2],
 ) {
     let RemapWork { ext, shift, .. } = work;
+    let shift = &shift[l0..l0 + nb];
     ext.clear();
     ext.extend_from_slice(p);
     let ni = n as i64;
@@ -147,13 +185,15 @@ fn shift_lanes(
     }
 }
 
-/// Part 2: the fractional flux step with the positivity limiter.
+/// Part 2: the fractional flux step with the positivity limiter (lanes as in
+/// [`shift_lanes`]).
 fn fractional_step(
     p: &mut [f64],
     n: usize,
     nb: usize,
     periodic: bool,
     work: &mut RemapWork,
+    l0: usize,
     exit: &mut [f64; 2],
 ) {
     let RemapWork {
@@ -163,18 +203,21 @@ fn fractional_step(
         frac,
         ..
     } = work;
+    let frac = &frac[l0..l0 + nb];
     // ext row r holds cell r - 2; ghosts wrap (periodic) or are zero (window).
-    ext.clear();
     ext.resize((n + 4) * nb, 0.0);
     ext[2 * nb..(n + 2) * nb].copy_from_slice(p);
     if periodic {
         ext.copy_within(n * nb..(n + 2) * nb, 0);
         ext.copy_within(2 * nb..4 * nb, (n + 2) * nb);
+    } else {
+        ext[..2 * nb].fill(0.0);
+        ext[(n + 2) * nb..(n + 4) * nb].fill(0.0);
     }
     // Donor fluxes G_L (stored in flux) and anti-diffusive fluxes A (stored after them),
     // faces f = 0..=n (face f between cells f-1 and f).
     let nf = n + 1;
-    flux.clear();
+    // Every face of both halves is written below.
     flux.resize(2 * nf * nb, 0.0);
     let (gl, ga) = flux.split_at_mut(nf * nb);
     for f in 0..nf {
