@@ -163,4 +163,27 @@ fn main() {
             .fold(0u64, |h, v| (h ^ v.to_bits()).wrapping_mul(0x100000001b3));
         println!("solver step {name} {n}^4 linear: {t:.4} s (density checksum {hash:016x})");
     }
+    // The NumPy peer's linear problem (k = 9, 6; gamma = 0.5, 0.8; D = 0.7, 0.1, 0.9;
+    // omega in [-8, 8]; theta on the circle; dt = 0.01; its initial Gaussian), for a
+    // like-for-like ratio against it.
+    let peer = Grid::two_dof([n; 4], [-8.0, 8.0], [-8.0, 8.0]).unwrap();
+    let pm: Arc<dyn Model> = Arc::new(LinearModel {
+        stiffness: [9.0, 6.0],
+        damping: [0.5, 0.8],
+        diffusion: VelDiffusion {
+            d33: 0.7,
+            d34: 0.1,
+            d44: 0.9,
+        },
+    });
+    let p0 = gaussian_density(&peer, [0.6, -0.4, 0.0, 1.0], [0.25, 0.25, 0.8, 0.8]);
+    let mut s = Solver::new(peer, pm, SchemeParams::default(), 0.01, p0);
+    s.step().unwrap();
+    let mut t = f64::INFINITY;
+    for _ in 0..4 {
+        let t0 = Instant::now();
+        s.step().unwrap();
+        t = t.min(t0.elapsed().as_secs_f64());
+    }
+    println!("solver step paper lie {n}^4 peer problem: {t:.4} s");
 }
