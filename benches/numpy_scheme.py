@@ -3,7 +3,8 @@ linear model.
 
 The same scheme as fp-core, written the way a careful scientist would vectorize it:
 every stage batched over all lines at once, the (time-independent) Chang–Cooper
-tridiagonal coefficients precomputed once, the Thomas sweeps vectorized over all lines.
+tridiagonal coefficients and their Thomas factorization computed once, the substitution
+sweeps vectorized over all lines.
 It is the baseline of the criterion benchmark (`benches/operators.rs` runs it in the same
 run and reports the ratio) and doubles as a parity check (`--check`).
 
@@ -31,22 +32,43 @@ def van_leer_times_delta(up, delta):
     return out
 
 
+def _advect_one_sign(p, axis, cs, positive):
+    """One TVD sub-step on a slab whose Courant numbers `cs` all have one sign."""
+    ac = np.abs(cs)
+    corr = 0.5 * ac * (1.0 - ac)
+    pm1 = np.roll(p, 1, axis)
+    delta = p - pm1
+    if positive:
+        donor, up = pm1, pm1 - np.roll(pm1, 1, axis)
+    else:
+        donor, up = p, np.roll(delta, -1, axis)
+    g = van_leer_times_delta(up, delta)
+    g *= corr
+    g += cs * donor
+    dg = np.roll(g, -1, axis)
+    dg -= g
+    p -= dg
+
+
 def advect(p, axis, c, cfl=0.8):
-    """Periodic TVD (van Leer) advection along `axis`; `c` broadcasts against p."""
+    """Periodic TVD (van Leer) advection along `axis`; `c` broadcasts against p and
+    varies along one velocity axis. The lines with positive and with negative speed are
+    advanced as separate slabs (the centres are sorted, so each is a contiguous range),
+    so every formula is evaluated for one direction only."""
+    vax = next(a for a in range(p.ndim) if c.shape[a] > 1)
+    cv = c.reshape(-1)
     n_sub = np.maximum(1, np.ceil(np.abs(c) / cfl)).astype(int)
-    for s in range(int(n_sub.max())):
-        active = n_sub > s
-        cs = np.where(active, c / n_sub, 0.0)
-        ac = np.abs(cs)
-        corr = 0.5 * ac * (1.0 - ac)
-        pm2 = np.roll(p, 2, axis)
-        pm1 = np.roll(p, 1, axis)
-        pp1 = np.roll(p, -1, axis)
-        # flux at face f (between f-1 and f)
-        g_pos = cs * pm1 + corr * van_leer_times_delta(pm1 - pm2, p - pm1)
-        g_neg = cs * p + corr * van_leer_times_delta(pp1 - p, p - pm1)
-        g = np.where(cs > 0.0, g_pos, g_neg)
-        p = p - (np.roll(g, -1, axis) - g)
+    p = p.copy()
+    for positive, idx in ((True, np.flatnonzero(cv > 0)), (False, np.flatnonzero(cv < 0))):
+        if idx.size == 0:
+            continue
+        sl = [slice(None)] * p.ndim
+        sl[vax] = slice(idx[0], idx[-1] + 1)
+        sl = tuple(sl)
+        slab, cslab, nslab = p[sl], c[sl], n_sub[sl]
+        for s in range(int(nslab.max())):
+            cs = np.where(nslab > s, cslab / nslab, 0.0)
+            _advect_one_sign(slab, axis, cs, positive)
     return p
 
 
@@ -77,24 +99,36 @@ def cc_matrix(b_faces, d, dw, dt):
     return sub, diag, sup
 
 
-def thomas_axis0(sub, diag, sup, rhs):
-    """Thomas algorithm along axis 0, vectorized over all other axes (contiguous slices)."""
-    n = rhs.shape[0]
-    cp = np.empty_like(rhs)
-    x = rhs
-    inv = 1.0 / diag[0]
-    cp[0] = sup[0] * inv
-    x[0] *= inv
-    tmp = np.empty_like(rhs[0])
+def thomas_factor(sub, diag, sup):
+    """The forward elimination of the Thomas algorithm along axis 0, once: the matrix does
+    not change between steps, so `c'_j` and `1 / m_j` are kept (the same arithmetic as a
+    fresh Thomas solve)."""
+    n = diag.shape[0]
+    cp = np.empty_like(diag)
+    inv = np.empty_like(diag)
+    inv[0] = 1.0 / diag[0]
+    cp[0] = sup[0] * inv[0]
     for j in range(1, n):
-        np.multiply(sub[j], cp[j - 1], out=tmp)
-        np.subtract(diag[j], tmp, out=tmp)
-        np.divide(1.0, tmp, out=tmp)
-        np.multiply(sup[j], tmp, out=cp[j])
-        x[j] -= sub[j] * x[j - 1]
-        x[j] *= tmp
+        inv[j] = 1.0 / (diag[j] - sub[j] * cp[j - 1])
+        cp[j] = sup[j] * inv[j]
+    return sub, cp, inv
+
+
+def thomas_solve(fac, rhs):
+    """Forward and back substitution along axis 0 with a kept factorization, vectorized
+    over all other axes (contiguous slices), in place."""
+    sub, cp, inv = fac
+    n = rhs.shape[0]
+    x = rhs
+    tmp = np.empty_like(rhs[0])
+    x[0] *= inv[0]
+    for j in range(1, n):
+        np.multiply(sub[j], x[j - 1], out=tmp)
+        x[j] -= tmp
+        x[j] *= inv[j]
     for j in range(n - 2, -1, -1):
-        x[j] -= cp[j] * x[j + 1]
+        np.multiply(cp[j], x[j + 1], out=tmp)
+        x[j] -= tmp
     return x
 
 
@@ -110,9 +144,13 @@ class Scheme:
         # Chang–Cooper coefficients with the solved axis first: omega_h in a
         # (w_h, th_h, th_k, w_k) layout, omega_k in a (w_k, th_h, th_k, w_h) layout.
         b3 = -K[0] * th[None, :, None, None] - G[0] * wf[:, None, None, None]
-        self.m3 = cc_matrix(np.ascontiguousarray(np.broadcast_to(b3, (n - 1, n, n, n))), D33, self.dw, dt)
+        self.m3 = thomas_factor(
+            *cc_matrix(np.ascontiguousarray(np.broadcast_to(b3, (n - 1, n, n, n))), D33, self.dw, dt)
+        )
         b4 = -K[1] * th[None, None, :, None] - G[1] * wf[:, None, None, None]
-        self.m4 = cc_matrix(np.ascontiguousarray(np.broadcast_to(b4, (n - 1, n, n, n))), D44, self.dw, dt)
+        self.m4 = thomas_factor(
+            *cc_matrix(np.ascontiguousarray(np.broadcast_to(b4, (n - 1, n, n, n))), D44, self.dw, dt)
+        )
         self.ch = (w * dt / self.dth)[None, None, :, None]
         self.ck = (w * dt / self.dth)[None, None, None, :]
         self.n_cross = max(1, math.ceil(2 * abs(D34) * dt / (self.dw * self.dw)))
@@ -132,10 +170,10 @@ class Scheme:
         p = advect(p, 1, self.ck)
         # omega_h: solved axis first, then back
         q = np.ascontiguousarray(np.moveaxis(p, 2, 0))
-        q = thomas_axis0(*self.m3, q)
+        q = thomas_solve(self.m3, q)
         q = np.moveaxis(q, 0, 2)
         q = np.ascontiguousarray(np.moveaxis(q, 3, 0))
-        q = thomas_axis0(*self.m4, q)
+        q = thomas_solve(self.m4, q)
         p = np.ascontiguousarray(np.moveaxis(q, 0, 3))
         k = 2.0 * (self.dt / self.n_cross) / (4.0 * self.dw * self.dw)
         for _ in range(self.n_cross):
