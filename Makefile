@@ -63,6 +63,7 @@ demo: build wheel
 	$(PY) -m fpgait.cli sweep examples/valve_sweep.toml --out $(OUT)/valve_sweep --workers 2
 
 bench: venv build wheel
+	-$(VENV)/bin/pip install --quiet jax  # the JAX row of mc_vs_fp.py; skipped if this fails
 	cargo bench -p fp-core --bench operators
 	$(PY) benches/mc_vs_fp.py
 	FPGAIT_BIN=$(BIN) $(PY) benches/moving_frame_study.py

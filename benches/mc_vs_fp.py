@@ -7,7 +7,8 @@
    (`high_order` and `paper`) and by MC, against the exact Gaussian marginal.
 
 Run: `make bench` (or `.venv/bin/python benches/mc_vs_fp.py`). Prints Markdown tables.
-torchsde is not a dependency of this project; its row is skipped when not installed.
+torchsde and JAX are not dependencies of this project (`make bench` installs JAX when the
+package index has it); their rows are skipped with a message when not installed.
 """
 
 from __future__ import annotations
@@ -67,6 +68,49 @@ def numpy_em(paths: int, n: int, seed: int = 0) -> np.ndarray:
     return h / (paths * 5.0 / n)
 
 
+def jax_em(paths: int, n: int, seed: int = 0):
+    """The same Euler–Maruyama loop in JAX, the way a performance-minded JAX user writes
+    it: float64, the whole ensemble as arrays, `lax.scan` over the steps under `jit`
+    (compiled once before timing). Returns `(wall seconds of the run after the compile,
+    knee histogram density)`; raises ImportError when JAX is not installed."""
+    import jax
+    import jax.numpy as jnp
+
+    jax.config.update("jax_enable_x64", True)
+    steps = round(T_END / DT)
+    sq = math.sqrt(DT)
+    chol = jnp.asarray(np.linalg.cholesky(2 * D))
+
+    def reflect(w):
+        return jnp.where(w > 5.0, 10.0 - w, jnp.where(w < -5.0, -10.0 - w, w))
+
+    def step(state, key):
+        x, alive = state
+        z = jax.random.normal(key, (paths, 2), dtype=jnp.float64) @ chol.T
+        th = x[:, 0] + x[:, 2] * DT
+        tk = x[:, 1] + x[:, 3] * DT
+        wh = reflect(x[:, 2] + (-K[0] * x[:, 0] - G[0] * x[:, 2]) * DT + sq * z[:, 0])
+        wk = reflect(x[:, 3] + (-K[1] * x[:, 1] - G[1] * x[:, 3]) * DT + sq * z[:, 1])
+        alive = alive & (jnp.abs(th) < 2.5) & (jnp.abs(tk) < 2.5)
+        return (jnp.stack([th, tk, wh, wk], axis=1), alive), None
+
+    @jax.jit
+    def run(key):
+        k0, k1 = jax.random.split(key)
+        x0 = jnp.asarray(MEAN) + jnp.asarray(STD) * jax.random.normal(k0, (paths, 4), dtype=jnp.float64)
+        (x, alive), _ = jax.lax.scan(step, (x0, jnp.ones(paths, bool)), jax.random.split(k1, steps))
+        return x, alive
+
+    run(jax.random.PRNGKey(seed + 1))[0].block_until_ready()  # compile
+    t0 = time.perf_counter()
+    x, alive = run(jax.random.PRNGKey(seed))
+    x = np.asarray(x.block_until_ready())
+    wall = time.perf_counter() - t0
+    alive = np.asarray(alive)
+    h, _ = np.histogram(x[alive, 1], bins=n, range=(-2.5, 2.5))
+    return wall, h / (paths * 5.0 / n)
+
+
 def exact_knee(n: int) -> np.ndarray:
     """Cell averages of the exact Gaussian knee marginal at t_end."""
     A = np.zeros((4, 4))
@@ -102,6 +146,8 @@ def main() -> None:
     print("## Monte Carlo paths per second (linear 2-DOF, dt = 5 ms, 100 steps)\n")
     print("| implementation | paths | wall (s) | paths/s | ratio |\n|---|---|---|---|---|")
     paths = 200_000
+    # Warm-up: the first call imports the store readers and starts the thread pool.
+    fpgait.monte_carlo(config(n_hist, "paper"), paths=1000, seed=1, scheme="em", substeps=1)
     t0 = time.perf_counter()
     mc = fpgait.monte_carlo(config(n_hist, "paper"), paths=paths, seed=1, scheme="em", substeps=1)
     t_rs = time.perf_counter() - t0
@@ -110,6 +156,29 @@ def main() -> None:
     t_np = time.perf_counter() - t0
     print(f"| fpgait (Rust, {mc.summary['threads']} threads) | {paths} | {t_rs:.2f} | {paths / t_rs:.3e} | 1 |")
     print(f"| NumPy vectorized | {paths} | {t_np:.2f} | {paths / t_np:.3e} | {t_np / t_rs:.1f}x slower |")
+    # A million paths (10^8 path steps): the engine without and with the crossing
+    # correction, against a jitted JAX loop of the same SDE.
+    big = 1_000_000
+    for crossing in (False, True):
+        t0 = time.perf_counter()
+        fpgait.monte_carlo(config(n_hist, "paper"), paths=big, seed=1, scheme="em", substeps=1, crossing=crossing)
+        t_big = time.perf_counter() - t0
+        label = "with" if crossing else "without"
+        rate = big * round(T_END / DT) / t_big
+        print(
+            f"| fpgait, {label} crossing correction | {big} | {t_big:.2f} | {big / t_big:.3e} ({rate:.2e} path-steps/s) | |"
+        )
+        if not crossing:
+            t_rs_big = t_big
+    try:
+        t_jax, _ = jax_em(big, n_hist)
+        rate = big * round(T_END / DT) / t_jax
+        print(
+            f"| JAX jit + lax.scan, float64 | {big} | {t_jax:.2f} | {big / t_jax:.3e} ({rate:.2e} path-steps/s) "
+            f"| fpgait (no crossing correction) {t_jax / t_rs_big:.2f}x faster |"
+        )
+    except ImportError:
+        print("| JAX | not installed here (`pip install jax`): skipped | | | |")
     try:
         import torchsde  # noqa: F401
 
