@@ -70,6 +70,7 @@ bench: venv build wheel
 	$(PY) benches/sweep_scaling.py
 	$(PY) benches/control_step.py
 	$(PY) benches/mc_schemes.py
+	FPGAIT_BIN=$(BIN) $(PY) benches/time_to_answer.py
 	cargo run --release -p fp-core --example spectral_scaling -- lu 9 12 15
 	cargo run --release -p fp-core --example spectral_scaling -- propagator 24 36
 
