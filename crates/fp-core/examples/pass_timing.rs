@@ -150,13 +150,7 @@ fn main() {
         let p0 = gaussian_density(&g, [0.3, -0.2, 0.0, 0.5], [0.3, 0.3, 0.6, 0.6]);
         let m: Arc<dyn Model> = Arc::new(LinearModel::reference_oscillator());
         let mut s = Solver::new(g.clone(), m, params, 0.01, p0);
-        s.step().unwrap();
-        let mut t = f64::INFINITY;
-        for _ in 0..4 {
-            let t0 = Instant::now();
-            s.step().unwrap();
-            t = t.min(t0.elapsed().as_secs_f64());
-        }
+        let t = best_step(&mut s);
         let hash = s
             .density()
             .iter()
@@ -178,12 +172,18 @@ fn main() {
     });
     let p0 = gaussian_density(&peer, [0.6, -0.4, 0.0, 1.0], [0.25, 0.25, 0.8, 0.8]);
     let mut s = Solver::new(peer, pm, SchemeParams::default(), 0.01, p0);
-    s.step().unwrap();
-    let mut t = f64::INFINITY;
-    for _ in 0..4 {
-        let t0 = Instant::now();
-        s.step().unwrap();
-        t = t.min(t0.elapsed().as_secs_f64());
-    }
+    let t = best_step(&mut s);
     println!("solver step paper lie {n}^4 peer problem: {t:.4} s");
+}
+
+/// The fastest of four solver steps after one warm-up step (seconds).
+fn best_step(s: &mut Solver) -> f64 {
+    s.step().unwrap();
+    (0..4)
+        .map(|_| {
+            let t0 = Instant::now();
+            s.step().unwrap();
+            t0.elapsed().as_secs_f64()
+        })
+        .fold(f64::INFINITY, f64::min)
 }

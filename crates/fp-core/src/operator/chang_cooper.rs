@@ -97,12 +97,20 @@ pub fn expm1_nonpositive(x: f64) -> f64 {
 /// non-negative for every `b`, `D >= 0`, including `D = 0` (upwind).
 #[inline(always)]
 pub fn chang_cooper_weights(b: f64, d: f64, dw: f64) -> (f64, f64) {
+    scaled_weights(b, d, dw / d, 1.0, 1.0 / dw)
+}
+
+/// `lambda (A, B)` of [`chang_cooper_weights`] from `dw / D` (so that a caller with one `D`
+/// for many faces divides once) and `lambda / dw`.
+#[inline(always)]
+fn scaled_weights(b: f64, d: f64, dw_over_d: f64, lam: f64, lam_over_dw: f64) -> (f64, f64) {
     let ab = b.abs();
-    let s = ab * dw / d; // +inf when d == 0, NaN when both vanish (handled below)
+    // +inf when d == 0, NaN when both vanish (handled below).
+    let s = ab * dw_over_d;
     let e = expm1_nonpositive(-s);
-    let big = ab / (-e);
+    let big = (lam * ab) / (-e);
     let small = big * (1.0 + e);
-    let central = d / dw;
+    let central = lam_over_dw * d;
     let (big, small) = if ab == 0.0 {
         (central, central)
     } else {
@@ -145,25 +153,8 @@ fn face_weights(
     wb: &mut [f64],
 ) {
     let lam_over_dw = lam / dw;
-    let weights = |bi: f64, di: f64, dw_over_d: f64| -> (f64, f64) {
-        let ab = bi.abs();
-        // +inf when d == 0, NaN when both vanish (handled below).
-        let s = ab * dw_over_d;
-        let e = expm1_nonpositive(-s);
-        let big = (lam * ab) / (-e);
-        let small = big * (1.0 + e);
-        let central = lam_over_dw * di;
-        let (big, small) = if ab == 0.0 {
-            (central, central)
-        } else {
-            (big, small)
-        };
-        if bi > 0.0 {
-            (big, small)
-        } else {
-            (small, big)
-        }
-    };
+    let weights =
+        |bi: f64, di: f64, dw_over_d: f64| scaled_weights(bi, di, dw_over_d, lam, lam_over_dw);
     let it = b.iter().zip(d).zip(wa.iter_mut().zip(wb.iter_mut()));
     match inv_d {
         Some(r) => {
