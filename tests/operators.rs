@@ -573,3 +573,60 @@ fn blocked_layout_is_a_bijection_with_ragged_blocks() {
         ]) == i));
     }
 }
+
+/// The angle kernels process wide blocks in strips of lanes (to stay in cache): every lane
+/// must come out bitwise as if advanced alone, on the circle and on a window, for
+/// strip-straddling widths, with and without sub-cycling; the edge exits are the lane-order
+/// sums (bitwise for one sub-step, where that is the only order; to round-off with several,
+/// which the block sums per sub-step).
+#[test]
+fn wide_blocks_give_each_lane_the_result_it_has_alone() {
+    use fp_core::operator::advection::advect_lanes;
+    use fp_core::operator::remap::{remap_lanes, RemapWork};
+    let mut rng = StdRng::seed_from_u64(11);
+    for &(n, nb) in &[(24usize, 70usize), (9, 33), (40, 64)] {
+        let p0: Vec<f64> = (0..n * nb).map(|_| rng.random::<f64>()).collect();
+        for cmax in [0.8, 2.5] {
+            let c: Vec<f64> = (0..nb).map(|_| rng.random_range(-cmax..cmax)).collect();
+            for periodic in [true, false] {
+                let (mut wa, mut wr) = (AdvectionWork::default(), RemapWork::default());
+                let mut pa = p0.clone();
+                let lim = Limiter::VanLeer;
+                let (_, ea) = advect_lanes(&mut pa, n, nb, &c, 0.8, lim, periodic, &mut wa);
+                let mut pr = p0.clone();
+                let er = remap_lanes(&mut pr, n, nb, &c, periodic, &mut wr);
+                let (mut sa, mut sr) = ([0.0f64; 2], [0.0f64; 2]);
+                for l in 0..nb {
+                    let lane: Vec<f64> = (0..n).map(|i| p0[i * nb + l]).collect();
+                    let cl = &c[l..=l];
+                    let mut qa = lane.clone();
+                    let (_, e1) = advect_lanes(&mut qa, n, 1, cl, 0.8, lim, periodic, &mut wa);
+                    let mut qr = lane;
+                    let e2 = remap_lanes(&mut qr, n, 1, cl, periodic, &mut wr);
+                    for i in 0..n {
+                        let at = format!("n={n} nb={nb} c<{cmax} lane {l} cell {i}");
+                        assert_eq!(pa[i * nb + l].to_bits(), qa[i].to_bits(), "advection {at}");
+                        assert_eq!(pr[i * nb + l].to_bits(), qr[i].to_bits(), "remap {at}");
+                    }
+                    for k in 0..2 {
+                        sa[k] += e1[k];
+                        sr[k] += e2[k];
+                    }
+                }
+                for (got, want, what) in [(ea, sa, "advection"), (er, sr, "remap")] {
+                    for k in 0..2 {
+                        if cmax < 1.0 {
+                            assert_eq!(got[k], want[k], "{what} exit {k}, n={n} nb={nb}");
+                        } else {
+                            let tol = 1e-14 * want[k].abs().max(1e-300);
+                            assert!((got[k] - want[k]).abs() <= tol, "{what} exit {k}");
+                        }
+                    }
+                    if !periodic {
+                        assert!(got[0] + got[1] > 0.0, "{what}: mass left the window");
+                    }
+                }
+            }
+        }
+    }
+}
