@@ -403,8 +403,9 @@ fn spectrum_refuses_an_lu_that_cannot_fit() {
 }
 
 /// `fpgait spectrum --generator second_order` records the generator and its negative
-/// stationary mass; an unknown generator, or the second-order one on the propagator route,
-/// is refused with the flag named and nothing written.
+/// stationary mass; an unknown generator, the second-order one on the propagator route, a
+/// propagator step that is not positive or one given with the LU route are refused with
+/// the flag named and nothing written.
 #[test]
 fn spectrum_second_order_generator_and_bad_generators() {
     let dir = tmpdir("spectrum-gen");
@@ -443,6 +444,11 @@ fn spectrum_second_order_generator_and_bad_generators() {
         (
             &["--generator", "second_order", "--route", "propagator"][..],
             "needs `--route` \"lu\"",
+        ),
+        (&["--propagator-dt", "0"][..], "`--propagator-dt` = 0"),
+        (
+            &["--propagator-dt", "0.05", "--route", "lu"][..],
+            "`--route` is \"lu\"",
         ),
     ] {
         let out = run(extra, "bad");

@@ -369,3 +369,42 @@ fn analyze_reports_gap_weyl_and_budget_and_refuses_oversized_lu() {
     std::env::remove_var("FPGAIT_MEMORY_LIMIT_BYTES");
     assert!(matches!(e, Err(fp_core::FpError::GridTooLarge { .. })));
 }
+
+/// The propagator route at a longer step: its eigenvalues are those of `exp(dt L)` for the
+/// Lie-split upwind scheme, so they approach the assembled upwind generator's at first
+/// order in `dt`, and a 5x longer step stays close.
+#[test]
+fn propagator_eigenvalues_approach_the_generator_at_first_order_in_dt() {
+    use fp_core::spectral::{analyze, Route, SpectrumOptions};
+    let p = ou_1dof(32);
+    let l = assemble(&p);
+    let (lu, _) = eigen_shift_invert(&l, 20, 0.05, 1e-12).unwrap();
+    let mut errs = Vec::new();
+    for dt in [0.01, 0.02, 0.05] {
+        let opts = SpectrumOptions {
+            route: Some(Route::Propagator),
+            modes: 6,
+            propagator_dt: Some(dt),
+            ..Default::default()
+        };
+        let r = analyze(&p, &opts).unwrap().report;
+        assert!(r.converged >= 6, "dt = {dt}: converged {}", r.converged);
+        // Each of the propagator's five slowest modes against the nearest of the
+        // generator's twenty.
+        let err = r
+            .eigenvalues
+            .iter()
+            .take(5)
+            .map(|e| {
+                lu.iter()
+                    .map(|q| ((e[0] - q.re).powi(2) + (e[1] - q.im).powi(2)).sqrt())
+                    .fold(f64::INFINITY, f64::min)
+            })
+            .fold(0.0, f64::max);
+        errs.push(err);
+    }
+    let order = (errs[2] / errs[0]).ln() / 5f64.ln();
+    eprintln!("propagator vs assembled generator, five leading eigenvalues, dt = 0.01 / 0.02 / 0.05: {errs:?}, order {order:.2}");
+    assert!(errs[0] < errs[1] && errs[1] < errs[2], "{errs:?}");
+    assert!((0.8..1.3).contains(&order), "order {order}");
+}

@@ -356,6 +356,7 @@ def spectrum(
     modes: int | None = None,
     route: str | None = None,
     generator: str | None = None,
+    propagator_dt: float | None = None,
     shift: float | None = None,
     epsilon: float | None = None,
     threads: int | None = None,
@@ -369,7 +370,9 @@ def spectrum(
     (matrix-free, for grids too large to factor) or None (choose by memory). `generator`:
     "upwind" (None; monotone, first order along the angles) or "second_order" (the
     assembled generator at second order, for grids that resolve the density; not
-    monotone, its negative stationary mass is reported). With `out`,
+    monotone, its negative stationary mass is reported). `propagator_dt`: the step of the
+    propagator route (None: the config's `time.dt`; a longer one needs fewer steps for the
+    eigenvalues, at a splitting error of order dt). With `out`,
     `spectrum.json` and `modes.zarr` are written there; otherwise into a temporary
     directory that is read back into memory."""
     prob = _problem(config, tables=tables)
@@ -378,7 +381,9 @@ def spectrum(
         out,
         "spectrum",
         "modes.zarr",
-        lambda d: prob._inner.spectrum(route=route, generator=generator, threads=threads, out=d, **given),
+        lambda d: prob._inner.spectrum(
+            route=route, generator=generator, propagator_dt=propagator_dt, threads=threads, out=d, **given
+        ),
     )
     return Spectrum(report, ds)
 

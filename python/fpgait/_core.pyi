@@ -47,6 +47,7 @@ class Problem:
         modes: int = ...,
         route: str | None = None,
         generator: str | None = None,
+        propagator_dt: float | None = None,
         shift: float = ...,
         epsilon: float = ...,
         threads: int | None = None,

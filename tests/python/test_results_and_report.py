@@ -152,3 +152,10 @@ def test_spectrum_cli_python_and_figures(fpgait_bin, tmp_path):
     assert abs(near - (-0.4 + 1.9596j)) < 1e-3, near
     with pytest.raises(fpgait.ConfigError, match="generator"):
         fpgait.spectrum(cfg, generator="fourth")
+    # The propagator route at a longer step: fewer steps, eigenvalues close to the LU's.
+    sp = fpgait.spectrum(cfg, modes=4, route="propagator", propagator_dt=0.05)
+    assert sp.report["route"] == "propagator" and sp.report["generator"] == "upwind"
+    slow = sp.eigenvalues[np.argmin(np.abs(sp.eigenvalues - pair[0] - 1j * abs(pair[1])))]
+    assert abs(slow - (pair[0] + 1j * abs(pair[1]))) < 0.03, (slow, pair)  # measured 0.019
+    with pytest.raises(fpgait.ConfigError, match="propagator_dt"):
+        fpgait.spectrum(cfg, route="propagator", propagator_dt=-1.0)

@@ -126,6 +126,11 @@ pub enum Command {
         /// or `second_order` (for grids that resolve the density; not monotone).
         #[arg(long)]
         generator: Option<String>,
+        /// Step of the propagator route (s; default the config's `time.dt`). A longer step
+        /// separates the eigenvalues of `exp(dt L)` more, so Krylov–Schur needs fewer
+        /// steps, at a Lie splitting error of order `dt`.
+        #[arg(long)]
+        propagator_dt: Option<f64>,
         /// Shift sigma of the shift-invert (1/s).
         #[arg(long, default_value_t = fp_core::spectral::DEFAULT_SHIFT)]
         shift: f64,

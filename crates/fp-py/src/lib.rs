@@ -212,8 +212,9 @@ impl Problem_ {
     /// Spectral analysis of the discrete Kolmogorov operator (`fpgait spectrum`): returns
     /// the `spectrum.json` report as JSON text; with `out`, writes `spectrum.json` and
     /// `modes.zarr` there. `route`: `None`/"auto", "lu" or "propagator"; `generator`:
-    /// `None`/"upwind" or "second_order". GIL released.
-    #[pyo3(signature = (modes=fp_core::spectral::DEFAULT_MODES, route=None, generator=None, shift=fp_core::spectral::DEFAULT_SHIFT, epsilon=fp_core::spectral::DEFAULT_EPSILON, threads=None, out=None))]
+    /// `None`/"upwind" or "second_order"; `propagator_dt`: the propagator route's step
+    /// (default the config's). GIL released.
+    #[pyo3(signature = (modes=fp_core::spectral::DEFAULT_MODES, route=None, generator=None, propagator_dt=None, shift=fp_core::spectral::DEFAULT_SHIFT, epsilon=fp_core::spectral::DEFAULT_EPSILON, threads=None, out=None))]
     #[allow(clippy::too_many_arguments)]
     fn spectrum(
         &self,
@@ -221,13 +222,23 @@ impl Problem_ {
         modes: usize,
         route: Option<String>,
         generator: Option<String>,
+        propagator_dt: Option<f64>,
         shift: f64,
         epsilon: f64,
         threads: Option<usize>,
         out: Option<PathBuf>,
     ) -> PyResult<String> {
         spectrum::spectrum(
-            self, py, modes, route, generator, shift, epsilon, threads, out,
+            self,
+            py,
+            modes,
+            route,
+            generator,
+            propagator_dt,
+            shift,
+            epsilon,
+            threads,
+            out,
         )
     }
 

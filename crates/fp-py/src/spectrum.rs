@@ -15,6 +15,7 @@ pub(crate) fn spectrum(
     modes: usize,
     route: Option<String>,
     generator: Option<String>,
+    propagator_dt: Option<f64>,
     shift: f64,
     epsilon: f64,
     threads: Option<usize>,
@@ -27,6 +28,7 @@ pub(crate) fn spectrum(
         generator.as_deref(),
         shift,
         epsilon,
+        propagator_dt,
         "",
     )
     .map_err(ConfigError::new_err)?;

@@ -109,16 +109,33 @@ impl Default for SpectrumOptions {
 impl SpectrumOptions {
     /// The options a user asked for, checked: `route` is `None`/`"auto"`, `"lu"` or
     /// `"propagator"`, `generator` `None`, `"upwind"` or `"second_order"`, `modes >= 1`,
-    /// `shift > 0`, `0 < epsilon < 1`. The message names the option as `{flag}name`
-    /// (`flag = "--"` on the command line, `""` from Python).
+    /// `shift > 0`, `0 < epsilon < 1`, `propagator_dt` `None` or `> 0` (not with route
+    /// `"lu"`). The message names the option as `{flag}name` (`flag = "--"` on the command
+    /// line, `""` from Python; `propagator_dt` is spelt `propagator-dt` after `--`).
     pub fn from_user(
         modes: usize,
         route: Option<&str>,
         generator: Option<&str>,
         shift: f64,
         epsilon: f64,
+        propagator_dt: Option<f64>,
         flag: &str,
     ) -> std::result::Result<Self, String> {
+        let dt_name = if flag == "--" {
+            "--propagator-dt"
+        } else {
+            "propagator_dt"
+        };
+        if let Some(dt) = propagator_dt {
+            if !(dt.is_finite() && dt > 0.0) {
+                return Err(format!("`{dt_name}` = {dt}: expected a step > 0 (s)"));
+            }
+            if route == Some("lu") {
+                return Err(format!(
+                    "`{dt_name}` is the step of the propagator route; `{flag}route` is \"lu\""
+                ));
+            }
+        }
         let generator = match generator {
             None | Some("upwind") => GeneratorScheme::Upwind,
             Some("second_order") => GeneratorScheme::SecondOrder,
@@ -160,6 +177,7 @@ impl SpectrumOptions {
         Ok(SpectrumOptions {
             route,
             generator,
+            propagator_dt,
             modes,
             shift,
             epsilon,
