@@ -73,6 +73,7 @@ bench: venv build wheel
 	FPGAIT_BIN=$(BIN) $(PY) benches/time_to_answer.py
 	cargo run --release -p fp-core --example spectral_scaling -- lu 9 12 15
 	cargo run --release -p fp-core --example spectral_scaling -- propagator 24 36
+	cargo run --release -p fp-core --example stationary_measure -- 48 0.05
 
 # The property-based fuzzers for longer than `make test` runs them (tests/fuzz.rs; the
 # Python side: tests/python/test_telemetry_corpus.py with more hypothesis examples).
