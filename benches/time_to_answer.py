@@ -121,10 +121,10 @@ def main() -> None:
         rows.append(f"| {label} | {cells} | {p:.4f} | {p - p_ref:+.4f} | {wall:.1f} | {'yes' if ok else 'no'} |")
         if ok and label not in first:
             first[label] = (cells, wall)
+    cfg = out / "mc.toml"
+    cfg.write_text(config_text([64, 128, 56, 64], "fixed", "high_order"))
     for paths in (2_000, 5_000, 20_000, 100_000):
         name = f"mc_{paths}"
-        cfg = out / "mc.toml"
-        cfg.write_text(config_text([64, 128, 56, 64], "fixed", "high_order"))
         s, wall, err = run(["mc", str(cfg), "--paths", str(paths), "--seed", "7", "--out", str(out / name)])
         label = "MC weak2, step control"
         if s is None:

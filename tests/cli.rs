@@ -413,15 +413,20 @@ fn spectrum_second_order_generator_and_bad_generators() {
         bin()
             .args(["spectrum"])
             .arg(data("small_ou_1dof.toml"))
-            .args(["--modes", "4", "--quiet"])
+            .args(["--modes", "8", "--quiet"])
             .args(extra)
             .arg("--out")
             .arg(dir.join(sub))
             .output()
             .unwrap()
     };
-    let mut reports = Vec::new();
-    for (g, sub) in [("second_order", "so"), ("upwind", "up")] {
+    // The slowest oscillatory OU pair, -0.4 +- 1.96i: measured 1.9e-4 off at 48 cells with
+    // the second-order generator, 9.0e-3 with upwind; negative mass 5.6e-5 and 0.
+    let w = (16.0f64 - 0.64).sqrt() / 2.0;
+    for (g, sub, pair_err, neg_max) in [
+        ("second_order", "so", 0.0..5e-4, 1e-4),
+        ("upwind", "up", 5e-3..2e-2, 1e-12),
+    ] {
         let out = run(&["--generator", g], sub);
         assert!(
             out.status.success(),
@@ -434,11 +439,18 @@ fn spectrum_second_order_generator_and_bad_generators() {
         .unwrap();
         assert_eq!(r["generator"], g);
         let neg = r["stationary"]["negative_mass"].as_f64().unwrap();
-        assert!((0.0..1e-3).contains(&neg), "{g}: negative mass {neg}");
-        reports.push(r);
+        assert!((0.0..neg_max).contains(&neg), "{g}: negative mass {neg}");
+        let err = r["eigenvalues"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|e| {
+                let (re, im) = (e[0].as_f64().unwrap(), e[1].as_f64().unwrap());
+                (re + 0.4).hypot(im - w)
+            })
+            .fold(f64::INFINITY, f64::min);
+        assert!(pair_err.contains(&err), "{g}: pair off by {err}");
     }
-    // The second-order generator's leading eigenvalues differ from upwind's.
-    assert_ne!(reports[0]["eigenvalues"], reports[1]["eigenvalues"]);
     for (extra, want) in [
         (&["--generator", "fourth"][..], "`--generator` = \"fourth\""),
         (

@@ -196,7 +196,7 @@ fn ou_eigenvalues_match_the_lattice_and_converge() {
     let e2 = ou_eigenvalue_errors(&[48, 96], GeneratorScheme::SecondOrder);
     let order = (e2[0] / e2[1]).log2();
     eprintln!("second-order generator: observed eigenvalue order {order:.2}");
-    assert!(order > 2.0 && e2[0] < 2e-3 && e2[1] < 1e-4, "{e2:?}");
+    assert!(order > 2.0 && e2[0] < 2e-3 && e2[1] < 1e-5, "{e2:?}");
 }
 
 #[test]

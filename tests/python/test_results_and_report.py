@@ -144,12 +144,13 @@ def test_spectrum_cli_python_and_figures(fpgait_bin, tmp_path):
         assert f"{stem}.png" in names, stem
     with pytest.raises(fpgait.ConfigError, match="route"):
         fpgait.spectrum(cfg, route="qr")
-    # The second-order generator from Python: the pair within 1e-3 of the exact one.
+    # The second-order generator from Python: the pair within 5e-4 of the exact one
+    # (measured 1.9e-4; upwind 9.0e-3).
     s2 = fpgait.spectrum(cfg, modes=8, generator="second_order")
     assert s2.report["generator"] == "second_order"
+    exact = -0.4 + 1j * np.sqrt(16 - 0.64) / 2
     ev2 = s2.eigenvalues
-    near = ev2[np.argmin(np.abs(ev2 - (-0.4 + 1.9596j)))]
-    assert abs(near - (-0.4 + 1.9596j)) < 1e-3, near
+    assert np.min(np.abs(ev2 - exact)) < 5e-4, ev2
     with pytest.raises(fpgait.ConfigError, match="generator"):
         fpgait.spectrum(cfg, generator="fourth")
     # The propagator route at a longer step: fewer steps, eigenvalues close to the LU's.

@@ -94,11 +94,7 @@ fn main() {
             );
             tv = tv.min(t0.elapsed().as_secs_f64());
         }
-        // A checksum of the density after the timed passes: equal across builds exactly
-        // when the passes are bitwise the same.
-        let hash = p
-            .iter()
-            .fold(0u64, |h, v| (h ^ v.to_bits()).wrapping_mul(0x100000001b3));
+        let hash = checksum(&p);
         let tiny = p
             .iter()
             .filter(|v| v.abs() < f64::MIN_POSITIVE && **v != 0.0)
@@ -151,10 +147,7 @@ fn main() {
         let m: Arc<dyn Model> = Arc::new(LinearModel::reference_oscillator());
         let mut s = Solver::new(g.clone(), m, params, 0.01, p0);
         let t = best_step(&mut s);
-        let hash = s
-            .density()
-            .iter()
-            .fold(0u64, |h, v| (h ^ v.to_bits()).wrapping_mul(0x100000001b3));
+        let hash = checksum(&s.density());
         println!("solver step {name} {n}^4 linear: {t:.4} s (density checksum {hash:016x})");
     }
     // The NumPy peer's linear problem (k = 9, 6; gamma = 0.5, 0.8; D = 0.7, 0.1, 0.9;
@@ -186,4 +179,11 @@ fn best_step(s: &mut Solver) -> f64 {
             t0.elapsed().as_secs_f64()
         })
         .fold(f64::INFINITY, f64::min)
+}
+
+/// A hash of the values' bits: equal across builds exactly when the densities are
+/// bitwise the same.
+fn checksum(p: &[f64]) -> u64 {
+    p.iter()
+        .fold(0u64, |h, v| (h ^ v.to_bits()).wrapping_mul(0x100000001b3))
 }

@@ -240,15 +240,21 @@ impl SyncPtr {
 /// bits for the same input on any machine and thread count.
 #[inline]
 pub fn sum_fixed(x: &[f64]) -> f64 {
+    sum_fixed_by(x, |v| v)
+}
+
+/// `sum(f(x))` in the fixed order of [`sum_fixed`].
+#[inline(always)]
+pub fn sum_fixed_by(x: &[f64], f: impl Fn(f64) -> f64) -> f64 {
     let mut acc = [0.0f64; 8];
     let mut chunks = x.chunks_exact(8);
     for c in &mut chunks {
         for k in 0..8 {
-            acc[k] += c[k];
+            acc[k] += f(c[k]);
         }
     }
     for (k, &v) in chunks.remainder().iter().enumerate() {
-        acc[k] += v;
+        acc[k] += f(v);
     }
     ((acc[0] + acc[1]) + (acc[2] + acc[3])) + ((acc[4] + acc[5]) + (acc[6] + acc[7]))
 }

@@ -100,7 +100,7 @@ pub fn advect_drift(
     work.q.resize(n * nb, 0.0);
     for _ in 0..ns {
         work.p0.copy_from_slice(p);
-        // p1 = E(p) in p; p2 = E(p1) in q; p = (p0 + p2) / 2.
+        // p1 = E(p0) in p; p2 = E(p1) in q; p = (p0 + p2) / 2.
         let DriftWork {
             p0,
             q,
@@ -108,8 +108,8 @@ pub fn advect_drift(
             ga,
             ratio,
         } = work;
-        euler_stage(p, None, n, nb, b, lam, gl, ga, ratio);
-        euler_stage(p, Some(q), n, nb, b, lam, gl, ga, ratio);
+        euler_stage(p0, p, n, nb, b, lam, gl, ga, ratio);
+        euler_stage(p, q, n, nb, b, lam, gl, ga, ratio);
         for ((x, &a), &c) in p.iter_mut().zip(p0.iter()).zip(q.iter()) {
             *x = 0.5 * (a + c);
         }
@@ -117,11 +117,11 @@ pub fn advect_drift(
     ns
 }
 
-/// One limited forward-Euler stage: `out = E(p)` (in place when `out` is `None`).
+/// One limited forward-Euler stage: `out = E(p)`.
 #[allow(clippy::too_many_arguments)]
 fn euler_stage(
-    p: &mut [f64],
-    out: Option<&mut Vec<f64>>,
+    p: &[f64],
+    out: &mut [f64],
     n: usize,
     nb: usize,
     b: &[f64],
@@ -166,30 +166,14 @@ fn euler_stage(
             a[l] = 0.5 * c.abs() * (A3 * (p0[l] - pm1[l]) + B3 * up);
         }
     }
-    // Donor-cell update (into `out`, or in place), then the positivity-limited
-    // anti-diffusive fluxes (wall faces carry none: their rows of `ga` are zero).
-    let dst: &mut [f64] = match out {
-        Some(q) => {
-            q.resize(n * nb, 0.0);
-            for i in 0..n {
-                let (g0, g1) = (&gl[i * nb..(i + 1) * nb], &gl[(i + 1) * nb..(i + 2) * nb]);
-                let (x, y) = (&p[i * nb..(i + 1) * nb], &mut q[i * nb..(i + 1) * nb]);
-                for l in 0..nb {
-                    y[l] = x[l] - (g1[l] - g0[l]);
-                }
-            }
-            q
+    // Donor-cell update into `out`, then the positivity-limited anti-diffusive fluxes
+    // (wall faces carry none: their rows of `ga` are zero).
+    for i in 0..n {
+        let (g0, g1) = (&gl[i * nb..(i + 1) * nb], &gl[(i + 1) * nb..(i + 2) * nb]);
+        let (x, y) = (&p[i * nb..(i + 1) * nb], &mut out[i * nb..(i + 1) * nb]);
+        for l in 0..nb {
+            y[l] = x[l] - (g1[l] - g0[l]);
         }
-        None => {
-            for i in 0..n {
-                let (g0, g1) = (&gl[i * nb..(i + 1) * nb], &gl[(i + 1) * nb..(i + 2) * nb]);
-                let x = &mut p[i * nb..(i + 1) * nb];
-                for l in 0..nb {
-                    x[l] -= g1[l] - g0[l];
-                }
-            }
-            p
-        }
-    };
-    super::fct::limit_and_apply(dst, ga, n, nb, false, ratio);
+    }
+    super::fct::limit_and_apply(out, ga, n, nb, false, ratio);
 }

@@ -93,13 +93,17 @@ pub fn remap_lanes(
     if !(do_shift || do_frac) {
         return exit;
     }
-    if nb <= STRIP {
+    // Both parts on lanes `l0..l0 + w` of the block, held in `q` (`n x w`).
+    let parts = |q: &mut [f64], w: usize, l0: usize, work: &mut RemapWork, exit: &mut [f64; 2]| {
         if do_shift {
-            shift_lanes(p, n, nb, periodic, work, 0, &mut exit);
+            shift_lanes(q, n, w, periodic, work, l0, exit);
         }
         if do_frac {
-            fractional_step(p, n, nb, periodic, work, 0, &mut exit);
+            fractional_step(q, n, w, periodic, work, l0, exit);
         }
+    };
+    if nb <= STRIP {
+        parts(p, nb, 0, work, &mut exit);
         return exit;
     }
     // Wide blocks in strips of lanes, each copied into a contiguous buffer, so that the
@@ -113,12 +117,7 @@ pub fn remap_lanes(
         for r in 0..n {
             strip.extend_from_slice(&p[r * nb + l0..r * nb + l0 + w]);
         }
-        if do_shift {
-            shift_lanes(&mut strip, n, w, periodic, work, l0, &mut exit);
-        }
-        if do_frac {
-            fractional_step(&mut strip, n, w, periodic, work, l0, &mut exit);
-        }
+        parts(&mut strip, w, l0, work, &mut exit);
         for r in 0..n {
             p[r * nb + l0..r * nb + l0 + w].copy_from_slice(&strip[r * w..(r + 1) * w]);
         }

@@ -6,7 +6,7 @@
 use rayon::prelude::*;
 
 use crate::grid::Grid;
-use crate::layout::{copy_angle_block, sum_fixed, sum_min_fixed, Blocking, SyncPtr};
+use crate::layout::{copy_angle_block, sum_fixed, sum_fixed_by, sum_min_fixed, Blocking, SyncPtr};
 use crate::model::{Model, PlaneCoeffs};
 
 use super::{PlaneScratch, SchemeParams, VelocityPassInfo};
@@ -112,7 +112,7 @@ pub fn velocity_pass(
                         acc.non_finite = Some([ih, ik, q / nwk, q % nwk]);
                     }
                     if mn < 0.0 {
-                        acc.negative += negative_sum(plane);
+                        acc.negative += sum_fixed_by(plane, |v| (-v).max(0.0));
                     }
                     let mut wall = 0.0;
                     if nwh > 1 {
@@ -155,20 +155,4 @@ pub fn velocity_pass(
     info.wall_mass *= dv;
     info.negative_mass *= dv;
     info
-}
-
-/// `sum max(-x, 0)` in the fixed order of [`sum_fixed`] (eight interleaved partial sums,
-/// so the loop vectorizes).
-fn negative_sum(x: &[f64]) -> f64 {
-    let mut acc = [0.0f64; 8];
-    let mut chunks = x.chunks_exact(8);
-    for c in &mut chunks {
-        for k in 0..8 {
-            acc[k] += (-c[k]).max(0.0);
-        }
-    }
-    for (k, &v) in chunks.remainder().iter().enumerate() {
-        acc[k] += (-v).max(0.0);
-    }
-    ((acc[0] + acc[1]) + (acc[2] + acc[3])) + ((acc[4] + acc[5]) + (acc[6] + acc[7]))
 }

@@ -54,9 +54,6 @@ pub struct StepInfo {
     /// The first cell holding a non-finite value after the velocity pass, if any.
     #[serde(skip)]
     pub non_finite: Option<[usize; 4]>,
-    /// The first angle plane where the model's drift or diffusion was not finite.
-    #[serde(skip)]
-    pub non_finite_model: Option<[usize; 2]>,
     /// Cells where the positive cross splitting did not apply (`high_order`).
     pub cross_positivity_violations: usize,
     /// Mass that crossed a moving frame's non-physical box edges during this step (the
@@ -357,15 +354,11 @@ impl Solver {
         self.update_frame_if_due();
         if !self.model_checked {
             if let Some(plane) = crate::model::first_non_finite_plane(&*self.model, &self.grid) {
-                let info = StepInfo {
-                    non_finite_model: Some(plane),
-                    ..StepInfo::default()
-                };
                 // Reported as the step about to be taken.
                 return Err(FpError::NonFiniteDensity {
                     step: self.steps + 1,
                     t: self.t,
-                    detail: self.non_finite_detail(&info),
+                    detail: self.non_finite_model_detail(plane),
                 });
             }
             self.model_checked = true;
@@ -388,21 +381,23 @@ impl Solver {
         Ok(info)
     }
 
+    /// The angle plane on which the model's coefficients are not finite, for the error.
+    fn non_finite_model_detail(&self, [ih, ik]: [usize; 2]) -> String {
+        use crate::grid::Axis;
+        let g = &self.grid;
+        format!(
+            "the model's drift or diffusion is not finite on the velocity plane of cell \
+             ({ih}, {ik}), (theta_h, theta_k) = ({:.4}, {:.4})",
+            g.centre(Axis::ThetaH, ih),
+            g.centre(Axis::ThetaK, ik)
+        )
+    }
+
     /// Where a step's density stopped being finite: the stage that found it and the first
     /// such cell (in block order), with its state.
     fn non_finite_detail(&self, info: &StepInfo) -> String {
         // In a Strang step the second angle half sees what the velocity pass produced, so
         // the velocity pass's own record comes first.
-        if let Some([ih, ik]) = info.non_finite_model {
-            use crate::grid::Axis;
-            let g = &self.grid;
-            return format!(
-                "the model's drift or diffusion is not finite on the velocity plane of cell \
-                 ({ih}, {ik}), (theta_h, theta_k) = ({:.4}, {:.4})",
-                g.centre(Axis::ThetaH, ih),
-                g.centre(Axis::ThetaK, ik)
-            );
-        }
         let stage = if info.non_finite.is_some() {
             "detected after the velocity (drift-diffusion and cross) stages"
         } else if !info.mass_after_advection.is_finite() {
@@ -506,7 +501,6 @@ impl Solver {
             mass_expected: self.survival,
             drift_substeps: v.drift_substeps,
             non_finite: v.non_finite,
-            non_finite_model: None,
             cross_positivity_violations: v.cross_positivity_violations,
             frame_leak,
         }

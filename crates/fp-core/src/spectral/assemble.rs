@@ -246,6 +246,9 @@ fn plane_entries(
                     idx(ih, a, i, j)
                 }
             };
+            // The column depends on the cell only through the sign of its speed.
+            let [down, up] = [false, true]
+                .map(|positive| angle_column(scheme, here, na, g.periodic[axis], positive));
             for i in 0..nwh {
                 for j in 0..nwk {
                     let u = if axis == 0 {
@@ -257,7 +260,7 @@ fn plane_entries(
                         continue;
                     }
                     let src = idx(ih, ik, i, j);
-                    for (row, w) in angle_column(scheme, here, na, g.periodic[axis], u > 0.0) {
+                    for &(row, w) in if u > 0.0 { &up } else { &down } {
                         t.push((cell_at(row, i, j), src, w * u / dth));
                     }
                 }
