@@ -382,6 +382,11 @@ impl Model for ShearedModel {
     fn diffusion_varies_with_velocity(&self) -> bool {
         self.inner.diffusion_varies_with_velocity()
     }
+    fn constant_diffusion(&self) -> Option<VelDiffusion> {
+        self.inner
+            .constant_diffusion()
+            .map(|d| shear_diffusion(d, self.s))
+    }
 }
 
 /// Remap a C-order array of cell averages from grid `from` to grid `to` (same

@@ -189,6 +189,11 @@ pub(super) fn run_block(
         two,
         varies: model.diffusion_varies_with_velocity(),
         periodic: [grid.periodic[0], grid.periodic[1]],
+        // A closed loop switches models; each could have its own `D`.
+        factor: match closed {
+            None => Step::constant_factor(model),
+            Some(_) => None,
+        },
     };
     let knee = if two { 1 } else { 0 };
     let n_ang = if two { 2 } else { 1 };
@@ -264,12 +269,15 @@ pub(super) fn run_block(
                     }
                 }
                 let t = step as f64 * dt;
-                let cubic = |a: usize| Hermite::new(x0[a], ends[a], dt * x0[2 + a], dt * x[2 + a]);
                 if how.crossing {
+                    let cubic =
+                        |a: usize| Hermite::new(x0[a], ends[a], dt * x0[2 + a], dt * x[2 + a]);
+                    // Each angle's interpolant once per step.
+                    let cubics = [cubic(0), if two { cubic(1) } else { cubic(0) }];
                     let mut first: Option<f64> = None;
                     for a in 0..n_ang {
                         if windowed[a] {
-                            if let Some(s) = cubic(a).first_exit(alo[a], ahi[a]) {
+                            if let Some(s) = cubics[a].first_exit(alo[a], ahi[a]) {
                                 first = Some(first.map_or(s, |f: f64| f.min(s)));
                             }
                         }
@@ -279,12 +287,12 @@ pub(super) fn run_block(
                         exit_time = t0 + s * dt;
                         continue;
                     }
-                    if let Some((v, s)) = cubic(knee).max_above(kmax) {
+                    if let Some((v, s)) = cubics[knee].max_above(kmax) {
                         kmax = v;
                         tk = t0 + s * dt;
                     }
                     if knee != 0 {
-                        if let Some((v, s)) = cubic(0).max_above(hmax) {
+                        if let Some((v, s)) = cubics[0].max_above(hmax) {
                             hmax = v;
                             th = t0 + s * dt;
                         }

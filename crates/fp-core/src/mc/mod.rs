@@ -8,7 +8,7 @@
 //! solver uses. **Schemes** ([`McScheme`], the one-step maps in `scheme`): Euler–Maruyama
 //! (`em`, weak order 1) and Platen's weak order-2 scheme (`weak2`), with the solver's `dt`
 //! divided by `substeps`; `L` the Cholesky factor of `2 D`, `z` standard normal by
-//! Marsaglia's polar method. [`monte_carlo_auto`] chooses the step: it halves it until the
+//! the ziggurat method. [`monte_carlo_auto`] chooses the step: it halves it until the
 //! time-step bias of every reported probability, estimated from two step sizes with common
 //! random numbers, is below a third of its standard error (`step_control`). With
 //! `noise.kind = "colored"` the force is `b(x) eta` with `eta` an Ornstein–Uhlenbeck

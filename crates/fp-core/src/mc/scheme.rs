@@ -147,6 +147,8 @@ pub(super) struct Step {
     /// `D` depends on the velocities (the full weak2 scheme).
     pub(super) varies: bool,
     pub(super) periodic: [bool; 2],
+    /// The Cholesky factor of `2 D` when `D` is constant (factored once).
+    pub(super) factor: Option<[f64; 3]>,
 }
 
 impl Step {
@@ -170,7 +172,24 @@ impl Step {
     }
 
     fn chol_at(&self, m: &dyn Model, y: [f64; 4]) -> [f64; 3] {
-        chol(m.diffusion(self.eval_state(y)))
+        match self.factor {
+            Some(l) => l,
+            None => chol(m.diffusion(self.eval_state(y))),
+        }
+    }
+
+    /// The Cholesky factor at an already wrapped state.
+    #[inline(always)]
+    fn chol_wrapped(&self, m: &dyn Model, x: &[f64; 4]) -> [f64; 3] {
+        match self.factor {
+            Some(l) => l,
+            None => chol(m.diffusion(*x)),
+        }
+    }
+
+    /// The constant factor of `model`'s `D`, when it has one.
+    pub(super) fn constant_factor(model: &dyn Model) -> Option<[f64; 3]> {
+        model.constant_diffusion().map(chol)
     }
 
     /// The noise terms of Platen's scheme for a velocity-dependent `D` (kept out of line:
@@ -239,7 +258,7 @@ impl Step {
                 if !(a[0].is_finite() && a[1].is_finite()) {
                     return None;
                 }
-                let [l11, l21, l22] = chol(m.diffusion(*x));
+                let [l11, l21, l22] = self.chol_wrapped(m, x);
                 let sq = h.sqrt();
                 let [n1, n2] = dr.n;
                 let (f1, f2) = (sq * l11 * n1, sq * (l21 * n1 + l22 * n2));
@@ -252,7 +271,7 @@ impl Step {
             }
             (McScheme::EulerMaruyama, Some((rho, ..))) => {
                 let a = self.accel(m, *x)?;
-                let [l11, l21, l22] = chol(m.diffusion(*x));
+                let [l11, l21, l22] = self.chol_wrapped(m, x);
                 let f = (h * l11 * eta[0], h * (l21 * eta[0] + l22 * eta[1]));
                 *eta = [rho * eta[0] + dr.n[0], rho * eta[1] + dr.n[1]];
                 y[0] += x[2] * h;
@@ -289,7 +308,7 @@ impl Step {
                 let sq = h.sqrt();
                 let dw = [sq * dr.n[0], if self.two { sq * dr.n[1] } else { 0.0 }];
                 let a0 = self.accel(m, *x)?;
-                let l0 = chol(m.diffusion(*x));
+                let l0 = self.chol_wrapped(m, x);
                 // Noise columns b_1 = (l11, l21), b_2 = (0, l22) (velocity components).
                 let cols = |l: [f64; 3]| [[l[0], l[1]], [0.0, l[2]]];
                 let b = cols(l0);

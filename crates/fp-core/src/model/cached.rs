@@ -79,6 +79,10 @@ impl Model for CachedModel {
         self.inner.diffusion_varies_with_velocity()
     }
 
+    fn constant_diffusion(&self) -> Option<VelDiffusion> {
+        self.inner.constant_diffusion()
+    }
+
     fn fill_velocity_plane(&self, grid: &Grid, ih: usize, ik: usize, out: &mut PlaneCoeffs) {
         if grid.n != self.grid.n || grid.lo != self.grid.lo || grid.d != self.grid.d {
             // A different grid (a convergence study's refinement): evaluate directly.

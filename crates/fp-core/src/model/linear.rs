@@ -63,6 +63,9 @@ impl Model for LinearModel {
     fn diffusion_varies_with_velocity(&self) -> bool {
         false
     }
+    fn constant_diffusion(&self) -> Option<VelDiffusion> {
+        Some(self.diffusion)
+    }
 
     /// Direct loops: `a_3` at `omega_h` faces and `a_4` at `omega_k` faces are affine in
     /// the face coordinate.

@@ -91,6 +91,12 @@ pub trait Model: Sync + Send {
         true
     }
 
+    /// `D` when it does not depend on the state at all (the Monte Carlo then factors it
+    /// once instead of per path step); `None` otherwise.
+    fn constant_diffusion(&self) -> Option<VelDiffusion> {
+        None
+    }
+
     /// Fill the velocity-stage coefficients for angle cell `(ih, ik)`.
     ///
     /// The default evaluates [`accel`](Self::accel) at the face points and, for

@@ -46,4 +46,7 @@ impl Model for SingleLinkModel {
     fn diffusion_varies_with_velocity(&self) -> bool {
         false
     }
+    fn constant_diffusion(&self) -> Option<VelDiffusion> {
+        Some(self.diffusion([0.0; 4]))
+    }
 }
