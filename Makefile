@@ -40,7 +40,7 @@ lint: venv
 
 test: venv lint build wheel
 	cargo test --release
-	FPGAIT_BIN=$(BIN) $(PY) -m pytest -q tests/python
+	FPGAIT_BIN=$(BIN) $(PY) -m pytest -q --durations=12 tests/python
 
 demo: build wheel
 	$(BIN) check examples/swing.toml

@@ -158,8 +158,10 @@ pub fn read(out: &Path, config: &str) -> Result<Checkpoint, CheckpointError> {
         detail,
     };
     let bytes = std::fs::read(&path).map_err(|e| bad(e.to_string()))?;
-    let st = SafeTensors::deserialize(&bytes).map_err(|e| bad(e.to_string()))?;
-    let (_, header) = SafeTensors::read_metadata(&bytes).map_err(|e| bad(e.to_string()))?;
+    // One parse of the header: it validates the offsets against the buffer and carries
+    // both the string metadata and the tensor table.
+    let (n, header) = SafeTensors::read_metadata(&bytes).map_err(|e| bad(e.to_string()))?;
+    let data = &bytes[8 + n..]; // after the 8-byte header length and the header
     let meta = header.metadata().clone().unwrap_or_default();
     let get = |k: &str| meta.get(k).cloned().unwrap_or_default();
     if get("format") != FORMAT {
@@ -182,13 +184,13 @@ pub fn read(out: &Path, config: &str) -> Result<Checkpoint, CheckpointError> {
         });
     }
     let tensor = |name: &str, dtype: Dtype| -> Result<Option<&[u8]>, CheckpointError> {
-        match st.tensor(name) {
-            Ok(t) if t.dtype() == dtype => Ok(Some(t.data())),
-            Ok(t) => Err(bad(format!(
+        match header.info(name) {
+            Some(t) if t.dtype == dtype => Ok(Some(&data[t.data_offsets.0..t.data_offsets.1])),
+            Some(t) => Err(bad(format!(
                 "`{name}` is {:?}, expected {dtype:?}",
-                t.dtype()
+                t.dtype
             ))),
-            Err(_) => Ok(None),
+            None => Ok(None),
         }
     };
     let p = tensor("p", Dtype::F64)?.ok_or_else(|| bad("no density `p`".into()))?;
