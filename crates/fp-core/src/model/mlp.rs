@@ -58,6 +58,31 @@ pub struct Dense {
     pub n_out: usize,
     pub w: Vec<f64>,
     pub b: Vec<f64>,
+    /// `W^T` (row-major `in x out`), what [`Mlp::forward`] reads: it accumulates all
+    /// outputs at once along contiguous columns, so the multiply-adds vectorize across
+    /// the outputs while each output's sum keeps the order `b + w_0 x_0 + w_1 x_1 + ...`.
+    wt: Vec<f64>,
+}
+
+impl Dense {
+    /// A layer from PyTorch's `nn.Linear` layout (`w` row-major `n_out x n_in`).
+    pub fn new(n_in: usize, n_out: usize, w: Vec<f64>, b: Vec<f64>) -> Self {
+        assert_eq!(w.len(), n_in * n_out, "Dense::new: weight shape");
+        assert_eq!(b.len(), n_out, "Dense::new: bias shape");
+        let mut wt = vec![0.0; w.len()];
+        for o in 0..n_out {
+            for i in 0..n_in {
+                wt[i * n_out + o] = w[o * n_in + i];
+            }
+        }
+        Dense {
+            n_in,
+            n_out,
+            w,
+            b,
+            wt,
+        }
+    }
 }
 
 /// A `tanh` MLP: `tanh` after every layer but the last.
@@ -91,13 +116,16 @@ impl Mlp {
         for (l, layer) in self.layers.iter().enumerate() {
             let [src, dst] = buf;
             dst.clear();
-            for o in 0..layer.n_out {
-                let row = &layer.w[o * layer.n_in..(o + 1) * layer.n_in];
-                let mut s = layer.b[o];
-                for (w, x) in row.iter().zip(src.iter()) {
-                    s += w * x;
+            dst.extend_from_slice(&layer.b);
+            for (col, &x) in layer.wt.chunks_exact(layer.n_out).zip(src.iter()) {
+                for (d, &w) in dst.iter_mut().zip(col) {
+                    *d += w * x;
                 }
-                dst.push(if l == last { s } else { s.tanh() });
+            }
+            if l != last {
+                for d in dst.iter_mut() {
+                    *d = d.tanh();
+                }
             }
             buf.swap(0, 1);
         }
@@ -340,12 +368,12 @@ impl NeuralSdeModel {
                         "last `{what}` layer `{wname}` has {out} outputs, expected {n_out}"
                     )));
                 }
-                layers.push(Dense {
+                layers.push(Dense::new(
                     n_in,
-                    n_out: out,
-                    w: read(&wname, &[out, n_in])?,
-                    b: read(&format!("{prefix}.bias"), &[out])?,
-                });
+                    out,
+                    read(&wname, &[out, n_in])?,
+                    read(&format!("{prefix}.bias"), &[out])?,
+                ));
                 n_in = out;
             }
             Ok(Mlp { layers })
@@ -391,6 +419,57 @@ impl Model for NeuralSdeModel {
             d33: 0.5 * l11 * l11,
             d34: 0.5 * l11 * l21,
             d44: 0.5 * (l21 * l21 + l22 * l22),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{Dense, Mlp};
+
+    /// The column-ordered evaluation gives bitwise the row-by-row dot products of
+    /// `tanh(W x + b)` (each output summed in the same order), on a 5-64-64-3 network
+    /// with weights from a fixed linear congruential sequence.
+    #[test]
+    fn forward_equals_the_row_by_row_dot_products_bitwise() {
+        let mut state = 0x2545_f491_4f6c_dd1d_u64;
+        let mut next = || {
+            state = state
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1_442_695_040_888_963_407);
+            (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        let sizes = [5, 64, 64, 3];
+        let layers: Vec<Dense> = sizes
+            .windows(2)
+            .map(|s| {
+                let w = (0..s[0] * s[1]).map(|_| next()).collect();
+                let b = (0..s[1]).map(|_| next()).collect();
+                Dense::new(s[0], s[1], w, b)
+            })
+            .collect();
+        let net = Mlp { layers };
+        for _ in 0..20 {
+            let z: Vec<f64> = (0..5).map(|_| 4.0 * next()).collect();
+            let mut h = z.clone();
+            for (l, layer) in net.layers.iter().enumerate() {
+                h = (0..layer.n_out)
+                    .map(|o| {
+                        let mut s = layer.b[o];
+                        for i in 0..layer.n_in {
+                            s += layer.w[o * layer.n_in + i] * h[i];
+                        }
+                        if l + 1 < net.layers.len() {
+                            s.tanh()
+                        } else {
+                            s
+                        }
+                    })
+                    .collect();
+            }
+            let mut out = [0.0; 3];
+            net.forward(&z, &mut out);
+            assert_eq!(out.map(f64::to_bits), [h[0], h[1], h[2]].map(f64::to_bits));
         }
     }
 }
