@@ -62,6 +62,7 @@ pub mod risk;
 pub mod run;
 pub mod scheme;
 pub mod solver;
+pub mod special;
 pub mod spectral;
 
 pub use error::{FpError, Result};

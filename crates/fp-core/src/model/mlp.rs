@@ -33,7 +33,10 @@
 //!
 //! **Cost.** One evaluation is a few thousand multiply-adds, so the solver evaluates the
 //! fields once per velocity plane at build time ([`super::cached::CachedModel`]), not per
-//! step. Reference: P. Kidger et al., *Neural SDEs as infinite-dimensional GANs*, ICML
+//! step. The Monte Carlo evaluates them per path step: wide layers accumulate along the
+//! columns of `W^T` (vectorized across outputs), and `tanh` is the branch-free
+//! [`crate::special::tanh`] (within 2.5 `eps |tanh|` of the C library's), so a layer's
+//! activations vectorize too. Reference: P. Kidger et al., *Neural SDEs as infinite-dimensional GANs*, ICML
 //! 2021 (the drift/diffusion-network parameterization), and the paper's §2.
 
 use std::path::Path;
@@ -58,9 +61,10 @@ pub struct Dense {
     pub n_out: usize,
     pub w: Vec<f64>,
     pub b: Vec<f64>,
-    /// `W^T` (row-major `in x out`), what [`Mlp::forward`] reads: it accumulates all
-    /// outputs at once along contiguous columns, so the multiply-adds vectorize across
-    /// the outputs while each output's sum keeps the order `b + w_0 x_0 + w_1 x_1 + ...`.
+    /// `W^T` (row-major `in x out`), what [`Mlp::forward`] reads for layers of 8 or more
+    /// outputs: it accumulates all outputs at once along contiguous columns, so the
+    /// multiply-adds vectorize across the outputs while each output's sum keeps the order
+    /// `b + w_0 x_0 + w_1 x_1 + ...`.
     wt: Vec<f64>,
 }
 
@@ -116,15 +120,27 @@ impl Mlp {
         for (l, layer) in self.layers.iter().enumerate() {
             let [src, dst] = buf;
             dst.clear();
-            dst.extend_from_slice(&layer.b);
-            for (col, &x) in layer.wt.chunks_exact(layer.n_out).zip(src.iter()) {
-                for (d, &w) in dst.iter_mut().zip(col) {
-                    *d += w * x;
+            if layer.n_out >= 8 {
+                dst.extend_from_slice(&layer.b);
+                for (col, &x) in layer.wt.chunks_exact(layer.n_out).zip(src.iter()) {
+                    for (d, &w) in dst.iter_mut().zip(col) {
+                        *d += w * x;
+                    }
+                }
+            } else {
+                // A narrow (output) layer: too few outputs to vectorize across, so one
+                // register sum per output, in the same order.
+                for (row, &b) in layer.w.chunks_exact(layer.n_in).zip(&layer.b) {
+                    let mut s = b;
+                    for (&w, &x) in row.iter().zip(src.iter()) {
+                        s += w * x;
+                    }
+                    dst.push(s);
                 }
             }
             if l != last {
                 for d in dst.iter_mut() {
-                    *d = d.tanh();
+                    *d = crate::special::tanh(*d);
                 }
             }
             buf.swap(0, 1);
@@ -460,7 +476,7 @@ mod tests {
                             s += layer.w[o * layer.n_in + i] * h[i];
                         }
                         if l + 1 < net.layers.len() {
-                            s.tanh()
+                            crate::special::tanh(s)
                         } else {
                             s
                         }

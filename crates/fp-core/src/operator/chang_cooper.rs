@@ -38,57 +38,7 @@ pub const SPACE_ORDER: f64 = 2.0;
 /// Order in the time step (see [`SPACE_ORDER`]).
 pub const TIME_ORDER: f64 = 1.0;
 
-/// `expm1(x)` for `x <= 0`, branch-free so that loops over faces vectorize.
-///
-/// Range reduction `x = k ln2 + r`, `|r| <= ln2 / 2` (Cody–Waite split of `ln2`), a
-/// degree-13 Taylor polynomial `P(r) = expm1(r)` (truncation below 1e-17 relative), and
-/// `expm1(x) = 2^k P(r) + (2^k - 1)`, which for `k = 0` is `P(x)` itself, so small
-/// arguments keep full relative accuracy (no cancellation). Arguments below -700 (and
-/// `-inf`, NaN) give `-1`. Accuracy against the C library: a few ulp (tested).
-///
-/// The Horner steps are fused multiply-adds (`mul_add`): one rounding each, the same bits
-/// on every machine (a hardware FMA on x86-64-v3, the C library's correctly rounded
-/// `fma` on older CPUs, where it is slower).
-// The fdlibm constants are kept digit for digit; `max`/`min` (not `clamp`) so that NaN
-// maps to -700 and the result to -1, as documented.
-#[allow(clippy::excessive_precision, clippy::manual_clamp)]
-#[inline(always)]
-pub fn expm1_nonpositive(x: f64) -> f64 {
-    const MAGIC: f64 = 6755399441055744.0; // 1.5 * 2^52: round-to-nearest trick
-    const INV_LN2: f64 = std::f64::consts::LOG2_E;
-    const LN2_HI: f64 = 6.93147180369123816490e-01;
-    const LN2_LO: f64 = 1.90821492927058770002e-10;
-    let x = x.max(-700.0).min(0.0);
-    let t = x * INV_LN2 + MAGIC;
-    let k = t - MAGIC;
-    let r = (x - k * LN2_HI) - k * LN2_LO;
-    // 2^k from the integer sitting in the low bits of t.
-    let ki = t.to_bits().wrapping_sub(MAGIC.to_bits()) as i64;
-    let two_k = f64::from_bits(((ki + 1023) as u64) << 52);
-    const C: [f64; 13] = [
-        1.0 / 2.0,
-        1.0 / 6.0,
-        1.0 / 24.0,
-        1.0 / 120.0,
-        1.0 / 720.0,
-        1.0 / 5040.0,
-        1.0 / 40320.0,
-        1.0 / 362880.0,
-        1.0 / 3628800.0,
-        1.0 / 39916800.0,
-        1.0 / 479001600.0,
-        1.0 / 6227020800.0,
-        1.0 / 87178291200.0,
-    ];
-    let mut q = C[12];
-    let mut i = 12;
-    while i > 0 {
-        i -= 1;
-        q = q.mul_add(r, C[i]);
-    }
-    let p = (r * r).mul_add(q, r); // expm1(r)
-    two_k.mul_add(p, two_k - 1.0)
-}
+pub use crate::special::expm1_nonpositive;
 
 /// Chang–Cooper face weights `(A, B)` with `F = A p_j - B p_{j+1}`.
 ///
