@@ -273,7 +273,8 @@ pub(super) fn run_block(
                     let cubic =
                         |a: usize| Hermite::new(x0[a], ends[a], dt * x0[2 + a], dt * x[2 + a]);
                     // Each angle's interpolant once per step.
-                    let cubics = [cubic(0), if two { cubic(1) } else { cubic(0) }];
+                    let c0 = cubic(0);
+                    let cubics = [c0, if two { cubic(1) } else { c0 }];
                     let mut first: Option<f64> = None;
                     for a in 0..n_ang {
                         if windowed[a] {

@@ -172,19 +172,14 @@ impl Step {
     }
 
     fn chol_at(&self, m: &dyn Model, y: [f64; 4]) -> [f64; 3] {
-        match self.factor {
-            Some(l) => l,
-            None => chol(m.diffusion(self.eval_state(y))),
-        }
+        self.factor
+            .unwrap_or_else(|| chol(m.diffusion(self.eval_state(y))))
     }
 
     /// The Cholesky factor at an already wrapped state.
     #[inline(always)]
     fn chol_wrapped(&self, m: &dyn Model, x: &[f64; 4]) -> [f64; 3] {
-        match self.factor {
-            Some(l) => l,
-            None => chol(m.diffusion(*x)),
-        }
+        self.factor.unwrap_or_else(|| chol(m.diffusion(*x)))
     }
 
     /// The constant factor of `model`'s `D`, when it has one.
