@@ -78,7 +78,7 @@ bench: venv build wheel
 # The property-based fuzzers for longer than `make test` runs them (tests/fuzz.rs; the
 # Python side: tests/python/test_telemetry_corpus.py with more hypothesis examples).
 fuzz: venv
-	PROPTEST_CASES=20000 cargo test --release -p fp-core --test fuzz
+	PROPTEST_CASES=20000 cargo test --release --test fp_core -- fuzz::
 	$(PY) -m pytest -q tests/python/test_telemetry_corpus.py --hypothesis-profile=fuzz
 
 fmt: venv

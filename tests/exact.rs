@@ -2,7 +2,7 @@
 //! the linear oscillator with observed convergence orders (Lie and Strang separately), and
 //! bitwise determinism across thread counts.
 
-mod common;
+use crate::common;
 
 use std::sync::Arc;
 

@@ -3,7 +3,7 @@
 //! subsystem and 4D) with asserted errors and observed orders; exits through a window
 //! against the closed-form crossing probability; thread-count determinism.
 
-mod common;
+use crate::common;
 
 use std::sync::Arc;
 

@@ -3,7 +3,7 @@
 //! oscillator, the exit-time (crossing) correction against closed forms, the coupling of
 //! the step control's coarse and fine runs, its rule, and bitwise reproducibility.
 
-mod common;
+use crate::common;
 
 use fp_core::config::Config;
 use fp_core::mc::{

@@ -2,7 +2,7 @@
 //! Gaussian cases with closed-form moments, conservation and positivity of the frame
 //! change, determinism, and config errors.
 
-mod common;
+use crate::common;
 
 use std::sync::Arc;
 

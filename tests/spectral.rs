@@ -325,7 +325,7 @@ fn two_link_stationary_measure_from_lu_propagator_and_long_solve_agree() {
 }
 
 #[test]
-fn analyze_reports_gap_weyl_and_budget_and_refuses_oversized_lu() {
+fn analyze_reports_gap_weyl_and_budget() {
     let p = ou_1dof(48);
     let r = fp_core::spectral::analyze(
         &p,
@@ -357,17 +357,9 @@ fn analyze_reports_gap_weyl_and_budget_and_refuses_oversized_lu() {
     );
     assert!(rep.weyl.exponent_fit.is_finite() && rep.weyl.exponent_predicted == 2.0);
     assert!(rep.mode_budget.modes_estimated >= rep.mode_budget.modes_counted as f64);
-    // A grid whose LU cannot fit is refused before factoring.
-    std::env::set_var("FPGAIT_MEMORY_LIMIT_BYTES", "1000000");
-    let e = fp_core::spectral::analyze(
-        &p,
-        &fp_core::spectral::SpectrumOptions {
-            route: Some(fp_core::spectral::Route::Lu),
-            ..Default::default()
-        },
-    );
-    std::env::remove_var("FPGAIT_MEMORY_LIMIT_BYTES");
-    assert!(matches!(e, Err(fp_core::FpError::GridTooLarge { .. })));
+    // A grid whose LU cannot fit is refused before factoring: tests/cli.rs
+    // (`spectrum_refuses_an_lu_that_cannot_fit`), in a child process, since the memory
+    // limit is read from the environment and this binary runs tests in parallel.
 }
 
 /// The propagator route at a longer step: its eigenvalues are those of `exp(dt L)` for the

@@ -1,23 +1,29 @@
 """Fail when a Rust integration test in tests/ is not wired into a crate's Cargo.toml.
 
-The integration tests live in the top-level tests/ directory and are attached to their
-crate by `[[test]]` entries (cargo discovers tests only under each crate's own tests/).
-This check makes a new file that is not attached fail `make lint` instead of silently not
-running."""
+The integration tests live in the top-level tests/ directory. A crate attaches a file by a
+`[[test]]` entry (cargo discovers tests only under each crate's own tests/); fp-core
+attaches one root, tests/fp_core.rs, which declares the other files as modules
+(`mod name;`), so that they build as one binary. This check makes a new file that is
+neither attached nor declared fail `make lint` instead of silently not running."""
 
 import pathlib
 import re
 import sys
 
 root = pathlib.Path(__file__).resolve().parent.parent
+tests = root / "tests"
 wired = set()
 for manifest in (root / "crates").glob("*/Cargo.toml"):
     wired |= {
         pathlib.Path(p).name for p in re.findall(r'path\s*=\s*"\.\./\.\./tests/([^"]+\.rs)"', manifest.read_text())
     }
-files = {p.name for p in (root / "tests").glob("*.rs")}
+# Modules declared by an attached root (`mod name;` at the start of a line).
+for name in list(wired):
+    text = (tests / name).read_text() if (tests / name).exists() else ""
+    wired |= {f"{m}.rs" for m in re.findall(r"^mod\s+([a-z_0-9]+)\s*;", text, re.M)}
+files = {p.name for p in tests.glob("*.rs")}
 missing = sorted(files - wired)
 if missing:
-    print(f"tests not wired into any crate's Cargo.toml [[test]]: {', '.join(missing)}", file=sys.stderr)
+    print(f"tests neither wired into a crate's Cargo.toml [[test]] nor declared by one: {', '.join(missing)}", file=sys.stderr)
     sys.exit(1)
 print(f"{len(files)} Rust integration test files, all wired")

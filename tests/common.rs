@@ -1,5 +1,4 @@
-//! Fixtures shared by the integration tests (each test file is its own crate and
-//! includes this module with `mod common;`).
+//! Fixtures shared by the integration tests' modules (`use crate::common;`).
 #![allow(dead_code)]
 
 use fp_core::model::linear::LinearModel;
