@@ -30,15 +30,20 @@ wheel: venv
 	$(VENV)/bin/pip install --quiet --force-reinstall --no-deps .
 
 # Formatting, lints with warnings denied, rustdoc, and every integration test wired.
+# rustdoc runs in the release profile so that it reuses the dependencies' metadata that
+# clippy just checked (in the dev profile it checks them all again: 2 of CI's minutes).
 lint: venv
 	cargo fmt --all --check
 	cargo clippy --workspace --all-targets --release -- -D warnings
-	RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps --quiet
+	RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps --release --quiet
 	$(VENV)/bin/ruff check python tests/python benches examples tools
 	$(VENV)/bin/ruff format --check python tests/python benches examples tools
 	$(PY) tools/check_tests_wired.py
 
-test: venv lint build wheel
+# `cargo test` builds target/release/fpgait for the CLI tests (the workspace's feature
+# set, the same code and flags as `make build`), and the Python tests run that binary:
+# building it separately first would compile fp-core twice.
+test: venv lint wheel
 	cargo test --release
 	FPGAIT_BIN=$(BIN) $(PY) -m pytest -q --durations=12 tests/python
 

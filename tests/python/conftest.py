@@ -3,8 +3,10 @@
 import json
 import os
 import pathlib
+import shutil
 import subprocess
 import sys
+import tempfile
 
 import pytest
 
@@ -48,7 +50,7 @@ def solve(fpgait_bin, tmp_path_factory):
 # The trainings the identification and calibration tests share. Each is a full
 # `fpgait train` run of the shipped examples/train.toml on synthetic telemetry; the
 # extended-Kalman noise fit makes each one minutes long, so they run at once, each in
-# its own process with one torch thread, started when the first is needed.
+# its own process with one torch thread, started once the tests are collected.
 TRAININGS = {
     # 3 speeds x 3 valves x 8 strides with gyroscopes (test_identification.py).
     "nsde": {"gyro": True, "strides": 8, "seed": 3},
@@ -103,8 +105,27 @@ class Trainings:
                 p.wait()
 
 
+# The trainings take most of the Python suite's time, in background processes. They are
+# started when the session's tests are known (when any test needs them), and the tests
+# that wait for them run last, so that the other tests run while they train.
+_STARTED: dict = {}
+
+
+def pytest_collection_modifyitems(session, config, items):
+    waiting = [i for i in items if "trainings" in getattr(i, "fixturenames", ())]
+    if waiting and not config.option.collectonly:
+        ids = {id(i) for i in waiting}
+        items[:] = [i for i in items if id(i) not in ids] + waiting
+        _STARTED["root"] = root = pathlib.Path(tempfile.mkdtemp(prefix="fpgait-trainings-"))
+        _STARTED["trainings"] = Trainings(root)
+
+
+def pytest_sessionfinish(session, exitstatus):
+    if "trainings" in _STARTED:
+        _STARTED.pop("trainings").close()
+        shutil.rmtree(_STARTED.pop("root"), ignore_errors=True)
+
+
 @pytest.fixture(scope="session")
-def trainings(tmp_path_factory):
-    t = Trainings(tmp_path_factory.mktemp("trainings"))
-    yield t
-    t.close()
+def trainings():
+    return _STARTED["trainings"]
