@@ -24,6 +24,9 @@ for name in list(wired):
 files = {p.name for p in tests.glob("*.rs")}
 missing = sorted(files - wired)
 if missing:
-    print(f"tests neither wired into a crate's Cargo.toml [[test]] nor declared by one: {', '.join(missing)}", file=sys.stderr)
+    print(
+        f"tests neither wired into a crate's Cargo.toml [[test]] nor declared by one: {', '.join(missing)}",
+        file=sys.stderr,
+    )
     sys.exit(1)
 print(f"{len(files)} Rust integration test files, all wired")
