@@ -11,16 +11,9 @@ use fp_core::scheme::SchemeParams;
 use fp_core::solver::{gaussian_density, Solver};
 use fp_core::Grid;
 
+/// The 1-DOF Ornstein–Uhlenbeck subsystem of the shared fixtures (k = 4, g = 0.8, D = 0.4).
 fn ou() -> LinearModel {
-    LinearModel {
-        stiffness: [4.0, 0.0],
-        damping: [0.8, 0.0],
-        diffusion: VelDiffusion {
-            d33: 0.4,
-            d34: 0.0,
-            d44: 0.0,
-        },
-    }
+    crate::common::case_1dof().model
 }
 
 fn run(
