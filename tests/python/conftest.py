@@ -81,7 +81,7 @@ class Trainings:
     the record as in ``training.json``)."""
 
     def __init__(self, root: pathlib.Path) -> None:
-        self.dirs, self.procs = {}, {}
+        self.root, self.dirs, self.procs = root, {}, {}
         cfg = str(ROOT / "examples" / "train.toml")
         for name, job in TRAININGS.items():
             out = root / name
@@ -106,26 +106,28 @@ class Trainings:
 
 
 # The trainings take most of the Python suite's time, in background processes. They are
-# started when the session's tests are known (when any test needs them), and the tests
-# that wait for them run last, so that the other tests run while they train.
-_STARTED: dict = {}
+# started once the session's tests are known (after -k / -m deselection, hence trylast),
+# when any of them needs the trainings, and the tests that wait for them run last, so
+# that the other tests run while they train.
+_TRAININGS: "Trainings | None" = None
 
 
+@pytest.hookimpl(trylast=True)
 def pytest_collection_modifyitems(session, config, items):
+    global _TRAININGS
     waiting = [i for i in items if "trainings" in getattr(i, "fixturenames", ())]
     if waiting and not config.option.collectonly:
         ids = {id(i) for i in waiting}
         items[:] = [i for i in items if id(i) not in ids] + waiting
-        _STARTED["root"] = root = pathlib.Path(tempfile.mkdtemp(prefix="fpgait-trainings-"))
-        _STARTED["trainings"] = Trainings(root)
+        _TRAININGS = Trainings(pathlib.Path(tempfile.mkdtemp(prefix="fpgait-trainings-")))
 
 
 def pytest_sessionfinish(session, exitstatus):
-    if "trainings" in _STARTED:
-        _STARTED.pop("trainings").close()
-        shutil.rmtree(_STARTED.pop("root"), ignore_errors=True)
+    if _TRAININGS is not None:
+        _TRAININGS.close()
+        shutil.rmtree(_TRAININGS.root, ignore_errors=True)
 
 
 @pytest.fixture(scope="session")
 def trainings():
-    return _STARTED["trainings"]
+    return _TRAININGS

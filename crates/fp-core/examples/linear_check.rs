@@ -1,4 +1,4 @@
-//! Paper scheme on the damped linear two-oscillator of NUMERICS-NOTES: relative variance
+//! Paper scheme on the damped linear reference two-oscillator: relative variance
 //! error at t = 1 s for a few grids. `cargo run --release --example linear_check -- 32 40`
 use fp_core::exact::{linear_moments, max_rel_variance_error};
 use fp_core::model::linear::LinearModel;

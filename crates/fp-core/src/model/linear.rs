@@ -19,7 +19,7 @@ pub struct LinearModel {
 
 impl LinearModel {
     /// The damped two-oscillator with correlated velocity noise used as the reference
-    /// case throughout fpgait's tests and benchmarks (and in NUMERICS-NOTES):
+    /// case throughout fpgait's tests and benchmarks (docs/method.md, "Exact answers"):
     /// stiffness 4 and 2.25 1/s², damping 0.8 and 0.5 1/s, `D = [[0.4, 0.1], [0.1, 0.3]]`.
     pub fn reference_oscillator() -> Self {
         LinearModel {

@@ -241,7 +241,7 @@ pub fn diagonal_substeps(split: &CrossSplit, dt: f64, dwh: f64, dwk: f64) -> usi
 /// conserved to round-off. Returns the sub-step count (0 when `beta` vanishes).
 ///
 /// Reference: the positive-stencil construction for mixed derivatives, e.g.
-/// Hundsdorfer & Verwer (2003) §III.6; NUMERICS-NOTES of this project.
+/// Hundsdorfer & Verwer (2003) §III.6.
 #[allow(clippy::too_many_arguments)]
 pub fn cross_diffusion_diagonal(
     p: &mut [f64],

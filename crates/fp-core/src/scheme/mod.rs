@@ -75,7 +75,7 @@ pub enum Scheme {
     ///
     /// Why these: the paper's error is dominated by Chang–Cooper's upwinding at cell
     /// Péclet numbers of several units and by limiter clipping at the density's peak
-    /// (NUMERICS-NOTES). Separating drift from diffusion removes the first; a remap is
+    /// (measured: README, "Accuracy"). Separating drift from diffusion removes the first; a remap is
     /// exact in time for the constant-per-line angle speed, needs no sub-cycling, and its
     /// positivity-only (FCT) limiter leaves smooth peaks alone, which removes the second.
     /// This is the combination used by transport codes in atmospheric modelling (Lin–Rood
