@@ -95,7 +95,7 @@ mod mlp {
 
     use fp_core::config::Config;
     use fp_core::model::cached::CachedModel;
-    use fp_core::model::{Model, PlaneCoeffs};
+    use fp_core::model::{Model, PlaneCoeffs, VelDiffusion};
     use safetensors::tensor::{Dtype, TensorView};
 
     /// A 5-3-2 drift net and a 5-3 diffusion net with the given weights, as safetensors.
@@ -267,6 +267,16 @@ dt = 0.01
                     "D: {got} vs {want}"
                 );
             }
+        }
+        // The batched evaluation the Monte Carlo uses is bitwise the pointwise one.
+        let mut ab = [[0.0; 2]; 3];
+        let mut db = [VelDiffusion::default(); 3];
+        p.model.accel_batch(&states, &mut ab);
+        p.model.diffusion_batch(&states, &mut db);
+        for (i, x) in states.iter().enumerate() {
+            assert_eq!(ab[i].map(f64::to_bits), p.model.accel(*x).map(f64::to_bits));
+            let bits = |d: VelDiffusion| [d.d33, d.d34, d.d44].map(f64::to_bits);
+            assert_eq!(bits(db[i]), bits(p.model.diffusion(*x)));
         }
         // Far outside the data box (|z| >> r) the correction is gone: the pendulum prior.
         let far = [3.0, 0.6, 0.0, 0.0]; // z_h = 9, gate = exp(-24.5)

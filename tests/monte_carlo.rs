@@ -87,6 +87,20 @@ fn same_seed_same_paths_on_1_and_2_threads() {
             }
         }
     }
+    // A path's result does not depend on the ensemble around it: the paths are stepped
+    // in groups, and the first 101 paths of 5000 are those of an ensemble of 101 (whose
+    // last group is partial).
+    let small = monte_carlo(&p, 101, 7, Some(&pool(1))).unwrap();
+    for (x, y) in [
+        (&small.functionals.theta_k_max, &a.functionals.theta_k_max),
+        (
+            &small.functionals.t_theta_h_max,
+            &a.functionals.t_theta_h_max,
+        ),
+        (&small.functionals.exit_time, &a.functionals.exit_time),
+    ] {
+        assert_eq!(bits(x), bits(&y[..101]));
+    }
     // A different seed gives different paths.
     let c = monte_carlo(&p, 5000, 8, Some(&pool(2))).unwrap();
     assert_ne!(
@@ -377,4 +391,55 @@ fn colored_noise_ensemble_matches_the_ou_driven_oscillator() {
     let b = monte_carlo(&p, 4096, 3, Some(&pool(2))).unwrap();
     let a = monte_carlo(&p, 4096, 3, Some(&pool(1))).unwrap();
     assert_eq!(a.functionals.theta_k_max, b.functionals.theta_k_max);
+}
+
+/// The reference oscillator with its drift made NaN above a knee angle: a user field that
+/// breaks down away from the data.
+struct BreaksAbove(LinearModel, f64);
+
+impl fp_core::model::Model for BreaksAbove {
+    fn name(&self) -> &str {
+        "breaks_above"
+    }
+    fn accel(&self, x: [f64; 4]) -> [f64; 2] {
+        if x[1] > self.1 {
+            [f64::NAN; 2]
+        } else {
+            self.0.accel(x)
+        }
+    }
+    fn diffusion(&self, x: [f64; 4]) -> fp_core::model::VelDiffusion {
+        self.0.diffusion(x)
+    }
+}
+
+/// A non-finite drift stops the ensemble with the first path (in index order) that met
+/// it, whatever group it was stepped in and whatever the thread count, and names its
+/// state: the path the plain model's ensemble shows first reaching that knee angle
+/// before the last step.
+#[test]
+fn a_non_finite_drift_names_the_first_path_that_met_it() {
+    let mut p = config(8, "paper", 0.2, 0.01)
+        .build(std::path::Path::new("."))
+        .unwrap();
+    let plain = monte_carlo(&p, 3000, 3, Some(&pool(2))).unwrap();
+    let f = &plain.functionals;
+    let level = 1.0;
+    let want = (0..3000)
+        .find(|&q| f.theta_k_max[q] > level && f.t_theta_k_max[q] < 0.2 - 0.005)
+        .expect("some path reaches the level");
+    assert!(
+        want > 64,
+        "the first such path {want} is not in the first group"
+    );
+    p.model = std::sync::Arc::new(BreaksAbove(LinearModel::reference_oscillator(), level));
+    for threads in [1, 2] {
+        match monte_carlo(&p, 3000, 3, Some(&pool(threads))) {
+            Err(fp_core::error::FpError::NonFinitePath { path, state, t }) => {
+                assert_eq!(path, want, "{threads} threads");
+                assert!(state[1] > level && t > 0.0 && t <= 0.2, "{state:?} at {t}");
+            }
+            other => panic!("expected NonFinitePath, got {:?}", other.map(|r| r.paths)),
+        }
+    }
 }

@@ -4,6 +4,14 @@
 //! maps live in [`super::scheme`]; this file owns the path loop, the boundaries and the
 //! per-path functionals.
 //!
+//! **Groups.** A block's paths are stepped in groups of [`GROUP`]: one step of the whole
+//! group, then the boundaries of each path. The model is asked for the drift (and the
+//! diffusion) of the whole group in one call ([`Model::accel_batch`]), which removes a
+//! dynamic call per path and evaluation and lets a network evaluate as matrix products.
+//! Each path draws from its own stream and follows its own arithmetic, and the
+//! histograms and moment sums are filled in path order at each saved time, so the
+//! results are bitwise those of one path at a time.
+//!
 //! **Exit-time correction** (`crossing`): between two steps the angle is a `C^1` path
 //! (the noise enters the velocity), so a window edge or the knee maximum can be crossed
 //! inside a step that ends back inside. With the correction on, each step's angle path
@@ -13,13 +21,15 @@
 //! (an exit at the interpolant's first crossing) and enter the path maxima
 //! (docs/method.md, "Monte Carlo").
 
+use rand_chacha::ChaCha8Rng;
+
 use crate::error::{FpError, Result};
 use crate::grid::{wrap_angle, Axis};
 use crate::model::Model;
 use crate::problem::Problem;
 
 use super::histogram::BlockOut;
-use super::scheme::{Noise, Step};
+use super::scheme::{Draws, Eval, Noise, Scratch, Step};
 use super::streams::{normal_pair, path_rng};
 use super::McScheme;
 
@@ -156,6 +166,115 @@ impl Hermite {
     }
 }
 
+/// The domain's boundaries, as the paths see them.
+struct Bounds {
+    /// Periodic angles (wrapped to `[-pi, pi)`).
+    wrap: [bool; 2],
+    /// Velocity axes with reflecting walls at `wlo`, `whi`.
+    walls: [bool; 2],
+    wlo: [f64; 2],
+    whi: [f64; 2],
+    /// Angle axes with absorbing windows `[alo, ahi)`.
+    windowed: [bool; 2],
+    alo: [f64; 2],
+    ahi: [f64; 2],
+    two: bool,
+}
+
+impl Bounds {
+    /// `x` with its periodic angles wrapped and its velocities reflected into the walls.
+    #[inline(always)]
+    fn settle(&self, x: &mut [f64; 4]) {
+        for a in 0..2 {
+            if self.wrap[a] {
+                x[a] = wrap_angle(x[a]);
+            }
+            if self.walls[a] {
+                x[2 + a] = reflect(x[2 + a], self.wlo[a], self.whi[a]);
+            }
+        }
+    }
+
+    #[inline(always)]
+    fn inside_angle(&self, x: f64, a: usize) -> bool {
+        !self.windowed[a] || (x >= self.alo[a] && x < self.ahi[a])
+    }
+
+    /// Both angles inside their windows.
+    #[inline(always)]
+    fn inside(&self, x: &[f64; 4]) -> bool {
+        self.inside_angle(x[0], 0) && (!self.two || self.inside_angle(x[1], 1))
+    }
+
+    /// The crossing correction of one step from `x0` to the unwrapped `ends` (settled:
+    /// `x`): the fraction `s` of the step at which the path's Hermite interpolant first
+    /// leaves a window, or `None`, after raising the knee and hip maxima to the
+    /// interpolant's interior maxima (their times from `t0`).
+    #[inline(never)]
+    #[allow(clippy::too_many_arguments)]
+    fn cross(
+        &self,
+        x0: &[f64; 4],
+        ends: &[f64; 4],
+        x: &[f64; 4],
+        dt: f64,
+        kmax: &mut (f64, f64),
+        hmax: &mut (f64, f64),
+        t0: f64,
+    ) -> Option<f64> {
+        let cubic = |a: usize| Hermite::new(x0[a], ends[a], dt * x0[2 + a], dt * x[2 + a]);
+        // Each angle's interpolant once per step.
+        let c0 = cubic(0);
+        let cubics = [c0, if self.two { cubic(1) } else { c0 }];
+        let knee = usize::from(self.two);
+        let mut first: Option<f64> = None;
+        for a in 0..=knee {
+            if self.windowed[a] {
+                if let Some(s) = cubics[a].first_exit(self.alo[a], self.ahi[a]) {
+                    first = Some(first.map_or(s, |f: f64| f.min(s)));
+                }
+            }
+        }
+        if first.is_some() {
+            return first;
+        }
+        if let Some((v, s)) = cubics[knee].max_above(kmax.0) {
+            *kmax = (v, t0 + s * dt);
+        }
+        if knee != 0 {
+            if let Some((v, s)) = cubics[0].max_above(hmax.0) {
+                *hmax = (v, t0 + s * dt);
+            }
+        } else {
+            *hmax = *kmax;
+        }
+        None
+    }
+}
+
+/// Paths stepped together: each model evaluation of a step is one batched call for the
+/// group ([`crate::model::Model::accel_batch`]). Every path keeps its own random stream
+/// and its own arithmetic, so a path's result does not depend on the group it is in.
+const GROUP: usize = 64;
+
+/// The state of one group of paths.
+struct Group {
+    /// Global index of the group's first path.
+    first: usize,
+    rng: Vec<ChaCha8Rng>,
+    x: Vec<[f64; 4]>,
+    eta: Vec<[f64; 2]>,
+    alive: Vec<bool>,
+    exit_time: Vec<f64>,
+    /// `(max, time)` of the knee and of the hip angle.
+    kmax: Vec<(f64, f64)>,
+    hmax: Vec<(f64, f64)>,
+    /// `record_knee`: the knee angle at every saved time, frame-major within the group.
+    knee: Vec<f32>,
+    /// The first path (in index order) on which the model returned a non-finite drift.
+    failed: Option<(usize, f64, [f64; 4])>,
+}
+
 pub(super) fn run_block(
     problem: &Problem,
     closed: Option<&super::ClosedLoop>,
@@ -181,7 +300,19 @@ pub(super) fn run_block(
         [grid.hi(Axis::ThetaH), grid.hi(Axis::ThetaK)],
     );
     let windowed = [!grid.periodic[0], two && !grid.periodic[1]];
-    let inside_angle = |x: f64, a: usize| -> bool { !windowed[a] || (x >= alo[a] && x < ahi[a]) };
+    let bounds = Bounds {
+        wrap: [
+            grid.n[0] > 1 && grid.periodic[0],
+            grid.n[1] > 1 && grid.periodic[1],
+        ],
+        walls: [grid.n[2] > 1, grid.n[3] > 1],
+        wlo,
+        whi,
+        windowed,
+        alo,
+        ahi,
+        two,
+    };
     let noise = Noise::new(problem.telegraph.map(|(tau, _)| tau), dt, how.coarsen);
     let stepper = Step {
         scheme: how.scheme,
@@ -196,134 +327,164 @@ pub(super) fn run_block(
         },
     };
     let knee = if two { 1 } else { 0 };
-    let n_ang = if two { 2 } else { 1 };
     let needs_sign = stepper.needs_sign();
-    for path in range {
-        let mut rng = path_rng(seed, path);
-        let mut x = [0.0f64; 4];
-        let (z0, z1) = normal_pair(&mut rng);
-        let (z2, z3) = normal_pair(&mut rng);
-        let z = [z0, z1, z2, z3];
-        let mut eta = noise.initial(&mut rng);
-        for a in 0..4 {
-            if grid.n[a] > 1 {
-                x[a] = problem.initial_mean[a] + problem.initial_std[a] * z[a];
+    let mut scratch = Scratch::new(GROUP);
+    let mut draws = vec![Draws::default(); GROUP];
+    let mut x1 = vec![[0.0; 4]; GROUP];
+    let mut ok = [true; GROUP];
+    let mut models: Vec<&dyn Model> = vec![model; GROUP];
+    let mut start = range.start;
+    while start < range.end {
+        let n = GROUP.min(range.end - start);
+        let mut g = Group {
+            first: start,
+            rng: Vec::with_capacity(n),
+            x: Vec::with_capacity(n),
+            eta: Vec::with_capacity(n),
+            alive: Vec::with_capacity(n),
+            exit_time: Vec::with_capacity(n),
+            kmax: Vec::with_capacity(n),
+            hmax: Vec::with_capacity(n),
+            knee: Vec::new(),
+            failed: None,
+        };
+        for path in start..start + n {
+            let mut rng = path_rng(seed, path);
+            let mut x = [0.0f64; 4];
+            let (z0, z1) = normal_pair(&mut rng);
+            let (z2, z3) = normal_pair(&mut rng);
+            let z = [z0, z1, z2, z3];
+            let eta = noise.initial(&mut rng);
+            for a in 0..4 {
+                if grid.n[a] > 1 {
+                    x[a] = problem.initial_mean[a] + problem.initial_std[a] * z[a];
+                }
             }
+            bounds.settle(&mut x);
+            let alive = bounds.inside(&x);
+            g.rng.push(rng);
+            g.x.push(x);
+            g.eta.push(eta);
+            g.alive.push(alive);
+            g.exit_time.push(if alive { f64::NAN } else { 0.0 });
+            g.kmax.push((x[knee], 0.0));
+            g.hmax.push((x[0], 0.0));
         }
-        for a in 0..2 {
-            if grid.n[a] > 1 && grid.periodic[a] {
-                x[a] = wrap_angle(x[a]);
-            }
-        }
-        for a in 0..2 {
-            if grid.n[2 + a] > 1 {
-                x[2 + a] = reflect(x[2 + a], wlo[a], whi[a]);
-            }
-        }
-        let mut alive = inside_angle(x[0], 0) && (!two || inside_angle(x[1], 1));
-        let mut exit_time = if alive { f64::NAN } else { 0.0 };
-        let (mut kmax, mut tk) = (x[knee], 0.0);
-        let (mut hmax, mut th) = (x[0], 0.0);
-        let mut frame = 0;
-        let record = |out: &mut BlockOut, frame: usize, x: &[f64; 4], alive: bool| {
-            if alive {
-                out.record(grid, frame, x);
-            }
-            if how.record_knee {
-                out.func
-                    .knee_frames
-                    .push(if alive { x[knee] as f32 } else { f32::NAN });
+        let record = |out: &mut BlockOut, g: &mut Group, frame: usize| {
+            for i in 0..n {
+                if g.alive[i] {
+                    out.record(grid, frame, &g.x[i]);
+                }
+                if how.record_knee {
+                    g.knee.push(if g.alive[i] {
+                        g.x[i][knee] as f32
+                    } else {
+                        f32::NAN
+                    });
+                }
             }
         };
-        record(&mut out, frame, &x, alive);
+        let mut frame = 0;
+        record(&mut out, &mut g, frame);
         frame += 1;
         for k in 1..=n_steps {
             for sub in 0..substeps {
                 let step = (k - 1) * substeps + sub + 1;
-                if !alive {
+                if !g.alive.iter().any(|&a| a) {
                     continue;
                 }
                 let t0 = (step - 1) as f64 * dt;
-                let m: &dyn Model = match closed {
-                    None => model,
-                    Some(c) => &*c.models[c.policy.valve_index(t0, &x, kmax)],
-                };
-                let draws = noise.draw(&mut rng, needs_sign);
-                let x0 = x;
-                let Some(x1) = stepper.advance(m, &x0, &mut eta, &noise, &draws) else {
-                    return Err(FpError::NonFinitePath {
-                        path,
-                        t: step as f64 * dt,
-                        state: x0,
-                    });
-                };
-                x = x1;
-                // Unwrapped angle ends of the step, for the crossing check.
-                let ends = [x[0], x[1]];
-                for a in 0..2 {
-                    if grid.n[a] > 1 && grid.periodic[a] {
-                        x[a] = wrap_angle(x[a]);
-                    }
-                    if grid.n[2 + a] > 1 {
-                        x[2 + a] = reflect(x[2 + a], wlo[a], whi[a]);
-                    }
-                }
                 let t = step as f64 * dt;
-                if how.crossing {
-                    let cubic =
-                        |a: usize| Hermite::new(x0[a], ends[a], dt * x0[2 + a], dt * x[2 + a]);
-                    // Each angle's interpolant once per step.
-                    let c0 = cubic(0);
-                    let cubics = [c0, if two { cubic(1) } else { c0 }];
-                    let mut first: Option<f64> = None;
-                    for a in 0..n_ang {
-                        if windowed[a] {
-                            if let Some(s) = cubics[a].first_exit(alo[a], ahi[a]) {
-                                first = Some(first.map_or(s, |f: f64| f.min(s)));
-                            }
+                for i in 0..n {
+                    if g.alive[i] {
+                        draws[i] = noise.draw(&mut g.rng[i], needs_sign);
+                        if let Some(c) = closed {
+                            models[i] = &*c.models[c.policy.valve_index(t0, &g.x[i], g.kmax[i].0)];
                         }
                     }
-                    if let Some(s) = first {
-                        alive = false;
-                        exit_time = t0 + s * dt;
+                }
+                let ev = match closed {
+                    None => Eval::One(model),
+                    Some(_) => Eval::PerPath(&models[..n]),
+                };
+                stepper.advance(
+                    &ev,
+                    &g.x,
+                    &mut g.eta,
+                    &noise,
+                    &draws[..n],
+                    &mut x1[..n],
+                    &mut ok[..n],
+                    &mut scratch,
+                );
+                for i in 0..n {
+                    if !g.alive[i] {
                         continue;
                     }
-                    if let Some((v, s)) = cubics[knee].max_above(kmax) {
-                        kmax = v;
-                        tk = t0 + s * dt;
-                    }
-                    if knee != 0 {
-                        if let Some((v, s)) = cubics[0].max_above(hmax) {
-                            hmax = v;
-                            th = t0 + s * dt;
+                    let x0 = g.x[i];
+                    if !ok[i] {
+                        // Paths before this one in the group already ran to the end in
+                        // a one-path-at-a-time order; keep the first in index order.
+                        let path = g.first + i;
+                        if g.failed.is_none_or(|f| path < f.0) {
+                            g.failed = Some((path, t, x0));
                         }
-                    } else {
-                        (hmax, th) = (kmax, tk);
+                        g.alive[i] = false;
+                        continue;
                     }
-                } else if !(inside_angle(x[0], 0) && (!two || inside_angle(x[1], 1))) {
-                    alive = false;
-                    exit_time = t;
-                    continue;
-                }
-                if x[knee] > kmax {
-                    kmax = x[knee];
-                    tk = t;
-                }
-                if x[0] > hmax {
-                    hmax = x[0];
-                    th = t;
+                    // Settled in place and read through a reference: a copy of a state
+                    // whose components were just stored one by one is reloaded wider
+                    // than it was written (a store-forwarding stall that cost a tenth
+                    // of the kernel's time).
+                    let gx = &mut g.x[i];
+                    *gx = x1[i];
+                    bounds.settle(gx);
+                    let x = &*gx;
+                    let (kmax, hmax) = (&mut g.kmax[i], &mut g.hmax[i]);
+                    if how.crossing {
+                        // `x1[i]` keeps the unwrapped angle ends of the step.
+                        if let Some(s) = bounds.cross(&x0, &x1[i], x, dt, kmax, hmax, t0) {
+                            g.alive[i] = false;
+                            g.exit_time[i] = t0 + s * dt;
+                            continue;
+                        }
+                    } else if !bounds.inside(x) {
+                        g.alive[i] = false;
+                        g.exit_time[i] = t;
+                        continue;
+                    }
+                    if x[knee] > kmax.0 {
+                        *kmax = (x[knee], t);
+                    }
+                    if x[0] > hmax.0 {
+                        *hmax = (x[0], t);
+                    }
                 }
             }
             if schedule.saves(k) {
-                record(&mut out, frame, &x, alive);
+                record(&mut out, &mut g, frame);
                 frame += 1;
             }
         }
-        out.func.theta_k_max.push(kmax);
-        out.func.t_theta_k_max.push(tk);
-        out.func.theta_h_max.push(hmax);
-        out.func.t_theta_h_max.push(th);
-        out.func.exit_time.push(exit_time);
+        if let Some((path, t, state)) = g.failed {
+            return Err(FpError::NonFinitePath { path, t, state });
+        }
+        for i in 0..n {
+            out.func.theta_k_max.push(g.kmax[i].0);
+            out.func.t_theta_k_max.push(g.kmax[i].1);
+            out.func.theta_h_max.push(g.hmax[i].0);
+            out.func.t_theta_h_max.push(g.hmax[i].1);
+            out.func.exit_time.push(g.exit_time[i]);
+        }
+        if how.record_knee {
+            // Frame-major within the group; the result is path-major.
+            for i in 0..n {
+                for f in 0..n_frames {
+                    out.func.knee_frames.push(g.knee[f * n + i]);
+                }
+            }
+        }
+        start += n;
     }
     Ok(out)
 }

@@ -43,6 +43,7 @@ use super::streams::normal_pair;
 use super::McScheme;
 
 /// The random input of one step.
+#[derive(Debug, Clone, Copy, Default)]
 pub(super) struct Draws {
     /// White noise: standard normals of the step's Brownian increments (`dW = sqrt(h) n`).
     /// Coloured noise: the innovations of `eta` over the step.
@@ -138,7 +139,88 @@ fn chol(d: VelDiffusion) -> [f64; 3] {
     [l11, l21, l22]
 }
 
-/// One step of the chosen scheme.
+/// The model a group of paths is stepped with: one for the open loop, one per path for
+/// the closed loop (the setting the policy chose for that path at the step's start).
+pub(super) enum Eval<'a> {
+    One(&'a dyn Model),
+    PerPath(&'a [&'a dyn Model]),
+}
+
+impl Eval<'_> {
+    fn accel(&self, xs: &[[f64; 4]], out: &mut [[f64; 2]]) {
+        match self {
+            Eval::One(m) => m.accel_batch(xs, out),
+            Eval::PerPath(ms) => {
+                for ((o, x), m) in out.iter_mut().zip(xs).zip(ms.iter()) {
+                    *o = m.accel(*x);
+                }
+            }
+        }
+    }
+
+    fn diffusion(&self, xs: &[[f64; 4]], out: &mut [VelDiffusion]) {
+        match self {
+            Eval::One(m) => m.diffusion_batch(xs, out),
+            Eval::PerPath(ms) => {
+                for ((o, x), m) in out.iter_mut().zip(xs).zip(ms.iter()) {
+                    *o = m.diffusion(*x);
+                }
+            }
+        }
+    }
+}
+
+/// Scratch arrays of one group's step (one entry per path of the group), allocated once
+/// per block.
+pub(super) struct Scratch {
+    /// The states a model is evaluated at (wrapped copies).
+    at: Vec<[f64; 4]>,
+    a0: Vec<[f64; 2]>,
+    a1: Vec<[f64; 2]>,
+    l0: Vec<[f64; 3]>,
+    l1: Vec<[f64; 3]>,
+    lm: Vec<[f64; 3]>,
+    d: Vec<VelDiffusion>,
+    /// The drift-only predictor `x + F(x) h`, and the full predictor `Y` / `x_bar`.
+    drift: Vec<[f64; 4]>,
+    pred: Vec<[f64; 4]>,
+    /// The noise part of the weak2 update.
+    noise: Vec<[f64; 2]>,
+    /// The Brownian increments `dW` of the step, and the velocities of `Y`.
+    dw: Vec<[f64; 2]>,
+    yv: Vec<[f64; 2]>,
+}
+
+impl Scratch {
+    pub(super) fn new(n: usize) -> Self {
+        Scratch {
+            at: vec![[0.0; 4]; n],
+            a0: vec![[0.0; 2]; n],
+            a1: vec![[0.0; 2]; n],
+            l0: vec![[0.0; 3]; n],
+            l1: vec![[0.0; 3]; n],
+            lm: vec![[0.0; 3]; n],
+            d: vec![VelDiffusion::default(); n],
+            drift: vec![[0.0; 4]; n],
+            pred: vec![[0.0; 4]; n],
+            noise: vec![[0.0; 2]; n],
+            dw: vec![[0.0; 2]; n],
+            yv: vec![[0.0; 2]; n],
+        }
+    }
+}
+
+/// The noise columns `b_1 = (l11, l21)`, `b_2 = (0, l22)` (velocity components) of a
+/// Cholesky factor.
+#[inline]
+fn cols(l: [f64; 3]) -> [[f64; 2]; 2] {
+    [[l[0], l[1]], [0.0, l[2]]]
+}
+
+/// One step of the chosen scheme, for a group of paths at once: every model evaluation
+/// of the step is one batched call for the whole group ([`Model::accel_batch`]), and
+/// each path's arithmetic is exactly that of the one-path map written out in the module
+/// documentation.
 pub(super) struct Step {
     pub(super) scheme: McScheme,
     pub(super) dt: f64,
@@ -157,181 +239,288 @@ impl Step {
         self.scheme == McScheme::Weak2 && self.varies && self.two
     }
 
-    fn eval_state(&self, mut y: [f64; 4]) -> [f64; 4] {
-        for a in 0..2 {
-            if self.periodic[a] {
-                y[a] = crate::grid::wrap_angle(y[a]);
-            }
-        }
-        y
-    }
-
-    fn accel(&self, m: &dyn Model, y: [f64; 4]) -> Option<[f64; 2]> {
-        let a = m.accel(self.eval_state(y));
-        (a[0].is_finite() && a[1].is_finite()).then_some(a)
-    }
-
-    fn chol_at(&self, m: &dyn Model, y: [f64; 4]) -> [f64; 3] {
-        self.factor
-            .unwrap_or_else(|| chol(m.diffusion(self.eval_state(y))))
-    }
-
-    /// The Cholesky factor at an already wrapped state.
-    #[inline(always)]
-    fn chol_wrapped(&self, m: &dyn Model, x: &[f64; 4]) -> [f64; 3] {
-        self.factor.unwrap_or_else(|| chol(m.diffusion(*x)))
-    }
-
     /// The constant factor of `model`'s `D`, when it has one.
     pub(super) fn constant_factor(model: &dyn Model) -> Option<[f64; 3]> {
         model.constant_diffusion().map(chol)
     }
 
-    /// The noise terms of Platen's scheme for a velocity-dependent `D` (kept out of line:
-    /// eight extra diffusion evaluations per step).
-    #[inline(never)]
-    #[allow(clippy::too_many_arguments)]
-    fn platen_noise(
+    /// `at[i]` = `ys[i]` with the periodic angles wrapped (the state a model sees).
+    fn wrap_into(&self, ys: &[[f64; 4]], at: &mut [[f64; 4]]) {
+        for (a, y) in at.iter_mut().zip(ys) {
+            *a = *y;
+            for k in 0..2 {
+                if self.periodic[k] {
+                    a[k] = crate::grid::wrap_angle(a[k]);
+                }
+            }
+        }
+    }
+
+    /// The drift at `ys` (wrapped first when `wrap`) into `out`; `ok[i]` cleared where
+    /// it is not finite.
+    fn accel(
         &self,
-        m: &dyn Model,
-        x: &[f64; 4],
-        drift: &[f64; 4],
-        b: [[f64; 2]; 2],
-        dw: [f64; 2],
-        sign: f64,
-    ) -> [f64; 2] {
+        ev: &Eval,
+        ys: &[[f64; 4]],
+        wrap: bool,
+        at: &mut [[f64; 4]],
+        out: &mut [[f64; 2]],
+        ok: &mut [bool],
+    ) {
+        if wrap {
+            let at = &mut at[..ys.len()];
+            self.wrap_into(ys, at);
+            ev.accel(at, out);
+        } else {
+            ev.accel(ys, out);
+        }
+        for (o, a) in ok.iter_mut().zip(out.iter()) {
+            *o &= a[0].is_finite() && a[1].is_finite();
+        }
+    }
+
+    /// The Cholesky factor of `2 D` at `ys` (wrapped first when `wrap`) into `out`.
+    fn chol(
+        &self,
+        ev: &Eval,
+        ys: &[[f64; 4]],
+        wrap: bool,
+        at: &mut [[f64; 4]],
+        d: &mut [VelDiffusion],
+        out: &mut [[f64; 3]],
+    ) {
+        if let Some(f) = self.factor {
+            out.fill(f);
+            return;
+        }
+        if wrap {
+            let at = &mut at[..ys.len()];
+            self.wrap_into(ys, at);
+            ev.diffusion(at, d);
+        } else {
+            ev.diffusion(ys, d);
+        }
+        for (o, d) in out.iter_mut().zip(d.iter()) {
+            *o = chol(*d);
+        }
+    }
+
+    /// The noise terms of Platen's scheme for a velocity-dependent `D`, into `w.noise`:
+    /// eight more diffusion evaluations per path and step (at `R+-_j` for each column
+    /// `j`, at `U+-_r` for each pair `r != j`), each one batched call for the group.
+    fn platen_noise(&self, ev: &Eval, x: &[[f64; 4]], dr: &[Draws], w: &mut Scratch) {
+        let n = x.len();
         let h = self.dt;
         let sq = h.sqrt();
-        let cols = |l: [f64; 3]| [[l[0], l[1]], [0.0, l[2]]];
         let nj = if self.two { 2 } else { 1 };
         let shift = |s: [f64; 4], v: [f64; 2], c: f64| {
             [s[0], s[1], s[2] + c * v[0] * sq, s[3] + c * v[1] * sq]
         };
-        let col = |s: [f64; 4], j: usize| cols(self.chol_at(m, s))[j];
-        let v12 = sign * h;
-        let mut out = [0.0; 2];
+        let Scratch {
+            at,
+            l0,
+            l1,
+            lm,
+            d,
+            drift,
+            pred,
+            noise,
+            dw,
+            ..
+        } = w;
+        let (at, d) = (&mut at[..n], &mut d[..n]);
+        noise[..n].fill([0.0; 2]);
         for j in 0..nj {
-            let rp = col(shift(*drift, b[j], 1.0), j);
-            let rm = col(shift(*drift, b[j], -1.0), j);
-            for c in 0..2 {
-                out[c] += 0.25 * (rp[c] + rm[c] + 2.0 * b[j][c]) * dw[j]
-                    + 0.25 * (rp[c] - rm[c]) * (dw[j] * dw[j] - h) / sq;
-            }
-            for r in 0..nj {
-                if r == j {
-                    continue;
+            // `None`: the pair `R+-_j` around the drift predictor (shifted along column
+            // `j`); `Some(r)`: the pair `U+-_r` around `x` (shifted along column `r`).
+            let pairs = std::iter::once(None).chain((0..nj).filter(|&r| r != j).map(Some));
+            for pair in pairs {
+                let (base, along): (&[[f64; 4]], usize) = match pair {
+                    None => (&drift[..n], j),
+                    Some(r) => (x, r),
+                };
+                for (p, (s, l)) in pred[..n].iter_mut().zip(base.iter().zip(&l0[..n])) {
+                    *p = shift(*s, cols(*l)[along], 1.0);
                 }
-                let up = col(shift(*x, b[r], 1.0), j);
-                let um = col(shift(*x, b[r], -1.0), j);
-                let v = if r < j { v12 } else { -v12 };
-                for c in 0..2 {
-                    out[c] += 0.25 * (up[c] + um[c] - 2.0 * b[j][c]) * dw[j]
-                        + 0.25 * (up[c] - um[c]) * (dw[j] * dw[r] + v) / sq;
+                self.chol(ev, &pred[..n], true, at, d, &mut l1[..n]);
+                for (p, (s, l)) in pred[..n].iter_mut().zip(base.iter().zip(&l0[..n])) {
+                    *p = shift(*s, cols(*l)[along], -1.0);
+                }
+                self.chol(ev, &pred[..n], true, at, d, &mut lm[..n]);
+                for i in 0..n {
+                    let b = cols(l0[i]);
+                    let (p, m, dw) = (cols(l1[i])[j], cols(lm[i])[j], dw[i]);
+                    let out = &mut noise[i];
+                    match pair {
+                        None => {
+                            for c in 0..2 {
+                                out[c] += 0.25 * (p[c] + m[c] + 2.0 * b[j][c]) * dw[j]
+                                    + 0.25 * (p[c] - m[c]) * (dw[j] * dw[j] - h) / sq;
+                            }
+                        }
+                        Some(r) => {
+                            let v12 = dr[i].sign * h;
+                            let v = if r < j { v12 } else { -v12 };
+                            for c in 0..2 {
+                                out[c] += 0.25 * (p[c] + m[c] - 2.0 * b[j][c]) * dw[j]
+                                    + 0.25 * (p[c] - m[c]) * (dw[j] * dw[r] + v) / sq;
+                            }
+                        }
+                    }
                 }
             }
         }
-        out
     }
 
-    /// Advance `x` by one step (`eta` too, for coloured noise). `None` when the model
-    /// returns a non-finite drift.
-    #[inline(always)]
+    /// Advance the group `x` by one step into `out` (`eta` too, for coloured noise).
+    /// `ok[i]` is cleared where the model returned a non-finite drift for path `i`.
+    /// Every path of the group is stepped; the caller keeps the results of the paths
+    /// still in the domain.
+    #[allow(clippy::too_many_arguments)]
     pub(super) fn advance(
         &self,
-        m: &dyn Model,
-        x: &[f64; 4],
-        eta: &mut [f64; 2],
+        ev: &Eval,
+        x: &[[f64; 4]],
+        eta: &mut [[f64; 2]],
         noise: &Noise,
-        dr: &Draws,
-    ) -> Option<[f64; 4]> {
+        dr: &[Draws],
+        out: &mut [[f64; 4]],
+        ok: &mut [bool],
+        w: &mut Scratch,
+    ) {
+        let n = x.len();
         let h = self.dt;
-        let mut y = *x;
+        ok.fill(true);
+        let two = self.two;
         match (self.scheme, noise.ou) {
             (McScheme::EulerMaruyama, None) => {
-                // `x` is already wrapped: no `eval_state` on this hot path.
-                let a = m.accel(*x);
-                if !(a[0].is_finite() && a[1].is_finite()) {
-                    return None;
-                }
-                let [l11, l21, l22] = self.chol_wrapped(m, x);
+                // `x` is already wrapped: no wrapping on this hot path.
+                self.accel(ev, x, false, &mut w.at, &mut w.a0[..n], ok);
+                self.chol(ev, x, false, &mut w.at, &mut w.d[..n], &mut w.l0[..n]);
                 let sq = h.sqrt();
-                let [n1, n2] = dr.n;
-                let (f1, f2) = (sq * l11 * n1, sq * (l21 * n1 + l22 * n2));
-                y[0] += x[2] * h;
-                y[2] += a[0] * h + f1;
-                if self.two {
-                    y[1] += x[3] * h;
-                    y[3] += a[1] * h + f2;
+                for i in 0..n {
+                    let (a, [l11, l21, l22], [n1, n2]) = (w.a0[i], w.l0[i], dr[i].n);
+                    let (f1, f2) = (sq * l11 * n1, sq * (l21 * n1 + l22 * n2));
+                    let mut y = x[i];
+                    y[0] += x[i][2] * h;
+                    y[2] += a[0] * h + f1;
+                    if two {
+                        y[1] += x[i][3] * h;
+                        y[3] += a[1] * h + f2;
+                    }
+                    out[i] = y;
                 }
             }
             (McScheme::EulerMaruyama, Some((rho, ..))) => {
-                let a = self.accel(m, *x)?;
-                let [l11, l21, l22] = self.chol_wrapped(m, x);
-                let f = (h * l11 * eta[0], h * (l21 * eta[0] + l22 * eta[1]));
-                *eta = [rho * eta[0] + dr.n[0], rho * eta[1] + dr.n[1]];
-                y[0] += x[2] * h;
-                y[2] += a[0] * h + f.0;
-                if self.two {
-                    y[1] += x[3] * h;
-                    y[3] += a[1] * h + f.1;
+                self.accel(ev, x, true, &mut w.at, &mut w.a0[..n], ok);
+                self.chol(ev, x, false, &mut w.at, &mut w.d[..n], &mut w.l0[..n]);
+                for i in 0..n {
+                    let (a, [l11, l21, l22], e) = (w.a0[i], w.l0[i], eta[i]);
+                    let f = (h * l11 * e[0], h * (l21 * e[0] + l22 * e[1]));
+                    eta[i] = [rho * e[0] + dr[i].n[0], rho * e[1] + dr[i].n[1]];
+                    let mut y = x[i];
+                    y[0] += x[i][2] * h;
+                    y[2] += a[0] * h + f.0;
+                    if two {
+                        y[1] += x[i][3] * h;
+                        y[3] += a[1] * h + f.1;
+                    }
+                    out[i] = y;
                 }
             }
             (McScheme::Weak2, Some((rho, ..))) => {
-                let force = |s: [f64; 4], e: [f64; 2]| -> Option<[f64; 2]> {
-                    let a = self.accel(m, s)?;
-                    let [l11, l21, l22] = self.chol_at(m, s);
-                    Some([a[0] + l11 * e[0], a[1] + l21 * e[0] + l22 * e[1]])
+                // The force `a(s) + L(s) e` at the step's start and at `x_bar`.
+                let force = |a: [f64; 2], l: [f64; 3], e: [f64; 2]| {
+                    [a[0] + l[0] * e[0], a[1] + l[1] * e[0] + l[2] * e[1]]
                 };
-                let k0 = force(*x, *eta)?;
-                let xb = [
-                    x[0] + x[2] * h,
-                    x[1] + x[3] * h,
-                    x[2] + k0[0] * h,
-                    x[3] + k0[1] * h,
-                ];
-                let e1 = [rho * eta[0] + dr.n[0], rho * eta[1] + dr.n[1]];
-                let k1 = force(xb, e1)?;
-                *eta = e1;
-                y[0] += 0.5 * (x[2] + xb[2]) * h;
-                y[2] += 0.5 * (k0[0] + k1[0]) * h;
-                if self.two {
-                    y[1] += 0.5 * (x[3] + xb[3]) * h;
-                    y[3] += 0.5 * (k0[1] + k1[1]) * h;
+                self.accel(ev, x, true, &mut w.at, &mut w.a0[..n], ok);
+                self.chol(ev, x, true, &mut w.at, &mut w.d[..n], &mut w.l0[..n]);
+                for i in 0..n {
+                    let k0 = force(w.a0[i], w.l0[i], eta[i]);
+                    w.a0[i] = k0;
+                    w.pred[i] = [
+                        x[i][0] + x[i][2] * h,
+                        x[i][1] + x[i][3] * h,
+                        x[i][2] + k0[0] * h,
+                        x[i][3] + k0[1] * h,
+                    ];
+                }
+                self.accel(ev, &w.pred[..n], true, &mut w.at, &mut w.a1[..n], ok);
+                self.chol(
+                    ev,
+                    &w.pred[..n],
+                    true,
+                    &mut w.at,
+                    &mut w.d[..n],
+                    &mut w.l1[..n],
+                );
+                for i in 0..n {
+                    let e1 = [rho * eta[i][0] + dr[i].n[0], rho * eta[i][1] + dr[i].n[1]];
+                    let (k0, k1) = (w.a0[i], force(w.a1[i], w.l1[i], e1));
+                    let xb = w.pred[i];
+                    eta[i] = e1;
+                    let mut y = x[i];
+                    y[0] += 0.5 * (x[i][2] + xb[2]) * h;
+                    y[2] += 0.5 * (k0[0] + k1[0]) * h;
+                    if two {
+                        y[1] += 0.5 * (x[i][3] + xb[3]) * h;
+                        y[3] += 0.5 * (k0[1] + k1[1]) * h;
+                    }
+                    out[i] = y;
                 }
             }
             (McScheme::Weak2, None) => {
                 let sq = h.sqrt();
-                let dw = [sq * dr.n[0], if self.two { sq * dr.n[1] } else { 0.0 }];
-                let a0 = self.accel(m, *x)?;
-                let l0 = self.chol_wrapped(m, x);
-                // Noise columns b_1 = (l11, l21), b_2 = (0, l22) (velocity components).
-                let cols = |l: [f64; 3]| [[l[0], l[1]], [0.0, l[2]]];
-                let b = cols(l0);
-                let g0 = [b[0][0] * dw[0], b[0][1] * dw[0] + b[1][1] * dw[1]];
-                let drift = [
-                    x[0] + x[2] * h,
-                    x[1] + x[3] * h,
-                    x[2] + a0[0] * h,
-                    x[3] + a0[1] * h,
-                ];
-                let yb = [drift[0], drift[1], drift[2] + g0[0], drift[3] + g0[1]];
-                let a1 = self.accel(m, yb)?;
-                let noise = if !self.varies {
+                for (d, r) in w.dw[..n].iter_mut().zip(dr) {
+                    *d = [sq * r.n[0], if two { sq * r.n[1] } else { 0.0 }];
+                }
+                self.accel(ev, x, true, &mut w.at, &mut w.a0[..n], ok);
+                self.chol(ev, x, false, &mut w.at, &mut w.d[..n], &mut w.l0[..n]);
+                for i in 0..n {
+                    let (xi, a0, b, dw) = (x[i], w.a0[i], cols(w.l0[i]), w.dw[i]);
+                    let g0 = [b[0][0] * dw[0], b[0][1] * dw[0] + b[1][1] * dw[1]];
+                    let drift = [
+                        xi[0] + xi[2] * h,
+                        xi[1] + xi[3] * h,
+                        xi[2] + a0[0] * h,
+                        xi[3] + a0[1] * h,
+                    ];
+                    w.drift[i] = drift;
+                    w.pred[i] = [drift[0], drift[1], drift[2] + g0[0], drift[3] + g0[1]];
+                    w.yv[i] = [w.pred[i][2], w.pred[i][3]];
+                    w.noise[i] = g0;
+                }
+                self.accel(ev, &w.pred[..n], true, &mut w.at, &mut w.a1[..n], ok);
+                if !self.varies {
                     // D independent of the velocities: the stochastic Heun step.
-                    let l1 = self.chol_at(m, drift);
-                    let g1 = [l1[0] * dw[0], l1[1] * dw[0] + l1[2] * dw[1]];
-                    [0.5 * (g0[0] + g1[0]), 0.5 * (g0[1] + g1[1])]
+                    self.chol(
+                        ev,
+                        &w.drift[..n],
+                        true,
+                        &mut w.at,
+                        &mut w.d[..n],
+                        &mut w.l1[..n],
+                    );
+                    for i in 0..n {
+                        let (l1, g0, dw) = (w.l1[i], w.noise[i], w.dw[i]);
+                        let g1 = [l1[0] * dw[0], l1[1] * dw[0] + l1[2] * dw[1]];
+                        w.noise[i] = [0.5 * (g0[0] + g1[0]), 0.5 * (g0[1] + g1[1])];
+                    }
                 } else {
-                    self.platen_noise(m, x, &drift, b, dw, dr.sign)
-                };
-                y[0] += 0.5 * (x[2] + yb[2]) * h;
-                y[2] += 0.5 * (a0[0] + a1[0]) * h + noise[0];
-                if self.two {
-                    y[1] += 0.5 * (x[3] + yb[3]) * h;
-                    y[3] += 0.5 * (a0[1] + a1[1]) * h + noise[1];
+                    self.platen_noise(ev, x, dr, w);
+                }
+                for i in 0..n {
+                    let (xi, a0, a1, nz, yv) = (x[i], w.a0[i], w.a1[i], w.noise[i], w.yv[i]);
+                    let mut y = xi;
+                    y[0] += 0.5 * (xi[2] + yv[0]) * h;
+                    y[2] += 0.5 * (a0[0] + a1[0]) * h + nz[0];
+                    if two {
+                        y[1] += 0.5 * (xi[3] + yv[1]) * h;
+                        y[3] += 0.5 * (a0[1] + a1[1]) * h + nz[1];
+                    }
+                    out[i] = y;
                 }
             }
         }
-        Some(y)
     }
 }

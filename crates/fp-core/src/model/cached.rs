@@ -75,6 +75,14 @@ impl Model for CachedModel {
         self.inner.diffusion(x)
     }
 
+    fn accel_batch(&self, xs: &[[f64; 4]], out: &mut [[f64; 2]]) {
+        self.inner.accel_batch(xs, out)
+    }
+
+    fn diffusion_batch(&self, xs: &[[f64; 4]], out: &mut [VelDiffusion]) {
+        self.inner.diffusion_batch(xs, out)
+    }
+
     fn diffusion_varies_with_velocity(&self) -> bool {
         self.inner.diffusion_varies_with_velocity()
     }

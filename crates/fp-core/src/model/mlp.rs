@@ -33,10 +33,13 @@
 //!
 //! **Cost.** One evaluation is a few thousand multiply-adds, so the solver evaluates the
 //! fields once per velocity plane at build time ([`super::cached::CachedModel`]), not per
-//! step. The Monte Carlo evaluates them per path step: wide layers accumulate along the
-//! columns of `W^T` (vectorized across outputs), and `tanh` is the branch-free
-//! [`crate::special::tanh`] (within 2.5 `eps |tanh|` of the C library's), so a layer's
-//! activations vectorize too. Reference: P. Kidger et al., *Neural SDEs as infinite-dimensional GANs*, ICML
+//! step. The Monte Carlo evaluates them per path step, for a group of paths at a time
+//! ([`Model::accel_batch`], [`Mlp::forward_batch`]): each layer is a matrix product over
+//! tiles of 4 outputs x 8 paths whose accumulators stay in registers. One-state
+//! evaluations accumulate wide layers along the columns of `W^T` (vectorized across
+//! outputs). Both sum each output in the same order, so they agree bitwise. `tanh` is
+//! the branch-free [`crate::special::tanh`] (within 2.5 `eps |tanh|` of the C
+//! library's), so a layer's activations vectorize too. Reference: P. Kidger et al., *Neural SDEs as infinite-dimensional GANs*, ICML
 //! 2021 (the drift/diffusion-network parameterization), and the paper's §2.
 
 use std::path::Path;
@@ -146,6 +149,110 @@ impl Mlp {
             buf.swap(0, 1);
         }
         out.copy_from_slice(&buf[0][..self.n_out()]);
+    }
+}
+
+/// Paths per tile of [`Mlp::forward_batch`]: two AVX2 registers of each output.
+const TILE_P: usize = 8;
+/// Outputs per tile: 4 x 8 accumulators stay in registers.
+const TILE_O: usize = 4;
+
+thread_local! {
+    static BATCH: std::cell::RefCell<[Vec<f64>; 2]> = const { std::cell::RefCell::new([Vec::new(), Vec::new()]) };
+}
+
+impl Dense {
+    /// `dst[o * np + p] = b[o] + sum_i w[o][i] src[i * np + p]` for `np` paths (a multiple
+    /// of [`TILE_P`]), activations unit-major. Each sum runs `b + w_0 x_0 + w_1 x_1 + ...`
+    /// in that order, one rounding per multiply and per add, as in [`Mlp::forward`]: the
+    /// results are bitwise the same. A tile of 4 outputs x 8 paths keeps its
+    /// accumulators in registers, so the layer runs at the multiply-add throughput instead
+    /// of the store throughput of the one-path loop.
+    fn forward_batch(&self, src: &[f64], np: usize, dst: &mut [f64]) {
+        debug_assert_eq!(np % TILE_P, 0);
+        let n_in = self.n_in;
+        let mut o = 0;
+        while o < self.n_out {
+            let no = TILE_O.min(self.n_out - o);
+            for p in (0..np).step_by(TILE_P) {
+                let mut acc = [[0.0f64; TILE_P]; TILE_O];
+                for (r, a) in acc.iter_mut().enumerate().take(no) {
+                    *a = [self.b[o + r]; TILE_P];
+                }
+                if no == TILE_O {
+                    let rows: [&[f64]; TILE_O] =
+                        std::array::from_fn(|r| &self.w[(o + r) * n_in..(o + r + 1) * n_in]);
+                    for i in 0..n_in {
+                        let x: &[f64; TILE_P] =
+                            src[i * np + p..i * np + p + TILE_P].try_into().unwrap();
+                        for r in 0..TILE_O {
+                            let w = rows[r][i];
+                            for (a, &x) in acc[r].iter_mut().zip(x) {
+                                *a += w * x;
+                            }
+                        }
+                    }
+                } else {
+                    for (r, a) in acc.iter_mut().enumerate().take(no) {
+                        let row = &self.w[(o + r) * n_in..(o + r + 1) * n_in];
+                        for (i, &w) in row.iter().enumerate() {
+                            let x = &src[i * np + p..i * np + p + TILE_P];
+                            for (a, &x) in a.iter_mut().zip(x) {
+                                *a += w * x;
+                            }
+                        }
+                    }
+                }
+                for (r, a) in acc.iter().enumerate().take(no) {
+                    dst[(o + r) * np + p..(o + r) * np + p + TILE_P].copy_from_slice(a);
+                }
+            }
+            o += no;
+        }
+    }
+}
+
+impl Mlp {
+    /// [`forward`](Self::forward) for a batch: `z(p, i)` gives input `i` of path `p`
+    /// (`0..n`), and `out(p, outputs)` receives each path's outputs. Bitwise the same as
+    /// one `forward` per path (each sum in the same order, the same `tanh`); the layers
+    /// are matrix products over tiles of paths, with this thread's scratch buffers.
+    pub fn forward_batch(
+        &self,
+        n: usize,
+        z: impl Fn(usize, usize) -> f64,
+        mut out: impl FnMut(usize, &[f64]),
+    ) {
+        let np = n.div_ceil(TILE_P) * TILE_P;
+        let last = self.layers.len() - 1;
+        BATCH.with_borrow_mut(|[src, dst]| {
+            src.clear();
+            src.resize(self.n_in() * np, 0.0);
+            for i in 0..self.n_in() {
+                for p in 0..n {
+                    src[i * np + p] = z(p, i);
+                }
+            }
+            for (l, layer) in self.layers.iter().enumerate() {
+                dst.clear();
+                dst.resize(layer.n_out * np, 0.0);
+                layer.forward_batch(src, np, dst);
+                if l != last {
+                    for d in dst.iter_mut() {
+                        *d = crate::special::tanh(*d);
+                    }
+                }
+                std::mem::swap(src, dst);
+            }
+            let m = self.n_out();
+            let mut row = vec![0.0; m];
+            for p in 0..n {
+                for (o, r) in row.iter_mut().enumerate() {
+                    *r = src[o * np + p];
+                }
+                out(p, &row);
+            }
+        });
     }
 }
 
@@ -424,6 +531,42 @@ impl Model for NeuralSdeModel {
         let z = self.inputs(x);
         let mut n = [0.0; 3];
         self.diffusion.forward(&z, &mut n);
+        self.diffusion_from(n)
+    }
+
+    /// One network evaluation per layer for the whole batch ([`Mlp::forward_batch`]);
+    /// bitwise what `accel` gives per state.
+    fn accel_batch(&self, xs: &[[f64; 4]], out: &mut [[f64; 2]]) {
+        let z: Vec<[f64; 5]> = xs.iter().map(|x| self.inputs(*x)).collect();
+        self.drift.forward_batch(
+            xs.len(),
+            |p, i| z[p][i],
+            |p, n| {
+                let a = self.prior.accel(xs[p]);
+                let g = self.gate_z(&z[p]);
+                let c = [
+                    g * self.drift_scale[0] * n[0],
+                    g * self.drift_scale[1] * n[1],
+                ];
+                out[p] = [a[0] + c[0], a[1] + c[1]];
+            },
+        );
+    }
+
+    /// As [`accel_batch`](Model::accel_batch) for the diffusion network.
+    fn diffusion_batch(&self, xs: &[[f64; 4]], out: &mut [VelDiffusion]) {
+        let z: Vec<[f64; 5]> = xs.iter().map(|x| self.inputs(*x)).collect();
+        self.diffusion.forward_batch(
+            xs.len(),
+            |p, i| z[p][i],
+            |p, n| out[p] = self.diffusion_from([n[0], n[1], n[2]]),
+        );
+    }
+}
+
+impl NeuralSdeModel {
+    /// `D = 1/2 B B^T` from the diffusion network's outputs `n`.
+    fn diffusion_from(&self, n: [f64; 3]) -> VelDiffusion {
         let s = self.diffusion_scale;
         let [ch, ck] = self.diffusion_gain;
         let (l11, l21, l22) = (
@@ -486,6 +629,18 @@ mod tests {
             let mut out = [0.0; 3];
             net.forward(&z, &mut out);
             assert_eq!(out.map(f64::to_bits), [h[0], h[1], h[2]].map(f64::to_bits));
+        }
+        // The batched evaluation: bitwise one `forward` per path, for a batch that is not
+        // a whole number of tiles (13 paths; the 3-output layer is a partial tile).
+        let zs: Vec<Vec<f64>> = (0..13)
+            .map(|_| (0..5).map(|_| 4.0 * next()).collect())
+            .collect();
+        let mut got = vec![[0.0; 3]; 13];
+        net.forward_batch(13, |p, i| zs[p][i], |p, o| got[p].copy_from_slice(o));
+        for (z, g) in zs.iter().zip(&got) {
+            let mut want = [0.0; 3];
+            net.forward(z, &mut want);
+            assert_eq!(g.map(f64::to_bits), want.map(f64::to_bits));
         }
     }
 }

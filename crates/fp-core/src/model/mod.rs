@@ -85,6 +85,27 @@ pub trait Model: Sync + Send {
     /// Velocity diffusion block at `x`, in rad²/s³.
     fn diffusion(&self, x: [f64; 4]) -> VelDiffusion;
 
+    /// [`accel`](Self::accel) at each state of `xs`, into `out` (same length). The
+    /// Monte Carlo steps its paths in groups and asks for the drift of a whole group at
+    /// once: one dynamic call per group instead of one per path. The default calls
+    /// `accel` per state (statically: it is compiled for each implementor); a model whose
+    /// evaluation batches better overrides it (`mlp`: one matrix product per layer for
+    /// the group). An override must return bitwise what `accel` returns. `xs` and `out`
+    /// have the same length.
+    fn accel_batch(&self, xs: &[[f64; 4]], out: &mut [[f64; 2]]) {
+        for (o, x) in out.iter_mut().zip(xs) {
+            *o = self.accel(*x);
+        }
+    }
+
+    /// [`diffusion`](Self::diffusion) at each state of `xs`, into `out`; as
+    /// [`accel_batch`](Self::accel_batch).
+    fn diffusion_batch(&self, xs: &[[f64; 4]], out: &mut [VelDiffusion]) {
+        for (o, x) in out.iter_mut().zip(xs) {
+            *o = self.diffusion(*x);
+        }
+    }
+
     /// `false` when `D` depends on the angles only; then the default plane routine
     /// evaluates it once per plane and the `-dD/d omega` drift correction vanishes.
     fn diffusion_varies_with_velocity(&self) -> bool {
