@@ -1,6 +1,8 @@
 """Monte Carlo schemes on the swing example: cost per path step of weak2 against
 Euler–Maruyama at fixed steps, the over-swing probability each gives, and the wall time
-to a verdict whose step bias is below a third of its standard error (the step control).
+to a verdict whose step bias is below a third of its standard error (the step control),
+and the cost of a step with a Neural SDE (`model.kind = "mlp"`, the trainer's default
+networks) against the two-link model it corrects.
 
     python benches/mc_schemes.py [--paths 20000] [--threads 2]
 
@@ -9,7 +11,10 @@ threads.
 """
 
 import argparse
+import tempfile
 import time
+import tomllib
+from pathlib import Path
 
 import fpgait
 
@@ -51,6 +56,38 @@ def main():
             f"| {scheme} | dt/{sc['substeps']}{conv} | {mk['probability_outside']:.4f} | {mk['bias']:.4f} "
             f"| {mk['standard_error']:.4f} | {word} | {wall:.1f} |"
         )
+    mlp_cost(a)
+
+
+def mlp_cost(a) -> None:
+    """Path steps per second of weak2 at dt/10 on the swing with the two-link model and
+    with an `mlp` model of the trainer's default sizes (5-48-48-2 drift, 5-24-3
+    diffusion; untrained weights: the cost does not depend on their values) on the same
+    prior, same paths, threads and step."""
+    try:
+        import torch
+        from fpgait.identify.configs import lookup_problem
+        from fpgait.identify.neural_sde import NeuralSDE, TwoLinkPrior, export
+    except ImportError:
+        print("\nmlp row skipped: PyTorch is not installed (`pip install fpgait[identify]`)")
+        return
+    base = tomllib.loads(Path(BASE).read_text())
+    prior = lookup_problem(base["model"]).two_link_parameters()["model"]
+    torch.manual_seed(0)
+    net = NeuralSDE(TwoLinkPrior(prior), [-0.1, 0.7, 2.0, 0.0, 0.5], [0.2, 0.4, 2.0, 4.0, 0.3])
+    with tempfile.TemporaryDirectory() as tmp:
+        weights, _ = export(net, Path(tmp) / "net.safetensors", valve=base["model"]["knee"]["valve"])
+        cfg = {k: v for k, v in base.items() if k != "noise"}
+        cfg["grid"] = {k: v for k, v in base["grid"].items() if not k.startswith("frame")}
+        cfg["model"] = {"kind": "mlp", "file": str(weights)}
+        print("\n| model | paths | path steps/s | x two_link step cost |\n|---|---|---|---|")
+        rates = {}
+        for name, c in (("two_link", {**cfg, "model": base["model"], "noise": base["noise"]}), ("mlp", cfg)):
+            paths = a.paths if name == "two_link" else max(a.paths // 20, 100)
+            mc = fpgait.monte_carlo(c, paths=paths, seed=0, threads=a.threads, scheme="weak2", substeps=10)
+            rates[name] = mc.summary["timing"]["path_steps_per_s"]
+            ratio = rates["two_link"] / rates[name]
+            print(f"| {name} | {paths} | {rates[name]:.3e} | {ratio:.1f} |")
 
 
 if __name__ == "__main__":
