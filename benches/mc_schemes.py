@@ -83,7 +83,8 @@ def mlp_cost(a) -> None:
         print("\n| model | paths | path steps/s | x two_link step cost |\n|---|---|---|---|")
         rates = {}
         for name, c in (("two_link", {**cfg, "model": base["model"], "noise": base["noise"]}), ("mlp", cfg)):
-            paths = a.paths if name == "two_link" else max(a.paths // 20, 100)
+            # Paths go to the threads in blocks of 2048: two blocks keep both cores busy.
+            paths = a.paths if name == "two_link" else 4096
             mc = fpgait.monte_carlo(c, paths=paths, seed=0, threads=a.threads, scheme="weak2", substeps=10)
             rates[name] = mc.summary["timing"]["path_steps_per_s"]
             ratio = rates["two_link"] / rates[name]
