@@ -15,6 +15,7 @@ import fpgait
 import numpy as np
 import pytest
 import xarray as xr
+import zarr
 from fpgait.sweep import decide, set_key
 
 DATA = pathlib.Path(__file__).resolve().parents[1] / "data"
@@ -77,8 +78,11 @@ def test_killed_sweep_resumes_and_recomputes_only_missing_points(tmp_path):
     done = 0
     deadline = time.time() + 120
     while time.time() < deadline and proc.poll() is None:
+        # Only the status array, which the sweep rewrites after every point: opening the
+        # whole store while points are being written can fail for a while under load, long
+        # enough for the sweep to finish before it is seen at 3.
         try:
-            done = int((xr.open_zarr(part / "sweep.zarr", consolidated=False)["status"].values == 1).sum())
+            done = int((zarr.open_array(str(status), mode="r")[:] == 1).sum())
         except Exception:
             done = 0
         if done >= 3:
