@@ -291,26 +291,17 @@ pub(super) fn run_block(
     let two = grid.n[1] > 1;
     let substeps = how.substeps;
     let dt = problem.dt / substeps as f64;
-    let (wlo, whi) = (
-        [grid.lo[2], grid.lo[3]],
-        [grid.hi(Axis::OmegaH), grid.hi(Axis::OmegaK)],
-    );
-    let (alo, ahi) = (
-        [grid.lo[0], grid.lo[1]],
-        [grid.hi(Axis::ThetaH), grid.hi(Axis::ThetaK)],
-    );
-    let windowed = [!grid.periodic[0], two && !grid.periodic[1]];
     let bounds = Bounds {
         wrap: [
             grid.n[0] > 1 && grid.periodic[0],
             grid.n[1] > 1 && grid.periodic[1],
         ],
         walls: [grid.n[2] > 1, grid.n[3] > 1],
-        wlo,
-        whi,
-        windowed,
-        alo,
-        ahi,
+        wlo: [grid.lo[2], grid.lo[3]],
+        whi: [grid.hi(Axis::OmegaH), grid.hi(Axis::OmegaK)],
+        windowed: [!grid.periodic[0], two && !grid.periodic[1]],
+        alo: [grid.lo[0], grid.lo[1]],
+        ahi: [grid.hi(Axis::ThetaH), grid.hi(Axis::ThetaK)],
         two,
     };
     let noise = Noise::new(problem.telegraph.map(|(tau, _)| tau), dt, how.coarsen);

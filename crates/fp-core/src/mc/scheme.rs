@@ -217,6 +217,33 @@ fn cols(l: [f64; 3]) -> [[f64; 2]; 2] {
     [[l[0], l[1]], [0.0, l[2]]]
 }
 
+/// The Euler–Maruyama step with white noise for a group, `y = x + (v, a) h + sqrt(h) L n`,
+/// with path `i`'s factor `l(i)` (generic, so a constant factor is a register).
+#[inline(always)]
+fn em_white(
+    x: &[[f64; 4]],
+    a: &[[f64; 2]],
+    dr: &[Draws],
+    h: f64,
+    two: bool,
+    l: impl Fn(usize) -> [f64; 3],
+    out: &mut [[f64; 4]],
+) {
+    let sq = h.sqrt();
+    for (i, ((xi, a), d)) in x.iter().zip(a).zip(dr).enumerate() {
+        let ([l11, l21, l22], [n1, n2]) = (l(i), d.n);
+        let (f1, f2) = (sq * l11 * n1, sq * (l21 * n1 + l22 * n2));
+        let mut y = *xi;
+        y[0] += xi[2] * h;
+        y[2] += a[0] * h + f1;
+        if two {
+            y[1] += xi[3] * h;
+            y[3] += a[1] * h + f2;
+        }
+        out[i] = y;
+    }
+}
+
 /// One step of the chosen scheme, for a group of paths at once: every model evaluation
 /// of the step is one batched call for the whole group ([`Model::accel_batch`]), and
 /// each path's arithmetic is exactly that of the one-path map written out in the module
@@ -396,19 +423,15 @@ impl Step {
             (McScheme::EulerMaruyama, None) => {
                 // `x` is already wrapped: no wrapping on this hot path.
                 self.accel(ev, x, false, &mut w.at, &mut w.a0[..n], ok);
-                self.chol(ev, x, false, &mut w.at, &mut w.d[..n], &mut w.l0[..n]);
-                let sq = h.sqrt();
-                for i in 0..n {
-                    let (a, [l11, l21, l22], [n1, n2]) = (w.a0[i], w.l0[i], dr[i].n);
-                    let (f1, f2) = (sq * l11 * n1, sq * (l21 * n1 + l22 * n2));
-                    let mut y = x[i];
-                    y[0] += x[i][2] * h;
-                    y[2] += a[0] * h + f1;
-                    if two {
-                        y[1] += x[i][3] * h;
-                        y[3] += a[1] * h + f2;
+                let a = &w.a0[..n];
+                match self.factor {
+                    // A constant factor is read as it is, not copied per path.
+                    Some(f) => em_white(x, a, dr, h, two, |_| f, out),
+                    None => {
+                        self.chol(ev, x, false, &mut w.at, &mut w.d[..n], &mut w.l0[..n]);
+                        let l0 = &w.l0;
+                        em_white(x, a, dr, h, two, |i| l0[i], out)
                     }
-                    out[i] = y;
                 }
             }
             (McScheme::EulerMaruyama, Some((rho, ..))) => {

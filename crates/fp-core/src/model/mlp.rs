@@ -54,7 +54,10 @@ use crate::error::{FpError, Result};
 pub const FORMAT: &str = "fpgait-neural-sde";
 
 thread_local! {
-    static SCRATCH: std::cell::RefCell<[Vec<f64>; 2]> = const { std::cell::RefCell::new([Vec::new(), Vec::new()]) };
+    /// This thread's activations: two ping-pong layer buffers, then (batches only) the
+    /// path-major inputs and one path's outputs.
+    static SCRATCH: std::cell::RefCell<[Vec<f64>; 4]> =
+        const { std::cell::RefCell::new([Vec::new(), Vec::new(), Vec::new(), Vec::new()]) };
 }
 
 /// One dense layer, `y = W x + b`, `W` row-major `out x in`.
@@ -112,7 +115,10 @@ impl Mlp {
     /// Evaluate at `z` into `out` (length [`n_out`](Self::n_out)), with this thread's
     /// scratch buffers (no allocation once they have grown to the widest layer).
     pub fn forward(&self, z: &[f64], out: &mut [f64]) {
-        SCRATCH.with_borrow_mut(|buf| self.forward_with(z, out, buf));
+        SCRATCH.with_borrow_mut(|buf| {
+            let (layers, _) = buf.split_first_chunk_mut::<2>().expect("four buffers");
+            self.forward_with(z, out, layers)
+        });
     }
 
     /// [`forward`](Self::forward) with caller-owned scratch.
@@ -156,10 +162,6 @@ impl Mlp {
 const TILE_P: usize = 8;
 /// Outputs per tile: 4 x 8 accumulators stay in registers.
 const TILE_O: usize = 4;
-
-thread_local! {
-    static BATCH: std::cell::RefCell<[Vec<f64>; 2]> = const { std::cell::RefCell::new([Vec::new(), Vec::new()]) };
-}
 
 impl Dense {
     /// `dst[o * np + p] = b[o] + sum_i w[o][i] src[i * np + p]` for `np` paths (a multiple
@@ -213,24 +215,31 @@ impl Dense {
 }
 
 impl Mlp {
-    /// [`forward`](Self::forward) for a batch: `z(p, i)` gives input `i` of path `p`
-    /// (`0..n`), and `out(p, outputs)` receives each path's outputs. Bitwise the same as
-    /// one `forward` per path (each sum in the same order, the same `tanh`); the layers
-    /// are matrix products over tiles of paths, with this thread's scratch buffers.
+    /// [`forward`](Self::forward) for a batch of `n` paths: `z(p, inputs)` writes path
+    /// `p`'s inputs, and `out(p, outputs, inputs)` receives each path's outputs (with the
+    /// inputs it was given). Bitwise the same as one `forward` per path (each sum in the
+    /// same order, the same `tanh`); the layers are matrix products over tiles of paths,
+    /// in this thread's scratch buffers (no allocation once they have grown).
     pub fn forward_batch(
         &self,
         n: usize,
-        z: impl Fn(usize, usize) -> f64,
-        mut out: impl FnMut(usize, &[f64]),
+        mut z: impl FnMut(usize, &mut [f64]),
+        mut out: impl FnMut(usize, &[f64], &[f64]),
     ) {
         let np = n.div_ceil(TILE_P) * TILE_P;
+        let (k, m) = (self.n_in(), self.n_out());
         let last = self.layers.len() - 1;
-        BATCH.with_borrow_mut(|[src, dst]| {
+        SCRATCH.with_borrow_mut(|[src, dst, inp, row]| {
+            inp.clear();
+            inp.resize(k * n, 0.0);
+            for (p, r) in inp.chunks_exact_mut(k).enumerate() {
+                z(p, r);
+            }
             src.clear();
-            src.resize(self.n_in() * np, 0.0);
-            for i in 0..self.n_in() {
-                for p in 0..n {
-                    src[i * np + p] = z(p, i);
+            src.resize(k * np, 0.0);
+            for (p, r) in inp.chunks_exact(k).enumerate() {
+                for (i, &v) in r.iter().enumerate() {
+                    src[i * np + p] = v;
                 }
             }
             for (l, layer) in self.layers.iter().enumerate() {
@@ -244,13 +253,13 @@ impl Mlp {
                 }
                 std::mem::swap(src, dst);
             }
-            let m = self.n_out();
-            let mut row = vec![0.0; m];
-            for p in 0..n {
-                for (o, r) in row.iter_mut().enumerate() {
-                    *r = src[o * np + p];
+            row.clear();
+            row.resize(m, 0.0);
+            for (p, r) in inp.chunks_exact(k).enumerate() {
+                for (o, v) in row.iter_mut().enumerate() {
+                    *v = src[o * np + p];
                 }
-                out(p, &row);
+                out(p, row, r);
             }
         });
     }
@@ -537,13 +546,12 @@ impl Model for NeuralSdeModel {
     /// One network evaluation per layer for the whole batch ([`Mlp::forward_batch`]);
     /// bitwise what `accel` gives per state.
     fn accel_batch(&self, xs: &[[f64; 4]], out: &mut [[f64; 2]]) {
-        let z: Vec<[f64; 5]> = xs.iter().map(|x| self.inputs(*x)).collect();
         self.drift.forward_batch(
             xs.len(),
-            |p, i| z[p][i],
-            |p, n| {
+            |p, z| z.copy_from_slice(&self.inputs(xs[p])),
+            |p, n, z| {
                 let a = self.prior.accel(xs[p]);
-                let g = self.gate_z(&z[p]);
+                let g = self.gate_z(z.try_into().expect("five inputs"));
                 let c = [
                     g * self.drift_scale[0] * n[0],
                     g * self.drift_scale[1] * n[1],
@@ -555,11 +563,10 @@ impl Model for NeuralSdeModel {
 
     /// As [`accel_batch`](Model::accel_batch) for the diffusion network.
     fn diffusion_batch(&self, xs: &[[f64; 4]], out: &mut [VelDiffusion]) {
-        let z: Vec<[f64; 5]> = xs.iter().map(|x| self.inputs(*x)).collect();
         self.diffusion.forward_batch(
             xs.len(),
-            |p, i| z[p][i],
-            |p, n| out[p] = self.diffusion_from([n[0], n[1], n[2]]),
+            |p, z| z.copy_from_slice(&self.inputs(xs[p])),
+            |p, n, _| out[p] = self.diffusion_from([n[0], n[1], n[2]]),
         );
     }
 }
@@ -636,7 +643,14 @@ mod tests {
             .map(|_| (0..5).map(|_| 4.0 * next()).collect())
             .collect();
         let mut got = vec![[0.0; 3]; 13];
-        net.forward_batch(13, |p, i| zs[p][i], |p, o| got[p].copy_from_slice(o));
+        net.forward_batch(
+            13,
+            |p, z| z.copy_from_slice(&zs[p]),
+            |p, o, z| {
+                assert_eq!(z, &zs[p][..]);
+                got[p].copy_from_slice(o)
+            },
+        );
         for (z, g) in zs.iter().zip(&got) {
             let mut want = [0.0; 3];
             net.forward(z, &mut want);
