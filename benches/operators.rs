@@ -146,6 +146,11 @@ fn bench_full_step(c: &mut Criterion) {
                     BenchmarkId::new(format!("lie_{name}"), format!("{t}t")),
                     |b| b.iter(|| pl.install(|| s.step().unwrap())),
                 );
+                s.keep_factorizations(false);
+                group.bench_function(
+                    BenchmarkId::new(format!("lie_{name}_recomputed"), format!("{t}t")),
+                    |b| b.iter(|| pl.install(|| s.step().unwrap())),
+                );
             }
         }
         group.finish();
@@ -185,10 +190,12 @@ fn time_step(
     g: Grid,
     mean: [f64; 4],
     dt: f64,
+    keep_factorizations: bool,
 ) -> f64 {
     let pl = pool(threads);
     let p0 = gaussian_density(&g, mean, [0.3, 0.3, 0.6, 0.6]);
     let mut s = Solver::new(g, model, SchemeParams::default(), dt, p0);
+    s.keep_factorizations(keep_factorizations);
     pl.install(|| s.step().unwrap());
     let reps = if n >= 64 { 5 } else { 10 };
     let mut best = f64::INFINITY;
@@ -249,7 +256,9 @@ fn report(_c: &mut Criterion) {
     md.push_str(&format!(
         "# fpgait benchmark report\n\nMachine: {} threads available; STREAM triad {:.1} GB/s ({} threads, {}^4 f64 arrays).\n\
          Floor of a Lie step: two passes over the density, 32 bytes per cell at the triad bandwidth.\n\n\
-         | grid | model | threads | Rust s/step | cell updates/s | effective GB/s | floor s/step | x floor | NumPy s/step | NumPy / Rust |\n|---|---|---|---|---|---|---|---|---|---|\n",
+         Rust s/step keeps the Chang–Cooper factorizations between steps (the solver's default where they fit); \
+         the next column recomputes them every step.\n\n\
+         | grid | model | threads | Rust s/step | recomputed s/step | cell updates/s | effective GB/s | floor s/step | x floor | NumPy s/step | NumPy / Rust |\n|---|---|---|---|---|---|---|---|---|---|---|\n",
         tmax, gbs, tmax, big
     ));
     for (i, &n) in ns.iter().enumerate() {
@@ -270,7 +279,8 @@ fn report(_c: &mut Criterion) {
             ),
         ] {
             for t in thread_counts() {
-                let s = time_step(n, t, model.clone(), g.clone(), mean, dt);
+                let s = time_step(n, t, model.clone(), g.clone(), mean, dt, true);
+                let fresh = time_step(n, t, model.clone(), g.clone(), mean, dt, false);
                 let cells = (n as f64).powi(4);
                 let floor = 32.0 * cells / (gbs * 1e9);
                 let (nps, ratio) = match (&np, name) {
@@ -280,7 +290,7 @@ fn report(_c: &mut Criterion) {
                     _ => ("".into(), "".into()),
                 };
                 md.push_str(&format!(
-                    "| {n}^4 | {name} | {t} | {s:.4} | {:.3e} | {:.1} | {floor:.4} | {:.1} | {nps} | {ratio} |\n",
+                    "| {n}^4 | {name} | {t} | {s:.4} | {fresh:.4} | {:.3e} | {:.1} | {floor:.4} | {:.1} | {nps} | {ratio} |\n",
                     cells / s,
                     32.0 * cells / s / 1e9,
                     s / floor

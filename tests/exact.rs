@@ -162,6 +162,75 @@ fn results_are_bitwise_identical_on_1_and_2_threads() {
     }
 }
 
+/// Kept Chang–Cooper factorizations ([`Solver::keep_factorizations`]) give bitwise the
+/// steps of recomputed ones: Lie and Strang, a constant `D` (one reciprocal per line) and
+/// a velocity-dependent correlated `D` (a division per face), on 1 and 2 threads, over
+/// steps that reuse the factorizations.
+#[test]
+fn kept_factorizations_give_bitwise_the_same_steps() {
+    struct Varying(fp_core::model::linear::LinearModel);
+    impl fp_core::model::Model for Varying {
+        fn name(&self) -> &str {
+            "varying"
+        }
+        fn accel(&self, x: [f64; 4]) -> [f64; 2] {
+            self.0.accel(x)
+        }
+        fn diffusion(&self, x: [f64; 4]) -> fp_core::model::VelDiffusion {
+            let (a, b) = (x[2].tanh(), x[3].tanh());
+            fp_core::model::VelDiffusion {
+                d33: 0.3 + 0.2 * a * a,
+                d34: 0.05 * a * b,
+                d44: 0.25 + 0.1 * b * b,
+            }
+        }
+        fn diffusion_varies_with_velocity(&self) -> bool {
+            true
+        }
+    }
+    use fp_core::model::Model;
+    let case = case_4d();
+    let grid = Grid::two_dof([10, 9, 12, 11], [-5.0, 5.0], [-4.0, 6.0]).unwrap();
+    let models: [(&str, Arc<dyn Model>); 2] = [
+        ("linear", Arc::new(case.model.clone())),
+        ("varying", Arc::new(Varying(case.model.clone()))),
+    ];
+    for (name, model) in models {
+        for splitting in [Splitting::Lie, Splitting::Strang] {
+            let run_on = |threads: usize, keep: bool| -> Vec<f64> {
+                let pool = rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads)
+                    .build()
+                    .unwrap();
+                pool.install(|| {
+                    let p0 = gaussian_density(&grid, case.mean, case.std);
+                    let params = SchemeParams {
+                        splitting,
+                        ..Default::default()
+                    };
+                    let mut s = Solver::new(grid.clone(), model.clone(), params, 0.02, p0);
+                    s.keep_factorizations(keep);
+                    for _ in 0..6 {
+                        s.step().unwrap();
+                    }
+                    s.density()
+                })
+            };
+            let fresh = run_on(1, false);
+            for threads in [1, 2] {
+                let kept = run_on(threads, true);
+                assert!(
+                    fresh
+                        .iter()
+                        .zip(&kept)
+                        .all(|(x, y)| x.to_bits() == y.to_bits()),
+                    "{name} {splitting:?}, {threads} threads: kept factorizations differ"
+                );
+            }
+        }
+    }
+}
+
 #[test]
 fn advection_and_chang_cooper_conserve_mass_in_the_full_solver() {
     let case = case_4d();

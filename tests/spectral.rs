@@ -214,6 +214,28 @@ fn propagator_stationary_measure_agrees_with_lu() {
     assert!(l1 < 0.02, "L1 {l1}");
 }
 
+/// The propagator keeps its Chang–Cooper factorizations between applications: an
+/// application that reuses them is bitwise that of a fresh propagator.
+#[test]
+fn propagator_reuses_its_factorizations_bitwise() {
+    let p = two_link(6, 0.1);
+    let kept = Propagator::new(&p, 0.01);
+    let n = p.grid.cells();
+    let x: Vec<f64> = (0..n)
+        .map(|i| 1.0 + ((i * 7919) % 101) as f64 / 50.0)
+        .collect();
+    let (mut y, mut buf) = (vec![0.0; n], Vec::new());
+    for _ in 0..3 {
+        kept.step(&x, &mut y, &mut buf);
+    }
+    let mut fresh = vec![0.0; n];
+    Propagator::new(&p, 0.01).step(&x, &mut fresh, &mut buf);
+    assert!(y
+        .iter()
+        .zip(&fresh)
+        .all(|(a, b)| a.to_bits() == b.to_bits()));
+}
+
 fn two_link(n: usize, t_end: f64) -> fp_core::problem::Problem {
     two_link_config(n, t_end)
         .build(std::path::Path::new("."))

@@ -103,6 +103,14 @@ pub fn run(path: &Path, threads: Option<usize>) -> miette::Result<()> {
         "memory   {} needed on {threads} threads ({avail} available)",
         human_bytes(pf.memory_bytes)
     );
+    if pf.factor_bytes > 0 {
+        println!(
+            "         and {} more to keep the Chang–Cooper factorizations between steps, \
+             used when that fits in a quarter of the available memory (same results, \
+             faster steps)",
+            human_bytes(pf.factor_bytes)
+        );
+    }
     println!(
         "time     dt = {} s, {} steps to t = {} s, a frame every {} steps, {:?} splitting, scheme {:?}",
         p.dt,

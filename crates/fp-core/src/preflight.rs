@@ -13,6 +13,10 @@ use crate::scheme::angle_substeps;
 pub struct Preflight {
     pub cells: usize,
     pub memory_bytes: u64,
+    /// Memory of the Chang–Cooper factorizations the solver keeps between steps when it
+    /// fits in a quarter of the available memory (the paper scheme on a fixed grid; zero
+    /// otherwise); not part of `memory_bytes`, which is what the solve needs.
+    pub factor_bytes: u64,
     /// Largest advection sub-step Courant number.
     pub max_courant: f64,
     /// Most advection sub-steps on any line.
@@ -130,6 +134,13 @@ pub fn preflight(problem: &Problem, threads: usize) -> Preflight {
     Preflight {
         cells: g.cells(),
         memory_bytes: g.memory_bytes(threads),
+        factor_bytes: if problem.scheme.scheme == crate::scheme::Scheme::Paper
+            && problem.frame.is_none()
+        {
+            crate::scheme::VelocityFactors::bytes(g)
+        } else {
+            0
+        },
         max_courant: c,
         max_advection_substeps: ns,
         max_abs_d34: d34,

@@ -85,8 +85,13 @@ pub struct ChangCooperWork {
     /// `lambda A`, `lambda B` at every face, `(n + 1) * nb` each (wall faces zero).
     wa: Vec<f64>,
     wb: Vec<f64>,
-    /// `g_j = -c'_j` of the forward sweep, `n * nb`.
-    g: Vec<f64>,
+    /// The factorization of an uncached call (`[inv | g]`, see [`chang_cooper_factor`]).
+    lu: Vec<f64>,
+}
+
+/// Length of the stored factorization of an `(n x nb)` block ([`chang_cooper_factor`]).
+pub const fn factor_len(n: usize, nb: usize) -> usize {
+    3 * n * nb
 }
 
 /// `lambda (A, B)` at the faces `b.len()` of one block (see [`chang_cooper_weights`]):
@@ -125,15 +130,9 @@ fn face_weights(
 /// axis (zero-flux walls at both ends). `b` and `d` hold the effective drift and the
 /// diffusion at the `n + 1` faces of each lane (`b[f * nb + l]`); wall faces are ignored.
 ///
-/// The face weights of the whole block are computed first, in one flat loop over the
-/// interior faces (one division each; none for the Péclet number when `D` is the same at
-/// every face, as for additive noise), then the Thomas sweep runs over them. With
-/// `a_f = lambda A_f`, `b_f = lambda B_f`, `lambda = dt/dw`, row `j` reads
-/// `-a_j p_{j-1} + (1 + a_{j+1} + b_j) p_j - b_{j+1} p_{j+1}` and the sweep is
-/// `m_j = 1 + a_{j+1} + b_j - a_j g_{j-1}`, `g_j = b_{j+1} / m_j`,
-/// `y_j = (rhs_j + a_j y_{j-1}) / m_j`, then `x_j = y_j + g_j x_{j+1}`: the Thomas
-/// algorithm of [`thomas`](super::thomas) specialised to this M-matrix (`m_j >= 1`,
-/// `g_j >= 0`), vectorized over the lanes.
+/// [`chang_cooper_factor`] then [`chang_cooper_solve`], with the factorization in
+/// `work`; a caller whose coefficients and `dt` do not change between steps can keep the
+/// factorization and call [`chang_cooper_solve`] alone, with bitwise the same result.
 ///
 /// # Panics
 /// If the slices do not match `n`, `nb`.
@@ -150,16 +149,55 @@ pub fn chang_cooper_implicit(
     work: &mut ChangCooperWork,
 ) {
     assert_eq!(p.len(), n * nb, "chang_cooper: block length");
-    assert!(b.len() >= (n + 1) * nb && d.len() >= (n + 1) * nb);
     if n < 2 || dt == 0.0 {
         return;
     }
+    let mut lu = std::mem::take(&mut work.lu);
+    lu.resize(factor_len(n, nb), 0.0);
+    chang_cooper_factor(n, nb, b, d, dw, dt, work, &mut lu);
+    chang_cooper_solve(p, n, nb, &lu);
+    work.lu = lu;
+}
+
+/// The factorization of the implicit Chang–Cooper matrix of an `(n x nb)` block (see
+/// [`chang_cooper_implicit`] for `b`, `d`), into `out` ([`factor_len`] values:
+/// `[a | inv | g]`, each `n * nb`, lane-fastest).
+///
+/// The face weights of the whole block are computed first, in one flat loop over the
+/// interior faces (one division each; none for the Péclet number when `D` is the same at
+/// every face, as for additive noise). With `a_f = lambda A_f`, `b_f = lambda B_f`,
+/// `lambda = dt/dw`, row `j` reads `-a_j p_{j-1} + (1 + a_{j+1} + b_j) p_j - b_{j+1}
+/// p_{j+1}`; the pivots are `m_j = 1 + a_{j+1} + b_j - a_j g_{j-1}` and
+/// `g_j = b_{j+1} / m_j`, stored with `inv_j = 1 / m_j` and the lower weights `a_j`: the
+/// Thomas algorithm of [`thomas`](super::thomas) specialised to this M-matrix
+/// (`m_j >= 1`, `g_j >= 0`), vectorized over the lanes.
+///
+/// # Panics
+/// If the slices do not match `n`, `nb`, or `n < 2`.
+#[allow(clippy::too_many_arguments)]
+#[track_caller]
+pub fn chang_cooper_factor(
+    n: usize,
+    nb: usize,
+    b: &[f64],
+    d: &[f64],
+    dw: f64,
+    dt: f64,
+    work: &mut ChangCooperWork,
+    out: &mut [f64],
+) {
+    assert!(n >= 2, "chang_cooper: at least two cells");
+    assert!(b.len() >= (n + 1) * nb && d.len() >= (n + 1) * nb);
+    assert_eq!(
+        out.len(),
+        factor_len(n, nb),
+        "chang_cooper: factorization length"
+    );
     let lam = dt / dw;
     let nf = (n + 1) * nb;
-    let ChangCooperWork { wa, wb, g } = work;
+    let ChangCooperWork { wa, wb, .. } = work;
     wa.resize(nf, 0.0);
     wb.resize(nf, 0.0);
-    g.resize(n * nb, 0.0);
     // Interior faces 1..n; the wall faces carry no flux.
     let interior = nb..n * nb;
     let d0 = d[nb];
@@ -178,36 +216,66 @@ pub fn chang_cooper_implicit(
     wb[..nb].fill(0.0);
     wa[n * nb..nf].fill(0.0);
     wb[n * nb..nf].fill(0.0);
-    // Forward sweep, row 0 (lower face is the wall: a_0 = b_0 = 0).
-    for (((gc, pc), &ah), &bh) in g[..nb]
+    let (lower, rest) = out.split_at_mut(n * nb);
+    let (inv, g) = rest.split_at_mut(n * nb);
+    lower.copy_from_slice(&wa[..n * nb]);
+    // Row 0 (lower face is the wall: a_0 = b_0 = 0).
+    for (((gc, ic), &ah), &bh) in g[..nb]
         .iter_mut()
-        .zip(p[..nb].iter_mut())
+        .zip(inv[..nb].iter_mut())
         .zip(&wa[nb..2 * nb])
         .zip(&wb[nb..2 * nb])
     {
-        let inv = 1.0 / (1.0 + ah);
-        *gc = bh * inv;
-        *pc *= inv;
+        let r = 1.0 / (1.0 + ah);
+        *gc = bh * r;
+        *ic = r;
     }
     for j in 1..n {
         let (gp, gc) = g[(j - 1) * nb..(j + 1) * nb].split_at_mut(nb);
-        let (pp, pc) = p[(j - 1) * nb..(j + 1) * nb].split_at_mut(nb);
+        let ic = &mut inv[j * nb..(j + 1) * nb];
         let (a_lo, a_hi) = wa[j * nb..(j + 2) * nb].split_at(nb);
         let (b_lo, b_hi) = wb[j * nb..(j + 2) * nb].split_at(nb);
-        for (((((((gc, pc), &gp), &pp), &al), &ah), &bl), &bh) in gc
+        for ((((((gc, ic), &gp), &al), &ah), &bl), &bh) in gc
             .iter_mut()
-            .zip(pc.iter_mut())
+            .zip(ic.iter_mut())
             .zip(gp.iter())
-            .zip(pp.iter())
             .zip(a_lo)
             .zip(a_hi)
             .zip(b_lo)
             .zip(b_hi)
         {
             let m = 1.0 + ah + bl - al * gp;
-            let inv = 1.0 / m;
-            *gc = bh * inv;
-            *pc = (*pc + al * pp) * inv;
+            let r = 1.0 / m;
+            *gc = bh * r;
+            *ic = r;
+        }
+    }
+}
+
+/// Solve the implicit Chang–Cooper system of an `(n x nb)` block in place with the
+/// factorization `lu` of [`chang_cooper_factor`]: `y_j = (p_j + a_j y_{j-1}) inv_j`, then
+/// `x_j = y_j + g_j x_{j+1}`. Three multiply-adds per cell, no division.
+///
+/// # Panics
+/// If the slices do not match `n`, `nb`.
+#[track_caller]
+pub fn chang_cooper_solve(p: &mut [f64], n: usize, nb: usize, lu: &[f64]) {
+    assert_eq!(p.len(), n * nb, "chang_cooper: block length");
+    assert_eq!(
+        lu.len(),
+        factor_len(n, nb),
+        "chang_cooper: factorization length"
+    );
+    let (lower, rest) = lu.split_at(n * nb);
+    let (inv, g) = rest.split_at(n * nb);
+    for (pc, &r) in p[..nb].iter_mut().zip(&inv[..nb]) {
+        *pc *= r;
+    }
+    for j in 1..n {
+        let (pp, pc) = p[(j - 1) * nb..(j + 1) * nb].split_at_mut(nb);
+        let (al, r) = (&lower[j * nb..(j + 1) * nb], &inv[j * nb..(j + 1) * nb]);
+        for (((pc, &pp), &al), &r) in pc.iter_mut().zip(pp.iter()).zip(al).zip(r) {
+            *pc = (*pc + al * pp) * r;
         }
     }
     for j in (0..n - 1).rev() {

@@ -19,7 +19,7 @@ use crate::operator::lattice_diffusion::{lattice_diffusion, split_lattice, Latti
 use crate::operator::remap::remap_lanes;
 
 use super::angle::AngleWork;
-use super::{transpose, CrossScheme, PlaneScratch, PlaneStats, Stages};
+use super::{transpose, CrossScheme, PlaneLu, PlaneScratch, PlaneStats, Stages};
 
 /// The `high_order` stages, with the cross-term discretization.
 pub(crate) struct HighOrder {
@@ -51,6 +51,7 @@ impl Stages for HighOrder {
         dt_dd: f64,
         dt_cross: f64,
         symmetric: bool,
+        _lu: Option<PlaneLu>,
         wk: &mut PlaneScratch,
     ) -> PlaneStats {
         let (nwh, nwk) = (grid.n[2], grid.n[3]);

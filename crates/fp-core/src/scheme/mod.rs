@@ -40,6 +40,7 @@ mod velocity;
 
 pub use angle::{angle_pass, angle_substeps, AngleOrder};
 pub use velocity::velocity_pass;
+pub(crate) use velocity::{velocity_pass_with, VelocityFactors};
 
 use crate::grid::Grid;
 use crate::layout::Blocking;
@@ -242,7 +243,9 @@ pub(crate) trait Stages: Sync {
 
     /// Stages 3–5 on one velocity plane (`nwh x nwk`, C order): drift–diffusion along
     /// `omega_h` then `omega_k` for `dt_dd`, the cross term for `dt_cross`, and with
-    /// `symmetric` the drift–diffusion stages again in reverse order.
+    /// `symmetric` the drift–diffusion stages again in reverse order. `lu`: this plane's
+    /// kept factorizations, for a scheme whose drift–diffusion is a fixed linear solve
+    /// (the paper's; others are given `None`).
     #[allow(clippy::too_many_arguments)]
     fn velocity_plane(
         &self,
@@ -252,8 +255,19 @@ pub(crate) trait Stages: Sync {
         dt_dd: f64,
         dt_cross: f64,
         symmetric: bool,
+        lu: Option<PlaneLu>,
         wk: &mut PlaneScratch,
     ) -> PlaneStats;
+}
+
+/// One velocity plane's Chang–Cooper factorizations along `omega_h` and `omega_k`
+/// ([`chang_cooper_factor`](crate::operator::chang_cooper::chang_cooper_factor)), kept by
+/// [`VelocityFactors`]; `ready` when they hold the factorizations of this plane's
+/// coefficients and step, else they are computed into it first.
+pub(crate) struct PlaneLu<'a> {
+    pub h: &'a mut [f64],
+    pub k: &'a mut [f64],
+    pub ready: bool,
 }
 
 /// Per-thread scratch of the velocity stages (both schemes).
@@ -296,16 +310,32 @@ pub fn split_step(
     scale: f64,
     params: &SchemeParams,
 ) -> (AnglePassInfo, VelocityPassInfo) {
+    split_step_with(grid, blk, model, p, dt, scale, params, None)
+}
+
+/// [`split_step`], with the velocity pass's factorizations kept in `factors` when given
+/// (bitwise the same result).
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn split_step_with(
+    grid: &Grid,
+    blk: &Blocking,
+    model: &dyn Model,
+    p: &mut [f64],
+    dt: f64,
+    scale: f64,
+    params: &SchemeParams,
+    factors: Option<&mut VelocityFactors>,
+) -> (AnglePassInfo, VelocityPassInfo) {
     match params.splitting {
         Splitting::Lie => {
             let a = angle_pass(grid, blk, p, dt, AngleOrder::Forward, scale, params);
-            let v = velocity_pass(grid, blk, model, p, dt, dt, false, params);
+            let v = velocity_pass_with(grid, blk, model, p, dt, dt, false, params, factors);
             (a, v)
         }
         Splitting::Strang => {
             let h = 0.5 * dt;
             let mut a = angle_pass(grid, blk, p, h, AngleOrder::Forward, scale, params);
-            let mut v = velocity_pass(grid, blk, model, p, h, dt, true, params);
+            let mut v = velocity_pass_with(grid, blk, model, p, h, dt, true, params, factors);
             let a2 = angle_pass(grid, blk, p, h, AngleOrder::Reverse, 1.0, params);
             a.mass_out += a2.mass_out - a2.mass_in;
             a.max_courant = a.max_courant.max(a2.max_courant);

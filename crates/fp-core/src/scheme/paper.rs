@@ -9,12 +9,14 @@ use crate::grid::Grid;
 use crate::layout::sum_fixed;
 use crate::model::PlaneCoeffs;
 use crate::operator::advection::{advect_lanes, n_substeps};
-use crate::operator::chang_cooper::{chang_cooper_implicit, ChangCooperWork};
+use crate::operator::chang_cooper::{
+    chang_cooper_factor, chang_cooper_implicit, chang_cooper_solve, ChangCooperWork,
+};
 use crate::operator::cross_diffusion::cross_diffusion_explicit;
 use crate::operator::limiter::Limiter;
 
 use super::angle::AngleWork;
-use super::{transpose, PlaneScratch, PlaneStats, Stages};
+use super::{transpose, PlaneLu, PlaneScratch, PlaneStats, Stages};
 
 /// The paper's stages, with the angle advection's Courant limit and limiter.
 pub(crate) struct Paper {
@@ -56,16 +58,19 @@ impl Stages for Paper {
         dt_dd: f64,
         dt_cross: f64,
         symmetric: bool,
+        mut lu: Option<PlaneLu>,
         wk: &mut PlaneScratch,
     ) -> PlaneStats {
         let (nwh, nwk) = (grid.n[2], grid.n[3]);
         let (dwh, dwk) = (grid.d[2], grid.d[3]);
-        drift_diffusion(grid, coeffs, plane, dt_dd, false, &mut wk.cc, &mut wk.trans);
+        let (cc, tr) = (&mut wk.cc, &mut wk.trans);
+        drift_diffusion(grid, coeffs, plane, dt_dd, false, lu.as_mut(), cc, tr);
         let m_dd = sum_fixed(plane);
         let nx =
             cross_diffusion_explicit(plane, nwh, nwk, &coeffs.d34, dwh, dwk, dt_cross, &mut wk.q);
         if symmetric {
-            drift_diffusion(grid, coeffs, plane, dt_dd, true, &mut wk.cc, &mut wk.trans);
+            let (cc, tr) = (&mut wk.cc, &mut wk.trans);
+            drift_diffusion(grid, coeffs, plane, dt_dd, true, lu.as_mut(), cc, tr);
         }
         PlaneStats {
             mass_after_drift_diffusion: m_dd,
@@ -76,35 +81,76 @@ impl Stages for Paper {
     }
 }
 
-/// Stages 3 and 4 on one velocity plane (4 then 3 when `reverse`).
+/// Stages 3 and 4 on one velocity plane (4 then 3 when `reverse`). With `lu`, the
+/// factorizations are taken from it (computed into it first unless it is `ready`, which
+/// it is afterwards).
+#[allow(clippy::too_many_arguments)]
 fn drift_diffusion(
     grid: &Grid,
     coeffs: &PlaneCoeffs,
     plane: &mut [f64],
     dt: f64,
     reverse: bool,
+    lu: Option<&mut PlaneLu>,
     cc: &mut ChangCooperWork,
     tr: &mut Vec<f64>,
 ) {
     let (nwh, nwk) = (grid.n[2], grid.n[3]);
-    let do_h = |plane: &mut [f64], cc: &mut ChangCooperWork| {
+    let ready = lu.as_ref().is_some_and(|l| l.ready);
+    let do_h = |plane: &mut [f64], cc: &mut ChangCooperWork, f: Option<&mut [f64]>| {
         if nwh > 1 {
-            chang_cooper_implicit(plane, nwh, nwk, &coeffs.bh, &coeffs.dh, grid.d[2], dt, cc);
+            let (b, d) = (&coeffs.bh[..], &coeffs.dh[..]);
+            line(plane, nwh, nwk, b, d, grid.d[2], dt, ready, f, cc);
         }
     };
-    let do_k = |plane: &mut [f64], cc: &mut ChangCooperWork, tr: &mut Vec<f64>| {
+    let do_k = |plane: &mut [f64], cc: &mut ChangCooperWork, tr: &mut Vec<f64>, f| {
         if nwk > 1 {
             tr.resize(nwh * nwk, 0.0);
             transpose(plane, tr, nwh, nwk);
-            chang_cooper_implicit(tr, nwk, nwh, &coeffs.bk, &coeffs.dk, grid.d[3], dt, cc);
+            let (b, d) = (&coeffs.bk[..], &coeffs.dk[..]);
+            line(tr, nwk, nwh, b, d, grid.d[3], dt, ready, f, cc);
             transpose(tr, plane, nwk, nwh);
         }
     };
+    let (fh, fk) = match lu {
+        Some(l) => {
+            l.ready = true;
+            (Some(&mut *l.h), Some(&mut *l.k))
+        }
+        None => (None, None),
+    };
     if reverse {
-        do_k(plane, cc, tr);
-        do_h(plane, cc);
+        do_k(plane, cc, tr, fk);
+        do_h(plane, cc, fh);
     } else {
-        do_h(plane, cc);
-        do_k(plane, cc, tr);
+        do_h(plane, cc, fh);
+        do_k(plane, cc, tr, fk);
+    }
+}
+
+/// One Chang–Cooper stage on the `n x nb` block `p`: with a kept factorization `f`,
+/// factor into it unless `ready`, then solve with it; without, the one-off
+/// [`chang_cooper_implicit`] (bitwise the same).
+#[allow(clippy::too_many_arguments)]
+fn line(
+    p: &mut [f64],
+    n: usize,
+    nb: usize,
+    b: &[f64],
+    d: &[f64],
+    dw: f64,
+    dt: f64,
+    ready: bool,
+    f: Option<&mut [f64]>,
+    cc: &mut ChangCooperWork,
+) {
+    match f {
+        Some(f) => {
+            if !ready {
+                chang_cooper_factor(n, nb, b, d, dw, dt, cc, f);
+            }
+            chang_cooper_solve(p, n, nb, f);
+        }
+        None => chang_cooper_implicit(p, n, nb, b, d, dw, dt, cc),
     }
 }

@@ -9,7 +9,9 @@ use crate::grid::Grid;
 use crate::layout::{copy_angle_block, sum_fixed, sum_fixed_by, sum_min_fixed, Blocking, SyncPtr};
 use crate::model::{Model, PlaneCoeffs};
 
-use super::{PlaneScratch, SchemeParams, VelocityPassInfo};
+use crate::operator::chang_cooper::factor_len;
+
+use super::{PlaneLu, PlaneScratch, SchemeParams, VelocityPassInfo};
 
 /// What one angle block's planes add to the pass statistics.
 #[derive(Clone, Copy)]
@@ -40,6 +42,34 @@ thread_local! {
     static PLANE_WORK: std::cell::RefCell<PlaneWork> = std::cell::RefCell::new(PlaneWork::default());
 }
 
+/// The Chang–Cooper factorizations of every velocity plane, kept between velocity passes
+/// whose coefficients and drift–diffusion step do not change (a fixed grid and model):
+/// each later pass solves with them (three multiply-adds per cell and axis) instead of
+/// recomputing the face weights and pivots (an `expm1` and two divisions), bitwise the
+/// same. 48 bytes per cell.
+pub(crate) struct VelocityFactors {
+    /// The drift–diffusion step the factorizations are for (`None`: not computed yet).
+    dt: Option<f64>,
+    /// One buffer per angle block: its planes in order, each `[omega_h | omega_k]`.
+    blocks: Vec<Vec<f64>>,
+}
+
+impl VelocityFactors {
+    /// Bytes the factorizations take on `grid`.
+    pub fn bytes(grid: &Grid) -> u64 {
+        let [_, _, nwh, nwk] = grid.n;
+        (8 * 2 * factor_len(nwh, nwk) * grid.n[0] * grid.n[1]) as u64
+    }
+
+    /// Empty: computed by the first pass that uses them.
+    pub fn new() -> Self {
+        VelocityFactors {
+            dt: None,
+            blocks: Vec::new(),
+        }
+    }
+}
+
 /// Stages 3–5 on the whole (blocked) density: Chang–Cooper along `omega_h` then
 /// `omega_k` for `dt_dd`, cross diffusion for `dt_cross`; with `symmetric`, the
 /// Chang–Cooper stages are repeated in reverse order after the cross stage (Strang).
@@ -58,6 +88,25 @@ pub fn velocity_pass(
     symmetric: bool,
     params: &SchemeParams,
 ) -> VelocityPassInfo {
+    velocity_pass_with(
+        grid, blk, model, p, dt_dd, dt_cross, symmetric, params, None,
+    )
+}
+
+/// [`velocity_pass`], with the Chang–Cooper factorizations kept in `factors` (computed by
+/// this pass when they are for another step), for the paper's scheme; bitwise the same.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn velocity_pass_with(
+    grid: &Grid,
+    blk: &Blocking,
+    model: &dyn Model,
+    p: &mut [f64],
+    dt_dd: f64,
+    dt_cross: f64,
+    symmetric: bool,
+    params: &SchemeParams,
+    factors: Option<&mut VelocityFactors>,
+) -> VelocityPassInfo {
     assert_eq!(p.len(), grid.cells(), "velocity_pass: density length");
     let stages = params.stages();
     let stages = &*stages;
@@ -66,75 +115,99 @@ pub fn velocity_pass(
     let dv = grid.dv();
     let nbk = blk.n_blocks(1);
     let ptr = SyncPtr(p.as_mut_ptr());
-    let results: Vec<BlockAcc> = (0..blk.n_blocks(0) * nbk)
-        .into_par_iter()
-        .map(|u| {
-            PLANE_WORK.with_borrow_mut(|wk| {
-                let (ib, jb) = (u / nbk, u % nbk);
-                let (e0, e1) = (blk.ext(0, ib), blk.ext(1, jb));
-                if wk.grid_n != grid.n {
-                    wk.coeffs = PlaneCoeffs::new(grid);
-                    wk.grid_n = grid.n;
+    let n_blocks = blk.n_blocks(0) * nbk;
+    let (fh, fk) = (factor_len(nwh, nwk), factor_len(nwk, nwh));
+    let ready = factors.as_ref().is_some_and(|f| f.dt == Some(dt_dd));
+    let block = |u: usize, mut lu: Option<&mut Vec<f64>>| {
+        PLANE_WORK.with_borrow_mut(|wk| {
+            let (ib, jb) = (u / nbk, u % nbk);
+            let (e0, e1) = (blk.ext(0, ib), blk.ext(1, jb));
+            if wk.grid_n != grid.n {
+                wk.coeffs = PlaneCoeffs::new(grid);
+                wk.grid_n = grid.n;
+            }
+            wk.planes.resize(e0 * e1 * pl, 0.0);
+            // SAFETY: this task alone owns the tiles of angle block (ib, jb).
+            unsafe { copy_angle_block(blk, ptr.get(), ib, jb, &mut wk.planes, false) };
+            let mut acc = BlockAcc {
+                mass_dd: 0.0,
+                mass_out: 0.0,
+                min_p: f64::INFINITY,
+                wall: 0.0,
+                cross_substeps: 0,
+                drift_substeps: 0,
+                violations: 0,
+                negative: 0.0,
+                non_finite: None,
+            };
+            for r01 in 0..e0 * e1 {
+                let (ih, ik) = (ib * blk.b[0] + r01 / e1, jb * blk.b[1] + r01 % e1);
+                let plane = &mut wk.planes[r01 * pl..(r01 + 1) * pl];
+                model.fill_velocity_plane(grid, ih, ik, &mut wk.coeffs);
+                let lu = lu.as_deref_mut().map(|f| {
+                    let (h, k) = f[r01 * (fh + fk)..(r01 + 1) * (fh + fk)].split_at_mut(fh);
+                    PlaneLu { h, k, ready }
+                });
+                let st = stages.velocity_plane(
+                    grid,
+                    &mut wk.coeffs,
+                    plane,
+                    dt_dd,
+                    dt_cross,
+                    symmetric,
+                    lu,
+                    &mut wk.scratch,
+                );
+                let (m_dd, nx) = (st.mass_after_drift_diffusion, st.cross_substeps);
+                acc.drift_substeps = acc.drift_substeps.max(st.drift_substeps);
+                acc.violations += st.violations;
+                let (m_out, mn) = sum_min_fixed(plane);
+                if !m_out.is_finite() && acc.non_finite.is_none() {
+                    let q = plane.iter().position(|v| !v.is_finite()).unwrap_or(0);
+                    acc.non_finite = Some([ih, ik, q / nwk, q % nwk]);
                 }
-                wk.planes.resize(e0 * e1 * pl, 0.0);
-                // SAFETY: this task alone owns the tiles of angle block (ib, jb).
-                unsafe { copy_angle_block(blk, ptr.get(), ib, jb, &mut wk.planes, false) };
-                let mut acc = BlockAcc {
-                    mass_dd: 0.0,
-                    mass_out: 0.0,
-                    min_p: f64::INFINITY,
-                    wall: 0.0,
-                    cross_substeps: 0,
-                    drift_substeps: 0,
-                    violations: 0,
-                    negative: 0.0,
-                    non_finite: None,
-                };
-                for r01 in 0..e0 * e1 {
-                    let (ih, ik) = (ib * blk.b[0] + r01 / e1, jb * blk.b[1] + r01 % e1);
-                    let plane = &mut wk.planes[r01 * pl..(r01 + 1) * pl];
-                    model.fill_velocity_plane(grid, ih, ik, &mut wk.coeffs);
-                    let st = stages.velocity_plane(
-                        grid,
-                        &mut wk.coeffs,
-                        plane,
-                        dt_dd,
-                        dt_cross,
-                        symmetric,
-                        &mut wk.scratch,
-                    );
-                    let (m_dd, nx) = (st.mass_after_drift_diffusion, st.cross_substeps);
-                    acc.drift_substeps = acc.drift_substeps.max(st.drift_substeps);
-                    acc.violations += st.violations;
-                    let (m_out, mn) = sum_min_fixed(plane);
-                    if !m_out.is_finite() && acc.non_finite.is_none() {
-                        let q = plane.iter().position(|v| !v.is_finite()).unwrap_or(0);
-                        acc.non_finite = Some([ih, ik, q / nwk, q % nwk]);
-                    }
-                    if mn < 0.0 {
-                        acc.negative += sum_fixed_by(plane, |v| (-v).max(0.0));
-                    }
-                    let mut wall = 0.0;
-                    if nwh > 1 {
-                        wall += sum_fixed(&plane[..nwk]) + sum_fixed(&plane[(nwh - 1) * nwk..]);
-                    }
-                    if nwk > 1 {
-                        for i in 0..nwh {
-                            wall += plane[i * nwk] + plane[i * nwk + nwk - 1];
-                        }
-                    }
-                    acc.mass_dd += m_dd;
-                    acc.mass_out += m_out;
-                    acc.min_p = acc.min_p.min(mn);
-                    acc.wall += wall;
-                    acc.cross_substeps = acc.cross_substeps.max(nx);
+                if mn < 0.0 {
+                    acc.negative += sum_fixed_by(plane, |v| (-v).max(0.0));
                 }
-                // SAFETY: as above.
-                unsafe { copy_angle_block(blk, ptr.get(), ib, jb, &mut wk.planes, true) };
-                acc
-            })
+                let mut wall = 0.0;
+                if nwh > 1 {
+                    wall += sum_fixed(&plane[..nwk]) + sum_fixed(&plane[(nwh - 1) * nwk..]);
+                }
+                if nwk > 1 {
+                    for i in 0..nwh {
+                        wall += plane[i * nwk] + plane[i * nwk + nwk - 1];
+                    }
+                }
+                acc.mass_dd += m_dd;
+                acc.mass_out += m_out;
+                acc.min_p = acc.min_p.min(mn);
+                acc.wall += wall;
+                acc.cross_substeps = acc.cross_substeps.max(nx);
+            }
+            // SAFETY: as above.
+            unsafe { copy_angle_block(blk, ptr.get(), ib, jb, &mut wk.planes, true) };
+            acc
         })
-        .collect();
+    };
+    let results: Vec<BlockAcc> = match factors {
+        Some(f) => {
+            if f.blocks.len() != n_blocks {
+                f.blocks = (0..n_blocks)
+                    .map(|u| vec![0.0; blk.ext(0, u / nbk) * blk.ext(1, u % nbk) * (fh + fk)])
+                    .collect();
+            }
+            f.dt = Some(dt_dd);
+            f.blocks
+                .par_iter_mut()
+                .enumerate()
+                .map(|(u, lu)| block(u, Some(lu)))
+                .collect()
+        }
+        None => (0..n_blocks)
+            .into_par_iter()
+            .map(|u| block(u, None))
+            .collect(),
+    };
     let mut info = VelocityPassInfo {
         min_p: f64::INFINITY,
         ..Default::default()

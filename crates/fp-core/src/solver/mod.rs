@@ -12,7 +12,7 @@ use crate::layout::Blocking;
 use crate::model::Model;
 use crate::observables::Observables;
 use crate::operator::telegraph::{telegraph_update, InitialRate};
-use crate::scheme::{split_step, SchemeParams};
+use crate::scheme::{split_step_with, Scheme, SchemeParams, VelocityFactors};
 
 mod initial;
 mod moving;
@@ -185,6 +185,10 @@ pub struct Solver {
     /// Whether the model's coefficients were checked finite on the current grid
     /// ([`crate::model::first_non_finite_plane`]).
     model_checked: bool,
+    /// Whether the paper scheme keeps its Chang–Cooper factorizations between steps
+    /// (`None`: decided at the first step, see [`Solver::keep_factorizations`]).
+    keep_factors: Option<bool>,
+    factors: Option<VelocityFactors>,
 }
 
 /// State of a telegraph (coloured-noise) solve: the rate and the previous density.
@@ -231,6 +235,8 @@ impl Solver {
             exit_edges: [true; 4],
             moving: None,
             model_checked: false,
+            keep_factors: None,
+            factors: None,
         }
     }
 
@@ -456,11 +462,43 @@ impl Solver {
         info
     }
 
+    /// Keep (`true`) or recompute (`false`) the paper scheme's Chang–Cooper
+    /// factorizations between steps; the results are bitwise the same either way.
+    ///
+    /// On a fixed grid the drift–diffusion stages solve the same tridiagonal systems at
+    /// every step, so the solver can factor them once (the face weights and pivots: an
+    /// `expm1` and two divisions per cell and axis) and then only solve (three
+    /// multiply-adds), at 48 bytes per cell (6x the density). By default it does so when
+    /// that fits in a quarter of the memory available at the first step; a moving frame
+    /// (whose grid changes every step) and `high_order` never do.
+    pub fn keep_factorizations(&mut self, keep: bool) {
+        self.keep_factors = Some(keep);
+        if !keep {
+            self.factors = None;
+        }
+    }
+
+    /// Whether this step uses kept factorizations (deciding the default at the first).
+    fn uses_factors(&mut self) -> bool {
+        if self.params.scheme != Scheme::Paper || self.moving.is_some() {
+            return false;
+        }
+        *self.keep_factors.get_or_insert_with(|| {
+            let avail = crate::grid::available_memory_bytes().unwrap_or(0);
+            VelocityFactors::bytes(&self.grid) <= avail / 4
+        })
+    }
+
     /// One step of the directional splitting; leaves `p` unnormalized (its mass is
     /// `mass_before_renorm`).
     fn splitting_step(&mut self) -> StepInfo {
         let dt = self.dt;
-        let (a, v) = split_step(
+        let factors = if self.uses_factors() {
+            Some(self.factors.get_or_insert_with(VelocityFactors::new))
+        } else {
+            None
+        };
+        let (a, v) = split_step_with(
             &self.grid,
             &self.blk,
             &*self.model,
@@ -468,6 +506,7 @@ impl Solver {
             dt,
             self.scale,
             &self.params,
+            factors,
         );
         self.steps += 1;
         self.t = self.steps as f64 * dt;

@@ -10,7 +10,7 @@ use faer::{MatMut, MatRef, Par};
 use crate::layout::Blocking;
 use crate::operator::limiter::Limiter;
 use crate::problem::Problem;
-use crate::scheme::{split_step, Scheme, SchemeParams, Splitting};
+use crate::scheme::{split_step_with, Scheme, SchemeParams, Splitting, VelocityFactors};
 
 /// `x -> P x` for one linear splitting step of length `dt`.
 pub struct Propagator<'a> {
@@ -18,6 +18,9 @@ pub struct Propagator<'a> {
     pub dt: f64,
     blk: Blocking,
     params: SchemeParams,
+    /// The Chang–Cooper factorizations, kept between applications when they fit in a
+    /// quarter of the available memory (as the solver does; bitwise the same `P x`).
+    factors: Option<std::sync::Mutex<VelocityFactors>>,
 }
 
 impl std::fmt::Debug for Propagator<'_> {
@@ -39,6 +42,11 @@ impl<'a> Propagator<'a> {
                 limiter: Limiter::Upwind,
                 ..Default::default()
             },
+            factors: {
+                let avail = crate::grid::available_memory_bytes().unwrap_or(0);
+                (VelocityFactors::bytes(&problem.grid) <= avail / 4)
+                    .then(|| std::sync::Mutex::new(VelocityFactors::new()))
+            },
         }
     }
 
@@ -47,7 +55,11 @@ impl<'a> Propagator<'a> {
         let g = &self.problem.grid;
         buf.resize(g.cells(), 0.0);
         self.blk.to_blocked(x, buf);
-        split_step(
+        let mut factors = self
+            .factors
+            .as_ref()
+            .map(|f| f.lock().expect("factorizations"));
+        split_step_with(
             g,
             &self.blk,
             &*self.problem.model,
@@ -55,6 +67,7 @@ impl<'a> Propagator<'a> {
             self.dt,
             1.0,
             &self.params,
+            factors.as_deref_mut(),
         );
         self.blk.to_c_order(buf, y);
     }
