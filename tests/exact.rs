@@ -165,7 +165,7 @@ fn results_are_bitwise_identical_on_1_and_2_threads() {
 /// Kept Chang–Cooper factorizations ([`Solver::keep_factorizations`]) give bitwise the
 /// steps of recomputed ones: Lie and Strang, a constant `D` (one reciprocal per line) and
 /// a velocity-dependent correlated `D` (a division per face), on 1 and 2 threads, over
-/// steps that reuse the factorizations.
+/// steps that reuse the factorizations (and then fill only `d34` of the coefficients).
 #[test]
 fn kept_factorizations_give_bitwise_the_same_steps() {
     struct Varying(fp_core::model::linear::LinearModel);
@@ -191,9 +191,19 @@ fn kept_factorizations_give_bitwise_the_same_steps() {
     use fp_core::model::Model;
     let case = case_4d();
     let grid = Grid::two_dof([10, 9, 12, 11], [-5.0, 5.0], [-4.0, 6.0]).unwrap();
-    let models: [(&str, Arc<dyn Model>); 2] = [
+    let varying: Arc<dyn Model> = Arc::new(Varying(case.model.clone()));
+    let cached = fp_core::model::cached::CachedModel::new(varying.clone(), &grid).unwrap();
+    let two_link = fp_core::model::two_link::TwoLinkModel::preset(
+        fp_core::model::two_link::Preset::Adult,
+        75.0,
+        1.75,
+    );
+    // Each with its own `fill_cross_plane` (the default for `varying`).
+    let models: [(&str, Arc<dyn Model>); 4] = [
         ("linear", Arc::new(case.model.clone())),
-        ("varying", Arc::new(Varying(case.model.clone()))),
+        ("two_link", Arc::new(two_link)),
+        ("varying", varying),
+        ("cached varying", Arc::new(cached)),
     ];
     for (name, model) in models {
         for splitting in [Splitting::Lie, Splitting::Strang] {

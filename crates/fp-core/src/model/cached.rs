@@ -103,4 +103,12 @@ impl Model for CachedModel {
         out.dk.copy_from_slice(&c.dk);
         out.d34.copy_from_slice(&c.d34);
     }
+
+    fn fill_cross_plane(&self, grid: &Grid, ih: usize, ik: usize, out: &mut PlaneCoeffs) {
+        if grid.n != self.grid.n || grid.lo != self.grid.lo || grid.d != self.grid.d {
+            return self.inner.fill_cross_plane(grid, ih, ik, out);
+        }
+        out.d34
+            .copy_from_slice(&self.planes[ih * self.grid.n[1] + ik].d34);
+    }
 }

@@ -87,4 +87,8 @@ impl Model for LinearModel {
             out.bk[f * nwh..(f + 1) * nwh].fill(v);
         }
     }
+
+    fn fill_cross_plane(&self, _grid: &Grid, _ih: usize, _ik: usize, out: &mut PlaneCoeffs) {
+        out.d34.fill(self.diffusion.d34);
+    }
 }

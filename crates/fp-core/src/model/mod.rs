@@ -126,6 +126,14 @@ pub trait Model: Sync + Send {
     fn fill_velocity_plane(&self, grid: &Grid, ih: usize, ik: usize, out: &mut PlaneCoeffs) {
         fill_plane_pointwise(self, grid, ih, ik, out)
     }
+
+    /// Fill `out.d34` for angle cell `(ih, ik)` exactly as
+    /// [`fill_velocity_plane`](Self::fill_velocity_plane) does; the other arrays may be
+    /// left as they are. This is all the paper scheme's velocity stages read once their
+    /// Chang–Cooper factorizations are kept. The default fills everything.
+    fn fill_cross_plane(&self, grid: &Grid, ih: usize, ik: usize, out: &mut PlaneCoeffs) {
+        self.fill_velocity_plane(grid, ih, ik, out)
+    }
 }
 
 /// The default [`Model::fill_velocity_plane`], usable by implementors that override it

@@ -299,4 +299,9 @@ impl Model for TwoLinkModel {
             }
         }
     }
+
+    fn fill_cross_plane(&self, grid: &Grid, _ih: usize, ik: usize, out: &mut PlaneCoeffs) {
+        let tk = grid.centre(Axis::ThetaK, ik);
+        out.d34.fill(self.diffusion_at(tk).d34);
+    }
 }

@@ -228,6 +228,13 @@ pub(crate) trait Stages: Sync {
     /// Sub-steps the angle advection takes at Courant number `c`.
     fn angle_substeps(&self, c: f64) -> usize;
 
+    /// Whether the drift–diffusion stages are fixed linear solves whose factorizations a
+    /// [`VelocityFactors`] can keep ([`PlaneLu`]); with them ready, the stages read only
+    /// the coefficients' `d34` ([`Model::fill_cross_plane`]).
+    fn keeps_factorizations(&self) -> bool {
+        false
+    }
+
     /// Advect `rows` (`n` cells x `nb` lanes, cell-major) along its outer axis with the
     /// per-lane Courant numbers `c`; returns the sub-step count and the mass that left
     /// through the lower and upper edges (non-periodic axes).

@@ -117,6 +117,7 @@ pub(crate) fn velocity_pass_with(
     let ptr = SyncPtr(p.as_mut_ptr());
     let n_blocks = blk.n_blocks(0) * nbk;
     let (fh, fk) = (factor_len(nwh, nwk), factor_len(nwk, nwh));
+    let factors = factors.filter(|_| stages.keeps_factorizations());
     let ready = factors.as_ref().is_some_and(|f| f.dt == Some(dt_dd));
     let block = |u: usize, mut lu: Option<&mut Vec<f64>>| {
         PLANE_WORK.with_borrow_mut(|wk| {
@@ -143,7 +144,11 @@ pub(crate) fn velocity_pass_with(
             for r01 in 0..e0 * e1 {
                 let (ih, ik) = (ib * blk.b[0] + r01 / e1, jb * blk.b[1] + r01 % e1);
                 let plane = &mut wk.planes[r01 * pl..(r01 + 1) * pl];
-                model.fill_velocity_plane(grid, ih, ik, &mut wk.coeffs);
+                if ready {
+                    model.fill_cross_plane(grid, ih, ik, &mut wk.coeffs);
+                } else {
+                    model.fill_velocity_plane(grid, ih, ik, &mut wk.coeffs);
+                }
                 let lu = lu.as_deref_mut().map(|f| {
                     let (h, k) = f[r01 * (fh + fk)..(r01 + 1) * (fh + fk)].split_at_mut(fh);
                     PlaneLu { h, k, ready }
