@@ -85,7 +85,7 @@ pub struct ChangCooperWork {
     /// `lambda A`, `lambda B` at every face, `(n + 1) * nb` each (wall faces zero).
     wa: Vec<f64>,
     wb: Vec<f64>,
-    /// The factorization of an uncached call (`[inv | g]`, see [`chang_cooper_factor`]).
+    /// The factorization of a one-off call (`[a | inv | g]`, see [`chang_cooper_factor`]).
     lu: Vec<f64>,
 }
 
