@@ -107,3 +107,12 @@ impl FreeFlightWindow {
         )
     }
 }
+
+/// `f` run on a rayon pool of `threads` threads (for results that must not depend on it).
+pub fn on_threads<T: Send>(threads: usize, f: impl FnOnce() -> T + Send) -> T {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .unwrap()
+        .install(f)
+}

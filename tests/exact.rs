@@ -126,11 +126,7 @@ fn results_are_bitwise_identical_on_1_and_2_threads() {
     let case = case_4d();
     let grid = Grid::two_dof([12, 10, 14, 9], [-5.0, 5.0], [-4.0, 6.0]).unwrap();
     let run_on = |threads: usize, splitting: Splitting| -> Vec<f64> {
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .build()
-            .unwrap();
-        pool.install(|| {
+        common::on_threads(threads, || {
             let p0 = gaussian_density(&grid, case.mean, case.std);
             let params = SchemeParams {
                 splitting,
@@ -208,11 +204,7 @@ fn kept_factorizations_give_bitwise_the_same_steps() {
     for (name, model) in models {
         for splitting in [Splitting::Lie, Splitting::Strang] {
             let run_on = |threads: usize, keep: bool| -> Vec<f64> {
-                let pool = rayon::ThreadPoolBuilder::new()
-                    .num_threads(threads)
-                    .build()
-                    .unwrap();
-                pool.install(|| {
+                common::on_threads(threads, || {
                     let p0 = gaussian_density(&grid, case.mean, case.std);
                     let params = SchemeParams {
                         splitting,

@@ -134,9 +134,7 @@ pub fn preflight(problem: &Problem, threads: usize) -> Preflight {
     Preflight {
         cells: g.cells(),
         memory_bytes: g.memory_bytes(threads),
-        factor_bytes: if problem.scheme.scheme == crate::scheme::Scheme::Paper
-            && problem.frame.is_none()
-        {
+        factor_bytes: if problem.scheme.scheme.keeps_factorizations() && problem.frame.is_none() {
             crate::scheme::VelocityFactors::bytes(g)
         } else {
             0

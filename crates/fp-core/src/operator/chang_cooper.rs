@@ -82,16 +82,17 @@ pub fn peclet(b: f64, d: f64, dw: f64) -> f64 {
 /// Scratch buffers of the Chang–Cooper stage.
 #[derive(Debug, Default, Clone)]
 pub struct ChangCooperWork {
-    /// `lambda A`, `lambda B` at every face, `(n + 1) * nb` each (wall faces zero).
-    wa: Vec<f64>,
+    /// `lambda B` at every face, `(n + 1) * nb` (wall faces zero); `lambda A` is part of
+    /// the factorization.
     wb: Vec<f64>,
-    /// The factorization of a one-off call (`[a | inv | g]`, see [`chang_cooper_factor`]).
+    /// The factorization of a one-off call (see [`chang_cooper_factor`]).
     lu: Vec<f64>,
 }
 
-/// Length of the stored factorization of an `(n x nb)` block ([`chang_cooper_factor`]).
+/// Length of the stored factorization of an `(n x nb)` block ([`chang_cooper_factor`]):
+/// `lambda A` at the `n + 1` faces, `1 / m_j` and `g_j` at the `n` cells.
 pub const fn factor_len(n: usize, nb: usize) -> usize {
-    3 * n * nb
+    (3 * n + 1) * nb
 }
 
 /// `lambda (A, B)` at the faces `b.len()` of one block (see [`chang_cooper_weights`]):
@@ -161,7 +162,8 @@ pub fn chang_cooper_implicit(
 
 /// The factorization of the implicit Chang–Cooper matrix of an `(n x nb)` block (see
 /// [`chang_cooper_implicit`] for `b`, `d`), into `out` ([`factor_len`] values:
-/// `[a | inv | g]`, each `n * nb`, lane-fastest).
+/// `[a | inv | g]`, the face weights `a` at the `n + 1` faces (walls zero), `inv` and `g`
+/// at the `n` cells, lane-fastest).
 ///
 /// The face weights of the whole block are computed first, in one flat loop over the
 /// interior faces (one division each; none for the Péclet number when `D` is the same at
@@ -195,9 +197,10 @@ pub fn chang_cooper_factor(
     );
     let lam = dt / dw;
     let nf = (n + 1) * nb;
-    let ChangCooperWork { wa, wb, .. } = work;
-    wa.resize(nf, 0.0);
+    let wb = &mut work.wb;
     wb.resize(nf, 0.0);
+    let (wa, rest) = out.split_at_mut(nf);
+    let (inv, g) = rest.split_at_mut(n * nb);
     // Interior faces 1..n; the wall faces carry no flux.
     let interior = nb..n * nb;
     let d0 = d[nb];
@@ -216,9 +219,6 @@ pub fn chang_cooper_factor(
     wb[..nb].fill(0.0);
     wa[n * nb..nf].fill(0.0);
     wb[n * nb..nf].fill(0.0);
-    let (lower, rest) = out.split_at_mut(n * nb);
-    let (inv, g) = rest.split_at_mut(n * nb);
-    lower.copy_from_slice(&wa[..n * nb]);
     // Row 0 (lower face is the wall: a_0 = b_0 = 0).
     for (((gc, ic), &ah), &bh) in g[..nb]
         .iter_mut()
@@ -266,7 +266,7 @@ pub fn chang_cooper_solve(p: &mut [f64], n: usize, nb: usize, lu: &[f64]) {
         factor_len(n, nb),
         "chang_cooper: factorization length"
     );
-    let (lower, rest) = lu.split_at(n * nb);
+    let (lower, rest) = lu.split_at((n + 1) * nb);
     let (inv, g) = rest.split_at(n * nb);
     for (pc, &r) in p[..nb].iter_mut().zip(&inv[..nb]) {
         *pc *= r;

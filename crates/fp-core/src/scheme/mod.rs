@@ -97,6 +97,14 @@ impl Scheme {
     /// Order in the cell size the scheme is built for on smooth solutions: `paper` 1 (its
     /// limiter at extrema and Chang–Cooper's upwinding at large Peclet numbers),
     /// `high_order` 2 (third-order transport, second-order diffusion and cross term).
+    /// Whether the drift–diffusion stages are fixed linear solves whose factorizations
+    /// can be kept between steps on a fixed grid (the paper's Chang–Cooper stages); with
+    /// them kept, the stages read only the coefficients' `d34`
+    /// ([`Model::fill_cross_plane`]).
+    pub const fn keeps_factorizations(self) -> bool {
+        matches!(self, Scheme::Paper)
+    }
+
     pub const fn space_order(self) -> f64 {
         match self {
             Scheme::Paper => 1.0,
@@ -227,13 +235,6 @@ impl SchemeParams {
 pub(crate) trait Stages: Sync {
     /// Sub-steps the angle advection takes at Courant number `c`.
     fn angle_substeps(&self, c: f64) -> usize;
-
-    /// Whether the drift–diffusion stages are fixed linear solves whose factorizations a
-    /// [`VelocityFactors`] can keep ([`PlaneLu`]); with them ready, the stages read only
-    /// the coefficients' `d34` ([`Model::fill_cross_plane`]).
-    fn keeps_factorizations(&self) -> bool {
-        false
-    }
 
     /// Advect `rows` (`n` cells x `nb` lanes, cell-major) along its outer axis with the
     /// per-lane Courant numbers `c`; returns the sub-step count and the mass that left

@@ -29,10 +29,6 @@ impl Stages for Paper {
         n_substeps(c, self.cfl_max)
     }
 
-    fn keeps_factorizations(&self) -> bool {
-        true
-    }
-
     fn advect_line(
         &self,
         rows: &mut [f64],

@@ -46,7 +46,7 @@ thread_local! {
 /// whose coefficients and drift–diffusion step do not change (a fixed grid and model):
 /// each later pass solves with them (three multiply-adds per cell and axis) instead of
 /// recomputing the face weights and pivots (an `expm1` and two divisions), bitwise the
-/// same. 48 bytes per cell.
+/// same. About 48 bytes per cell.
 pub(crate) struct VelocityFactors {
     /// The drift–diffusion step the factorizations are for (`None`: not computed yet).
     dt: Option<f64>,
@@ -59,6 +59,13 @@ impl VelocityFactors {
     pub fn bytes(grid: &Grid) -> u64 {
         let [_, _, nwh, nwk] = grid.n;
         (8 * 2 * factor_len(nwh, nwk) * grid.n[0] * grid.n[1]) as u64
+    }
+
+    /// Whether they would take at most a quarter of the memory available now: the rule
+    /// by which the solver and the spectral propagator keep them.
+    pub fn fit(grid: &Grid) -> bool {
+        let avail = crate::grid::available_memory_bytes().unwrap_or(0);
+        Self::bytes(grid) <= avail / 4
     }
 
     /// Empty: computed by the first pass that uses them.
@@ -117,7 +124,7 @@ pub(crate) fn velocity_pass_with(
     let ptr = SyncPtr(p.as_mut_ptr());
     let n_blocks = blk.n_blocks(0) * nbk;
     let (fh, fk) = (factor_len(nwh, nwk), factor_len(nwk, nwh));
-    let factors = factors.filter(|_| stages.keeps_factorizations());
+    let factors = factors.filter(|_| params.scheme.keeps_factorizations());
     let ready = factors.as_ref().is_some_and(|f| f.dt == Some(dt_dd));
     let block = |u: usize, mut lu: Option<&mut Vec<f64>>| {
         PLANE_WORK.with_borrow_mut(|wk| {

@@ -12,7 +12,7 @@ use crate::layout::Blocking;
 use crate::model::Model;
 use crate::observables::Observables;
 use crate::operator::telegraph::{telegraph_update, InitialRate};
-use crate::scheme::{split_step_with, Scheme, SchemeParams, VelocityFactors};
+use crate::scheme::{split_step_with, SchemeParams, VelocityFactors};
 
 mod initial;
 mod moving;
@@ -468,7 +468,7 @@ impl Solver {
     /// On a fixed grid the drift–diffusion stages solve the same tridiagonal systems at
     /// every step, so the solver can factor them once (the face weights and pivots: an
     /// `expm1` and two divisions per cell and axis) and then only solve (three
-    /// multiply-adds), at 48 bytes per cell (6x the density). By default it does so when
+    /// multiply-adds), at about 48 bytes per cell (6x the density). By default it does so when
     /// that fits in a quarter of the memory available at the first step; a moving frame
     /// (whose grid changes every step) and `high_order` never do.
     pub fn keep_factorizations(&mut self, keep: bool) {
@@ -480,13 +480,12 @@ impl Solver {
 
     /// Whether this step uses kept factorizations (deciding the default at the first).
     fn uses_factors(&mut self) -> bool {
-        if self.params.scheme != Scheme::Paper || self.moving.is_some() {
+        if !self.params.scheme.keeps_factorizations() || self.moving.is_some() {
             return false;
         }
-        *self.keep_factors.get_or_insert_with(|| {
-            let avail = crate::grid::available_memory_bytes().unwrap_or(0);
-            VelocityFactors::bytes(&self.grid) <= avail / 4
-        })
+        *self
+            .keep_factors
+            .get_or_insert_with(|| VelocityFactors::fit(&self.grid))
     }
 
     /// One step of the directional splitting; leaves `p` unnormalized (its mass is

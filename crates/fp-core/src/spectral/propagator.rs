@@ -42,11 +42,8 @@ impl<'a> Propagator<'a> {
                 limiter: Limiter::Upwind,
                 ..Default::default()
             },
-            factors: {
-                let avail = crate::grid::available_memory_bytes().unwrap_or(0);
-                (VelocityFactors::bytes(&problem.grid) <= avail / 4)
-                    .then(|| std::sync::Mutex::new(VelocityFactors::new()))
-            },
+            factors: VelocityFactors::fit(&problem.grid)
+                .then(|| std::sync::Mutex::new(VelocityFactors::new())),
         }
     }
 
