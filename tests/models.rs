@@ -379,3 +379,152 @@ fn model_keys_of_another_kind_are_refused_by_name() {
     let valved = format!("{lin}\nknee = {{ valve = 0.25, damping = [0.2, 1.0] }}");
     assert!(build(&cfg(&valved, grid4, lin_noise)).is_ok());
 }
+
+/// The default plane fill, which asks the model for a plane's values in batches, is
+/// bitwise the pointwise definition (drift at each interior face, `D` averaged from the
+/// two neighbouring centres with the Itô correction `-(D_+ - D_-)/dw`), for `D` that
+/// varies with the velocities and for `D` that does not; planes of more states than one
+/// batch.
+#[test]
+fn default_plane_fill_is_the_pointwise_definition_bitwise() {
+    struct Smooth(bool);
+    impl Model for Smooth {
+        fn name(&self) -> &str {
+            "smooth"
+        }
+        fn accel(&self, x: [f64; 4]) -> [f64; 2] {
+            [
+                -4.0 * x[0].sin() - 0.3 * x[2] + 0.1 * x[3] * x[2],
+                -2.0 * x[1] - 0.5 * x[3] + 0.2 * (x[0] * x[2]).cos(),
+            ]
+        }
+        fn diffusion(&self, x: [f64; 4]) -> VelDiffusion {
+            let (a, b) = if self.0 {
+                (x[2].tanh(), x[3].tanh())
+            } else {
+                (x[0].sin(), x[1].cos())
+            };
+            VelDiffusion {
+                d33: 0.3 + 0.2 * a * a,
+                d34: 0.05 * a * b,
+                d44: 0.25 + 0.1 * b * b,
+            }
+        }
+        fn diffusion_varies_with_velocity(&self) -> bool {
+            self.0
+        }
+    }
+    // 23 x 17 velocity cells: 391 centres and 742 interior faces, more than one batch.
+    let grid = Grid::two_dof([3, 4, 23, 17], [-6.0, 9.0], [-10.0, 12.0]).unwrap();
+    let (nwh, nwk) = (grid.n[2], grid.n[3]);
+    let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    for varies in [true, false] {
+        let m = Smooth(varies);
+        let mut got = PlaneCoeffs::new(&grid);
+        let mut want = PlaneCoeffs::new(&grid);
+        for ih in 0..3 {
+            for ik in 0..4 {
+                fill_plane_pointwise(&m, &grid, ih, ik, &mut got);
+                let (th, tk) = (grid.centre(Axis::ThetaH, ih), grid.centre(Axis::ThetaK, ik));
+                let wc = |a: Axis, i: usize| grid.centre(a, i);
+                let d = |i: usize, j: usize| {
+                    let x = if varies {
+                        [th, tk, wc(Axis::OmegaH, i), wc(Axis::OmegaK, j)]
+                    } else {
+                        [th, tk, 0.0, 0.0]
+                    };
+                    m.diffusion(x)
+                };
+                for i in 0..nwh {
+                    for j in 0..nwk {
+                        want.d34[i * nwk + j] = d(i, j).d34;
+                    }
+                }
+                for f in 1..nwh {
+                    for l in 0..nwk {
+                        let x = [th, tk, grid.face(Axis::OmegaH, f), wc(Axis::OmegaK, l)];
+                        let (dm, dp) = (d(f - 1, l).d33, d(f, l).d33);
+                        want.bh[f * nwk + l] = m.accel(x)[0] - (dp - dm) / grid.d[2];
+                        want.dh[f * nwk + l] = 0.5 * (dm + dp);
+                    }
+                }
+                for f in 1..nwk {
+                    for l in 0..nwh {
+                        let x = [th, tk, wc(Axis::OmegaH, l), grid.face(Axis::OmegaK, f)];
+                        let (dm, dp) = (d(l, f - 1).d44, d(l, f).d44);
+                        want.bk[f * nwh + l] = m.accel(x)[1] - (dp - dm) / grid.d[3];
+                        want.dk[f * nwh + l] = 0.5 * (dm + dp);
+                    }
+                }
+                // Interior faces only (wall entries are never read).
+                let inner = |v: &[f64], n: usize, nb: usize| bits(&v[nb..n * nb]);
+                assert_eq!(
+                    inner(&got.bh, nwh, nwk),
+                    inner(&want.bh, nwh, nwk),
+                    "bh {varies}"
+                );
+                assert_eq!(
+                    inner(&got.dh, nwh, nwk),
+                    inner(&want.dh, nwh, nwk),
+                    "dh {varies}"
+                );
+                assert_eq!(
+                    inner(&got.bk, nwk, nwh),
+                    inner(&want.bk, nwk, nwh),
+                    "bk {varies}"
+                );
+                assert_eq!(
+                    inner(&got.dk, nwk, nwh),
+                    inner(&want.dk, nwk, nwh),
+                    "dk {varies}"
+                );
+                assert_eq!(bits(&got.d34), bits(&want.d34), "d34 {varies}");
+            }
+        }
+    }
+}
+
+/// The plane cache computes a plane the first time it is asked for and never again,
+/// and nothing before: a Monte Carlo, which never fills a plane, does not pay for it.
+#[test]
+fn plane_cache_fills_each_plane_once_on_first_use() {
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    struct Counted(LinearModel, AtomicUsize);
+    impl Model for Counted {
+        fn name(&self) -> &str {
+            "counted"
+        }
+        fn accel(&self, x: [f64; 4]) -> [f64; 2] {
+            self.0.accel(x)
+        }
+        fn diffusion(&self, x: [f64; 4]) -> VelDiffusion {
+            self.0.diffusion(x)
+        }
+        fn fill_velocity_plane(&self, grid: &Grid, ih: usize, ik: usize, out: &mut PlaneCoeffs) {
+            self.1.fetch_add(1, Ordering::Relaxed);
+            self.0.fill_velocity_plane(grid, ih, ik, out)
+        }
+    }
+    let grid = Grid::two_dof([4, 5, 6, 7], [-5.0, 5.0], [-5.0, 5.0]).unwrap();
+    let inner = Arc::new(Counted(
+        LinearModel::reference_oscillator(),
+        AtomicUsize::new(0),
+    ));
+    let cached = fp_core::model::cached::CachedModel::new(inner.clone(), &grid).unwrap();
+    let calls = || inner.1.load(Ordering::Relaxed);
+    assert_eq!(calls(), 0);
+    let _ = cached.accel([0.1, 0.2, 0.3, 0.4]);
+    assert_eq!(calls(), 0);
+    let (mut a, mut b) = (PlaneCoeffs::new(&grid), PlaneCoeffs::new(&grid));
+    cached.fill_velocity_plane(&grid, 1, 2, &mut a);
+    cached.fill_velocity_plane(&grid, 1, 2, &mut a);
+    cached.fill_cross_plane(&grid, 1, 2, &mut a);
+    assert_eq!(calls(), 1);
+    inner.0.fill_velocity_plane(&grid, 1, 2, &mut b);
+    assert_eq!(
+        (&a.bh, &a.dh, &a.bk, &a.dk, &a.d34),
+        (&b.bh, &b.dh, &b.bk, &b.dk, &b.d34)
+    );
+    cached.fill_cross_plane(&grid, 3, 4, &mut a);
+    assert_eq!(calls(), 2);
+}

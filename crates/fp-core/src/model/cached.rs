@@ -1,16 +1,16 @@
 //! Plane-coefficient cache for models that are expensive to evaluate (the trained
-//! Neural SDE): the velocity-stage coefficients of every `(theta_h, theta_k)` plane are
-//! computed once, in parallel, by the inner model's own
-//! [`Model::fill_velocity_plane`], and copied out on every step. The numbers the solver
-//! sees are bitwise those of the inner model; pointwise [`Model::accel`] and
-//! [`Model::diffusion`] (noiseless trajectory, Monte Carlo) still go to the inner model.
+//! Neural SDE): the velocity-stage coefficients of each `(theta_h, theta_k)` plane are
+//! computed once, by the inner model's own [`Model::fill_velocity_plane`], the first time
+//! the plane is asked for (by whichever task of a parallel pass asks), and copied out
+//! on every later request. The numbers the solver sees are bitwise those of the inner
+//! model; pointwise [`Model::accel`] and [`Model::diffusion`] (noiseless trajectory,
+//! Monte Carlo) still go to the inner model, so a run that never fills a plane (the
+//! Monte Carlo) never computes the cache.
 //!
-//! Memory: `5 x cells` doubles (the two face-drift, two face-diffusion and one cross
-//! field per plane), checked against the machine before allocating.
+//! Memory: up to `5 x cells` doubles (the two face-drift, two face-diffusion and one
+//! cross field per plane), checked against the machine when the cache is made.
 
-use std::sync::Arc;
-
-use rayon::prelude::*;
+use std::sync::{Arc, OnceLock};
 
 use super::{Model, PlaneCoeffs, VelDiffusion};
 use crate::error::{FpError, Result};
@@ -20,7 +20,8 @@ use crate::grid::Grid;
 pub struct CachedModel {
     inner: Arc<dyn Model>,
     grid: Grid,
-    planes: Vec<PlaneCoeffs>,
+    /// Plane `ih * n_theta_k + ik`, once computed.
+    planes: Vec<OnceLock<PlaneCoeffs>>,
 }
 
 impl CachedModel {
@@ -31,8 +32,8 @@ impl CachedModel {
         8 * per_plane * (grid.n[0] * grid.n[1]) as u64
     }
 
-    /// Tabulate `inner` on `grid`; refuses (before allocating) when the cache would not
-    /// fit in the memory available.
+    /// A cache of `inner` on `grid` (empty: each plane is computed on first use); refuses
+    /// when the whole cache would not fit in the memory available.
     pub fn new(inner: Arc<dyn Model>, grid: &Grid) -> Result<Self> {
         let need = Self::bytes(grid) + grid.memory_bytes(1);
         if let Some(avail) = crate::grid::available_memory_bytes() {
@@ -44,20 +45,23 @@ impl CachedModel {
                 });
             }
         }
-        let nk = grid.n[1];
-        let planes = (0..grid.n[0] * nk)
-            .into_par_iter()
-            .map(|ip| {
-                let mut c = PlaneCoeffs::new(grid);
-                inner.fill_velocity_plane(grid, ip / nk, ip % nk, &mut c);
-                c.scratch = Vec::new();
-                c
-            })
+        let planes = (0..grid.n[0] * grid.n[1])
+            .map(|_| OnceLock::new())
             .collect();
         Ok(CachedModel {
             inner,
             grid: grid.clone(),
             planes,
+        })
+    }
+
+    /// The coefficients of plane `(ih, ik)`, computed now if they have not been.
+    fn plane(&self, ih: usize, ik: usize) -> &PlaneCoeffs {
+        self.planes[ih * self.grid.n[1] + ik].get_or_init(|| {
+            let mut c = PlaneCoeffs::new(&self.grid);
+            self.inner.fill_velocity_plane(&self.grid, ih, ik, &mut c);
+            c.scratch = Vec::new();
+            c
         })
     }
 }
@@ -96,7 +100,7 @@ impl Model for CachedModel {
             // A different grid (a convergence study's refinement): evaluate directly.
             return self.inner.fill_velocity_plane(grid, ih, ik, out);
         }
-        let c = &self.planes[ih * self.grid.n[1] + ik];
+        let c = self.plane(ih, ik);
         out.bh.copy_from_slice(&c.bh);
         out.dh.copy_from_slice(&c.dh);
         out.bk.copy_from_slice(&c.bk);
@@ -108,7 +112,6 @@ impl Model for CachedModel {
         if grid.n != self.grid.n || grid.lo != self.grid.lo || grid.d != self.grid.d {
             return self.inner.fill_cross_plane(grid, ih, ik, out);
         }
-        out.d34
-            .copy_from_slice(&self.planes[ih * self.grid.n[1] + ik].d34);
+        out.d34.copy_from_slice(&self.plane(ih, ik).d34);
     }
 }

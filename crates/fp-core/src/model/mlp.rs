@@ -32,7 +32,7 @@
 //! tensor or key at fault.
 //!
 //! **Cost.** One evaluation is a few thousand multiply-adds, so the solver evaluates the
-//! fields once per velocity plane at build time ([`super::cached::CachedModel`]), not per
+//! fields once per velocity plane, on first use ([`super::cached::CachedModel`]), not per
 //! step. The Monte Carlo evaluates them per path step, for a group of paths at a time
 //! ([`Model::accel_batch`], [`Mlp::forward_batch`]): each layer is a matrix product over
 //! tiles of 4 outputs x 8 paths whose accumulators stay in registers. One-state

@@ -136,8 +136,25 @@ pub trait Model: Sync + Send {
     }
 }
 
+/// States per batched model call of [`fill_plane_pointwise`]: a network's layer
+/// activations for this many states stay in the core's L2 cache.
+const FILL_BATCH: usize = 256;
+
+/// The face and centre states of one plane, and the model's drift and diffusion there.
+type FillBuffers = (Vec<[f64; 4]>, Vec<[f64; 2]>, Vec<VelDiffusion>);
+
+thread_local! {
+    /// This thread's [`FillBuffers`] (kept between calls; contents never influence
+    /// results).
+    static FILL: std::cell::RefCell<FillBuffers> =
+        const { std::cell::RefCell::new((Vec::new(), Vec::new(), Vec::new())) };
+}
+
 /// The default [`Model::fill_velocity_plane`], usable by implementors that override it
-/// only partly.
+/// only partly. The model is asked for a plane's values through its batched methods
+/// ([`Model::accel_batch`], [`Model::diffusion_batch`], in batches of [`FILL_BATCH`]
+/// states), which return bitwise what the pointwise ones do: a network evaluates a
+/// batch as matrix products.
 pub fn fill_plane_pointwise<M: Model + ?Sized>(
     m: &M,
     grid: &Grid,
@@ -148,68 +165,66 @@ pub fn fill_plane_pointwise<M: Model + ?Sized>(
     let (nwh, nwk) = (grid.n[2], grid.n[3]);
     let th = grid.centre(Axis::ThetaH, ih);
     let tk = grid.centre(Axis::ThetaK, ik);
-    // `D` at the cell centres, evaluated once per cell (each is read by up to four faces):
-    // `(d33, d34, d44)` interleaved in `out.scratch`.
-    let mut dc = std::mem::take(&mut out.scratch);
-    dc.clear();
-    if m.diffusion_varies_with_velocity() {
+    // Taken out for the call and put back after, so a model that re-enters (a plane
+    // fill inside its batch, say through a thread pool) finds fresh buffers.
+    let (mut xs, mut acc, mut dc) = FILL.take();
+    // `D` at the cell centres, evaluated once per cell (each is read by up to four
+    // faces).
+    let varies = m.diffusion_varies_with_velocity();
+    xs.clear();
+    if varies {
         for i in 0..nwh {
-            for j in 0..nwk {
-                let d = m.diffusion([
-                    th,
-                    tk,
-                    grid.centre(Axis::OmegaH, i),
-                    grid.centre(Axis::OmegaK, j),
-                ]);
-                dc.extend_from_slice(&[d.d33, d.d34, d.d44]);
-            }
+            let wh = grid.centre(Axis::OmegaH, i);
+            xs.extend((0..nwk).map(|j| [th, tk, wh, grid.centre(Axis::OmegaK, j)]));
         }
     } else {
-        let d = m.diffusion([th, tk, 0.0, 0.0]);
-        for _ in 0..nwh * nwk {
-            dc.extend_from_slice(&[d.d33, d.d34, d.d44]);
-        }
+        xs.push([th, tk, 0.0, 0.0]);
     }
-    let dcell = |i: usize, j: usize| -> VelDiffusion {
-        let c = &dc[3 * (i * nwk + j)..3 * (i * nwk + j) + 3];
-        VelDiffusion {
-            d33: c[0],
-            d34: c[1],
-            d44: c[2],
-        }
-    };
+    dc.resize(xs.len(), VelDiffusion::default());
+    for (x, d) in xs.chunks(FILL_BATCH).zip(dc.chunks_mut(FILL_BATCH)) {
+        m.diffusion_batch(x, d);
+    }
+    let dcell = |i: usize, j: usize| -> VelDiffusion { dc[if varies { i * nwk + j } else { 0 }] };
     for i in 0..nwh {
         for j in 0..nwk {
             out.d34[i * nwk + j] = dcell(i, j).d34;
         }
     }
-    if nwh > 1 {
-        let dwh = grid.d[2];
-        for f in 1..nwh {
-            let wh = grid.face(Axis::OmegaH, f);
-            for l in 0..nwk {
-                let wk = grid.centre(Axis::OmegaK, l);
-                let a = m.accel([th, tk, wh, wk])[0];
-                let (dm, dp) = (dcell(f - 1, l).d33, dcell(f, l).d33);
-                out.bh[f * nwk + l] = a - (dp - dm) / dwh;
-                out.dh[f * nwk + l] = 0.5 * (dm + dp);
-            }
+    // The drift at the interior faces: `omega_h` faces (`f`, `l`) first, then
+    // `omega_k` faces.
+    xs.clear();
+    for f in 1..nwh {
+        let wh = grid.face(Axis::OmegaH, f);
+        xs.extend((0..nwk).map(|l| [th, tk, wh, grid.centre(Axis::OmegaK, l)]));
+    }
+    let n_h = xs.len();
+    for f in 1..nwk {
+        let wk = grid.face(Axis::OmegaK, f);
+        xs.extend((0..nwh).map(|l| [th, tk, grid.centre(Axis::OmegaH, l), wk]));
+    }
+    acc.resize(xs.len(), [0.0; 2]);
+    for (x, a) in xs.chunks(FILL_BATCH).zip(acc.chunks_mut(FILL_BATCH)) {
+        m.accel_batch(x, a);
+    }
+    let dwh = grid.d[2];
+    for f in 1..nwh {
+        for l in 0..nwk {
+            let a = acc[(f - 1) * nwk + l][0];
+            let (dm, dp) = (dcell(f - 1, l).d33, dcell(f, l).d33);
+            out.bh[f * nwk + l] = a - (dp - dm) / dwh;
+            out.dh[f * nwk + l] = 0.5 * (dm + dp);
         }
     }
-    if nwk > 1 {
-        let dwk = grid.d[3];
-        for f in 1..nwk {
-            let wk = grid.face(Axis::OmegaK, f);
-            for l in 0..nwh {
-                let wh = grid.centre(Axis::OmegaH, l);
-                let a = m.accel([th, tk, wh, wk])[1];
-                let (dm, dp) = (dcell(l, f - 1).d44, dcell(l, f).d44);
-                out.bk[f * nwh + l] = a - (dp - dm) / dwk;
-                out.dk[f * nwh + l] = 0.5 * (dm + dp);
-            }
+    let dwk = grid.d[3];
+    for f in 1..nwk {
+        for l in 0..nwh {
+            let a = acc[n_h + (f - 1) * nwh + l][1];
+            let (dm, dp) = (dcell(l, f - 1).d44, dcell(l, f).d44);
+            out.bk[f * nwh + l] = a - (dp - dm) / dwk;
+            out.dk[f * nwh + l] = 0.5 * (dm + dp);
         }
     }
-    out.scratch = dc;
+    FILL.set((xs, acc, dc));
 }
 
 /// The first angle plane `(i_theta_h, i_theta_k)` of `grid` on which `model`'s velocity
