@@ -39,7 +39,9 @@
 //! evaluations accumulate wide layers along the columns of `W^T` (vectorized across
 //! outputs). Both sum each output in the same order, so they agree bitwise. `tanh` is
 //! the branch-free [`crate::special::tanh`] (within 2.5 `eps |tanh|` of the C
-//! library's), so a layer's activations vectorize too. Reference: P. Kidger et al., *Neural SDEs as infinite-dimensional GANs*, ICML
+//! library's), applied to a layer's activations in stages
+//! ([`crate::special::tanh_in_place`]), so they vectorize and do not wait on latency.
+//! Reference: P. Kidger et al., *Neural SDEs as infinite-dimensional GANs*, ICML
 //! 2021 (the drift/diffusion-network parameterization), and the paper's §2.
 
 use std::path::Path;
@@ -148,9 +150,7 @@ impl Mlp {
                 }
             }
             if l != last {
-                for d in dst.iter_mut() {
-                    *d = crate::special::tanh(*d);
-                }
+                crate::special::tanh_in_place(dst);
             }
             buf.swap(0, 1);
         }
@@ -247,9 +247,7 @@ impl Mlp {
                 dst.resize(layer.n_out * np, 0.0);
                 layer.forward_batch(src, np, dst);
                 if l != last {
-                    for d in dst.iter_mut() {
-                        *d = crate::special::tanh(*d);
-                    }
+                    crate::special::tanh_in_place(dst);
                 }
                 std::mem::swap(src, dst);
             }
