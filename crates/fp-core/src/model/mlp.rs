@@ -172,44 +172,40 @@ impl Dense {
     /// of the store throughput of the one-path loop.
     fn forward_batch(&self, src: &[f64], np: usize, dst: &mut [f64]) {
         debug_assert_eq!(np % TILE_P, 0);
-        let n_in = self.n_in;
         let mut o = 0;
         while o < self.n_out {
-            let no = TILE_O.min(self.n_out - o);
-            for p in (0..np).step_by(TILE_P) {
-                let mut acc = [[0.0f64; TILE_P]; TILE_O];
-                for (r, a) in acc.iter_mut().enumerate().take(no) {
-                    *a = [self.b[o + r]; TILE_P];
-                }
-                if no == TILE_O {
-                    let rows: [&[f64]; TILE_O] =
-                        std::array::from_fn(|r| &self.w[(o + r) * n_in..(o + r + 1) * n_in]);
-                    for i in 0..n_in {
-                        let x: &[f64; TILE_P] =
-                            src[i * np + p..i * np + p + TILE_P].try_into().unwrap();
-                        for r in 0..TILE_O {
-                            let w = rows[r][i];
-                            for (a, &x) in acc[r].iter_mut().zip(x) {
-                                *a += w * x;
-                            }
-                        }
+            // A narrow last tile (an output layer of 2 or 3) still keeps all its rows'
+            // sums in flight at once: independent chains instead of one at a time.
+            match self.n_out - o {
+                1 => self.tile::<1>(src, np, o, dst),
+                2 => self.tile::<2>(src, np, o, dst),
+                3 => self.tile::<3>(src, np, o, dst),
+                _ => self.tile::<TILE_O>(src, np, o, dst),
+            }
+            o += TILE_O.min(self.n_out - o);
+        }
+    }
+
+    /// Outputs `o..o + R` of [`forward_batch`](Self::forward_batch) for all `np` paths.
+    #[inline(always)]
+    fn tile<const R: usize>(&self, src: &[f64], np: usize, o: usize, dst: &mut [f64]) {
+        let n_in = self.n_in;
+        let rows: [&[f64]; R] =
+            std::array::from_fn(|r| &self.w[(o + r) * n_in..(o + r + 1) * n_in]);
+        for p in (0..np).step_by(TILE_P) {
+            let mut acc: [[f64; TILE_P]; R] = std::array::from_fn(|r| [self.b[o + r]; TILE_P]);
+            for i in 0..n_in {
+                let x: &[f64; TILE_P] = src[i * np + p..i * np + p + TILE_P].try_into().unwrap();
+                for r in 0..R {
+                    let w = rows[r][i];
+                    for (a, &x) in acc[r].iter_mut().zip(x) {
+                        *a += w * x;
                     }
-                } else {
-                    for (r, a) in acc.iter_mut().enumerate().take(no) {
-                        let row = &self.w[(o + r) * n_in..(o + r + 1) * n_in];
-                        for (i, &w) in row.iter().enumerate() {
-                            let x = &src[i * np + p..i * np + p + TILE_P];
-                            for (a, &x) in a.iter_mut().zip(x) {
-                                *a += w * x;
-                            }
-                        }
-                    }
-                }
-                for (r, a) in acc.iter().enumerate().take(no) {
-                    dst[(o + r) * np + p..(o + r) * np + p + TILE_P].copy_from_slice(a);
                 }
             }
-            o += no;
+            for (r, a) in acc.iter().enumerate() {
+                dst[(o + r) * np + p..(o + r) * np + p + TILE_P].copy_from_slice(a);
+            }
         }
     }
 }
@@ -243,7 +239,8 @@ impl Mlp {
                 }
             }
             for (l, layer) in self.layers.iter().enumerate() {
-                dst.clear();
+                // Every entry is written by the layer: resizing only (no fill once the
+                // buffer has grown).
                 dst.resize(layer.n_out * np, 0.0);
                 layer.forward_batch(src, np, dst);
                 if l != last {
