@@ -54,8 +54,11 @@ pub fn limit_and_apply(
             &ratio[(f + 1) * nb..(f + 2) * nb],
         );
         let a = &mut ga[f * nb..(f + 1) * nb];
-        for l in 0..nb {
-            a[l] *= if a[l] > 0.0 { rm[l] } else { r0[l] };
+        // Both ratios are loaded and one is picked by a bit mask (a blend): written as
+        // a choice of which one to load, the loop compiled to per-lane scalar loads.
+        for ((a, &m), &z) in a.iter_mut().zip(rm).zip(r0) {
+            let take_m = 0u64.wrapping_sub(u64::from(*a > 0.0));
+            *a *= f64::from_bits((m.to_bits() & take_m) | (z.to_bits() & !take_m));
         }
     }
     for i in 0..n {
