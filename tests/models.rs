@@ -457,27 +457,20 @@ fn default_plane_fill_is_the_pointwise_definition_bitwise() {
                     }
                 }
                 // Interior faces only (wall entries are never read).
-                let inner = |v: &[f64], n: usize, nb: usize| bits(&v[nb..n * nb]);
-                assert_eq!(
-                    inner(&got.bh, nwh, nwk),
-                    inner(&want.bh, nwh, nwk),
-                    "bh {varies}"
-                );
-                assert_eq!(
-                    inner(&got.dh, nwh, nwk),
-                    inner(&want.dh, nwh, nwk),
-                    "dh {varies}"
-                );
-                assert_eq!(
-                    inner(&got.bk, nwk, nwh),
-                    inner(&want.bk, nwk, nwh),
-                    "bk {varies}"
-                );
-                assert_eq!(
-                    inner(&got.dk, nwk, nwh),
-                    inner(&want.dk, nwk, nwh),
-                    "dk {varies}"
-                );
+                let h = (nwh, nwk);
+                let k = (nwk, nwh);
+                for (name, g, w, (n, nb)) in [
+                    ("bh", &got.bh, &want.bh, h),
+                    ("dh", &got.dh, &want.dh, h),
+                    ("bk", &got.bk, &want.bk, k),
+                    ("dk", &got.dk, &want.dk, k),
+                ] {
+                    assert_eq!(
+                        bits(&g[nb..n * nb]),
+                        bits(&w[nb..n * nb]),
+                        "{name} {varies}"
+                    );
+                }
                 assert_eq!(bits(&got.d34), bits(&want.d34), "d34 {varies}");
             }
         }
