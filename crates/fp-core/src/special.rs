@@ -99,7 +99,7 @@ fn tanh_finish(x: f64, e: f64) -> f64 {
 ///
 /// One value's `tanh` is a chain of some thirty dependent operations (the reduction, 13
 /// Horner steps, a division), longer than an out-of-order core can look ahead over
-/// several values, so a plain loop waits on latency. Here blocks of [`TANH_BLOCK`]
+/// several values, so a plain loop waits on latency. Here blocks of 64
 /// values go through the stages one at a time (the reduction of the block, then its
 /// polynomials, then the quotients), each a short-chained vectorized loop over
 /// independent values: the same operations on each value, in the same order.

@@ -152,7 +152,7 @@ thread_local! {
 
 /// The default [`Model::fill_velocity_plane`], usable by implementors that override it
 /// only partly. The model is asked for a plane's values through its batched methods
-/// ([`Model::accel_batch`], [`Model::diffusion_batch`], in batches of [`FILL_BATCH`]
+/// ([`Model::accel_batch`], [`Model::diffusion_batch`], in batches of 256
 /// states), which return bitwise what the pointwise ones do: a network evaluates a
 /// batch as matrix products.
 pub fn fill_plane_pointwise<M: Model + ?Sized>(
