@@ -55,14 +55,19 @@ impl CachedModel {
         })
     }
 
-    /// The coefficients of plane `(ih, ik)`, computed now if they have not been.
-    fn plane(&self, ih: usize, ik: usize) -> &PlaneCoeffs {
-        self.planes[ih * self.grid.n[1] + ik].get_or_init(|| {
+    /// The coefficients of plane `(ih, ik)` of `grid`, computed now if they have not
+    /// been; `None` on another grid (a convergence study's refinement), which the inner
+    /// model then fills directly.
+    fn plane(&self, grid: &Grid, ih: usize, ik: usize) -> Option<&PlaneCoeffs> {
+        if grid.n != self.grid.n || grid.lo != self.grid.lo || grid.d != self.grid.d {
+            return None;
+        }
+        Some(self.planes[ih * self.grid.n[1] + ik].get_or_init(|| {
             let mut c = PlaneCoeffs::new(&self.grid);
             self.inner.fill_velocity_plane(&self.grid, ih, ik, &mut c);
             c.scratch = Vec::new();
             c
-        })
+        }))
     }
 }
 
@@ -96,11 +101,9 @@ impl Model for CachedModel {
     }
 
     fn fill_velocity_plane(&self, grid: &Grid, ih: usize, ik: usize, out: &mut PlaneCoeffs) {
-        if grid.n != self.grid.n || grid.lo != self.grid.lo || grid.d != self.grid.d {
-            // A different grid (a convergence study's refinement): evaluate directly.
+        let Some(c) = self.plane(grid, ih, ik) else {
             return self.inner.fill_velocity_plane(grid, ih, ik, out);
-        }
-        let c = self.plane(ih, ik);
+        };
         out.bh.copy_from_slice(&c.bh);
         out.dh.copy_from_slice(&c.dh);
         out.bk.copy_from_slice(&c.bk);
@@ -109,9 +112,9 @@ impl Model for CachedModel {
     }
 
     fn fill_cross_plane(&self, grid: &Grid, ih: usize, ik: usize, out: &mut PlaneCoeffs) {
-        if grid.n != self.grid.n || grid.lo != self.grid.lo || grid.d != self.grid.d {
-            return self.inner.fill_cross_plane(grid, ih, ik, out);
+        match self.plane(grid, ih, ik) {
+            Some(c) => out.d34.copy_from_slice(&c.d34),
+            None => self.inner.fill_cross_plane(grid, ih, ik, out),
         }
-        out.d34.copy_from_slice(&self.plane(ih, ik).d34);
     }
 }

@@ -94,9 +94,6 @@ impl Scheme {
         self == Scheme::HighOrder
     }
 
-    /// Order in the cell size the scheme is built for on smooth solutions: `paper` 1 (its
-    /// limiter at extrema and Chang–Cooper's upwinding at large Peclet numbers),
-    /// `high_order` 2 (third-order transport, second-order diffusion and cross term).
     /// Whether the drift–diffusion stages are fixed linear solves whose factorizations
     /// can be kept between steps on a fixed grid (the paper's Chang–Cooper stages); with
     /// them kept, the stages read only the coefficients' `d34`
@@ -105,6 +102,9 @@ impl Scheme {
         matches!(self, Scheme::Paper)
     }
 
+    /// Order in the cell size the scheme is built for on smooth solutions: `paper` 1 (its
+    /// limiter at extrema and Chang–Cooper's upwinding at large Peclet numbers),
+    /// `high_order` 2 (third-order transport, second-order diffusion and cross term).
     pub const fn space_order(self) -> f64 {
         match self {
             Scheme::Paper => 1.0,
