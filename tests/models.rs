@@ -102,6 +102,85 @@ fn diffusion_is_half_m_inverse_sigma_m_inverse_transpose() {
     }
 }
 
+/// The two-link model's batched drift and diffusion (vectorized `sin`, `cos`, `tanh` over
+/// a batch) are bitwise its one-state evaluations, on a batch longer than one block of
+/// the slice loops, with angles beyond the branch-free range of `sin_cos` among them;
+/// and the drift stays within a few ulp of the same formulas on the C library's `sin`,
+/// `cos` and `tanh`, written out here with its own order of operations (measured:
+/// 1.2e-14 relative to the drift or to 1e-3 rad/s^2, whichever is larger).
+#[test]
+fn two_link_batches_are_the_pointwise_values_bitwise() {
+    let m = TwoLinkModel::preset(Preset::Adult, 75.0, 1.75);
+    let mut xs: Vec<[f64; 4]> = (0..150)
+        .map(|i| {
+            let t = i as f64;
+            [
+                (0.37 * t).sin() * 2.0,
+                (0.23 * t).cos() * 1.5,
+                (0.11 * t).sin() * 6.0,
+                (0.05 * t).cos() * 9.0,
+            ]
+        })
+        .collect();
+    xs.extend([[3e6, 0.4, 1.0, -2.0], [0.1, -2e6, 0.0, 0.0], [0.0; 4]]);
+    let mut a = vec![[0.0; 2]; xs.len()];
+    let mut d = vec![VelDiffusion::default(); xs.len()];
+    m.accel_batch(&xs, &mut a);
+    m.diffusion_batch(&xs, &mut d);
+    let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    let mut worst: f64 = 0.0;
+    for (i, x) in xs.iter().enumerate() {
+        let (pa, pd) = (m.accel(*x), m.diffusion(*x));
+        assert_eq!(bits(&a[i]), bits(&pa), "accel at {x:?}");
+        assert_eq!(
+            bits(&[d[i].d33, d[i].d34, d[i].d44]),
+            bits(&[pd.d33, pd.d34, pd.d44]),
+            "D at {x:?}"
+        );
+        // The same drift on the C library's functions.
+        let (th, tk, wh, wk) = (x[0], x[1], x[2], x[3]);
+        let (t, s) = (&m.thigh, &m.shank);
+        let beta = s.mass * t.length * s.com;
+        let m22 = s.inertia + s.mass * s.com * s.com;
+        let m11 = t.inertia
+            + t.mass * t.com * t.com
+            + s.mass * t.length * t.length
+            + m22
+            + 2.0 * beta * tk.cos();
+        let m12 = -(m22 + beta * tk.cos());
+        let det = m11 * m22 - m12 * m12;
+        let sa = (th - tk).sin();
+        let g = [
+            m.gravity * ((t.mass * t.com + s.mass * t.length) * th.sin() + s.mass * s.com * sa),
+            -m.gravity * s.mass * s.com * sa,
+        ];
+        let k = &m.knee;
+        let cf = k.flexion_damping[0] + k.valve * (k.flexion_damping[1] - k.flexion_damping[0]);
+        let ce =
+            k.extension_damping[0] + k.valve * (k.extension_damping[1] - k.extension_damping[0]);
+        let ck = ce + 0.5 * (1.0 + (wk / k.blend_speed).tanh()) * (cf - ce);
+        let bs = beta * tk.sin();
+        let r = [
+            -m.hip.damping * wh
+                - m.hip.stiffness * (th - m.hip.rest_angle)
+                - bs * wk * (wk - 2.0 * wh)
+                - g[0],
+            -ck * wk - bs * wh * wh - g[1],
+        ];
+        let want = [
+            (m22 * r[0] - m12 * r[1]) / det,
+            (-m12 * r[0] + m11 * r[1]) / det,
+        ];
+        for c in 0..2 {
+            worst = worst.max((pa[c] - want[c]).abs() / want[c].abs().max(1e-3));
+        }
+    }
+    assert!(
+        worst < 3e-14,
+        "drift against the C library's functions: {worst:e}"
+    );
+}
+
 #[test]
 fn fast_plane_path_equals_pointwise_definition() {
     let m = TwoLinkModel::preset(Preset::Adult, 75.0, 1.75);

@@ -125,9 +125,179 @@ pub fn tanh_in_place(v: &mut [f64]) {
 /// Values per stage of [`tanh_in_place`] (three blocks of scratch on the stack).
 const TANH_BLOCK: usize = 64;
 
+/// `(sin x, cos x)`, branch-free for `|x| <= 2^20` so that loops over slices of them
+/// vectorize (beyond that, and for infinities and NaN, the C library's).
+///
+/// Reduction `x = k pi/2 + r`, `|r| <= pi/4`, with `pi/2` split in three parts (33, 33
+/// and 53 bits; the products with `k < 2^20` of the first two are exact, so `r` is
+/// accurate to about `1e-30` absolute, also near multiples of `pi/2`), then fdlibm's
+/// minimax kernels of `sin` and `cos` on `[-pi/4, pi/4]` (Sun Microsystems 1993,
+/// `k_sin.c`, `k_cos.c`, `e_rem_pio2.c`), and the quadrant `k mod 4` as swaps and signs.
+/// Accuracy against the C library: within one ulp of the result (tested).
+#[inline(always)]
+pub fn sin_cos(x: f64) -> (f64, f64) {
+    if !reduced_here(x) {
+        return (x.sin(), x.cos());
+    }
+    let (r, q) = sin_cos_reduce(x);
+    sin_cos_finish(r, q)
+}
+
+/// `sin` and `cos` of every value of `x`, into `s` and `c`: bitwise [`sin_cos`] of each
+/// (the reduction and the kernels as vectorized loops over the slice, the rare values
+/// beyond the branch-free range redone one by one).
+pub fn sin_cos_into(x: &[f64], s: &mut [f64], c: &mut [f64]) {
+    assert!(s.len() == x.len() && c.len() == x.len());
+    let mut beyond = false;
+    for ((x, s), c) in x.iter().zip(s.iter_mut()).zip(c.iter_mut()) {
+        beyond |= !reduced_here(*x);
+        let (r, q) = sin_cos_reduce(*x);
+        (*s, *c) = sin_cos_finish(r, q);
+    }
+    if beyond {
+        for ((x, s), c) in x.iter().zip(s.iter_mut()).zip(c.iter_mut()) {
+            if !reduced_here(*x) {
+                (*s, *c) = (x.sin(), x.cos());
+            }
+        }
+    }
+}
+
+/// The largest `|x|` that [`sin_cos`] reduces itself.
+const SIN_COS_LIMIT: f64 = 1_048_576.0;
+
+/// `|x| <= SIN_COS_LIMIT` (false for NaN).
+#[inline(always)]
+fn reduced_here(x: f64) -> bool {
+    x.abs() <= SIN_COS_LIMIT
+}
+
+/// `(r, k mod 4)` with `x = k pi/2 + r` (the reduction of [`sin_cos`]).
+// The fdlibm constants are kept digit for digit.
+#[allow(clippy::excessive_precision)]
+#[inline(always)]
+fn sin_cos_reduce(x: f64) -> (f64, u64) {
+    const MAGIC: f64 = 6755399441055744.0; // 1.5 * 2^52: round-to-nearest trick
+    const PIO2_1: f64 = 1.57079632673412561417e+00; // first 33 bits of pi/2
+    const PIO2_2: f64 = 6.07710050630396597660e-11; // next 33 bits
+    const PIO2_2T: f64 = 2.02226624879595063154e-21; // pi/2 - PIO2_1 - PIO2_2
+    let t = x * std::f64::consts::FRAC_2_PI + MAGIC;
+    let k = t - MAGIC;
+    let w = x - k * PIO2_1;
+    let r = (w - k * PIO2_2) - k * PIO2_2T;
+    (r, t.to_bits() & 3)
+}
+
+/// `(sin x, cos x)` from the reduction `(r, k mod 4)`.
+#[allow(clippy::excessive_precision)]
+#[inline(always)]
+fn sin_cos_finish(r: f64, q: u64) -> (f64, f64) {
+    const S: [f64; 6] = [
+        -1.66666666666666324348e-01,
+        8.33333333332248946124e-03,
+        -1.98412698298579493134e-04,
+        2.75573137070700676789e-06,
+        -2.50507602534068634195e-08,
+        1.58969099521155010221e-10,
+    ];
+    const C: [f64; 6] = [
+        4.16666666666666019037e-02,
+        -1.38888888888741095749e-03,
+        2.48015872894767294178e-05,
+        -2.75573143513906633035e-07,
+        2.08757232129817482790e-09,
+        -1.13596475577881948265e-11,
+    ];
+    let z = r * r;
+    let mut ps = S[5];
+    let mut pc = C[5];
+    for i in (0..5).rev() {
+        ps = ps.mul_add(z, S[i]);
+        pc = pc.mul_add(z, C[i]);
+    }
+    // sin r = r + r z P_s(z); cos r = 1 - z/2 + z^2 P_c(z), summed as fdlibm does so the
+    // rounding of 1 - z/2 is carried.
+    let sin = (r * z).mul_add(ps, r);
+    let hz = 0.5 * z;
+    let w = 1.0 - hz;
+    let cos = w + (((1.0 - w) - hz) + (z * z) * pc);
+    // Quadrant: (sin, cos) of k pi/2 + r is (s, c), (c, -s), (-s, -c), (-c, s).
+    let (a, b) = if q & 1 == 1 { (cos, sin) } else { (sin, cos) };
+    let neg_sin = (q >> 1) << 63;
+    let neg_cos = ((q ^ (q >> 1)) & 1) << 63;
+    (
+        f64::from_bits(a.to_bits() ^ neg_sin),
+        f64::from_bits(b.to_bits() ^ neg_cos),
+    )
+}
+
 #[cfg(test)]
 mod tests {
-    use super::tanh;
+    use super::{sin_cos, tanh};
+
+    /// Within one ulp of the C library's `sin` and `cos` (the ulp of the result, or of
+    /// 1e-300 for results below it) over `[-60, 60]` (10^6 points), near the multiples of
+    /// `pi/2` up to `2^20` and at large arguments; the C library's own values beyond
+    /// `2^20`, at the infinities and NaN.
+    #[test]
+    fn sin_cos_matches_the_c_library_to_an_ulp() {
+        let ulps =
+            |got: f64, want: f64| (got - want).abs() / (f64::EPSILON * want.abs().max(1e-300));
+        let mut worst = [0.0f64; 2];
+        let mut check = |x: f64| {
+            let (s, c) = sin_cos(x);
+            worst[0] = worst[0].max(ulps(s, x.sin()));
+            worst[1] = worst[1].max(ulps(c, x.cos()));
+        };
+        for i in 0..1_000_000 {
+            check(-60.0 + 120.0 * (i as f64 + 0.5) / 1e6);
+        }
+        let mut k = 1.0f64;
+        while k < 600_000.0 {
+            let x = k * std::f64::consts::FRAC_PI_2;
+            for d in -3i64..=3 {
+                check(f64::from_bits((x.to_bits() as i64 + d) as u64));
+            }
+            k = (k * 1.37).ceil();
+        }
+        for x in [1e-300, 1e-20, 0.785, 1e3, 12345.678, 1e6] {
+            check(x);
+            check(-x);
+        }
+        eprintln!("worst error (sin, cos) {worst:?} ulp");
+        assert!(
+            worst[0] <= 1.0 && worst[1] <= 1.0,
+            "worst error (sin, cos) {worst:?} ulp"
+        );
+        for x in [2e6, 1e300, f64::INFINITY, f64::NAN] {
+            let (s, c) = sin_cos(x);
+            assert_eq!(
+                (s.to_bits(), c.to_bits()),
+                (x.sin().to_bits(), x.cos().to_bits())
+            );
+        }
+        assert_eq!(sin_cos(0.0), (0.0, 1.0));
+    }
+
+    /// The slice version is bitwise [`sin_cos`] of each value, with values beyond the
+    /// branch-free range among them.
+    #[test]
+    fn sin_cos_into_is_bitwise_sin_cos() {
+        let mut x: Vec<f64> = (0..1000)
+            .map(|i| ((i as f64) * 0.731).sin() * 40.0)
+            .collect();
+        x.extend([0.0, -0.0, 3e6, -1e300, f64::NAN, f64::INFINITY, 1e6]);
+        let (mut s, mut c) = (vec![0.0; x.len()], vec![0.0; x.len()]);
+        super::sin_cos_into(&x, &mut s, &mut c);
+        for (i, x) in x.iter().enumerate() {
+            let (ws, wc) = sin_cos(*x);
+            assert_eq!(
+                (s[i].to_bits(), c[i].to_bits()),
+                (ws.to_bits(), wc.to_bits()),
+                "{x}"
+            );
+        }
+    }
 
     /// Within `2.5 eps |tanh x|` of the C library's `tanh` from 1e-300 to 400 (both
     /// signs; measured 2.1), exact at 0 and the infinities, NaN kept.

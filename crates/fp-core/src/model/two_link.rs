@@ -23,6 +23,12 @@
 //! stays Lipschitz. Generalized-torque white noise gives the degenerate diffusion
 //! `D_vel = 1/2 M^-1 diag(sigma_h^2, sigma_k^2) M^-T`, which depends on `theta_k` only.
 //!
+//! **Evaluation.** `sin`, `cos` and `tanh` are the branch-free ones of [`crate::special`]
+//! (within one ulp and a few ulp of the C library's), so a batch of states
+//! ([`Model::accel_batch`], as the Monte Carlo asks for a group of paths) is evaluated as
+//! vectorized slice loops, bitwise the same as one state at a time, and the values do not
+//! depend on the platform's C library.
+//!
 //! **Presets.** `adult`: segment parameters from the anthropometric table of
 //! D. A. Winter, *Biomechanics and Motor Control of Human Movement*, 4th ed., Wiley 2009,
 //! Table 4.1 (thigh: mass 0.100 M, COM 0.433 L from the hip, radius of gyration about the
@@ -34,6 +40,7 @@
 
 use super::{Model, PlaneCoeffs, VelDiffusion};
 use crate::grid::{Axis, Grid};
+use crate::special::sin_cos;
 
 /// A rigid segment: mass (kg), length (m), COM distance from the proximal joint (m),
 /// inertia about the COM (kg m²).
@@ -86,14 +93,21 @@ pub struct Knee {
 }
 
 impl Knee {
-    /// Damping coefficient `c_k(u, omega_k)`.
+    /// Damping coefficient `c_k(u, omega_k)` (`tanh` is [`crate::special::tanh`], so a
+    /// slice of them vectorizes).
     #[inline]
     pub fn damping(&self, omega_k: f64) -> f64 {
+        self.damping_from_tanh(crate::special::tanh(omega_k / self.blend_speed))
+    }
+
+    /// `c_k` from `t = tanh(omega_k / blend_speed)` (the rest of [`Knee::damping`]).
+    #[inline(always)]
+    fn damping_from_tanh(&self, t: f64) -> f64 {
         let u = self.valve;
         let cf = self.flexion_damping[0] + u * (self.flexion_damping[1] - self.flexion_damping[0]);
         let ce =
             self.extension_damping[0] + u * (self.extension_damping[1] - self.extension_damping[0]);
-        let s = 0.5 * (1.0 + (omega_k / self.blend_speed).tanh());
+        let s = 0.5 * (1.0 + t);
         ce + s * (cf - ce)
     }
 }
@@ -167,8 +181,14 @@ impl TwoLinkModel {
     /// Mass matrix `M(theta_k)` (symmetric).
     #[inline]
     pub fn mass_matrix(&self, theta_k: f64) -> [[f64; 2]; 2] {
+        self.mass_matrix_from_cos(sin_cos(theta_k).1)
+    }
+
+    /// `M` from `cos theta_k`.
+    #[inline(always)]
+    fn mass_matrix_from_cos(&self, cos_k: f64) -> [[f64; 2]; 2] {
         let (t, s) = (&self.thigh, &self.shank);
-        let cb = self.beta() * theta_k.cos();
+        let cb = self.beta() * cos_k;
         let m22 = s.inertia + s.mass * s.com * s.com;
         let m11 =
             t.inertia + t.mass * t.com * t.com + s.mass * t.length * t.length + m22 + 2.0 * cb;
@@ -178,7 +198,12 @@ impl TwoLinkModel {
 
     #[inline]
     fn inverse_mass(&self, theta_k: f64) -> [[f64; 2]; 2] {
-        let m = self.mass_matrix(theta_k);
+        self.inverse_mass_from_cos(sin_cos(theta_k).1)
+    }
+
+    #[inline(always)]
+    fn inverse_mass_from_cos(&self, cos_k: f64) -> [[f64; 2]; 2] {
+        let m = self.mass_matrix_from_cos(cos_k);
         let det = m[0][0] * m[1][1] - m[0][1] * m[1][0];
         let inv = 1.0 / det;
         [
@@ -189,11 +214,16 @@ impl TwoLinkModel {
 
     #[inline]
     fn gravity_torque(&self, theta_h: f64, theta_k: f64) -> [f64; 2] {
+        self.gravity_torque_from_sin(sin_cos(theta_h).0, sin_cos(theta_h - theta_k).0)
+    }
+
+    /// `G` from `sin theta_h` and `sin(theta_h - theta_k)`.
+    #[inline(always)]
+    fn gravity_torque_from_sin(&self, sin_h: f64, sin_hk: f64) -> [f64; 2] {
         let (t, s, g) = (&self.thigh, &self.shank, self.gravity);
-        let sa = (theta_h - theta_k).sin();
         [
-            g * ((t.mass * t.com + s.mass * t.length) * theta_h.sin() + s.mass * s.com * sa),
-            -g * s.mass * s.com * sa,
+            g * ((t.mass * t.com + s.mass * t.length) * sin_h + s.mass * s.com * sin_hk),
+            -g * s.mass * s.com * sin_hk,
         ]
     }
 
@@ -216,14 +246,20 @@ impl TwoLinkModel {
         let t = 0.5 * (m[0][0] * w[0] * w[0] + 2.0 * m[0][1] * w[0] * w[1] + m[1][1] * w[1] * w[1]);
         let (th, tk) = (x[0], x[1]);
         let v = -self.gravity
-            * ((self.thigh.mass * self.thigh.com + self.shank.mass * self.thigh.length) * th.cos()
-                + self.shank.mass * self.shank.com * (th - tk).cos());
+            * ((self.thigh.mass * self.thigh.com + self.shank.mass * self.thigh.length)
+                * sin_cos(th).1
+                + self.shank.mass * self.shank.com * sin_cos(th - tk).1);
         t + v
     }
 
     #[inline]
     fn diffusion_at(&self, theta_k: f64) -> VelDiffusion {
-        let mi = self.inverse_mass(theta_k);
+        self.diffusion_from_cos(sin_cos(theta_k).1)
+    }
+
+    #[inline(always)]
+    fn diffusion_from_cos(&self, cos_k: f64) -> VelDiffusion {
+        let mi = self.inverse_mass_from_cos(cos_k);
         let (sh2, sk2) = (
             self.torque_std[0] * self.torque_std[0],
             self.torque_std[1] * self.torque_std[1],
@@ -236,24 +272,117 @@ impl TwoLinkModel {
     }
 }
 
+impl TwoLinkModel {
+    /// The drift at `x` from `sin`, `cos theta_k`, `sin theta_h`, `sin(theta_h -
+    /// theta_k)` and `tanh(omega_k / blend_speed)`.
+    #[inline(always)]
+    fn accel_from(&self, x: [f64; 4], sk: f64, ck: f64, sh: f64, shk: f64, t: f64) -> [f64; 2] {
+        let mi = self.inverse_mass_from_cos(ck);
+        let grav = self.gravity_torque_from_sin(sh, shk);
+        let tau_k = -self.knee.damping_from_tanh(t) * x[3];
+        let r = self.residual_torque(x, grav, sk, tau_k);
+        [
+            mi[0][0] * r[0] + mi[0][1] * r[1],
+            mi[1][0] * r[0] + mi[1][1] * r[1],
+        ]
+    }
+}
+
+/// States per batch of the slice loops in [`TwoLinkModel`]'s batched evaluations.
+const TRIG_BATCH: usize = 64;
+
+/// Scratch of one batch: three angles' sines and cosines, and the `tanh` arguments.
+struct Trig {
+    arg: [[f64; TRIG_BATCH]; 3],
+    sin: [[f64; TRIG_BATCH]; 3],
+    cos: [[f64; TRIG_BATCH]; 3],
+    tanh: [f64; TRIG_BATCH],
+}
+
+impl Default for Trig {
+    fn default() -> Self {
+        Trig {
+            arg: [[0.0; TRIG_BATCH]; 3],
+            sin: [[0.0; TRIG_BATCH]; 3],
+            cos: [[0.0; TRIG_BATCH]; 3],
+            tanh: [0.0; TRIG_BATCH],
+        }
+    }
+}
+
+impl Trig {
+    /// The sines and cosines of the first `k` of the angles `angles(x)` of each state of
+    /// `xs`.
+    #[inline(always)]
+    fn fill(&mut self, xs: &[[f64; 4]], k: usize, angles: impl Fn(&[f64; 4]) -> [f64; 3]) {
+        let n = xs.len();
+        for (i, x) in xs.iter().enumerate() {
+            let a = angles(x);
+            for j in 0..3 {
+                self.arg[j][i] = a[j];
+            }
+        }
+        for j in 0..k {
+            crate::special::sin_cos_into(
+                &self.arg[j][..n],
+                &mut self.sin[j][..n],
+                &mut self.cos[j][..n],
+            );
+        }
+    }
+}
+
 impl Model for TwoLinkModel {
     fn name(&self) -> &str {
         "two_link"
     }
 
     fn accel(&self, x: [f64; 4]) -> [f64; 2] {
-        let mi = self.inverse_mass(x[1]);
-        let grav = self.gravity_torque(x[0], x[1]);
-        let tau_k = -self.knee.damping(x[3]) * x[3];
-        let r = self.residual_torque(x, grav, x[1].sin(), tau_k);
-        [
-            mi[0][0] * r[0] + mi[0][1] * r[1],
-            mi[1][0] * r[0] + mi[1][1] * r[1],
-        ]
+        let (sk, ck) = sin_cos(x[1]);
+        let t = crate::special::tanh(x[3] / self.knee.blend_speed);
+        self.accel_from(x, sk, ck, sin_cos(x[0]).0, sin_cos(x[0] - x[1]).0, t)
+    }
+
+    /// The drifts of a batch: the sines, cosines and `tanh` of the whole batch as
+    /// vectorized slice loops ([`crate::special::sin_cos_into`],
+    /// [`crate::special::tanh_in_place`]), then the arithmetic per state; bitwise
+    /// [`Model::accel`] of each state.
+    fn accel_batch(&self, xs: &[[f64; 4]], out: &mut [[f64; 2]]) {
+        let mut t = Trig::default();
+        for (xs, out) in xs.chunks(TRIG_BATCH).zip(out.chunks_mut(TRIG_BATCH)) {
+            let n = xs.len();
+            t.fill(xs, 3, |x| [x[1], x[0], x[0] - x[1]]);
+            let tn = &mut t.tanh[..n];
+            for (v, x) in tn.iter_mut().zip(xs) {
+                *v = x[3] / self.knee.blend_speed;
+            }
+            crate::special::tanh_in_place(tn);
+            for (i, (x, o)) in xs.iter().zip(out.iter_mut()).enumerate() {
+                *o = self.accel_from(
+                    *x,
+                    t.sin[0][i],
+                    t.cos[0][i],
+                    t.sin[1][i],
+                    t.sin[2][i],
+                    tn[i],
+                );
+            }
+        }
     }
 
     fn diffusion(&self, x: [f64; 4]) -> VelDiffusion {
         self.diffusion_at(x[1])
+    }
+
+    /// Bitwise [`Model::diffusion`] of each state, the cosines as one slice loop.
+    fn diffusion_batch(&self, xs: &[[f64; 4]], out: &mut [VelDiffusion]) {
+        let mut t = Trig::default();
+        for (xs, out) in xs.chunks(TRIG_BATCH).zip(out.chunks_mut(TRIG_BATCH)) {
+            t.fill(xs, 1, |x| [x[1], 0.0, 0.0]);
+            for (i, o) in out.iter_mut().enumerate() {
+                *o = self.diffusion_from_cos(t.cos[0][i]);
+            }
+        }
     }
 
     fn diffusion_varies_with_velocity(&self) -> bool {
@@ -268,7 +397,7 @@ impl Model for TwoLinkModel {
         let tk = grid.centre(Axis::ThetaK, ik);
         let mi = self.inverse_mass(tk);
         let grav = self.gravity_torque(th, tk);
-        let sk = tk.sin();
+        let sk = sin_cos(tk).0;
         let d = self.diffusion_at(tk);
         out.d34.fill(d.d34);
         out.dh.fill(d.d33);
