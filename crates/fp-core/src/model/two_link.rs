@@ -24,10 +24,10 @@
 //! `D_vel = 1/2 M^-1 diag(sigma_h^2, sigma_k^2) M^-T`, which depends on `theta_k` only.
 //!
 //! **Evaluation.** `sin`, `cos` and `tanh` are the branch-free ones of [`crate::special`]
-//! (within one ulp and a few ulp of the C library's), so a batch of states
-//! ([`Model::accel_batch`], as the Monte Carlo asks for a group of paths) is evaluated as
-//! vectorized slice loops, bitwise the same as one state at a time, and the values do not
-//! depend on the platform's C library.
+//! (`sin` and `cos` within one ulp of the C library's, `tanh` within a few), so a batch of
+//! states ([`Model::accel_batch`], as the Monte Carlo asks for a group of paths) is
+//! evaluated as vectorized slice loops, bitwise the same as one state at a time, and the
+//! values do not depend on the platform's C library.
 //!
 //! **Presets.** `adult`: segment parameters from the anthropometric table of
 //! D. A. Winter, *Biomechanics and Motor Control of Human Movement*, 4th ed., Wiley 2009,
