@@ -3,6 +3,11 @@
 //! library, which a test checks; the Horner steps are fused multiply-adds, one rounding
 //! each and the same bits on every machine.
 
+/// `1.5 * 2^52`: adding and subtracting it rounds a double of magnitude below `2^51` to
+/// the nearest integer, which then sits in the low bits of the sum (the reductions of
+/// [`expm1_nonpositive`] and [`sin_cos`]).
+const MAGIC: f64 = 6755399441055744.0;
+
 /// `expm1(x)` for `x <= 0`, branch-free so that loops over faces vectorize.
 ///
 /// Range reduction `x = k ln2 + r`, `|r| <= ln2 / 2` (Cody–Waite split of `ln2`), a
@@ -26,7 +31,6 @@ pub fn expm1_nonpositive(x: f64) -> f64 {
 #[allow(clippy::excessive_precision, clippy::manual_clamp)]
 #[inline(always)]
 fn expm1_reduce(x: f64) -> (f64, f64) {
-    const MAGIC: f64 = 6755399441055744.0; // 1.5 * 2^52: round-to-nearest trick
     const INV_LN2: f64 = std::f64::consts::LOG2_E;
     const LN2_HI: f64 = 6.93147180369123816490e-01;
     const LN2_LO: f64 = 1.90821492927058770002e-10;
@@ -177,7 +181,6 @@ fn reduced_here(x: f64) -> bool {
 #[allow(clippy::excessive_precision)]
 #[inline(always)]
 fn sin_cos_reduce(x: f64) -> (f64, u64) {
-    const MAGIC: f64 = 6755399441055744.0; // 1.5 * 2^52: round-to-nearest trick
     const PIO2_1: f64 = 1.57079632673412561417e+00; // first 33 bits of pi/2
     const PIO2_2: f64 = 6.07710050630396597660e-11; // next 33 bits
     const PIO2_2T: f64 = 2.02226624879595063154e-21; // pi/2 - PIO2_1 - PIO2_2

@@ -40,7 +40,7 @@
 
 use super::{Model, PlaneCoeffs, VelDiffusion};
 use crate::grid::{Axis, Grid};
-use crate::special::sin_cos;
+use crate::special::{sin_cos, sin_cos_into};
 
 /// A rigid segment: mass (kg), length (m), COM distance from the proximal joint (m),
 /// inertia about the COM (kg m²).
@@ -196,11 +196,6 @@ impl TwoLinkModel {
         [[m11, m12], [m12, m22]]
     }
 
-    #[inline]
-    fn inverse_mass(&self, theta_k: f64) -> [[f64; 2]; 2] {
-        self.inverse_mass_from_cos(sin_cos(theta_k).1)
-    }
-
     #[inline(always)]
     fn inverse_mass_from_cos(&self, cos_k: f64) -> [[f64; 2]; 2] {
         let m = self.mass_matrix_from_cos(cos_k);
@@ -252,6 +247,20 @@ impl TwoLinkModel {
         t + v
     }
 
+    /// The drift at `x` from `sin`, `cos theta_k`, `sin theta_h`, `sin(theta_h -
+    /// theta_k)` and `tanh(omega_k / blend_speed)`.
+    #[inline(always)]
+    fn accel_from(&self, x: [f64; 4], sk: f64, ck: f64, sh: f64, shk: f64, t: f64) -> [f64; 2] {
+        let mi = self.inverse_mass_from_cos(ck);
+        let grav = self.gravity_torque_from_sin(sh, shk);
+        let tau_k = -self.knee.damping_from_tanh(t) * x[3];
+        let r = self.residual_torque(x, grav, sk, tau_k);
+        [
+            mi[0][0] * r[0] + mi[0][1] * r[1],
+            mi[1][0] * r[0] + mi[1][1] * r[1],
+        ]
+    }
+
     #[inline]
     fn diffusion_at(&self, theta_k: f64) -> VelDiffusion {
         self.diffusion_from_cos(sin_cos(theta_k).1)
@@ -272,64 +281,16 @@ impl TwoLinkModel {
     }
 }
 
-impl TwoLinkModel {
-    /// The drift at `x` from `sin`, `cos theta_k`, `sin theta_h`, `sin(theta_h -
-    /// theta_k)` and `tanh(omega_k / blend_speed)`.
-    #[inline(always)]
-    fn accel_from(&self, x: [f64; 4], sk: f64, ck: f64, sh: f64, shk: f64, t: f64) -> [f64; 2] {
-        let mi = self.inverse_mass_from_cos(ck);
-        let grav = self.gravity_torque_from_sin(sh, shk);
-        let tau_k = -self.knee.damping_from_tanh(t) * x[3];
-        let r = self.residual_torque(x, grav, sk, tau_k);
-        [
-            mi[0][0] * r[0] + mi[0][1] * r[1],
-            mi[1][0] * r[0] + mi[1][1] * r[1],
-        ]
-    }
-}
-
 /// States per batch of the slice loops in [`TwoLinkModel`]'s batched evaluations.
 const TRIG_BATCH: usize = 64;
 
-/// Scratch of one batch: three angles' sines and cosines, and the `tanh` arguments.
+/// Scratch of one batch of [`Model::accel_batch`]: the three angles (`theta_k`,
+/// `theta_h`, `theta_h - theta_k`), their sines and cosines, and the `tanh` arguments.
 struct Trig {
     arg: [[f64; TRIG_BATCH]; 3],
     sin: [[f64; TRIG_BATCH]; 3],
     cos: [[f64; TRIG_BATCH]; 3],
     tanh: [f64; TRIG_BATCH],
-}
-
-impl Default for Trig {
-    fn default() -> Self {
-        Trig {
-            arg: [[0.0; TRIG_BATCH]; 3],
-            sin: [[0.0; TRIG_BATCH]; 3],
-            cos: [[0.0; TRIG_BATCH]; 3],
-            tanh: [0.0; TRIG_BATCH],
-        }
-    }
-}
-
-impl Trig {
-    /// The sines and cosines of the first `k` of the angles `angles(x)` of each state of
-    /// `xs`.
-    #[inline(always)]
-    fn fill(&mut self, xs: &[[f64; 4]], k: usize, angles: impl Fn(&[f64; 4]) -> [f64; 3]) {
-        let n = xs.len();
-        for (i, x) in xs.iter().enumerate() {
-            let a = angles(x);
-            for j in 0..3 {
-                self.arg[j][i] = a[j];
-            }
-        }
-        for j in 0..k {
-            crate::special::sin_cos_into(
-                &self.arg[j][..n],
-                &mut self.sin[j][..n],
-                &mut self.cos[j][..n],
-            );
-        }
-    }
 }
 
 impl Model for TwoLinkModel {
@@ -348,14 +309,22 @@ impl Model for TwoLinkModel {
     /// [`crate::special::tanh_in_place`]), then the arithmetic per state; bitwise
     /// [`Model::accel`] of each state.
     fn accel_batch(&self, xs: &[[f64; 4]], out: &mut [[f64; 2]]) {
-        let mut t = Trig::default();
+        let mut t = Trig {
+            arg: [[0.0; TRIG_BATCH]; 3],
+            sin: [[0.0; TRIG_BATCH]; 3],
+            cos: [[0.0; TRIG_BATCH]; 3],
+            tanh: [0.0; TRIG_BATCH],
+        };
         for (xs, out) in xs.chunks(TRIG_BATCH).zip(out.chunks_mut(TRIG_BATCH)) {
             let n = xs.len();
-            t.fill(xs, 3, |x| [x[1], x[0], x[0] - x[1]]);
-            let tn = &mut t.tanh[..n];
-            for (v, x) in tn.iter_mut().zip(xs) {
-                *v = x[3] / self.knee.blend_speed;
+            for (i, x) in xs.iter().enumerate() {
+                (t.arg[0][i], t.arg[1][i], t.arg[2][i]) = (x[1], x[0], x[0] - x[1]);
+                t.tanh[i] = x[3] / self.knee.blend_speed;
             }
+            for j in 0..3 {
+                sin_cos_into(&t.arg[j][..n], &mut t.sin[j][..n], &mut t.cos[j][..n]);
+            }
+            let tn = &mut t.tanh[..n];
             crate::special::tanh_in_place(tn);
             for (i, (x, o)) in xs.iter().zip(out.iter_mut()).enumerate() {
                 *o = self.accel_from(
@@ -376,11 +345,15 @@ impl Model for TwoLinkModel {
 
     /// Bitwise [`Model::diffusion`] of each state, the cosines as one slice loop.
     fn diffusion_batch(&self, xs: &[[f64; 4]], out: &mut [VelDiffusion]) {
-        let mut t = Trig::default();
+        let (mut tk, mut sin, mut cos) = ([0.0; TRIG_BATCH], [0.0; TRIG_BATCH], [0.0; TRIG_BATCH]);
         for (xs, out) in xs.chunks(TRIG_BATCH).zip(out.chunks_mut(TRIG_BATCH)) {
-            t.fill(xs, 1, |x| [x[1], 0.0, 0.0]);
-            for (i, o) in out.iter_mut().enumerate() {
-                *o = self.diffusion_from_cos(t.cos[0][i]);
+            let n = xs.len();
+            for (a, x) in tk.iter_mut().zip(xs) {
+                *a = x[1];
+            }
+            sin_cos_into(&tk[..n], &mut sin[..n], &mut cos[..n]);
+            for (o, c) in out.iter_mut().zip(&cos) {
+                *o = self.diffusion_from_cos(*c);
             }
         }
     }
@@ -395,10 +368,10 @@ impl Model for TwoLinkModel {
         let (nwh, nwk) = (grid.n[2], grid.n[3]);
         let th = grid.centre(Axis::ThetaH, ih);
         let tk = grid.centre(Axis::ThetaK, ik);
-        let mi = self.inverse_mass(tk);
+        let (sk, ck) = sin_cos(tk);
+        let mi = self.inverse_mass_from_cos(ck);
         let grav = self.gravity_torque(th, tk);
-        let sk = sin_cos(tk).0;
-        let d = self.diffusion_at(tk);
+        let d = self.diffusion_from_cos(ck);
         out.d34.fill(d.d34);
         out.dh.fill(d.d33);
         out.dk.fill(d.d44);
