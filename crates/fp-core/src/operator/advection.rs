@@ -218,6 +218,19 @@ fn step_dispatch(
     }
 }
 
+/// `dst = src` for one strip row: a full strip as a fixed-size copy the compiler keeps
+/// inline (a call to `memcpy` per 256-byte row cost a tenth of the angle stage).
+#[inline(always)]
+fn copy_lanes(dst: &mut [f64], src: &[f64]) {
+    match (
+        <&mut [f64; STRIP]>::try_from(&mut *dst),
+        <&[f64; STRIP]>::try_from(src),
+    ) {
+        (Ok(d), Ok(s)) => *d = *s,
+        _ => dst.copy_from_slice(src),
+    }
+}
+
 /// Lanes per strip of [`step_impl`]: the strip's ghost-extended copy, `(n + 4) x STRIP`
 /// values, stays in L1 for lines of up to ~100 cells.
 const STRIP: usize = 32;
@@ -232,7 +245,7 @@ fn step_impl<L: LimitFn>(
 ) -> [f64; 2] {
     let w = nb.min(STRIP);
     work.ext.resize((n + 4) * w, 0.0);
-    work.flux.resize(2 * w, 0.0);
+    work.flux.resize(3 * w, 0.0);
     let AdvectionWork { ext, flux, courant } = work;
     let mut exit = [0.0; 2];
     // The lanes in strips of `w`: each strip is copied (with its ghost rows) into `ext`,
@@ -246,7 +259,7 @@ fn step_impl<L: LimitFn>(
         let row = |r: usize| r * nb + l0..r * nb + l0 + wl;
         // Ghost rows: ext row r holds cell r - 2 (mod n on the circle, 0 beyond a window).
         for r in 0..n {
-            ext[(r + 2) * w..(r + 2) * w + wl].copy_from_slice(&p[row(r)]);
+            copy_lanes(&mut ext[(r + 2) * w..(r + 2) * w + wl], &p[row(r)]);
         }
         if periodic {
             ext.copy_within(n * w..n * w + wl, 0);
@@ -260,7 +273,15 @@ fn step_impl<L: LimitFn>(
             ext[(n + 3) * w..(n + 3) * w + wl].fill(0.0);
         }
         let c = &courant[l0..l0 + wl];
-        let (g_prev, g_cur) = flux.split_at_mut(w);
+        // The Lax–Wendroff weight `|c| (1 - |c|) / 2` of each lane, once per strip.
+        let (corr, g) = flux.split_at_mut(w);
+        let corr = &mut corr[..wl];
+        for (k, &c) in corr.iter_mut().zip(c) {
+            let ac = c.abs();
+            *k = 0.5 * ac * (1.0 - ac);
+        }
+        // Face fluxes in two rows used in turn: the previous face's and this one's.
+        let (mut g_prev, mut g_cur) = g.split_at_mut(w);
         // G_f for face f (between cells f-1 and f), f = 0..=n (on the circle G_n = G_0,
         // computed from the same values); cell f-1 is updated once G_f is known.
         for f in 0..=n {
@@ -268,17 +289,15 @@ fn step_impl<L: LimitFn>(
             let (pm2, rest) = e.split_at(w);
             let (pm1, rest) = rest.split_at(w);
             let (p0, pp1) = rest.split_at(w);
-            for l in 0..wl {
-                let c = c[l];
-                let ac = c.abs();
-                let corr = 0.5 * ac * (1.0 - ac);
-                let up = if c > 0.0 {
-                    pm1[l] - pm2[l]
-                } else {
-                    pp1[l] - p0[l]
-                };
-                let donor = if c > 0.0 { pm1[l] } else { p0[l] };
-                g_cur[l] = c * donor + corr * L::limited(up, p0[l] - pm1[l]);
+            let lanes = g_cur[..wl]
+                .iter_mut()
+                .zip(c.iter().zip(corr.iter()))
+                .zip(pm2.iter().zip(pm1))
+                .zip(p0.iter().zip(pp1));
+            for (((g, (&c, &corr)), (&pm2, &pm1)), (&p0, &pp1)) in lanes {
+                let up = if c > 0.0 { pm1 - pm2 } else { pp1 - p0 };
+                let donor = if c > 0.0 { pm1 } else { p0 };
+                *g = c * donor + corr * L::limited(up, p0 - pm1);
             }
             if f == 0 {
                 if !periodic {
@@ -288,8 +307,8 @@ fn step_impl<L: LimitFn>(
                 }
             } else {
                 let dst = &mut p[row(f - 1)];
-                for l in 0..wl {
-                    dst[l] -= g_cur[l] - g_prev[l];
+                for ((d, &gc), &gp) in dst.iter_mut().zip(&g_cur[..wl]).zip(&g_prev[..wl]) {
+                    *d -= gc - gp;
                 }
             }
             if f == n && !periodic {
@@ -297,7 +316,7 @@ fn step_impl<L: LimitFn>(
                     exit[1] += g.max(0.0);
                 }
             }
-            g_prev[..wl].copy_from_slice(&g_cur[..wl]);
+            std::mem::swap(&mut g_prev, &mut g_cur);
         }
         l0 += wl;
     }
