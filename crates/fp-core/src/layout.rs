@@ -133,6 +133,28 @@ impl Blocking {
     }
 }
 
+/// `dst = src`, with a length of `N` as a fixed-size copy the compiler keeps inline
+/// (vector moves). A plain loop, or `copy_from_slice`, becomes a call to `memcpy`, which
+/// costs more than the copy for runs this short (the velocity pass copies its planes in
+/// runs of one cache line, [`BLOCK`]`[3]` values). Other lengths go out of line, so that
+/// the compiler cannot merge both paths back into one `memcpy` call.
+#[inline(always)]
+pub(crate) fn copy_short<const N: usize>(dst: &mut [f64], src: &[f64]) {
+    if let (Ok(d), Ok(s)) = (
+        <&mut [f64; N]>::try_from(&mut *dst),
+        <&[f64; N]>::try_from(src),
+    ) {
+        *d = *s;
+    } else {
+        copy_any(dst, src);
+    }
+}
+
+#[inline(never)]
+fn copy_any(dst: &mut [f64], src: &[f64]) {
+    dst.copy_from_slice(src);
+}
+
 /// Copy the velocity planes of angle block `(I, J)` out of the blocked buffer into
 /// `planes` (`e0 * e1` planes of `nwh x nwk`, C order), or back when `back` is set.
 ///
@@ -160,15 +182,11 @@ pub(crate) unsafe fn copy_angle_block(
                 for r2 in 0..e2 {
                     let src = (r01 * e2 + r2) * e3;
                     let dst = r01 * pl + (kb * blk.b[2] + r2) * nwk + lb * blk.b[3];
-                    // Short runs: a plain loop, not a memcpy call per run.
+                    let (t, q) = (&mut tile[src..src + e3], &mut planes[dst..dst + e3]);
                     if back {
-                        for (t, &v) in tile[src..src + e3].iter_mut().zip(&planes[dst..dst + e3]) {
-                            *t = v;
-                        }
+                        copy_short::<{ BLOCK[3] }>(t, q);
                     } else {
-                        for (d, &v) in planes[dst..dst + e3].iter_mut().zip(&tile[src..src + e3]) {
-                            *d = v;
-                        }
+                        copy_short::<{ BLOCK[3] }>(q, t);
                     }
                 }
             }

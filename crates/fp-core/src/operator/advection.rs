@@ -35,6 +35,7 @@
 //! Problems*, CUP 2002, §6.
 
 use super::limiter::Limiter;
+use crate::layout::copy_short;
 
 /// Order in the cell size this operator is built for: TVD flux-limited Lax–Wendroff: second
 /// order in space and time where the limiter is inactive (first order at extrema).
@@ -218,19 +219,6 @@ fn step_dispatch(
     }
 }
 
-/// `dst = src` for one strip row: a full strip as a fixed-size copy the compiler keeps
-/// inline (a call to `memcpy` per 256-byte row cost a tenth of the angle stage).
-#[inline(always)]
-fn copy_lanes(dst: &mut [f64], src: &[f64]) {
-    match (
-        <&mut [f64; STRIP]>::try_from(&mut *dst),
-        <&[f64; STRIP]>::try_from(src),
-    ) {
-        (Ok(d), Ok(s)) => *d = *s,
-        _ => dst.copy_from_slice(src),
-    }
-}
-
 /// Lanes per strip of [`step_impl`]: the strip's ghost-extended copy, `(n + 4) x STRIP`
 /// values, stays in L1 for lines of up to ~100 cells.
 const STRIP: usize = 32;
@@ -259,7 +247,7 @@ fn step_impl<L: LimitFn>(
         let row = |r: usize| r * nb + l0..r * nb + l0 + wl;
         // Ghost rows: ext row r holds cell r - 2 (mod n on the circle, 0 beyond a window).
         for r in 0..n {
-            copy_lanes(&mut ext[(r + 2) * w..(r + 2) * w + wl], &p[row(r)]);
+            copy_short::<STRIP>(&mut ext[(r + 2) * w..(r + 2) * w + wl], &p[row(r)]);
         }
         if periodic {
             ext.copy_within(n * w..n * w + wl, 0);
