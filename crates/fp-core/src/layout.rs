@@ -223,9 +223,7 @@ pub(crate) unsafe fn copy_velocity_block(
                     let i = ((ib * blk.b[0] + r0) * nk + jb * blk.b[1] + r1) * nl;
                     let run = &mut cells[(r0 * e1 + r1) * nl..(r0 * e1 + r1 + 1) * nl];
                     if back {
-                        for (d, &v) in run.iter_mut().zip(&tile[i..i + nl]) {
-                            *d = v;
-                        }
+                        copy_short::<{ BLOCK[2] * BLOCK[3] }>(run, &tile[i..i + nl]);
                     } else {
                         for (d, &v) in tile[i..i + nl].iter_mut().zip(run.iter()) {
                             *d = v * scale;
