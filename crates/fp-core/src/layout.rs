@@ -150,6 +150,7 @@ pub(crate) fn copy_short<const N: usize>(dst: &mut [f64], src: &[f64]) {
     }
 }
 
+/// The out-of-line path of [`copy_short`].
 #[inline(never)]
 fn copy_any(dst: &mut [f64], src: &[f64]) {
     dst.copy_from_slice(src);
@@ -293,4 +294,21 @@ pub fn sum_min_fixed(x: &[f64]) -> (f64, f64) {
     }
     let s = ((acc[0] + acc[1]) + (acc[2] + acc[3])) + ((acc[4] + acc[5]) + (acc[6] + acc[7]));
     (s, mn.iter().cloned().fold(f64::INFINITY, f64::min))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::copy_short;
+
+    /// Both paths copy every value: the inline one (length `N`) and the out-of-line one
+    /// (shorter runs, as at a ragged block edge).
+    #[test]
+    fn copy_short_copies_full_and_short_runs() {
+        let src: Vec<f64> = (0..8).map(|i| i as f64 + 0.5).collect();
+        for len in [8, 5, 1] {
+            let mut dst = vec![-1.0; len];
+            copy_short::<8>(&mut dst, &src[..len]);
+            assert_eq!(dst, src[..len]);
+        }
+    }
 }

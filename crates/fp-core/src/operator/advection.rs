@@ -46,8 +46,11 @@ pub const TIME_ORDER: f64 = 2.0;
 /// Scratch buffers of the advection kernel (grown on demand, reused across calls).
 #[derive(Debug, Default, Clone)]
 pub struct AdvectionWork {
+    /// A strip's rows with two ghost rows at each end.
     ext: Vec<f64>,
+    /// Per strip: each lane's Lax–Wendroff weight, then two face-flux rows.
     flux: Vec<f64>,
+    /// Each lane's Courant number for the current sub-step.
     courant: Vec<f64>,
 }
 
