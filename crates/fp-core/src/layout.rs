@@ -252,6 +252,37 @@ impl SyncPtr {
     }
 }
 
+/// `dst (cols x rows) = src (rows x cols)^T`, both row-major.
+///
+/// In 4 x 4 register blocks (four row loads, four column stores; the compiler turns the
+/// block into unpack/permute shuffles), the ragged edges element by element.
+pub(crate) fn transpose(src: &[f64], dst: &mut [f64], rows: usize, cols: usize) {
+    assert!(src.len() >= rows * cols && dst.len() >= rows * cols);
+    let (r4, c4) = (rows / 4 * 4, cols / 4 * 4);
+    for i0 in (0..r4).step_by(4) {
+        for j0 in (0..c4).step_by(4) {
+            let mut b = [[0.0f64; 4]; 4];
+            for (k, row) in b.iter_mut().enumerate() {
+                row.copy_from_slice(&src[(i0 + k) * cols + j0..(i0 + k) * cols + j0 + 4]);
+            }
+            for j in 0..4 {
+                let out = &mut dst[(j0 + j) * rows + i0..(j0 + j) * rows + i0 + 4];
+                out.copy_from_slice(&[b[0][j], b[1][j], b[2][j], b[3][j]]);
+            }
+        }
+        for j in c4..cols {
+            for i in i0..i0 + 4 {
+                dst[j * rows + i] = src[i * cols + j];
+            }
+        }
+    }
+    for i in r4..rows {
+        for j in 0..cols {
+            dst[j * rows + i] = src[i * cols + j];
+        }
+    }
+}
+
 /// `sum(x)` with eight interleaved partial sums combined in a fixed order: vectorizes
 /// (a single running sum is a serial chain of dependent additions) and gives the same
 /// bits for the same input on any machine and thread count.

@@ -23,6 +23,8 @@
 //! discussion in W. Hundsdorfer, J. Verwer, *Numerical Solution of Time-Dependent
 //! Advection–Diffusion–Reaction Equations*, Springer 2003, §III.
 
+use crate::layout::transpose;
+
 /// Order in the cell size this operator is built for: central mixed difference, second
 /// order in the cell sizes; explicit Euler sub-steps, first order in time (the positive
 /// diagonal part is SSP-RK2, second order).
@@ -102,6 +104,10 @@ pub struct CrossSplit {
     pub violations: usize,
     /// `beta` at every cell (scratch of the splitting).
     pub beta: Vec<f64>,
+    /// The `omega_k` faces' cap on `beta` at every cell (scratch).
+    cap: Vec<f64>,
+    /// A transposed plane (scratch).
+    scratch: Vec<f64>,
 }
 
 /// Positive splitting of the velocity-plane diffusion (`high_order` scheme):
@@ -145,44 +151,75 @@ pub fn split_cross_diffusion(
         return;
     }
     let (rh, rk) = (dwh / dwk, dwk / dwh);
-    let beta = &mut out.beta;
-    beta.clear();
-    beta.resize(pl, 0.0);
-    for i in 0..nwh {
-        for j in 0..nwk {
-            let c = i * nwk + j;
-            let a = d34[c].abs();
-            if a == 0.0 {
-                continue;
-            }
-            let mut cap_h = f64::INFINITY;
-            if i > 0 {
-                cap_h = cap_h.min(dh[i * nwk + j]);
-            }
-            if i + 1 < nwh {
-                cap_h = cap_h.min(dh[(i + 1) * nwk + j]);
-            }
-            let mut cap_k = f64::INFINITY;
-            if j > 0 {
-                cap_k = cap_k.min(dk[j * nwh + i]);
-            }
-            if j + 1 < nwk {
-                cap_k = cap_k.min(dk[(j + 1) * nwh + i]);
-            }
-            let b = a.min(cap_h / rh).min(cap_k / rk).max(0.0);
-            beta[c] = b;
-            if b < a {
-                out.residual[c] = d34[c].signum() * (a - b);
-                out.violations += 1;
-            }
-            if d34[c] > 0.0 {
-                out.beta_pp[c] = b;
-            } else {
-                out.beta_pm[c] = b;
-            }
+    let CrossSplit {
+        beta_pp,
+        beta_pm,
+        residual,
+        violations,
+        beta,
+        cap,
+        scratch,
+    } = out;
+    // The cap from the omega_k faces, min(D44 at the cell's two faces) (one face at a
+    // wall), row by row in the faces' layout (lanes along omega_h), then transposed to
+    // the cells' layout.
+    scratch.clear();
+    scratch.resize(pl, 0.0);
+    for j in 0..nwk {
+        let row = &mut scratch[j * nwh..(j + 1) * nwh];
+        row.fill(f64::INFINITY);
+        if j > 0 {
+            min_into(row, &dk[j * nwh..(j + 1) * nwh]);
+        }
+        if j + 1 < nwk {
+            min_into(row, &dk[(j + 1) * nwh..(j + 2) * nwh]);
         }
     }
-    reduce_axis_diffusions(nwh, nwk, beta, rh, beta, rk, bh, dh, bk, dk, dwh, dwk);
+    cap.resize(pl, 0.0);
+    transpose(scratch, cap, nwk, nwh);
+    beta.clear();
+    beta.resize(pl, 0.0);
+    // The omega_h faces' cap of one row of cells.
+    let cap_h = &mut scratch[..nwk];
+    let mut n_viol = 0usize;
+    for i in 0..nwh {
+        cap_h.fill(f64::INFINITY);
+        if i > 0 {
+            min_into(cap_h, &dh[i * nwk..(i + 1) * nwk]);
+        }
+        if i + 1 < nwh {
+            min_into(cap_h, &dh[(i + 1) * nwk..(i + 2) * nwk]);
+        }
+        let r = i * nwk..(i + 1) * nwk;
+        let (d, ck) = (&d34[r.clone()], &cap[r.clone()]);
+        let (be, pp) = (&mut beta[r.clone()], &mut beta_pp[r.clone()]);
+        let (pm, res) = (&mut beta_pm[r.clone()], &mut residual[r]);
+        for l in 0..nwk {
+            let a = d[l].abs();
+            let b = a.min(cap_h[l] / rh).min(ck[l] / rk).max(0.0);
+            // Cells without a cross term keep beta = 0.
+            let some = a != 0.0;
+            let short = some & (b < a);
+            be[l] = if some { b } else { 0.0 };
+            res[l] = if short { d[l].signum() * (a - b) } else { 0.0 };
+            n_viol += usize::from(short);
+            let up = d[l] > 0.0;
+            pp[l] = if some & up { b } else { 0.0 };
+            pm[l] = if some & !up { b } else { 0.0 };
+        }
+    }
+    *violations = n_viol;
+    reduce_axis_diffusions(
+        nwh, nwk, beta, rh, beta, rk, bh, dh, bk, dk, dwh, dwk, scratch,
+    );
+}
+
+/// `acc_l = min(acc_l, x_l)` with [`f64::min`]'s rule (a NaN loses).
+#[inline]
+fn min_into(acc: &mut [f64], x: &[f64]) {
+    for (a, &v) in acc.iter_mut().zip(x) {
+        *a = a.min(v);
+    }
 }
 
 /// Take what another stencil carries out of the axis diffusions: at every interior face
@@ -205,19 +242,37 @@ pub(crate) fn reduce_axis_diffusions(
     dk: &mut [f64],
     dwh: f64,
     dwk: f64,
+    scratch: &mut Vec<f64>,
 ) {
     for f in 1..nwh {
+        let (rm, rp) = (&r_h[(f - 1) * nwk..f * nwk], &r_h[f * nwk..(f + 1) * nwk]);
+        let (d, b) = (
+            &mut dh[f * nwk..(f + 1) * nwk],
+            &mut bh[f * nwk..(f + 1) * nwk],
+        );
         for l in 0..nwk {
-            let (bm, bp) = (r_h[(f - 1) * nwk + l], r_h[f * nwk + l]);
-            dh[f * nwk + l] = (dh[f * nwk + l] - scale_h * 0.5 * (bm + bp)).max(0.0);
-            bh[f * nwk + l] += scale_h * (bp - bm) / dwh;
+            let (bm, bp) = (rm[l], rp[l]);
+            d[l] = (d[l] - scale_h * 0.5 * (bm + bp)).max(0.0);
+            b[l] += scale_h * (bp - bm) / dwh;
         }
     }
+    // The omega_k faces are rows of lanes along omega_h: r_k transposed to match.
+    scratch.clear();
+    scratch.resize(nwh * nwk, 0.0);
+    transpose(r_k, scratch, nwh, nwk);
     for f in 1..nwk {
+        let (rm, rp) = (
+            &scratch[(f - 1) * nwh..f * nwh],
+            &scratch[f * nwh..(f + 1) * nwh],
+        );
+        let (d, b) = (
+            &mut dk[f * nwh..(f + 1) * nwh],
+            &mut bk[f * nwh..(f + 1) * nwh],
+        );
         for l in 0..nwh {
-            let (bm, bp) = (r_k[l * nwk + f - 1], r_k[l * nwk + f]);
-            dk[f * nwh + l] = (dk[f * nwh + l] - scale_k * 0.5 * (bm + bp)).max(0.0);
-            bk[f * nwh + l] += scale_k * (bp - bm) / dwk;
+            let (bm, bp) = (rm[l], rp[l]);
+            d[l] = (d[l] - scale_k * 0.5 * (bm + bp)).max(0.0);
+            b[l] += scale_k * (bp - bm) / dwk;
         }
     }
 }
@@ -272,19 +327,26 @@ pub fn cross_diffusion_diagonal(
             let (x0, y0) = (i * nwk, (i + 1) * nwk);
             let (top, bot) = dst[x0..y0 + nwk].split_at_mut(nwk);
             let (sx, sy) = (&src[x0..x0 + nwk], &src[y0..y0 + nwk]);
+            // Every slice below has the length `m` of the pair loop, so the loops carry no
+            // bounds checks and vectorize.
+            let m = nwk - 1;
             // (+1, +1) pairs: (i, j) -- (i + 1, j + 1).
-            let (bx, by) = (&bpp[x0..x0 + nwk], &bpp[y0..y0 + nwk]);
-            for j in 0..nwk - 1 {
-                let g = k * (bx[j] * sx[j] - by[j + 1] * sy[j + 1]);
-                top[j] -= g;
-                bot[j + 1] += g;
+            let (bx, by) = (&bpp[x0..x0 + m], &bpp[y0 + 1..y0 + 1 + m]);
+            let (sx0, sy1) = (&sx[..m], &sy[1..1 + m]);
+            let (t, b) = (&mut top[..m], &mut bot[1..1 + m]);
+            for j in 0..m {
+                let g = k * (bx[j] * sx0[j] - by[j] * sy1[j]);
+                t[j] -= g;
+                b[j] += g;
             }
             // (+1, -1) pairs: (i, j + 1) -- (i + 1, j).
-            let (bx, by) = (&bpm[x0..x0 + nwk], &bpm[y0..y0 + nwk]);
-            for j in 0..nwk - 1 {
-                let g = k * (bx[j + 1] * sx[j + 1] - by[j] * sy[j]);
-                top[j + 1] -= g;
-                bot[j] += g;
+            let (bx, by) = (&bpm[x0 + 1..x0 + 1 + m], &bpm[y0..y0 + m]);
+            let (sx1, sy0) = (&sx[1..1 + m], &sy[..m]);
+            let (t, b) = (&mut top[1..1 + m], &mut bot[..m]);
+            for j in 0..m {
+                let g = k * (bx[j] * sx1[j] - by[j] * sy0[j]);
+                t[j] -= g;
+                b[j] += g;
             }
         }
     };
@@ -297,4 +359,124 @@ pub fn cross_diffusion_diagonal(
         }
     }
     ns
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The splitting cell by cell, as its doc states it (caps from the faces that
+    /// exist, `beta = min(|D34|, caps)`, residual where it falls short), and the axis
+    /// reduction face by face in the faces' own layout.
+    #[allow(clippy::too_many_arguments)]
+    fn split_by_cell(
+        nwh: usize,
+        nwk: usize,
+        d34: &[f64],
+        bh: &mut [f64],
+        dh: &mut [f64],
+        bk: &mut [f64],
+        dk: &mut [f64],
+        dwh: f64,
+        dwk: f64,
+    ) -> (Vec<f64>, Vec<f64>, Vec<f64>, usize) {
+        let (rh, rk) = (dwh / dwk, dwk / dwh);
+        let pl = nwh * nwk;
+        let (mut pp, mut pm, mut res, mut beta) =
+            (vec![0.0; pl], vec![0.0; pl], vec![0.0; pl], vec![0.0; pl]);
+        let mut viol = 0;
+        for i in 0..nwh {
+            for j in 0..nwk {
+                let c = i * nwk + j;
+                let a = d34[c].abs();
+                if a == 0.0 {
+                    continue;
+                }
+                let mut cap_h = f64::INFINITY;
+                for f in [i, i + 1] {
+                    if f > 0 && f < nwh {
+                        cap_h = cap_h.min(dh[f * nwk + j]);
+                    }
+                }
+                let mut cap_k = f64::INFINITY;
+                for f in [j, j + 1] {
+                    if f > 0 && f < nwk {
+                        cap_k = cap_k.min(dk[f * nwh + i]);
+                    }
+                }
+                let b = a.min(cap_h / rh).min(cap_k / rk).max(0.0);
+                beta[c] = b;
+                if b < a {
+                    res[c] = d34[c].signum() * (a - b);
+                    viol += 1;
+                }
+                if d34[c] > 0.0 {
+                    pp[c] = b;
+                } else {
+                    pm[c] = b;
+                }
+            }
+        }
+        for f in 1..nwh {
+            for l in 0..nwk {
+                let (bm, bp) = (beta[(f - 1) * nwk + l], beta[f * nwk + l]);
+                dh[f * nwk + l] = (dh[f * nwk + l] - rh * 0.5 * (bm + bp)).max(0.0);
+                bh[f * nwk + l] += rh * (bp - bm) / dwh;
+            }
+        }
+        for f in 1..nwk {
+            for l in 0..nwh {
+                let (bm, bp) = (beta[l * nwk + f - 1], beta[l * nwk + f]);
+                dk[f * nwh + l] = (dk[f * nwh + l] - rk * 0.5 * (bm + bp)).max(0.0);
+                bk[f * nwh + l] += rk * (bp - bm) / dwk;
+            }
+        }
+        (pp, pm, res, viol)
+    }
+
+    /// The row-wise (vectorized) splitting gives bitwise the cell-by-cell result on a
+    /// plane that is not square, not a multiple of the vector width, and has cells with
+    /// no cross term, both signs, and cells where the cap binds (violations).
+    #[test]
+    fn split_matches_the_cell_by_cell_definition_bitwise() {
+        let (nwh, nwk) = (7, 5);
+        let (dwh, dwk) = (0.3, 0.2);
+        let pl = nwh * nwk;
+        let d34: Vec<f64> = (0..pl)
+            .map(|c| match c % 6 {
+                0 => 0.0,
+                1 => -0.04 - 0.001 * c as f64,
+                2 => 0.5,
+                _ => 0.01 * (c % 5) as f64 + 0.003,
+            })
+            .collect();
+        let face = |len: usize, s: f64| -> Vec<f64> {
+            (0..len)
+                .map(|f| s * (0.05 + 0.01 * (f % 7) as f64))
+                .collect()
+        };
+        let (bh0, dh0) = (face((nwh + 1) * nwk, -1.0), face((nwh + 1) * nwk, 1.0));
+        let (bk0, dk0) = (face((nwk + 1) * nwh, 0.5), face((nwk + 1) * nwh, 1.3));
+        let (mut bh, mut dh, mut bk, mut dk) = (bh0.clone(), dh0.clone(), bk0.clone(), dk0.clone());
+        let mut split = CrossSplit::default();
+        split_cross_diffusion(
+            nwh, nwk, &d34, &mut bh, &mut dh, &mut bk, &mut dk, dwh, dwk, &mut split,
+        );
+        let (mut bh1, mut dh1, mut bk1, mut dk1) = (bh0, dh0, bk0, dk0);
+        let (pp, pm, res, viol) = split_by_cell(
+            nwh, nwk, &d34, &mut bh1, &mut dh1, &mut bk1, &mut dk1, dwh, dwk,
+        );
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert!(
+            viol > 0 && viol < pl,
+            "the case must have some violations: {viol}"
+        );
+        assert_eq!(split.violations, viol);
+        assert_eq!(bits(&split.beta_pp), bits(&pp));
+        assert_eq!(bits(&split.beta_pm), bits(&pm));
+        assert_eq!(bits(&split.residual), bits(&res));
+        for (a, b) in [(&bh, &bh1), (&dh, &dh1), (&bk, &bk1), (&dk, &dk1)] {
+            assert_eq!(bits(a), bits(b));
+        }
+    }
 }

@@ -43,10 +43,15 @@ pub const DRIFT_CFL: f64 = 0.8;
 /// Scratch buffers of the drift-advection kernel.
 #[derive(Debug, Default, Clone)]
 pub struct DriftWork {
-    p0: Vec<f64>,
+    /// The first stage's result `E(p)`.
+    p1: Vec<f64>,
+    /// A stage's donor-cell values, before its anti-diffusive fluxes.
     q: Vec<f64>,
+    /// Donor-cell fluxes of the previous and the current face (two rows).
     gl: Vec<f64>,
+    /// Anti-diffusive face fluxes, all faces (limited in place).
     ga: Vec<f64>,
+    /// The limiter's ratio per cell, with a zero ghost row at each wall.
     ratio: Vec<f64>,
 }
 
@@ -96,28 +101,29 @@ pub fn advect_drift(
     }
     let ns = drift_substeps(b, n, nb, dw, dt);
     let lam = dt / ns as f64 / dw;
-    work.p0.resize(n * nb, 0.0);
-    work.q.resize(n * nb, 0.0);
+    let DriftWork {
+        p1,
+        q,
+        gl,
+        ga,
+        ratio,
+    } = work;
+    p1.resize(n * nb, 0.0);
+    q.resize(n * nb, 0.0);
     for _ in 0..ns {
-        work.p0.copy_from_slice(p);
-        // p1 = E(p0) in p; p2 = E(p1) in q; p = (p0 + p2) / 2.
-        let DriftWork {
-            p0,
-            q,
-            gl,
-            ga,
-            ratio,
-        } = work;
-        euler_stage(p0, p, n, nb, b, lam, gl, ga, ratio);
-        euler_stage(p, q, n, nb, b, lam, gl, ga, ratio);
-        for ((x, &a), &c) in p.iter_mut().zip(p0.iter()).zip(q.iter()) {
-            *x = 0.5 * (a + c);
-        }
+        // p1 = E(p); p = (p + E(p1)) / 2.
+        euler_stage(p, p1, n, nb, b, lam, gl, ga, ratio);
+        super::fct::limit_then_apply(p1, ga, ratio, n, nb, None);
+        euler_stage(p1, q, n, nb, b, lam, gl, ga, ratio);
+        super::fct::limit_then_apply(q, ga, ratio, n, nb, Some(p));
     }
     ns
 }
 
-/// One limited forward-Euler stage: `out = E(p)`.
+/// The first pass of one limited forward-Euler stage `E(p)`, face by face: the donor-cell
+/// and anti-diffusive fluxes of face `f`, then cell `f - 1` (both its faces known): its
+/// donor-cell value into `out` and its limiter ratio into `ratio` row `f`. The second
+/// pass, [`super::fct::limit_then_apply`], limits the fluxes `ga` and applies them.
 #[allow(clippy::too_many_arguments)]
 fn euler_stage(
     p: &[f64],
@@ -130,50 +136,65 @@ fn euler_stage(
     ga: &mut Vec<f64>,
     ratio: &mut Vec<f64>,
 ) {
-    let nf = n + 1;
-    // Every interior face is written below; the wall faces carry no flux.
-    gl.resize(nf * nb, 0.0);
-    ga.resize(nf * nb, 0.0);
-    for v in [&mut *gl, &mut *ga] {
-        v[..nb].fill(0.0);
-        v[n * nb..].fill(0.0);
-    }
+    // The wall faces carry no flux and the cells beyond them drain nothing (ratio 0).
+    gl.resize(3 * nb, 0.0);
+    gl.fill(0.0);
+    ga.resize((n + 1) * nb, 0.0);
+    ga[..nb].fill(0.0);
+    ga[n * nb..].fill(0.0);
+    ratio.resize((n + 2) * nb, 0.0);
+    ratio[..nb].fill(0.0);
+    ratio[(n + 1) * nb..].fill(0.0);
     const A3: f64 = 2.0 / 3.0;
     const B3: f64 = 1.0 / 3.0;
-    for f in 1..n {
-        let bf = &b[f * nb..(f + 1) * nb];
-        let pm1 = &p[(f - 1) * nb..f * nb];
-        let p0 = &p[f * nb..(f + 1) * nb];
-        let pm2 = if f >= 2 {
-            &p[(f - 2) * nb..(f - 1) * nb]
-        } else {
-            pm1
-        };
-        let pp1 = if f + 1 < n {
-            &p[(f + 1) * nb..(f + 2) * nb]
-        } else {
-            p0
-        };
-        let (g, a) = (&mut gl[f * nb..(f + 1) * nb], &mut ga[f * nb..(f + 1) * nb]);
-        for l in 0..nb {
-            let c = lam * bf[l];
-            let (donor, up) = if c > 0.0 {
-                (pm1[l], pm1[l] - pm2[l])
+    // gl rows: 0 and 1 alternate as the previous and current face; 2 stays zero (face n).
+    for f in 1..=n {
+        let (g01, gz) = gl.split_at_mut(2 * nb);
+        let (g0, g1) = g01.split_at_mut(nb);
+        let (g_prev, g_cur) = if f % 2 == 1 { (&*g0, g1) } else { (&*g1, g0) };
+        let (a_lo, a_hi) = ga.split_at_mut(f * nb);
+        let a_prev = &a_lo[(f - 1) * nb..];
+        let a_cur = &mut a_hi[..nb];
+        let g_cur: &[f64] = if f < n {
+            let bf = &b[f * nb..(f + 1) * nb];
+            let pm1 = &p[(f - 1) * nb..f * nb];
+            let p0 = &p[f * nb..(f + 1) * nb];
+            let pm2 = if f >= 2 {
+                &p[(f - 2) * nb..(f - 1) * nb]
             } else {
-                (p0[l], pp1[l] - p0[l])
+                pm1
             };
-            g[l] = c * donor;
-            a[l] = 0.5 * c.abs() * (A3 * (p0[l] - pm1[l]) + B3 * up);
-        }
-    }
-    // Donor-cell update into `out`, then the positivity-limited anti-diffusive fluxes
-    // (wall faces carry none: their rows of `ga` are zero).
-    for i in 0..n {
-        let (g0, g1) = (&gl[i * nb..(i + 1) * nb], &gl[(i + 1) * nb..(i + 2) * nb]);
-        let (x, y) = (&p[i * nb..(i + 1) * nb], &mut out[i * nb..(i + 1) * nb]);
+            let pp1 = if f + 1 < n {
+                &p[(f + 1) * nb..(f + 2) * nb]
+            } else {
+                p0
+            };
+            let (g, a) = (&mut g_cur[..nb], &mut *a_cur);
+            let (pm2, pp1) = (&pm2[..nb], &pp1[..nb]);
+            for l in 0..nb {
+                let c = lam * bf[l];
+                // All four cells are loaded and the upwind side is picked afterwards (a
+                // blend): written as a choice of which cells to load, the loop compiled to
+                // masked loads.
+                let (xm2, xm1, x0, xp1) = (pm2[l], pm1[l], p0[l], pp1[l]);
+                let pos = c > 0.0;
+                let donor = if pos { xm1 } else { x0 };
+                let up = if pos { xm1 - xm2 } else { xp1 - x0 };
+                g[l] = c * donor;
+                a[l] = 0.5 * c.abs() * (A3 * (x0 - xm1) + B3 * up);
+            }
+            g
+        } else {
+            &gz[..nb]
+        };
+        let x = &p[(f - 1) * nb..f * nb];
+        let y = &mut out[(f - 1) * nb..f * nb];
+        let r = &mut ratio[f * nb..(f + 1) * nb];
+        let (g_prev, a_prev, a_cur) = (&g_prev[..nb], &a_prev[..nb], &a_cur[..nb]);
         for l in 0..nb {
-            y[l] = x[l] - (g1[l] - g0[l]);
+            let v = x[l] - (g_cur[l] - g_prev[l]);
+            y[l] = v;
+            r[l] = super::fct::drain_ratio(v, a_prev[l], a_cur[l]);
         }
     }
-    super::fct::limit_and_apply(out, ga, n, nb, false, ratio);
 }

@@ -36,9 +36,7 @@ pub fn limit_and_apply(
         let pi = &p[i * nb..(i + 1) * nb];
         let r = &mut ratio[(i + 1) * nb..(i + 2) * nb];
         for l in 0..nb {
-            let pl = pi[l];
-            let drain = a1[l].max(0.0) + (-a0[l]).max(0.0);
-            r[l] = if drain > pl { pl.max(0.0) / drain } else { 1.0 };
+            r[l] = drain_ratio(pi[l], a0[l], a1[l]);
         }
     }
     if periodic {
@@ -48,24 +46,65 @@ pub fn limit_and_apply(
         ratio[..nb].fill(0.0);
         ratio[(n + 1) * nb..(n + 2) * nb].fill(0.0);
     }
+    limit_then_apply(p, ga, ratio, n, nb, None);
+}
+
+/// The ratio `R_i` of a cell holding `pl` after the donor-cell update, with anti-diffusive
+/// fluxes `a0` through its lower face and `a1` through its upper face: 1 when they drain
+/// at most `pl`, else the fraction of them that leaves it at 0.
+#[inline(always)]
+pub(crate) fn drain_ratio(pl: f64, a0: f64, a1: f64) -> f64 {
+    let drain = a1.max(0.0) + (-a0).max(0.0);
+    if drain > pl {
+        pl.max(0.0) / drain
+    } else {
+        1.0
+    }
+}
+
+/// The second half of [`limit_and_apply`], one pass over the faces: face `f`'s flux is
+/// scaled by the ratio of the cell it drains (`ratio` row `f` holds cell `f - 1`), then
+/// cell `f - 1`, whose two faces are final, is updated, `q = max(p - (A_f - A_{f-1}), 0)`.
+/// With `average`, `q` is not stored in `p`: `average_i = (average_i + q_i) / 2` (the last
+/// stage of Heun's method in Shu–Osher form), and `p` is left holding the donor values.
+pub(crate) fn limit_then_apply(
+    p: &mut [f64],
+    ga: &mut [f64],
+    ratio: &[f64],
+    n: usize,
+    nb: usize,
+    mut average: Option<&mut [f64]>,
+) {
     for f in 0..=n {
         let (rm, r0) = (
             &ratio[f * nb..(f + 1) * nb],
             &ratio[(f + 1) * nb..(f + 2) * nb],
         );
-        let a = &mut ga[f * nb..(f + 1) * nb];
+        let (lower, upper) = ga.split_at_mut(f * nb);
+        let a = &mut upper[..nb];
         // Both ratios are loaded and one is picked by a bit mask (a blend): written as
         // a choice of which one to load, the loop compiled to per-lane scalar loads.
         for ((a, &m), &z) in a.iter_mut().zip(rm).zip(r0) {
             let take_m = 0u64.wrapping_sub(u64::from(*a > 0.0));
             *a *= f64::from_bits((m.to_bits() & take_m) | (z.to_bits() & !take_m));
         }
-    }
-    for i in 0..n {
-        let (a0, a1) = (&ga[i * nb..(i + 1) * nb], &ga[(i + 1) * nb..(i + 2) * nb]);
-        let pi = &mut p[i * nb..(i + 1) * nb];
-        for l in 0..nb {
-            pi[l] = (pi[l] - (a1[l] - a0[l])).max(0.0);
+        if f == 0 {
+            continue;
+        }
+        let (a0, a1) = (&lower[(f - 1) * nb..], &*a);
+        let pi = &mut p[(f - 1) * nb..f * nb];
+        match average.as_deref_mut() {
+            None => {
+                for ((x, &a0), &a1) in pi.iter_mut().zip(a0).zip(a1) {
+                    *x = (*x - (a1 - a0)).max(0.0);
+                }
+            }
+            Some(avg) => {
+                let y = &mut avg[(f - 1) * nb..f * nb];
+                for (((y, &x), &a0), &a1) in y.iter_mut().zip(pi.iter()).zip(a0).zip(a1) {
+                    *y = 0.5 * (*y + (x - (a1 - a0)).max(0.0));
+                }
+            }
         }
     }
 }

@@ -116,6 +116,7 @@ pub struct LatticeSplit {
     red_h: Vec<f64>,
     red_k: Vec<f64>,
     tensors: Vec<[[f64; 2]; 2]>,
+    scratch: Vec<f64>,
 }
 
 /// Split the plane's velocity diffusion (coefficients in [`crate::model::PlaneCoeffs`]
@@ -274,7 +275,19 @@ pub fn split_lattice(
     }
     out.tensors = at;
     crate::operator::cross_diffusion::reduce_axis_diffusions(
-        nwh, nwk, &out.red_h, 1.0, &out.red_k, 1.0, bh, dh, bk, dk, dwh, dwk,
+        nwh,
+        nwk,
+        &out.red_h,
+        1.0,
+        &out.red_k,
+        1.0,
+        bh,
+        dh,
+        bk,
+        dk,
+        dwh,
+        dwk,
+        &mut out.scratch,
     );
 }
 

@@ -8,7 +8,7 @@
 //! angle transport. Equations and conditions: `docs/method.md`.
 
 use crate::grid::Grid;
-use crate::layout::sum_fixed;
+use crate::layout::{sum_fixed, transpose};
 use crate::model::PlaneCoeffs;
 use crate::operator::cross_diffusion::{
     cross_diffusion_diagonal, cross_diffusion_explicit, split_cross_diffusion, CrossSplit,
@@ -19,7 +19,7 @@ use crate::operator::lattice_diffusion::{lattice_diffusion, split_lattice, Latti
 use crate::operator::remap::remap_lanes;
 
 use super::angle::AngleWork;
-use super::{transpose, CrossScheme, PlaneLu, PlaneScratch, PlaneStats, Stages};
+use super::{CrossScheme, PlaneLu, PlaneScratch, PlaneStats, Stages};
 
 /// The `high_order` stages, with the cross-term discretization.
 pub(crate) struct HighOrder {

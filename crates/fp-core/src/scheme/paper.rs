@@ -6,7 +6,7 @@
 //! is inactive. Equations and conditions: `docs/method.md`.
 
 use crate::grid::Grid;
-use crate::layout::sum_fixed;
+use crate::layout::{sum_fixed, transpose};
 use crate::model::PlaneCoeffs;
 use crate::operator::advection::{advect_lanes, n_substeps};
 use crate::operator::chang_cooper::{
@@ -16,7 +16,7 @@ use crate::operator::cross_diffusion::cross_diffusion_explicit;
 use crate::operator::limiter::Limiter;
 
 use super::angle::AngleWork;
-use super::{transpose, PlaneLu, PlaneScratch, PlaneStats, Stages};
+use super::{PlaneLu, PlaneScratch, PlaneStats, Stages};
 
 /// The paper's stages, with the angle advection's Courant limit and limiter.
 pub(crate) struct Paper {
