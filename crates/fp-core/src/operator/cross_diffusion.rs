@@ -77,11 +77,12 @@ pub fn cross_diffusion_explicit(
             }
         }
         for i in 0..nwh {
-            let up = &q[(i + 2) * w..(i + 3) * w];
-            let dn = &q[i * w..(i + 1) * w];
+            // Exact-length slices: the loop carries no bounds checks and vectorizes.
+            let (up0, up2) = (&q[(i + 2) * w..][..nwk], &q[(i + 2) * w + 2..][..nwk]);
+            let (dn0, dn2) = (&q[i * w..][..nwk], &q[i * w + 2..][..nwk]);
             let pr = &mut p[i * nwk..(i + 1) * nwk];
             for j in 0..nwk {
-                pr[j] += k * (up[j + 2] - up[j] - dn[j + 2] + dn[j]);
+                pr[j] += k * (up2[j] - up0[j] - dn2[j] + dn0[j]);
             }
         }
     }
