@@ -143,13 +143,17 @@ pub fn split_cross_diffusion(
     out: &mut CrossSplit,
 ) {
     let pl = nwh * nwk;
-    for v in [&mut out.beta_pp, &mut out.beta_pm, &mut out.residual] {
-        v.clear();
-        v.resize(pl, 0.0);
-    }
     out.violations = 0;
     if nwh < 2 || nwk < 2 {
+        for v in [&mut out.beta_pp, &mut out.beta_pm, &mut out.residual] {
+            v.clear();
+            v.resize(pl, 0.0);
+        }
         return;
+    }
+    // Below, every value of every buffer is written before it is read.
+    for v in [&mut out.beta_pp, &mut out.beta_pm, &mut out.residual] {
+        v.resize(pl, 0.0);
     }
     let (rh, rk) = (dwh / dwk, dwk / dwh);
     let CrossSplit {
@@ -164,7 +168,6 @@ pub fn split_cross_diffusion(
     // The cap from the omega_k faces, min(D44 at the cell's two faces) (one face at a
     // wall), row by row in the faces' layout (lanes along omega_h), then transposed to
     // the cells' layout.
-    scratch.clear();
     scratch.resize(pl, 0.0);
     for j in 0..nwk {
         let row = &mut scratch[j * nwh..(j + 1) * nwh];
@@ -178,7 +181,6 @@ pub fn split_cross_diffusion(
     }
     cap.resize(pl, 0.0);
     transpose(scratch, cap, nwk, nwh);
-    beta.clear();
     beta.resize(pl, 0.0);
     // The omega_h faces' cap of one row of cells.
     let cap_h = &mut scratch[..nwk];
@@ -258,7 +260,6 @@ pub(crate) fn reduce_axis_diffusions(
         }
     }
     // The omega_k faces are rows of lanes along omega_h: r_k transposed to match.
-    scratch.clear();
     scratch.resize(nwh * nwk, 0.0);
     transpose(r_k, scratch, nwh, nwk);
     for f in 1..nwk {
@@ -317,7 +318,7 @@ pub fn cross_diffusion_diagonal(
     let ns = diagonal_substeps(split, dt, dwh, dwk);
     let k = dt / ns as f64 / (dwh * dwk);
     let pl = nwh * nwk;
-    work.clear();
+    // Every value is written before it is read.
     work.resize(3 * pl, 0.0);
     let (p0, rest) = work.split_at_mut(pl);
     let (p1, p2) = rest.split_at_mut(pl);

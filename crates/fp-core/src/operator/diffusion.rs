@@ -145,12 +145,13 @@ pub fn diffuse_implicit(
             yc[l] = (yc[l] + a * yp[l]) * inv;
         }
     }
+    // Back substitution straight into `p`: p_i = y_i + g_i p_{i+1}.
+    p[(n - 1) * nb..].copy_from_slice(&rhs[(n - 1) * nb..]);
     for i in (0..n - 1).rev() {
-        let (yc, yn) = rhs[i * nb..(i + 2) * nb].split_at_mut(nb);
-        let gi = &g[i * nb..(i + 1) * nb];
+        let (pc, pn) = p[i * nb..(i + 2) * nb].split_at_mut(nb);
+        let (yc, gi) = (&rhs[i * nb..(i + 1) * nb], &g[i * nb..(i + 1) * nb]);
         for l in 0..nb {
-            yc[l] += gi[l] * yn[l];
+            pc[l] = yc[l] + gi[l] * pn[l];
         }
     }
-    p.copy_from_slice(rhs);
 }

@@ -53,6 +53,9 @@ pub struct DriftWork {
     ga: Vec<f64>,
     /// The limiter's ratio per cell, with a zero ghost row at each wall.
     ratio: Vec<f64>,
+    /// Per face, the Courant number `c = dt_sub b / dw` and the weight `|c| / 2` (two
+    /// rows per face; the same for every stage of the call).
+    courant: Vec<f64>,
 }
 
 /// Number of sub-steps the stage takes for `dt` on an `(n x nb)` block with face drifts
@@ -107,14 +110,23 @@ pub fn advect_drift(
         gl,
         ga,
         ratio,
+        courant,
     } = work;
+    courant.resize(2 * (n + 1) * nb, 0.0);
+    for f in 1..n {
+        let (c, h) = courant[2 * f * nb..2 * (f + 1) * nb].split_at_mut(nb);
+        for ((c, h), &b) in c.iter_mut().zip(h).zip(&b[f * nb..(f + 1) * nb]) {
+            *c = lam * b;
+            *h = 0.5 * c.abs();
+        }
+    }
     p1.resize(n * nb, 0.0);
     q.resize(n * nb, 0.0);
     for _ in 0..ns {
         // p1 = E(p); p = (p + E(p1)) / 2.
-        euler_stage(p, p1, n, nb, b, lam, gl, ga, ratio);
+        euler_stage(p, p1, n, nb, courant, gl, ga, ratio);
         super::fct::limit_then_apply(p1, ga, ratio, n, nb, None);
-        euler_stage(p1, q, n, nb, b, lam, gl, ga, ratio);
+        euler_stage(p1, q, n, nb, courant, gl, ga, ratio);
         super::fct::limit_then_apply(q, ga, ratio, n, nb, Some(p));
     }
     ns
@@ -130,8 +142,7 @@ fn euler_stage(
     out: &mut [f64],
     n: usize,
     nb: usize,
-    b: &[f64],
-    lam: f64,
+    courant: &[f64],
     gl: &mut Vec<f64>,
     ga: &mut Vec<f64>,
     ratio: &mut Vec<f64>,
@@ -156,7 +167,7 @@ fn euler_stage(
         let a_prev = &a_lo[(f - 1) * nb..];
         let a_cur = &mut a_hi[..nb];
         let g_cur: &[f64] = if f < n {
-            let bf = &b[f * nb..(f + 1) * nb];
+            let (cf, hf) = courant[2 * f * nb..2 * (f + 1) * nb].split_at(nb);
             let pm1 = &p[(f - 1) * nb..f * nb];
             let p0 = &p[f * nb..(f + 1) * nb];
             let pm2 = if f >= 2 {
@@ -172,7 +183,7 @@ fn euler_stage(
             let (g, a) = (&mut g_cur[..nb], &mut *a_cur);
             let (pm2, pp1) = (&pm2[..nb], &pp1[..nb]);
             for l in 0..nb {
-                let c = lam * bf[l];
+                let c = cf[l];
                 // All four cells are loaded and the upwind side is picked afterwards (a
                 // blend): written as a choice of which cells to load, the loop compiled to
                 // masked loads.
@@ -181,7 +192,7 @@ fn euler_stage(
                 let donor = if pos { xm1 } else { x0 };
                 let up = if pos { xm1 - xm2 } else { xp1 - x0 };
                 g[l] = c * donor;
-                a[l] = 0.5 * c.abs() * (A3 * (x0 - xm1) + B3 * up);
+                a[l] = hf[l] * (A3 * (x0 - xm1) + B3 * up);
             }
             g
         } else {
