@@ -1,6 +1,7 @@
 //! Criterion benchmarks: each operator pass and a full step at 32^4, 48^4, 64^4 (f64),
 //! and a swing-leg `high_order` step at 32^4 on the fixed grid and on the moving frame
-//! (`swing_step`), on 1 and N threads, with cell updates per second (Throughput::Elements) and effective
+//! (`swing_step`), on 1 and N threads, and the per-plane kernels of the velocity stages on
+//! one 64 x 64 plane, one thread (`plane_kernel`), with cell updates per second (Throughput::Elements) and effective
 //! GB/s (bytes the pass must move: 16 per cell for one read and one write of the density).
 //! In the same run: a STREAM-style triad for this machine's memory bandwidth, and the
 //! NumPy implementation of the same scheme (`benches/numpy_scheme.py`), reported as a
@@ -378,11 +379,85 @@ fn bench_moving_frame(c: &mut Criterion) {
     group.finish();
 }
 
+/// The per-plane kernels of the velocity stages on one 64 x 64 plane (one thread, data in
+/// cache): what each costs per cell, apart from the passes' copies and the memory.
+fn bench_plane_kernels(c: &mut Criterion) {
+    use fp_core::operator::cross_diffusion::{
+        cross_diffusion_diagonal, cross_diffusion_explicit, split_cross_diffusion, CrossSplit,
+    };
+    use fp_core::operator::diffusion::{diffuse_implicit, DiffusionWork};
+    use fp_core::operator::drift_advection::{advect_drift, DriftWork};
+    let n = 64;
+    let dw = 10.0 / n as f64;
+    let centre = |i: usize| -5.0 + (i as f64 + 0.5) * dw;
+    // A Gaussian plane with a tail down to zero; the linear oscillator's kind of drift
+    // (sign changes inside the plane) and a velocity-dependent diffusion.
+    let p0: Vec<f64> = (0..n * n)
+        .map(|c| {
+            let (x, y) = (centre(c / n), centre(c % n));
+            (-(x * x + y * y) / 0.5).exp()
+        })
+        .collect();
+    let b: Vec<f64> = (0..(n + 1) * n)
+        .map(|f| -0.8 * (-5.0 + (f / n) as f64 * dw) - 6.0 * centre(f % n).sin())
+        .collect();
+    let d: Vec<f64> = (0..(n + 1) * n)
+        .map(|f| 0.2 + 0.05 * centre(f % n).cos())
+        .collect();
+    let d34: Vec<f64> = (0..n * n).map(|c| 0.1 + 0.002 * (c % 13) as f64).collect();
+    let mut group = c.benchmark_group("plane_kernel/64x64");
+    group
+        .sample_size(20)
+        .throughput(Throughput::Elements((n * n) as u64));
+    let mut p = p0.clone();
+    let mut dwork = DriftWork::default();
+    group.bench_function("drift_advection", |bch| {
+        bch.iter(|| {
+            p.copy_from_slice(&p0);
+            advect_drift(&mut p, n, n, &b, dw, 0.005, &mut dwork)
+        })
+    });
+    let mut fwork = DiffusionWork::default();
+    group.bench_function("diffusion", |bch| {
+        bch.iter(|| {
+            p.copy_from_slice(&p0);
+            diffuse_implicit(&mut p, n, n, &d, dw, 0.005, &mut fwork)
+        })
+    });
+    let mut split = CrossSplit::default();
+    let (mut bh, mut dh, mut bk, mut dk) = (b.clone(), d.clone(), b.clone(), d.clone());
+    group.bench_function("cross_split", |bch| {
+        bch.iter(|| {
+            for (x, y) in [(&mut bh, &b), (&mut dh, &d), (&mut bk, &b), (&mut dk, &d)] {
+                x.copy_from_slice(y);
+            }
+            split_cross_diffusion(
+                n, n, &d34, &mut bh, &mut dh, &mut bk, &mut dk, dw, dw, &mut split,
+            );
+        })
+    });
+    let mut q = Vec::new();
+    group.bench_function("cross_diagonal", |bch| {
+        bch.iter(|| {
+            p.copy_from_slice(&p0);
+            cross_diffusion_diagonal(&mut p, n, n, &split, dw, dw, 0.01, &mut q)
+        })
+    });
+    group.bench_function("cross_explicit", |bch| {
+        bch.iter(|| {
+            p.copy_from_slice(&p0);
+            cross_diffusion_explicit(&mut p, n, n, &d34, dw, dw, 0.01, &mut q)
+        })
+    });
+    group.finish();
+}
+
 criterion_group!(
     benches,
     report,
     bench_passes,
     bench_full_step,
-    bench_moving_frame
+    bench_moving_frame,
+    bench_plane_kernels
 );
 criterion_main!(benches);
