@@ -107,12 +107,12 @@ impl Blocking {
         let ptr = SyncPtr(out.as_mut_ptr());
         c.par_chunks(n2 * n3).enumerate().for_each(|(ab, plane)| {
             let (i0, i1) = (ab / n1, ab % n1);
-            for i2 in 0..n2 {
-                for i3 in 0..n3 {
-                    // SAFETY: `index` is a bijection onto 0..len; each cell written once.
-                    unsafe { *ptr.get().add(self.index([i0, i1, i2, i3])) = plane[i2 * n3 + i3] };
-                }
-            }
+            self.for_each_run(i0, i1, |i2, i3, at, len| {
+                let src = &plane[i2 * n3 + i3..][..len];
+                // SAFETY: `index` is a bijection onto 0..len and a run stays inside one
+                // tile row, so each cell is written once.
+                unsafe { std::ptr::copy_nonoverlapping(src.as_ptr(), ptr.get().add(at), len) };
+            });
         });
     }
 
@@ -124,12 +124,23 @@ impl Blocking {
             .enumerate()
             .for_each(|(ab, plane)| {
                 let (i0, i1) = (ab / n1, ab % n1);
-                for i2 in 0..n2 {
-                    for i3 in 0..n3 {
-                        plane[i2 * n3 + i3] = blocked[self.index([i0, i1, i2, i3])];
-                    }
-                }
+                self.for_each_run(i0, i1, |i2, i3, at, len| {
+                    plane[i2 * n3 + i3..][..len].copy_from_slice(&blocked[at..at + len]);
+                });
             });
+    }
+
+    /// The velocity plane `(i0, i1)` as runs that are contiguous in both orders: for each
+    /// `omega_h` row `i2` and each tile along `omega_k`, `f(i2, i3, at, len)` with `i3`
+    /// the run's first `omega_k` index, `at` its blocked index and `len` its length (the
+    /// tile's extent).
+    fn for_each_run(&self, i0: usize, i1: usize, mut f: impl FnMut(usize, usize, usize, usize)) {
+        for i2 in 0..self.n[2] {
+            for t3 in 0..self.n_blocks(3) {
+                let i3 = t3 * self.b[3];
+                f(i2, i3, self.index([i0, i1, i2, i3]), self.ext(3, t3));
+            }
+        }
     }
 }
 
