@@ -265,9 +265,71 @@ impl SyncPtr {
 
 /// `dst (cols x rows) = src (rows x cols)^T`, both row-major.
 ///
-/// In 4 x 4 register blocks (four row loads, four column stores; the compiler turns the
-/// block into unpack/permute shuffles), the ragged edges element by element.
+/// In 4 x 4 register blocks, the ragged edges element by element. On x86-64 with AVX
+/// (part of the build's x86-64-v3 baseline) a block is four row loads, eight shuffles
+/// and four column stores ([`transpose_4x4_avx`]); left to itself the compiler moved the
+/// block one value at a time (16 scalar loads and stores, about 2.7 cycles per value on
+/// a velocity plane). Elsewhere the portable [`transpose_blocks`]. A pure copy: the
+/// result does not depend on which runs.
 pub(crate) fn transpose(src: &[f64], dst: &mut [f64], rows: usize, cols: usize) {
+    assert!(src.len() >= rows * cols && dst.len() >= rows * cols);
+    #[cfg(all(target_arch = "x86_64", target_feature = "avx"))]
+    {
+        let (r4, c4) = (rows / 4 * 4, cols / 4 * 4);
+        for i0 in (0..r4).step_by(4) {
+            for j0 in (0..c4).step_by(4) {
+                // SAFETY: rows `i0..i0 + 4` and columns `j0..j0 + 4` are inside the
+                // `rows x cols` matrices, whose lengths are asserted above; AVX is
+                // enabled at compile time (this block's `cfg`).
+                unsafe { transpose_4x4_avx(src, dst, rows, cols, i0, j0) };
+            }
+        }
+        transpose_edges(src, dst, rows, cols);
+    }
+    #[cfg(not(all(target_arch = "x86_64", target_feature = "avx")))]
+    transpose_blocks(src, dst, rows, cols);
+}
+
+/// The 4 x 4 block at `(i0, j0)` of [`transpose`]: rows `a, b, c, d` are unpacked into
+/// `(a0 b0 a2 b2)`, `(a1 b1 a3 b3)`, `(c0 d0 c2 d2)`, `(c1 d1 c3 d3)`, whose 128-bit
+/// halves are then recombined into the columns.
+///
+/// # Safety
+/// `(i0 + 4) <= rows`, `(j0 + 4) <= cols`, both slices at least `rows * cols` long, and
+/// the CPU has AVX.
+#[cfg(all(target_arch = "x86_64", target_feature = "avx"))]
+#[inline(always)]
+unsafe fn transpose_4x4_avx(
+    src: &[f64],
+    dst: &mut [f64],
+    rows: usize,
+    cols: usize,
+    i0: usize,
+    j0: usize,
+) {
+    use std::arch::x86_64::{
+        _mm256_loadu_pd, _mm256_permute2f128_pd, _mm256_storeu_pd, _mm256_unpackhi_pd,
+        _mm256_unpacklo_pd,
+    };
+    let s = src.as_ptr().add(i0 * cols + j0);
+    let r0 = _mm256_loadu_pd(s);
+    let r1 = _mm256_loadu_pd(s.add(cols));
+    let r2 = _mm256_loadu_pd(s.add(2 * cols));
+    let r3 = _mm256_loadu_pd(s.add(3 * cols));
+    let t0 = _mm256_unpacklo_pd(r0, r1);
+    let t1 = _mm256_unpackhi_pd(r0, r1);
+    let t2 = _mm256_unpacklo_pd(r2, r3);
+    let t3 = _mm256_unpackhi_pd(r2, r3);
+    let d = dst.as_mut_ptr().add(j0 * rows + i0);
+    _mm256_storeu_pd(d, _mm256_permute2f128_pd(t0, t2, 0x20));
+    _mm256_storeu_pd(d.add(rows), _mm256_permute2f128_pd(t1, t3, 0x20));
+    _mm256_storeu_pd(d.add(2 * rows), _mm256_permute2f128_pd(t0, t2, 0x31));
+    _mm256_storeu_pd(d.add(3 * rows), _mm256_permute2f128_pd(t1, t3, 0x31));
+}
+
+/// The portable [`transpose`]: 4 x 4 blocks through a local array, then the edges.
+#[cfg_attr(all(target_arch = "x86_64", target_feature = "avx"), allow(dead_code))]
+fn transpose_blocks(src: &[f64], dst: &mut [f64], rows: usize, cols: usize) {
     assert!(src.len() >= rows * cols && dst.len() >= rows * cols);
     let (r4, c4) = (rows / 4 * 4, cols / 4 * 4);
     for i0 in (0..r4).step_by(4) {
@@ -281,10 +343,17 @@ pub(crate) fn transpose(src: &[f64], dst: &mut [f64], rows: usize, cols: usize) 
                 out.copy_from_slice(&[b[0][j], b[1][j], b[2][j], b[3][j]]);
             }
         }
-        for j in c4..cols {
-            for i in i0..i0 + 4 {
-                dst[j * rows + i] = src[i * cols + j];
-            }
+    }
+    transpose_edges(src, dst, rows, cols);
+}
+
+/// The cells of [`transpose`] outside its 4 x 4 blocks: the last `cols % 4` columns of
+/// the block rows, then the last `rows % 4` rows.
+fn transpose_edges(src: &[f64], dst: &mut [f64], rows: usize, cols: usize) {
+    let (r4, c4) = (rows / 4 * 4, cols / 4 * 4);
+    for j in c4..cols {
+        for i in 0..r4 {
+            dst[j * rows + i] = src[i * cols + j];
         }
     }
     for i in r4..rows {
@@ -319,20 +388,33 @@ pub fn sum_fixed_by(x: &[f64], f: impl Fn(f64) -> f64) -> f64 {
 }
 
 /// `(sum(x), min(x))` in one vectorizable sweep (see [`sum_fixed`]).
+///
+/// The running minima are taken by a comparison and a select, not `f64::min`: a NaN
+/// never replaces a running minimum either way (the sum is then NaN, which callers
+/// check), but `f64::min`'s NaN rule kept these lanes scalar (3 cycles per value against
+/// under 1 here).
 #[inline]
 pub fn sum_min_fixed(x: &[f64]) -> (f64, f64) {
+    #[inline(always)]
+    fn lower(m: f64, v: f64) -> f64 {
+        if v < m {
+            v
+        } else {
+            m
+        }
+    }
     let mut acc = [0.0f64; 8];
     let mut mn = [f64::INFINITY; 8];
     let mut chunks = x.chunks_exact(8);
     for c in &mut chunks {
         for k in 0..8 {
             acc[k] += c[k];
-            mn[k] = mn[k].min(c[k]);
+            mn[k] = lower(mn[k], c[k]);
         }
     }
     for (k, &v) in chunks.remainder().iter().enumerate() {
         acc[k] += v;
-        mn[k] = mn[k].min(v);
+        mn[k] = lower(mn[k], v);
     }
     let s = ((acc[0] + acc[1]) + (acc[2] + acc[3])) + ((acc[4] + acc[5]) + (acc[6] + acc[7]));
     (s, mn.iter().cloned().fold(f64::INFINITY, f64::min))
@@ -340,7 +422,51 @@ pub fn sum_min_fixed(x: &[f64]) -> (f64, f64) {
 
 #[cfg(test)]
 mod tests {
-    use super::copy_short;
+    use super::{copy_short, sum_fixed, sum_min_fixed, transpose, transpose_blocks};
+
+    /// The sweep's minimum is `f64::min`'s over the values, its sum `sum_fixed`'s, on
+    /// lengths with and without a remainder; a NaN makes the sum NaN and leaves the
+    /// minimum of the other values.
+    #[test]
+    fn sum_min_is_the_sum_and_the_minimum() {
+        for n in [1, 7, 8, 61, 4096] {
+            let x: Vec<f64> = (0..n).map(|i| ((i as f64) * 0.77).sin() + 0.1).collect();
+            let (s, m) = sum_min_fixed(&x);
+            assert_eq!(s.to_bits(), sum_fixed(&x).to_bits(), "n = {n}");
+            assert_eq!(
+                m,
+                x.iter().cloned().fold(f64::INFINITY, f64::min),
+                "n = {n}"
+            );
+        }
+        let mut x = vec![2.0, -1.0, 3.0, 0.5, 4.0, 1.0, 7.0, 8.0, 9.0];
+        x[2] = f64::NAN;
+        let (s, m) = sum_min_fixed(&x);
+        assert!(s.is_nan());
+        assert_eq!(m, -1.0);
+        x[1] = f64::NAN;
+        assert_eq!(sum_min_fixed(&x).1, 0.5);
+    }
+
+    /// Both transposes (the one the build uses and the portable one) move every value
+    /// to its place, on square, ragged and degenerate shapes.
+    #[test]
+    fn transpose_moves_every_value_to_its_place() {
+        for (rows, cols) in [(64, 64), (7, 5), (8, 12), (13, 4), (1, 9), (9, 1), (4, 4)] {
+            let src: Vec<f64> = (0..rows * cols).map(|v| v as f64 + 0.25).collect();
+            let mut want = vec![0.0; rows * cols];
+            for i in 0..rows {
+                for j in 0..cols {
+                    want[j * rows + i] = src[i * cols + j];
+                }
+            }
+            let (mut a, mut b) = (vec![f64::NAN; rows * cols], vec![f64::NAN; rows * cols]);
+            transpose(&src, &mut a, rows, cols);
+            transpose_blocks(&src, &mut b, rows, cols);
+            assert_eq!(a, want, "{rows} x {cols}");
+            assert_eq!(b, want, "{rows} x {cols} (portable)");
+        }
+    }
 
     /// Both paths copy every value: the inline one (length `N`) and the out-of-line one
     /// (shorter runs, as at a ragged block edge).

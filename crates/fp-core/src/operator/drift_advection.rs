@@ -45,7 +45,8 @@ pub const DRIFT_CFL: f64 = 0.8;
 pub struct DriftWork {
     /// The first stage's result `E(p)`.
     p1: Vec<f64>,
-    /// A stage's donor-cell values, before its anti-diffusive fluxes.
+    /// The second stage's donor-cell values (its anti-diffusive fluxes go straight into
+    /// Heun's average in `p`).
     q: Vec<f64>,
     /// Donor-cell fluxes of the previous and the current face (two rows).
     gl: Vec<f64>,
