@@ -63,23 +63,44 @@ pub struct DriftWork {
 /// `b` (`(n + 1) * nb`, wall rows ignored).
 pub fn drift_substeps(b: &[f64], n: usize, nb: usize, dw: f64, dt: f64) -> usize {
     // Outflow of cell i: max(b_{i+1}, 0) (not at the upper wall) + max(-b_i, 0) (not at
-    // the lower wall); taken row by row so the loop vectorizes.
-    let mut cmax: f64 = 0.0;
+    // the lower wall); taken row by row into eight running maxima so the loop
+    // vectorizes. Wall rows are never read (they may hold anything).
+    let mut m8 = [0.0f64; 8];
     for i in 0..n {
         let (lo, hi) = (&b[i * nb..(i + 1) * nb], &b[(i + 1) * nb..(i + 2) * nb]);
-        // Wall rows are never read (they may hold anything).
-        let m = if i == 0 {
-            hi.iter().fold(0.0f64, |m, &h| m.max(h))
+        if i == 0 {
+            row_max(&mut m8, hi, hi, |_, h| h);
         } else if i + 1 == n {
-            lo.iter().fold(0.0f64, |m, &l| m.max(-l))
+            row_max(&mut m8, lo, lo, |l, _| -l);
         } else {
-            lo.iter()
-                .zip(hi)
-                .fold(0.0f64, |m, (&l, &h)| m.max(h.max(0.0) + (-l).max(0.0)))
-        };
-        cmax = cmax.max(m);
+            row_max(&mut m8, lo, hi, |l, h| h.max(0.0) + (-l).max(0.0));
+        }
     }
+    let cmax = m8.iter().fold(0.0f64, |m, &v| m.max(v));
     ((cmax * dt / dw / DRIFT_CFL).ceil() as usize).max(1)
+}
+
+/// `m[k % 8] <- max(m[k % 8], v(lo[k], hi[k]))` over a row. The maximum of a set does not
+/// depend on the order it is taken in; a comparison and a select (not `f64::max`, whose
+/// NaN rule kept a single running maximum scalar, 2.9 cycles per face against 1.5) skip
+/// NaN as `f64::max` does.
+#[inline(always)]
+fn row_max(m: &mut [f64; 8], lo: &[f64], hi: &[f64], v: impl Fn(f64, f64) -> f64) {
+    let (mut lc, mut hc) = (lo.chunks_exact(8), hi.chunks_exact(8));
+    for (l8, h8) in (&mut lc).zip(&mut hc) {
+        for k in 0..8 {
+            let x = v(l8[k], h8[k]);
+            if x > m[k] {
+                m[k] = x;
+            }
+        }
+    }
+    for (k, (&l, &h)) in lc.remainder().iter().zip(hc.remainder()).enumerate() {
+        let x = v(l, h);
+        if x > m[k] {
+            m[k] = x;
+        }
+    }
 }
 
 /// Advect an `(n x nb)` block along its outer axis for `dt` with face drifts `b`
@@ -208,5 +229,44 @@ fn euler_stage(
             y[l] = v;
             r[l] = super::fct::drain_ratio(v, a_prev[l], a_cur[l]);
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{drift_substeps, DRIFT_CFL};
+
+    /// The sub-step count is that of the largest cell outflow, cell by cell, whatever
+    /// the wall rows hold (NaN here) and for rows that are not a multiple of eight long.
+    #[test]
+    fn substeps_follow_the_largest_cell_outflow() {
+        let (n, nb, dw) = (6, 13, 0.1);
+        let mut b: Vec<f64> = (0..(n + 1) * nb)
+            .map(|i| 3.0 * ((i as f64) * 0.61).sin())
+            .collect();
+        b[..nb].fill(f64::NAN);
+        b[n * nb..].fill(f64::NAN);
+        let mut cmax = 0.0f64;
+        for i in 0..n {
+            for l in 0..nb {
+                let up = if i + 1 < n {
+                    b[(i + 1) * nb + l].max(0.0)
+                } else {
+                    0.0
+                };
+                let down = if i > 0 {
+                    (-b[i * nb + l]).max(0.0)
+                } else {
+                    0.0
+                };
+                cmax = cmax.max(up + down);
+            }
+        }
+        assert!(cmax > 3.0, "{cmax}");
+        for dt in [1e-4, 0.01, 0.05, 0.3] {
+            let want = ((cmax * dt / dw / DRIFT_CFL).ceil() as usize).max(1);
+            assert_eq!(drift_substeps(&b, n, nb, dw, dt), want, "dt = {dt}");
+        }
+        assert!(drift_substeps(&b, n, nb, dw, 0.3) > 10);
     }
 }

@@ -43,6 +43,8 @@
 //! (QUICKEST); S.-J. Lin, R. B. Rood, Mon. Weather Rev. 124 (1996) 2046–2070 (flux-form
 //! semi-Lagrangian transport); S. T. Zalesak, J. Comput. Phys. 31 (1979) 335–362 (FCT).
 
+use crate::layout::copy_short;
+
 /// Order in the cell size this operator is built for: the parabolic (QUICKEST) fractional
 /// flux: third order in space and time for a constant speed along the line, where the FCT
 /// limiter is inactive.
@@ -113,13 +115,15 @@ pub fn remap_lanes(
     let mut l0 = 0;
     while l0 < nb {
         let w = STRIP.min(nb - l0);
-        strip.clear();
+        // Rows of a full strip are copied as fixed-size arrays, which stay inline
+        // (a slice copy this short became a call to `memcpy`).
+        strip.resize(n * w, 0.0);
         for r in 0..n {
-            strip.extend_from_slice(&p[r * nb + l0..r * nb + l0 + w]);
+            copy_short::<STRIP>(&mut strip[r * w..(r + 1) * w], &p[r * nb + l0..][..w]);
         }
         parts(&mut strip, w, l0, work, &mut exit);
         for r in 0..n {
-            p[r * nb + l0..r * nb + l0 + w].copy_from_slice(&strip[r * w..(r + 1) * w]);
+            copy_short::<STRIP>(&mut p[r * nb + l0..][..w], &strip[r * w..(r + 1) * w]);
         }
         l0 += w;
     }
