@@ -420,9 +420,67 @@ pub fn sum_min_fixed(x: &[f64]) -> (f64, f64) {
     (s, mn.iter().cloned().fold(f64::INFINITY, f64::min))
 }
 
+/// Running maxima over a pair of equal-length rows: `m[k % 8] <- max(m[k % 8],
+/// f(a[k], b[k]))`. The maximum of a set does not depend on the order it is taken in, so
+/// eight lanes give the same result as one running maximum; each lane is a comparison and
+/// a select, which skips a NaN as `f64::max` does (whose NaN rule kept a single running
+/// maximum scalar, about 3 cycles per value against 1.5).
+#[inline(always)]
+pub fn max_into_by(m: &mut [f64; 8], a: &[f64], b: &[f64], f: impl Fn(f64, f64) -> f64) {
+    let (mut ac, mut bc) = (a.chunks_exact(8), b.chunks_exact(8));
+    for (a8, b8) in (&mut ac).zip(&mut bc) {
+        for k in 0..8 {
+            let x = f(a8[k], b8[k]);
+            if x > m[k] {
+                m[k] = x;
+            }
+        }
+    }
+    for (k, (&x, &y)) in ac.remainder().iter().zip(bc.remainder()).enumerate() {
+        let v = f(x, y);
+        if v > m[k] {
+            m[k] = v;
+        }
+    }
+}
+
+/// `max(0, max_i f(x_i))` by [`max_into_by`]: the same value as a fold with `f64::max`
+/// from 0, NaN skipped.
+#[inline(always)]
+pub fn max_fixed_by(x: &[f64], f: impl Fn(f64) -> f64) -> f64 {
+    let mut m = [0.0f64; 8];
+    max_into_by(&mut m, x, x, |v, _| f(v));
+    m.iter().fold(0.0f64, |a, &v| a.max(v))
+}
+
 #[cfg(test)]
 mod tests {
-    use super::{copy_short, sum_fixed, sum_min_fixed, transpose, transpose_blocks};
+    use super::{copy_short, max_fixed_by, sum_fixed, sum_min_fixed, transpose, transpose_blocks};
+
+    /// The eight-lane maximum equals the fold with `f64::max` from 0, with and without a
+    /// remainder, NaN skipped, all-negative input giving 0.
+    #[test]
+    fn max_fixed_is_the_fold_from_zero() {
+        for n in [0, 3, 8, 29, 4096] {
+            let x: Vec<f64> = (0..n)
+                .map(|i| ((i as f64) * 1.3).sin() * (i as f64))
+                .collect();
+            let want = x.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            assert_eq!(
+                max_fixed_by(&x, f64::abs).to_bits(),
+                want.to_bits(),
+                "n = {n}"
+            );
+        }
+        assert_eq!(
+            max_fixed_by(&[-1.0, f64::NAN, -3.0, 2.5, f64::NAN], |v| v),
+            2.5
+        );
+        assert_eq!(
+            max_fixed_by(&[-1.0, -2.0], |v| v).to_bits(),
+            0.0f64.to_bits()
+        );
+    }
 
     /// The sweep's minimum is `f64::min`'s over the values, its sum `sum_fixed`'s, on
     /// lengths with and without a remainder; a NaN makes the sum NaN and leaves the

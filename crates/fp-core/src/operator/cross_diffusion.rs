@@ -23,7 +23,7 @@
 //! discussion in W. Hundsdorfer, J. Verwer, *Numerical Solution of Time-Dependent
 //! Advection–Diffusion–Reaction Equations*, Springer 2003, §III.
 
-use crate::layout::transpose;
+use crate::layout::{max_fixed_by, transpose};
 
 /// Order in the cell size this operator is built for: central mixed difference, second
 /// order in the cell sizes; explicit Euler sub-steps, first order in time (the positive
@@ -57,7 +57,7 @@ pub fn cross_diffusion_explicit(
 ) -> usize {
     assert_eq!(p.len(), nwh * nwk);
     assert_eq!(d34.len(), nwh * nwk);
-    let dmax = d34.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    let dmax = max_fixed_by(d34, f64::abs);
     if dmax == 0.0 || nwh < 2 || nwk < 2 || dt == 0.0 {
         return 0;
     }
@@ -281,11 +281,7 @@ pub(crate) fn reduce_axis_diffusions(
 
 /// Sub-steps the diagonal stage takes: `n = ceil(2 max beta dt / (dwh dwk))`.
 pub fn diagonal_substeps(split: &CrossSplit, dt: f64, dwh: f64, dwk: f64) -> usize {
-    let bmax = split
-        .beta_pp
-        .iter()
-        .chain(&split.beta_pm)
-        .fold(0.0f64, |m, &v| m.max(v));
+    let bmax = max_fixed_by(&split.beta_pp, |v| v).max(max_fixed_by(&split.beta_pm, |v| v));
     ((2.0 * bmax * dt / (dwh * dwk)).ceil() as usize).max(1)
 }
 

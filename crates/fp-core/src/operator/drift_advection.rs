@@ -30,6 +30,8 @@
 //! C.-W. Shu, S. Osher, J. Comput. Phys. 77 (1988) 439–471 (SSP Runge–Kutta);
 //! S. T. Zalesak, J. Comput. Phys. 31 (1979) 335–362.
 
+use crate::layout::max_into_by;
+
 /// Order in the cell size this operator is built for: the kappa = 1/3 reconstruction is
 /// third order in space, SSP-RK2 second order in time, where the positivity limiter is
 /// inactive.
@@ -64,43 +66,20 @@ pub struct DriftWork {
 pub fn drift_substeps(b: &[f64], n: usize, nb: usize, dw: f64, dt: f64) -> usize {
     // Outflow of cell i: max(b_{i+1}, 0) (not at the upper wall) + max(-b_i, 0) (not at
     // the lower wall); taken row by row into eight running maxima so the loop
-    // vectorizes. Wall rows are never read (they may hold anything).
+    // vectorizes ([`max_into_by`]). Wall rows are never read (they may hold anything).
     let mut m8 = [0.0f64; 8];
     for i in 0..n {
         let (lo, hi) = (&b[i * nb..(i + 1) * nb], &b[(i + 1) * nb..(i + 2) * nb]);
         if i == 0 {
-            row_max(&mut m8, hi, hi, |_, h| h);
+            max_into_by(&mut m8, hi, hi, |_, h| h);
         } else if i + 1 == n {
-            row_max(&mut m8, lo, lo, |l, _| -l);
+            max_into_by(&mut m8, lo, lo, |l, _| -l);
         } else {
-            row_max(&mut m8, lo, hi, |l, h| h.max(0.0) + (-l).max(0.0));
+            max_into_by(&mut m8, lo, hi, |l, h| h.max(0.0) + (-l).max(0.0));
         }
     }
     let cmax = m8.iter().fold(0.0f64, |m, &v| m.max(v));
     ((cmax * dt / dw / DRIFT_CFL).ceil() as usize).max(1)
-}
-
-/// `m[k % 8] <- max(m[k % 8], v(lo[k], hi[k]))` over a row. The maximum of a set does not
-/// depend on the order it is taken in; a comparison and a select (not `f64::max`, whose
-/// NaN rule kept a single running maximum scalar, 2.9 cycles per face against 1.5) skip
-/// NaN as `f64::max` does.
-#[inline(always)]
-fn row_max(m: &mut [f64; 8], lo: &[f64], hi: &[f64], v: impl Fn(f64, f64) -> f64) {
-    let (mut lc, mut hc) = (lo.chunks_exact(8), hi.chunks_exact(8));
-    for (l8, h8) in (&mut lc).zip(&mut hc) {
-        for k in 0..8 {
-            let x = v(l8[k], h8[k]);
-            if x > m[k] {
-                m[k] = x;
-            }
-        }
-    }
-    for (k, (&l, &h)) in lc.remainder().iter().zip(hc.remainder()).enumerate() {
-        let x = v(l, h);
-        if x > m[k] {
-            m[k] = x;
-        }
-    }
 }
 
 /// Advect an `(n x nb)` block along its outer axis for `dt` with face drifts `b`
