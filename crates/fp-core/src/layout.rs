@@ -269,25 +269,40 @@ impl SyncPtr {
 /// (part of the build's x86-64-v3 baseline) a block is four row loads, eight shuffles
 /// and four column stores ([`transpose_4x4_avx`]); left to itself the compiler moved the
 /// block one value at a time (16 scalar loads and stores, about 2.7 cycles per value on
-/// a velocity plane). Elsewhere the portable [`transpose_blocks`]. A pure copy: the
-/// result does not depend on which runs.
+/// a velocity plane). Elsewhere the portable [`transpose_4x4`]. A pure copy: the result
+/// does not depend on which runs.
 pub(crate) fn transpose(src: &[f64], dst: &mut [f64], rows: usize, cols: usize) {
-    assert!(src.len() >= rows * cols && dst.len() >= rows * cols);
     #[cfg(all(target_arch = "x86_64", target_feature = "avx"))]
-    {
-        let (r4, c4) = (rows / 4 * 4, cols / 4 * 4);
-        for i0 in (0..r4).step_by(4) {
-            for j0 in (0..c4).step_by(4) {
-                // SAFETY: rows `i0..i0 + 4` and columns `j0..j0 + 4` are inside the
-                // `rows x cols` matrices, whose lengths are asserted above; AVX is
-                // enabled at compile time (this block's `cfg`).
-                unsafe { transpose_4x4_avx(src, dst, rows, cols, i0, j0) };
-            }
-        }
-        transpose_edges(src, dst, rows, cols);
-    }
+    // SAFETY: `transpose_with` hands the block only `(i0, j0)` with `i0 + 4 <= rows`,
+    // `j0 + 4 <= cols`, after asserting both slices hold `rows * cols` values; AVX is
+    // enabled at compile time (this statement's `cfg`).
+    transpose_with(src, dst, rows, cols, |s, d, i0, j0| unsafe {
+        transpose_4x4_avx(s, d, rows, cols, i0, j0)
+    });
     #[cfg(not(all(target_arch = "x86_64", target_feature = "avx")))]
-    transpose_blocks(src, dst, rows, cols);
+    transpose_with(src, dst, rows, cols, |s, d, i0, j0| {
+        transpose_4x4(s, d, rows, cols, i0, j0)
+    });
+}
+
+/// [`transpose`] with the 4 x 4 block at `(i0, j0)` moved by `block`, which is called
+/// only with `i0 + 4 <= rows` and `j0 + 4 <= cols`, after both lengths are checked.
+#[inline(always)]
+fn transpose_with(
+    src: &[f64],
+    dst: &mut [f64],
+    rows: usize,
+    cols: usize,
+    mut block: impl FnMut(&[f64], &mut [f64], usize, usize),
+) {
+    assert!(src.len() >= rows * cols && dst.len() >= rows * cols);
+    let (r4, c4) = (rows / 4 * 4, cols / 4 * 4);
+    for i0 in (0..r4).step_by(4) {
+        for j0 in (0..c4).step_by(4) {
+            block(src, dst, i0, j0);
+        }
+    }
+    transpose_edges(src, dst, rows, cols);
 }
 
 /// The 4 x 4 block at `(i0, j0)` of [`transpose`]: rows `a, b, c, d` are unpacked into
@@ -327,24 +342,18 @@ unsafe fn transpose_4x4_avx(
     _mm256_storeu_pd(d.add(3 * rows), _mm256_permute2f128_pd(t1, t3, 0x31));
 }
 
-/// The portable [`transpose`]: 4 x 4 blocks through a local array, then the edges.
+/// The portable 4 x 4 block of [`transpose`], through a local array.
 #[cfg_attr(all(target_arch = "x86_64", target_feature = "avx"), allow(dead_code))]
-fn transpose_blocks(src: &[f64], dst: &mut [f64], rows: usize, cols: usize) {
-    assert!(src.len() >= rows * cols && dst.len() >= rows * cols);
-    let (r4, c4) = (rows / 4 * 4, cols / 4 * 4);
-    for i0 in (0..r4).step_by(4) {
-        for j0 in (0..c4).step_by(4) {
-            let mut b = [[0.0f64; 4]; 4];
-            for (k, row) in b.iter_mut().enumerate() {
-                row.copy_from_slice(&src[(i0 + k) * cols + j0..(i0 + k) * cols + j0 + 4]);
-            }
-            for j in 0..4 {
-                let out = &mut dst[(j0 + j) * rows + i0..(j0 + j) * rows + i0 + 4];
-                out.copy_from_slice(&[b[0][j], b[1][j], b[2][j], b[3][j]]);
-            }
-        }
+#[inline(always)]
+fn transpose_4x4(src: &[f64], dst: &mut [f64], rows: usize, cols: usize, i0: usize, j0: usize) {
+    let mut b = [[0.0f64; 4]; 4];
+    for (k, row) in b.iter_mut().enumerate() {
+        row.copy_from_slice(&src[(i0 + k) * cols + j0..(i0 + k) * cols + j0 + 4]);
     }
-    transpose_edges(src, dst, rows, cols);
+    for j in 0..4 {
+        let out = &mut dst[(j0 + j) * rows + i0..(j0 + j) * rows + i0 + 4];
+        out.copy_from_slice(&[b[0][j], b[1][j], b[2][j], b[3][j]]);
+    }
 }
 
 /// The cells of [`transpose`] outside its 4 x 4 blocks: the last `cols % 4` columns of
@@ -424,9 +433,9 @@ pub fn sum_min_fixed(x: &[f64]) -> (f64, f64) {
 /// f(a[k], b[k]))`. The maximum of a set does not depend on the order it is taken in, so
 /// eight lanes give the same result as one running maximum; each lane is a comparison and
 /// a select, which skips a NaN as `f64::max` does (whose NaN rule kept a single running
-/// maximum scalar, about 3 cycles per value against 1.5).
+/// maximum scalar: 1.5–2.9 cycles per value against 1.05–1.5 on a 64 x 64 plane).
 #[inline(always)]
-pub fn max_into_by(m: &mut [f64; 8], a: &[f64], b: &[f64], f: impl Fn(f64, f64) -> f64) {
+pub(crate) fn max_into_by(m: &mut [f64; 8], a: &[f64], b: &[f64], f: impl Fn(f64, f64) -> f64) {
     let (mut ac, mut bc) = (a.chunks_exact(8), b.chunks_exact(8));
     for (a8, b8) in (&mut ac).zip(&mut bc) {
         for k in 0..8 {
@@ -447,7 +456,7 @@ pub fn max_into_by(m: &mut [f64; 8], a: &[f64], b: &[f64], f: impl Fn(f64, f64) 
 /// `max(0, max_i f(x_i))` by [`max_into_by`]: the same value as a fold with `f64::max`
 /// from 0, NaN skipped.
 #[inline(always)]
-pub fn max_fixed_by(x: &[f64], f: impl Fn(f64) -> f64) -> f64 {
+pub(crate) fn max_fixed_by(x: &[f64], f: impl Fn(f64) -> f64) -> f64 {
     let mut m = [0.0f64; 8];
     max_into_by(&mut m, x, x, |v, _| f(v));
     m.iter().fold(0.0f64, |a, &v| a.max(v))
@@ -455,7 +464,10 @@ pub fn max_fixed_by(x: &[f64], f: impl Fn(f64) -> f64) -> f64 {
 
 #[cfg(test)]
 mod tests {
-    use super::{copy_short, max_fixed_by, sum_fixed, sum_min_fixed, transpose, transpose_blocks};
+    use super::{
+        copy_short, max_fixed_by, sum_fixed, sum_min_fixed, transpose, transpose_4x4,
+        transpose_with,
+    };
 
     /// The eight-lane maximum equals the fold with `f64::max` from 0, with and without a
     /// remainder, NaN skipped, all-negative input giving 0.
@@ -520,7 +532,9 @@ mod tests {
             }
             let (mut a, mut b) = (vec![f64::NAN; rows * cols], vec![f64::NAN; rows * cols]);
             transpose(&src, &mut a, rows, cols);
-            transpose_blocks(&src, &mut b, rows, cols);
+            transpose_with(&src, &mut b, rows, cols, |s, d, i0, j0| {
+                transpose_4x4(s, d, rows, cols, i0, j0)
+            });
             assert_eq!(a, want, "{rows} x {cols}");
             assert_eq!(b, want, "{rows} x {cols} (portable)");
         }
