@@ -48,10 +48,34 @@ pub(super) struct Stepping {
     pub(super) record_knee: bool,
 }
 
-/// Reflect `w` into `[lo, hi]`.
-#[inline]
-fn reflect(mut w: f64, lo: f64, hi: f64) -> f64 {
-    for _ in 0..8 {
+/// Reflect `w` into `[lo, hi]`: mirror images at the walls, up to eight, then a clamp.
+///
+/// The first image is taken by selects, so a path that stays inside (nearly every path
+/// at nearly every step) costs no branch; a second reflection (a step longer than the
+/// channel) goes on in [`reflect_more`], with the same arithmetic as one loop.
+#[inline(always)]
+fn reflect(w: f64, lo: f64, hi: f64) -> f64 {
+    let above = 2.0 * hi - w;
+    let below = 2.0 * lo - w;
+    let r = if w > hi {
+        above
+    } else if w < lo {
+        below
+    } else {
+        w
+    };
+    if r > hi || r < lo {
+        reflect_more(r, lo, hi)
+    } else {
+        r
+    }
+}
+
+/// The images after the first, for [`reflect`].
+#[cold]
+#[inline(never)]
+fn reflect_more(mut w: f64, lo: f64, hi: f64) -> f64 {
+    for _ in 1..8 {
         if w > hi {
             w = 2.0 * hi - w;
         } else if w < lo {
@@ -197,13 +221,139 @@ impl Bounds {
 
     #[inline(always)]
     fn inside_angle(&self, x: f64, a: usize) -> bool {
-        !self.windowed[a] || (x >= self.alo[a] && x < self.ahi[a])
+        !self.windowed[a] | ((x >= self.alo[a]) & (x < self.ahi[a]))
     }
 
     /// Both angles inside their windows.
     #[inline(always)]
     fn inside(&self, x: &[f64; 4]) -> bool {
-        self.inside_angle(x[0], 0) && (!self.two || self.inside_angle(x[1], 1))
+        self.inside_angle(x[0], 0) & (!self.two | self.inside_angle(x[1], 1))
+    }
+
+    /// The end of one step for a group whose drifts were all finite: each path still
+    /// alive takes its settled end state from `x1[i]`. Without the crossing correction
+    /// it leaves (exit time `t`) when that state is outside a window; with it
+    /// (`crossing = Some((dt, t0))`) the step's interpolants decide ([`Bounds::cross`]).
+    /// A path that stays raises its knee and hip maxima. The same arithmetic and order
+    /// as the path-by-path loop of [`run_block`], written with selects so that the rare
+    /// events (an exit, a wall, a new maximum, which change from step to step and path
+    /// to path) cost no branch. With the correction, a step whose interpolants' bounds
+    /// lie inside both windows and below the maxima, or are monotone, is decided by
+    /// those bounds, exactly the early returns of [`Hermite::first_exit`] and
+    /// [`Hermite::max_above`]; only the others call [`Bounds::cross`].
+    #[inline(always)]
+    fn settle_group(
+        &self,
+        g: &mut Group,
+        x1: &[[f64; 4]],
+        knee: usize,
+        t: f64,
+        crossing: Option<(f64, f64)>,
+    ) {
+        let n = x1.len();
+        let (xs, alive) = (&mut g.x[..n], &mut g.alive[..n]);
+        let (exit, kmax, hmax) = (&mut g.exit_time[..n], &mut g.kmax[..n], &mut g.hmax[..n]);
+        // Component by component: a state whose parts were stored one by one and then
+        // moved as a whole is reloaded wider than it was written (a store-forwarding
+        // stall that took a sixth of the kernel's time).
+        let pick = |c: bool, a: f64, b: f64| if c { a } else { b };
+        for i in 0..n {
+            let was = alive[i];
+            let y = &x1[i];
+            let wrap = |a: usize| if self.wrap[a] { wrap_angle(y[a]) } else { y[a] };
+            let wall = |a: usize| {
+                let w = y[2 + a];
+                if self.walls[a] {
+                    reflect(w, self.wlo[a], self.whi[a])
+                } else {
+                    w
+                }
+            };
+            let (s0, s1, s2, s3) = (wrap(0), wrap(1), wall(0), wall(1));
+            let mut inside = self.inside_angle(s0, 0) & (!self.two | self.inside_angle(s1, 1));
+            let x0 = xs[i];
+            let xi = &mut xs[i];
+            xi[0] = pick(was, s0, xi[0]);
+            xi[1] = pick(was, s1, xi[1]);
+            xi[2] = pick(was, s2, xi[2]);
+            xi[3] = pick(was, s3, xi[3]);
+            let mut t_exit = t;
+            if let Some((dt, t0)) = crossing {
+                let cubic = |a: usize, v: f64| Hermite::new(x0[a], y[a], dt * x0[2 + a], dt * v);
+                let (c0, c1) = (cubic(0, s2), cubic(1, s3));
+                let within = |c: &Hermite, a: usize| {
+                    !self.windowed[a] | ((c.lo >= self.alo[a]) & (c.hi < self.ahi[a]))
+                };
+                let below = |c: &Hermite, m: f64| c.monotone | (c.hi <= m);
+                let ck = if knee == 0 { &c0 } else { &c1 };
+                let quick = within(&c0, 0)
+                    & (!self.two | within(&c1, 1))
+                    & below(ck, kmax[i].0)
+                    & ((knee == 0) | below(&c0, hmax[i].0));
+                inside = true;
+                if was & !quick {
+                    let s = [s0, s1, s2, s3];
+                    if let Some(f) = self.cross(&x0, y, &s, dt, &mut kmax[i], &mut hmax[i], t0) {
+                        inside = false;
+                        t_exit = t0 + f * dt;
+                    }
+                }
+            }
+            let stays = was & inside;
+            exit[i] = pick(was & !inside, t_exit, exit[i]);
+            let sk = if knee == 0 { s0 } else { s1 };
+            let (k, h) = (&mut kmax[i], &mut hmax[i]);
+            let (up_k, up_h) = (stays & (sk > k.0), stays & (s0 > h.0));
+            k.1 = pick(up_k, t, k.1);
+            k.0 = pick(up_k, sk, k.0);
+            h.1 = pick(up_h, t, h.1);
+            h.0 = pick(up_h, s0, h.0);
+            alive[i] = stays;
+        }
+    }
+
+    /// [`settle_group`](Self::settle_group) for path `i` alone, with branches: the
+    /// reference the group version must equal, and the path of a group in which some
+    /// drift was not finite.
+    fn settle_path(
+        &self,
+        g: &mut Group,
+        i: usize,
+        x1: &[f64; 4],
+        knee: usize,
+        t: f64,
+        crossing: Option<(f64, f64)>,
+    ) {
+        if !g.alive[i] {
+            return;
+        }
+        let x0 = g.x[i];
+        // Settled in place and read through a reference: a copy of a state whose
+        // components were just stored one by one is reloaded wider than it was written
+        // (a store-forwarding stall that cost a tenth of the kernel's time).
+        let gx = &mut g.x[i];
+        *gx = *x1;
+        self.settle(gx);
+        let x = &*gx;
+        let (kmax, hmax) = (&mut g.kmax[i], &mut g.hmax[i]);
+        if let Some((dt, t0)) = crossing {
+            // `x1` keeps the unwrapped angle ends of the step.
+            if let Some(s) = self.cross(&x0, x1, x, dt, kmax, hmax, t0) {
+                g.alive[i] = false;
+                g.exit_time[i] = t0 + s * dt;
+                return;
+            }
+        } else if !self.inside(x) {
+            g.alive[i] = false;
+            g.exit_time[i] = t;
+            return;
+        }
+        if x[knee] > kmax.0 {
+            *kmax = (x[knee], t);
+        }
+        if x[0] > hmax.0 {
+            *hmax = (x[0], t);
+        }
     }
 
     /// The crossing correction of one step from `x0` to the unwrapped `ends` (settled:
@@ -408,48 +558,22 @@ pub(super) fn run_block(
                     &mut ok[..n],
                     &mut scratch,
                 );
+                let crossing = how.crossing.then_some((dt, t0));
+                if ok[..n].iter().all(|&o| o) {
+                    bounds.settle_group(&mut g, &x1[..n], knee, t, crossing);
+                    continue;
+                }
                 for i in 0..n {
-                    if !g.alive[i] {
-                        continue;
-                    }
-                    let x0 = g.x[i];
-                    if !ok[i] {
+                    if g.alive[i] && !ok[i] {
                         // Paths before this one in the group already ran to the end in
                         // a one-path-at-a-time order; keep the first in index order.
                         let path = g.first + i;
                         if g.failed.is_none_or(|f| path < f.0) {
-                            g.failed = Some((path, t, x0));
+                            g.failed = Some((path, t, g.x[i]));
                         }
                         g.alive[i] = false;
-                        continue;
                     }
-                    // Settled in place and read through a reference: a copy of a state
-                    // whose components were just stored one by one is reloaded wider
-                    // than it was written (a store-forwarding stall that cost a tenth
-                    // of the kernel's time).
-                    let gx = &mut g.x[i];
-                    *gx = x1[i];
-                    bounds.settle(gx);
-                    let x = &*gx;
-                    let (kmax, hmax) = (&mut g.kmax[i], &mut g.hmax[i]);
-                    if how.crossing {
-                        // `x1[i]` keeps the unwrapped angle ends of the step.
-                        if let Some(s) = bounds.cross(&x0, &x1[i], x, dt, kmax, hmax, t0) {
-                            g.alive[i] = false;
-                            g.exit_time[i] = t0 + s * dt;
-                            continue;
-                        }
-                    } else if !bounds.inside(x) {
-                        g.alive[i] = false;
-                        g.exit_time[i] = t;
-                        continue;
-                    }
-                    if x[knee] > kmax.0 {
-                        *kmax = (x[knee], t);
-                    }
-                    if x[0] > hmax.0 {
-                        *hmax = (x[0], t);
-                    }
+                    bounds.settle_path(&mut g, i, &x1[i], knee, t, crossing);
                 }
             }
             if schedule.saves(k) {
@@ -482,7 +606,164 @@ pub(super) fn run_block(
 
 #[cfg(test)]
 mod tests {
-    use super::Hermite;
+    use super::{reflect, Bounds, Group, Hermite};
+    use rand_chacha::ChaCha8Rng;
+    use rand_core::{RngCore, SeedableRng};
+
+    /// The mirror images of [`reflect`], as one plain loop.
+    fn reflect_loop(mut w: f64, lo: f64, hi: f64) -> f64 {
+        for _ in 0..8 {
+            if w > hi {
+                w = 2.0 * hi - w;
+            } else if w < lo {
+                w = 2.0 * lo - w;
+            } else {
+                return w;
+            }
+        }
+        w.clamp(lo, hi)
+    }
+
+    /// Uniform in `[a, b)` from a 64-bit word.
+    fn uniform(rng: &mut ChaCha8Rng, a: f64, b: f64) -> f64 {
+        a + (b - a) * (rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64
+    }
+
+    #[test]
+    fn reflect_is_the_loop_of_mirror_images() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let (lo, hi) = (-2.0, 3.0);
+        let mut far = 0;
+        for k in 0..20_000 {
+            // Inside, one image away, several images away, past eight images.
+            let span = [4.0, 12.0, 40.0, 200.0][k % 4];
+            let w = uniform(&mut rng, lo - span, hi + span);
+            far += usize::from(reflect_loop(2.0 * hi - w, lo, hi) != 2.0 * hi - w);
+            assert_eq!(
+                reflect(w, lo, hi).to_bits(),
+                reflect_loop(w, lo, hi).to_bits(),
+                "{w}"
+            );
+        }
+        assert!(far > 1000, "{far} draws needed a second image");
+        for w in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY, lo, hi] {
+            assert_eq!(
+                reflect(w, lo, hi).to_bits(),
+                reflect_loop(w, lo, hi).to_bits(),
+                "{w}"
+            );
+        }
+    }
+
+    /// The group's end of step (selects, the crossing decided by the interpolants'
+    /// bounds where they suffice) equals the path-by-path one bitwise: states, exits,
+    /// exit times and both maxima, with and without the crossing correction, on one and
+    /// two degrees of freedom, windowed and periodic angles. The draws cover paths that
+    /// stay, leave at the step's end, leave inside the step only, bounce off a wall once
+    /// and several times, set new maxima at the end and inside the step, are already
+    /// dead, or hold NaN.
+    #[test]
+    fn group_end_of_step_is_the_path_by_path_one() {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let n = 64;
+        let mut exits = [0usize; 2];
+        let mut interior = 0;
+        for case in 0..24 {
+            let two = case % 2 == 0;
+            let periodic = case % 3 == 2;
+            let crossing = (case / 2) % 2 == 0;
+            let b = Bounds {
+                wrap: [periodic, two && periodic],
+                walls: [true, two],
+                wlo: [-4.0, -3.0],
+                whi: [4.0, 3.5],
+                windowed: [!periodic, two && !periodic],
+                alo: [-0.6, -0.2],
+                ahi: [0.9, 1.1],
+                two,
+            };
+            let knee = usize::from(two);
+            let (dt, t0) = (0.05, 0.4);
+            let t = t0 + dt;
+            let mut g = Group {
+                first: 0,
+                rng: Vec::new(),
+                x: Vec::new(),
+                eta: Vec::new(),
+                alive: Vec::new(),
+                exit_time: Vec::new(),
+                kmax: Vec::new(),
+                hmax: Vec::new(),
+                knee: Vec::new(),
+                failed: None,
+            };
+            let mut x1 = Vec::new();
+            for i in 0..n {
+                let mut x0 = [0.0; 4];
+                for a in 0..2 {
+                    x0[a] = uniform(&mut rng, b.alo[a] + 0.05, b.ahi[a] - 0.05);
+                    x0[2 + a] = uniform(&mut rng, b.wlo[a], b.whi[a]);
+                }
+                if !two {
+                    (x0[1], x0[3]) = (0.0, 0.0);
+                }
+                // Mostly small steps; a few large enough to leave or to bounce twice.
+                let kick = [0.05, 0.3, 2.0, 25.0][i % 4];
+                let mut e = x0;
+                for a in 0..if two { 2 } else { 1 } {
+                    e[2 + a] += uniform(&mut rng, -kick, kick) * 3.0;
+                    e[a] += dt * 0.5 * (x0[2 + a] + e[2 + a]) + uniform(&mut rng, -0.02, 0.02);
+                }
+                if i == 7 {
+                    e[2] = f64::NAN;
+                }
+                x1.push(e);
+                g.x.push(x0);
+                g.alive.push(i % 9 != 4);
+                g.exit_time.push(if i % 9 == 4 { 0.1 } else { f64::NAN });
+                let mut m = |v: f64| v + uniform(&mut rng, -0.03, 0.01);
+                g.kmax.push((m(x0[knee]), 0.2));
+                g.hmax.push((if two { m(x0[0]) } else { g.kmax[i].0 }, 0.2));
+            }
+            let mut want = Group {
+                x: g.x.clone(),
+                alive: g.alive.clone(),
+                exit_time: g.exit_time.clone(),
+                kmax: g.kmax.clone(),
+                hmax: g.hmax.clone(),
+                rng: Vec::new(),
+                eta: Vec::new(),
+                knee: Vec::new(),
+                first: 0,
+                failed: None,
+            };
+            let cross = crossing.then_some((dt, t0));
+            for (i, e) in x1.iter().enumerate() {
+                b.settle_path(&mut want, i, e, knee, t, cross);
+            }
+            b.settle_group(&mut g, &x1, knee, t, cross);
+            let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            for i in 0..n {
+                assert_eq!(bits(&g.x[i]), bits(&want.x[i]), "case {case} path {i}");
+                assert_eq!(g.alive[i], want.alive[i], "case {case} path {i}");
+                assert_eq!(g.exit_time[i].to_bits(), want.exit_time[i].to_bits());
+                let pair = |p: (f64, f64)| [p.0.to_bits(), p.1.to_bits()];
+                assert_eq!(pair(g.kmax[i]), pair(want.kmax[i]), "case {case} path {i}");
+                assert_eq!(pair(g.hmax[i]), pair(want.hmax[i]), "case {case} path {i}");
+                if g.alive[i] != (i % 9 != 4) {
+                    let inside_step = want.exit_time[i] != t;
+                    exits[usize::from(inside_step)] += 1;
+                }
+                interior += usize::from(want.kmax[i].1 > t0 && want.kmax[i].1 < t);
+            }
+        }
+        assert!(
+            exits[0] > 20 && exits[1] > 20 && interior > 20,
+            "exits at the end {}, inside a step {}, interior maxima {interior}",
+            exits[0],
+            exits[1]
+        );
+    }
 
     /// The interpolant of a parabola is the parabola: its interior maximum and the
     /// first crossing of a level below it are exact.
