@@ -109,12 +109,15 @@ impl Hermite {
     fn new(t0: f64, t1: f64, m0: f64, m1: f64) -> Self {
         let d = t1 - t0;
         let slack = 0.25 * (m0 - d).abs().max((m1 - d).abs());
-        let same_sign = (d > 0.0 && m0 >= 0.0 && m1 >= 0.0) || (d < 0.0 && m0 <= 0.0 && m1 <= 0.0);
+        // `&` and `|`, not `&&` and `||`: the signs change from path to path, and
+        // short-circuits would be branches.
+        let same_sign =
+            ((d > 0.0) & (m0 >= 0.0) & (m1 >= 0.0)) | ((d < 0.0) & (m0 <= 0.0) & (m1 <= 0.0));
         Hermite {
             c: [t0, m0, 3.0 * d - 2.0 * m0 - m1, m0 + m1 - 2.0 * d],
             lo: t0.min(t1) - slack,
             hi: t0.max(t1) + slack,
-            monotone: same_sign && m0 * m0 + m1 * m1 <= 9.0 * d * d,
+            monotone: same_sign & (m0 * m0 + m1 * m1 <= 9.0 * d * d),
         }
     }
 
