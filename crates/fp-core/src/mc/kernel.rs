@@ -233,26 +233,21 @@ impl Bounds {
         self.inside_angle(x[0], 0) & (!self.two | self.inside_angle(x[1], 1))
     }
 
-    /// The end of one step for a group whose drifts were all finite: each path still
-    /// alive takes its settled end state from `x1[i]`. Without the crossing correction
-    /// it leaves (exit time `t`) when that state is outside a window; with it
-    /// (`crossing = Some((dt, t0))`) the step's interpolants decide ([`Bounds::cross`]).
-    /// A path that stays raises its knee and hip maxima. The same arithmetic and order
-    /// as the path-by-path loop of [`run_block`], written with selects so that the rare
-    /// events (an exit, a wall, a new maximum, which change from step to step and path
-    /// to path) cost no branch. With the correction, a step whose interpolants' bounds
-    /// lie inside both windows and below the maxima, or are monotone, is decided by
-    /// those bounds, exactly the early returns of [`Hermite::first_exit`] and
-    /// [`Hermite::max_above`]; only the others call [`Bounds::cross`].
+    /// The end of one step with the crossing correction, for a group whose drifts were
+    /// all finite: each path still alive takes its settled end state from `x1[i]` (the
+    /// step of length `dt` from `t0` to `t`), the step's interpolants decide whether it left
+    /// ([`Bounds::cross`]), and a path that stays raises its knee and hip maxima. The
+    /// same arithmetic and order as [`settle_path`](Self::settle_path), written with
+    /// selects so that the rare events (an exit, a wall, a new maximum, which change
+    /// from step to step and path to path) cost no branch. A step whose interpolants'
+    /// bounds lie inside both windows and below the maxima, or are monotone, is decided
+    /// by those bounds, exactly the early returns of [`Hermite::first_exit`] and
+    /// [`Hermite::max_above`]; only the other steps call [`Bounds::cross`].
+    ///
+    /// Without the correction the path-by-path loop is as fast (its branches follow
+    /// the exits, which are rare), so it is used there.
     #[inline(always)]
-    fn settle_group(
-        &self,
-        g: &mut Group,
-        x1: &[[f64; 4]],
-        knee: usize,
-        t: f64,
-        crossing: Option<(f64, f64)>,
-    ) {
+    fn settle_group(&self, g: &mut Group, x1: &[[f64; 4]], knee: usize, [t0, t, dt]: [f64; 3]) {
         let n = x1.len();
         let (xs, alive) = (&mut g.x[..n], &mut g.alive[..n]);
         let (exit, kmax, hmax) = (&mut g.exit_time[..n], &mut g.kmax[..n], &mut g.hmax[..n]);
@@ -273,33 +268,29 @@ impl Bounds {
                 }
             };
             let (s0, s1, s2, s3) = (wrap(0), wrap(1), wall(0), wall(1));
-            let mut inside = self.inside_angle(s0, 0) & (!self.two | self.inside_angle(s1, 1));
             let x0 = xs[i];
             let xi = &mut xs[i];
             xi[0] = pick(was, s0, xi[0]);
             xi[1] = pick(was, s1, xi[1]);
             xi[2] = pick(was, s2, xi[2]);
             xi[3] = pick(was, s3, xi[3]);
-            let mut t_exit = t;
-            if let Some((dt, t0)) = crossing {
-                let cubic = |a: usize, v: f64| Hermite::new(x0[a], y[a], dt * x0[2 + a], dt * v);
-                let (c0, c1) = (cubic(0, s2), cubic(1, s3));
-                let within = |c: &Hermite, a: usize| {
-                    !self.windowed[a] | ((c.lo >= self.alo[a]) & (c.hi < self.ahi[a]))
-                };
-                let below = |c: &Hermite, m: f64| c.monotone | (c.hi <= m);
-                let ck = if knee == 0 { &c0 } else { &c1 };
-                let quick = within(&c0, 0)
-                    & (!self.two | within(&c1, 1))
-                    & below(ck, kmax[i].0)
-                    & ((knee == 0) | below(&c0, hmax[i].0));
-                inside = true;
-                if was & !quick {
-                    let s = [s0, s1, s2, s3];
-                    if let Some(f) = self.cross(&x0, y, &s, dt, &mut kmax[i], &mut hmax[i], t0) {
-                        inside = false;
-                        t_exit = t0 + f * dt;
-                    }
+            let cubic = |a: usize, v: f64| Hermite::new(x0[a], y[a], dt * x0[2 + a], dt * v);
+            let (c0, c1) = (cubic(0, s2), cubic(1, s3));
+            let within = |c: &Hermite, a: usize| {
+                !self.windowed[a] | ((c.lo >= self.alo[a]) & (c.hi < self.ahi[a]))
+            };
+            let below = |c: &Hermite, m: f64| c.monotone | (c.hi <= m);
+            let ck = if knee == 0 { &c0 } else { &c1 };
+            let quick = within(&c0, 0)
+                & (!self.two | within(&c1, 1))
+                & below(ck, kmax[i].0)
+                & ((knee == 0) | below(&c0, hmax[i].0));
+            let (mut inside, mut t_exit) = (true, t);
+            if was & !quick {
+                let s = [s0, s1, s2, s3];
+                if let Some(f) = self.cross(&x0, y, &s, dt, &mut kmax[i], &mut hmax[i], t0) {
+                    inside = false;
+                    t_exit = t0 + f * dt;
                 }
             }
             let stays = was & inside;
@@ -315,9 +306,11 @@ impl Bounds {
         }
     }
 
-    /// [`settle_group`](Self::settle_group) for path `i` alone, with branches: the
-    /// reference the group version must equal, and the path of a group in which some
-    /// drift was not finite.
+    /// The end of one step for path `i` alone, with branches, with the crossing
+    /// correction when `crossing = Some((dt, t0))` and otherwise an exit at `t` when
+    /// the end state is outside a window: the reference
+    /// [`settle_group`](Self::settle_group) must equal, the loop without the
+    /// correction, and that of a group in which some drift was not finite.
     fn settle_path(
         &self,
         g: &mut Group,
@@ -562,8 +555,8 @@ pub(super) fn run_block(
                     &mut scratch,
                 );
                 let crossing = how.crossing.then_some((dt, t0));
-                if ok[..n].iter().all(|&o| o) {
-                    bounds.settle_group(&mut g, &x1[..n], knee, t, crossing);
+                if how.crossing && ok[..n].iter().all(|&o| o) {
+                    bounds.settle_group(&mut g, &x1[..n], knee, [t0, t, dt]);
                     continue;
                 }
                 for i in 0..n {
@@ -660,8 +653,8 @@ mod tests {
 
     /// The group's end of step (selects, the crossing decided by the interpolants'
     /// bounds where they suffice) equals the path-by-path one bitwise: states, exits,
-    /// exit times and both maxima, with and without the crossing correction, on one and
-    /// two degrees of freedom, windowed and periodic angles. The draws cover paths that
+    /// exit times and both maxima, on one and two degrees of freedom, windowed and
+    /// periodic angles. The draws cover paths that
     /// stay, leave at the step's end, leave inside the step only, bounce off a wall once
     /// and several times, set new maxima at the end and inside the step, are already
     /// dead, or hold NaN.
@@ -671,10 +664,9 @@ mod tests {
         let n = 64;
         let mut exits = [0usize; 2];
         let mut interior = 0;
-        for case in 0..24 {
+        for case in 0..12 {
             let two = case % 2 == 0;
             let periodic = case % 3 == 2;
-            let crossing = (case / 2) % 2 == 0;
             let b = Bounds {
                 wrap: [periodic, two && periodic],
                 walls: [true, two],
@@ -686,8 +678,9 @@ mod tests {
                 two,
             };
             let knee = usize::from(two);
-            let (dt, t0) = (0.05, 0.4);
-            let t = t0 + dt;
+            // As the kernel forms them: `t` is not always `t0 + dt` in the last bit.
+            let (dt, step) = (0.05 / 3.0, 25 + case);
+            let (t0, t) = ((step - 1) as f64 * dt, step as f64 * dt);
             let mut g = Group {
                 first: 0,
                 rng: Vec::new(),
@@ -720,6 +713,12 @@ mod tests {
                 if i == 7 {
                     e[2] = f64::NAN;
                 }
+                if i % 8 == 3 {
+                    // Over a window's edge and back within the step: out only inside it.
+                    let a = (i / 8) % 2 * knee;
+                    x0[a] = b.ahi[a] - 0.004;
+                    (x0[2 + a], e[2 + a], e[a]) = (3.0, -3.0, x0[a] - 0.001);
+                }
                 x1.push(e);
                 g.x.push(x0);
                 g.alive.push(i % 9 != 4);
@@ -740,11 +739,10 @@ mod tests {
                 first: 0,
                 failed: None,
             };
-            let cross = crossing.then_some((dt, t0));
             for (i, e) in x1.iter().enumerate() {
-                b.settle_path(&mut want, i, e, knee, t, cross);
+                b.settle_path(&mut want, i, e, knee, t, Some((dt, t0)));
             }
-            b.settle_group(&mut g, &x1, knee, t, cross);
+            b.settle_group(&mut g, &x1, knee, [t0, t, dt]);
             let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
             for i in 0..n {
                 assert_eq!(bits(&g.x[i]), bits(&want.x[i]), "case {case} path {i}");
@@ -754,7 +752,8 @@ mod tests {
                 assert_eq!(pair(g.kmax[i]), pair(want.kmax[i]), "case {case} path {i}");
                 assert_eq!(pair(g.hmax[i]), pair(want.hmax[i]), "case {case} path {i}");
                 if g.alive[i] != (i % 9 != 4) {
-                    let inside_step = want.exit_time[i] != t;
+                    // Left with the end state inside: crossed within the step only.
+                    let inside_step = b.inside(&want.x[i]);
                     exits[usize::from(inside_step)] += 1;
                 }
                 interior += usize::from(want.kmax[i].1 > t0 && want.kmax[i].1 < t);
