@@ -10,7 +10,11 @@
 //! dynamic call per path and evaluation and lets a network evaluate as matrix products.
 //! Each path draws from its own stream and follows its own arithmetic, and the
 //! histograms and moment sums are filled in path order at each saved time, so the
-//! results are bitwise those of one path at a time.
+//! results are bitwise those of one path at a time. With the crossing correction the
+//! end of the step is one pass over the group ([`Bounds::settle_group`]) that decides
+//! most steps from the interpolants' bounds; its path-by-path reference
+//! ([`Bounds::settle_path`]) serves the case without the correction and a group with a
+//! failed drift evaluation.
 //!
 //! **Exit-time correction** (`crossing`): between two steps the angle is a `C^1` path
 //! (the noise enters the velocity), so a window edge or the knee maximum can be crossed
@@ -606,18 +610,18 @@ mod tests {
     use rand_chacha::ChaCha8Rng;
     use rand_core::{RngCore, SeedableRng};
 
-    /// The mirror images of [`reflect`], as one plain loop.
-    fn reflect_loop(mut w: f64, lo: f64, hi: f64) -> f64 {
-        for _ in 0..8 {
-            if w > hi {
-                w = 2.0 * hi - w;
-            } else if w < lo {
-                w = 2.0 * lo - w;
-            } else {
-                return w;
-            }
+    /// The definition of [`reflect`]: up to eight mirror images, stopping at the first
+    /// inside `[lo, hi]`, then a clamp.
+    fn reflect_loop(w: f64, lo: f64, hi: f64) -> f64 {
+        let image = |w: f64| match (w > hi, w < lo) {
+            (true, _) => Ok(2.0 * hi - w),
+            (_, true) => Ok(2.0 * lo - w),
+            _ => Err(w),
+        };
+        match (0..8).try_fold(w, |w, _| image(w)) {
+            Ok(w) => w.clamp(lo, hi),
+            Err(inside) => inside,
         }
-        w.clamp(lo, hi)
     }
 
     /// Uniform in `[a, b)` from a 64-bit word.
