@@ -239,8 +239,8 @@ impl Bounds {
 
     /// The end of one step with the crossing correction, for a group whose drifts were
     /// all finite: each path still alive takes its settled end state from `x1[i]` (the
-    /// step of length `dt` from `t0` to `t`), the step's interpolants decide whether it left
-    /// ([`Bounds::cross`]), and a path that stays raises its knee and hip maxima. The
+    /// step of length `dt` from `t0` to `t`), the step's interpolants decide whether it
+    /// left ([`Bounds::cross`]), and a path that stays raises its knee and hip maxima. The
     /// same arithmetic and order as [`settle_path`](Self::settle_path), written with
     /// selects so that the rare events (an exit, a wall, a new maximum, which change
     /// from step to step and path to path) cost no branch. A step whose interpolants'
@@ -310,11 +310,11 @@ impl Bounds {
         }
     }
 
-    /// The end of one step for path `i` alone, with branches, with the crossing
-    /// correction when `crossing = Some((dt, t0))` and otherwise an exit at `t` when
-    /// the end state is outside a window: the reference
-    /// [`settle_group`](Self::settle_group) must equal, the loop without the
-    /// correction, and that of a group in which some drift was not finite.
+    /// The end of one step for path `i` alone, with branches: the crossing correction
+    /// when `crossing = Some((dt, t0))`, otherwise an exit at `t` when the end state is
+    /// outside a window. It is the reference [`settle_group`](Self::settle_group) must
+    /// equal, and it serves every step without the correction and a group in which
+    /// some drift was not finite.
     fn settle_path(
         &self,
         g: &mut Group,
@@ -658,10 +658,9 @@ mod tests {
     /// The group's end of step (selects, the crossing decided by the interpolants'
     /// bounds where they suffice) equals the path-by-path one bitwise: states, exits,
     /// exit times and both maxima, on one and two degrees of freedom, windowed and
-    /// periodic angles. The draws cover paths that
-    /// stay, leave at the step's end, leave inside the step only, bounce off a wall once
-    /// and several times, set new maxima at the end and inside the step, are already
-    /// dead, or hold NaN.
+    /// periodic angles. The draws cover paths that stay, leave with the end outside,
+    /// leave inside the step only, bounce off a wall once and several times, set new
+    /// maxima at the end and inside the step, are already dead, or hold NaN.
     #[test]
     fn group_end_of_step_is_the_path_by_path_one() {
         let mut rng = ChaCha8Rng::seed_from_u64(11);
