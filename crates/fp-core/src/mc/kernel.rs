@@ -152,9 +152,22 @@ impl Hermite {
         [inside(r1), inside(r2)]
     }
 
+    /// No interior maximum above `floor`, by the bounds alone: the interpolant is
+    /// monotone or lies below `floor`. (`|`, not `||`: no branch where it is inlined.)
+    #[inline(always)]
+    fn no_max_above(&self, floor: f64) -> bool {
+        self.monotone | (self.hi <= floor)
+    }
+
+    /// The interpolant inside `[lo, hi)` over the whole step, by its bounds alone.
+    #[inline(always)]
+    fn bounds_inside(&self, lo: f64, hi: f64) -> bool {
+        (self.lo >= lo) & (self.hi < hi)
+    }
+
     /// The interior maximum above `floor` (value, s), if any.
     fn max_above(&self, floor: f64) -> Option<(f64, f64)> {
-        if self.monotone || self.hi <= floor {
+        if self.no_max_above(floor) {
             return None;
         }
         let mut best: Option<(f64, f64)> = None;
@@ -170,7 +183,7 @@ impl Hermite {
     /// The first `s` in `(0, 1]` where the interpolant leaves `[lo, hi)`, given `p(0)`
     /// inside and either an interior extremum or `p(1)` outside: bisection to 1e-6.
     fn first_exit(&self, lo: f64, hi: f64) -> Option<f64> {
-        if self.lo >= lo && self.hi < hi {
+        if self.bounds_inside(lo, hi) {
             return None;
         }
         let out = |v: f64| v < lo || v >= hi;
@@ -213,17 +226,20 @@ struct Bounds {
 }
 
 impl Bounds {
-    /// `x` with its periodic angles wrapped and its velocities reflected into the walls.
+    /// `y` with its periodic angles wrapped and its velocities reflected into the walls,
+    /// built from four scalars (see [`settle_group`](Self::settle_group) on why).
     #[inline(always)]
-    fn settle(&self, x: &mut [f64; 4]) {
-        for a in 0..2 {
-            if self.wrap[a] {
-                x[a] = wrap_angle(x[a]);
-            }
+    fn settled(&self, y: &[f64; 4]) -> [f64; 4] {
+        let wrap = |a: usize| if self.wrap[a] { wrap_angle(y[a]) } else { y[a] };
+        let wall = |a: usize| {
+            let w = y[2 + a];
             if self.walls[a] {
-                x[2 + a] = reflect(x[2 + a], self.wlo[a], self.whi[a]);
+                reflect(w, self.wlo[a], self.whi[a])
+            } else {
+                w
             }
-        }
+        };
+        [wrap(0), wrap(1), wall(0), wall(1)]
     }
 
     #[inline(always)]
@@ -262,16 +278,7 @@ impl Bounds {
         for i in 0..n {
             let was = alive[i];
             let y = &x1[i];
-            let wrap = |a: usize| if self.wrap[a] { wrap_angle(y[a]) } else { y[a] };
-            let wall = |a: usize| {
-                let w = y[2 + a];
-                if self.walls[a] {
-                    reflect(w, self.wlo[a], self.whi[a])
-                } else {
-                    w
-                }
-            };
-            let (s0, s1, s2, s3) = (wrap(0), wrap(1), wall(0), wall(1));
+            let [s0, s1, s2, s3] = self.settled(y);
             let x0 = xs[i];
             let xi = &mut xs[i];
             xi[0] = pick(was, s0, xi[0]);
@@ -281,14 +288,13 @@ impl Bounds {
             let cubic = |a: usize, v: f64| Hermite::new(x0[a], y[a], dt * x0[2 + a], dt * v);
             let (c0, c1) = (cubic(0, s2), cubic(1, s3));
             let within = |c: &Hermite, a: usize| {
-                !self.windowed[a] | ((c.lo >= self.alo[a]) & (c.hi < self.ahi[a]))
+                !self.windowed[a] | c.bounds_inside(self.alo[a], self.ahi[a])
             };
-            let below = |c: &Hermite, m: f64| c.monotone | (c.hi <= m);
             let ck = if knee == 0 { &c0 } else { &c1 };
             let quick = within(&c0, 0)
                 & (!self.two | within(&c1, 1))
-                & below(ck, kmax[i].0)
-                & ((knee == 0) | below(&c0, hmax[i].0));
+                & ck.no_max_above(kmax[i].0)
+                & ((knee == 0) | c0.no_max_above(hmax[i].0));
             let (mut inside, mut t_exit) = (true, t);
             if was & !quick {
                 let s = [s0, s1, s2, s3];
@@ -328,12 +334,11 @@ impl Bounds {
             return;
         }
         let x0 = g.x[i];
-        // Settled in place and read through a reference: a copy of a state whose
+        // Written into place and read through a reference: a copy of a state whose
         // components were just stored one by one is reloaded wider than it was written
         // (a store-forwarding stall that cost a tenth of the kernel's time).
         let gx = &mut g.x[i];
-        *gx = *x1;
-        self.settle(gx);
+        *gx = self.settled(x1);
         let x = &*gx;
         let (kmax, hmax) = (&mut g.kmax[i], &mut g.hmax[i]);
         if let Some((dt, t0)) = crossing {
@@ -501,7 +506,7 @@ pub(super) fn run_block(
                     x[a] = problem.initial_mean[a] + problem.initial_std[a] * z[a];
                 }
             }
-            bounds.settle(&mut x);
+            x = bounds.settled(&x);
             let alive = bounds.inside(&x);
             g.rng.push(rng);
             g.x.push(x);
@@ -558,11 +563,11 @@ pub(super) fn run_block(
                     &mut ok[..n],
                     &mut scratch,
                 );
-                let crossing = how.crossing.then_some((dt, t0));
                 if how.crossing && ok[..n].iter().all(|&o| o) {
                     bounds.settle_group(&mut g, &x1[..n], knee, [t0, t, dt]);
                     continue;
                 }
+                let crossing = how.crossing.then_some((dt, t0));
                 for i in 0..n {
                     if g.alive[i] && !ok[i] {
                         // Paths before this one in the group already ran to the end in
@@ -638,7 +643,14 @@ mod tests {
             // Inside, one image away, several images away, past eight images.
             let span = [4.0, 12.0, 40.0, 200.0][k % 4];
             let w = uniform(&mut rng, lo - span, hi + span);
-            far += usize::from(reflect_loop(2.0 * hi - w, lo, hi) != 2.0 * hi - w);
+            let first = if w > hi {
+                2.0 * hi - w
+            } else if w < lo {
+                2.0 * lo - w
+            } else {
+                w
+            };
+            far += usize::from(!(lo..=hi).contains(&first));
             assert_eq!(
                 reflect(w, lo, hi).to_bits(),
                 reflect_loop(w, lo, hi).to_bits(),
