@@ -42,9 +42,12 @@ lint: venv
 
 # `cargo test` builds target/release/fpgait for the CLI tests (the workspace's feature
 # set, the same code and flags as `make build`), and the Python tests run that binary:
-# building it separately first would compile fp-core twice.
+# building it separately first would compile fp-core twice. `--tests` runs every unit and
+# integration test but does not build the examples (measurement programs, which clippy
+# checks above); the doc tests run on their own (`--doc` cannot be combined).
 test: venv lint wheel
-	cargo test --release
+	cargo test --release --tests
+	cargo test --release --doc --workspace --exclude fp-py
 	FPGAIT_BIN=$(BIN) $(PY) -m pytest -q --durations=12 tests/python
 
 demo: build wheel

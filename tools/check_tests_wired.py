@@ -4,11 +4,16 @@ The integration tests live in the top-level tests/ directory. A crate attaches a
 `[[test]]` entry (cargo discovers tests only under each crate's own tests/); fp-core
 attaches one root, tests/fp_core.rs, which declares the other files as modules
 (`mod name;`), so that they build as one binary. This check makes a new file that is
-neither attached nor declared fail `make lint` instead of silently not running."""
+neither attached nor declared fail `make lint` instead of silently not running.
+
+It also fails when a crate whose library or binary is built without a test harness
+(`test = false` in its Cargo.toml, to spare `cargo test` linking an empty one) holds a
+`#[test]` in its sources: that test would never run."""
 
 import pathlib
 import re
 import sys
+import tomllib
 
 root = pathlib.Path(__file__).resolve().parent.parent
 tests = root / "tests"
@@ -29,4 +34,20 @@ if missing:
         file=sys.stderr,
     )
     sys.exit(1)
-print(f"{len(files)} Rust integration test files, all wired")
+# Crates that opt out of the unit-test harness must not hold unit tests.
+unrun = []
+for manifest in (root / "crates").glob("*/Cargo.toml"):
+    crate = tomllib.loads(manifest.read_text())
+    targets = [crate.get("lib", {})] + crate.get("bin", [])
+    if any(t.get("test", True) is False for t in targets):
+        for src in sorted((manifest.parent / "src").rglob("*.rs")):
+            if re.search(r"#\[(test|cfg\(test\))\]", src.read_text()):
+                unrun.append(str(src.relative_to(root)))
+if unrun:
+    print(
+        f"unit tests in a crate built with `test = false` (they would never run): {', '.join(unrun)}; "
+        "remove `test = false` from its Cargo.toml or move them to tests/",
+        file=sys.stderr,
+    )
+    sys.exit(1)
+print(f"{len(files)} Rust integration test files, all wired; no unit tests in crates without a harness")
