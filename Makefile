@@ -44,10 +44,12 @@ lint: venv
 # set, the same code and flags as `make build`), and the Python tests run that binary:
 # building it separately first would compile fp-core twice. `--tests` runs every unit and
 # integration test but does not build the examples (measurement programs, which clippy
-# checks above); the doc tests run on their own (`--doc` cannot be combined).
+# checks above); the doc tests run on their own (`--doc` cannot be combined; on the whole
+# workspace, so that the features stay those built above: cargo notes that fp-py's
+# cdylib has none).
 test: venv lint wheel
 	cargo test --release --tests
-	cargo test --release --doc --workspace --exclude fp-py
+	cargo test --release --doc
 	FPGAIT_BIN=$(BIN) $(PY) -m pytest -q --durations=12 tests/python
 
 demo: build wheel
