@@ -226,20 +226,35 @@ struct Bounds {
 }
 
 impl Bounds {
-    /// `y` with its periodic angles wrapped and its velocities reflected into the walls,
-    /// built from four scalars (see [`settle_group`](Self::settle_group) on why).
+    /// Angle `a`'s value `v`, wrapped where the angle is periodic.
+    #[inline(always)]
+    fn settled_angle(&self, a: usize, v: f64) -> f64 {
+        if self.wrap[a] {
+            wrap_angle(v)
+        } else {
+            v
+        }
+    }
+
+    /// Velocity `a`'s value `w`, reflected into the walls where it has them.
+    #[inline(always)]
+    fn settled_velocity(&self, a: usize, w: f64) -> f64 {
+        if self.walls[a] {
+            reflect(w, self.wlo[a], self.whi[a])
+        } else {
+            w
+        }
+    }
+
+    /// `y` with its periodic angles wrapped and its velocities reflected into the walls.
     #[inline(always)]
     fn settled(&self, y: &[f64; 4]) -> [f64; 4] {
-        let wrap = |a: usize| if self.wrap[a] { wrap_angle(y[a]) } else { y[a] };
-        let wall = |a: usize| {
-            let w = y[2 + a];
-            if self.walls[a] {
-                reflect(w, self.wlo[a], self.whi[a])
-            } else {
-                w
-            }
-        };
-        [wrap(0), wrap(1), wall(0), wall(1)]
+        [
+            self.settled_angle(0, y[0]),
+            self.settled_angle(1, y[1]),
+            self.settled_velocity(0, y[2]),
+            self.settled_velocity(1, y[3]),
+        ]
     }
 
     #[inline(always)]
@@ -334,11 +349,16 @@ impl Bounds {
             return;
         }
         let x0 = g.x[i];
-        // Written into place and read through a reference: a copy of a state whose
-        // components were just stored one by one is reloaded wider than it was written
-        // (a store-forwarding stall that cost a tenth of the kernel's time).
+        // Settled in place and read through a reference: a copy of a state whose
+        // components were just stored one by one (as `settled` builds its result) is
+        // reloaded wider than it was written (a store-forwarding stall that cost a tenth
+        // of the kernel's time).
         let gx = &mut g.x[i];
-        *gx = self.settled(x1);
+        *gx = *x1;
+        for a in 0..2 {
+            gx[a] = self.settled_angle(a, gx[a]);
+            gx[2 + a] = self.settled_velocity(a, gx[2 + a]);
+        }
         let x = &*gx;
         let (kmax, hmax) = (&mut g.kmax[i], &mut g.hmax[i]);
         if let Some((dt, t0)) = crossing {
@@ -615,15 +635,20 @@ mod tests {
     use rand_chacha::ChaCha8Rng;
     use rand_core::{RngCore, SeedableRng};
 
-    /// The definition of [`reflect`]: up to eight mirror images, stopping at the first
-    /// inside `[lo, hi]`, then a clamp.
-    fn reflect_loop(w: f64, lo: f64, hi: f64) -> f64 {
-        let image = |w: f64| match (w > hi, w < lo) {
+    /// One mirror image of `w` at the wall it is beyond (`Ok`), or `w` itself when it is
+    /// inside `[lo, hi]` (`Err`).
+    fn mirror(w: f64, lo: f64, hi: f64) -> Result<f64, f64> {
+        match (w > hi, w < lo) {
             (true, _) => Ok(2.0 * hi - w),
             (_, true) => Ok(2.0 * lo - w),
             _ => Err(w),
-        };
-        match (0..8).try_fold(w, |w, _| image(w)) {
+        }
+    }
+
+    /// The definition of [`reflect`]: up to eight mirror images, stopping at the first
+    /// inside `[lo, hi]`, then a clamp.
+    fn reflect_loop(w: f64, lo: f64, hi: f64) -> f64 {
+        match (0..8).try_fold(w, |w, _| mirror(w, lo, hi)) {
             Ok(w) => w.clamp(lo, hi),
             Err(inside) => inside,
         }
@@ -643,14 +668,8 @@ mod tests {
             // Inside, one image away, several images away, past eight images.
             let span = [4.0, 12.0, 40.0, 200.0][k % 4];
             let w = uniform(&mut rng, lo - span, hi + span);
-            let first = if w > hi {
-                2.0 * hi - w
-            } else if w < lo {
-                2.0 * lo - w
-            } else {
-                w
-            };
-            far += usize::from(!(lo..=hi).contains(&first));
+            // The first image is outside too: a second is needed.
+            far += usize::from(mirror(w, lo, hi).is_ok_and(|f| !(lo..=hi).contains(&f)));
             assert_eq!(
                 reflect(w, lo, hi).to_bits(),
                 reflect_loop(w, lo, hi).to_bits(),
