@@ -9,6 +9,7 @@ from __future__ import annotations
 import functools
 import importlib
 import importlib.metadata
+import importlib.util
 import math
 import os
 import re
@@ -35,22 +36,29 @@ def extra_of() -> dict[str, str]:
     return out
 
 
+def _missing(top: str, what: str) -> MissingExtraError:
+    extra = extra_of().get(top, "all")
+    return MissingExtraError(f"{what} needs {top}, which is not installed: pip install 'fpgait[{extra}]'")
+
+
 def require(module: str, what: str) -> ModuleType:
     """Import `module` (dotted names allowed) or raise `MissingExtraError` saying that
     `what` needs it and which extra to install."""
     try:
         return importlib.import_module(module)
     except ModuleNotFoundError as e:
-        top = (e.name or module).split(".")[0]
-        extra = extra_of().get(top, "all")
-        raise MissingExtraError(f"{what} needs {top}, which is not installed: pip install 'fpgait[{extra}]'") from None
+        raise _missing((e.name or module).split(".")[0], what) from None
 
 
 def require_extra(extra: str, what: str) -> None:
-    """Check that every package of `extra` imports (raising `MissingExtraError` otherwise)."""
+    """Check that every package of `extra` is installed, raising `MissingExtraError`
+    otherwise. The packages are found, not imported: a command imports what it uses
+    when it uses it, so that bad input is reported before the seconds that importing
+    torch, scipy and pandas take (5 s of a `fpgait identify` that stops at an empty
+    file, measured)."""
     for name, ex in extra_of().items():
-        if ex == extra:
-            require(name, what)
+        if ex == extra and importlib.util.find_spec(name) is None:
+            raise _missing(name, what)
 
 
 def cpu_budget(cgroup_root: str = "/sys/fs/cgroup") -> int:
