@@ -54,25 +54,38 @@ pub(super) struct Stepping {
 
 /// Reflect `w` into `[lo, hi]`: mirror images at the walls, up to eight, then a clamp.
 ///
-/// The first image is taken by selects, so a path that stays inside (nearly every path
-/// at nearly every step) costs no branch; a second reflection (a step longer than the
-/// channel) goes on in [`reflect_more`], with the same arithmetic as one loop.
+/// The first image is taken by selects ([`reflect_once`]), so a path that stays inside
+/// (nearly every path at nearly every step) costs no branch; a second reflection (a step
+/// longer than the channel) goes on in [`reflect_more`], with the same arithmetic as one
+/// loop.
 #[inline(always)]
 fn reflect(w: f64, lo: f64, hi: f64) -> f64 {
+    let r = reflect_once(w, lo, hi);
+    if outside(r, lo, hi) {
+        reflect_more(r, lo, hi)
+    } else {
+        r
+    }
+}
+
+/// The first mirror image of `w` at the wall it is beyond, or `w` inside `[lo, hi]`.
+#[inline(always)]
+fn reflect_once(w: f64, lo: f64, hi: f64) -> f64 {
     let above = 2.0 * hi - w;
     let below = 2.0 * lo - w;
-    let r = if w > hi {
+    if w > hi {
         above
     } else if w < lo {
         below
     } else {
         w
-    };
-    if r > hi || r < lo {
-        reflect_more(r, lo, hi)
-    } else {
-        r
     }
+}
+
+/// `r` beyond a wall of `[lo, hi]` (false for NaN, which [`reflect`] returns as it is).
+#[inline(always)]
+fn outside(r: f64, lo: f64, hi: f64) -> bool {
+    (r > hi) | (r < lo)
 }
 
 /// The images after the first, for [`reflect`].
@@ -271,63 +284,93 @@ impl Bounds {
     /// The end of one step with the crossing correction, for a group whose drifts were
     /// all finite: each path still alive takes its settled end state from `x1[i]` (the
     /// step of length `dt` from `t0` to `t`), the step's interpolants decide whether it
-    /// left ([`Bounds::cross`]), and a path that stays raises its knee and hip maxima. The
-    /// same arithmetic and order as [`settle_path`](Self::settle_path), written with
-    /// selects so that the rare events (an exit, a wall, a new maximum, which change
-    /// from step to step and path to path) cost no branch. A step whose interpolants'
-    /// bounds lie inside both windows and below the maxima, or are monotone, is decided
-    /// by those bounds, exactly the early returns of [`Hermite::first_exit`] and
-    /// [`Hermite::max_above`]; only the other steps call [`Bounds::cross`].
+    /// left ([`Bounds::cross`]), and a path that stays raises its knee and hip maxima.
+    ///
+    /// Two passes. The first settles, for every path at once, the steps that are
+    /// decided without the correction: those whose interpolants' bounds lie inside both
+    /// windows and below the maxima, or are monotone (exactly the early returns of
+    /// [`Hermite::first_exit`] and [`Hermite::max_above`]), and that need at most one
+    /// mirror image at a wall. It has no branch and no call (selects only, loop-invariant
+    /// choices made outside it), so the compiler vectorizes it across paths. The rare
+    /// other steps (an interpolant near an edge or above a maximum, a second wall
+    /// image) are left as they were and marked; the second pass gives each of them to
+    /// the path-by-path [`settle_path`](Self::settle_path), the reference this method
+    /// must equal bitwise.
     ///
     /// Without the correction the path-by-path loop is as fast (its branches follow
     /// the exits, which are rare), so it is used there.
     #[inline(always)]
     fn settle_group(&self, g: &mut Group, x1: &[[f64; 4]], knee: usize, [t0, t, dt]: [f64; 3]) {
+        let mut slow = [false; GROUP];
+        let slow = &mut slow[..x1.len()];
+        // Periodic angles are wrapped by a library remainder, a call that would keep
+        // the first pass scalar: it is compiled for each case.
+        match (self.wrap, knee) {
+            ([false, false], 0) => self.settle_quick::<false, 0>(g, x1, t, dt, slow),
+            ([false, false], _) => self.settle_quick::<false, 1>(g, x1, t, dt, slow),
+            (_, 0) => self.settle_quick::<true, 0>(g, x1, t, dt, slow),
+            (_, _) => self.settle_quick::<true, 1>(g, x1, t, dt, slow),
+        }
+        for (i, _) in slow.iter().enumerate().filter(|(_, &s)| s) {
+            self.settle_path(g, i, &x1[i], knee, t, Some((dt, t0)));
+        }
+    }
+
+    /// The first pass of [`settle_group`](Self::settle_group): the steps of paths still
+    /// alive that it decides are settled, the others marked in `slow` (and left as
+    /// they were); `WRAP`: some angle is periodic; `KNEE`: the knee's angle index.
+    #[inline(always)]
+    fn settle_quick<const WRAP: bool, const KNEE: usize>(
+        &self,
+        g: &mut Group,
+        x1: &[[f64; 4]],
+        t: f64,
+        dt: f64,
+        slow: &mut [bool],
+    ) {
         let n = x1.len();
-        let (xs, alive) = (&mut g.x[..n], &mut g.alive[..n]);
-        let (exit, kmax, hmax) = (&mut g.exit_time[..n], &mut g.kmax[..n], &mut g.hmax[..n]);
-        // Component by component: a state whose parts were stored one by one and then
-        // moved as a whole is reloaded wider than it was written (a store-forwarding
-        // stall that took a sixth of the kernel's time).
+        let (xs, alive) = (&mut g.x[..n], &g.alive[..n]);
+        let (kmax, hmax) = (&mut g.kmax[..n], &mut g.hmax[..n]);
         let pick = |c: bool, a: f64, b: f64| if c { a } else { b };
+        let angle = |a: usize, v: f64| if WRAP { self.settled_angle(a, v) } else { v };
+        let velocity = |a: usize, w: f64| {
+            let r = reflect_once(w, self.wlo[a], self.whi[a]);
+            let more = outside(r, self.wlo[a], self.whi[a]);
+            (pick(self.walls[a], r, w), self.walls[a] & more)
+        };
+        let within =
+            |c: &Hermite, a: usize| !self.windowed[a] | c.bounds_inside(self.alo[a], self.ahi[a]);
         for i in 0..n {
             let was = alive[i];
             let y = &x1[i];
-            let [s0, s1, s2, s3] = self.settled(y);
+            let (s0, s1) = (angle(0, y[0]), angle(1, y[1]));
+            let ((s2, more0), (s3, more1)) = (velocity(0, y[2]), velocity(1, y[3]));
             let x0 = xs[i];
-            let xi = &mut xs[i];
-            xi[0] = pick(was, s0, xi[0]);
-            xi[1] = pick(was, s1, xi[1]);
-            xi[2] = pick(was, s2, xi[2]);
-            xi[3] = pick(was, s3, xi[3]);
             let cubic = |a: usize, v: f64| Hermite::new(x0[a], y[a], dt * x0[2 + a], dt * v);
             let (c0, c1) = (cubic(0, s2), cubic(1, s3));
-            let within = |c: &Hermite, a: usize| {
-                !self.windowed[a] | c.bounds_inside(self.alo[a], self.ahi[a])
-            };
-            let ck = if knee == 0 { &c0 } else { &c1 };
+            let ck = if KNEE == 0 { &c0 } else { &c1 };
             let quick = within(&c0, 0)
                 & (!self.two | within(&c1, 1))
                 & ck.no_max_above(kmax[i].0)
-                & ((knee == 0) | c0.no_max_above(hmax[i].0));
-            let (mut inside, mut t_exit) = (true, t);
-            if was & !quick {
-                let s = [s0, s1, s2, s3];
-                if let Some(f) = self.cross(&x0, y, &s, dt, &mut kmax[i], &mut hmax[i], t0) {
-                    inside = false;
-                    t_exit = t0 + f * dt;
-                }
-            }
-            let stays = was & inside;
-            exit[i] = pick(was & !inside, t_exit, exit[i]);
-            let sk = if knee == 0 { s0 } else { s1 };
+                & ((KNEE == 0) | c0.no_max_above(hmax[i].0));
+            // A path that stays: alive, its exit time and the window test unchanged.
+            let stays = was & quick & !more0 & !more1;
+            slow[i] = was & !stays;
+            // Component by component: a state whose parts were stored one by one and
+            // then moved as a whole is reloaded wider than it was written (a
+            // store-forwarding stall that took a sixth of the kernel's time).
+            let xi = &mut xs[i];
+            xi[0] = pick(stays, s0, xi[0]);
+            xi[1] = pick(stays, s1, xi[1]);
+            xi[2] = pick(stays, s2, xi[2]);
+            xi[3] = pick(stays, s3, xi[3]);
+            let sk = if KNEE == 0 { s0 } else { s1 };
             let (k, h) = (&mut kmax[i], &mut hmax[i]);
             let (up_k, up_h) = (stays & (sk > k.0), stays & (s0 > h.0));
             k.1 = pick(up_k, t, k.1);
             k.0 = pick(up_k, sk, k.0);
             h.1 = pick(up_h, t, h.1);
             h.0 = pick(up_h, s0, h.0);
-            alive[i] = stays;
         }
     }
 
