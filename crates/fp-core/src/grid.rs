@@ -304,10 +304,31 @@ pub fn cgroup_room(cgroup: &str, root: &std::path::Path) -> Option<u64> {
     None
 }
 
-/// Wrap an angle to `[-pi, pi)`.
+/// Wrap an angle to `[-pi, pi)`: `y = ((x + pi) mod 2 pi) - pi` with the Euclidean
+/// remainder (`f64::rem_euclid`), and `y = pi` (reached by rounding) taken as `-pi`.
+///
+/// Within a turn either side (`-3 pi < x < 3 pi`, every state a step reaches) the
+/// remainder is formed without the library's `fmod`, bitwise as `rem_euclid` forms it:
+/// for `v = x + pi` in `[2 pi, 4 pi)`, `fmod` returns `v - 2 pi`, which the subtraction
+/// gives exactly (Sterbenz's lemma: `v / 2 <= 2 pi <= 2 v`); in `[0, 2 pi)` it returns
+/// `v`, and in `(-2 pi, 0)` it returns `v`, to which `rem_euclid` adds `2 pi`. Other
+/// values (and NaN) take `rem_euclid` itself. A loop that wraps then has no call in it
+/// (a call spills every floating-point register and keeps the loop scalar).
 #[inline]
 pub fn wrap_angle(x: f64) -> f64 {
-    let y = (x + PI).rem_euclid(2.0 * PI) - PI;
+    const TAU: f64 = 2.0 * PI;
+    let v = x + PI;
+    let r = if (v > -TAU) & (v < 2.0 * TAU) {
+        let r = if v >= TAU { v - TAU } else { v };
+        if r < 0.0 {
+            r + TAU
+        } else {
+            r
+        }
+    } else {
+        v.rem_euclid(TAU)
+    };
+    let y = r - PI;
     if y >= PI {
         -PI
     } else {
@@ -340,7 +361,51 @@ pub fn alloc_density(len: usize) -> Vec<f64> {
 
 #[cfg(test)]
 mod tests {
-    use super::cgroup_room;
+    use super::{cgroup_room, wrap_angle};
+    use std::f64::consts::PI;
+
+    /// The definition: the Euclidean remainder by the library, `pi` taken as `-pi`.
+    fn wrap_by_rem_euclid(x: f64) -> f64 {
+        let y = (x + PI).rem_euclid(2.0 * PI) - PI;
+        if y >= PI {
+            -PI
+        } else {
+            y
+        }
+    }
+
+    /// `wrap_angle` is bitwise its definition: at and beside the edges of its fast
+    /// range and of `[-pi, pi)` (each nudged by a few ulps), at multiples of `pi`, on a
+    /// dense sweep over `[-5 pi, 5 pi]`, and at NaN, infinities, zeros and huge values.
+    #[test]
+    fn wrap_angle_is_the_euclidean_remainder_bitwise() {
+        let mut xs = vec![
+            f64::NAN,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            0.0,
+            -0.0,
+            1e300,
+            -1e300,
+        ];
+        for k in -6..=6 {
+            let c = k as f64 * PI;
+            let mut up = c;
+            let mut down = c;
+            for _ in 0..8 {
+                xs.extend([up, down]);
+                up = up.next_up();
+                down = down.next_down();
+            }
+        }
+        let n = 2_000_001;
+        xs.extend((0..n).map(|i| -5.0 * PI + 10.0 * PI * i as f64 / (n - 1) as f64));
+        for x in xs {
+            let (a, b) = (wrap_angle(x), wrap_by_rem_euclid(x));
+            assert_eq!(a.to_bits(), b.to_bits(), "x = {x:e}: {a:e} vs {b:e}");
+            assert!(a.is_nan() || (-PI..PI).contains(&a), "x = {x:e}: {a:e}");
+        }
+    }
 
     fn write(dir: &std::path::Path, file: &str, text: &str) {
         std::fs::create_dir_all(dir).unwrap();
