@@ -312,7 +312,7 @@ impl Bounds {
             (_, _) => self.settle_quick::<true, 1>(g, x1, t, dt, slow),
         }
         for (i, _) in slow.iter().enumerate().filter(|(_, &s)| s) {
-            self.settle_path(g, i, &x1[i], knee, t, Some((dt, t0)));
+            self.settle_slow(g, i, &x1[i], knee, [t0, t, dt]);
         }
     }
 
@@ -374,11 +374,29 @@ impl Bounds {
         }
     }
 
+    /// [`settle_path`](Self::settle_path) with the crossing correction, out of line: the
+    /// second pass of [`settle_group`](Self::settle_group), for its rare paths.
+    #[inline(never)]
+    fn settle_slow(
+        &self,
+        g: &mut Group,
+        i: usize,
+        x1: &[f64; 4],
+        knee: usize,
+        [t0, t, dt]: [f64; 3],
+    ) {
+        self.settle_path(g, i, x1, knee, t, Some((dt, t0)));
+    }
+
     /// The end of one step for path `i` alone, with branches: the crossing correction
     /// when `crossing = Some((dt, t0))`, otherwise an exit at `t` when the end state is
     /// outside a window. It is the reference [`settle_group`](Self::settle_group) must
     /// equal, and it serves every step without the correction and a group in which
-    /// some drift was not finite.
+    /// some drift was not finite. Inlined into the path loop of the steps without the
+    /// correction (as a call per path and step it cost them, measured); the second pass
+    /// of [`settle_group`](Self::settle_group) calls it through
+    /// [`settle_slow`](Self::settle_slow).
+    #[inline(always)]
     fn settle_path(
         &self,
         g: &mut Group,
