@@ -291,8 +291,10 @@ impl Bounds {
     /// windows and below the maxima, or are monotone (exactly the early returns of
     /// [`Hermite::first_exit`] and [`Hermite::max_above`]), and that need at most one
     /// mirror image at a wall. It has no branch and no call (selects only, loop-invariant
-    /// choices made outside it), so the compiler vectorizes it across paths. The rare
-    /// other steps (an interpolant near an edge or above a maximum, a second wall
+    /// choices made outside it), so the events that change from path to path cost no
+    /// misprediction. (The compiler keeps it scalar, the states being stored path by
+    /// path; gathering them into one array per component to vectorize it was slower.)
+    /// The rare other steps (an interpolant near an edge or above a maximum, a second wall
     /// image) are left as they were and marked; the second pass gives each of them to
     /// the path-by-path [`settle_path`](Self::settle_path), the reference this method
     /// must equal bitwise.
@@ -303,8 +305,8 @@ impl Bounds {
     fn settle_group(&self, g: &mut Group, x1: &[[f64; 4]], knee: usize, [t0, t, dt]: [f64; 3]) {
         let mut slow = [false; GROUP];
         let slow = &mut slow[..x1.len()];
-        // Periodic angles are wrapped by a library remainder, a call that would keep
-        // the first pass scalar: it is compiled for each case.
+        // Compiled for each case: a windowed problem has no wrap in the first pass at
+        // all, and the knee's choices are constants.
         match (self.wrap, knee) {
             ([false, false], 0) => self.settle_quick::<false, 0>(g, x1, t, dt, slow),
             ([false, false], _) => self.settle_quick::<false, 1>(g, x1, t, dt, slow),
