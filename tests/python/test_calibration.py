@@ -45,7 +45,7 @@ def _true_intensity(rec):
 
 def test_colored_noise_is_identified_from_angles(colored_run):
     """tau_c and the intensity of both joints within 20 % of the truth (velocities
-    differentiated from the angles). Measured: tau_c 17.5 ms, intensity -7 % / -16 %."""
+    differentiated from the angles). Measured: tau_c 17.8 ms, intensity -8 % / -17 %."""
     out, rec = colored_run
     assert rec["velocity_source"] == "savgol" and rec["transition"] == "angles"
     n = rec["noise"]
@@ -173,7 +173,7 @@ def test_flags_name_what_is_off():
 def test_kalman_filter_recovers_the_noise_with_the_true_drift(colored_run):
     """The estimator alone: with the true drift and the true diffusion shape, the noise
     parameters of the coloured telemetry's 160 training strides (measured: tau_c 19.5 ms,
-    gains 1.016 / 1.037; on other subsets of 80-200 strides tau_c 18.2-21.6 ms and gains
+    gains 1.010 / 1.031; on other subsets of 80-200 strides tau_c 18.2-21.6 ms and gains
     within 8 %: the sampling error)."""
     out, rec = colored_run
     tel = telemetry.read_telemetry(out / "tel" / "telemetry.csv")

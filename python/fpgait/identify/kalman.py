@@ -13,18 +13,24 @@ differentiated from the angles enters the likelihood. State and model:
   recorded rates (gyroscopes) also ``omega(t_n)`` with its own noise ``(r_h, r_k)``.
 
 ``a`` is the Neural SDE's drift and ``B = diag(g) B_net(x)`` its diffusion network with
-per-joint gains ``g``. The filter predicts the mean over one sampling interval by Heun's
-method (second order; ``eta`` advanced exactly), the covariance by the transition
-``I + h F + h^2/2 F^2`` of the generator's Jacobian ``F`` (the drift's by central
-differences) plus the step's noise (integrated white noise,
-``[[G h^3/3, G h^2/2], [G h^2/2, G h]]``, ``G = B B^T``; or the OU innovation
-``(1 - rho^2) / (2 tau_c) I``, ``rho = exp(-h / tau_c)``, with what it does to the
+per-joint gains ``g``. Over one sampling interval ``h`` the filter moves ``(theta, omega)``
+with the transition ``A = I + h F + h^2/2 F^2`` of the drift's Jacobian ``F`` (the
+network's exactly, by forward-mode differentiation; the pendulum prior's by central
+differences), the mean by the same second-order Taylor step, ``theta + h omega + h^2/2
+a`` and ``omega + h a + h^2/2 J (omega, a)`` (for an affine drift exactly ``A z +
+const``, so mean and covariance move alike, and the drift is evaluated once per step),
+and adds the step's noise: integrated white noise, ``[[G h^3/3, G h^2/2], [G h^2/2, G
+h]]``, ``G = B B^T``; or, coloured, ``eta`` decays exactly to ``rho eta``,
+``rho = exp(-h / tau_c)``, its force ``B eta`` pushes ``theta`` and ``omega`` by its exact
+integrals over the step (``c2 B eta`` and ``c1 B eta + h^2/2 J_omega B eta``,
+``c1 = tau_c (1 - rho)``, ``c2 = tau_c (h - c1)``), and the innovation is the
+Ornstein–Uhlenbeck one, ``(1 - rho^2) / (2 tau_c) I``, with what it does to the
 velocities within the step, ``Cov(omega) = G c_ww``, ``Cov(omega, eta) = B c_we``,
 ``c_ww = h - 2 tau_c (1 - rho) + tau_c (1 - rho^2) / 2``,
-``c_we = (1 - rho) - (1 - rho^2) / 2``: without these the fitted intensity came out
-23 % high at ``h / tau_c = 1/4``), and updates with each sample
-in Joseph form. The log-likelihood is the sum of the innovations' Gaussian densities
-(the prediction-error decomposition; A. C. Harvey, *Forecasting, Structural Time Series
+``c_we = (1 - rho) - (1 - rho^2) / 2`` (without these the fitted intensity came out
+23 % high at ``h / tau_c = 1/4``). It updates with each sample in Joseph form. The
+log-likelihood is the sum of the innovations' Gaussian densities (the prediction-error
+decomposition; A. C. Harvey, *Forecasting, Structural Time Series
 Models and the Kalman Filter*, 1989, §3.4), first order in the nonlinearity.
 
 :func:`fit` maximizes it jointly in the drift network's weights and the noise
@@ -102,7 +108,11 @@ class NoiseParams:
 
 
 def _jacobian(model, x, u, eps=1e-5):
-    """``a(x)`` ``(B, 2)`` and ``da/dx`` ``(B, 2, 4)`` by central differences."""
+    """``a(x)`` ``(B, 2)`` and ``da/dx`` ``(B, 2, 4)``: the model's own
+    (:meth:`NeuralSDE.accel_and_jacobian`, exact for the network), else by central
+    differences."""
+    if hasattr(model, "accel_and_jacobian"):
+        return model.accel_and_jacobian(x, u, eps)
     b = x.shape[0]
     e = torch.eye(4, dtype=DTYPE) * eps
     xs = torch.cat([x.unsqueeze(1), x.unsqueeze(1) + e, x.unsqueeze(1) - e], dim=1).reshape(-1, 4)
@@ -117,89 +127,117 @@ def loglik(model, st: Strides, gain, sensor_std, tau_c=None, start_std=None, per
     ``sensor_std`` ``(2,)``, ``tau_c`` (scalar or None), ``rate_std`` ``(2,)`` (with
     observed rates) may carry gradients.
     ``start_std``: the uncertainty of the first state's rates (rad/s; default 0.3).
-    ``model.diffusion_gain`` must be 1 (``gain`` is applied here)."""
+    ``model.diffusion_gain`` must be 1 (``gain`` is applied here).
+
+    Each step is a few dozen tensor operations on the whole batch of strides, and their
+    count more than their size sets the cost (about 0.1 ms each, forward and backward,
+    on one 2 GHz Xeon core): the matrices are built by concatenating blocks rather than
+    by indexed assignment, the 2 x 2 innovation covariance is inverted in closed form,
+    and the drift is evaluated once per step (the Taylor step needs no second point)."""
     colored = tau_c is not None
     d = 6 if colored else 4
-    bsz, m, _ = st.y.shape
+    bsz, m, k_obs = st.y.shape
     h = st.h
-    z = st.x0.clone()
+    z = st.x0
     if colored:
         z = torch.cat([z, torch.zeros(bsz, 2, dtype=DTYPE)], dim=1)
-    k_obs = st.y.shape[2]
     if k_obs == 4:
         sv = rate_std
     else:
         sv = torch.as_tensor(start_std if start_std is not None else [0.3, 0.3], dtype=DTYPE)
     p0 = torch.cat([sensor_std**2, sv**2] + ([(0.5 / tau_c) * torch.ones(2, dtype=DTYPE)] if colored else []))
-    P = torch.diag_embed(p0.expand(bsz, d)).clone()
-    R = torch.diag(sensor_std**2 if k_obs == 2 else torch.cat([sensor_std**2, rate_std**2]))
-    H = torch.zeros(k_obs, d, dtype=DTYPE)
-    for i in range(k_obs):
-        H[i, i] = 1.0
+    P = torch.diag_embed(p0.expand(bsz, d))
+    r = sensor_std**2 if k_obs == 2 else torch.cat([sensor_std**2, rate_std**2])  # diag of R
+    R = torch.diag(r)
     eye = torch.eye(d, dtype=DTYPE)
+    zeros2 = torch.zeros(bsz, 2, 2, dtype=DTYPE)
+    eye4 = torch.eye(4, dtype=DTYPE)
+    # F's first rows, d theta / dt = omega: (0 I).
+    top = eye4[2:4].expand(bsz, 2, 4)
+    log_2pi = k_obs * math.log(2 * math.pi)
     if colored:
         rho = torch.exp(-h / tau_c)
         q_eta = (1 - rho * rho) * 0.5 / tau_c
         c_ww = h - 2 * (1 - rho) * tau_c + (1 - rho * rho) * 0.5 * tau_c
         c_we = (1 - rho) - 0.5 * (1 - rho * rho)
+        # int_0^h e^{-s/tau} ds and int_0^h int_0^s e^{-r/tau} dr ds: the force's push on
+        # omega and theta over a step.
+        c1 = tau_c * (1 - rho)
+        c2 = tau_c * (h - c1)
+        rho_block = (rho * torch.eye(2, dtype=DTYPE)).expand(bsz, 2, 2)
+        q_eta_block = (q_eta * torch.eye(2, dtype=DTYPE)).expand(bsz, 2, 2)
+        zeros24 = torch.zeros(bsz, 2, 4, dtype=DTYPE)
+    else:
+        w = torch.tensor([[h**3 / 3, h**2 / 2], [h**2 / 2, h]], dtype=DTYPE)
+        q_weights = torch.kron(w, torch.ones(2, 2, dtype=DTYPE))  # integrated white noise
+    if k_obs == 2:
+        adj_sign = torch.tensor([[1.0, -1.0], [-1.0, 1.0]], dtype=DTYPE)
     total = torch.zeros(bsz, dtype=DTYPE)
     for n in range(1, m):
         x = z[:, :4]
         a, jac = _jacobian(model, x, st.u)
         l11, l21, l22 = model.cholesky(x, st.u)
         l11, l21, l22 = gain[0] * l11, gain[1] * l21, gain[1] * l22
-        # F_z: the generator's Jacobian; the step's transition I + h F + h^2/2 F^2.
-        F = torch.zeros(bsz, d, d, dtype=DTYPE)
-        F[:, 0, 2] = 1.0
-        F[:, 1, 3] = 1.0
-        F[:, 2:4, 0:4] = jac
+        # F: the Jacobian of (theta, omega)'s drift; their transition A = I + h F + h^2/2 F^2.
+        F = torch.cat([top, jac], dim=1)
+        A = torch.baddbmm(eye4 + h * F, F, F, alpha=0.5 * h * h)
         if colored:
-            eta = z[:, 4:6]
-            F[:, 2, 4] = l11
-            F[:, 3, 4] = l21
-            F[:, 3, 5] = l22
-            F[:, 4, 4] = -1.0 / tau_c
-            F[:, 5, 5] = -1.0 / tau_c
-            # Heun for (theta, omega) with eta moving exactly from eta to rho eta.
-            eta1 = rho * eta
-            f0 = torch.stack([l11 * eta[:, 0], l21 * eta[:, 0] + l22 * eta[:, 1]], dim=-1)
-            f1 = torch.stack([l11 * eta1[:, 0], l21 * eta1[:, 0] + l22 * eta1[:, 1]], dim=-1)
-            xt = torch.cat([x[:, :2] + h * x[:, 2:], x[:, 2:] + h * (a + f0)], dim=1)
-            a1 = model.accel(xt, st.u)
-            z = torch.cat(
-                [x[:, :2] + 0.5 * h * (x[:, 2:] + xt[:, 2:]), x[:, 2:] + 0.5 * h * (a + f0 + a1 + f1), eta1], dim=1
-            )
-            A = eye + h * F + 0.5 * h * h * (F @ F)
-            A[:, 4:6, 4:6] = rho * torch.eye(2, dtype=DTYPE)
+            # The force B eta: it decays exactly (rho), and its push over the step on
+            # theta and omega is c2 B eta and c1 B eta + h^2/2 J_omega B eta.
+            Lm = torch.stack([l11, torch.zeros_like(l11), l21, l22], dim=-1).view(bsz, 2, 2)
+            push = torch.cat([c2 * Lm, c1 * Lm + (0.5 * h * h) * torch.bmm(jac[:, :, 2:], Lm)], dim=1)
+            A = torch.cat([torch.cat([A, push], dim=2), torch.cat([zeros24, rho_block], dim=2)], dim=1)
             # The step's innovation: eta's, and what it does to omega within the step,
             # exactly for the linear part (omega_inn = L int (1 - e^{-(h-s)/tau}) dW).
-            Lm = torch.zeros(bsz, 2, 2, dtype=DTYPE)
-            Lm[:, 0, 0], Lm[:, 1, 0], Lm[:, 1, 1] = l11, l21, l22
-            Q = torch.zeros(bsz, d, d, dtype=DTYPE)
-            Q[:, 2:4, 2:4] = (Lm @ Lm.transpose(1, 2)) * c_ww
-            Q[:, 2:4, 4:6] = Lm * c_we
-            Q[:, 4:6, 2:4] = Lm.transpose(1, 2) * c_we
-            Q[:, 4, 4] = q_eta
-            Q[:, 5, 5] = q_eta
+            LLt = torch.bmm(Lm, Lm.transpose(1, 2))
+            Q = torch.cat(
+                [
+                    torch.zeros(bsz, 2, d, dtype=DTYPE),
+                    torch.cat([zeros2, LLt * c_ww, Lm * c_we], dim=2),
+                    torch.cat([zeros2, Lm.transpose(1, 2) * c_we, q_eta_block], dim=2),
+                ],
+                dim=1,
+            )
+            force = (Lm @ z[:, 4:6].unsqueeze(-1)).squeeze(-1)  # B eta
         else:
-            xt = torch.cat([x[:, :2] + h * x[:, 2:], x[:, 2:] + h * a], dim=1)
-            a1 = model.accel(xt, st.u)
-            z = torch.cat([x[:, :2] + 0.5 * h * (x[:, 2:] + xt[:, 2:]), x[:, 2:] + 0.5 * h * (a + a1)], dim=1)
-            A = eye + h * F + 0.5 * h * h * (F @ F)
-            g11, g12, g22 = l11 * l11, l11 * l21, l21 * l21 + l22 * l22
-            G = torch.stack([torch.stack([g11, g12], -1), torch.stack([g12, g22], -1)], -2)
-            Q = torch.cat([torch.cat([G * h**3 / 3, G * h**2 / 2], -1), torch.cat([G * h**2 / 2, G * h], -1)], -2)
-        P = A @ P @ A.transpose(1, 2) + Q
+            G = torch.stack([l11 * l11, l11 * l21, l11 * l21, l21 * l21 + l22 * l22], dim=-1).view(bsz, 2, 2)
+            Q = G.repeat(1, 2, 2) * q_weights
+        # The mean: the second-order Taylor step of the drift, theta + h omega + h^2/2 a
+        # and omega + h a + h^2/2 da/dt with da/dt = J (omega, a + B eta), plus the
+        # force's push; for an affine drift exactly A z + const, so the mean and the
+        # covariance move with the same transition.
+        if colored:
+            da = (jac @ torch.cat([x[:, 2:], a + force], dim=1).unsqueeze(-1)).squeeze(-1)
+            z = torch.cat(
+                [
+                    x[:, :2] + h * x[:, 2:] + (0.5 * h * h) * a + c2 * force,
+                    x[:, 2:] + h * a + (0.5 * h * h) * da + c1 * force,
+                    rho * z[:, 4:6],
+                ],
+                dim=1,
+            )
+        else:
+            da = (jac @ torch.cat([x[:, 2:], a], dim=1).unsqueeze(-1)).squeeze(-1)
+            z = torch.cat([x[:, :2] + h * x[:, 2:] + (0.5 * h * h) * a, x[:, 2:] + h * a + (0.5 * h * h) * da], dim=1)
+        P = torch.baddbmm(Q, torch.bmm(A, P), A.transpose(1, 2))
         v = st.y[:, n] - z[:, :k_obs]
         S = P[:, :k_obs, :k_obs] + R
-        Sinv = torch.linalg.inv(S)
-        K = P[:, :, :k_obs] @ Sinv
-        ll = -0.5 * (torch.einsum("bi,bij,bj->b", v, Sinv, v) + torch.logdet(S) + k_obs * math.log(2 * math.pi))
+        if k_obs == 2:
+            det = S[:, 0, 0] * S[:, 1, 1] - S[:, 0, 1] * S[:, 1, 0]
+            Sinv = S.flip(1, 2).transpose(1, 2) * adj_sign / det.view(-1, 1, 1)
+            logdet = torch.log(det)
+        else:
+            Sinv = torch.linalg.inv(S)
+            logdet = torch.logdet(S)
+        Sv = (Sinv * v.unsqueeze(1)).sum(-1)
+        ll = -0.5 * ((v * Sv).sum(-1) + logdet + log_2pi)
         live = st.mask[:, n]
         total = total + torch.where(live, ll, torch.zeros_like(ll))
-        z_new = z + (K @ v.unsqueeze(-1)).squeeze(-1)
-        IKH = eye - K @ H
-        P_new = IKH @ P @ IKH.transpose(1, 2) + K @ R @ K.transpose(1, 2)
+        z_new = z + (P[:, :, :k_obs] * Sv.unsqueeze(1)).sum(-1)
+        K = torch.bmm(P[:, :, :k_obs], Sinv)
+        # Joseph form: (I - K H) P (I - K H)^T + K R K^T, H = (I 0).
+        IKH = eye - torch.cat([K, torch.zeros(bsz, d, d - k_obs, dtype=DTYPE)], dim=2)
+        P_new = torch.baddbmm(torch.bmm(K * r, K.transpose(1, 2)), torch.bmm(IKH, P), IKH.transpose(1, 2))
         z = torch.where(live.unsqueeze(-1), z_new, z)
         P = torch.where(live.view(-1, 1, 1), P_new, P)
     return total if per_stride else total.sum()
@@ -228,6 +266,11 @@ def fit(
     noise only: L-BFGS with a strong-Wolfe line search (at most ``steps`` evaluations)."""
     model = copy.deepcopy(model)
     model.diffusion_gain = [1.0, 1.0]
+    # Only the drift network is fitted here (the gains scale the diffusion network):
+    # the others' weights need no gradients.
+    others = [q for q in model.parameters() if q.requires_grad and all(q is not w for w in model.drift.parameters())]
+    for q in others:
+        q.requires_grad_(False)
     rates = st.y.shape[2] == 4
     lo_tau, hi_tau = math.log(st.h / 2), math.log(1.0)
     g0 = start.gain if start is not None else [1.0, 1.0]
@@ -319,6 +362,8 @@ def fit(
         loglik_per_sample=best[0] / n_obs,
     )
     model.diffusion_gain = params.gain
+    for q in others:
+        q.requires_grad_(True)
     return model, params
 
 
