@@ -105,9 +105,9 @@ def strides(k, lengths, seed, sensor_std=(0.004, 0.006), rate_std=(0.05, 0.08), 
     x0 = np.zeros((len(lengths), 4))
     for i, n in enumerate(lengths):
         x = np.concatenate([[0.3, 0.8, 1.0, -2.0] + rng.normal(0.0, 0.1, 4), rng.normal(0.0, 1.0, len(b) - 4)])
-        # The first state as read: the measured angles (and rates), else rates off by
-        # about the filter's default start_std.
-        x0[i] = np.concatenate([x[:2] + rng.normal(0.0, sensor_std), x[2:4] + rng.normal(0.0, 0.3, 2)])
+        # The first state as read: the first sample's angles (and rates), else rates off
+        # by about the filter's default start_std.
+        x0[i, 2:] = x[2:4] + rng.normal(0.0, 0.3, 2)
         for j in range(n):
             y[i, j] = x[:k] + rng.normal(0.0, noise)
             x = A @ x + b + rng.multivariate_normal(np.zeros(len(b)), Q)
@@ -140,7 +140,7 @@ def test_filter_is_the_exact_gaussian_likelihood(k, tau):
         exact_loglik(y[i], x0[i], n, s, np.square(r if r is not None else start), rate_std=r, tau=tau)
         for i, n in enumerate(lengths)
     ]
-    np.testing.assert_allclose(got, want, rtol=1e-12)  # measured: 1.5e-13 at most
+    np.testing.assert_allclose(got, want, rtol=5e-13)  # measured: 6.6e-14 at most
 
 
 def test_gain_scales_the_diffusion():

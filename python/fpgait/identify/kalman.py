@@ -49,6 +49,8 @@ import numpy as np
 from .._extras import require
 
 torch = require("torch", "fpgait.identify.kalman")
+from .neural_sde import central_jacobian  # noqa: E402
+
 DTYPE = torch.float64
 
 
@@ -113,13 +115,7 @@ def _jacobian(model, x, u, eps=1e-5):
     differences."""
     if hasattr(model, "accel_and_jacobian"):
         return model.accel_and_jacobian(x, u, eps)
-    b = x.shape[0]
-    e = torch.eye(4, dtype=DTYPE) * eps
-    xs = torch.cat([x.unsqueeze(1), x.unsqueeze(1) + e, x.unsqueeze(1) - e], dim=1).reshape(-1, 4)
-    us = u.repeat_interleave(9)
-    a = model.accel(xs, us).reshape(b, 9, 2)
-    jac = (a[:, 1:5] - a[:, 5:9]).transpose(1, 2) / (2 * eps)
-    return a[:, 0], jac
+    return central_jacobian(model.accel, x, u, eps)
 
 
 def loglik(model, st: Strides, gain, sensor_std, tau_c=None, start_std=None, per_stride: bool = False, rate_std=None):
@@ -206,19 +202,13 @@ def loglik(model, st: Strides, gain, sensor_std, tau_c=None, start_std=None, per
         # and omega + h a + h^2/2 da/dt with da/dt = J (omega, a + B eta), plus the
         # force's push; for an affine drift exactly A z + const, so the mean and the
         # covariance move with the same transition.
+        da = (jac @ torch.cat([x[:, 2:], a + force if colored else a], dim=1).unsqueeze(-1)).squeeze(-1)
+        theta = x[:, :2] + h * x[:, 2:] + (0.5 * h * h) * a
+        omega = x[:, 2:] + h * a + (0.5 * h * h) * da
         if colored:
-            da = (jac @ torch.cat([x[:, 2:], a + force], dim=1).unsqueeze(-1)).squeeze(-1)
-            z = torch.cat(
-                [
-                    x[:, :2] + h * x[:, 2:] + (0.5 * h * h) * a + c2 * force,
-                    x[:, 2:] + h * a + (0.5 * h * h) * da + c1 * force,
-                    rho * z[:, 4:6],
-                ],
-                dim=1,
-            )
+            z = torch.cat([theta + c2 * force, omega + c1 * force, rho * z[:, 4:6]], dim=1)
         else:
-            da = (jac @ torch.cat([x[:, 2:], a], dim=1).unsqueeze(-1)).squeeze(-1)
-            z = torch.cat([x[:, :2] + h * x[:, 2:] + (0.5 * h * h) * a, x[:, 2:] + h * a + (0.5 * h * h) * da], dim=1)
+            z = torch.cat([theta, omega], dim=1)
         P = torch.baddbmm(Q, torch.bmm(A, P), A.transpose(1, 2))
         v = st.y[:, n] - z[:, :k_obs]
         S = P[:, :k_obs, :k_obs] + R
@@ -266,9 +256,11 @@ def fit(
     noise only: L-BFGS with a strong-Wolfe line search (at most ``steps`` evaluations)."""
     model = copy.deepcopy(model)
     model.diffusion_gain = [1.0, 1.0]
+    drift = list(model.drift.parameters())
     # Only the drift network is fitted here (the gains scale the diffusion network):
     # the others' weights need no gradients.
-    others = [q for q in model.parameters() if q.requires_grad and all(q is not w for w in model.drift.parameters())]
+    fitted = {id(q) for q in drift}
+    others = [q for q in model.parameters() if q.requires_grad and id(q) not in fitted]
     for q in others:
         q.requires_grad_(False)
     rates = st.y.shape[2] == 4
@@ -285,7 +277,6 @@ def fit(
         p["log_r"] = torch.tensor(np.log(r0), dtype=DTYPE, requires_grad=True)
     if colored:
         p["log_tau"] = torch.tensor(math.log(t0), dtype=DTYPE, requires_grad=True)
-    drift = list(model.drift.parameters())
     n_obs = float((st.mask[:, 1:]).sum()) * st.y.shape[2]
     best = [-math.inf, None, None]
     # Bounds on the log-parameters, so that a line search's trial step cannot make the

@@ -137,6 +137,18 @@ class TwoLinkPrior(nn.Module):
         )
 
 
+def central_jacobian(f: Callable[[Tensor, Tensor], Tensor], x: Tensor, u: Tensor, eps: float = 1e-5):
+    """``f(x, u)`` ``(n, 2)`` and ``df/dx`` ``(n, 2, 4)`` by central differences of step
+    ``eps`` (truncation ``O(eps^2)``), differentiable; ``f`` is evaluated once, on the
+    ``9 n`` rows ``x`` and then, state by state, ``x + eps e_j``, ``x - eps e_j``."""
+    n = x.shape[0]
+    e = torch.eye(4, dtype=DTYPE) * eps
+    xs = torch.cat([x.unsqueeze(1) + e, x.unsqueeze(1) - e], dim=1).reshape(-1, 4)
+    a = f(torch.cat([x, xs]), torch.cat([u, u.repeat_interleave(8)]))
+    d = a[n:].reshape(n, 8, 2)
+    return a[:n], (d[:, :4] - d[:, 4:]).transpose(1, 2) / (2 * eps)
+
+
 def _mlp(n_in: int, hidden: Sequence[int], n_out: int) -> nn.Sequential:
     layers, k = [], n_in
     for h in hidden:
@@ -203,11 +215,7 @@ class NeuralSDE(nn.Module):
         central differences of the whole drift, nine network evaluations per state,
         with the backward pass; the two agree to 2e-10 relative)."""
         n = x.shape[0]
-        e = torch.eye(4, dtype=DTYPE) * eps
-        xs = torch.cat([x.unsqueeze(1) + e, x.unsqueeze(1) - e], dim=1).reshape(-1, 4)
-        p = self.prior(torch.cat([x, xs]), torch.cat([u, u.repeat_interleave(8)]))
-        a_prior, p = p[:n], p[n:].reshape(n, 8, 2)
-        j_prior = (p[:, :4] - p[:, 4:]).transpose(1, 2) / (2 * eps)
+        a_prior, j_prior = central_jacobian(self.prior, x, u, eps)
         z = self._z(x, u)
         layers = [m for m in self.drift if isinstance(m, nn.Linear)]
         h = z
@@ -227,10 +235,9 @@ class NeuralSDE(nn.Module):
         scale = torch.as_tensor(self.drift_scale, dtype=DTYPE)
         corr = h * scale  # (n, 2)
         j_corr = (t.expand(4, n, 2) * scale).permute(1, 2, 0)  # (n, 2, 4)
-        ez = torch.clamp(z[:, :4].abs() - self.gate_radius, min=0.0)
-        ezu = torch.clamp(z[:, 4].abs() - self.gate_radius, min=0.0)
-        gate = torch.exp(-0.5 * ((ez * ez).sum(-1) + ezu * ezu))
+        gate = self.gate(z)
         # d gate / d x_j = -gate max(0, |z_j| - r) sign(z_j) / std_j.
+        ez = torch.clamp(z[:, :4].abs() - self.gate_radius, min=0.0)
         d_gate = -gate.unsqueeze(-1) * ez * torch.sign(z[:, :4]) / self.std[:4]
         a = a_prior + gate.unsqueeze(-1) * corr
         jac = j_prior + gate.view(n, 1, 1) * j_corr + corr.unsqueeze(-1) * d_gate.unsqueeze(1)
