@@ -49,7 +49,7 @@ import numpy as np
 from .._extras import require
 
 torch = require("torch", "fpgait.identify.kalman")
-from .neural_sde import central_jacobian  # noqa: E402
+from .neural_sde import central_jacobian, difference_rows  # noqa: E402
 
 DTYPE = torch.float64
 
@@ -109,13 +109,20 @@ class NoiseParams:
     loglik_per_sample: float = math.nan
 
 
-def _jacobian(model, x, u, eps=1e-5):
-    """``a(x)`` ``(B, 2)`` and ``da/dx`` ``(B, 2, 4)``: the model's own
-    (:meth:`NeuralSDE.accel_and_jacobian`, exact for the network), else by central
-    differences."""
-    if hasattr(model, "accel_and_jacobian"):
-        return model.accel_and_jacobian(x, u, eps)
-    return central_jacobian(model.accel, x, u, eps)
+def _linearization(model, u, eps=1e-5):
+    """The function of the states that gives ``a(x)`` ``(B, 2)``, ``da/dx`` ``(B, 2, 4)``
+    and the Cholesky factor of ``B`` at each step: the model's own
+    (:meth:`NeuralSDE.linearization`, exact for the network), else the Jacobian by
+    central differences."""
+    if hasattr(model, "linearization"):
+        return model.linearization(u, eps)
+    rows_u = difference_rows(u)
+
+    def terms(x):
+        a, jac = central_jacobian(model.accel, x, u, eps, rows_u=rows_u)
+        return a, jac, model.cholesky(x, u)
+
+    return terms
 
 
 def loglik(model, st: Strides, gain, sensor_std, tau_c=None, start_std=None, per_stride: bool = False, rate_std=None):
@@ -169,10 +176,12 @@ def loglik(model, st: Strides, gain, sensor_std, tau_c=None, start_std=None, per
     if k_obs == 2:
         adj_sign = torch.tensor([[1.0, -1.0], [-1.0, 1.0]], dtype=DTYPE)
     total = torch.zeros(bsz, dtype=DTYPE)
+    no_ll = torch.zeros(bsz, dtype=DTYPE)
+    no_gain = torch.zeros(bsz, d, d - k_obs, dtype=DTYPE)  # K's columns beyond H's
+    terms = _linearization(model, st.u)
     for n in range(1, m):
         x = z[:, :4]
-        a, jac = _jacobian(model, x, st.u)
-        l11, l21, l22 = model.cholesky(x, st.u)
+        a, jac, (l11, l21, l22) = terms(x)
         l11, l21, l22 = gain[0] * l11, gain[1] * l21, gain[1] * l22
         # F: the Jacobian of (theta, omega)'s drift; their transition A = I + h F + h^2/2 F^2.
         F = torch.cat([top, jac], dim=1)
@@ -222,11 +231,11 @@ def loglik(model, st: Strides, gain, sensor_std, tau_c=None, start_std=None, per
         Sv = (Sinv * v.unsqueeze(1)).sum(-1)
         ll = -0.5 * ((v * Sv).sum(-1) + logdet + log_2pi)
         live = st.mask[:, n]
-        total = total + torch.where(live, ll, torch.zeros_like(ll))
+        total = total + torch.where(live, ll, no_ll)
         z_new = z + (P[:, :, :k_obs] * Sv.unsqueeze(1)).sum(-1)
         K = torch.bmm(P[:, :, :k_obs], Sinv)
         # Joseph form: (I - K H) P (I - K H)^T + K R K^T, H = (I 0).
-        IKH = eye - torch.cat([K, torch.zeros(bsz, d, d - k_obs, dtype=DTYPE)], dim=2)
+        IKH = eye - torch.cat([K, no_gain], dim=2)
         P_new = torch.baddbmm(torch.bmm(K * r, K.transpose(1, 2)), torch.bmm(IKH, P), IKH.transpose(1, 2))
         z = torch.where(live.unsqueeze(-1), z_new, z)
         P = torch.where(live.view(-1, 1, 1), P_new, P)

@@ -137,16 +137,25 @@ class TwoLinkPrior(nn.Module):
         )
 
 
-def central_jacobian(f: Callable[[Tensor, Tensor], Tensor], x: Tensor, u: Tensor, eps: float = 1e-5):
+def central_jacobian(
+    f: Callable[[Tensor, Tensor], Tensor], x: Tensor, u: Tensor, eps: float = 1e-5, *, rows_u: Tensor | None = None
+):
     """``f(x, u)`` ``(n, 2)`` and ``df/dx`` ``(n, 2, 4)`` by central differences of step
     ``eps`` (truncation ``O(eps^2)``), differentiable; ``f`` is evaluated once, on the
-    ``9 n`` rows ``x`` and then, state by state, ``x + eps e_j``, ``x - eps e_j``."""
+    ``9 n`` rows ``x`` and then, state by state, ``x + eps e_j``, ``x - eps e_j``.
+    ``rows_u``: the valve of those rows, :func:`difference_rows` ``(u)`` (a caller that
+    differentiates at many states with the same valve forms it once)."""
     n = x.shape[0]
     e = torch.eye(4, dtype=DTYPE) * eps
     xs = torch.cat([x.unsqueeze(1) + e, x.unsqueeze(1) - e], dim=1).reshape(-1, 4)
-    a = f(torch.cat([x, xs]), torch.cat([u, u.repeat_interleave(8)]))
+    a = f(torch.cat([x, xs]), difference_rows(u) if rows_u is None else rows_u)
     d = a[n:].reshape(n, 8, 2)
     return a[:n], (d[:, :4] - d[:, 4:]).transpose(1, 2) / (2 * eps)
+
+
+def difference_rows(u: Tensor) -> Tensor:
+    """The valve of :func:`central_jacobian`'s ``9 n`` rows."""
+    return torch.cat([u, u.repeat_interleave(8)])
 
 
 def _mlp(n_in: int, hidden: Sequence[int], n_out: int) -> nn.Sequential:
@@ -214,38 +223,55 @@ class NeuralSDE(nn.Module):
         layer's derivative, not a network evaluation (measured: 13 % faster than
         central differences of the whole drift, nine network evaluations per state,
         with the backward pass; the two agree to 2e-10 relative)."""
-        n = x.shape[0]
-        a_prior, j_prior = central_jacobian(self.prior, x, u, eps)
-        z = self._z(x, u)
-        layers = [m for m in self.drift if isinstance(m, nn.Linear)]
-        h = z
-        t = None  # tangents, (4, n, width): t[j] = d h / d x_j
-        for k, layer in enumerate(layers):
-            pre = nn.functional.linear(h, layer.weight, layer.bias)
-            if t is None:
-                # d z / d x_j = e_j / std_j: the first layer's columns, one per state.
-                tn = (layer.weight[:, :4] / self.std[:4]).t().unsqueeze(1)  # (4, 1, width)
-            else:
-                tn = t @ layer.weight.t()
-            if k < len(layers) - 1:
-                h = torch.tanh(pre)
-                t = tn * (1 - h * h)
-            else:
-                h, t = pre, tn
-        scale = torch.as_tensor(self.drift_scale, dtype=DTYPE)
-        corr = h * scale  # (n, 2)
-        j_corr = (t.expand(4, n, 2) * scale).permute(1, 2, 0)  # (n, 2, 4)
-        gate = self.gate(z)
-        # d gate / d x_j = -gate max(0, |z_j| - r) sign(z_j) / std_j.
-        ez = torch.clamp(z[:, :4].abs() - self.gate_radius, min=0.0)
-        d_gate = -gate.unsqueeze(-1) * ez * torch.sign(z[:, :4]) / self.std[:4]
-        a = a_prior + gate.unsqueeze(-1) * corr
-        jac = j_prior + gate.view(n, 1, 1) * j_corr + corr.unsqueeze(-1) * d_gate.unsqueeze(1)
+        a, jac, _ = self.linearization(u, eps, diffusion=False)(x)
         return a, jac
+
+    def linearization(self, u: Tensor, eps: float = 1e-5, *, diffusion: bool = True):
+        """What the Kalman filter asks at each step of strides with valves ``u``
+        ``(n,)``: a function of the states ``x`` ``(n, 4)`` returning ``a(x)``,
+        ``da/dx`` (as :meth:`accel_and_jacobian`) and, with ``diffusion``,
+        :meth:`cholesky` ``(x, u)`` (else None). The terms that do not depend on ``x``
+        (the difference rows' valves, the first layer's tangents, the scales) are formed
+        once, here, and the normalized state once per call for both networks: the
+        filter's cost is the count of tensor operations per step more than their size."""
+        rows_u = difference_rows(u)
+        layers = [m for m in self.drift if isinstance(m, nn.Linear)]
+        inv_std = 1.0 / self.std[:4]
+        # d z / d x_j = e_j / std_j: the first layer's columns, one per state.
+        t0 = (layers[0].weight[:, :4] * inv_std).t().unsqueeze(1)  # (4, 1, width)
+        scale = torch.as_tensor(self.drift_scale, dtype=DTYPE)
+
+        def terms(x: Tensor):
+            n = x.shape[0]
+            a_prior, j_prior = central_jacobian(self.prior, x, u, eps, rows_u=rows_u)
+            z = self._z(x, u)
+            h, t = z, t0
+            for k, layer in enumerate(layers):
+                pre = nn.functional.linear(h, layer.weight, layer.bias)
+                tn = t if k == 0 else t @ layer.weight.t()
+                if k < len(layers) - 1:
+                    h = torch.tanh(pre)
+                    t = tn * (1 - h * h)
+                else:
+                    h, t = pre, tn
+            corr = h * scale  # (n, 2)
+            j_corr = (t.expand(4, n, 2) * scale).permute(1, 2, 0)  # (n, 2, 4)
+            gate = self.gate(z)
+            # d gate / d x_j = -gate max(0, |z_j| - r) sign(z_j) / std_j.
+            ez = torch.clamp(z[:, :4].abs() - self.gate_radius, min=0.0)
+            d_gate = -gate.unsqueeze(-1) * ez * torch.sign(z[:, :4]) * inv_std
+            a = a_prior + gate.unsqueeze(-1) * corr
+            jac = j_prior + gate.view(n, 1, 1) * j_corr + corr.unsqueeze(-1) * d_gate.unsqueeze(1)
+            return a, jac, self._cholesky_of(z) if diffusion else None
+
+        return terms
 
     def cholesky(self, x: Tensor, u: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """``(l11, l21, l22)`` of ``B``; ``D = 1/2 B B^T``."""
-        n = self.diffusion(self._z(x, u))
+        return self._cholesky_of(self._z(x, u))
+
+    def _cholesky_of(self, z: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        n = self.diffusion(z)
         s = self.diffusion_scale
         ch, ck = self.diffusion_gain
         sp = nn.functional.softplus
