@@ -15,7 +15,6 @@ import fpgait
 import numpy as np
 import pytest
 import xarray as xr
-import zarr
 from fpgait.sweep import decide, set_key
 
 DATA = pathlib.Path(__file__).resolve().parents[1] / "data"
@@ -73,27 +72,26 @@ def test_killed_sweep_resumes_and_recomputes_only_missing_points(tmp_path):
     cmd = [sys.executable, "-m", "fpgait.cli", "sweep", str(f), "--workers", "1", "--quiet"]
     subprocess.run([*cmd, "--out", str(full)], check=True, capture_output=True)
     part = tmp_path / "part"
-    proc = subprocess.Popen([*cmd, "--out", str(part)], start_new_session=True, stderr=subprocess.DEVNULL)
-    status = part / "sweep.zarr" / "status"
-    done = 0
-    deadline = time.time() + 120
-    while time.time() < deadline and proc.poll() is None:
-        # Only the status array, which the sweep rewrites after every point: opening the
-        # whole store while points are being written can fail for a while under load, long
-        # enough for the sweep to finish before it is seen at 3.
-        try:
-            done = int((zarr.open_array(str(status), mode="r")[:] == 1).sum())
-        except Exception:
-            done = 0
-        if done >= 3:
-            break
-        time.sleep(0.05)
-    assert status.exists() and proc.poll() is None, "the sweep ended before it could be killed"
-    os.killpg(proc.pid, signal.SIGKILL)
-    proc.wait()
+    # The sweep file's sweep, killed with SIGKILL (itself, its LocalCluster's scheduler and
+    # worker processes: one process group) when its third point has been written. Killing
+    # it from outside when a poll sees three points raced the points on a loaded machine
+    # (all 13 were written before the poll saw 3).
+    killed = f"""
+import os, signal
+from fpgait.sweep import load_sweep_file, sweep
+d = load_sweep_file({str(f)!r})
+seen = []
+def kill_at_three(idx, res):
+    seen.append(idx)
+    if len(seen) == 3:
+        os.killpg(0, signal.SIGKILL)
+sweep(d["base"], d["axes"], out={str(part)!r}, workers=1, progress=False, on_point=kill_at_three)
+"""
+    proc = subprocess.run([sys.executable, "-c", killed], start_new_session=True, capture_output=True, timeout=300)
+    assert proc.returncode == -signal.SIGKILL, proc.stderr.decode()[-2000:]
     before = xr.open_zarr(part / "sweep.zarr", consolidated=False).load()
     n_done = int((before["status"].values == 1).sum())
-    assert 3 <= n_done < len(valves)
+    assert n_done == 3
     subprocess.run([*cmd, "--out", str(part)], check=True, capture_output=True)
     rep = json.loads((part / "sweep.json").read_text())
     assert rep["skipped"] == n_done and rep["computed"] == len(valves) - n_done
