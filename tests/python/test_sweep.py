@@ -80,10 +80,11 @@ def test_killed_sweep_resumes_and_recomputes_only_missing_points(tmp_path):
 import os, signal
 from fpgait.sweep import load_sweep_file, sweep
 d = load_sweep_file({str(f)!r})
-seen = []
+written = 0
 def kill_at_three(idx, res):
-    seen.append(idx)
-    if len(seen) == 3:
+    global written
+    written += 1
+    if written == 3:
         os.killpg(0, signal.SIGKILL)
 sweep(d["base"], d["axes"], out={str(part)!r}, workers=1, progress=False, on_point=kill_at_three)
 """
