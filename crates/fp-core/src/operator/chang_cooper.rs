@@ -82,17 +82,16 @@ pub fn peclet(b: f64, d: f64, dw: f64) -> f64 {
 /// Scratch buffers of the Chang–Cooper stage.
 #[derive(Debug, Default, Clone)]
 pub struct ChangCooperWork {
-    /// `lambda B` at every face, `(n + 1) * nb` (wall faces zero); `lambda A` is part of
-    /// the factorization.
-    wb: Vec<f64>,
-    /// The factorization of a one-off call (see [`chang_cooper_factor`]).
-    lu: Vec<f64>,
+    /// The face weights of a one-off call (see [`chang_cooper_matrix`]).
+    faces: Vec<f64>,
+    /// The solve's `g_j`, `n * nb`.
+    g: Vec<f64>,
 }
 
-/// Length of the stored factorization of an `(n x nb)` block ([`chang_cooper_factor`]):
-/// `lambda A` at the `n + 1` faces, `1 / m_j` and `g_j` at the `n` cells.
-pub const fn factor_len(n: usize, nb: usize) -> usize {
-    (3 * n + 1) * nb
+/// Length of the stored matrix of an `(n x nb)` block ([`chang_cooper_matrix`]):
+/// `lambda A` and `lambda B` at the `n + 1` faces.
+pub const fn matrix_len(n: usize, nb: usize) -> usize {
+    2 * (n + 1) * nb
 }
 
 /// `lambda (A, B)` at the faces `b.len()` of one block (see [`chang_cooper_weights`]):
@@ -131,9 +130,9 @@ fn face_weights(
 /// axis (zero-flux walls at both ends). `b` and `d` hold the effective drift and the
 /// diffusion at the `n + 1` faces of each lane (`b[f * nb + l]`); wall faces are ignored.
 ///
-/// [`chang_cooper_factor`] then [`chang_cooper_solve`], with the factorization in
-/// `work`; a caller whose coefficients and `dt` do not change between steps can keep the
-/// factorization and call [`chang_cooper_solve`] alone, with bitwise the same result.
+/// [`chang_cooper_matrix`] then [`chang_cooper_solve`], with the face weights in `work`;
+/// a caller whose coefficients and `dt` do not change between steps can keep the face
+/// weights and call [`chang_cooper_solve`] alone, with bitwise the same result.
 ///
 /// # Panics
 /// If the slices do not match `n`, `nb`.
@@ -153,54 +152,41 @@ pub fn chang_cooper_implicit(
     if n < 2 || dt == 0.0 {
         return;
     }
-    let mut lu = std::mem::take(&mut work.lu);
-    lu.resize(factor_len(n, nb), 0.0);
-    chang_cooper_factor(n, nb, b, d, dw, dt, work, &mut lu);
-    chang_cooper_solve(p, n, nb, &lu);
-    work.lu = lu;
+    let mut faces = std::mem::take(&mut work.faces);
+    faces.resize(matrix_len(n, nb), 0.0);
+    chang_cooper_matrix(n, nb, b, d, dw, dt, &mut faces);
+    chang_cooper_solve(p, n, nb, &faces, work);
+    work.faces = faces;
 }
 
-/// The factorization of the implicit Chang–Cooper matrix of an `(n x nb)` block (see
-/// [`chang_cooper_implicit`] for `b`, `d`), into `out` ([`factor_len`] values:
-/// `[a | inv | g]`, the face weights `a` at the `n + 1` faces (walls zero), `inv` and `g`
-/// at the `n` cells, lane-fastest).
+/// The implicit Chang–Cooper matrix of an `(n x nb)` block (see
+/// [`chang_cooper_implicit`] for `b`, `d`), as its face weights into `out` ([`matrix_len`]
+/// values: `[a | b]`, `a_f = lambda A_f` and `b_f = lambda B_f` at the `n + 1` faces, walls
+/// zero, lane-fastest; `lambda = dt/dw`). Row `j` of the matrix reads
+/// `-a_j p_{j-1} + (1 + a_{j+1} + b_j) p_j - b_{j+1} p_{j+1}`.
 ///
-/// The face weights of the whole block are computed first, in one flat loop over the
-/// interior faces (one division each; none for the Péclet number when `D` is the same at
-/// every face, as for additive noise). With `a_f = lambda A_f`, `b_f = lambda B_f`,
-/// `lambda = dt/dw`, row `j` reads `-a_j p_{j-1} + (1 + a_{j+1} + b_j) p_j - b_{j+1}
-/// p_{j+1}`; the pivots are `m_j = 1 + a_{j+1} + b_j - a_j g_{j-1}` and
-/// `g_j = b_{j+1} / m_j`, stored with `inv_j = 1 / m_j` and the lower weights `a_j`: the
-/// Thomas algorithm of [`thomas`](super::thomas) specialised to this M-matrix
-/// (`m_j >= 1`, `g_j >= 0`), vectorized over the lanes.
+/// One flat loop over the interior faces: an `expm1` and one division each (none for the
+/// Péclet number when `D` is the same at every face, as for additive noise).
 ///
 /// # Panics
 /// If the slices do not match `n`, `nb`, or `n < 2`.
 #[allow(clippy::too_many_arguments)]
 #[track_caller]
-pub fn chang_cooper_factor(
+pub fn chang_cooper_matrix(
     n: usize,
     nb: usize,
     b: &[f64],
     d: &[f64],
     dw: f64,
     dt: f64,
-    work: &mut ChangCooperWork,
     out: &mut [f64],
 ) {
     assert!(n >= 2, "chang_cooper: at least two cells");
     assert!(b.len() >= (n + 1) * nb && d.len() >= (n + 1) * nb);
-    assert_eq!(
-        out.len(),
-        factor_len(n, nb),
-        "chang_cooper: factorization length"
-    );
+    assert_eq!(out.len(), matrix_len(n, nb), "chang_cooper: matrix length");
     let lam = dt / dw;
     let nf = (n + 1) * nb;
-    let wb = &mut work.wb;
-    wb.resize(nf, 0.0);
-    let (wa, rest) = out.split_at_mut(nf);
-    let (inv, g) = rest.split_at_mut(n * nb);
+    let (wa, wb) = out.split_at_mut(nf);
     // Interior faces 1..n; the wall faces carry no flux.
     let interior = nb..n * nb;
     let d0 = d[nb];
@@ -219,25 +205,59 @@ pub fn chang_cooper_factor(
     wb[..nb].fill(0.0);
     wa[n * nb..nf].fill(0.0);
     wb[n * nb..nf].fill(0.0);
+}
+
+/// Solve the implicit Chang–Cooper system of an `(n x nb)` block in place, given its face
+/// weights `faces` from [`chang_cooper_matrix`]: the Thomas algorithm of
+/// [`thomas`](super::thomas) specialised to this M-matrix and vectorized over the lanes.
+/// The forward sweep forms the pivots `m_j = 1 + a_{j+1} + b_j - a_j g_{j-1}` (`m_j >= 1`),
+/// `g_j = b_{j+1} / m_j` (`g_j >= 0`) and `y_j = (p_j + a_j y_{j-1}) / m_j`; the back
+/// substitution `x_j = y_j + g_j x_{j+1}`. One division and five multiply-adds per cell.
+///
+/// The pivots are formed at every call rather than stored with the weights: a kept matrix
+/// is then two numbers per face instead of three per cell, and the solve of a large grid,
+/// which streams the kept matrices from memory, reads a third fewer bytes for one division
+/// per cell (`docs/method.md`, "Kept factorizations").
+///
+/// # Panics
+/// If the slices do not match `n`, `nb`.
+#[track_caller]
+pub fn chang_cooper_solve(
+    p: &mut [f64],
+    n: usize,
+    nb: usize,
+    faces: &[f64],
+    work: &mut ChangCooperWork,
+) {
+    assert_eq!(p.len(), n * nb, "chang_cooper: block length");
+    assert_eq!(
+        faces.len(),
+        matrix_len(n, nb),
+        "chang_cooper: matrix length"
+    );
+    let (wa, wb) = faces.split_at((n + 1) * nb);
+    let g = &mut work.g;
+    g.resize(n * nb, 0.0);
     // Row 0 (lower face is the wall: a_0 = b_0 = 0).
-    for (((gc, ic), &ah), &bh) in g[..nb]
+    for (((pc, gc), &ah), &bh) in p[..nb]
         .iter_mut()
-        .zip(inv[..nb].iter_mut())
+        .zip(g[..nb].iter_mut())
         .zip(&wa[nb..2 * nb])
         .zip(&wb[nb..2 * nb])
     {
         let r = 1.0 / (1.0 + ah);
         *gc = bh * r;
-        *ic = r;
+        *pc *= r;
     }
     for j in 1..n {
+        let (pp, pc) = p[(j - 1) * nb..(j + 1) * nb].split_at_mut(nb);
         let (gp, gc) = g[(j - 1) * nb..(j + 1) * nb].split_at_mut(nb);
-        let ic = &mut inv[j * nb..(j + 1) * nb];
         let (a_lo, a_hi) = wa[j * nb..(j + 2) * nb].split_at(nb);
         let (b_lo, b_hi) = wb[j * nb..(j + 2) * nb].split_at(nb);
-        for ((((((gc, ic), &gp), &al), &ah), &bl), &bh) in gc
+        for (((((((pc, &pp), gc), &gp), &al), &ah), &bl), &bh) in pc
             .iter_mut()
-            .zip(ic.iter_mut())
+            .zip(pp.iter())
+            .zip(gc.iter_mut())
             .zip(gp.iter())
             .zip(a_lo)
             .zip(a_hi)
@@ -247,34 +267,6 @@ pub fn chang_cooper_factor(
             let m = 1.0 + ah + bl - al * gp;
             let r = 1.0 / m;
             *gc = bh * r;
-            *ic = r;
-        }
-    }
-}
-
-/// Solve the implicit Chang–Cooper system of an `(n x nb)` block in place with the
-/// factorization `lu` of [`chang_cooper_factor`]: `y_j = (p_j + a_j y_{j-1}) inv_j`, then
-/// `x_j = y_j + g_j x_{j+1}`. Three multiply-adds per cell, no division.
-///
-/// # Panics
-/// If the slices do not match `n`, `nb`.
-#[track_caller]
-pub fn chang_cooper_solve(p: &mut [f64], n: usize, nb: usize, lu: &[f64]) {
-    assert_eq!(p.len(), n * nb, "chang_cooper: block length");
-    assert_eq!(
-        lu.len(),
-        factor_len(n, nb),
-        "chang_cooper: factorization length"
-    );
-    let (lower, rest) = lu.split_at((n + 1) * nb);
-    let (inv, g) = rest.split_at(n * nb);
-    for (pc, &r) in p[..nb].iter_mut().zip(&inv[..nb]) {
-        *pc *= r;
-    }
-    for j in 1..n {
-        let (pp, pc) = p[(j - 1) * nb..(j + 1) * nb].split_at_mut(nb);
-        let (al, r) = (&lower[j * nb..(j + 1) * nb], &inv[j * nb..(j + 1) * nb]);
-        for (((pc, &pp), &al), &r) in pc.iter_mut().zip(pp.iter()).zip(al).zip(r) {
             *pc = (*pc + al * pp) * r;
         }
     }

@@ -268,8 +268,8 @@ pub(crate) trait Stages: Sync {
     ) -> PlaneStats;
 }
 
-/// One velocity plane's Chang–Cooper factorizations along `omega_h` and `omega_k`
-/// ([`chang_cooper_factor`](crate::operator::chang_cooper::chang_cooper_factor)), kept by
+/// One velocity plane's Chang–Cooper matrices along `omega_h` and `omega_k` (their face
+/// weights, [`chang_cooper_matrix`](crate::operator::chang_cooper::chang_cooper_matrix)), kept by
 /// [`VelocityFactors`]; `ready` when they hold the factorizations of this plane's
 /// coefficients and step, else they are computed into it first.
 pub(crate) struct PlaneLu<'a> {

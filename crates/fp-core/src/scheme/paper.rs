@@ -10,7 +10,7 @@ use crate::layout::{sum_fixed, transpose};
 use crate::model::PlaneCoeffs;
 use crate::operator::advection::{advect_lanes, n_substeps};
 use crate::operator::chang_cooper::{
-    chang_cooper_factor, chang_cooper_implicit, chang_cooper_solve, ChangCooperWork,
+    chang_cooper_implicit, chang_cooper_matrix, chang_cooper_solve, ChangCooperWork,
 };
 use crate::operator::cross_diffusion::cross_diffusion_explicit;
 use crate::operator::limiter::Limiter;
@@ -128,8 +128,8 @@ fn drift_diffusion(
     }
 }
 
-/// One Chang–Cooper stage on the `n x nb` block `p`: with a kept factorization `f`,
-/// factor into it unless `ready`, then solve with it; without, the one-off
+/// One Chang–Cooper stage on the `n x nb` block `p`: with a kept matrix `f` (its face
+/// weights), compute it into `f` unless `ready`, then solve with it; without, the one-off
 /// [`chang_cooper_implicit`] (bitwise the same).
 #[allow(clippy::too_many_arguments)]
 fn line(
@@ -147,9 +147,9 @@ fn line(
     match f {
         Some(f) => {
             if !ready {
-                chang_cooper_factor(n, nb, b, d, dw, dt, cc, f);
+                chang_cooper_matrix(n, nb, b, d, dw, dt, f);
             }
-            chang_cooper_solve(p, n, nb, f);
+            chang_cooper_solve(p, n, nb, f, cc);
         }
         None => chang_cooper_implicit(p, n, nb, b, d, dw, dt, cc),
     }

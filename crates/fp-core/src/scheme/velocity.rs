@@ -9,7 +9,7 @@ use crate::grid::Grid;
 use crate::layout::{copy_angle_block, sum_fixed, sum_fixed_by, sum_min_fixed, Blocking, SyncPtr};
 use crate::model::{Model, PlaneCoeffs};
 
-use crate::operator::chang_cooper::factor_len;
+use crate::operator::chang_cooper::matrix_len;
 
 use super::{PlaneLu, PlaneScratch, SchemeParams, VelocityPassInfo};
 
@@ -43,10 +43,11 @@ thread_local! {
 }
 
 /// The Chang–Cooper factorizations of every velocity plane, kept between velocity passes
-/// whose coefficients and drift–diffusion step do not change (a fixed grid and model):
-/// each later pass solves with them (three multiply-adds per cell and axis) instead of
-/// recomputing the face weights and pivots (an `expm1` and two divisions), bitwise the
-/// same. About 48 bytes per cell.
+/// whose coefficients and drift–diffusion step do not change (a fixed grid and model),
+/// kept as each matrix's face weights: each later pass solves with them (a division and
+/// five multiply-adds per cell and axis) instead of evaluating the model's faces and
+/// recomputing the weights (an `expm1` and a division per face), bitwise the same. About
+/// 32 bytes per cell.
 pub(crate) struct VelocityFactors {
     /// The drift–diffusion step the factorizations are for (`None`: not computed yet).
     dt: Option<f64>,
@@ -58,7 +59,7 @@ impl VelocityFactors {
     /// Bytes the factorizations take on `grid`.
     pub fn bytes(grid: &Grid) -> u64 {
         let [_, _, nwh, nwk] = grid.n;
-        (8 * 2 * factor_len(nwh, nwk) * grid.n[0] * grid.n[1]) as u64
+        (8 * 2 * matrix_len(nwh, nwk) * grid.n[0] * grid.n[1]) as u64
     }
 
     /// Whether they would take at most a quarter of the memory available now: the rule
@@ -123,7 +124,7 @@ pub(crate) fn velocity_pass_with(
     let nbk = blk.n_blocks(1);
     let ptr = SyncPtr(p.as_mut_ptr());
     let n_blocks = blk.n_blocks(0) * nbk;
-    let (fh, fk) = (factor_len(nwh, nwk), factor_len(nwk, nwh));
+    let (fh, fk) = (matrix_len(nwh, nwk), matrix_len(nwk, nwh));
     let factors = factors.filter(|_| params.scheme.keeps_factorizations());
     let ready = factors.as_ref().is_some_and(|f| f.dt == Some(dt_dd));
     let block = |u: usize, mut lu: Option<&mut Vec<f64>>| {
