@@ -87,6 +87,27 @@ pub fn diffuse_implicit(
         return;
     }
     let lam = dt / (dw * dw);
+    // The same `D` at every interior face (additive noise): every lane solves the same
+    // system, so its pivots are formed once per row.
+    let d0 = d[nb];
+    if d[nb..n * nb].iter().fold(true, |u, &x| u & (x == d0)) {
+        diffuse_uniform(p, n, nb, d0, lam, work);
+    } else {
+        diffuse_lanes(p, n, nb, d, dw, dt, work);
+    }
+}
+
+/// [`diffuse_implicit`] lane by lane: each lane's theta, pivots and factors of its own.
+fn diffuse_lanes(
+    p: &mut [f64],
+    n: usize,
+    nb: usize,
+    d: &[f64],
+    dw: f64,
+    dt: f64,
+    work: &mut DiffusionWork,
+) {
+    let lam = dt / (dw * dw);
     let DiffusionWork {
         rhs,
         g,
@@ -152,6 +173,114 @@ pub fn diffuse_implicit(
         let (yc, gi) = (&rhs[i * nb..(i + 1) * nb], &g[i * nb..(i + 1) * nb]);
         for l in 0..nb {
             pc[l] = yc[l] + gi[l] * pn[l];
+        }
+    }
+}
+
+/// [`diffuse_implicit`] with the same `D = d0` at every interior face: the theta, the
+/// pivots `m_i` and the factors `g_i` are the same in every lane, so they are formed once
+/// per row (one division per row instead of one per cell); each lane then runs the
+/// substitutions. Every value is computed by the same operations as in the general loop,
+/// so the result is bitwise the same (tested).
+fn diffuse_uniform(
+    p: &mut [f64],
+    n: usize,
+    nb: usize,
+    d0: f64,
+    lam: f64,
+    work: &mut DiffusionWork,
+) {
+    // The theta of `lane_theta` for this lane (walls carry nothing).
+    let mut o: f64 = 0.0;
+    for i in 0..n {
+        o = if i == 0 {
+            o.max(lam * d0)
+        } else if i + 1 == n {
+            o.max(lam * d0)
+        } else {
+            o.max(lam * (d0 + d0))
+        };
+    }
+    let theta = if o > 2.0 { 1.0 - 1.0 / o } else { 0.5 };
+    let e = lam * (1.0 - theta);
+    let t = lam * theta;
+    let face = |f: usize| if f == 0 || f == n { 0.0 } else { d0 };
+    let DiffusionWork { rhs, g, .. } = work;
+    rhs.resize(n * nb, 0.0);
+    // One factor per row here.
+    g.resize(n, 0.0);
+    for i in 0..n {
+        let (lo, hi) = (face(i), face(i + 1));
+        let x = &p[i * nb..(i + 1) * nb];
+        let pm = if i > 0 { &p[(i - 1) * nb..i * nb] } else { x };
+        let pp = if i + 1 < n {
+            &p[(i + 1) * nb..(i + 2) * nb]
+        } else {
+            x
+        };
+        let r = &mut rhs[i * nb..(i + 1) * nb];
+        for (((r, &x), &pm), &pp) in r.iter_mut().zip(x).zip(pm).zip(pp) {
+            *r = x + e * (hi * (pp - x) - lo * (x - pm));
+        }
+    }
+    {
+        let th = t * face(1);
+        let inv = 1.0 / (1.0 + th);
+        g[0] = th * inv;
+        for y in &mut rhs[..nb] {
+            *y *= inv;
+        }
+    }
+    for i in 1..n {
+        let (a, c) = (t * face(i), t * face(i + 1));
+        let inv = 1.0 / (1.0 + a + c - a * g[i - 1]);
+        g[i] = c * inv;
+        let (yp, yc) = rhs[(i - 1) * nb..(i + 1) * nb].split_at_mut(nb);
+        for (yc, &yp) in yc.iter_mut().zip(yp.iter()) {
+            *yc = (*yc + a * yp) * inv;
+        }
+    }
+    p[(n - 1) * nb..].copy_from_slice(&rhs[(n - 1) * nb..]);
+    for i in (0..n - 1).rev() {
+        let (pc, pn) = p[i * nb..(i + 2) * nb].split_at_mut(nb);
+        let gi = g[i];
+        for ((pc, &yc), &pn) in pc.iter_mut().zip(&rhs[i * nb..(i + 1) * nb]).zip(pn.iter()) {
+            *pc = yc + gi * pn;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The one-pivot-per-row path gives bitwise what the lane-by-lane path gives for a
+    /// uniform `D`, for a theta of 1/2 and for a raised theta (a step past the explicit
+    /// half's positivity limit), on a ragged block.
+    #[test]
+    fn uniform_path_is_bitwise_the_lane_path() {
+        let (n, nb, dw) = (23usize, 7usize, 0.3);
+        let d = vec![0.37; (n + 1) * nb];
+        let p0: Vec<f64> = (0..n * nb)
+            .map(|c| {
+                (-(((c / nb) as f64 - 9.0) / 4.0).powi(2)).exp() * (1.0 + 0.1 * (c % nb) as f64)
+            })
+            .collect();
+        for dt in [0.01, 5.0] {
+            let lam = dt / (dw * dw);
+            let (mut a, mut b) = (p0.clone(), p0.clone());
+            diffuse_implicit(&mut a, n, nb, &d, dw, dt, &mut DiffusionWork::default());
+            diffuse_lanes(&mut b, n, nb, &d, dw, dt, &mut DiffusionWork::default());
+            // dt = 5 is past the limit `lam (D + D) <= 2`, so theta is raised there.
+            assert_eq!(lam * (0.37 + 0.37) > 2.0, dt > 1.0);
+            assert!(
+                a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()),
+                "dt {dt}: the uniform path differs"
+            );
+            assert!(
+                a.iter().zip(&p0).any(|(x, y)| x != y),
+                "dt {dt}: nothing diffused"
+            );
         }
     }
 }
