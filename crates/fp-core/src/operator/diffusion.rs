@@ -193,9 +193,8 @@ fn diffuse_uniform(
     // The theta of `lane_theta` for this lane (walls carry nothing).
     let mut o: f64 = 0.0;
     for i in 0..n {
-        o = if i == 0 {
-            o.max(lam * d0)
-        } else if i + 1 == n {
+        // A wall row has one face.
+        o = if i == 0 || i + 1 == n {
             o.max(lam * d0)
         } else {
             o.max(lam * (d0 + d0))
