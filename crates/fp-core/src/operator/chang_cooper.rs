@@ -212,7 +212,8 @@ pub fn chang_cooper_matrix(
 /// [`thomas`](super::thomas) specialised to this M-matrix and vectorized over the lanes.
 /// The forward sweep forms the pivots `m_j = 1 + a_{j+1} + b_j - a_j g_{j-1}` (`m_j >= 1`),
 /// `g_j = b_{j+1} / m_j` (`g_j >= 0`) and `y_j = (p_j + a_j y_{j-1}) / m_j`; the back
-/// substitution `x_j = y_j + g_j x_{j+1}`. One division and five multiply-adds per cell.
+/// substitution `x_j = y_j + g_j x_{j+1}`. One division and eight additions and
+/// multiplications per cell.
 ///
 /// The pivots are formed at every call rather than stored with the weights: a kept matrix
 /// is then two numbers per face instead of three per cell, and the solve of a large grid,

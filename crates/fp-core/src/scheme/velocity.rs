@@ -45,9 +45,9 @@ thread_local! {
 /// The Chang–Cooper factorizations of every velocity plane, kept between velocity passes
 /// whose coefficients and drift–diffusion step do not change (a fixed grid and model),
 /// kept as each matrix's face weights: each later pass solves with them (a division and
-/// five multiply-adds per cell and axis) instead of evaluating the model's faces and
-/// recomputing the weights (an `expm1` and a division per face), bitwise the same. About
-/// 32 bytes per cell.
+/// eight additions and multiplications per cell and axis) instead of evaluating the
+/// model's faces and recomputing the weights (an `expm1` and a division per face),
+/// bitwise the same. About 32 bytes per cell.
 pub(crate) struct VelocityFactors {
     /// The drift–diffusion step the factorizations are for (`None`: not computed yet).
     dt: Option<f64>,

@@ -468,10 +468,10 @@ impl Solver {
     /// On a fixed grid the drift–diffusion stages solve the same tridiagonal systems at
     /// every step, so the solver can compute their face weights once (the model's face
     /// coefficients, an `expm1` and a division per face and axis) and then only solve (a
-    /// division and five multiply-adds per cell and axis), at about 32 bytes per cell (4x
-    /// the density). By default it does so when
-    /// that fits in a quarter of the memory available at the first step; a moving frame
-    /// (whose grid changes every step) and `high_order` never do.
+    /// division and eight additions and multiplications per cell and axis), at about 32
+    /// bytes per cell (4x the density). By default it does so when that fits in a quarter
+    /// of the memory available at the first step; a moving frame (whose grid changes every
+    /// step) and `high_order` never do.
     pub fn keep_factorizations(&mut self, keep: bool) {
         self.keep_factors = Some(keep);
         if !keep {
