@@ -97,6 +97,20 @@ pub fn diffuse_implicit(
     }
 }
 
+/// Rows `i - 1`, `i`, `i + 1` of an `(n x nb)` block, row `i` itself standing in for a
+/// neighbour beyond a wall (whose face carries nothing).
+#[inline(always)]
+fn row_and_neighbours(p: &[f64], n: usize, nb: usize, i: usize) -> (&[f64], &[f64], &[f64]) {
+    let x = &p[i * nb..(i + 1) * nb];
+    let pm = if i > 0 { &p[(i - 1) * nb..i * nb] } else { x };
+    let pp = if i + 1 < n {
+        &p[(i + 1) * nb..(i + 2) * nb]
+    } else {
+        x
+    };
+    (pm, x, pp)
+}
+
 /// [`diffuse_implicit`] lane by lane: each lane's theta, pivots and factors of its own.
 fn diffuse_lanes(
     p: &mut [f64],
@@ -130,13 +144,7 @@ fn diffuse_lanes(
     // Explicit half: rhs = p + (1 - theta) dt L p.
     for i in 0..n {
         let (lo, hi) = (face(i), face(i + 1));
-        let x = &p[i * nb..(i + 1) * nb];
-        let pm = if i > 0 { &p[(i - 1) * nb..i * nb] } else { x };
-        let pp = if i + 1 < n {
-            &p[(i + 1) * nb..(i + 2) * nb]
-        } else {
-            x
-        };
+        let (pm, x, pp) = row_and_neighbours(p, n, nb, i);
         let r = &mut rhs[i * nb..(i + 1) * nb];
         for l in 0..nb {
             let e = lam * (1.0 - theta[l]);
@@ -210,13 +218,7 @@ fn diffuse_uniform(
     g.resize(n, 0.0);
     for i in 0..n {
         let (lo, hi) = (face(i), face(i + 1));
-        let x = &p[i * nb..(i + 1) * nb];
-        let pm = if i > 0 { &p[(i - 1) * nb..i * nb] } else { x };
-        let pp = if i + 1 < n {
-            &p[(i + 1) * nb..(i + 2) * nb]
-        } else {
-            x
-        };
+        let (pm, x, pp) = row_and_neighbours(p, n, nb, i);
         let r = &mut rhs[i * nb..(i + 1) * nb];
         for (((r, &x), &pm), &pp) in r.iter_mut().zip(x).zip(pm).zip(pp) {
             *r = x + e * (hi * (pp - x) - lo * (x - pm));
