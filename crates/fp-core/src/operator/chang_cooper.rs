@@ -189,9 +189,7 @@ pub fn chang_cooper_matrix(
     let (wa, wb) = out.split_at_mut(nf);
     // Interior faces 1..n; the wall faces carry no flux.
     let interior = nb..n * nb;
-    let d0 = d[nb];
-    let uniform = d[interior.clone()].iter().fold(true, |u, &x| u & (x == d0));
-    let inv_d = uniform.then(|| 1.0 / d0);
+    let inv_d = super::same_value(&d[interior.clone()]).map(|d0| 1.0 / d0);
     face_weights(
         &b[interior.clone()],
         &d[interior.clone()],
@@ -218,7 +216,7 @@ pub fn chang_cooper_matrix(
 /// The pivots are formed at every call rather than stored with the weights: a kept matrix
 /// is then two numbers per face instead of three per cell, and the solve of a large grid,
 /// which streams the kept matrices from memory, reads a third fewer bytes for one division
-/// per cell (`docs/method.md`, "Kept factorizations").
+/// per cell (`docs/method.md`, "The schemes", stage 3).
 ///
 /// # Panics
 /// If the slices do not match `n`, `nb`.

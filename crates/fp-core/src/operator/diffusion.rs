@@ -36,6 +36,8 @@ pub struct DiffusionWork {
     g: Vec<f64>,
     theta: Vec<f64>,
     zeros: Vec<f64>,
+    /// One lane's faces, `n + 1` values (the uniform path's theta).
+    column: Vec<f64>,
 }
 
 /// The theta each lane of an `(n x nb)` block uses for step `dt` (see the module docs).
@@ -86,12 +88,10 @@ pub fn diffuse_implicit(
     if n < 2 || dt == 0.0 {
         return;
     }
-    let lam = dt / (dw * dw);
     // The same `D` at every interior face (additive noise): every lane solves the same
     // system, so its pivots are formed once per row.
-    let d0 = d[nb];
-    if d[nb..n * nb].iter().fold(true, |u, &x| u & (x == d0)) {
-        diffuse_uniform(p, n, nb, d0, lam, work);
+    if let Some(d0) = super::same_value(&d[nb..n * nb]) {
+        diffuse_uniform(p, n, nb, d0, dw, dt, work);
     } else {
         diffuse_lanes(p, n, nb, d, dw, dt, work);
     }
@@ -127,6 +127,7 @@ fn diffuse_lanes(
         g,
         theta,
         zeros,
+        ..
     } = work;
     lane_theta(d, n, nb, dw, dt, theta);
     rhs.resize(n * nb, 0.0);
@@ -195,24 +196,26 @@ fn diffuse_uniform(
     n: usize,
     nb: usize,
     d0: f64,
-    lam: f64,
+    dw: f64,
+    dt: f64,
     work: &mut DiffusionWork,
 ) {
-    // The theta of `lane_theta` for this lane (walls carry nothing).
-    let mut o: f64 = 0.0;
-    for i in 0..n {
-        // A wall row has one face.
-        o = if i == 0 || i + 1 == n {
-            o.max(lam * d0)
-        } else {
-            o.max(lam * (d0 + d0))
-        };
-    }
-    let theta = if o > 2.0 { 1.0 - 1.0 / o } else { 0.5 };
+    let lam = dt / (dw * dw);
+    let DiffusionWork {
+        rhs,
+        g,
+        theta,
+        column,
+        ..
+    } = work;
+    // The theta of one lane, which every lane shares.
+    column.clear();
+    column.resize(n + 1, d0);
+    lane_theta(column, n, 1, dw, dt, theta);
+    let theta = theta[0];
     let e = lam * (1.0 - theta);
     let t = lam * theta;
     let face = |f: usize| if f == 0 || f == n { 0.0 } else { d0 };
-    let DiffusionWork { rhs, g, .. } = work;
     rhs.resize(n * nb, 0.0);
     // One factor per row here.
     g.resize(n, 0.0);

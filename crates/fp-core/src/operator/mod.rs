@@ -29,3 +29,11 @@ pub mod regrid;
 pub mod remap;
 pub mod telegraph;
 pub mod thomas;
+
+/// `Some(x)` when every value of `xs` is `x` (compared with `==`, so a NaN never is),
+/// `None` otherwise or when `xs` is empty: the kernels' test for a coefficient that is
+/// the same at every face (additive noise), which lets them work once per row or block.
+pub(crate) fn same_value(xs: &[f64]) -> Option<f64> {
+    let x0 = *xs.first()?;
+    xs.iter().fold(true, |u, &x| u & (x == x0)).then_some(x0)
+}

@@ -42,9 +42,9 @@ thread_local! {
     static PLANE_WORK: std::cell::RefCell<PlaneWork> = std::cell::RefCell::new(PlaneWork::default());
 }
 
-/// The Chang–Cooper factorizations of every velocity plane, kept between velocity passes
-/// whose coefficients and drift–diffusion step do not change (a fixed grid and model),
-/// kept as each matrix's face weights: each later pass solves with them (a division and
+/// The Chang–Cooper matrices of every velocity plane, as their face weights, kept between
+/// velocity passes whose coefficients and drift–diffusion step do not change (a fixed
+/// grid and model): each later pass solves with them (a division and
 /// eight additions and multiplications per cell and axis) instead of evaluating the
 /// model's faces and recomputing the weights (an `expm1` and a division per face),
 /// bitwise the same. About 32 bytes per cell.
