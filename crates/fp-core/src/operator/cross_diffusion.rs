@@ -109,6 +109,22 @@ pub struct CrossSplit {
     cap: Vec<f64>,
     /// A transposed plane (scratch).
     scratch: Vec<f64>,
+    /// What [`split_cross_diffusion_cached`] needs to reuse the last split.
+    uniform: Option<UniformSplit>,
+}
+
+/// The last split of [`split_cross_diffusion_cached`] when its inputs were uniform: the
+/// key it was computed for and what it did to the face coefficients.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct UniformSplit {
+    /// `(nwh, nwk)` and the bits of `dwh`, `dwk`, `D34`, the interior `dh` and `dk`.
+    key: ([usize; 2], [u64; 5]),
+    /// The reduced interior `dh`, `dk`.
+    dh: f64,
+    dk: f64,
+    /// What was added to the interior `bh`, `bk` (the Itô term of a uniform `beta`).
+    bh: f64,
+    bk: f64,
 }
 
 /// Positive splitting of the velocity-plane diffusion (`high_order` scheme):
@@ -164,6 +180,7 @@ pub fn split_cross_diffusion(
         beta,
         cap,
         scratch,
+        uniform: _,
     } = out;
     // The cap from the omega_k faces, min(D44 at the cell's two faces) (one face at a
     // wall), row by row in the faces' layout (lanes along omega_h), then transposed to
@@ -215,6 +232,77 @@ pub fn split_cross_diffusion(
     reduce_axis_diffusions(
         nwh, nwk, beta, rh, beta, rk, bh, dh, bk, dk, dwh, dwk, scratch,
     );
+}
+
+/// [`split_cross_diffusion`], reusing the previous call's result on `out` when both
+/// calls' coefficients are the same at every cell and interior face (additive noise: the
+/// same `D` on every plane), bitwise the same.
+///
+/// The reuse reads the previous call's `beta_pp`, `beta_pm`, `residual` and `violations`
+/// as they were left, so `out` must not be modified between calls; it is the crate's
+/// scratch of one velocity pass.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn split_cross_diffusion_cached(
+    nwh: usize,
+    nwk: usize,
+    d34: &[f64],
+    bh: &mut [f64],
+    dh: &mut [f64],
+    bk: &mut [f64],
+    dk: &mut [f64],
+    dwh: f64,
+    dwk: f64,
+    out: &mut CrossSplit,
+) {
+    let pl = nwh * nwk;
+    // Interior faces: rows 1..n of each axis' faces (the splitting neither reads nor
+    // changes the wall rows).
+    let key = (nwh >= 2 && nwk >= 2)
+        .then(|| {
+            Some((
+                [nwh, nwk],
+                [
+                    dwh.to_bits(),
+                    dwk.to_bits(),
+                    same_bits(&d34[..pl])?,
+                    same_bits(&dh[nwk..nwh * nwk])?,
+                    same_bits(&dk[nwh..nwk * nwh])?,
+                ],
+            ))
+        })
+        .flatten();
+    if let (Some(key), Some(u)) = (key, out.uniform) {
+        if u.key == key {
+            dh[nwk..nwh * nwk].fill(u.dh);
+            dk[nwh..nwk * nwh].fill(u.dk);
+            bh[nwk..nwh * nwk].iter_mut().for_each(|b| *b += u.bh);
+            bk[nwh..nwk * nwh].iter_mut().for_each(|b| *b += u.bk);
+            return;
+        }
+    }
+    split_cross_diffusion(nwh, nwk, d34, bh, dh, bk, dk, dwh, dwk, out);
+    // Kept only when the result is uniform too (a uniform `beta`, so the Itô term is the
+    // same at every face): then the faces' change is four numbers.
+    out.uniform = key.and_then(|key| {
+        // `reduce_axis_diffusions` adds `scale (r_+ - r_-) / dw` at every interior face,
+        // formed here the same way from the two (equal) cell values beside it.
+        let (r_lo, r_hi) = (f64::from_bits(same_bits(&out.beta)?), out.beta[0]);
+        Some(UniformSplit {
+            key,
+            dh: f64::from_bits(same_bits(&dh[nwk..nwh * nwk])?),
+            dk: f64::from_bits(same_bits(&dk[nwh..nwk * nwh])?),
+            bh: (dwh / dwk) * (r_hi - r_lo) / dwh,
+            bk: (dwk / dwh) * (r_hi - r_lo) / dwk,
+        })
+    });
+}
+
+/// The bits of the value every element of `xs` has, if they all have the same bits.
+fn same_bits(xs: &[f64]) -> Option<u64> {
+    let x0 = xs.first()?.to_bits();
+    xs.iter()
+        .fold(true, |u, &x| u & (x.to_bits() == x0))
+        .then_some(x0)
 }
 
 /// `acc_l = min(acc_l, x_l)` with [`f64::min`]'s rule (a NaN loses).
@@ -475,6 +563,76 @@ mod tests {
         assert_eq!(bits(&split.residual), bits(&res));
         for (a, b) in [(&bh, &bh1), (&dh, &dh1), (&bk, &bk1), (&dk, &dk1)] {
             assert_eq!(bits(a), bits(b));
+        }
+    }
+
+    /// The cached split is the plain split bitwise, plane after plane on one scratch:
+    /// uniform coefficients (the reuse), the same with other drifts and a cap that
+    /// binds (violations), a plane that is not uniform in between (no reuse, and none
+    /// of its values left for the next), and a uniform plane with NaN in a wall row
+    /// (never read). Also checks that the reuse happens where it should.
+    #[test]
+    fn cached_split_is_the_plain_split_bitwise() {
+        let (nwh, nwk) = (6, 9);
+        let (dwh, dwk) = (0.3, 0.2);
+        let pl = nwh * nwk;
+        let fh = (nwh + 1) * nwk;
+        let fk = (nwk + 1) * nwh;
+        let ramp = |len: usize, s: f64| -> Vec<f64> {
+            (0..len)
+                .map(|f| s * (0.1 + 0.01 * (f % 5) as f64))
+                .collect()
+        };
+        // (d34, dh, dk, drift scale, whether the split is reused)
+        type Case = (Vec<f64>, Vec<f64>, Vec<f64>, f64, bool);
+        let mut cases: Vec<Case> = vec![
+            (vec![0.02; pl], vec![0.4; fh], vec![0.3; fk], 1.0, false),
+            (vec![0.02; pl], vec![0.4; fh], vec![0.3; fk], -2.0, true),
+            (vec![-0.9; pl], vec![0.4; fh], vec![0.3; fk], 1.0, false),
+            (vec![-0.9; pl], vec![0.4; fh], vec![0.3; fk], 3.0, true),
+            (ramp(pl, 0.1), vec![0.4; fh], vec![0.3; fk], 1.0, false),
+            (vec![-0.9; pl], vec![0.4; fh], vec![0.3; fk], 1.0, false),
+        ];
+        let mut walls = (vec![-0.9; pl], vec![0.4; fh], vec![0.3; fk], 0.5, true);
+        walls.1[..nwk].fill(f64::NAN);
+        walls.2[nwk * nwh..].fill(f64::NAN);
+        cases.push(walls);
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        let mut cached = CrossSplit::default();
+        for (n, (d34, dh0, dk0, b, reused)) in cases.into_iter().enumerate() {
+            let (bh0, bk0) = (ramp(fh, b), ramp(fk, -b));
+            let (mut bh, mut dh, mut bk, mut dk) =
+                (bh0.clone(), dh0.clone(), bk0.clone(), dk0.clone());
+            let before = cached.uniform;
+            split_cross_diffusion_cached(
+                nwh,
+                nwk,
+                &d34,
+                &mut bh,
+                &mut dh,
+                &mut bk,
+                &mut dk,
+                dwh,
+                dwk,
+                &mut cached,
+            );
+            assert_eq!(
+                before.is_some() && before == cached.uniform,
+                reused,
+                "case {n}"
+            );
+            let (mut bh1, mut dh1, mut bk1, mut dk1) = (bh0, dh0, bk0, dk0);
+            let mut plain = CrossSplit::default();
+            split_cross_diffusion(
+                nwh, nwk, &d34, &mut bh1, &mut dh1, &mut bk1, &mut dk1, dwh, dwk, &mut plain,
+            );
+            assert_eq!(cached.violations, plain.violations, "case {n}");
+            assert_eq!(bits(&cached.beta_pp), bits(&plain.beta_pp), "case {n}");
+            assert_eq!(bits(&cached.beta_pm), bits(&plain.beta_pm), "case {n}");
+            assert_eq!(bits(&cached.residual), bits(&plain.residual), "case {n}");
+            for (a, b) in [(&bh, &bh1), (&dh, &dh1), (&bk, &bk1), (&dk, &dk1)] {
+                assert_eq!(bits(a), bits(b), "case {n}");
+            }
         }
     }
 }

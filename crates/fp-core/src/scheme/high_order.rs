@@ -11,7 +11,7 @@ use crate::grid::Grid;
 use crate::layout::{sum_fixed, transpose};
 use crate::model::PlaneCoeffs;
 use crate::operator::cross_diffusion::{
-    cross_diffusion_diagonal, cross_diffusion_explicit, split_cross_diffusion, CrossSplit,
+    cross_diffusion_diagonal, cross_diffusion_explicit, split_cross_diffusion_cached, CrossSplit,
 };
 use crate::operator::diffusion::{diffuse_implicit, DiffusionWork};
 use crate::operator::drift_advection::{advect_drift, DriftWork};
@@ -120,10 +120,10 @@ trait PositiveCross {
     fn residual(&self) -> &[f64];
 }
 
-/// The cell-diagonal stencil ([`split_cross_diffusion`], [`cross_diffusion_diagonal`]).
+/// The cell-diagonal stencil ([`split_cross_diffusion_cached`], [`cross_diffusion_diagonal`]).
 impl PositiveCross for CrossSplit {
     fn split(&mut self, c: &mut PlaneCoeffs, nwh: usize, nwk: usize, dwh: f64, dwk: f64) {
-        split_cross_diffusion(
+        split_cross_diffusion_cached(
             nwh, nwk, &c.d34, &mut c.bh, &mut c.dh, &mut c.bk, &mut c.dk, dwh, dwk, self,
         );
     }
