@@ -103,16 +103,28 @@ pub fn advect_drift(
     if n < 2 || dt == 0.0 {
         return 0;
     }
+    let mut courant = std::mem::take(&mut work.courant);
+    let ns = drift_courant(b, n, nb, dw, dt, &mut courant);
+    advect_drift_with(p, n, nb, ns, &courant, work);
+    work.courant = courant;
+    ns
+}
+
+/// What [`advect_drift`] forms from the face drifts before it steps: the sub-step count
+/// (returned) and, per interior face, the sub-step's Courant number `c = dt_sub b / dw`
+/// and the weight `|c| / 2` (two rows per face, in `courant`). The same for every call
+/// with the same drifts and step, so a caller that advects twice with them (the two
+/// halves of a Strang step) forms them once.
+pub(crate) fn drift_courant(
+    b: &[f64],
+    n: usize,
+    nb: usize,
+    dw: f64,
+    dt: f64,
+    courant: &mut Vec<f64>,
+) -> usize {
     let ns = drift_substeps(b, n, nb, dw, dt);
     let lam = dt / ns as f64 / dw;
-    let DriftWork {
-        p1,
-        q,
-        gl,
-        ga,
-        ratio,
-        courant,
-    } = work;
     courant.resize(2 * (n + 1) * nb, 0.0);
     for f in 1..n {
         let (c, h) = courant[2 * f * nb..2 * (f + 1) * nb].split_at_mut(nb);
@@ -121,6 +133,28 @@ pub fn advect_drift(
             *h = 0.5 * c.abs();
         }
     }
+    ns
+}
+
+/// [`advect_drift`]'s `ns` sub-steps with the Courant rows of [`drift_courant`]
+/// (`n >= 2`).
+pub(crate) fn advect_drift_with(
+    p: &mut [f64],
+    n: usize,
+    nb: usize,
+    ns: usize,
+    courant: &[f64],
+    work: &mut DriftWork,
+) {
+    debug_assert!(n >= 2 && courant.len() >= 2 * (n + 1) * nb);
+    let DriftWork {
+        p1,
+        q,
+        gl,
+        ga,
+        ratio,
+        courant: _,
+    } = work;
     p1.resize(n * nb, 0.0);
     q.resize(n * nb, 0.0);
     for _ in 0..ns {
@@ -130,7 +164,6 @@ pub fn advect_drift(
         euler_stage(p1, q, n, nb, courant, gl, ga, ratio);
         super::fct::limit_then_apply(q, ga, ratio, n, nb, Some(p));
     }
-    ns
 }
 
 /// The first pass of one limited forward-Euler stage `E(p)`, face by face: the donor-cell

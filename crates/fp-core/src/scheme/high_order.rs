@@ -14,7 +14,7 @@ use crate::operator::cross_diffusion::{
     cross_diffusion_diagonal, cross_diffusion_explicit, split_cross_diffusion_cached, CrossSplit,
 };
 use crate::operator::diffusion::{diffuse_implicit, DiffusionWork};
-use crate::operator::drift_advection::{advect_drift, DriftWork};
+use crate::operator::drift_advection::{advect_drift_with, drift_courant, DriftWork};
 use crate::operator::lattice_diffusion::{lattice_diffusion, split_lattice, LatticeSplit};
 use crate::operator::remap::remap_lanes;
 
@@ -61,8 +61,13 @@ impl Stages for HighOrder {
             CrossScheme::Lattice => &mut wk.lattice,
         };
         cross.split(c, nwh, nwk, dwh, dwk);
+        let [courant_h, courant_k] = &mut wk.courant;
         let mut ho = HoWork {
-            drift: &mut wk.drift,
+            drift: PlaneDrift {
+                work: &mut wk.drift,
+                courant: [courant_h, courant_k],
+                substeps: [None; 2],
+            },
             diff: &mut wk.diff,
             trans: &mut wk.trans,
         };
@@ -175,9 +180,45 @@ impl PositiveCross for LatticeSplit {
 }
 
 struct HoWork<'a> {
-    drift: &'a mut DriftWork,
+    drift: PlaneDrift<'a>,
     diff: &'a mut DiffusionWork,
     trans: &'a mut Vec<f64>,
+}
+
+/// The drift advection of one velocity plane.
+struct PlaneDrift<'a> {
+    work: &'a mut DriftWork,
+    /// Per velocity axis, the Courant rows and sub-step count of the plane's drifts
+    /// ([`drift_courant`]): formed by the first drift advection along the axis, reused by
+    /// the second (the reverse half of a Strang step has the same drifts and step).
+    courant: [&'a mut Vec<f64>; 2],
+    substeps: [Option<usize>; 2],
+}
+
+impl PlaneDrift<'_> {
+    /// [`crate::operator::drift_advection::advect_drift`] along velocity axis `axis`
+    /// (0: `omega_h`, 1: `omega_k`) of the plane whose drifts `b` this work was made for.
+    #[allow(clippy::too_many_arguments)]
+    fn advect(
+        &mut self,
+        axis: usize,
+        p: &mut [f64],
+        n: usize,
+        nb: usize,
+        b: &[f64],
+        dw: f64,
+        dt: f64,
+    ) -> usize {
+        debug_assert!(p.len() == n * nb && b.len() >= (n + 1) * nb);
+        if n < 2 || dt == 0.0 {
+            return 0;
+        }
+        let courant = &mut *self.courant[axis];
+        let ns =
+            *self.substeps[axis].get_or_insert_with(|| drift_courant(b, n, nb, dw, dt, courant));
+        advect_drift_with(p, n, nb, ns, courant, self.work);
+        ns
+    }
 }
 
 /// `high_order` stages 3 and 4 on one velocity plane: along `omega_h` drift advection
@@ -199,9 +240,9 @@ fn ho_drift_diffusion(
         if nwh > 1 {
             if reverse {
                 diffuse_implicit(plane, nwh, nwk, &coeffs.dh, dwh, dt, w.diff);
-                ns = ns.max(advect_drift(plane, nwh, nwk, &coeffs.bh, dwh, dt, w.drift));
+                ns = ns.max(w.drift.advect(0, plane, nwh, nwk, &coeffs.bh, dwh, dt));
             } else {
-                ns = ns.max(advect_drift(plane, nwh, nwk, &coeffs.bh, dwh, dt, w.drift));
+                ns = ns.max(w.drift.advect(0, plane, nwh, nwk, &coeffs.bh, dwh, dt));
                 diffuse_implicit(plane, nwh, nwk, &coeffs.dh, dwh, dt, w.diff);
             }
         }
@@ -213,9 +254,9 @@ fn ho_drift_diffusion(
             transpose(plane, w.trans, nwh, nwk);
             if reverse {
                 diffuse_implicit(w.trans, nwk, nwh, &coeffs.dk, dwk, dt, w.diff);
-                n = advect_drift(w.trans, nwk, nwh, &coeffs.bk, dwk, dt, w.drift);
+                n = w.drift.advect(1, w.trans, nwk, nwh, &coeffs.bk, dwk, dt);
             } else {
-                n = advect_drift(w.trans, nwk, nwh, &coeffs.bk, dwk, dt, w.drift);
+                n = w.drift.advect(1, w.trans, nwk, nwh, &coeffs.bk, dwk, dt);
                 diffuse_implicit(w.trans, nwk, nwh, &coeffs.dk, dwk, dt, w.diff);
             }
             transpose(w.trans, plane, nwk, nwh);
