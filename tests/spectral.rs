@@ -422,3 +422,41 @@ fn propagator_eigenvalues_approach_the_generator_at_first_order_in_dt() {
     assert!(errs[0] < errs[1] && errs[1] < errs[2], "{errs:?}");
     assert!((0.8..1.3).contains(&order), "order {order}");
 }
+
+/// Krylov–Schur on `m` propagator steps per application finds the eigenpairs of one step:
+/// on the OU at 32 cells with a 0.01 s step, `m` = 1 (the span of one step), 10 (the
+/// default span) and 25 give the same six leading eigenvalues (measured: within 9e-10
+/// 1/s), each with a residual of one step `P` below 2e-10 (measured 4e-11), and the
+/// report says which `m` ran.
+#[test]
+fn krylov_on_propagator_powers_finds_the_eigenpairs_of_one_step() {
+    use fp_core::spectral::{analyze, krylov_steps, Route, SpectrumOptions, DEFAULT_KRYLOV_SPAN};
+    let p = ou_1dof(32);
+    let dt = 0.01;
+    assert_eq!(krylov_steps(dt, DEFAULT_KRYLOV_SPAN), 10);
+    assert_eq!(krylov_steps(dt, 0.0), 1);
+    assert_eq!(krylov_steps(dt, f64::NAN), 1);
+    let mut runs = Vec::new();
+    for (span, m) in [(dt, 1), (DEFAULT_KRYLOV_SPAN, 10), (0.25, 25)] {
+        let opts = SpectrumOptions {
+            route: Some(Route::Propagator),
+            modes: 6,
+            propagator_dt: Some(dt),
+            krylov_span: span,
+            ..Default::default()
+        };
+        let r = analyze(&p, &opts).unwrap().report;
+        assert_eq!(r.krylov_steps, Some(m));
+        assert!(r.converged >= 6, "m = {m}: converged {}", r.converged);
+        for (k, res) in r.residuals.iter().take(6).enumerate() {
+            assert!(*res < 2e-10, "m = {m}, pair {k}: residual {res:e}");
+        }
+        runs.push(r.eigenvalues);
+    }
+    for (m, ev) in [(10, &runs[1]), (25, &runs[2])] {
+        for (k, (a, b)) in runs[0].iter().zip(ev.iter()).take(6).enumerate() {
+            let d = (a[0] - b[0]).hypot(a[1] - b[1]);
+            assert!(d < 5e-9, "m = {m}, eigenvalue {k}: {a:?} vs {b:?} ({d:e})");
+        }
+    }
+}

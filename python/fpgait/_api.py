@@ -371,8 +371,9 @@ def spectrum(
     "upwind" (None; monotone, first order along the angles) or "second_order" (the
     assembled generator at second order, for grids that resolve the density; not
     monotone, its negative stationary mass is reported). `propagator_dt`: the step of the
-    propagator route (None: the config's `time.dt`; a longer one needs fewer steps for the
-    eigenvalues, at a splitting error of order dt). With `out`,
+    propagator route (None: the config's `time.dt`), whose eigenvalues are reported, at a
+    splitting error of order dt; Krylov–Schur applies the propagator about 0.1 s at a time
+    whatever the step. With `out`,
     `spectrum.json` and `modes.zarr` are written there; otherwise into a temporary
     directory that is read back into memory."""
     prob = _problem(config, tables=tables)

@@ -126,9 +126,9 @@ pub enum Command {
         /// or `second_order` (for grids that resolve the density; not monotone).
         #[arg(long)]
         generator: Option<String>,
-        /// Step of the propagator route (s; default the config's `time.dt`). A longer step
-        /// separates the eigenvalues of `exp(dt L)` more, so Krylov–Schur needs fewer
-        /// steps, at a Lie splitting error of order `dt`.
+        /// Step of the propagator route (s; default the config's `time.dt`), whose
+        /// eigenvalues are reported; its Lie splitting error is of order `dt`. Krylov–Schur
+        /// applies the propagator about 0.1 s at a time whatever the step.
         #[arg(long)]
         propagator_dt: Option<f64>,
         /// Shift sigma of the shift-invert (1/s).

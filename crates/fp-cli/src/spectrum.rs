@@ -45,6 +45,9 @@ pub fn run(
             "route {:?}: {} cells, {} of {} eigenpairs converged (assemble {:.2} s, stationary {:.2} s, eigen {:.2} s)",
             r.route, r.cells, r.converged, r.requested, r.timing.assemble_s, r.timing.stationary_s, r.timing.eigen_s
         );
+        if let Some(m) = r.krylov_steps {
+            eprintln!("  Krylov-Schur on {m} propagator steps per application");
+        }
         for (k, (e, res)) in r.eigenvalues.iter().zip(&r.residuals).take(8).enumerate() {
             eprintln!(
                 "  lambda_{k} = {:+.5} {:+.5} i   (residual {res:.1e})",

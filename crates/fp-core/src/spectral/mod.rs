@@ -79,6 +79,10 @@ pub struct SpectrumOptions {
     pub propagator_dt: Option<f64>,
     /// Power-iteration limit of the propagator route's stationary measure.
     pub max_iter: usize,
+    /// Propagator route: the time one Krylov–Schur application spans (s). Krylov–Schur
+    /// runs on `P^m`, `m = max(1, round(krylov_span / dt))` steps of the propagator per
+    /// application; see [`krylov_steps`].
+    pub krylov_span: f64,
     /// Discretization of the assembled generator (route `lu`; the propagator's linear step
     /// is `upwind`).
     pub generator: GeneratorScheme,
@@ -90,6 +94,29 @@ pub const DEFAULT_MODES: usize = 20;
 pub const DEFAULT_SHIFT: f64 = 0.05;
 /// Default mode-budget accuracy.
 pub const DEFAULT_EPSILON: f64 = 1e-3;
+/// Default time one Krylov–Schur application of the propagator route spans (s).
+pub const DEFAULT_KRYLOV_SPAN: f64 = 0.1;
+
+/// Propagator steps per Krylov–Schur application: `max(1, round(span / dt))`.
+///
+/// `P^m` has the eigenvectors of `P` and the eigenvalues `exp(m lambda dt)`: a short step
+/// crowds the wanted eigenvalues of `P` near 1, and Krylov–Schur needs many Arnoldi
+/// steps, each orthogonalizing against the whole basis; `P^m` spreads them `m` times
+/// more, for `m` propagator steps per application (docs/method.md, "The Kolmogorov
+/// operator and its spectrum"). The
+/// eigenvalues are then taken from `P` itself (Rayleigh quotients of the eigenvectors), so
+/// they keep the propagator's step, and the residuals are those of `P`. Two eigenvalues of
+/// `P` whose `exp(m lambda dt)` coincide (equal decay rates and frequencies differing by a
+/// multiple of `2 pi / (m dt)`, 63 rad/s at the default span) cannot be told apart by
+/// `P^m`; their residuals show it.
+pub fn krylov_steps(dt: f64, span: f64) -> usize {
+    let m = (span / dt).round();
+    if m.is_finite() && m >= 1.0 {
+        m as usize
+    } else {
+        1
+    }
+}
 
 impl Default for SpectrumOptions {
     fn default() -> Self {
@@ -101,6 +128,7 @@ impl Default for SpectrumOptions {
             epsilon: DEFAULT_EPSILON,
             propagator_dt: None,
             max_iter: 200_000,
+            krylov_span: DEFAULT_KRYLOV_SPAN,
             generator: GeneratorScheme::default(),
         }
     }
@@ -215,6 +243,9 @@ pub struct SpectrumReport {
     pub weyl: weyl::WeylFit,
     pub mode_budget: weyl::ModeBudget,
     pub timing: SpectrumTiming,
+    /// Propagator route: propagator steps per Krylov–Schur application ([`krylov_steps`]);
+    /// `None` on the `lu` route.
+    pub krylov_steps: Option<usize>,
     pub lu_memory_estimate_bytes: u64,
     pub warnings: Vec<String>,
 }
@@ -300,6 +331,7 @@ pub fn analyze(problem: &Problem, opts: &SpectrumOptions) -> Result<SpectrumResu
     let periodic = (0..2).all(|a| g.n[a] < 2 || g.periodic[a]);
     let mut warnings = Vec::new();
     let mut timing = SpectrumTiming::default();
+    let mut krylov_steps_used = None;
     let t0 = Instant::now();
     let (stationary, st_res, st_iter, pairs, converged, nnz) = match route {
         Route::Lu => {
@@ -349,35 +381,47 @@ pub fn analyze(problem: &Problem, opts: &SpectrumOptions) -> Result<SpectrumResu
                     .map(|(i, v)| v * (1.0 + 0.3 * ((i as f64) * 0.754877666).sin()))
                     .collect()
             };
-            let (mu, vecs, conv) = eigen::krylov_schur(&prop, n, opts.modes, opts.tol, &v0);
+            let m = krylov_steps(dt, opts.krylov_span);
+            let power = propagator::PropagatorPower { prop: &prop, m };
+            let (mu, vecs, conv) = eigen::krylov_schur(&power, n, opts.modes, opts.tol, &v0);
+            krylov_steps_used = Some(m);
             let mut pairs = Vec::new();
             let mut buf = Vec::new();
-            for (j, m) in mu.iter().enumerate().take(conv) {
-                let r = (m.re * m.re + m.im * m.im).sqrt();
-                if r == 0.0 {
+            for (j, mu) in mu.iter().enumerate().take(conv) {
+                if mu.re == 0.0 && mu.im == 0.0 {
                     continue;
                 }
-                let re = r.ln() / dt;
-                let im = m.im.atan2(m.re) / dt;
                 let vr: Vec<f64> = (0..n).map(|i| vecs[(i, j)].re).collect();
                 let vi: Vec<f64> = (0..n).map(|i| vecs[(i, j)].im).collect();
-                // Residual of the propagator pair.
+                // The eigenvalue of one step `P` by the Rayleigh quotient
+                // `v^H P v / v^H v` of the eigenvector, and that pair's residual.
                 let (mut pr, mut pi) = (vec![0.0; n], vec![0.0; n]);
                 prop.step(&vr, &mut pr, &mut buf);
                 prop.step(&vi, &mut pi, &mut buf);
-                let (mut num, mut den) = (0.0, 0.0);
+                let (mut q_re, mut q_im, mut den) = (0.0, 0.0, 0.0);
                 for i in 0..n {
-                    let a = pr[i] - (m.re * vr[i] - m.im * vi[i]);
-                    let b = pi[i] - (m.re * vi[i] + m.im * vr[i]);
-                    num += a * a + b * b;
+                    q_re += vr[i] * pr[i] + vi[i] * pi[i];
+                    q_im += vr[i] * pi[i] - vi[i] * pr[i];
                     den += vr[i] * vr[i] + vi[i] * vi[i];
                 }
+                let den = den.max(1e-300);
+                let (m_re, m_im) = (q_re / den, q_im / den);
+                let r = m_re.hypot(m_im);
+                if r == 0.0 {
+                    continue;
+                }
+                let mut num = 0.0;
+                for i in 0..n {
+                    let a = pr[i] - (m_re * vr[i] - m_im * vi[i]);
+                    let b = pi[i] - (m_re * vi[i] + m_im * vr[i]);
+                    num += a * a + b * b;
+                }
                 pairs.push(EigenPair {
-                    re,
-                    im,
+                    re: r.ln() / dt,
+                    im: m_im.atan2(m_re) / dt,
                     vec_re: vr,
                     vec_im: vi,
-                    residual: (num / den.max(1e-300)).sqrt(),
+                    residual: (num / den).sqrt(),
                 });
             }
             pairs.sort_by(|a, b| a.re.hypot(a.im).total_cmp(&b.re.hypot(b.im)));
@@ -470,6 +514,7 @@ pub fn analyze(problem: &Problem, opts: &SpectrumOptions) -> Result<SpectrumResu
         weyl: fit,
         mode_budget: budget,
         timing,
+        krylov_steps: krylov_steps_used,
         lu_memory_estimate_bytes: lu_mem,
         warnings,
     };

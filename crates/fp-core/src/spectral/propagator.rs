@@ -124,3 +124,55 @@ impl LinOp<f64> for Propagator<'_> {
         self.apply(out, rhs, par, s)
     }
 }
+
+/// `x -> P^m x`: `m` steps of a [`Propagator`] per application.
+pub struct PropagatorPower<'a> {
+    pub prop: &'a Propagator<'a>,
+    pub m: usize,
+}
+
+impl std::fmt::Debug for PropagatorPower<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{:?}^{}", self.prop, self.m)
+    }
+}
+
+impl PropagatorPower<'_> {
+    /// `y = P^m x` (C order), with `tmp` and `buf` as workspace.
+    pub fn step(&self, x: &[f64], y: &mut [f64], tmp: &mut Vec<f64>, buf: &mut Vec<f64>) {
+        tmp.clear();
+        tmp.extend_from_slice(x);
+        for _ in 0..self.m {
+            self.prop.step(tmp, y, buf);
+            tmp.copy_from_slice(y);
+        }
+    }
+}
+
+impl LinOp<f64> for PropagatorPower<'_> {
+    fn apply_scratch(&self, _rhs_ncols: usize, _par: Par) -> StackReq {
+        StackReq::EMPTY
+    }
+    fn nrows(&self) -> usize {
+        self.prop.nrows()
+    }
+    fn ncols(&self) -> usize {
+        self.prop.ncols()
+    }
+    fn apply(&self, mut out: MatMut<'_, f64>, rhs: MatRef<'_, f64>, _par: Par, _s: &mut MemStack) {
+        let n = self.nrows();
+        let (mut x, mut y, mut tmp, mut buf) = (vec![0.0; n], vec![0.0; n], Vec::new(), Vec::new());
+        for c in 0..rhs.ncols() {
+            for i in 0..n {
+                x[i] = rhs[(i, c)];
+            }
+            self.step(&x, &mut y, &mut tmp, &mut buf);
+            for i in 0..n {
+                out[(i, c)] = y[i];
+            }
+        }
+    }
+    fn conj_apply(&self, out: MatMut<'_, f64>, rhs: MatRef<'_, f64>, par: Par, s: &mut MemStack) {
+        self.apply(out, rhs, par, s)
+    }
+}
