@@ -460,3 +460,41 @@ fn krylov_on_propagator_powers_finds_the_eigenpairs_of_one_step() {
         }
     }
 }
+
+/// The propagator route's stationary measure is the power iteration started from the
+/// Krylov–Schur vector of the eigenvalue nearest 0: it stops after a step or two, at the
+/// same measure as the power iteration from the Gaussian (OU, 32 cells, dt = 0.01 s;
+/// measured: L1 1.7e-8 apart, the latter's own error at its stopping change of 1e-10).
+#[test]
+fn propagator_route_stationary_measure_is_the_power_iterations() {
+    use fp_core::spectral::{analyze, Route, SpectrumOptions};
+    let p = ou_1dof(32);
+    let dt = 0.01;
+    let opts = SpectrumOptions {
+        route: Some(Route::Propagator),
+        modes: 4,
+        propagator_dt: Some(dt),
+        ..Default::default()
+    };
+    let res = analyze(&p, &opts).unwrap();
+    let st = &res.report.stationary;
+    let prop = Propagator::new(&p, dt);
+    let p0 = fp_core::solver::gaussian_density(&p.grid, p.initial_mean, p.initial_std);
+    let (power, it, ch) = prop.stationary(p0, 1e-10, 200_000);
+    let dv = p.grid.dv();
+    let l1: f64 = res
+        .stationary
+        .iter()
+        .zip(&power)
+        .map(|(a, b)| (a - b).abs())
+        .sum::<f64>()
+        * dv;
+    eprintln!(
+        "stationary: {} steps from the Krylov vector (change {:.1e}), {it} from the Gaussian (change {ch:.1e}); L1 apart {l1:.1e}",
+        st.iterations, st.residual
+    );
+    assert!(st.iterations <= 2, "{} power steps", st.iterations);
+    assert!(st.residual < 1e-10, "{}", st.residual);
+    assert!(it > 100, "{it}");
+    assert!(l1 < 1e-7, "L1 {l1:e}");
+}

@@ -255,6 +255,8 @@ pub struct StationaryReport {
     /// `lu`: `||L p||_inf / (max|L| ||p||_inf)`; `propagator`: the last power-iteration
     /// L1 change.
     pub residual: f64,
+    /// `propagator`: power-iteration steps, started from the Krylov–Schur vector of the
+    /// eigenvalue nearest 0 (so usually 1 or 2); 0 on the `lu` route.
     pub iterations: usize,
     /// `sum max(-p, 0) dV`: the central cross term is not monotone, so the discrete
     /// measure can dip below zero where the noise correlation is strong for the cells.
@@ -357,30 +359,17 @@ pub fn analyze(problem: &Problem, opts: &SpectrumOptions) -> Result<SpectrumResu
         Route::Propagator => {
             let dt = opts.propagator_dt.unwrap_or(problem.dt);
             let prop = propagator::Propagator::new(problem, dt);
-            let t1 = Instant::now();
-            let (st, it, ch) = if periodic {
-                let p0 =
-                    crate::solver::gaussian_density(g, problem.initial_mean, problem.initial_std);
-                let (st, it, ch) = prop.stationary(p0, 1e-10, opts.max_iter);
-                if it == opts.max_iter {
-                    warnings.push(format!(
-                        "power iteration stopped after {it} steps with L1 change {ch:.2e} per step"
-                    ));
-                }
-                (st, it, ch)
-            } else {
-                (Vec::new(), 0, f64::NAN)
-            };
-            timing.stationary_s = t1.elapsed().as_secs_f64();
+            let gaussian =
+                || crate::solver::gaussian_density(g, problem.initial_mean, problem.initial_std);
             let t2 = Instant::now();
-            let v0: Vec<f64> = if st.is_empty() {
-                crate::solver::gaussian_density(g, problem.initial_mean, problem.initial_std)
-            } else {
-                st.iter()
-                    .enumerate()
-                    .map(|(i, v)| v * (1.0 + 0.3 * ((i as f64) * 0.754877666).sin()))
-                    .collect()
-            };
+            // A start vector with a part along every mode: the Gaussian is symmetric about
+            // its mean and would leave out modes of the other parity, so it is modulated
+            // by a deterministic irrational sequence.
+            let v0: Vec<f64> = gaussian()
+                .iter()
+                .enumerate()
+                .map(|(i, v)| v * (1.0 + 0.3 * ((i as f64) * 0.754877666).sin()))
+                .collect();
             let m = krylov_steps(dt, opts.krylov_span);
             let power = propagator::PropagatorPower { prop: &prop, m };
             let (mu, vecs, conv) = eigen::krylov_schur(&power, n, opts.modes, opts.tol, &v0);
@@ -426,6 +415,35 @@ pub fn analyze(problem: &Problem, opts: &SpectrumOptions) -> Result<SpectrumResu
             }
             pairs.sort_by(|a, b| a.re.hypot(a.im).total_cmp(&b.re.hypot(b.im)));
             timing.eigen_s = t2.elapsed().as_secs_f64();
+            // The stationary measure: the power iteration of `P` to an L1 change below
+            // 1e-10 per step, started from the Krylov–Schur vector of the eigenvalue
+            // nearest 0 (normalized to unit mass), so that it usually stops after a
+            // step or two; from the Gaussian when there is no such vector.
+            let t1 = Instant::now();
+            let (st, it, ch) = if periodic {
+                let lead = pairs
+                    .iter()
+                    .filter(|p| p.im == 0.0)
+                    .max_by(|a, b| a.re.total_cmp(&b.re));
+                let dv = g.dv();
+                let p0 = lead
+                    .and_then(|p| {
+                        let mass = p.vec_re.iter().sum::<f64>() * dv;
+                        (mass.is_finite() && mass.abs() > 0.0)
+                            .then(|| p.vec_re.iter().map(|v| v / mass).collect())
+                    })
+                    .unwrap_or_else(gaussian);
+                let (st, it, ch) = prop.stationary(p0, 1e-10, opts.max_iter);
+                if it == opts.max_iter {
+                    warnings.push(format!(
+                        "power iteration stopped after {it} steps with L1 change {ch:.2e} per step"
+                    ));
+                }
+                (st, it, ch)
+            } else {
+                (Vec::new(), 0, f64::NAN)
+            };
+            timing.stationary_s = t1.elapsed().as_secs_f64();
             (st, ch, it, pairs, conv, 0)
         }
     };
