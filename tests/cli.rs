@@ -493,6 +493,11 @@ fn spectrum_second_order_generator_and_bad_generators() {
             &["--propagator-dt", "0.05", "--route", "lu"][..],
             "`--route` is \"lu\"",
         ),
+        (&["--krylov-span", "0"][..], "`--krylov-span` = 0"),
+        (
+            &["--krylov-span", "0.2", "--route", "lu"][..],
+            "`--krylov-span` is the time one Krylov-Schur application",
+        ),
     ] {
         let out = run(extra, "bad");
         assert!(!out.status.success());

@@ -357,6 +357,7 @@ def spectrum(
     route: str | None = None,
     generator: str | None = None,
     propagator_dt: float | None = None,
+    krylov_span: float | None = None,
     shift: float | None = None,
     epsilon: float | None = None,
     threads: int | None = None,
@@ -373,7 +374,9 @@ def spectrum(
     monotone, its negative stationary mass is reported). `propagator_dt`: the step of the
     propagator route (None: the config's `time.dt`), whose eigenvalues are reported, at a
     splitting error of order dt; Krylov–Schur applies the propagator about 0.1 s at a time
-    whatever the step. With `out`,
+    whatever the step. `krylov_span`: that time (None: 0.1 s); equal-decay eigenvalues whose
+    frequencies differ by a multiple of 2 pi / krylov_span cannot be told apart, which a span
+    of one step avoids at more cost. With `out`,
     `spectrum.json` and `modes.zarr` are written there; otherwise into a temporary
     directory that is read back into memory."""
     prob = _problem(config, tables=tables)
@@ -383,7 +386,13 @@ def spectrum(
         "spectrum",
         "modes.zarr",
         lambda d: prob._inner.spectrum(
-            route=route, generator=generator, propagator_dt=propagator_dt, threads=threads, out=d, **given
+            route=route,
+            generator=generator,
+            propagator_dt=propagator_dt,
+            krylov_span=krylov_span,
+            threads=threads,
+            out=d,
+            **given,
         ),
     )
     return Spectrum(report, ds)

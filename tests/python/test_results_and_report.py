@@ -160,3 +160,11 @@ def test_spectrum_cli_python_and_figures(fpgait_bin, tmp_path):
     assert abs(slow - (pair[0] + 1j * abs(pair[1]))) < 0.03, (slow, pair)  # measured 0.019
     with pytest.raises(fpgait.ConfigError, match="propagator_dt"):
         fpgait.spectrum(cfg, route="propagator", propagator_dt=-1.0)
+    # Krylov-Schur on one propagator step per application (a span of one step): the same
+    # eigenvalues as on the default 0.1 s.
+    assert sp.report["krylov_steps"] == 2
+    sp1 = fpgait.spectrum(cfg, modes=4, route="propagator", propagator_dt=0.05, krylov_span=0.05)
+    assert sp1.report["krylov_steps"] == 1
+    assert np.max(np.abs(np.sort_complex(sp1.eigenvalues) - np.sort_complex(sp.eigenvalues))) < 2e-9  # 3.5e-10
+    with pytest.raises(fpgait.ConfigError, match="krylov_span"):
+        fpgait.spectrum(cfg, route="lu", krylov_span=0.2)

@@ -131,6 +131,13 @@ pub enum Command {
         /// applies the propagator about 0.1 s at a time whatever the step.
         #[arg(long)]
         propagator_dt: Option<f64>,
+        /// Time one Krylov–Schur application of the propagator route spans (s; default
+        /// 0.1): it applies `round(span / dt)` propagator steps at a time. Equal-decay
+        /// eigenvalues whose frequencies differ by a multiple of `2 pi / span` cannot be
+        /// told apart; a span of one step (`--krylov-span` equal to the step) avoids it, at
+        /// more Arnoldi steps.
+        #[arg(long)]
+        krylov_span: Option<f64>,
         /// Shift sigma of the shift-invert (1/s).
         #[arg(long, default_value_t = fp_core::spectral::DEFAULT_SHIFT)]
         shift: f64,

@@ -18,6 +18,7 @@ pub fn run(
     route: Option<&str>,
     generator: Option<&str>,
     propagator_dt: Option<f64>,
+    krylov_span: Option<f64>,
     shift: f64,
     epsilon: f64,
     threads: Option<usize>,
@@ -26,9 +27,17 @@ pub fn run(
     init_threads(threads)?;
     let lc = load_config(path)?;
     let p = &lc.problem;
-    let opts =
-        SpectrumOptions::from_user(modes, route, generator, shift, epsilon, propagator_dt, "--")
-            .map_err(|e| miette!("{e}"))?;
+    let opts = SpectrumOptions::from_user(
+        modes,
+        route,
+        generator,
+        shift,
+        epsilon,
+        propagator_dt,
+        krylov_span,
+        "--",
+    )
+    .map_err(|e| miette!("{e}"))?;
     let res = analyze(p, &opts).map_err(|e| match e {
         fp_core::FpError::GridTooLarge { cells, bytes, available } => miette!(
             "the sparse LU of {cells} cells needs about {:.1} GiB, more than the {:.1} GiB available; \

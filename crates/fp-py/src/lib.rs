@@ -213,8 +213,9 @@ impl Problem_ {
     /// the `spectrum.json` report as JSON text; with `out`, writes `spectrum.json` and
     /// `modes.zarr` there. `route`: `None`/"auto", "lu" or "propagator"; `generator`:
     /// `None`/"upwind" or "second_order"; `propagator_dt`: the propagator route's step
-    /// (default the config's). GIL released.
-    #[pyo3(signature = (modes=fp_core::spectral::DEFAULT_MODES, route=None, generator=None, propagator_dt=None, shift=fp_core::spectral::DEFAULT_SHIFT, epsilon=fp_core::spectral::DEFAULT_EPSILON, threads=None, out=None))]
+    /// (default the config's); `krylov_span`: the time one Krylov–Schur application of the
+    /// propagator route spans (default 0.1 s). GIL released.
+    #[pyo3(signature = (modes=fp_core::spectral::DEFAULT_MODES, route=None, generator=None, propagator_dt=None, krylov_span=None, shift=fp_core::spectral::DEFAULT_SHIFT, epsilon=fp_core::spectral::DEFAULT_EPSILON, threads=None, out=None))]
     #[allow(clippy::too_many_arguments)]
     fn spectrum(
         &self,
@@ -223,6 +224,7 @@ impl Problem_ {
         route: Option<String>,
         generator: Option<String>,
         propagator_dt: Option<f64>,
+        krylov_span: Option<f64>,
         shift: f64,
         epsilon: f64,
         threads: Option<usize>,
@@ -235,6 +237,7 @@ impl Problem_ {
             route,
             generator,
             propagator_dt,
+            krylov_span,
             shift,
             epsilon,
             threads,

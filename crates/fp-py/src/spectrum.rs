@@ -16,6 +16,7 @@ pub(crate) fn spectrum(
     route: Option<String>,
     generator: Option<String>,
     propagator_dt: Option<f64>,
+    krylov_span: Option<f64>,
     shift: f64,
     epsilon: f64,
     threads: Option<usize>,
@@ -29,6 +30,7 @@ pub(crate) fn spectrum(
         shift,
         epsilon,
         propagator_dt,
+        krylov_span,
         "",
     )
     .map_err(ConfigError::new_err)?;

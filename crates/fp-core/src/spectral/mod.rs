@@ -137,9 +137,11 @@ impl Default for SpectrumOptions {
 impl SpectrumOptions {
     /// The options a user asked for, checked: `route` is `None`/`"auto"`, `"lu"` or
     /// `"propagator"`, `generator` `None`, `"upwind"` or `"second_order"`, `modes >= 1`,
-    /// `shift > 0`, `0 < epsilon < 1`, `propagator_dt` `None` or `> 0` (not with route
-    /// `"lu"`). The message names the option as `{flag}name` (`flag = "--"` on the command
-    /// line, `""` from Python; `propagator_dt` is spelt `propagator-dt` after `--`).
+    /// `shift > 0`, `0 < epsilon < 1`, `propagator_dt` and `krylov_span` `None` or `> 0`
+    /// (not with route `"lu"`). The message names the option as `{flag}name` (`flag = "--"`
+    /// on the command line, `""` from Python; `propagator_dt` and `krylov_span` are spelt
+    /// with `-` after `--`).
+    #[allow(clippy::too_many_arguments)]
     pub fn from_user(
         modes: usize,
         route: Option<&str>,
@@ -147,21 +149,35 @@ impl SpectrumOptions {
         shift: f64,
         epsilon: f64,
         propagator_dt: Option<f64>,
+        krylov_span: Option<f64>,
         flag: &str,
     ) -> std::result::Result<Self, String> {
-        let dt_name = if flag == "--" {
-            "--propagator-dt"
-        } else {
-            "propagator_dt"
+        let name = |n: &str| {
+            if flag == "--" {
+                format!("--{}", n.replace('_', "-"))
+            } else {
+                n.to_string()
+            }
         };
-        if let Some(dt) = propagator_dt {
-            if !(dt.is_finite() && dt > 0.0) {
-                return Err(format!("`{dt_name}` = {dt}: expected a step > 0 (s)"));
+        for (key, value, what) in [
+            (
+                "propagator_dt",
+                propagator_dt,
+                "the step of the propagator route",
+            ),
+            (
+                "krylov_span",
+                krylov_span,
+                "the time one Krylov-Schur application of the propagator route spans",
+            ),
+        ] {
+            let Some(v) = value else { continue };
+            let key = name(key);
+            if !(v.is_finite() && v > 0.0) {
+                return Err(format!("`{key}` = {v}: expected a time > 0 (s)"));
             }
             if route == Some("lu") {
-                return Err(format!(
-                    "`{dt_name}` is the step of the propagator route; `{flag}route` is \"lu\""
-                ));
+                return Err(format!("`{key}` is {what}; `{flag}route` is \"lu\""));
             }
         }
         let generator = match generator {
@@ -206,6 +222,7 @@ impl SpectrumOptions {
             route,
             generator,
             propagator_dt,
+            krylov_span: krylov_span.unwrap_or(DEFAULT_KRYLOV_SPAN),
             modes,
             shift,
             epsilon,
