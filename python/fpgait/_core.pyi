@@ -48,6 +48,7 @@ class Problem:
         route: str | None = None,
         generator: str | None = None,
         propagator_dt: float | None = None,
+        krylov_span: float | None = None,
         shift: float = ...,
         epsilon: float = ...,
         threads: int | None = None,
