@@ -23,6 +23,7 @@
 //! discussion in W. Hundsdorfer, J. Verwer, *Numerical Solution of Time-Dependent
 //! Advection–Diffusion–Reaction Equations*, Springer 2003, §III.
 
+use super::same_value;
 use crate::layout::{max_fixed_by, transpose};
 
 /// Order in the cell size this operator is built for: central mixed difference, second
@@ -254,23 +255,7 @@ pub(crate) fn split_cross_diffusion_cached(
     dwk: f64,
     out: &mut CrossSplit,
 ) {
-    let pl = nwh * nwk;
-    // Interior faces: rows 1..n of each axis' faces (the splitting neither reads nor
-    // changes the wall rows).
-    let key = (nwh >= 2 && nwk >= 2)
-        .then(|| {
-            Some((
-                [nwh, nwk],
-                [
-                    dwh.to_bits(),
-                    dwk.to_bits(),
-                    same_bits(&d34[..pl])?,
-                    same_bits(&dh[nwk..nwh * nwk])?,
-                    same_bits(&dk[nwh..nwk * nwh])?,
-                ],
-            ))
-        })
-        .flatten();
+    let key = uniform_key(nwh, nwk, d34, dh, dk, dwh, dwk);
     if let (Some(key), Some(u)) = (key, out.uniform) {
         if u.key == key {
             dh[nwk..nwh * nwk].fill(u.dh);
@@ -286,23 +271,45 @@ pub(crate) fn split_cross_diffusion_cached(
     out.uniform = key.and_then(|key| {
         // `reduce_axis_diffusions` adds `scale (r_+ - r_-) / dw` at every interior face,
         // formed here the same way from the two (equal) cell values beside it.
-        let (r_lo, r_hi) = (f64::from_bits(same_bits(&out.beta)?), out.beta[0]);
+        let (r_lo, r_hi) = (same_value(&out.beta)?, out.beta[0]);
         Some(UniformSplit {
             key,
-            dh: f64::from_bits(same_bits(&dh[nwk..nwh * nwk])?),
-            dk: f64::from_bits(same_bits(&dk[nwh..nwk * nwh])?),
+            dh: same_value(&dh[nwk..nwh * nwk])?,
+            dk: same_value(&dk[nwh..nwk * nwh])?,
             bh: (dwh / dwk) * (r_hi - r_lo) / dwh,
             bk: (dwk / dwh) * (r_hi - r_lo) / dwk,
         })
     });
 }
 
-/// The bits of the value every element of `xs` has, if they all have the same bits.
-fn same_bits(xs: &[f64]) -> Option<u64> {
-    let x0 = xs.first()?.to_bits();
-    xs.iter()
-        .fold(true, |u, &x| u & (x.to_bits() == x0))
-        .then_some(x0)
+/// The key of [`split_cross_diffusion_cached`]'s reuse when a plane's coefficients are
+/// uniform: the grid and the bits of `dwh`, `dwk`, `D34` and the interior `dh`, `dk`
+/// (rows `1..n` of each axis' faces: the splitting neither reads nor changes the wall
+/// rows).
+#[allow(clippy::too_many_arguments)]
+fn uniform_key(
+    nwh: usize,
+    nwk: usize,
+    d34: &[f64],
+    dh: &[f64],
+    dk: &[f64],
+    dwh: f64,
+    dwk: f64,
+) -> Option<([usize; 2], [u64; 5])> {
+    if nwh < 2 || nwk < 2 {
+        return None;
+    }
+    let bits = |xs: &[f64]| same_value(xs).map(f64::to_bits);
+    Some((
+        [nwh, nwk],
+        [
+            dwh.to_bits(),
+            dwk.to_bits(),
+            bits(&d34[..nwh * nwk])?,
+            bits(&dh[nwk..nwh * nwk])?,
+            bits(&dk[nwh..nwk * nwh])?,
+        ],
+    ))
 }
 
 /// `acc_l = min(acc_l, x_l)` with [`f64::min`]'s rule (a NaN loses).

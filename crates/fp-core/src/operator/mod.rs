@@ -30,10 +30,12 @@ pub mod remap;
 pub mod telegraph;
 pub mod thomas;
 
-/// `Some(x)` when every value of `xs` is `x` (compared with `==`, so a NaN never is),
-/// `None` otherwise or when `xs` is empty: the kernels' test for a coefficient that is
-/// the same at every face (additive noise), which lets them work once per row or block.
+/// `Some(x)` when every value of `xs` has the bits of `x` (so `0.0` and `-0.0` differ)
+/// and `x` is not NaN, `None` otherwise or when `xs` is empty: the kernels' test for a
+/// coefficient that is the same at every face (additive noise), which lets them work once
+/// per row, block or plane with results bitwise those of the general path.
 pub(crate) fn same_value(xs: &[f64]) -> Option<f64> {
     let x0 = *xs.first()?;
-    xs.iter().fold(true, |u, &x| u & (x == x0)).then_some(x0)
+    let b0 = x0.to_bits();
+    (!x0.is_nan() && xs.iter().fold(true, |u, &x| u & (x.to_bits() == b0))).then_some(x0)
 }

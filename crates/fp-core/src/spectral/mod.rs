@@ -438,10 +438,7 @@ pub fn analyze(problem: &Problem, opts: &SpectrumOptions) -> Result<SpectrumResu
             // step or two; from the Gaussian when there is no such vector.
             let t1 = Instant::now();
             let (st, it, ch) = if periodic {
-                let lead = pairs
-                    .iter()
-                    .filter(|p| p.im == 0.0)
-                    .max_by(|a, b| a.re.total_cmp(&b.re));
+                let lead = pairs.iter().max_by(|a, b| a.re.total_cmp(&b.re));
                 let dv = g.dv();
                 let p0 = lead
                     .and_then(|p| {

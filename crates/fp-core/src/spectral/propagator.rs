@@ -107,18 +107,9 @@ impl LinOp<f64> for Propagator<'_> {
     fn ncols(&self) -> usize {
         self.problem.grid.cells()
     }
-    fn apply(&self, mut out: MatMut<'_, f64>, rhs: MatRef<'_, f64>, _par: Par, _s: &mut MemStack) {
-        let n = self.nrows();
-        let (mut x, mut y, mut buf) = (vec![0.0; n], vec![0.0; n], Vec::new());
-        for c in 0..rhs.ncols() {
-            for i in 0..n {
-                x[i] = rhs[(i, c)];
-            }
-            self.step(&x, &mut y, &mut buf);
-            for i in 0..n {
-                out[(i, c)] = y[i];
-            }
-        }
+    /// As [`PropagatorPower`] with one step.
+    fn apply(&self, out: MatMut<'_, f64>, rhs: MatRef<'_, f64>, par: Par, s: &mut MemStack) {
+        PropagatorPower { prop: self, m: 1 }.apply(out, rhs, par, s)
     }
     fn conj_apply(&self, out: MatMut<'_, f64>, rhs: MatRef<'_, f64>, par: Par, s: &mut MemStack) {
         self.apply(out, rhs, par, s)
@@ -138,13 +129,23 @@ impl std::fmt::Debug for PropagatorPower<'_> {
 }
 
 impl PropagatorPower<'_> {
-    /// `y = P^m x` (C order), with `tmp` and `buf` as workspace.
+    /// `y = P^m x` (C order), with `tmp` and `buf` as workspace: the steps alternate
+    /// between `y` and `tmp`, so at most one copy is made.
     pub fn step(&self, x: &[f64], y: &mut [f64], tmp: &mut Vec<f64>, buf: &mut Vec<f64>) {
-        tmp.clear();
-        tmp.extend_from_slice(x);
-        for _ in 0..self.m {
-            self.prop.step(tmp, y, buf);
-            tmp.copy_from_slice(y);
+        self.prop.step(x, y, buf);
+        if self.m == 1 {
+            return;
+        }
+        tmp.resize(y.len(), 0.0);
+        for k in 1..self.m {
+            if k % 2 == 1 {
+                self.prop.step(y, tmp, buf);
+            } else {
+                self.prop.step(tmp, y, buf);
+            }
+        }
+        if self.m % 2 == 0 {
+            y.copy_from_slice(tmp);
         }
     }
 }
