@@ -332,6 +332,79 @@ dt = 0.01
         std::fs::remove_dir_all(&dir).ok();
     }
 
+    /// `model.tabulate`: the networks on a lattice over the grid's box. The build reports
+    /// its measured error, the summaries carry it, and the Fokker–Planck solve and the
+    /// Monte Carlo (same seed, so the same random numbers) follow the exact network's to
+    /// within that error's effect. Measured: 1.6 % of the correction's scale and 0.02 %
+    /// of `D`'s on this lattice; largest gaps in the means 9.5e-5 (solver) and 1.9e-4
+    /// (Monte Carlo). A key for the wrong kind and bad counts are refused.
+    #[test]
+    fn tabulated_networks_follow_the_exact_ones() {
+        let dir = std::env::temp_dir().join(format!("fpgait-mlp-tab-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        write_weights(&dir, 1.0);
+        let build = |extra: &str| Config::from_toml_str(&config(extra)).unwrap().build(&dir);
+        let exact = build("").unwrap();
+        let tab = build("tabulate = [65, 65, 17, 17]").unwrap();
+        assert!(exact.model.tabulation().is_none());
+        let r = tab.model.tabulation().unwrap();
+        let g = &tab.grid;
+        assert_eq!(r.nodes, [65, 65, 17, 17]);
+        assert_eq!(r.lo, g.lo);
+        assert!((r.hi[3] - 8.0).abs() < 1e-12 && (r.hi[0] - std::f64::consts::PI).abs() < 1e-12);
+        assert!(r.max_accel_error < 0.02 * r.accel_scale, "{r:?}");
+        assert!(r.max_diffusion_error < 1e-3 * r.diffusion_scale, "{r:?}");
+
+        let solve = |p: &fp_core::problem::Problem| {
+            fp_core::run::solve(p, &mut |_| Ok(()), &mut |_| {
+                std::ops::ControlFlow::Continue(())
+            })
+            .unwrap()
+        };
+        let (se, st) = (solve(&exact), solve(&tab));
+        assert!(se.model_tabulation.is_none());
+        assert_eq!(st.model_tabulation, Some(r));
+        let gap = |a: &fp_core::run::Moments, b: &fp_core::run::Moments| {
+            a.mean
+                .iter()
+                .flatten()
+                .zip(b.mean.iter().flatten())
+                .map(|(x, y)| (x - y).abs())
+                .fold(0.0, f64::max)
+        };
+        let fp_gap = gap(&se.moments, &st.moments);
+        assert!(fp_gap < 5e-4, "solver means {fp_gap}");
+
+        use fp_core::mc::{monte_carlo_opts, summarize, McOptions};
+        let mc = |p: &fp_core::problem::Problem| {
+            let res = monte_carlo_opts(p, None, 2000, 7, &McOptions::weak2(2), None).unwrap();
+            summarize(p, &res)
+        };
+        let (me, mt) = (mc(&exact), mc(&tab));
+        assert_eq!(mt.model_tabulation, Some(r));
+        let mc_gap = gap(&me.moments, &mt.moments);
+        assert!(mc_gap < 1e-3, "Monte Carlo means {mc_gap}");
+        eprintln!("tabulation {r:?}: mean gaps FP {fp_gap:.2e}, MC {mc_gap:.2e}");
+
+        let e = build("tabulate = [33, 33, 17]").err().unwrap().to_string();
+        assert!(
+            e.contains("model.tabulate") && e.contains("four node counts"),
+            "{e}"
+        );
+        let two_link = problem_toml("kind = \"two_link\"\ntabulate = [9, 9, 9, 9]");
+        let e = Config::from_toml_str(&two_link)
+            .unwrap()
+            .build(&dir)
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(
+            e.contains("model.tabulate") && e.contains("two_link"),
+            "{e}"
+        );
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
     #[test]
     fn bad_weights_and_descriptions_are_named() {
         let dir = std::env::temp_dir().join(format!("fpgait-mlp-bad-{}", std::process::id()));

@@ -142,6 +142,9 @@ pub struct TelegraphReport {
 pub struct SolveSummary {
     pub version: String,
     pub model: String,
+    /// The model's tabulation and its measured error (`model.tabulate`), when tabulated.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub model_tabulation: Option<crate::model::tabulated::TabulationReport>,
     pub dofs: Dofs,
     pub times: Vec<f64>,
     pub moments: Moments,
@@ -665,6 +668,7 @@ fn summarize(
         frame,
         version: crate::VERSION.to_string(),
         model: problem.model.name().to_string(),
+        model_tabulation: problem.model.tabulation(),
         dofs: grid.dofs,
         noiseless: Noiseless {
             t: times.clone(),

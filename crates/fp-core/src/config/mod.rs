@@ -160,6 +160,9 @@ pub struct ModelConfig {
     /// `mlp`: the JSON description of the weights in `model.file`; default: the weights'
     /// path with the extension `.json`.
     pub description: Option<String>,
+    /// `mlp`: tabulate the networks on this many nodes per axis over the grid's box and
+    /// interpolate multilinearly ([`crate::model::tabulated`]); default: exact evaluation.
+    pub tabulate: Option<Vec<usize>>,
 }
 
 #[derive(Debug, Clone, Copy, Default, Deserialize, Serialize, PartialEq, Eq)]

@@ -56,6 +56,9 @@ impl MaxKneeResult {
 pub struct McSummary {
     pub version: String,
     pub model: String,
+    /// As in the solver's summary: the model's tabulation, when tabulated.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub model_tabulation: Option<crate::model::tabulated::TabulationReport>,
     pub method: &'static str,
     /// `em` or `weak2`.
     pub scheme: super::McScheme,
@@ -162,6 +165,7 @@ pub fn summarize(problem: &Problem, r: &McResult) -> McSummary {
     McSummary {
         version: crate::VERSION.to_string(),
         model: problem.model.name().to_string(),
+        model_tabulation: problem.model.tabulation(),
         method: r.options.scheme.method(),
         scheme: r.options.scheme,
         substeps: r.options.substeps,

@@ -100,6 +100,10 @@ impl Model for CachedModel {
         self.inner.constant_diffusion()
     }
 
+    fn tabulation(&self) -> Option<super::tabulated::TabulationReport> {
+        self.inner.tabulation()
+    }
+
     fn fill_velocity_plane(&self, grid: &Grid, ih: usize, ik: usize, out: &mut PlaneCoeffs) {
         let Some(c) = self.plane(grid, ih, ik) else {
             return self.inner.fill_velocity_plane(grid, ih, ik, out);

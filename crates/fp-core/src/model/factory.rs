@@ -188,7 +188,7 @@ fn accepted_keys(kind: ModelKind) -> &'static [&'static str] {
         ModelKind::SingleLink => &["preset", "body_mass", "height", "gravity", "thigh", "hip"],
         ModelKind::Linear => &["stiffness", "damping", "knee"],
         ModelKind::Table => &["file", "files"],
-        ModelKind::Mlp => &["knee", "file", "description"],
+        ModelKind::Mlp => &["knee", "file", "description", "tabulate"],
     }
 }
 
@@ -208,6 +208,7 @@ fn check_keys(m: &ModelConfig) -> Result<()> {
         ("file", m.file.is_some()),
         ("files", m.files.is_some()),
         ("description", m.description.is_some()),
+        ("tabulate", m.tabulate.is_some()),
     ];
     let ok = accepted_keys(m.kind);
     let kind = m.kind.name();
@@ -376,14 +377,19 @@ fn mlp_model(c: &Config, grid: &Grid, base_dir: &Path) -> Result<Arc<dyn Model>>
     }
     let prior = two_link_parameters(&prior_cfg)?;
     let net = NeuralSdeModel::load(&weights, prior, &desc, valve)?;
+    let net: Arc<dyn Model> = match &m.tabulate {
+        Some(n) => {
+            use crate::model::tabulated::TabulatedNeuralSde;
+            let n = TabulatedNeuralSde::check_nodes(n)?;
+            Arc::new(TabulatedNeuralSde::new(net, grid, n)?)
+        }
+        None => Arc::new(net),
+    };
     if c.grid.frame.unwrap_or_default() == FrameKind::Moving {
         // The frame's planes change every update: a cache on the fixed grid is never hit.
-        return Ok(Arc::new(net));
+        return Ok(net);
     }
-    Ok(Arc::new(crate::model::cached::CachedModel::new(
-        Arc::new(net),
-        grid,
-    )?))
+    Ok(Arc::new(crate::model::cached::CachedModel::new(net, grid)?))
 }
 
 pub(crate) fn build_model(

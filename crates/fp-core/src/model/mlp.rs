@@ -361,6 +361,23 @@ impl NeuralSdeModel {
         ]
     }
 
+    /// [`correction`](Self::correction) at each state of `xs`, into `out`: one network
+    /// evaluation per layer for the whole batch ([`Mlp::forward_batch`]), bitwise what
+    /// `correction` gives per state.
+    pub fn correction_batch(&self, xs: &[[f64; 4]], out: &mut [[f64; 2]]) {
+        self.drift.forward_batch(
+            xs.len(),
+            |p, z| z.copy_from_slice(&self.inputs(xs[p])),
+            |p, n, z| {
+                let g = self.gate_z(z.try_into().expect("five inputs"));
+                out[p] = [
+                    g * self.drift_scale[0] * n[0],
+                    g * self.drift_scale[1] * n[1],
+                ];
+            },
+        );
+    }
+
     /// Load weights and description; `valve` overrides the description's.
     pub fn load(
         weights: &Path,
@@ -541,19 +558,11 @@ impl Model for NeuralSdeModel {
     /// One network evaluation per layer for the whole batch ([`Mlp::forward_batch`]);
     /// bitwise what `accel` gives per state.
     fn accel_batch(&self, xs: &[[f64; 4]], out: &mut [[f64; 2]]) {
-        self.drift.forward_batch(
-            xs.len(),
-            |p, z| z.copy_from_slice(&self.inputs(xs[p])),
-            |p, n, z| {
-                let a = self.prior.accel(xs[p]);
-                let g = self.gate_z(z.try_into().expect("five inputs"));
-                let c = [
-                    g * self.drift_scale[0] * n[0],
-                    g * self.drift_scale[1] * n[1],
-                ];
-                out[p] = [a[0] + c[0], a[1] + c[1]];
-            },
-        );
+        self.correction_batch(xs, out);
+        for (o, x) in out.iter_mut().zip(xs) {
+            let a = self.prior.accel(*x);
+            *o = [a[0] + o[0], a[1] + o[1]];
+        }
     }
 
     /// As [`accel_batch`](Model::accel_batch) for the diffusion network.

@@ -14,7 +14,7 @@
 //! | `single_link` | [`single_link`] | 1-DOF hip pendulum |
 //! | `linear` | [`linear`] | exact-solution test model (docs/method.md, "Exact answers") |
 //! | `table` | [`table`] | fields tabulated on the grid (`.npy`/`.npz`) |
-//! | `mlp` | [`mlp`] | trained Neural SDE (safetensors + JSON), cached per plane by [`cached`] |
+//! | `mlp` | [`mlp`] | trained Neural SDE (safetensors + JSON), cached per plane by [`cached`], optionally tabulated on nodes by [`tabulated`] |
 
 pub mod cached;
 pub mod factory;
@@ -22,6 +22,7 @@ pub mod linear;
 pub mod mlp;
 pub mod single_link;
 pub mod table;
+pub mod tabulated;
 pub mod two_link;
 
 use crate::grid::{Axis, Grid};
@@ -115,6 +116,12 @@ pub trait Model: Sync + Send {
     /// `D` when it does not depend on the state at all (the Monte Carlo then factors it
     /// once instead of per path step); `None` otherwise.
     fn constant_diffusion(&self) -> Option<VelDiffusion> {
+        None
+    }
+
+    /// The tabulation of an expensive model's fields and its measured error
+    /// ([`tabulated`]); `None` for a model evaluated exactly.
+    fn tabulation(&self) -> Option<tabulated::TabulationReport> {
         None
     }
 

@@ -1,0 +1,702 @@
+//! A trained Neural SDE with its networks tabulated on a lattice of nodes over the
+//! grid's box and interpolated multilinearly (`model.tabulate = [n_h, n_k, n_wh, n_wk]`).
+//!
+//! **Fields.** The learned drift correction `c(x) = g(z) s_a ⊙ N_a(z)` and the velocity
+//! diffusion `D(x)` of [`NeuralSdeModel`] are evaluated once at the nodes
+//! `x_i = lo + i (hi - lo) / (n - 1)`, `i = 0..n`, of each axis of the box
+//! `[lo, hi]` (the config's angle windows and velocity walls, the domain every Monte
+//! Carlo path and every Fokker–Planck cell lives in). Between nodes
+//!
+//! ```text
+//! c~(x) = sum_corners w_corner(x) c(x_corner),    w = prod_axes (1 - s_a) or s_a,
+//! D~(x) = sum_corners w_corner(x) D(x_corner),    s_a = fractional position in the cell,
+//! a~(x) = a_prior(x; u) + c~(x)
+//! ```
+//!
+//! The pendulum prior `a_prior` is evaluated exactly (its knee damping switches with the
+//! sign of the knee velocity, which a tabulation would smear), and so is the network at
+//! any state outside the box (a stage point of a step near a wall). The weights are
+//! non-negative and sum to 1, so `D~` is a convex combination of positive semi-definite
+//! matrices and stays positive semi-definite.
+//!
+//! **Error.** Multilinear interpolation is second order in the node spacing `h_a`:
+//! `|f~ - f| <= 1/8 sum_a h_a^2 max |d^2 f / d x_a^2|` for a field with bounded second
+//! derivatives (the networks are `tanh` MLPs, the gate is `C^1`). The build measures the
+//! error against the networks at 4096 points of a low-discrepancy sequence in the box and
+//! reports it ([`TabulationReport`], written to `summary.json`); halving the spacing
+//! divides it by about 4 (tested).
+//!
+//! **Cost.** `5 x prod(n)` doubles (40 bytes a node: 32^4 nodes are 42 MB) and one
+//! network evaluation per node at build (batched, in parallel); then an evaluation is 16
+//! weighted corner values. For the Monte Carlo of a velocity-dependent diffusion (the
+//! weak order-2 step evaluates `D` at nine states per step) this replaces most of the
+//! networks' cost. Reference for the interpolation bound: C. de Boor, *A Practical Guide
+//! to Splines*, Springer 2001, ch. II and XVII (tensor-product linear interpolation).
+
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use super::mlp::NeuralSdeModel;
+use super::{Model, VelDiffusion};
+use crate::error::{FpError, Result};
+use crate::grid::{Axis, Grid};
+
+/// Largest number of nodes per axis accepted in `model.tabulate`.
+pub const MAX_NODES_PER_AXIS: usize = 1024;
+
+/// Points at which the build measures the interpolation error.
+pub const ERROR_SAMPLES: usize = 4096;
+
+/// What the tabulation is and how far it is from the networks, measured at build.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct TabulationReport {
+    /// Nodes per axis `(theta_h, theta_k, omega_h, omega_k)`.
+    pub nodes: [usize; 4],
+    /// The box: lower and upper node of each axis.
+    pub lo: [f64; 4],
+    pub hi: [f64; 4],
+    /// Points of the error measurement ([`ERROR_SAMPLES`]).
+    pub samples: usize,
+    /// Largest `|c~ - c|` over the samples and both components, rad/s².
+    pub max_accel_error: f64,
+    /// Largest `|c|` over the samples, rad/s² (the scale of the error above).
+    pub accel_scale: f64,
+    /// Largest `|D~ - D|` over the samples and the three entries, rad²/s³.
+    pub max_diffusion_error: f64,
+    /// Largest `|D|` entry over the samples, rad²/s³.
+    pub diffusion_scale: f64,
+}
+
+/// The node lattice: axis `a` has `n[a]` nodes from `lo[a]` to `hi[a]`.
+#[derive(Debug, Clone)]
+struct Lattice {
+    lo: [f64; 4],
+    hi: [f64; 4],
+    /// `(n - 1) / (hi - lo)`: nodes per unit length.
+    inv: [f64; 4],
+    n: [usize; 4],
+    /// Offsets of the 16 corners of a cell from its lowest node, corner bit `a` set for
+    /// the upper node along axis `a`.
+    corners: [usize; 16],
+}
+
+impl Lattice {
+    fn new(lo: [f64; 4], hi: [f64; 4], n: [usize; 4]) -> Self {
+        let stride = [n[1] * n[2] * n[3], n[2] * n[3], n[3], 1];
+        let corners =
+            std::array::from_fn(|c| (0..4).filter(|a| c >> a & 1 == 1).map(|a| stride[a]).sum());
+        Lattice {
+            lo,
+            hi,
+            inv: std::array::from_fn(|a| (n[a] - 1) as f64 / (hi[a] - lo[a])),
+            n,
+            corners,
+        }
+    }
+
+    fn len(&self) -> usize {
+        self.n.iter().product()
+    }
+
+    /// Coordinate of node `i` along axis `a` (the last node is `hi` exactly).
+    fn coord(&self, a: usize, i: usize) -> f64 {
+        if i + 1 == self.n[a] {
+            self.hi[a]
+        } else {
+            self.lo[a] + i as f64 * (self.hi[a] - self.lo[a]) / (self.n[a] - 1) as f64
+        }
+    }
+
+    /// The state of flat node index `k`.
+    fn node(&self, mut k: usize) -> [f64; 4] {
+        let mut idx = [0; 4];
+        for a in (0..4).rev() {
+            idx[a] = k % self.n[a];
+            k /= self.n[a];
+        }
+        std::array::from_fn(|a| self.coord(a, idx[a]))
+    }
+
+    /// The lowest node of the cell holding `x` and the 16 corner weights, or `None`
+    /// when `x` is outside the box (or NaN).
+    #[inline(always)]
+    fn locate(&self, x: [f64; 4]) -> Option<(usize, [f64; 16])> {
+        let mut base = 0;
+        let mut w = [0.0; 4];
+        for a in 0..4 {
+            let s = (x[a] - self.lo[a]) * self.inv[a];
+            let top = (self.n[a] - 1) as f64;
+            if !((s >= 0.0) & (s <= top)) {
+                return None;
+            }
+            // SAFETY: `0 <= s <= n - 1 <= MAX_NODES_PER_AXIS` here, so the truncation
+            // fits an `i32` (no saturation code needed).
+            let i = (unsafe { s.to_int_unchecked::<i32>() } as usize).min(self.n[a] - 2);
+            w[a] = s - i as f64;
+            base = base * self.n[a] + i;
+        }
+        // `base` is now the flat index ((i0 n1 + i1) n2 + i2) n3 + i3 of the lowest node.
+        let lo01 = [
+            (1.0 - w[0]) * (1.0 - w[1]),
+            w[0] * (1.0 - w[1]),
+            (1.0 - w[0]) * w[1],
+            w[0] * w[1],
+        ];
+        let lo23 = [
+            (1.0 - w[2]) * (1.0 - w[3]),
+            w[2] * (1.0 - w[3]),
+            (1.0 - w[2]) * w[3],
+            w[2] * w[3],
+        ];
+        // Corner `c`: bits 0, 1 (axes 0, 1) pick from `lo01`, bits 2, 3 from `lo23`.
+        let mut wc = [0.0; 16];
+        for (c, v) in wc.iter_mut().enumerate() {
+            *v = lo01[c & 3] * lo23[c >> 2];
+        }
+        Some((base, wc))
+    }
+
+    /// `sum_c w_c f(base + corner_c)`, summed as a balanced tree (corner `c` with
+    /// `c + 8`, then `c + 4`, `c + 2`, `c + 1`): four additions deep instead of a chain
+    /// of sixteen, so the products and sums of one state overlap. `f` has one entry per
+    /// node and `base` is a cell's lowest node from [`locate`](Self::locate).
+    #[inline(always)]
+    #[cfg_attr(
+        all(target_arch = "x86_64", target_feature = "avx", not(test)),
+        allow(dead_code)
+    )]
+    fn interp<const K: usize>(&self, f: &[[f64; K]], base: usize, w: &[f64; 16]) -> [f64; K] {
+        // One check for the cell's highest corner instead of one per corner: every other
+        // corner offset is smaller.
+        let cell = &f[base..=base + self.corners[15]];
+        // Plain loops, not `array::from_fn`: its closure is not always inlined.
+        let mut p = [[0.0; K]; 16];
+        for c in 0..16 {
+            // SAFETY: `corners[c] <= corners[15]` (a sum of a subset of the strides), and
+            // `cell` has `corners[15] + 1` entries.
+            let v = unsafe { cell.get_unchecked(self.corners[c]) };
+            for k in 0..K {
+                p[c][k] = w[c] * v[k];
+            }
+        }
+        let mut half = 8;
+        while half > 0 {
+            for c in 0..half {
+                for k in 0..K {
+                    p[c][k] += p[c + half][k];
+                }
+            }
+            half /= 2;
+        }
+        p[0]
+    }
+
+    /// [`interp`](Self::interp) of a two-value table, two lanes at a time on x86_64
+    /// (SSE2): the same products and the same tree of sums, so bitwise the same.
+    #[inline(always)]
+    fn interp2(&self, f: &[[f64; 2]], base: usize, w: &[f64; 16]) -> [f64; 2] {
+        #[cfg(target_arch = "x86_64")]
+        {
+            use std::arch::x86_64::{
+                _mm_add_pd, _mm_loadu_pd, _mm_mul_pd, _mm_set1_pd, _mm_storeu_pd,
+            };
+            let cell = &f[base..=base + self.corners[15]];
+            let mut out = [0.0; 2];
+            // SAFETY: SSE2 is part of x86_64. The loads are of corner entries of `cell`
+            // (as in `interp`), each `[f64; 2]` two contiguous doubles; `out` holds two.
+            unsafe {
+                let mut p = [_mm_set1_pd(0.0); 16];
+                for c in 0..16 {
+                    let v = _mm_loadu_pd(cell.as_ptr().add(self.corners[c]).cast::<f64>());
+                    p[c] = _mm_mul_pd(_mm_set1_pd(w[c]), v);
+                }
+                let mut half = 8;
+                while half > 0 {
+                    for c in 0..half {
+                        p[c] = _mm_add_pd(p[c], p[c + half]);
+                    }
+                    half /= 2;
+                }
+                _mm_storeu_pd(out.as_mut_ptr(), p[0]);
+            }
+            out
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        self.interp(f, base, w)
+    }
+
+    /// [`interp`](Self::interp) of a four-value table, four lanes at a time where AVX is
+    /// compiled in (the x86-64-v3 baseline): bitwise the same as the portable loop.
+    #[inline(always)]
+    fn interp4(&self, f: &[[f64; 4]], base: usize, w: &[f64; 16]) -> [f64; 4] {
+        #[cfg(all(target_arch = "x86_64", target_feature = "avx"))]
+        {
+            use std::arch::x86_64::{
+                _mm256_add_pd, _mm256_loadu_pd, _mm256_mul_pd, _mm256_set1_pd, _mm256_storeu_pd,
+            };
+            let cell = &f[base..=base + self.corners[15]];
+            let mut out = [0.0; 4];
+            // SAFETY: AVX is compiled in (the `cfg` above). The loads are of corner
+            // entries of `cell` (as in `interp`), each `[f64; 4]` four contiguous doubles;
+            // `out` holds four.
+            unsafe {
+                let mut p = [_mm256_set1_pd(0.0); 16];
+                for c in 0..16 {
+                    let v = _mm256_loadu_pd(cell.as_ptr().add(self.corners[c]).cast::<f64>());
+                    p[c] = _mm256_mul_pd(_mm256_set1_pd(w[c]), v);
+                }
+                let mut half = 8;
+                while half > 0 {
+                    for c in 0..half {
+                        p[c] = _mm256_add_pd(p[c], p[c + half]);
+                    }
+                    half /= 2;
+                }
+                _mm256_storeu_pd(out.as_mut_ptr(), p[0]);
+            }
+            out
+        }
+        #[cfg(not(all(target_arch = "x86_64", target_feature = "avx")))]
+        self.interp(f, base, w)
+    }
+}
+
+/// The Neural SDE with tabulated networks (module docs).
+#[derive(Debug, Clone)]
+pub struct TabulatedNeuralSde {
+    net: NeuralSdeModel,
+    lattice: Lattice,
+    /// `c` at each node.
+    corr: Vec<[f64; 2]>,
+    /// `(D33, D34, D44, 0)` at each node: four lanes, one vector load and multiply-add
+    /// per corner.
+    diff: Vec<[f64; 4]>,
+    report: TabulationReport,
+}
+
+/// States per batched network call of the build.
+const BUILD_BATCH: usize = 256;
+
+impl TabulatedNeuralSde {
+    /// Bytes the tables of `n` nodes take.
+    pub fn bytes(n: [usize; 4]) -> u64 {
+        40 * n.iter().map(|&v| v as u64).product::<u64>()
+    }
+
+    /// Check `model.tabulate` (four node counts in `2..=MAX_NODES_PER_AXIS`).
+    pub fn check_nodes(n: &[usize]) -> Result<[usize; 4]> {
+        let ok = n.len() == 4 && n.iter().all(|&v| (2..=MAX_NODES_PER_AXIS).contains(&v));
+        if !ok {
+            return Err(FpError::config(
+                "model.tabulate",
+                format!("{n:?}"),
+                format!(
+                    "four node counts (theta_h, theta_k, omega_h, omega_k), each from 2 to \
+                     {MAX_NODES_PER_AXIS}"
+                ),
+            ));
+        }
+        Ok([n[0], n[1], n[2], n[3]])
+    }
+
+    /// Tabulate `net` on `n` nodes per axis over the box of `grid` (its angle windows
+    /// and velocity walls), in parallel; refuses when the tables would not fit in the
+    /// memory available.
+    pub fn new(net: NeuralSdeModel, grid: &Grid, n: [usize; 4]) -> Result<Self> {
+        let axes = [Axis::ThetaH, Axis::ThetaK, Axis::OmegaH, Axis::OmegaK];
+        let lo = std::array::from_fn(|a| grid.lo[a]);
+        let hi = std::array::from_fn(|a| grid.hi(axes[a]));
+        Self::on_box(net, lo, hi, n)
+    }
+
+    /// As [`new`](Self::new) on the box `[lo, hi]`.
+    pub fn on_box(net: NeuralSdeModel, lo: [f64; 4], hi: [f64; 4], n: [usize; 4]) -> Result<Self> {
+        Self::check_nodes(&n)?;
+        if let Some(a) =
+            (0..4).find(|&a| !(lo[a].is_finite() && hi[a].is_finite() && hi[a] > lo[a]))
+        {
+            return Err(FpError::config(
+                "model.tabulate",
+                format!("box [{}, {}] on axis {a}", lo[a], hi[a]),
+                "a finite box with hi > lo on every axis",
+            ));
+        }
+        let need = Self::bytes(n);
+        if let Some(avail) = crate::grid::available_memory_bytes() {
+            if need > avail {
+                return Err(FpError::config(
+                    "model.tabulate",
+                    format!("{n:?}"),
+                    format!("fewer nodes: the tables need {need} bytes and {avail} are available"),
+                ));
+            }
+        }
+        let lattice = Lattice::new(lo, hi, n);
+        let len = lattice.len();
+        let mut corr = vec![[0.0; 2]; len];
+        let mut diff = vec![[0.0; 4]; len];
+        corr.par_chunks_mut(BUILD_BATCH)
+            .zip(diff.par_chunks_mut(BUILD_BATCH))
+            .enumerate()
+            .for_each(|(k, (c, d))| {
+                let xs: Vec<[f64; 4]> = (0..c.len())
+                    .map(|j| lattice.node(k * BUILD_BATCH + j))
+                    .collect();
+                net.correction_batch(&xs, c);
+                let mut dd = vec![VelDiffusion::default(); xs.len()];
+                net.diffusion_batch(&xs, &mut dd);
+                for (o, v) in d.iter_mut().zip(&dd) {
+                    *o = [v.d33, v.d34, v.d44, 0.0];
+                }
+            });
+        let mut model = TabulatedNeuralSde {
+            net,
+            lattice,
+            corr,
+            diff,
+            report: TabulationReport {
+                nodes: n,
+                lo,
+                hi,
+                samples: ERROR_SAMPLES,
+                max_accel_error: 0.0,
+                accel_scale: 0.0,
+                max_diffusion_error: 0.0,
+                diffusion_scale: 0.0,
+            },
+        };
+        model.measure_error();
+        Ok(model)
+    }
+
+    /// The points of the error measurement: the additive recurrence of the plastic
+    /// number's 4D generalization (M. Roberts, "The unreasonable effectiveness of
+    /// quasirandom sequences", 2018), `frac(1/2 + k alpha)`, `alpha_a = phi_4^-(a+1)`,
+    /// `phi_4^5 = phi_4 + 1`, mapped onto the box.
+    pub fn error_points(&self) -> Vec<[f64; 4]> {
+        const PHI4: f64 = 1.167_303_978_261_418_7;
+        let alpha: [f64; 4] = std::array::from_fn(|a| PHI4.powi(-(a as i32 + 1)));
+        let l = &self.lattice;
+        (0..ERROR_SAMPLES)
+            .map(|k| {
+                std::array::from_fn(|a| {
+                    let u = (0.5 + k as f64 * alpha[a]).fract();
+                    l.lo[a] + u * (l.hi[a] - l.lo[a])
+                })
+            })
+            .collect()
+    }
+
+    fn measure_error(&mut self) {
+        let xs = self.error_points();
+        let mut c = vec![[0.0; 2]; xs.len()];
+        self.net.correction_batch(&xs, &mut c);
+        let mut d = vec![VelDiffusion::default(); xs.len()];
+        self.net.diffusion_batch(&xs, &mut d);
+        let r = &mut self.report;
+        for ((x, c), d) in xs.iter().zip(&c).zip(&d) {
+            let Some((base, w)) = self.lattice.locate(*x) else {
+                continue;
+            };
+            let ct = self.lattice.interp2(&self.corr, base, &w);
+            let dt = self.lattice.interp4(&self.diff, base, &w);
+            let de = [d.d33, d.d34, d.d44];
+            for k in 0..2 {
+                r.max_accel_error = r.max_accel_error.max((ct[k] - c[k]).abs());
+                r.accel_scale = r.accel_scale.max(c[k].abs());
+            }
+            for k in 0..3 {
+                r.max_diffusion_error = r.max_diffusion_error.max((dt[k] - de[k]).abs());
+                r.diffusion_scale = r.diffusion_scale.max(de[k].abs());
+            }
+        }
+    }
+
+    /// The tabulation and its measured error.
+    pub fn report(&self) -> TabulationReport {
+        self.report
+    }
+
+    /// The tabulated networks' model, exact ([`NeuralSdeModel`]).
+    pub fn network(&self) -> &NeuralSdeModel {
+        &self.net
+    }
+
+    /// The interpolated correction `c~(x)`, or `None` outside the box.
+    #[inline(always)]
+    fn table_correction(&self, x: [f64; 4]) -> Option<[f64; 2]> {
+        let (base, w) = self.lattice.locate(x)?;
+        Some(self.lattice.interp2(&self.corr, base, &w))
+    }
+
+    #[inline(always)]
+    fn table_diffusion(&self, x: [f64; 4]) -> Option<VelDiffusion> {
+        let (base, w) = self.lattice.locate(x)?;
+        let [d33, d34, d44, _] = self.lattice.interp4(&self.diff, base, &w);
+        Some(VelDiffusion { d33, d34, d44 })
+    }
+}
+
+/// Fill `out[p]` from the table where `x` is in the box, and hand the other states to
+/// the exact batched evaluation `exact` (gathered, then scattered back), so the batch
+/// gives bitwise what the pointwise methods give.
+fn batch_with_fallback<T: Copy + Default>(
+    xs: &[[f64; 4]],
+    out: &mut [T],
+    table: impl Fn([f64; 4]) -> Option<T>,
+    exact: impl FnOnce(&[[f64; 4]], &mut [T]),
+) {
+    let mut outside = Vec::new();
+    for (p, (o, x)) in out.iter_mut().zip(xs).enumerate() {
+        match table(*x) {
+            Some(v) => *o = v,
+            None => outside.push(p),
+        }
+    }
+    if outside.is_empty() {
+        return;
+    }
+    let sub: Vec<[f64; 4]> = outside.iter().map(|&p| xs[p]).collect();
+    let mut vals = vec![T::default(); sub.len()];
+    exact(&sub, &mut vals);
+    for (&p, v) in outside.iter().zip(vals) {
+        out[p] = v;
+    }
+}
+
+impl Model for TabulatedNeuralSde {
+    fn name(&self) -> &str {
+        "mlp"
+    }
+
+    fn accel(&self, x: [f64; 4]) -> [f64; 2] {
+        let a = self.net.prior.accel(x);
+        let c = self
+            .table_correction(x)
+            .unwrap_or_else(|| self.net.correction(x));
+        [a[0] + c[0], a[1] + c[1]]
+    }
+
+    fn diffusion(&self, x: [f64; 4]) -> VelDiffusion {
+        self.table_diffusion(x)
+            .unwrap_or_else(|| self.net.diffusion(x))
+    }
+
+    fn accel_batch(&self, xs: &[[f64; 4]], out: &mut [[f64; 2]]) {
+        batch_with_fallback(
+            xs,
+            out,
+            |x| self.table_correction(x),
+            |s, o| self.net.correction_batch(s, o),
+        );
+        for (o, x) in out.iter_mut().zip(xs) {
+            let a = self.net.prior.accel(*x);
+            *o = [a[0] + o[0], a[1] + o[1]];
+        }
+    }
+
+    fn diffusion_batch(&self, xs: &[[f64; 4]], out: &mut [VelDiffusion]) {
+        batch_with_fallback(
+            xs,
+            out,
+            |x| self.table_diffusion(x),
+            |s, o| self.net.diffusion_batch(s, o),
+        );
+    }
+
+    fn tabulation(&self) -> Option<TabulationReport> {
+        Some(self.report)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::mlp::{Dense, Mlp};
+    use crate::model::two_link::{Preset, TwoLinkModel};
+
+    /// The swing example's box.
+    const LO: [f64; 4] = [-0.5, -0.3, -1.5, -6.5];
+    const HI: [f64; 4] = [0.8, 1.5, 5.5, 8.0];
+
+    /// A dense `tanh` network with weights from a fixed linear congruential sequence,
+    /// uniform in `[-scale, scale]`.
+    fn mlp(sizes: &[usize], seed: u64, scale: f64) -> Mlp {
+        let mut state = seed;
+        let mut next = move || {
+            state = state
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1_442_695_040_888_963_407);
+            scale * (2.0 * (state >> 11) as f64 / (1u64 << 53) as f64 - 1.0)
+        };
+        let layers = sizes
+            .windows(2)
+            .map(|w| {
+                let wt = (0..w[0] * w[1]).map(|_| next()).collect();
+                let b = (0..w[1]).map(|_| next()).collect();
+                Dense::new(w[0], w[1], wt, b)
+            })
+            .collect();
+        Mlp { layers }
+    }
+
+    /// A 5-16-16-2 / 5-8-3 Neural SDE on the adult two-link prior, inputs standardized as
+    /// the trainer would for swing data.
+    fn net() -> NeuralSdeModel {
+        NeuralSdeModel {
+            prior: TwoLinkModel::preset(Preset::Adult, 75.0, 1.75),
+            valve: 0.5,
+            mean: [0.1, 0.6, 2.0, 1.0, 0.5],
+            std: [0.2, 0.4, 2.0, 4.0, 0.3],
+            drift: mlp(&[5, 16, 16, 2], 1, 0.6),
+            diffusion: mlp(&[5, 8, 3], 2, 0.6),
+            drift_scale: [5.0, 10.0],
+            diffusion_scale: 0.5,
+            diffusion_gain: [1.0, 1.0],
+            gate_radius: 3.0,
+        }
+    }
+
+    fn table(n: usize) -> TabulatedNeuralSde {
+        TabulatedNeuralSde::on_box(net(), LO, HI, [n; 4]).unwrap()
+    }
+
+    fn bits(d: VelDiffusion) -> [u64; 3] {
+        [d.d33, d.d34, d.d44].map(f64::to_bits)
+    }
+
+    /// At the nodes the table is the network (to the rounding of the node's position).
+    #[test]
+    fn the_table_is_the_network_at_the_nodes() {
+        let t = TabulatedNeuralSde::on_box(net(), LO, HI, [5, 6, 7, 8]).unwrap();
+        let exact = net();
+        for k in [0, 1, 17, 333, 1000, 1679] {
+            let x = t.lattice.node(k);
+            let (a, ae) = (t.accel(x), exact.accel(x));
+            let (d, de) = (t.diffusion(x), exact.diffusion(x));
+            for i in 0..2 {
+                assert!(
+                    (a[i] - ae[i]).abs() <= 1e-12 * ae[i].abs().max(1.0),
+                    "{a:?} {ae:?}"
+                );
+            }
+            for (u, v) in [(d.d33, de.d33), (d.d34, de.d34), (d.d44, de.d44)] {
+                assert!((u - v).abs() <= 1e-12 * v.abs().max(1e-3), "{d:?} {de:?}");
+            }
+        }
+    }
+
+    /// Multilinear interpolation is second order: doubling the nodes per axis divides
+    /// the largest error at the sample points by about 4. Measured on 9, 17 and 33 nodes:
+    /// 3.28 then 3.76 for the drift correction, 3.53 then 4.10 for `D` (the coarsest
+    /// lattice is not yet in the asymptotic range); 33 nodes leave 0.4 % of the
+    /// correction's scale and 0.11 % of `D`'s.
+    #[test]
+    fn the_error_falls_as_the_square_of_the_spacing() {
+        let r: Vec<TabulationReport> = [9, 17, 33].map(|n| table(n).report()).to_vec();
+        let ratio = |i: usize| {
+            (
+                r[i].max_accel_error / r[i + 1].max_accel_error,
+                r[i].max_diffusion_error / r[i + 1].max_diffusion_error,
+            )
+        };
+        let (a0, d0) = ratio(0);
+        let (a1, d1) = ratio(1);
+        assert!(
+            (3.0..4.5).contains(&a0) && (3.0..4.5).contains(&d0),
+            "{a0} {d0}: {r:?}"
+        );
+        assert!(
+            (3.5..4.5).contains(&a1) && (3.5..4.5).contains(&d1),
+            "{a1} {d1}: {r:?}"
+        );
+        assert!(r[2].max_accel_error < 6e-3 * r[2].accel_scale, "{:?}", r[2]);
+        assert!(
+            r[2].max_diffusion_error < 2e-3 * r[2].diffusion_scale,
+            "{:?}",
+            r[2]
+        );
+    }
+
+    /// The batched calls give bitwise the pointwise values, in the box and outside it,
+    /// and outside the box the model is the network itself, bitwise.
+    #[test]
+    fn batches_are_pointwise_and_the_network_is_exact_outside_the_box() {
+        let t = table(6);
+        let exact = net();
+        let xs = [
+            [0.1, 0.5, 1.0, 2.0],
+            [-0.6, 0.5, 1.0, 2.0], // below the hip window
+            [0.7, 1.4, 5.4, 7.9],
+            [0.1, 0.5, 1.0, 8.5], // above the knee-velocity wall
+            [f64::NAN, 0.5, 1.0, 2.0],
+            [-0.5, -0.3, -1.5, -6.5], // the lowest corner
+        ];
+        let mut a = [[0.0; 2]; 6];
+        let mut d = [VelDiffusion::default(); 6];
+        t.accel_batch(&xs, &mut a);
+        t.diffusion_batch(&xs, &mut d);
+        for (i, x) in xs.iter().enumerate() {
+            assert_eq!(
+                a[i].map(f64::to_bits),
+                t.accel(*x).map(f64::to_bits),
+                "{x:?}"
+            );
+            assert_eq!(bits(d[i]), bits(t.diffusion(*x)), "{x:?}");
+        }
+        for x in [xs[1], xs[3]] {
+            assert_eq!(
+                t.accel(x).map(f64::to_bits),
+                exact.accel(x).map(f64::to_bits)
+            );
+            assert_eq!(bits(t.diffusion(x)), bits(exact.diffusion(x)));
+        }
+        // Inside, the table differs from the network (it is an approximation).
+        assert_ne!(t.accel(xs[0]), exact.accel(xs[0]));
+    }
+
+    /// The vector paths sum the same products in the same tree as the portable loop.
+    #[test]
+    fn the_vector_interpolation_is_the_portable_one_bitwise() {
+        let t = table(5);
+        for x in t.error_points().iter().take(500) {
+            let (base, w) = t.lattice.locate(*x).unwrap();
+            let (c, c2) = (
+                t.lattice.interp(&t.corr, base, &w),
+                t.lattice.interp2(&t.corr, base, &w),
+            );
+            let (d, d4) = (
+                t.lattice.interp(&t.diff, base, &w),
+                t.lattice.interp4(&t.diff, base, &w),
+            );
+            assert_eq!(c.map(f64::to_bits), c2.map(f64::to_bits));
+            assert_eq!(d.map(f64::to_bits), d4.map(f64::to_bits));
+        }
+    }
+
+    /// `D~` is a convex combination of the nodes' `D`: positive semi-definite.
+    #[test]
+    fn the_interpolated_diffusion_is_positive_semidefinite() {
+        let t = table(4);
+        for x in t.error_points() {
+            let d = t.diffusion(x);
+            assert!(d.d33 >= 0.0 && d.d44 >= 0.0, "{d:?}");
+            assert!(d.d34 * d.d34 <= d.d33 * d.d44 * (1.0 + 1e-12), "{d:?}");
+        }
+    }
+
+    #[test]
+    fn bad_node_counts_are_refused_by_name() {
+        for n in [vec![4, 4, 4], vec![4, 1, 4, 4], vec![4, 4, 4, 2000]] {
+            let e = TabulatedNeuralSde::check_nodes(&n).unwrap_err().to_string();
+            assert!(
+                e.contains("model.tabulate") && e.contains("from 2 to 1024"),
+                "{e}"
+            );
+        }
+        let e = TabulatedNeuralSde::on_box(net(), LO, [0.8, -0.3, 5.5, 8.0], [4; 4])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("hi > lo"), "{e}");
+    }
+}
