@@ -78,6 +78,11 @@ struct Lattice {
     /// Offsets of the 16 corners of a cell from its lowest node, corner bit `a` set for
     /// the upper node along axis `a`.
     corners: [usize; 16],
+    /// `n - 1`, `n - 2` and the flat-index strides, as doubles (exact integers), for the
+    /// vector [`locate`](Self::locate).
+    top: [f64; 4],
+    last_cell: [f64; 4],
+    stride_f: [f64; 4],
 }
 
 impl Lattice {
@@ -91,6 +96,9 @@ impl Lattice {
             inv: std::array::from_fn(|a| (n[a] - 1) as f64 / (hi[a] - lo[a])),
             n,
             corners,
+            top: std::array::from_fn(|a| (n[a] - 1) as f64),
+            last_cell: std::array::from_fn(|a| (n[a] - 2) as f64),
+            stride_f: stride.map(|v| v as f64),
         }
     }
 
@@ -118,9 +126,80 @@ impl Lattice {
     }
 
     /// The lowest node of the cell holding `x` and the 16 corner weights, or `None`
-    /// when `x` is outside the box (or NaN).
+    /// when `x` is outside the box (or NaN): the four axes in one AVX2 register where it
+    /// is compiled in, bitwise the same as [`locate_portable`](Self::locate_portable).
     #[inline(always)]
     fn locate(&self, x: [f64; 4]) -> Option<(usize, [f64; 16])> {
+        #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+        {
+            self.locate_avx2(x)
+        }
+        #[cfg(not(all(target_arch = "x86_64", target_feature = "avx2")))]
+        self.locate_portable(x)
+    }
+
+    /// [`locate`](Self::locate) with the same operations on the four axes at once:
+    /// `s = (x - lo) inv`, the cell `min(trunc s, n - 2)`, `w = s - cell`, then the
+    /// products of `1 - w` and `w` (each the same IEEE operation on the same operands as
+    /// the portable loop, so the same bits). The flat index is the dot product of the
+    /// cells with the strides, exact in doubles.
+    #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+    #[inline(always)]
+    fn locate_avx2(&self, x: [f64; 4]) -> Option<(usize, [f64; 16])> {
+        use std::arch::x86_64::*;
+        let mut wc = [0.0; 16];
+        // SAFETY: AVX2 is compiled in (the `cfg` above); every load and store is of a
+        // four- or sixteen-double array.
+        let base = unsafe {
+            let ld = |v: &[f64; 4]| _mm256_loadu_pd(v.as_ptr());
+            let s = _mm256_mul_pd(_mm256_sub_pd(ld(&x), ld(&self.lo)), ld(&self.inv));
+            let inside = _mm256_and_pd(
+                _mm256_cmp_pd::<_CMP_GE_OQ>(s, _mm256_setzero_pd()),
+                _mm256_cmp_pd::<_CMP_LE_OQ>(s, ld(&self.top)),
+            );
+            if _mm256_movemask_pd(inside) != 0b1111 {
+                return None;
+            }
+            let cell = _mm256_min_pd(
+                _mm256_round_pd::<{ _MM_FROUND_TO_ZERO | _MM_FROUND_NO_EXC }>(s),
+                ld(&self.last_cell),
+            );
+            let w = _mm256_sub_pd(s, cell);
+            let om = _mm256_sub_pd(_mm256_set1_pd(1.0), w);
+            // t = (om0, w0, om2, w2), u = (om1, w1, om3, w3).
+            let t = _mm256_unpacklo_pd(om, w);
+            let u = _mm256_unpackhi_pd(om, w);
+            // lo01 = (om0 om1, w0 om1, om0 w1, w0 w1), lo23 likewise for axes 2, 3.
+            let lo01 = _mm256_mul_pd(
+                _mm256_permute2f128_pd::<0x00>(t, t),
+                _mm256_permute4x64_pd::<0b01_01_00_00>(u),
+            );
+            let lo23 = _mm256_mul_pd(
+                _mm256_permute2f128_pd::<0x11>(t, t),
+                _mm256_permute4x64_pd::<0b11_11_10_10>(u),
+            );
+            let mut l23 = [0.0; 4];
+            _mm256_storeu_pd(l23.as_mut_ptr(), lo23);
+            for (j, &b) in l23.iter().enumerate() {
+                _mm256_storeu_pd(
+                    wc.as_mut_ptr().add(4 * j),
+                    _mm256_mul_pd(lo01, _mm256_set1_pd(b)),
+                );
+            }
+            let idx = _mm256_mul_pd(cell, ld(&self.stride_f));
+            let pair = _mm_add_pd(_mm256_castpd256_pd128(idx), _mm256_extractf128_pd::<1>(idx));
+            _mm_cvtsd_f64(_mm_add_sd(pair, _mm_unpackhi_pd(pair, pair)))
+        };
+        Some((base as usize, wc))
+    }
+
+    /// The portable [`locate`](Self::locate).
+    #[inline(always)]
+    #[cfg_attr(
+        all(target_arch = "x86_64", target_feature = "avx2", not(test)),
+        allow(dead_code)
+    )]
+    fn locate_portable(&self, x: [f64; 4]) -> Option<(usize, [f64; 16])> {
         let mut base = 0;
         let mut w = [0.0; 4];
         for a in 0..4 {
@@ -671,6 +750,24 @@ mod tests {
             );
             assert_eq!(c.map(f64::to_bits), c2.map(f64::to_bits));
             assert_eq!(d.map(f64::to_bits), d4.map(f64::to_bits));
+        }
+    }
+
+    /// The vector `locate` finds the portable one's cell and weights bitwise, and the
+    /// same states outside (walls, just beyond them, NaN).
+    #[test]
+    fn the_vector_locate_is_the_portable_one_bitwise() {
+        let t = TabulatedNeuralSde::on_box(net(), LO, HI, [5, 6, 7, 9]).unwrap();
+        let mut xs = t.error_points();
+        xs.extend([LO, HI, [0.8 + 1e-15, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, f64::NAN]]);
+        xs.extend((0..9).map(|k| t.lattice.node(k * 211)));
+        for x in xs {
+            let (a, b) = (t.lattice.locate(x), t.lattice.locate_portable(x));
+            assert_eq!(a.is_some(), b.is_some(), "{x:?}");
+            if let (Some((ba, wa)), Some((bb, wb))) = (a, b) {
+                assert_eq!(ba, bb, "{x:?}");
+                assert_eq!(wa.map(f64::to_bits), wb.map(f64::to_bits), "{x:?}");
+            }
         }
     }
 
