@@ -353,6 +353,9 @@ pub struct TabulatedNeuralSde {
     report: TabulationReport,
 }
 
+/// States per call of the prior's batched drift.
+const PRIOR_BATCH: usize = 64;
+
 /// States per batched network call of the build.
 const BUILD_BATCH: usize = 256;
 
@@ -568,9 +571,14 @@ impl Model for TabulatedNeuralSde {
             |x| self.table_correction(x),
             |s, o| self.net.correction_batch(s, o),
         );
-        for (o, x) in out.iter_mut().zip(xs) {
-            let a = self.net.prior.accel(*x);
-            *o = [a[0] + o[0], a[1] + o[1]];
+        // The prior's own batch (vectorized trigonometry), bitwise its `accel`.
+        let mut prior = [[0.0; 2]; PRIOR_BATCH];
+        for (xs, out) in xs.chunks(PRIOR_BATCH).zip(out.chunks_mut(PRIOR_BATCH)) {
+            let prior = &mut prior[..xs.len()];
+            self.net.prior.accel_batch(xs, prior);
+            for (o, a) in out.iter_mut().zip(prior.iter()) {
+                *o = [a[0] + o[0], a[1] + o[1]];
+            }
         }
     }
 
