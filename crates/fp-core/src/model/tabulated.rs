@@ -3,9 +3,10 @@
 //!
 //! **Fields.** The learned drift correction `c(x) = g(z) s_a ⊙ N_a(z)` and the velocity
 //! diffusion `D(x)` of [`NeuralSdeModel`] are evaluated once at the nodes
-//! `x_i = lo + i (hi - lo) / (n - 1)`, `i = 0..n`, of each axis of the box
+//! `x_i = lo + i (hi - lo) / (n - 1)`, `i = -1..=n`, of each axis of the box
 //! `[lo, hi]` (the config's angle windows and velocity walls, the domain every Monte
-//! Carlo path and every Fokker–Planck cell lives in). Between nodes
+//! Carlo path and every Fokker–Planck cell lives in), with one node beyond each end so
+//! that the stage points of a step at a wall stay in the table. Between nodes
 //!
 //! ```text
 //! c~(x) = sum_corners w_corner(x) c(x_corner),    w = prod_axes (1 - s_a) or s_a,
@@ -15,7 +16,7 @@
 //!
 //! The pendulum prior `a_prior` is evaluated exactly (its knee damping switches with the
 //! sign of the knee velocity, which a tabulation would smear), and so is the network at
-//! any state outside the box (a stage point of a step near a wall). The weights are
+//! any state beyond the outer nodes. The weights are
 //! non-negative and sum to 1, so `D~` is a convex combination of positive semi-definite
 //! matrices and stays positive semi-definite.
 //!
@@ -26,9 +27,10 @@
 //! reports it ([`TabulationReport`], written to `summary.json`); halving the spacing
 //! divides it by about 4 (tested).
 //!
-//! **Cost.** `5 x prod(n)` doubles (40 bytes a node: 32^4 nodes are 42 MB) and one
-//! network evaluation per node at build (batched, in parallel); then an evaluation is 16
-//! weighted corner values. For the Monte Carlo of a velocity-dependent diffusion (the
+//! **Cost.** 48 bytes a node (the two correction values, and the three diffusion values
+//! padded to four for one vector load), so 32 nodes per axis (34^4 with the outer ones)
+//! take 64 MB, and one network evaluation per node at build (batched, in parallel);
+//! then an evaluation is 16 weighted corner values. For the Monte Carlo of a velocity-dependent diffusion (the
 //! weak order-2 step evaluates `D` at nine states per step) this replaces most of the
 //! networks' cost. Reference for the interpolation bound: C. de Boor, *A Practical Guide
 //! to Splines*, Springer 2001, ch. II and XVII (tensor-product linear interpolation).
@@ -50,9 +52,10 @@ pub const ERROR_SAMPLES: usize = 4096;
 /// What the tabulation is and how far it is from the networks, measured at build.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct TabulationReport {
-    /// Nodes per axis `(theta_h, theta_k, omega_h, omega_k)`.
+    /// Nodes per axis `(theta_h, theta_k, omega_h, omega_k)` over the box (the lattice
+    /// has one more beyond each end).
     pub nodes: [usize; 4],
-    /// The box: lower and upper node of each axis.
+    /// The box: the grid's, from the lowest to the highest of those nodes.
     pub lo: [f64; 4],
     pub hi: [f64; 4],
     /// Points of the error measurement ([`ERROR_SAMPLES`]).
@@ -360,9 +363,9 @@ const PRIOR_BATCH: usize = 64;
 const BUILD_BATCH: usize = 256;
 
 impl TabulatedNeuralSde {
-    /// Bytes the tables of `n` nodes take.
+    /// Bytes the tables of `n` nodes per axis take (with the node beyond each end).
     pub fn bytes(n: [usize; 4]) -> u64 {
-        40 * n.iter().map(|&v| v as u64).product::<u64>()
+        48 * n.iter().map(|&v| v as u64 + 2).product::<u64>()
     }
 
     /// Check `model.tabulate` (four node counts in `2..=MAX_NODES_PER_AXIS`).
@@ -413,7 +416,14 @@ impl TabulatedNeuralSde {
                 ));
             }
         }
-        let lattice = Lattice::new(lo, hi, n);
+        // One more node beyond each end of every axis: the stage points of a step at a
+        // velocity wall (`x + F h +- b sqrt(h)`) stay in the table.
+        let h: [f64; 4] = std::array::from_fn(|a| (hi[a] - lo[a]) / (n[a] - 1) as f64);
+        let lattice = Lattice::new(
+            std::array::from_fn(|a| lo[a] - h[a]),
+            std::array::from_fn(|a| hi[a] + h[a]),
+            n.map(|v| v + 2),
+        );
         let len = lattice.len();
         let mut corr = vec![[0.0; 2]; len];
         let mut diff = vec![[0.0; 4]; len];
@@ -458,12 +468,12 @@ impl TabulatedNeuralSde {
     pub fn error_points(&self) -> Vec<[f64; 4]> {
         const PHI4: f64 = 1.167_303_978_261_418_7;
         let alpha: [f64; 4] = std::array::from_fn(|a| PHI4.powi(-(a as i32 + 1)));
-        let l = &self.lattice;
+        let (lo, hi) = (self.report.lo, self.report.hi);
         (0..ERROR_SAMPLES)
             .map(|k| {
                 std::array::from_fn(|a| {
                     let u = (0.5 + k as f64 * alpha[a]).fract();
-                    l.lo[a] + u * (l.hi[a] - l.lo[a])
+                    lo[a] + u * (hi[a] - lo[a])
                 })
             })
             .collect()
@@ -713,14 +723,15 @@ mod tests {
         let exact = net();
         let xs = [
             [0.1, 0.5, 1.0, 2.0],
-            [-0.6, 0.5, 1.0, 2.0], // below the hip window
+            [-0.9, 0.5, 1.0, 2.0], // below the hip window and its margin node
             [0.7, 1.4, 5.4, 7.9],
-            [0.1, 0.5, 1.0, 8.5], // above the knee-velocity wall
+            [0.1, 0.5, 1.0, 11.0], // above the knee-velocity wall and its margin node
+            [0.1, 0.5, 1.0, 8.5],  // above the wall, in the margin: tabulated
             [f64::NAN, 0.5, 1.0, 2.0],
             [-0.5, -0.3, -1.5, -6.5], // the lowest corner
         ];
-        let mut a = [[0.0; 2]; 6];
-        let mut d = [VelDiffusion::default(); 6];
+        let mut a = [[0.0; 2]; 7];
+        let mut d = [VelDiffusion::default(); 7];
         t.accel_batch(&xs, &mut a);
         t.diffusion_batch(&xs, &mut d);
         for (i, x) in xs.iter().enumerate() {
@@ -740,6 +751,7 @@ mod tests {
         }
         // Inside, the table differs from the network (it is an approximation).
         assert_ne!(t.accel(xs[0]), exact.accel(xs[0]));
+        assert_ne!(t.accel(xs[4]), exact.accel(xs[4]));
     }
 
     /// The vector paths sum the same products in the same tree as the portable loop.
