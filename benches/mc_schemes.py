@@ -63,7 +63,7 @@ def mlp_cost(a) -> None:
     """Path steps per second of weak2 at dt/10 on the swing with the two-link model and
     with an `mlp` model of the trainer's default sizes (5-48-48-2 drift, 5-24-3
     diffusion; untrained weights: the cost does not depend on their values) on the same
-    prior, same paths, threads and step."""
+    prior, same paths, threads and step, evaluated exactly and tabulated."""
     try:
         import torch
         from fpgait.identify.configs import lookup_problem
@@ -80,15 +80,30 @@ def mlp_cost(a) -> None:
         cfg = {k: v for k, v in base.items() if k != "noise"}
         cfg["grid"] = {k: v for k, v in base["grid"].items() if not k.startswith("frame")}
         cfg["model"] = {"kind": "mlp", "file": str(weights)}
-        print("\n| model | paths | path steps/s | x two_link step cost |\n|---|---|---|---|")
+        tab = {**cfg, "model": {**cfg["model"], "tabulate": [24, 24, 24, 24]}}
+        print("\n| model | paths | path steps/s | x two_link step cost | P(max knee outside) |\n|---|---|---|---|---|")
         rates = {}
-        for name, c in (("two_link", {**cfg, "model": base["model"], "noise": base["noise"]}), ("mlp", cfg)):
-            # Paths go to the threads in blocks of 2048: two blocks keep both cores busy.
-            paths = a.paths if name == "two_link" else 4096
+        cases = (
+            ("two_link", {**cfg, "model": base["model"], "noise": base["noise"]}),
+            ("mlp", cfg),
+            ("mlp, tabulate = 24^4", tab),
+        )
+        for name, c in cases:
+            # Paths go to the threads in blocks of 2048: eight blocks keep both cores busy
+            # (the same paths for every model).
+            paths = 16384
             mc = fpgait.monte_carlo(c, paths=paths, seed=0, threads=a.threads, scheme="weak2", substeps=10)
             rates[name] = mc.summary["timing"]["path_steps_per_s"]
             ratio = rates["two_link"] / rates[name]
-            print(f"| {name} | {paths} | {rates[name]:.3e} | {ratio:.1f} |")
+            p_out = mc.summary["max_knee"]["probability_outside"]
+            print(f"| {name} | {paths} | {rates[name]:.3e} | {ratio:.1f} | {p_out:.4f} |")
+            if "model_tabulation" in mc.summary:
+                r = mc.summary["model_tabulation"]
+                print(
+                    f"\n(tabulation error at {r['samples']} points: drift correction {r['max_accel_error']:.3g}"
+                    f" of {r['accel_scale']:.3g} rad/s^2, D {r['max_diffusion_error']:.3g} of"
+                    f" {r['diffusion_scale']:.3g} rad^2/s^3)"
+                )
 
 
 if __name__ == "__main__":

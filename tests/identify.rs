@@ -350,6 +350,11 @@ dt = 0.01
         let r = tab.model.tabulation().unwrap();
         let g = &tab.grid;
         assert_eq!(r.nodes, [65, 65, 17, 17]);
+        assert!(
+            r.describe().contains("65x65x17x17 nodes"),
+            "{}",
+            r.describe()
+        );
         assert_eq!(r.lo, g.lo);
         assert!((r.hi[3] - 8.0).abs() < 1e-12 && (r.hi[0] - std::f64::consts::PI).abs() < 1e-12);
         assert!(r.max_accel_error < 0.02 * r.accel_scale, "{r:?}");

@@ -245,6 +245,38 @@ def test_fp_knee_marginal_learned_vs_true(trained):
     assert abs(med_l.max() - med.max()) < 2.0
 
 
+def test_tabulated_network_runs_the_same_monte_carlo(trained):
+    """`model.tabulate` on the trained network: the Monte Carlo (same seed, so the same
+    random numbers) gives the exact network's knee quantiles and limit-state probability
+    to within the tabulation's effect, and the summary reports the measured error."""
+    import tomllib
+
+    out, _ = trained
+    path = out / "model" / "solve.toml"
+    cfg = tomllib.loads(path.read_text())
+    for key in ("file", "description"):
+        if key in cfg["model"]:
+            cfg["model"][key] = str(path.parent / cfg["model"][key])
+    tab = {**cfg, "model": {**cfg["model"], "tabulate": [24, 24, 24, 24]}}
+    runs = [fpgait.monte_carlo(c, paths=2048, seed=3, substeps=2, threads=2) for c in (cfg, tab)]
+    exact, tabulated = (r.summary for r in runs)
+    assert "model_tabulation" not in exact
+    rep = tabulated["model_tabulation"]
+    assert rep["nodes"] == [24, 24, 24, 24] and rep["samples"] == 4096
+    print(
+        f"tabulation error: drift {rep['max_accel_error']:.3g} of {rep['accel_scale']:.3g} rad/s^2, D {rep['max_diffusion_error']:.3g} of {rep['diffusion_scale']:.3g}"
+    )
+    assert rep["max_accel_error"] < 0.05 * rep["accel_scale"]
+    assert rep["max_diffusion_error"] < 0.05 * rep["diffusion_scale"]
+    med = [np.array(s["quantiles"]["theta_k_deg"]["p50"]) for s in (exact, tabulated)]
+    gap = float(np.max(np.abs(med[0] - med[1])))
+    print(f"knee median gap {gap:.4f} deg")
+    assert gap < 0.25, gap  # measured 0.12 deg (drift error 1.3 % of its scale, D 0.3 %)
+    if exact.get("max_knee"):
+        pe, pt = (s["max_knee"]["probability_outside"] for s in (exact, tabulated))
+        assert abs(pe - pt) <= 3 * exact["max_knee"]["standard_error"] + 1e-12, (pe, pt)
+
+
 def test_export_round_trip_and_description(trained):
     out, _ = trained
     desc = json.loads((out / "model" / "model.json").read_text())

@@ -158,6 +158,9 @@ pub fn run(
             "simulated {paths} paths in {:.2} s ({:.3e} paths/s, {:.3e} path steps/s)",
             summary.timing.wall_s, summary.timing.paths_per_s, summary.timing.path_steps_per_s
         );
+        if let Some(t) = &summary.model_tabulation {
+            eprintln!("{}", t.describe());
+        }
         if let Some(ls) = &summary.limit_state {
             let bias = control
                 .as_ref()

@@ -205,6 +205,9 @@ pub fn run(
             "mass error before renormalization <= {:.2e}; min density {:.3e}",
             summary.mass.max_abs_error_before_renorm, summary.min_density
         );
+        if let Some(t) = &summary.model_tabulation {
+            eprintln!("{}", t.describe());
+        }
         for w in &summary.warnings {
             eprintln!("warning: {w}");
         }

@@ -70,6 +70,27 @@ pub struct TabulationReport {
     pub diffusion_scale: f64,
 }
 
+impl TabulationReport {
+    /// One line for a run's report: the lattice and the measured errors.
+    pub fn describe(&self) -> String {
+        let n = self.nodes;
+        format!(
+            "networks tabulated on {}x{}x{}x{} nodes: largest interpolation error at {} \
+             points {:.3e} rad/s^2 in the drift correction (of {:.3e}), {:.3e} rad^2/s^3 in \
+             D (of {:.3e})",
+            n[0],
+            n[1],
+            n[2],
+            n[3],
+            self.samples,
+            self.max_accel_error,
+            self.accel_scale,
+            self.max_diffusion_error,
+            self.diffusion_scale
+        )
+    }
+}
+
 /// The node lattice: axis `a` has `n[a]` nodes from `lo[a]` to `hi[a]`.
 #[derive(Debug, Clone)]
 struct Lattice {
@@ -779,7 +800,12 @@ mod tests {
     fn the_vector_locate_is_the_portable_one_bitwise() {
         let t = TabulatedNeuralSde::on_box(net(), LO, HI, [5, 6, 7, 9]).unwrap();
         let mut xs = t.error_points();
-        xs.extend([LO, HI, [0.8 + 1e-15, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, f64::NAN]]);
+        xs.extend([
+            LO,
+            HI,
+            [0.8 + 1e-15, 0.0, 0.0, 0.0],
+            [0.0, 0.0, 0.0, f64::NAN],
+        ]);
         xs.extend((0..9).map(|k| t.lattice.node(k * 211)));
         for x in xs {
             let (a, b) = (t.lattice.locate(x), t.lattice.locate_portable(x));
