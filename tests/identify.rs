@@ -177,6 +177,16 @@ dt = 0.01
         )
     }
 
+    /// The error (its message) of building the problem of config text `toml` in `dir`.
+    fn build_error(toml: &str, dir: &Path) -> String {
+        Config::from_toml_str(toml)
+            .unwrap()
+            .build(dir)
+            .err()
+            .expect("the config should be refused")
+            .to_string()
+    }
+
     /// The `mlp` model of `write_weights`, plus `extra` keys.
     fn config(extra: &str) -> String {
         problem_toml(&format!(
@@ -391,18 +401,13 @@ dt = 0.01
         assert!(mc_gap < 1e-3, "Monte Carlo means {mc_gap}");
         eprintln!("tabulation {r:?}: mean gaps FP {fp_gap:.2e}, MC {mc_gap:.2e}");
 
-        let e = build("tabulate = [33, 33, 17]").err().unwrap().to_string();
+        let e = build_error(&config("tabulate = [33, 33, 17]"), &dir);
         assert!(
             e.contains("model.tabulate") && e.contains("four node counts"),
             "{e}"
         );
         let two_link = problem_toml("kind = \"two_link\"\ntabulate = [9, 9, 9, 9]");
-        let e = Config::from_toml_str(&two_link)
-            .unwrap()
-            .build(&dir)
-            .err()
-            .unwrap()
-            .to_string();
+        let e = build_error(&two_link, &dir);
         assert!(
             e.contains("model.tabulate") && e.contains("two_link"),
             "{e}"
@@ -429,14 +434,10 @@ dt = 0.01
             e.contains("model.knee.valve") && e.contains("[0, 1]"),
             "{e}"
         );
-        let e = Config::from_toml_str(
+        let e = build_error(
             &config("").replace("[initial]", "[noise]\ntorque_std = [1.0, 0.5]\n[initial]"),
-        )
-        .unwrap()
-        .build(&dir)
-        .err()
-        .unwrap()
-        .to_string();
+            &dir,
+        );
         assert!(e.contains("noise"), "{e}");
         // A layer with the wrong width.
         let desc = std::fs::read_to_string(dir.join("net.json")).unwrap();
@@ -458,14 +459,10 @@ dt = 0.01
         let e = build("description = \"bad2.json\"").unwrap();
         assert!(e.contains("drift.9.weight") && e.contains("missing"), "{e}");
         // Keys of other model kinds are refused for `table` too (not silently ignored).
-        let e = Config::from_toml_str(&problem_toml(
-            "kind = \"table\"\nfile = \"t.npz\"\ndescription = \"net.json\"",
-        ))
-        .unwrap()
-        .build(&dir)
-        .err()
-        .unwrap()
-        .to_string();
+        let e = build_error(
+            &problem_toml("kind = \"table\"\nfile = \"t.npz\"\ndescription = \"net.json\""),
+            &dir,
+        );
         assert!(
             e.contains("model.description") && e.contains("table"),
             "{e}"

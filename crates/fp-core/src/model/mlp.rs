@@ -593,16 +593,39 @@ impl NeuralSdeModel {
     }
 }
 
+/// A dense `tanh` network of layer `sizes` with weights and biases from a fixed linear
+/// congruential sequence started at `seed`, uniform in `[-scale, scale)` (tests of this
+/// crate).
+#[cfg(test)]
+pub(crate) fn test_mlp(sizes: &[usize], seed: u64, scale: f64) -> Mlp {
+    let mut state = seed;
+    let mut next = move || {
+        state = state
+            .wrapping_mul(6_364_136_223_846_793_005)
+            .wrapping_add(1_442_695_040_888_963_407);
+        scale * (2.0 * ((state >> 11) as f64 / (1u64 << 53) as f64) - 1.0)
+    };
+    let layers = sizes
+        .windows(2)
+        .map(|s| {
+            let w = (0..s[0] * s[1]).map(|_| next()).collect();
+            let b = (0..s[1]).map(|_| next()).collect();
+            Dense::new(s[0], s[1], w, b)
+        })
+        .collect();
+    Mlp { layers }
+}
+
 #[cfg(test)]
 mod tests {
-    use super::{Dense, Mlp};
+    use super::test_mlp;
 
     /// The column-ordered evaluation gives bitwise the row-by-row dot products of
     /// `tanh(W x + b)` (each output summed in the same order), on a 5-64-64-3 network
     /// with weights from a fixed linear congruential sequence.
     #[test]
     fn forward_equals_the_row_by_row_dot_products_bitwise() {
-        let mut state = 0x2545_f491_4f6c_dd1d_u64;
+        let mut state = 0x9e37_79b9_7f4a_7c15_u64;
         let mut next = || {
             state = state
                 .wrapping_mul(6_364_136_223_846_793_005)
@@ -610,15 +633,7 @@ mod tests {
             (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
         };
         let sizes = [5, 64, 64, 3];
-        let layers: Vec<Dense> = sizes
-            .windows(2)
-            .map(|s| {
-                let w = (0..s[0] * s[1]).map(|_| next()).collect();
-                let b = (0..s[1]).map(|_| next()).collect();
-                Dense::new(s[0], s[1], w, b)
-            })
-            .collect();
-        let net = Mlp { layers };
+        let net = test_mlp(&sizes, 0x2545_f491_4f6c_dd1d, 0.5);
         for _ in 0..20 {
             let z: Vec<f64> = (0..5).map(|_| 4.0 * next()).collect();
             let mut h = z.clone();

@@ -630,33 +630,12 @@ impl Model for TabulatedNeuralSde {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::mlp::{Dense, Mlp};
+    use crate::model::mlp::test_mlp as mlp;
     use crate::model::two_link::{Preset, TwoLinkModel};
 
     /// The swing example's box.
     const LO: [f64; 4] = [-0.5, -0.3, -1.5, -6.5];
     const HI: [f64; 4] = [0.8, 1.5, 5.5, 8.0];
-
-    /// A dense `tanh` network with weights from a fixed linear congruential sequence,
-    /// uniform in `[-scale, scale]`.
-    fn mlp(sizes: &[usize], seed: u64, scale: f64) -> Mlp {
-        let mut state = seed;
-        let mut next = move || {
-            state = state
-                .wrapping_mul(6_364_136_223_846_793_005)
-                .wrapping_add(1_442_695_040_888_963_407);
-            scale * (2.0 * (state >> 11) as f64 / (1u64 << 53) as f64 - 1.0)
-        };
-        let layers = sizes
-            .windows(2)
-            .map(|w| {
-                let wt = (0..w[0] * w[1]).map(|_| next()).collect();
-                let b = (0..w[1]).map(|_| next()).collect();
-                Dense::new(w[0], w[1], wt, b)
-            })
-            .collect();
-        Mlp { layers }
-    }
 
     /// A 5-16-16-2 / 5-8-3 Neural SDE on the adult two-link prior, inputs standardized as
     /// the trainer would for swing data.
@@ -720,6 +699,10 @@ mod tests {
         };
         let (a0, d0) = ratio(0);
         let (a1, d1) = ratio(1);
+        eprintln!(
+            "error ratios: drift {a0:.2}, {a1:.2}; D {d0:.2}, {d1:.2}; finest {:?}",
+            r[2]
+        );
         assert!(
             (3.0..4.5).contains(&a0) && (3.0..4.5).contains(&d0),
             "{a0} {d0}: {r:?}"
