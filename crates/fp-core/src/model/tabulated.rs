@@ -800,6 +800,26 @@ mod tests {
         }
     }
 
+    /// The parallel build gives bitwise the same tables on 1 and on 3 threads.
+    #[test]
+    fn the_build_is_the_same_on_any_number_of_threads() {
+        let on = |threads: usize| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap()
+                .install(|| TabulatedNeuralSde::on_box(net(), LO, HI, [7, 6, 5, 9]).unwrap())
+        };
+        let (a, b) = (on(1), on(3));
+        let bits = |t: &TabulatedNeuralSde| {
+            let c: Vec<u64> = t.corr.iter().flatten().map(|v| v.to_bits()).collect();
+            let d: Vec<u64> = t.diff.iter().flatten().map(|v| v.to_bits()).collect();
+            (c, d)
+        };
+        assert_eq!(bits(&a), bits(&b));
+        assert_eq!(a.report(), b.report());
+    }
+
     /// `D~` is a convex combination of the nodes' `D`: positive semi-definite.
     #[test]
     fn the_interpolated_diffusion_is_positive_semidefinite() {
