@@ -1,7 +1,8 @@
 //! Criterion benchmarks: each operator pass and a full step at 32^4, 48^4, 64^4 (f64),
 //! and a swing-leg `high_order` step at 32^4 on the fixed grid and on the moving frame
 //! (`swing_step`), on 1 and N threads, and the per-plane kernels of the velocity stages on
-//! one 64 x 64 plane, one thread (`plane_kernel`), with cell updates per second (Throughput::Elements) and effective
+//! one 64 x 64 plane, one thread (`plane_kernel`), a Neural SDE's drift and diffusion at
+//! 64 states, exact and tabulated (`mlp_eval`), with cell updates per second (Throughput::Elements) and effective
 //! GB/s (bytes the pass must move: 16 per cell for one read and one write of the density).
 //! In the same run: a STREAM-style triad for this machine's memory bandwidth, and the
 //! NumPy implementation of the same scheme (`benches/numpy_scheme.py`), reported as a
@@ -452,12 +453,68 @@ fn bench_plane_kernels(c: &mut Criterion) {
     group.finish();
 }
 
+/// A Neural SDE of the trainer's default sizes (5-48-48-2 drift, 5-24-3 diffusion) on
+/// the adult prior, weights from a fixed linear congruential sequence, and the batched
+/// calls the Monte Carlo makes for a group of 64 paths: exact, and tabulated on 24^4
+/// nodes over the swing example's box (`model.tabulate`).
+fn bench_mlp_eval(c: &mut Criterion) {
+    use fp_core::model::mlp::{Dense, Mlp, NeuralSdeModel};
+    use fp_core::model::tabulated::TabulatedNeuralSde;
+    use fp_core::model::VelDiffusion;
+    let mut state = 0x2545_f491_4f6c_dd1d_u64;
+    let mut next = move || {
+        state = state
+            .wrapping_mul(6_364_136_223_846_793_005)
+            .wrapping_add(1_442_695_040_888_963_407);
+        0.6 * (2.0 * ((state >> 11) as f64 / (1u64 << 53) as f64) - 1.0)
+    };
+    let mut mlp = |sizes: &[usize]| Mlp {
+        layers: sizes
+            .windows(2)
+            .map(|s| {
+                let w = (0..s[0] * s[1]).map(|_| next()).collect();
+                let b = (0..s[1]).map(|_| next()).collect();
+                Dense::new(s[0], s[1], w, b)
+            })
+            .collect(),
+    };
+    let net = NeuralSdeModel {
+        prior: TwoLinkModel::preset(Preset::Adult, 75.0, 1.75),
+        valve: 0.5,
+        mean: [-0.1, 0.7, 2.0, 0.0, 0.5],
+        std: [0.2, 0.4, 2.0, 4.0, 0.3],
+        drift: mlp(&[5, 48, 48, 2]),
+        diffusion: mlp(&[5, 24, 3]),
+        drift_scale: [5.0, 10.0],
+        diffusion_scale: 0.5,
+        diffusion_gain: [1.0, 1.0],
+        gate_radius: 3.0,
+    };
+    let (lo, hi) = ([-0.5, -0.3, -1.5, -6.5], [0.8, 1.5, 5.5, 8.0]);
+    let tab = TabulatedNeuralSde::on_box(net.clone(), lo, hi, [24; 4]).unwrap();
+    let xs: Vec<[f64; 4]> = tab.error_points()[..64].to_vec();
+    let mut a = vec![[0.0; 2]; 64];
+    let mut d = vec![VelDiffusion::default(); 64];
+    let mut group = c.benchmark_group("mlp_eval/64_states");
+    group.throughput(Throughput::Elements(64));
+    for (name, m) in [("exact", &net as &dyn Model), ("tabulated_24", &tab)] {
+        group.bench_function(format!("{name}/accel"), |b| {
+            b.iter(|| m.accel_batch(std::hint::black_box(&xs), &mut a))
+        });
+        group.bench_function(format!("{name}/diffusion"), |b| {
+            b.iter(|| m.diffusion_batch(std::hint::black_box(&xs), &mut d))
+        });
+    }
+    group.finish();
+}
+
 criterion_group!(
     benches,
     report,
     bench_passes,
     bench_full_step,
     bench_moving_frame,
-    bench_plane_kernels
+    bench_plane_kernels,
+    bench_mlp_eval
 );
 criterion_main!(benches);

@@ -214,7 +214,9 @@ impl Lattice {
             let pair = _mm_add_pd(_mm256_castpd256_pd128(idx), _mm256_extractf128_pd::<1>(idx));
             _mm_cvtsd_f64(_mm_add_sd(pair, _mm_unpackhi_pd(pair, pair)))
         };
-        Some((base as usize, wc))
+        // SAFETY: `base` is the dot product of cells in `0..n - 1` with the strides: an
+        // exact non-negative integer below the node count, which fits an `i64`.
+        Some((unsafe { base.to_int_unchecked::<i64>() } as usize, wc))
     }
 
     /// The portable [`locate`](Self::locate).
@@ -272,26 +274,23 @@ impl Lattice {
         // One check for the cell's highest corner instead of one per corner: every other
         // corner offset is smaller.
         let cell = &f[base..=base + self.corners[15]];
-        // Plain loops, not `array::from_fn`: its closure is not always inlined.
-        let mut p = [[0.0; K]; 16];
-        for c in 0..16 {
+        let p = |c: usize| {
             // SAFETY: `corners[c] <= corners[15]` (a sum of a subset of the strides), and
             // `cell` has `corners[15] + 1` entries.
             let v = unsafe { cell.get_unchecked(self.corners[c]) };
+            let mut out = [0.0; K];
             for k in 0..K {
-                p[c][k] = w[c] * v[k];
+                out[k] = w[c] * v[k];
             }
-        }
-        let mut half = 8;
-        while half > 0 {
-            for c in 0..half {
-                for k in 0..K {
-                    p[c][k] += p[c + half][k];
-                }
+            out
+        };
+        corner_tree(p, |a, b| {
+            let mut out = a;
+            for k in 0..K {
+                out[k] += b[k];
             }
-            half /= 2;
-        }
-        p[0]
+            out
+        })
     }
 
     /// [`interp`](Self::interp) of a two-value table, two lanes at a time on x86_64
@@ -308,19 +307,11 @@ impl Lattice {
             // SAFETY: SSE2 is part of x86_64. The loads are of corner entries of `cell`
             // (as in `interp`), each `[f64; 2]` two contiguous doubles; `out` holds two.
             unsafe {
-                let mut p = [_mm_set1_pd(0.0); 16];
-                for c in 0..16 {
+                let p = |c: usize| {
                     let v = _mm_loadu_pd(cell.as_ptr().add(self.corners[c]).cast::<f64>());
-                    p[c] = _mm_mul_pd(_mm_set1_pd(w[c]), v);
-                }
-                let mut half = 8;
-                while half > 0 {
-                    for c in 0..half {
-                        p[c] = _mm_add_pd(p[c], p[c + half]);
-                    }
-                    half /= 2;
-                }
-                _mm_storeu_pd(out.as_mut_ptr(), p[0]);
+                    _mm_mul_pd(_mm_set1_pd(w[c]), v)
+                };
+                _mm_storeu_pd(out.as_mut_ptr(), corner_tree(p, |a, b| _mm_add_pd(a, b)));
             }
             out
         }
@@ -343,25 +334,29 @@ impl Lattice {
             // entries of `cell` (as in `interp`), each `[f64; 4]` four contiguous doubles;
             // `out` holds four.
             unsafe {
-                let mut p = [_mm256_set1_pd(0.0); 16];
-                for c in 0..16 {
+                let p = |c: usize| {
                     let v = _mm256_loadu_pd(cell.as_ptr().add(self.corners[c]).cast::<f64>());
-                    p[c] = _mm256_mul_pd(_mm256_set1_pd(w[c]), v);
-                }
-                let mut half = 8;
-                while half > 0 {
-                    for c in 0..half {
-                        p[c] = _mm256_add_pd(p[c], p[c + half]);
-                    }
-                    half /= 2;
-                }
-                _mm256_storeu_pd(out.as_mut_ptr(), p[0]);
+                    _mm256_mul_pd(_mm256_set1_pd(w[c]), v)
+                };
+                _mm256_storeu_pd(out.as_mut_ptr(), corner_tree(p, |a, b| _mm256_add_pd(a, b)));
             }
             out
         }
         #[cfg(not(all(target_arch = "x86_64", target_feature = "avx")))]
         self.interp(f, base, w)
     }
+}
+
+/// `sum_c p(c)` over the 16 corners as the balanced tree `c + (c + 8)`, then `+ 4`, `+ 2`,
+/// `+ 1`, written out so that at most a few partial sums are live at a time (a vector of
+/// sixteen products would not fit in the registers). Every interpolation routine sums in
+/// this one order.
+#[inline(always)]
+fn corner_tree<T: Copy>(p: impl Fn(usize) -> T, add: impl Fn(T, T) -> T) -> T {
+    let q = |c: usize| add(p(c), p(c + 8));
+    let left = add(add(q(0), q(4)), add(q(2), q(6)));
+    let right = add(add(q(1), q(5)), add(q(3), q(7)));
+    add(left, right)
 }
 
 /// The Neural SDE with tabulated networks (module docs).
