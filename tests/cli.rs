@@ -304,6 +304,26 @@ fn bad_configs_name_key_value_line_and_what_is_valid() {
     assert_has(&m, &["model.knee.valve", "1.5", "line 10", "[0, 1]"]);
     let m = bad("multiple", &g.replace("t_end = 0.2", "t_end = 0.205"));
     assert_has(&m, &["time.t_end", "0.205", "multiple of `time.dt`"]);
+    // `model.tabulate` belongs to `mlp` models and takes whole node counts.
+    let m = bad(
+        "tabulate",
+        &g.replace(
+            "damping = [0.8, 0.5]",
+            "damping = [0.8, 0.5]\ntabulate = [8, 8, 8, 8]",
+        ),
+    );
+    assert_has(
+        &m,
+        &["model.tabulate", "line 11", "does not apply", "linear"],
+    );
+    let m = bad(
+        "tabulate_type",
+        &g.replace(
+            "damping = [0.8, 0.5]",
+            "damping = [0.8, 0.5]\ntabulate = [8, -8, 8, 8]",
+        ),
+    );
+    assert_has(&m, &["model.tabulate", "line 11", "whole number"]);
 }
 
 #[test]

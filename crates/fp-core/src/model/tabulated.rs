@@ -46,6 +46,9 @@ use crate::grid::{Axis, Grid};
 /// Largest number of nodes per axis accepted in `model.tabulate`.
 pub const MAX_NODES_PER_AXIS: usize = 1024;
 
+/// The memory a table may take where the machine's cannot be read (16 GiB).
+const UNKNOWN_MEMORY_BYTES: u64 = 16 << 30;
+
 /// Points at which the build measures the interpolation error.
 pub const ERROR_SAMPLES: usize = 4096;
 
@@ -423,14 +426,14 @@ impl TabulatedNeuralSde {
             ));
         }
         let need = Self::bytes(n);
-        if let Some(avail) = crate::grid::available_memory_bytes() {
-            if need > avail {
-                return Err(FpError::config(
-                    "model.tabulate",
-                    format!("{n:?}"),
-                    format!("fewer nodes: the tables need {need} bytes and {avail} are available"),
-                ));
-            }
+        // Where the machine's memory cannot be read, a fixed bound stands in for it.
+        let avail = crate::grid::available_memory_bytes().unwrap_or(UNKNOWN_MEMORY_BYTES);
+        if need > avail {
+            return Err(FpError::config(
+                "model.tabulate",
+                format!("{n:?}"),
+                format!("fewer nodes: the tables need {need} bytes and {avail} are available"),
+            ));
         }
         // One more node beyond each end of every axis: the stage points of a step at a
         // velocity wall (`x + F h +- b sqrt(h)`) stay in the table.
@@ -835,6 +838,11 @@ mod tests {
                 "{e}"
             );
         }
+        // 1026^4 nodes of 48 bytes: far more than any machine here; refused, not allocated.
+        let e = TabulatedNeuralSde::on_box(net(), LO, HI, [1024; 4])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("fewer nodes") && e.contains("bytes"), "{e}");
         let e = TabulatedNeuralSde::on_box(net(), LO, [0.8, -0.3, 5.5, 8.0], [4; 4])
             .unwrap_err()
             .to_string();
