@@ -16,9 +16,12 @@
 //!
 //! The pendulum prior `a_prior` is evaluated exactly (its knee damping switches with the
 //! sign of the knee velocity, which a tabulation would smear), and so is the network at
-//! any state beyond the outer nodes. The weights are
-//! non-negative and sum to 1, so `D~` is a convex combination of positive semi-definite
-//! matrices and stays positive semi-definite.
+//! any state beyond the outer nodes. The weights are non-negative and sum to 1, so the
+//! interpolant lies between its corner values (no overshoot: the stability property of
+//! an interpolation), and `D~` is a convex combination of positive semi-definite
+//! matrices and stays positive semi-definite. The 16 products are summed in one fixed
+//! tree (`corner_tree`), so a value does not depend on the caller, the batch or the
+//! vector width.
 //!
 //! **Error.** Multilinear interpolation is second order in the node spacing `h_a`:
 //! `|f~ - f| <= 1/8 sum_a h_a^2 max |d^2 f / d x_a^2|` for a field with bounded second
@@ -30,9 +33,9 @@
 //! **Cost.** 48 bytes a node (the two correction values, and the three diffusion values
 //! padded to four for one vector load), so 32 nodes per axis (34^4 with the outer ones)
 //! take 64 MB, and one network evaluation per node at build (batched, in parallel);
-//! then an evaluation is 16 weighted corner values. For the Monte Carlo of a velocity-dependent diffusion (the
-//! weak order-2 step evaluates `D` at nine states per step) this replaces most of the
-//! networks' cost. Reference for the interpolation bound: C. de Boor, *A Practical Guide
+//! then an evaluation is 16 weighted corner values. For the Monte Carlo of a
+//! velocity-dependent diffusion (the weak order-2 step evaluates `D` at nine states per
+//! step) this replaces most of the networks' cost. Reference for the interpolation bound: C. de Boor, *A Practical Guide
 //! to Splines*, Springer 2001, ch. II and XVII (tensor-product linear interpolation).
 
 use rayon::prelude::*;
