@@ -458,33 +458,16 @@ fn bench_plane_kernels(c: &mut Criterion) {
 /// calls the Monte Carlo makes for a group of 64 paths: exact, and tabulated on 24^4
 /// nodes over the swing example's box (`model.tabulate`).
 fn bench_mlp_eval(c: &mut Criterion) {
-    use fp_core::model::mlp::{Dense, Mlp, NeuralSdeModel};
+    use fp_core::model::mlp::{Mlp, NeuralSdeModel};
     use fp_core::model::tabulated::TabulatedNeuralSde;
     use fp_core::model::VelDiffusion;
-    let mut state = 0x2545_f491_4f6c_dd1d_u64;
-    let mut next = move || {
-        state = state
-            .wrapping_mul(6_364_136_223_846_793_005)
-            .wrapping_add(1_442_695_040_888_963_407);
-        0.6 * (2.0 * ((state >> 11) as f64 / (1u64 << 53) as f64) - 1.0)
-    };
-    let mut mlp = |sizes: &[usize]| Mlp {
-        layers: sizes
-            .windows(2)
-            .map(|s| {
-                let w = (0..s[0] * s[1]).map(|_| next()).collect();
-                let b = (0..s[1]).map(|_| next()).collect();
-                Dense::new(s[0], s[1], w, b)
-            })
-            .collect(),
-    };
     let net = NeuralSdeModel {
         prior: TwoLinkModel::preset(Preset::Adult, 75.0, 1.75),
         valve: 0.5,
         mean: [-0.1, 0.7, 2.0, 0.0, 0.5],
         std: [0.2, 0.4, 2.0, 4.0, 0.3],
-        drift: mlp(&[5, 48, 48, 2]),
-        diffusion: mlp(&[5, 24, 3]),
+        drift: Mlp::pseudo_random(&[5, 48, 48, 2], 1, 0.6),
+        diffusion: Mlp::pseudo_random(&[5, 24, 3], 2, 0.6),
         drift_scale: [5.0, 10.0],
         diffusion_scale: 0.5,
         diffusion_gain: [1.0, 1.0],

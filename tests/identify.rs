@@ -368,7 +368,7 @@ dt = 0.01
         assert_eq!(r.lo, g.lo);
         assert!((r.hi[3] - 8.0).abs() < 1e-12 && (r.hi[0] - std::f64::consts::PI).abs() < 1e-12);
         assert!(r.max_accel_error < 0.02 * r.accel_scale, "{r:?}");
-        assert!(r.max_diffusion_error < 1e-3 * r.diffusion_scale, "{r:?}");
+        assert!(r.max_diffusion_error < 5e-4 * r.diffusion_scale, "{r:?}");
 
         let solve = |p: &fp_core::problem::Problem| {
             fp_core::run::solve(p, &mut |_| Ok(()), &mut |_| {
@@ -388,7 +388,7 @@ dt = 0.01
                 .fold(0.0, f64::max)
         };
         let fp_gap = gap(&se.moments, &st.moments);
-        assert!(fp_gap < 5e-4, "solver means {fp_gap}");
+        assert!(fp_gap < 2e-4, "solver means {fp_gap}");
 
         use fp_core::mc::{monte_carlo_opts, summarize, McOptions};
         let mc = |p: &fp_core::problem::Problem| {
@@ -398,7 +398,7 @@ dt = 0.01
         let (me, mt) = (mc(&exact), mc(&tab));
         assert_eq!(mt.model_tabulation, Some(r));
         let mc_gap = gap(&me.moments, &mt.moments);
-        assert!(mc_gap < 1e-3, "Monte Carlo means {mc_gap}");
+        assert!(mc_gap < 4e-4, "Monte Carlo means {mc_gap}");
         eprintln!("tabulation {r:?}: mean gaps FP {fp_gap:.2e}, MC {mc_gap:.2e}");
 
         let e = build_error(&config("tabulate = [33, 33, 17]"), &dir);

@@ -272,9 +272,13 @@ def test_tabulated_network_runs_the_same_monte_carlo(trained):
     gap = float(np.max(np.abs(med[0] - med[1])))
     print(f"knee median gap {gap:.4f} deg")
     assert gap < 0.25, gap  # measured 0.12 deg (drift error 1.3 % of its scale, D 0.3 %)
-    if exact.get("max_knee"):
-        pe, pt = (s["max_knee"]["probability_outside"] for s in (exact, tabulated))
-        assert abs(pe - pt) <= 3 * exact["max_knee"]["standard_error"] + 1e-12, (pe, pt)
+    # The largest knee angle over the swing: measured 0.013 deg apart at most in its
+    # quantiles, and the same paths outside the band (7 of 2048).
+    mk = [s["max_knee"] for s in (exact, tabulated)]
+    for q in ("p05_deg", "p50_deg", "p95_deg"):
+        assert abs(mk[0][q] - mk[1][q]) < 0.05, (q, mk)
+    outside = [round(m["probability_outside"] * 2048) for m in mk]
+    assert abs(outside[0] - outside[1]) <= 2, outside
 
 
 def test_export_round_trip_and_description(trained):

@@ -378,11 +378,9 @@ fn mlp_model(c: &Config, grid: &Grid, base_dir: &Path) -> Result<Arc<dyn Model>>
     let prior = two_link_parameters(&prior_cfg)?;
     let net = NeuralSdeModel::load(&weights, prior, &desc, valve)?;
     let net: Arc<dyn Model> = match &m.tabulate {
-        Some(n) => {
-            use crate::model::tabulated::TabulatedNeuralSde;
-            let n = TabulatedNeuralSde::check_nodes(n)?;
-            Arc::new(TabulatedNeuralSde::new(net, grid, n)?)
-        }
+        Some(n) => Arc::new(crate::model::tabulated::TabulatedNeuralSde::new(
+            net, grid, n,
+        )?),
         None => Arc::new(net),
     };
     if c.grid.frame.unwrap_or_default() == FrameKind::Moving {

@@ -104,6 +104,28 @@ pub struct Mlp {
 }
 
 impl Mlp {
+    /// A network of layer `sizes` whose weights and biases come from a fixed linear
+    /// congruential sequence started at `seed`, uniform in `[-scale, scale)`: for tests
+    /// and benchmarks, where the cost and the arithmetic matter and the values do not.
+    pub fn pseudo_random(sizes: &[usize], seed: u64, scale: f64) -> Self {
+        let mut state = seed;
+        let mut next = move || {
+            state = state
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1_442_695_040_888_963_407);
+            scale * (2.0 * ((state >> 11) as f64 / (1u64 << 53) as f64) - 1.0)
+        };
+        let layers = sizes
+            .windows(2)
+            .map(|s| {
+                let w = (0..s[0] * s[1]).map(|_| next()).collect();
+                let b = (0..s[1]).map(|_| next()).collect();
+                Dense::new(s[0], s[1], w, b)
+            })
+            .collect();
+        Mlp { layers }
+    }
+
     /// Number of inputs.
     pub fn n_in(&self) -> usize {
         self.layers[0].n_in
@@ -378,6 +400,21 @@ impl NeuralSdeModel {
         );
     }
 
+    /// `out[p] = a_prior(xs[p]) + out[p]` (the order of [`accel`](Model::accel)), the
+    /// prior through its own batch (vectorized trigonometry), bitwise its `accel`. What a
+    /// batched drift adds to its correction, exact or tabulated.
+    pub(crate) fn add_prior_batch(&self, xs: &[[f64; 4]], out: &mut [[f64; 2]]) {
+        const CHUNK: usize = 64;
+        let mut prior = [[0.0; 2]; CHUNK];
+        for (xs, out) in xs.chunks(CHUNK).zip(out.chunks_mut(CHUNK)) {
+            let prior = &mut prior[..xs.len()];
+            self.prior.accel_batch(xs, prior);
+            for (o, a) in out.iter_mut().zip(prior.iter()) {
+                *o = [a[0] + o[0], a[1] + o[1]];
+            }
+        }
+    }
+
     /// Load weights and description; `valve` overrides the description's.
     pub fn load(
         weights: &Path,
@@ -559,10 +596,7 @@ impl Model for NeuralSdeModel {
     /// bitwise what `accel` gives per state.
     fn accel_batch(&self, xs: &[[f64; 4]], out: &mut [[f64; 2]]) {
         self.correction_batch(xs, out);
-        for (o, x) in out.iter_mut().zip(xs) {
-            let a = self.prior.accel(*x);
-            *o = [a[0] + o[0], a[1] + o[1]];
-        }
+        self.add_prior_batch(xs, out);
     }
 
     /// As [`accel_batch`](Model::accel_batch) for the diffusion network.
@@ -593,32 +627,9 @@ impl NeuralSdeModel {
     }
 }
 
-/// A dense `tanh` network of layer `sizes` with weights and biases from a fixed linear
-/// congruential sequence started at `seed`, uniform in `[-scale, scale)` (tests of this
-/// crate).
-#[cfg(test)]
-pub(crate) fn test_mlp(sizes: &[usize], seed: u64, scale: f64) -> Mlp {
-    let mut state = seed;
-    let mut next = move || {
-        state = state
-            .wrapping_mul(6_364_136_223_846_793_005)
-            .wrapping_add(1_442_695_040_888_963_407);
-        scale * (2.0 * ((state >> 11) as f64 / (1u64 << 53) as f64) - 1.0)
-    };
-    let layers = sizes
-        .windows(2)
-        .map(|s| {
-            let w = (0..s[0] * s[1]).map(|_| next()).collect();
-            let b = (0..s[1]).map(|_| next()).collect();
-            Dense::new(s[0], s[1], w, b)
-        })
-        .collect();
-    Mlp { layers }
-}
-
 #[cfg(test)]
 mod tests {
-    use super::test_mlp;
+    use super::Mlp;
 
     /// The column-ordered evaluation gives bitwise the row-by-row dot products of
     /// `tanh(W x + b)` (each output summed in the same order), on a 5-64-64-3 network
@@ -633,7 +644,7 @@ mod tests {
             (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
         };
         let sizes = [5, 64, 64, 3];
-        let net = test_mlp(&sizes, 0x2545_f491_4f6c_dd1d, 0.5);
+        let net = Mlp::pseudo_random(&sizes, 0x2545_f491_4f6c_dd1d, 0.5);
         for _ in 0..20 {
             let z: Vec<f64> = (0..5).map(|_| 4.0 * next()).collect();
             let mut h = z.clone();

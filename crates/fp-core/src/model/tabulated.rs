@@ -236,8 +236,7 @@ impl Lattice {
         let mut w = [0.0; 4];
         for a in 0..4 {
             let s = (x[a] - self.lo[a]) * self.inv[a];
-            let top = (self.n[a] - 1) as f64;
-            if !((s >= 0.0) & (s <= top)) {
+            if !((s >= 0.0) & (s <= self.top[a])) {
                 return None;
             }
             // SAFETY: `0 <= s <= n - 1 <= MAX_NODES_PER_AXIS` here, so the truncation
@@ -267,40 +266,60 @@ impl Lattice {
         Some((base, wc))
     }
 
-    /// `sum_c w_c f(base + corner_c)`, summed as a balanced tree (corner `c` with
-    /// `c + 8`, then `c + 4`, `c + 2`, `c + 1`): four additions deep instead of a chain
-    /// of sixteen, so the products and sums of one state overlap. `f` has one entry per
-    /// node and `base` is a cell's lowest node from [`locate`](Self::locate).
+    /// `sum_c w_c f(base + corner_c)` in [`corner_tree`]'s order, one corner's product
+    /// `scaled(w_c, f_corner)` in the caller's representation (an array, or a vector
+    /// register of the same lanes: the same products and sums, so the same bits). `f` has
+    /// one entry per node and `base` is a cell's lowest node from [`locate`](Self::locate).
+    #[inline(always)]
+    fn corner_sum<const K: usize, V: Copy>(
+        &self,
+        f: &[[f64; K]],
+        base: usize,
+        w: &[f64; 16],
+        scaled: impl Fn(f64, &[f64; K]) -> V,
+        add: impl Fn(V, V) -> V,
+    ) -> V {
+        // One check for the cell's highest corner instead of one per corner: every other
+        // corner offset is smaller.
+        let cell = &f[base..=base + self.corners[15]];
+        corner_tree(
+            |c| {
+                // SAFETY: `corners[c] <= corners[15]` (a sum of a subset of the
+                // strides), and `cell` has `corners[15] + 1` entries.
+                scaled(w[c], unsafe { cell.get_unchecked(self.corners[c]) })
+            },
+            add,
+        )
+    }
+
+    /// [`corner_sum`](Self::corner_sum) lane by lane: the portable interpolation.
     #[inline(always)]
     #[cfg_attr(
         all(target_arch = "x86_64", target_feature = "avx", not(test)),
         allow(dead_code)
     )]
     fn interp<const K: usize>(&self, f: &[[f64; K]], base: usize, w: &[f64; 16]) -> [f64; K] {
-        // One check for the cell's highest corner instead of one per corner: every other
-        // corner offset is smaller.
-        let cell = &f[base..=base + self.corners[15]];
-        let p = |c: usize| {
-            // SAFETY: `corners[c] <= corners[15]` (a sum of a subset of the strides), and
-            // `cell` has `corners[15] + 1` entries.
-            let v = unsafe { cell.get_unchecked(self.corners[c]) };
-            let mut out = [0.0; K];
-            for k in 0..K {
-                out[k] = w[c] * v[k];
-            }
-            out
-        };
-        corner_tree(p, |a, b| {
-            let mut out = a;
-            for k in 0..K {
-                out[k] += b[k];
-            }
-            out
-        })
+        self.corner_sum(
+            f,
+            base,
+            w,
+            |wc, v| {
+                let mut out = [0.0; K];
+                for k in 0..K {
+                    out[k] = wc * v[k];
+                }
+                out
+            },
+            |mut a, b| {
+                for k in 0..K {
+                    a[k] += b[k];
+                }
+                a
+            },
+        )
     }
 
-    /// [`interp`](Self::interp) of a two-value table, two lanes at a time on x86_64
-    /// (SSE2): the same products and the same tree of sums, so bitwise the same.
+    /// [`interp`](Self::interp) of a two-value table in one SSE2 register on x86_64.
     #[inline(always)]
     fn interp2(&self, f: &[[f64; 2]], base: usize, w: &[f64; 16]) -> [f64; 2] {
         #[cfg(target_arch = "x86_64")]
@@ -308,16 +327,18 @@ impl Lattice {
             use std::arch::x86_64::{
                 _mm_add_pd, _mm_loadu_pd, _mm_mul_pd, _mm_set1_pd, _mm_storeu_pd,
             };
-            let cell = &f[base..=base + self.corners[15]];
             let mut out = [0.0; 2];
-            // SAFETY: SSE2 is part of x86_64. The loads are of corner entries of `cell`
-            // (as in `interp`), each `[f64; 2]` two contiguous doubles; `out` holds two.
+            // SAFETY: SSE2 is part of x86_64; each load reads the two doubles of a
+            // `[f64; 2]`, the store writes the two of `out`.
             unsafe {
-                let p = |c: usize| {
-                    let v = _mm_loadu_pd(cell.as_ptr().add(self.corners[c]).cast::<f64>());
-                    _mm_mul_pd(_mm_set1_pd(w[c]), v)
-                };
-                _mm_storeu_pd(out.as_mut_ptr(), corner_tree(p, |a, b| _mm_add_pd(a, b)));
+                let sum = self.corner_sum(
+                    f,
+                    base,
+                    w,
+                    |wc, v| _mm_mul_pd(_mm_set1_pd(wc), _mm_loadu_pd(v.as_ptr())),
+                    |a, b| _mm_add_pd(a, b),
+                );
+                _mm_storeu_pd(out.as_mut_ptr(), sum);
             }
             out
         }
@@ -325,8 +346,8 @@ impl Lattice {
         self.interp(f, base, w)
     }
 
-    /// [`interp`](Self::interp) of a four-value table, four lanes at a time where AVX is
-    /// compiled in (the x86-64-v3 baseline): bitwise the same as the portable loop.
+    /// [`interp`](Self::interp) of a four-value table in one AVX register where AVX is
+    /// compiled in (the x86-64-v3 baseline).
     #[inline(always)]
     fn interp4(&self, f: &[[f64; 4]], base: usize, w: &[f64; 16]) -> [f64; 4] {
         #[cfg(all(target_arch = "x86_64", target_feature = "avx"))]
@@ -334,17 +355,18 @@ impl Lattice {
             use std::arch::x86_64::{
                 _mm256_add_pd, _mm256_loadu_pd, _mm256_mul_pd, _mm256_set1_pd, _mm256_storeu_pd,
             };
-            let cell = &f[base..=base + self.corners[15]];
             let mut out = [0.0; 4];
-            // SAFETY: AVX is compiled in (the `cfg` above). The loads are of corner
-            // entries of `cell` (as in `interp`), each `[f64; 4]` four contiguous doubles;
-            // `out` holds four.
+            // SAFETY: AVX is compiled in (the `cfg` above); each load reads the four
+            // doubles of a `[f64; 4]`, the store writes the four of `out`.
             unsafe {
-                let p = |c: usize| {
-                    let v = _mm256_loadu_pd(cell.as_ptr().add(self.corners[c]).cast::<f64>());
-                    _mm256_mul_pd(_mm256_set1_pd(w[c]), v)
-                };
-                _mm256_storeu_pd(out.as_mut_ptr(), corner_tree(p, |a, b| _mm256_add_pd(a, b)));
+                let sum = self.corner_sum(
+                    f,
+                    base,
+                    w,
+                    |wc, v| _mm256_mul_pd(_mm256_set1_pd(wc), _mm256_loadu_pd(v.as_ptr())),
+                    |a, b| _mm256_add_pd(a, b),
+                );
+                _mm256_storeu_pd(out.as_mut_ptr(), sum);
             }
             out
         }
@@ -378,9 +400,6 @@ pub struct TabulatedNeuralSde {
     report: TabulationReport,
 }
 
-/// States per call of the prior's batched drift.
-const PRIOR_BATCH: usize = 64;
-
 /// States per batched network call of the build.
 const BUILD_BATCH: usize = 256;
 
@@ -406,14 +425,13 @@ impl TabulatedNeuralSde {
         Ok([n[0], n[1], n[2], n[3]])
     }
 
-    /// Tabulate `net` on `n` nodes per axis over the box of `grid` (its angle windows
-    /// and velocity walls), in parallel; refuses when the tables would not fit in the
-    /// memory available.
-    pub fn new(net: NeuralSdeModel, grid: &Grid, n: [usize; 4]) -> Result<Self> {
+    /// Tabulate `net` on `n` nodes per axis (`model.tabulate`, checked) over the box of
+    /// `grid` (its angle windows and velocity walls), in parallel; refuses when the tables
+    /// would not fit in the memory available.
+    pub fn new(net: NeuralSdeModel, grid: &Grid, n: &[usize]) -> Result<Self> {
         let axes = [Axis::ThetaH, Axis::ThetaK, Axis::OmegaH, Axis::OmegaK];
-        let lo = std::array::from_fn(|a| grid.lo[a]);
-        let hi = std::array::from_fn(|a| grid.hi(axes[a]));
-        Self::on_box(net, lo, hi, n)
+        let hi = axes.map(|a| grid.hi(a));
+        Self::on_box(net, grid.lo, hi, Self::check_nodes(n)?)
     }
 
     /// As [`new`](Self::new) on the box `[lo, hi]`.
@@ -507,14 +525,12 @@ impl TabulatedNeuralSde {
         self.net.correction_batch(&xs, &mut c);
         let mut d = vec![VelDiffusion::default(); xs.len()];
         self.net.diffusion_batch(&xs, &mut d);
-        let r = &mut self.report;
+        let mut r = self.report;
         for ((x, c), d) in xs.iter().zip(&c).zip(&d) {
-            let Some((base, w)) = self.lattice.locate(*x) else {
-                continue;
-            };
-            let ct = self.lattice.interp2(&self.corr, base, &w);
-            let dt = self.lattice.interp4(&self.diff, base, &w);
-            let de = [d.d33, d.d34, d.d44];
+            let inside = "the error points lie in the box, inside the lattice";
+            let ct = self.table_correction(*x).expect(inside);
+            let dt = self.table_diffusion(*x).expect(inside);
+            let (dt, de) = ([dt.d33, dt.d34, dt.d44], [d.d33, d.d34, d.d44]);
             for k in 0..2 {
                 r.max_accel_error = r.max_accel_error.max((ct[k] - c[k]).abs());
                 r.accel_scale = r.accel_scale.max(c[k].abs());
@@ -524,16 +540,12 @@ impl TabulatedNeuralSde {
                 r.diffusion_scale = r.diffusion_scale.max(de[k].abs());
             }
         }
+        self.report = r;
     }
 
     /// The tabulation and its measured error.
     pub fn report(&self) -> TabulationReport {
         self.report
-    }
-
-    /// The tabulated networks' model, exact ([`NeuralSdeModel`]).
-    pub fn network(&self) -> &NeuralSdeModel {
-        &self.net
     }
 
     /// The interpolated correction `c~(x)`, or `None` outside the box.
@@ -603,15 +615,7 @@ impl Model for TabulatedNeuralSde {
             |x| self.table_correction(x),
             |s, o| self.net.correction_batch(s, o),
         );
-        // The prior's own batch (vectorized trigonometry), bitwise its `accel`.
-        let mut prior = [[0.0; 2]; PRIOR_BATCH];
-        for (xs, out) in xs.chunks(PRIOR_BATCH).zip(out.chunks_mut(PRIOR_BATCH)) {
-            let prior = &mut prior[..xs.len()];
-            self.net.prior.accel_batch(xs, prior);
-            for (o, a) in out.iter_mut().zip(prior.iter()) {
-                *o = [a[0] + o[0], a[1] + o[1]];
-            }
-        }
+        self.net.add_prior_batch(xs, out);
     }
 
     fn diffusion_batch(&self, xs: &[[f64; 4]], out: &mut [VelDiffusion]) {
@@ -631,7 +635,7 @@ impl Model for TabulatedNeuralSde {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::mlp::test_mlp as mlp;
+    use crate::model::mlp::Mlp;
     use crate::model::two_link::{Preset, TwoLinkModel};
 
     /// The swing example's box.
@@ -646,8 +650,8 @@ mod tests {
             valve: 0.5,
             mean: [0.1, 0.6, 2.0, 1.0, 0.5],
             std: [0.2, 0.4, 2.0, 4.0, 0.3],
-            drift: mlp(&[5, 16, 16, 2], 1, 0.6),
-            diffusion: mlp(&[5, 8, 3], 2, 0.6),
+            drift: Mlp::pseudo_random(&[5, 16, 16, 2], 1, 0.6),
+            diffusion: Mlp::pseudo_random(&[5, 8, 3], 2, 0.6),
             drift_scale: [5.0, 10.0],
             diffusion_scale: 0.5,
             diffusion_gain: [1.0, 1.0],
@@ -663,25 +667,25 @@ mod tests {
         [d.d33, d.d34, d.d44].map(f64::to_bits)
     }
 
-    /// At the nodes the table is the network (to the rounding of the node's position).
+    /// At the nodes the table is the network, to the rounding of the node's position in
+    /// its cell (measured: 6.1e-16 relative at most).
     #[test]
     fn the_table_is_the_network_at_the_nodes() {
         let t = TabulatedNeuralSde::on_box(net(), LO, HI, [5, 6, 7, 8]).unwrap();
         let exact = net();
+        let mut worst = 0.0f64;
         for k in [0, 1, 17, 333, 1000, 1679] {
             let x = t.lattice.node(k);
             let (a, ae) = (t.accel(x), exact.accel(x));
             let (d, de) = (t.diffusion(x), exact.diffusion(x));
             for i in 0..2 {
-                assert!(
-                    (a[i] - ae[i]).abs() <= 1e-12 * ae[i].abs().max(1.0),
-                    "{a:?} {ae:?}"
-                );
+                worst = worst.max((a[i] - ae[i]).abs() / ae[i].abs().max(1.0));
             }
             for (u, v) in [(d.d33, de.d33), (d.d34, de.d34), (d.d44, de.d44)] {
-                assert!((u - v).abs() <= 1e-12 * v.abs().max(1e-3), "{d:?} {de:?}");
+                worst = worst.max((u - v).abs() / v.abs().max(1e-3));
             }
         }
+        assert!(worst < 4e-15, "{worst:e}");
     }
 
     /// Multilinear interpolation is second order: doubling the nodes per axis divides
@@ -779,26 +783,40 @@ mod tests {
     }
 
     /// The vector `locate` finds the portable one's cell and weights bitwise, and the
-    /// same states outside (walls, just beyond them, NaN).
+    /// same states outside: the box's walls, the lattice's outer nodes, just inside and
+    /// just beyond them, NaN.
     #[test]
     fn the_vector_locate_is_the_portable_one_bitwise() {
         let t = TabulatedNeuralSde::on_box(net(), LO, HI, [5, 6, 7, 9]).unwrap();
+        let (llo, lhi) = (t.lattice.lo, t.lattice.hi);
         let mut xs = t.error_points();
-        xs.extend([
-            LO,
-            HI,
-            [0.8 + 1e-15, 0.0, 0.0, 0.0],
-            [0.0, 0.0, 0.0, f64::NAN],
-        ]);
+        xs.extend([LO, HI, llo, lhi, [0.0, 0.0, 0.0, f64::NAN]]);
+        // Just inside and just beyond the outer nodes of each axis.
+        for a in 0..4 {
+            for (edge, step) in [
+                (llo[a], 1e-12),
+                (lhi[a], -1e-12),
+                (llo[a], -1e-12),
+                (lhi[a], 1e-12),
+            ] {
+                let mut x = [0.1, 0.5, 1.0, 2.0];
+                x[a] = edge + step;
+                xs.push(x);
+            }
+        }
         xs.extend((0..9).map(|k| t.lattice.node(k * 211)));
+        let mut outside = 0;
         for x in xs {
             let (a, b) = (t.lattice.locate(x), t.lattice.locate_portable(x));
             assert_eq!(a.is_some(), b.is_some(), "{x:?}");
+            outside += usize::from(a.is_none());
             if let (Some((ba, wa)), Some((bb, wb))) = (a, b) {
                 assert_eq!(ba, bb, "{x:?}");
                 assert_eq!(wa.map(f64::to_bits), wb.map(f64::to_bits), "{x:?}");
             }
         }
+        // The NaN and the eight points beyond the outer nodes.
+        assert_eq!(outside, 9);
     }
 
     /// The parallel build gives bitwise the same tables on 1 and on 3 threads.

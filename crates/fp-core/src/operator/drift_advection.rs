@@ -98,24 +98,47 @@ pub fn advect_drift(
     dt: f64,
     work: &mut DriftWork,
 ) -> usize {
+    let mut courant = std::mem::take(&mut work.courant);
+    let ns = advect_drift_kept(p, n, nb, b, dw, dt, &mut courant, &mut None, work);
+    work.courant = courant;
+    ns
+}
+
+/// [`advect_drift`] with the Courant rows and sub-step count kept by the caller: formed
+/// into `courant` when `substeps` is `None`, reused as they are otherwise. A caller that
+/// advects twice with the same drifts and step (the two halves of a Strang step) forms
+/// them once; bitwise the same as two calls of `advect_drift`.
+///
+/// # Panics
+/// If the slices do not match `n`, `nb`.
+#[allow(clippy::too_many_arguments)]
+#[track_caller]
+pub(crate) fn advect_drift_kept(
+    p: &mut [f64],
+    n: usize,
+    nb: usize,
+    b: &[f64],
+    dw: f64,
+    dt: f64,
+    courant: &mut Vec<f64>,
+    substeps: &mut Option<usize>,
+    work: &mut DriftWork,
+) -> usize {
     assert_eq!(p.len(), n * nb, "drift advection: block length");
     assert!(b.len() >= (n + 1) * nb, "drift advection: face drifts");
     if n < 2 || dt == 0.0 {
         return 0;
     }
-    let mut courant = std::mem::take(&mut work.courant);
-    let ns = drift_courant(b, n, nb, dw, dt, &mut courant);
-    advect_drift_with(p, n, nb, ns, &courant, work);
-    work.courant = courant;
+    let ns = *substeps.get_or_insert_with(|| drift_courant(b, n, nb, dw, dt, courant));
+    advect_drift_with(p, n, nb, ns, courant, work);
     ns
 }
 
 /// What [`advect_drift`] forms from the face drifts before it steps: the sub-step count
 /// (returned) and, per interior face, the sub-step's Courant number `c = dt_sub b / dw`
 /// and the weight `|c| / 2` (two rows per face, in `courant`). The same for every call
-/// with the same drifts and step, so a caller that advects twice with them (the two
-/// halves of a Strang step) forms them once.
-pub(crate) fn drift_courant(
+/// with the same drifts and step ([`advect_drift_kept`]).
+fn drift_courant(
     b: &[f64],
     n: usize,
     nb: usize,
@@ -138,7 +161,7 @@ pub(crate) fn drift_courant(
 
 /// [`advect_drift`]'s `ns` sub-steps with the Courant rows of [`drift_courant`]
 /// (`n >= 2`).
-pub(crate) fn advect_drift_with(
+fn advect_drift_with(
     p: &mut [f64],
     n: usize,
     nb: usize,

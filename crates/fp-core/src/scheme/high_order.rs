@@ -14,7 +14,7 @@ use crate::operator::cross_diffusion::{
     cross_diffusion_diagonal, cross_diffusion_explicit, split_cross_diffusion_cached, CrossSplit,
 };
 use crate::operator::diffusion::{diffuse_implicit, DiffusionWork};
-use crate::operator::drift_advection::{advect_drift_with, drift_courant, DriftWork};
+use crate::operator::drift_advection::{advect_drift_kept, DriftWork};
 use crate::operator::lattice_diffusion::{lattice_diffusion, split_lattice, LatticeSplit};
 use crate::operator::remap::remap_lanes;
 
@@ -189,8 +189,8 @@ struct HoWork<'a> {
 struct PlaneDrift<'a> {
     work: &'a mut DriftWork,
     /// Per velocity axis, the Courant rows and sub-step count of the plane's drifts
-    /// ([`drift_courant`]): formed by the first drift advection along the axis, reused by
-    /// the second (the reverse half of a Strang step has the same drifts and step).
+    /// ([`advect_drift_kept`]): formed by the first drift advection along the axis, reused
+    /// by the second (the reverse half of a Strang step has the same drifts and step).
     courant: [&'a mut Vec<f64>; 2],
     substeps: [Option<usize>; 2],
 }
@@ -209,15 +209,17 @@ impl PlaneDrift<'_> {
         dw: f64,
         dt: f64,
     ) -> usize {
-        debug_assert!(p.len() == n * nb && b.len() >= (n + 1) * nb);
-        if n < 2 || dt == 0.0 {
-            return 0;
-        }
-        let courant = &mut *self.courant[axis];
-        let ns =
-            *self.substeps[axis].get_or_insert_with(|| drift_courant(b, n, nb, dw, dt, courant));
-        advect_drift_with(p, n, nb, ns, courant, self.work);
-        ns
+        advect_drift_kept(
+            p,
+            n,
+            nb,
+            b,
+            dw,
+            dt,
+            self.courant[axis],
+            &mut self.substeps[axis],
+            self.work,
+        )
     }
 }
 
