@@ -1,7 +1,8 @@
 //! Checkpoints: a solve stopped at any step and restored from its checkpoint gives
 //! bitwise the frames and summary of a run that never stopped — on a fixed grid with
 //! the over-the-swing limit state (forward solve and two barrier solves), on the moving
-//! frame, and for coloured noise (the telegraph rate is part of the state).
+//! frame, for coloured noise (the telegraph rate is part of the state), and between
+//! joined Strang steps (the owed angle half step is part of the state).
 
 use std::ops::ControlFlow;
 use std::path::Path;
@@ -151,6 +152,55 @@ fn telegraph_resumes_bitwise() {
         "kind = \"colored\"\ntau_c = 0.05\ninitial_rate = \"consistent\"",
     );
     check(&text, &[1, 2, 6]);
+}
+
+/// The checkpoint written when a run of `p` stops after step `step`.
+fn checkpoint_at(p: &Problem, step: usize) -> Checkpoint {
+    let mut saved = None;
+    let mut save = |c: &Checkpoint| {
+        saved = Some(c.clone());
+        Ok(())
+    };
+    let ck = Checkpointing {
+        resume: None,
+        due: &mut |_| false,
+        save: &mut save,
+    };
+    let mut on_step = |s: &fp_core::solver::StepInfo| {
+        if s.step == step {
+            ControlFlow::Break(())
+        } else {
+            ControlFlow::Continue(())
+        }
+    };
+    let r = solve_checkpointed(p, None, &mut |_| Ok(()), &mut on_step, Some(ck));
+    assert!(matches!(r, Err(fp_core::FpError::Interrupted { .. })));
+    saved.expect("a stop writes a checkpoint")
+}
+
+/// Joined Strang steps (`high_order`, a frame every 5 steps): a stop between two joined
+/// steps stores the owed angle half step, and the run goes on bitwise; a frame's step
+/// owes none. On a moving frame updated every 3 steps, each update first takes the
+/// owed half step.
+#[test]
+fn joined_strang_steps_resume_bitwise() {
+    let fixed = data("small_swing.toml").replace(
+        "dt = 0.01",
+        "dt = 0.01\nscheme = \"high_order\"\nsave_every = 0.05",
+    );
+    let p = problem(&fixed);
+    assert!(checkpoint_at(&p, 3).solver.scalars.owed_half_step);
+    assert!(!checkpoint_at(&p, 5).solver.scalars.owed_half_step);
+    check(&fixed, &[1, 3, 7]);
+    let moving = data("small_swing_moving.toml")
+        .replace("dt = 0.01", "dt = 0.01\nsave_every = 0.05")
+        .replace(
+            "frame = \"moving\"",
+            "frame = \"moving\"\nframe_update_every = 3",
+        );
+    let p = problem(&moving);
+    assert!(checkpoint_at(&p, 4).solver.scalars.owed_half_step);
+    check(&moving, &[2, 3, 4, 8]);
 }
 
 /// A checkpoint of another problem is refused by the solver, not silently used.

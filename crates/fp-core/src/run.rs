@@ -440,7 +440,11 @@ impl Driver<'_, '_> {
             self.save_frame(solver)?;
         }
         for k in solver.steps() + 1..=schedule.n_steps {
-            let info = install(self.pool, || solver.step())?;
+            // Steps up to the next saved frame are joined (docs/method.md, "Joined half
+            // steps"); a checkpoint keeps the owed half step, so a resumed run goes on
+            // bitwise as this one does.
+            let defer = k < schedule.n_steps && !(forward && schedule.saves(k));
+            let info = install(self.pool, || solver.step_joined(defer))?;
             let shown = StepInfo {
                 step: info.step + offset,
                 ..info

@@ -11,7 +11,8 @@
 //! 6. renormalize to unit mass.
 //!
 //! **Strang** (`splitting = "strang"`): stages 1–4 for `dt/2`, stage 5 for `dt`, stages
-//! 4–1 for `dt/2`, then 6.
+//! 4–1 for `dt/2`, then 6. Between two steps whose density nobody reads, stages 2–1 of
+//! the first and 1–2 of the second are one angle pass of `dt` ([`Joins`]).
 //!
 //! **Passes.** Stages 1–2 only move mass within `(theta_h, theta_k)` planes at fixed
 //! velocities; stages 3–5 only within `(omega_h, omega_k)` planes at fixed angles. The
@@ -320,11 +321,42 @@ pub fn split_step(
     scale: f64,
     params: &SchemeParams,
 ) -> (AnglePassInfo, VelocityPassInfo) {
-    split_step_with(grid, blk, model, p, dt, scale, params, None)
+    split_step_with(
+        grid,
+        blk,
+        model,
+        p,
+        dt,
+        scale,
+        params,
+        None,
+        Joins::default(),
+    )
+}
+
+/// How a Strang step meets the steps beside it (docs/method.md, "Joined half steps").
+///
+/// Between two Strang steps the trailing angle half step of the first (`theta_k`, then
+/// `theta_h`, each for `dt/2`) meets the leading one of the second (`theta_h`, then
+/// `theta_k`). The two angle advections act on different axes at fixed velocities, so
+/// as operators on the density they commute (exactly for the linear transport; the
+/// positivity limiter, where it acts, breaks this at the level of its correction), and
+/// the two half steps are one angle pass of `dt`. A run that does not look at the
+/// density between two steps therefore takes one angle pass per step instead of two.
+/// The default joins nothing: [`split_step`] is one whole Strang step.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub(crate) struct Joins {
+    /// The previous step left its trailing angle half step to this one: the leading
+    /// angle pass takes `dt` (that half and this step's own).
+    pub owed: bool,
+    /// Leave this step's trailing angle half step to the next step (or to
+    /// [`angle_pass`] of `dt/2` in [`AngleOrder::Reverse`], which completes the step).
+    pub defer: bool,
 }
 
 /// [`split_step`], with the velocity pass's factorizations kept in `factors` when given
-/// (bitwise the same result).
+/// (bitwise the same result), and the Strang step's angle half steps joined to the
+/// neighbouring steps' as `joins` says (ignored by Lie, whose step has one angle pass).
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn split_step_with(
     grid: &Grid,
@@ -335,6 +367,7 @@ pub(crate) fn split_step_with(
     scale: f64,
     params: &SchemeParams,
     factors: Option<&mut VelocityFactors>,
+    joins: Joins,
 ) -> (AnglePassInfo, VelocityPassInfo) {
     match params.splitting {
         Splitting::Lie => {
@@ -344,8 +377,12 @@ pub(crate) fn split_step_with(
         }
         Splitting::Strang => {
             let h = 0.5 * dt;
-            let mut a = angle_pass(grid, blk, p, h, AngleOrder::Forward, scale, params);
+            let lead = if joins.owed { dt } else { h };
+            let mut a = angle_pass(grid, blk, p, lead, AngleOrder::Forward, scale, params);
             let mut v = velocity_pass_with(grid, blk, model, p, h, dt, true, params, factors);
+            if joins.defer {
+                return (a, v);
+            }
             let a2 = angle_pass(grid, blk, p, h, AngleOrder::Reverse, 1.0, params);
             a.mass_out += a2.mass_out - a2.mass_in;
             a.max_courant = a.max_courant.max(a2.max_courant);

@@ -12,7 +12,9 @@ use crate::layout::Blocking;
 use crate::model::Model;
 use crate::observables::Observables;
 use crate::operator::telegraph::{telegraph_update, InitialRate};
-use crate::scheme::{split_step_with, SchemeParams, VelocityFactors};
+use crate::scheme::{
+    angle_pass, split_step_with, AngleOrder, Joins, SchemeParams, Splitting, VelocityFactors,
+};
 
 mod initial;
 mod moving;
@@ -121,6 +123,30 @@ impl Default for Diagnostics {
 }
 
 impl Diagnostics {
+    /// An owed angle half step taken on its own ([`Solver::settle`]): its mass change,
+    /// exits, leak and Courant numbers, with `expected` the surviving mass after it.
+    fn record_angle(
+        &mut self,
+        a: &crate::scheme::AnglePassInfo,
+        exit_mass: f64,
+        frame_leak: f64,
+        expected: f64,
+    ) {
+        let upd = |m: &mut f64, v: f64| *m = m.max(v);
+        upd(
+            &mut self.max_abs_error_before_renorm,
+            (a.mass_out + frame_leak - expected).abs(),
+        );
+        upd(
+            &mut self.advection_max_abs_change,
+            (a.mass_out + exit_mass + frame_leak - a.mass_in).abs(),
+        );
+        self.frame_leak_mass += frame_leak;
+        self.exit_mass += exit_mass;
+        upd(&mut self.max_courant, a.max_courant);
+        self.max_advection_substeps = self.max_advection_substeps.max(a.max_substeps);
+    }
+
     fn record(&mut self, s: &StepInfo) {
         self.steps += 1;
         let upd = |m: &mut f64, v: f64| *m = m.max(v);
@@ -189,6 +215,9 @@ pub struct Solver {
     /// (`None`: decided at the first step, see [`Solver::keep_factorizations`]).
     keep_factors: Option<bool>,
     factors: Option<VelocityFactors>,
+    /// The last Strang step left its trailing angle half step undone
+    /// ([`Solver::step_joined`]); the density is read only after [`Solver::settle`].
+    owed: bool,
 }
 
 /// State of a telegraph (coloured-noise) solve: the rate and the previous density.
@@ -237,6 +266,7 @@ impl Solver {
             model_checked: false,
             keep_factors: None,
             factors: None,
+            owed: false,
         }
     }
 
@@ -328,6 +358,7 @@ impl Solver {
     /// solver's blocked buffer. It integrates to [`survival`](Self::survival) (1 unless
     /// mass left through angle-window edges).
     pub fn density(&mut self) -> Vec<f64> {
+        debug_assert!(!self.owed, "the density of a solver owing a half step");
         self.apply_scale();
         let mut out = alloc_density(self.p.len());
         self.blk.to_c_order(&self.p, &mut out);
@@ -345,6 +376,7 @@ impl Solver {
     /// Marginals and moments of the current density (moments conditional on being in the
     /// domain; cell-average moments corrected as the scheme's cell values require).
     pub fn observables(&self) -> Observables {
+        debug_assert!(!self.owed, "the observables of a solver owing a half step");
         let mut o = Observables::compute(&self.grid, &self.blk, &self.p, self.scale);
         if self.params.scheme.cell_averages() {
             o.sheppard_correction(&self.grid);
@@ -357,6 +389,28 @@ impl Solver {
     /// # Errors
     /// [`FpError::NonFiniteDensity`] if the density stops being finite.
     pub fn step(&mut self) -> Result<StepInfo> {
+        self.step_joined(false)
+    }
+
+    /// Whether [`step_joined`](Self::step_joined) can leave a step's trailing angle half
+    /// step to the next: a Strang step of the splitting solver (a telegraph step saves
+    /// the whole step's density for its rate update).
+    fn joins_steps(&self) -> bool {
+        self.params.splitting == Splitting::Strang && self.telegraph.is_none()
+    }
+
+    /// [`step`](Self::step), leaving the trailing angle half step of a Strang step to
+    /// the next step when `defer` (docs/method.md, "Joined half steps"): the next step's
+    /// leading angle pass then takes `dt`, so a run that reads the density only at its
+    /// saves takes one angle pass per step instead of two. Until [`settle`](Self::settle)
+    /// (or a step without `defer`) the density is that of a step without its last half
+    /// angle pass, so the callers here (the run loops) settle before anything reads it.
+    /// `defer` is ignored where steps are not joined (Lie, telegraph).
+    pub(crate) fn step_joined(&mut self, defer: bool) -> Result<StepInfo> {
+        if self.frame_update_due() {
+            // The frame is chosen from the moments of a whole step's density.
+            self.settle()?;
+        }
         self.update_frame_if_due();
         if !self.model_checked {
             if let Some(plane) = crate::model::first_non_finite_plane(&*self.model, &self.grid) {
@@ -372,7 +426,8 @@ impl Solver {
         let info = if self.telegraph.is_some() {
             self.telegraph_step()
         } else {
-            self.splitting_step()
+            let defer = defer && self.joins_steps();
+            self.splitting_step(defer)
         };
         if !(info.mass_before_renorm.is_finite() && info.mass_before_renorm > 0.0) {
             return Err(FpError::NonFiniteDensity {
@@ -448,7 +503,7 @@ impl Solver {
                 .zip(self.p.par_iter())
                 .for_each(|(o, &x)| *o = x * s);
         }
-        let mut info = self.splitting_step();
+        let mut info = self.splitting_step(false);
         let tel = self.telegraph.as_mut().unwrap();
         let init_rate = first && tel.initial_rate == InitialRate::Consistent;
         let a = (-self.dt / tel.tau_c).exp();
@@ -490,13 +545,18 @@ impl Solver {
     }
 
     /// One step of the directional splitting; leaves `p` unnormalized (its mass is
-    /// `mass_before_renorm`).
-    fn splitting_step(&mut self) -> StepInfo {
+    /// `mass_before_renorm`), and with `defer` a Strang step's trailing angle half step
+    /// owed ([`step_joined`](Self::step_joined)).
+    fn splitting_step(&mut self, defer: bool) -> StepInfo {
         let dt = self.dt;
         let factors = if self.uses_factors() {
             Some(self.factors.get_or_insert_with(VelocityFactors::new))
         } else {
             None
+        };
+        let joins = Joins {
+            owed: self.owed,
+            defer,
         };
         let (a, v) = split_step_with(
             &self.grid,
@@ -507,22 +567,12 @@ impl Solver {
             self.scale,
             &self.params,
             factors,
+            joins,
         );
+        self.owed = defer;
         self.steps += 1;
         self.t = self.steps as f64 * dt;
-        let mut exits = a.exit;
-        let mut frame_leak = 0.0;
-        for (e, &is_exit) in exits.iter_mut().zip(&self.exit_edges) {
-            if !is_exit {
-                frame_leak += *e;
-                *e = 0.0;
-            }
-        }
-        let exit_mass: f64 = exits.iter().sum();
-        for (x, y) in self.exit.iter_mut().zip(exits) {
-            *x += y;
-        }
-        self.survival -= exit_mass;
+        let (exit_mass, frame_leak) = self.count_exits(a.exit);
         StepInfo {
             step: self.steps,
             t: self.t,
@@ -545,6 +595,63 @@ impl Solver {
         }
     }
 
+    /// Add an angle pass's outflow `[theta_h lower, upper, theta_k lower, upper]` to the
+    /// exits (through window edges) and take it from the surviving mass; returns that
+    /// exit mass and the frame's leak (the outflow through a moving frame's box edges).
+    fn count_exits(&mut self, mut exits: [f64; 4]) -> (f64, f64) {
+        let mut frame_leak = 0.0;
+        for (e, &is_exit) in exits.iter_mut().zip(&self.exit_edges) {
+            if !is_exit {
+                frame_leak += *e;
+                *e = 0.0;
+            }
+        }
+        let exit_mass: f64 = exits.iter().sum();
+        for (x, y) in self.exit.iter_mut().zip(exits) {
+            *x += y;
+        }
+        self.survival -= exit_mass;
+        (exit_mass, frame_leak)
+    }
+
+    /// Take the trailing angle half step that the last step left owed
+    /// ([`step_joined`](Self::step_joined)), so that the density is that of whole steps
+    /// again; nothing when none is owed. Its outflow counts as the last step's exits,
+    /// and its mass changes enter the diagnostics as a step's angle pass would.
+    ///
+    /// # Errors
+    /// [`FpError::NonFiniteDensity`] if the density stops being finite.
+    pub(crate) fn settle(&mut self) -> Result<()> {
+        if !self.owed {
+            return Ok(());
+        }
+        self.owed = false;
+        let a = angle_pass(
+            &self.grid,
+            &self.blk,
+            &mut self.p,
+            0.5 * self.dt,
+            AngleOrder::Reverse,
+            self.scale,
+            &self.params,
+        );
+        let (exit_mass, frame_leak) = self.count_exits(a.exit);
+        if !(a.mass_out.is_finite() && a.mass_out > 0.0) {
+            return Err(FpError::NonFiniteDensity {
+                step: self.steps,
+                t: self.t,
+                detail: format!(
+                    "angle advection (mass before renormalization = {})",
+                    a.mass_out
+                ),
+            });
+        }
+        self.scale = self.survival / a.mass_out;
+        self.diag
+            .record_angle(&a, exit_mass, frame_leak, self.survival);
+        Ok(())
+    }
+
     /// Run `schedule.n_steps` steps, calling `on_save` at step 0 and at every step the
     /// schedule saves, and `on_step` after every step; either may stop the run by returning
     /// `ControlFlow::Break`, which gives [`FpError::Interrupted`].
@@ -563,13 +670,20 @@ impl Solver {
         if self.steps == 0 {
             on_save(self)?;
         }
-        // A restored solver ([`Solver::restore`]) goes on from its own step.
+        // A restored solver ([`Solver::restore`]) goes on from its own step. Steps
+        // between saves are joined (`step_joined`); the solver is settled when the run
+        // stops early.
         for k in self.steps + 1..=schedule.n_steps {
+            let defer = k < schedule.n_steps && !schedule.saves(k);
             let info = match pool {
-                Some(p) => p.install(|| self.step())?,
-                None => self.step()?,
+                Some(p) => p.install(|| self.step_joined(defer))?,
+                None => self.step_joined(defer)?,
             };
             if on_step(&info).is_break() {
+                match pool {
+                    Some(p) => p.install(|| self.settle())?,
+                    None => self.settle()?,
+                }
                 return Err(FpError::Interrupted {
                     t: self.t,
                     steps: self.steps,

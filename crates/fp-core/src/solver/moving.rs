@@ -79,12 +79,18 @@ impl Solver {
         self.moving.as_ref().map(|m| &m.path[..])
     }
 
+    /// Whether the next step starts with a frame update: on a moving frame, every
+    /// `update_every` steps.
+    pub(super) fn frame_update_due(&self) -> bool {
+        self.moving
+            .as_ref()
+            .is_some_and(|m| self.steps > 0 && self.steps % m.params.update_every == 0)
+    }
+
     /// On a moving frame, every `update_every` steps: [`update_frame`](Self::update_frame).
     pub(super) fn update_frame_if_due(&mut self) {
-        if let Some(m) = &self.moving {
-            if self.steps > 0 && self.steps % m.params.update_every == 0 {
-                self.update_frame();
-            }
+        if self.frame_update_due() {
+            self.update_frame();
         }
     }
 

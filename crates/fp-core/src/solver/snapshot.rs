@@ -3,7 +3,8 @@
 //! (docs/method.md, "Checkpoints").
 //!
 //! Everything that evolves is kept: the density buffer exactly as it is (blocked order,
-//! with its pending renormalization factor), the surviving mass, the window exits, the
+//! with its pending renormalization factor and, between joined Strang steps, its owed
+//! angle half step), the surviving mass, the window exits, the
 //! time and step count, the diagnostics so far, the telegraph rate, and a moving frame's
 //! path of boxes. What follows from the problem (grid, model, scheme, operators) is
 //! rebuilt by [`Solver::for_problem`] and then moved to the state's frame.
@@ -36,6 +37,10 @@ pub struct SolverScalars {
     pub diagnostics: Diagnostics,
     /// A moving frame's boxes so far, `(time from which each is used, box)`.
     pub frame_path: Option<Vec<(f64, FrameBox)>>,
+    /// The last Strang step left its trailing angle half step to the next step (a
+    /// checkpoint taken between two joined steps; docs/method.md, "Joined half steps").
+    #[serde(default)]
+    pub owed_half_step: bool,
 }
 
 impl Solver {
@@ -52,6 +57,7 @@ impl Solver {
                 steps: self.steps,
                 diagnostics: self.diag,
                 frame_path: self.moving.as_ref().map(|m| m.path.clone()),
+                owed_half_step: self.owed,
             },
         }
     }
@@ -104,6 +110,7 @@ impl Solver {
         self.t = sc.t;
         self.steps = sc.steps;
         self.diag = sc.diagnostics;
+        self.owed = sc.owed_half_step;
         Ok(())
     }
 }

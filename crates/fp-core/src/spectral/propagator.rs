@@ -10,7 +10,7 @@ use faer::{MatMut, MatRef, Par};
 use crate::layout::Blocking;
 use crate::operator::limiter::Limiter;
 use crate::problem::Problem;
-use crate::scheme::{split_step_with, Scheme, SchemeParams, Splitting, VelocityFactors};
+use crate::scheme::{split_step_with, Joins, Scheme, SchemeParams, Splitting, VelocityFactors};
 
 /// `x -> P x` for one linear splitting step of length `dt`.
 pub struct Propagator<'a> {
@@ -65,6 +65,7 @@ impl<'a> Propagator<'a> {
             1.0,
             &self.params,
             factors.as_deref_mut(),
+            Joins::default(),
         );
         self.blk.to_c_order(buf, y);
     }
