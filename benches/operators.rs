@@ -209,6 +209,47 @@ fn time_step(
     best
 }
 
+/// Seconds per `high_order` Strang step of the linear model at `n^4` (best of a few
+/// 10-step stretches): whole steps ([`Solver::step`]: three passes over the density
+/// each), or the steps of a run that saves after 10 ([`Solver::run`]: the angle half
+/// steps between saves joined, two passes a step and one half angle pass at the save).
+fn time_strang(n: usize, threads: usize, joined: bool) -> f64 {
+    use fp_core::problem::SaveSchedule;
+    use fp_core::scheme::Splitting;
+    const RUN: usize = 10;
+    let pl = pool(threads);
+    let g = grid(n);
+    let params = SchemeParams {
+        scheme: Scheme::HighOrder,
+        splitting: Splitting::Strang,
+        ..Default::default()
+    };
+    let p0 = gaussian_density(&g, [0.3, -0.2, 0.0, 0.5], [0.3, 0.3, 0.6, 0.6]);
+    let mut s = Solver::new(g, Arc::new(linear()), params, DT, p0);
+    pl.install(|| s.step().unwrap());
+    let reps = if n >= 64 { 2 } else { 4 };
+    let mut best = f64::INFINITY;
+    for _ in 0..reps {
+        let t0 = Instant::now();
+        if joined {
+            let schedule = SaveSchedule {
+                n_steps: s.steps() + RUN,
+                every: usize::MAX,
+                dt: DT,
+            };
+            let mut on_step = |_: &fp_core::solver::StepInfo| std::ops::ControlFlow::Continue(());
+            s.run(schedule, Some(&pl), &mut |_| Ok(()), &mut on_step)
+                .unwrap();
+        } else {
+            for _ in 0..RUN {
+                pl.install(|| s.step().unwrap());
+            }
+        }
+        best = best.min(t0.elapsed().as_secs_f64() / RUN as f64);
+    }
+    best
+}
+
 fn numpy_times(ns: &[usize]) -> Option<(String, Vec<f64>)> {
     if std::env::var("FPGAIT_BENCH_NUMPY").as_deref() == Ok("0") {
         return None;
@@ -302,6 +343,31 @@ fn report(_c: &mut Criterion) {
     }
     if let Some((ver, _)) = &np {
         md.push_str(&format!("\nNumPy {ver}, same scheme and linear model, all lines batched (`benches/numpy_scheme.py`), run in this same benchmark run.\n"));
+    }
+    md.push_str(
+        "\n`high_order` Strang steps of the linear model against the paper's Lie step (kept factorizations), \
+         in this same run: whole steps (three passes over the density) and the steps of a run saving every 10 \
+         (angle half steps joined between saves).\n\n\
+         | grid | threads | paper Lie s/step | high_order whole s/step | high_order joined s/step | joined / Lie |\n|---|---|---|---|---|---|\n",
+    );
+    for &n in &ns {
+        for t in thread_counts() {
+            let lie = time_step(
+                n,
+                t,
+                Arc::new(linear()),
+                grid(n),
+                [0.3, -0.2, 0.0, 0.5],
+                DT,
+                true,
+            );
+            let whole = time_strang(n, t, false);
+            let joined = time_strang(n, t, true);
+            md.push_str(&format!(
+                "| {n}^4 | {t} | {lie:.4} | {whole:.4} | {joined:.4} | {:.2} |\n",
+                joined / lie
+            ));
+        }
     }
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../target/bench-report.md");
     let _ = std::fs::write(path, &md);
