@@ -189,8 +189,8 @@ fn joined_strang_steps_resume_bitwise() {
         "dt = 0.01\nscheme = \"high_order\"\nsave_every = 0.05",
     );
     let p = problem(&fixed);
-    assert!(checkpoint_at(&p, 3).solver.scalars.owed_half_step);
-    assert!(!checkpoint_at(&p, 5).solver.scalars.owed_half_step);
+    assert!(checkpoint_at(&p, 3).solver.scalars.owed_half_step.is_some());
+    assert!(checkpoint_at(&p, 5).solver.scalars.owed_half_step.is_none());
     check(&fixed, &[1, 3, 7]);
     let moving = data("small_swing_moving.toml")
         .replace("dt = 0.01", "dt = 0.01\nsave_every = 0.05")
@@ -199,7 +199,7 @@ fn joined_strang_steps_resume_bitwise() {
             "frame = \"moving\"\nframe_update_every = 3",
         );
     let p = problem(&moving);
-    assert!(checkpoint_at(&p, 4).solver.scalars.owed_half_step);
+    assert!(checkpoint_at(&p, 4).solver.scalars.owed_half_step.is_some());
     check(&moving, &[2, 3, 4, 8]);
 }
 

@@ -521,18 +521,33 @@ fn window_exit_probability_matches_the_crossing_probability() {
     let (model, m, s) = (case.model.clone(), case.mean, case.std);
     let [lo, hi] = case.window;
     let (exact_lo, exact_hi) = case.exact_exits();
-    for scheme in [Scheme::Paper, Scheme::HighOrder] {
+    for (scheme, joined) in [
+        (Scheme::Paper, false),
+        (Scheme::HighOrder, false),
+        (Scheme::HighOrder, true),
+    ] {
         let g = Grid::one_dof(100, 60, [-2.0, 4.0])
             .unwrap()
             .with_angle_window(Axis::ThetaH, [lo, hi], "grid.theta")
             .unwrap();
         let p0 = initial_gaussian(&g, m, s, scheme);
         let mut sol = Solver::new(g, Arc::new(model.clone()), params(scheme), 0.01, p0);
-        for _ in 0..80 {
-            sol.step().unwrap();
+        if joined {
+            let schedule = SaveSchedule {
+                n_steps: 80,
+                every: 80,
+                dt: 0.01,
+            };
+            let mut on_step = |_: &fp_core::solver::StepInfo| std::ops::ControlFlow::Continue(());
+            sol.run(schedule, None, &mut |_| Ok(()), &mut on_step)
+                .unwrap();
+        } else {
+            for _ in 0..80 {
+                sol.step().unwrap();
+            }
         }
         let e = sol.exit_probability();
-        eprintln!("{scheme:?}: exits {e:?} vs exact [{exact_lo}, {exact_hi}]");
+        eprintln!("{scheme:?} (joined: {joined}): exits {e:?} vs exact [{exact_lo}, {exact_hi}]");
         assert!(
             (e[1] - exact_hi).abs() < 0.01 * exact_hi,
             "{scheme:?} upper exit {} vs {exact_hi}",

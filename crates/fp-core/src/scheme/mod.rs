@@ -12,7 +12,8 @@
 //!
 //! **Strang** (`splitting = "strang"`): stages 1–4 for `dt/2`, stage 5 for `dt`, stages
 //! 4–1 for `dt/2`, then 6. Between two steps whose density nobody reads, stages 2–1 of
-//! the first and 1–2 of the second are one angle pass of `dt` ([`Joins`]).
+//! the first and 1–2 of the second are one angle pass of `dt` (docs/method.md, "Joined
+//! half steps").
 //!
 //! **Passes.** Stages 1–2 only move mass within `(theta_h, theta_k)` planes at fixed
 //! velocities; stages 3–5 only within `(omega_h, omega_k)` planes at fixed angles. The

@@ -29,7 +29,7 @@ pub const WALL_MASS_WARNING: f64 = 1e-3;
 
 /// What one step did (docs/method.md, "The schemes": mass per stage before renormalization,
 /// minimum density, largest Courant number, sub-cycle counts).
-#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct StepInfo {
     pub step: usize,
     pub t: f64,
@@ -123,30 +123,6 @@ impl Default for Diagnostics {
 }
 
 impl Diagnostics {
-    /// An owed angle half step taken on its own ([`Solver::settle`]): its mass change,
-    /// exits, leak and Courant numbers, with `expected` the surviving mass after it.
-    fn record_angle(
-        &mut self,
-        a: &crate::scheme::AnglePassInfo,
-        exit_mass: f64,
-        frame_leak: f64,
-        expected: f64,
-    ) {
-        let upd = |m: &mut f64, v: f64| *m = m.max(v);
-        upd(
-            &mut self.max_abs_error_before_renorm,
-            (a.mass_out + frame_leak - expected).abs(),
-        );
-        upd(
-            &mut self.advection_max_abs_change,
-            (a.mass_out + exit_mass + frame_leak - a.mass_in).abs(),
-        );
-        self.frame_leak_mass += frame_leak;
-        self.exit_mass += exit_mass;
-        upd(&mut self.max_courant, a.max_courant);
-        self.max_advection_substeps = self.max_advection_substeps.max(a.max_substeps);
-    }
-
     fn record(&mut self, s: &StepInfo) {
         self.steps += 1;
         let upd = |m: &mut f64, v: f64| *m = m.max(v);
@@ -217,7 +193,22 @@ pub struct Solver {
     factors: Option<VelocityFactors>,
     /// The last Strang step left its trailing angle half step undone
     /// ([`Solver::step_joined`]); the density is read only after [`Solver::settle`].
-    owed: bool,
+    owed: Option<OwedHalfStep>,
+}
+
+/// What a Strang step that left its trailing angle half step to the next keeps (in the
+/// joined steps of [`Solver::run`] and of the solve driver; docs/method.md, "Joined half
+/// steps"), so that the owed half step can be finished exactly as the whole step would
+/// have been: its record, its leading angle pass's outflow, and the exits, surviving mass
+/// and diagnostics from before it. Part of a checkpoint's [`SolverScalars`].
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct OwedHalfStep {
+    pub step: StepInfo,
+    /// The leading angle pass's outflow per window edge.
+    pub lead_exit: [f64; 4],
+    pub exit_before: [f64; 4],
+    pub survival_before: f64,
+    pub diag_before: Diagnostics,
 }
 
 /// State of a telegraph (coloured-noise) solve: the rate and the previous density.
@@ -266,7 +257,7 @@ impl Solver {
             model_checked: false,
             keep_factors: None,
             factors: None,
-            owed: false,
+            owed: None,
         }
     }
 
@@ -358,7 +349,10 @@ impl Solver {
     /// solver's blocked buffer. It integrates to [`survival`](Self::survival) (1 unless
     /// mass left through angle-window edges).
     pub fn density(&mut self) -> Vec<f64> {
-        debug_assert!(!self.owed, "the density of a solver owing a half step");
+        debug_assert!(
+            self.owed.is_none(),
+            "the density of a solver owing a half step"
+        );
         self.apply_scale();
         let mut out = alloc_density(self.p.len());
         self.blk.to_c_order(&self.p, &mut out);
@@ -376,7 +370,10 @@ impl Solver {
     /// Marginals and moments of the current density (moments conditional on being in the
     /// domain; cell-average moments corrected as the scheme's cell values require).
     pub fn observables(&self) -> Observables {
-        debug_assert!(!self.owed, "the observables of a solver owing a half step");
+        debug_assert!(
+            self.owed.is_none(),
+            "the observables of a solver owing a half step"
+        );
         let mut o = Observables::compute(&self.grid, &self.blk, &self.p, self.scale);
         if self.params.scheme.cell_averages() {
             o.sheppard_correction(&self.grid);
@@ -439,6 +436,9 @@ impl Solver {
         // Renormalization (to the surviving mass) is deferred to the next read.
         self.scale = info.mass_expected / info.mass_before_renorm;
         self.diag.record(&info);
+        if let Some(o) = self.owed.as_mut() {
+            o.step = info;
+        }
         Ok(info)
     }
 
@@ -555,9 +555,10 @@ impl Solver {
             None
         };
         let joins = Joins {
-            owed: self.owed,
+            owed: self.owed.is_some(),
             defer,
         };
+        let (exit_before, survival_before, diag_before) = (self.exit, self.survival, self.diag);
         let (a, v) = split_step_with(
             &self.grid,
             &self.blk,
@@ -569,7 +570,14 @@ impl Solver {
             factors,
             joins,
         );
-        self.owed = defer;
+        // The step's record is filled in by `step_joined` once it is complete.
+        self.owed = defer.then_some(OwedHalfStep {
+            step: StepInfo::default(),
+            lead_exit: a.exit,
+            exit_before,
+            survival_before,
+            diag_before,
+        });
         self.steps += 1;
         self.t = self.steps as f64 * dt;
         let (exit_mass, frame_leak) = self.count_exits(a.exit);
@@ -616,39 +624,49 @@ impl Solver {
 
     /// Take the trailing angle half step that the last step left owed
     /// ([`step_joined`](Self::step_joined)), so that the density is that of whole steps
-    /// again; nothing when none is owed. Its outflow counts as the last step's exits,
-    /// and its mass changes enter the diagnostics as a step's angle pass would.
+    /// again; nothing when none is owed. The step is finished as a whole step finishes
+    /// (its two angle passes' outflows summed per edge, the record and diagnostics of the
+    /// whole step), so a step followed at once by `settle` is bitwise the whole step.
     ///
     /// # Errors
     /// [`FpError::NonFiniteDensity`] if the density stops being finite.
     pub(crate) fn settle(&mut self) -> Result<()> {
-        if !self.owed {
+        let Some(o) = self.owed.take() else {
             return Ok(());
-        }
-        self.owed = false;
-        let a = angle_pass(
+        };
+        let a2 = angle_pass(
             &self.grid,
             &self.blk,
             &mut self.p,
             0.5 * self.dt,
             AngleOrder::Reverse,
-            self.scale,
+            1.0,
             &self.params,
         );
-        let (exit_mass, frame_leak) = self.count_exits(a.exit);
-        if !(a.mass_out.is_finite() && a.mass_out > 0.0) {
+        let mut exits = o.lead_exit;
+        for (x, y) in exits.iter_mut().zip(a2.exit) {
+            *x += y;
+        }
+        (self.exit, self.survival) = (o.exit_before, o.survival_before);
+        let (exit_mass, frame_leak) = self.count_exits(exits);
+        let mut info = o.step;
+        info.mass_after_advection += a2.mass_out - a2.mass_in;
+        info.max_courant = info.max_courant.max(a2.max_courant);
+        info.max_advection_substeps = info.max_advection_substeps.max(a2.max_substeps);
+        info.mass_before_renorm = a2.mass_out;
+        info.exit_mass = exit_mass;
+        info.mass_expected = self.survival;
+        info.frame_leak = frame_leak;
+        if !(info.mass_before_renorm.is_finite() && info.mass_before_renorm > 0.0) {
             return Err(FpError::NonFiniteDensity {
                 step: self.steps,
                 t: self.t,
-                detail: format!(
-                    "angle advection (mass before renormalization = {})",
-                    a.mass_out
-                ),
+                detail: self.non_finite_detail(&info),
             });
         }
-        self.scale = self.survival / a.mass_out;
-        self.diag
-            .record_angle(&a, exit_mass, frame_leak, self.survival);
+        self.scale = info.mass_expected / info.mass_before_renorm;
+        self.diag = o.diag_before;
+        self.diag.record(&info);
         Ok(())
     }
 
@@ -694,5 +712,90 @@ impl Solver {
             }
         }
         Ok(start.elapsed().as_secs_f64())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::sync::Arc;
+
+    use super::{gaussian_cell_averages, Solver};
+    use crate::grid::{Axis, Grid};
+    use crate::model::linear::LinearModel;
+    use crate::scheme::{Scheme, SchemeParams, Splitting};
+
+    /// A Strang solve of the linear oscillator with both angles windowed (mass leaves
+    /// through all four edges within a few steps).
+    fn windowed(scheme: Scheme) -> Solver {
+        let g = Grid::two_dof([12, 12, 10, 10], [-5.0, 5.0], [-5.0, 5.0])
+            .unwrap()
+            .with_angle_window(Axis::ThetaH, [-0.5, 0.6], "grid.theta_h")
+            .unwrap()
+            .with_angle_window(Axis::ThetaK, [-0.6, 0.4], "grid.theta_k")
+            .unwrap();
+        let params = SchemeParams {
+            scheme,
+            splitting: Splitting::Strang,
+            ..Default::default()
+        };
+        let p0 = gaussian_cell_averages(&g, [0.0, -0.1, 0.5, -0.5], [0.2, 0.2, 1.0, 1.0]);
+        Solver::new(
+            g,
+            Arc::new(LinearModel::reference_oscillator()),
+            params,
+            0.02,
+            p0,
+        )
+    }
+
+    /// A step that leaves its trailing angle half step owed, settled at once, is bitwise
+    /// the whole step: density, pending renormalization, exits, surviving mass and
+    /// diagnostics, for both schemes. Steps joined over several steps differ from whole
+    /// steps (one angle pass of `dt` for two of `dt/2`), but keep the mass equal to the
+    /// surviving mass and the exits equal to the mass that left, to rounding.
+    #[test]
+    fn a_deferred_step_settled_at_once_is_the_whole_step() {
+        for scheme in [Scheme::HighOrder, Scheme::Paper] {
+            let (mut whole, mut split, mut joined) =
+                (windowed(scheme), windowed(scheme), windowed(scheme));
+            for k in 0..6 {
+                let w = whole.step().unwrap();
+                split.step_joined(true).unwrap();
+                assert!(split.owed.is_some());
+                split.settle().unwrap();
+                joined.step_joined(k < 5).unwrap();
+                let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&whole.p), bits(&split.p), "{scheme:?} step {k}");
+                assert_eq!(whole.scale.to_bits(), split.scale.to_bits());
+                assert_eq!(bits(&whole.exit), bits(&split.exit));
+                assert_eq!(whole.survival.to_bits(), split.survival.to_bits());
+                assert_eq!(whole.diag, split.diag, "{scheme:?} step {k}");
+                assert!(w.exit_mass > 0.0 || k == 0, "{scheme:?} step {k}: no exits");
+            }
+            assert!(joined.owed.is_none());
+            let left: f64 = joined.exit.iter().sum();
+            assert!((joined.survival + left - 1.0).abs() < 1e-15);
+            let mass = joined.observables().mass;
+            assert!(
+                (mass - joined.survival).abs() < 1e-14,
+                "{mass} {}",
+                joined.survival
+            );
+            // Measured on this coarse grid (Courant numbers near 1 at the windows):
+            // 1.14e-3 (`high_order`) and 3.0e-4 (paper) of surviving mass, against
+            // 1.0e-2 between the two schemes' whole steps.
+            let gap = (joined.survival - whole.survival).abs();
+            let bound = if scheme == Scheme::HighOrder {
+                2e-3
+            } else {
+                6e-4
+            };
+            assert!(
+                gap > 0.0 && gap < bound,
+                "{scheme:?}: survival joined {} against whole {}",
+                joined.survival,
+                whole.survival
+            );
+        }
     }
 }

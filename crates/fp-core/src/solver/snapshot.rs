@@ -12,7 +12,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::moving::frame_model;
-use super::{Diagnostics, Solver};
+use super::{Diagnostics, OwedHalfStep, Solver};
 use crate::error::{FpError, Result};
 use crate::frame::FrameBox;
 
@@ -37,10 +37,11 @@ pub struct SolverScalars {
     pub diagnostics: Diagnostics,
     /// A moving frame's boxes so far, `(time from which each is used, box)`.
     pub frame_path: Option<Vec<(f64, FrameBox)>>,
-    /// The last Strang step left its trailing angle half step to the next step (a
-    /// checkpoint taken between two joined steps; docs/method.md, "Joined half steps").
+    /// What the last Strang step owes when it left its trailing angle half step to the
+    /// next step (a checkpoint taken between two joined steps; docs/method.md, "Joined
+    /// half steps").
     #[serde(default)]
-    pub owed_half_step: bool,
+    pub owed_half_step: Option<OwedHalfStep>,
 }
 
 impl Solver {
