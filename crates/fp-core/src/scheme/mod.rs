@@ -271,20 +271,13 @@ pub(crate) trait Stages: Sync {
 }
 
 /// One velocity plane's Chang–Cooper matrices along `omega_h` and `omega_k` (their face
-/// weights, [`chang_cooper_matrix`](crate::operator::chang_cooper::chang_cooper_matrix)),
-/// kept by [`VelocityFactors`]: to be computed into `h`, `k` by this plane's first
-/// drift–diffusion stage (`Fill`; `filled` once it has), or already kept (`Kept`,
-/// possibly shared with other planes whose matrices are the same).
-pub(crate) enum PlaneLu<'a> {
-    Fill {
-        h: &'a mut [f64],
-        k: &'a mut [f64],
-        filled: bool,
-    },
-    Kept {
-        h: &'a [f64],
-        k: &'a [f64],
-    },
+/// weights, [`chang_cooper_matrix`](crate::operator::chang_cooper::chang_cooper_matrix)), kept by
+/// [`VelocityFactors`]; `ready` when they hold the factorizations of this plane's
+/// coefficients and step, else they are computed into it first.
+pub(crate) struct PlaneLu<'a> {
+    pub h: &'a mut [f64],
+    pub k: &'a mut [f64],
+    pub ready: bool,
 }
 
 /// Per-thread scratch of the velocity stages (both schemes).

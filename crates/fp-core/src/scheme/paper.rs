@@ -82,8 +82,8 @@ impl Stages for Paper {
 }
 
 /// Stages 3 and 4 on one velocity plane (4 then 3 when `reverse`). With `lu`, the
-/// factorizations are taken from it (computed into it first when it is to be filled and
-/// not yet filled; it is afterwards).
+/// factorizations are taken from it (computed into it first unless it is `ready`, which
+/// it is afterwards).
 #[allow(clippy::too_many_arguments)]
 fn drift_diffusion(
     grid: &Grid,
@@ -96,10 +96,11 @@ fn drift_diffusion(
     tr: &mut Vec<f64>,
 ) {
     let (nwh, nwk) = (grid.n[2], grid.n[3]);
-    let do_h = |plane: &mut [f64], cc: &mut ChangCooperWork, f: Option<Lu>| {
+    let ready = lu.as_ref().is_some_and(|l| l.ready);
+    let do_h = |plane: &mut [f64], cc: &mut ChangCooperWork, f: Option<&mut [f64]>| {
         if nwh > 1 {
             let (b, d) = (&coeffs.bh[..], &coeffs.dh[..]);
-            line(plane, nwh, nwk, b, d, grid.d[2], dt, f, cc);
+            line(plane, nwh, nwk, b, d, grid.d[2], dt, ready, f, cc);
         }
     };
     let do_k = |plane: &mut [f64], cc: &mut ChangCooperWork, tr: &mut Vec<f64>, f| {
@@ -107,20 +108,16 @@ fn drift_diffusion(
             tr.resize(nwh * nwk, 0.0);
             transpose(plane, tr, nwh, nwk);
             let (b, d) = (&coeffs.bk[..], &coeffs.dk[..]);
-            line(tr, nwk, nwh, b, d, grid.d[3], dt, f, cc);
+            line(tr, nwk, nwh, b, d, grid.d[3], dt, ready, f, cc);
             transpose(tr, plane, nwk, nwh);
         }
     };
     let (fh, fk) = match lu {
-        None => (None, None),
-        Some(PlaneLu::Kept { h, k }) => (Some(Lu::Kept(h)), Some(Lu::Kept(k))),
-        Some(PlaneLu::Fill { h, k, filled }) => {
-            if std::mem::replace(filled, true) {
-                (Some(Lu::Kept(h)), Some(Lu::Kept(k)))
-            } else {
-                (Some(Lu::Fill(h)), Some(Lu::Fill(k)))
-            }
+        Some(l) => {
+            l.ready = true;
+            (Some(&mut *l.h), Some(&mut *l.k))
         }
+        None => (None, None),
     };
     if reverse {
         do_k(plane, cc, tr, fk);
@@ -131,15 +128,9 @@ fn drift_diffusion(
     }
 }
 
-/// A kept Chang–Cooper matrix for [`line`]: to be computed into, or computed.
-enum Lu<'a> {
-    Fill(&'a mut [f64]),
-    Kept(&'a [f64]),
-}
-
 /// One Chang–Cooper stage on the `n x nb` block `p`: with a kept matrix `f` (its face
-/// weights), compute it into `f` when it is to be filled, then solve with it; without,
-/// the one-off [`chang_cooper_implicit`] (bitwise the same).
+/// weights), compute it into `f` unless `ready`, then solve with it; without, the one-off
+/// [`chang_cooper_implicit`] (bitwise the same).
 #[allow(clippy::too_many_arguments)]
 fn line(
     p: &mut [f64],
@@ -149,15 +140,17 @@ fn line(
     d: &[f64],
     dw: f64,
     dt: f64,
-    f: Option<Lu>,
+    ready: bool,
+    f: Option<&mut [f64]>,
     cc: &mut ChangCooperWork,
 ) {
     match f {
-        Some(Lu::Fill(f)) => {
-            chang_cooper_matrix(n, nb, b, d, dw, dt, f);
+        Some(f) => {
+            if !ready {
+                chang_cooper_matrix(n, nb, b, d, dw, dt, f);
+            }
             chang_cooper_solve(p, n, nb, f, cc);
         }
-        Some(Lu::Kept(f)) => chang_cooper_solve(p, n, nb, f, cc),
         None => chang_cooper_implicit(p, n, nb, b, d, dw, dt, cc),
     }
 }
