@@ -158,12 +158,13 @@ impl Eval<'_> {
         }
     }
 
-    fn diffusion(&self, xs: &[[f64; 4]], out: &mut [VelDiffusion]) {
+    /// `D` at `xs`, which hold `per` consecutive states of each path.
+    fn diffusion(&self, xs: &[[f64; 4]], per: usize, out: &mut [VelDiffusion]) {
         match self {
             Eval::One(m) => m.diffusion_batch(xs, out),
             Eval::PerPath(ms) => {
-                for ((o, x), m) in out.iter_mut().zip(xs).zip(ms.iter()) {
-                    *o = m.diffusion(*x);
+                for (k, (o, x)) in out.iter_mut().zip(xs).enumerate() {
+                    *o = ms[k / per].diffusion(*x);
                 }
             }
         }
@@ -173,13 +174,18 @@ impl Eval<'_> {
 /// Scratch arrays of one group's step (one entry per path of the group), allocated once
 /// per block.
 pub(super) struct Scratch {
-    /// The states a model is evaluated at (wrapped copies).
+    /// The states a model is evaluated at (wrapped copies; four per path for the
+    /// support states of the weak2 scheme).
     at: Vec<[f64; 4]>,
+    /// Weak2 with a velocity-dependent `D`: its support states, four per path (`R+-_j`
+    /// or `U+-_r`), and the Cholesky factors there.
+    support: Vec<[f64; 4]>,
+    ls: Vec<[f64; 3]>,
+    lu: Vec<[f64; 3]>,
     a0: Vec<[f64; 2]>,
     a1: Vec<[f64; 2]>,
     l0: Vec<[f64; 3]>,
     l1: Vec<[f64; 3]>,
-    lm: Vec<[f64; 3]>,
     d: Vec<VelDiffusion>,
     /// The drift-only predictor `x + F(x) h`, and the full predictor `Y` / `x_bar`.
     drift: Vec<[f64; 4]>,
@@ -194,13 +200,15 @@ pub(super) struct Scratch {
 impl Scratch {
     pub(super) fn new(n: usize) -> Self {
         Scratch {
-            at: vec![[0.0; 4]; n],
+            at: vec![[0.0; 4]; 4 * n],
+            support: vec![[0.0; 4]; 4 * n],
+            ls: vec![[0.0; 3]; 4 * n],
+            lu: vec![[0.0; 3]; 4 * n],
             a0: vec![[0.0; 2]; n],
             a1: vec![[0.0; 2]; n],
             l0: vec![[0.0; 3]; n],
             l1: vec![[0.0; 3]; n],
-            lm: vec![[0.0; 3]; n],
-            d: vec![VelDiffusion::default(); n],
+            d: vec![VelDiffusion::default(); 4 * n],
             drift: vec![[0.0; 4]; n],
             pred: vec![[0.0; 4]; n],
             noise: vec![[0.0; 2]; n],
@@ -316,16 +324,32 @@ impl Step {
         d: &mut [VelDiffusion],
         out: &mut [[f64; 3]],
     ) {
+        self.chol_per(ev, ys, 1, wrap, at, d, out);
+    }
+
+    /// [`chol`](Self::chol) at `ys` holding `per` consecutive states of each path.
+    #[allow(clippy::too_many_arguments)]
+    fn chol_per(
+        &self,
+        ev: &Eval,
+        ys: &[[f64; 4]],
+        per: usize,
+        wrap: bool,
+        at: &mut [[f64; 4]],
+        d: &mut [VelDiffusion],
+        out: &mut [[f64; 3]],
+    ) {
         if let Some(f) = self.factor {
             out.fill(f);
             return;
         }
+        let d = &mut d[..ys.len()];
         if wrap {
             let at = &mut at[..ys.len()];
             self.wrap_into(ys, at);
-            ev.diffusion(at, d);
+            ev.diffusion(at, per, d);
         } else {
-            ev.diffusion(ys, d);
+            ev.diffusion(ys, per, d);
         }
         for (o, d) in out.iter_mut().zip(d.iter()) {
             *o = chol(*d);
@@ -334,7 +358,10 @@ impl Step {
 
     /// The noise terms of Platen's scheme for a velocity-dependent `D`, into `w.noise`:
     /// eight more diffusion evaluations per path and step (at `R+-_j` for each column
-    /// `j`, at `U+-_r` for each pair `r != j`), each one batched call for the group.
+    /// `j`, at `U+-_r` for each pair `r != j`), in two batched calls for the group. Each
+    /// call holds a path's states side by side (`R+-_1, R+-_2` around the drift
+    /// predictor, then `U+-_2, U+-_1` around `x`): they share their angles, which a
+    /// tabulated model evaluates once ([`crate::model::tabulated`]).
     fn platen_noise(&self, ev: &Eval, x: &[[f64; 4]], dr: &[Draws], w: &mut Scratch) {
         let n = x.len();
         let h = self.dt;
@@ -346,53 +373,65 @@ impl Step {
         let Scratch {
             at,
             l0,
-            l1,
-            lm,
             d,
             drift,
-            pred,
             noise,
             dw,
+            support,
+            ls,
+            lu,
             ..
         } = w;
-        let (at, d) = (&mut at[..n], &mut d[..n]);
-        noise[..n].fill([0.0; 2]);
-        for j in 0..nj {
-            // `None`: the pair `R+-_j` around the drift predictor (shifted along column
-            // `j`); `Some(r)`: the pair `U+-_r` around `x` (shifted along column `r`).
-            let pairs = std::iter::once(None).chain((0..nj).filter(|&r| r != j).map(Some));
-            for pair in pairs {
-                let (base, along): (&[[f64; 4]], usize) = match pair {
-                    None => (&drift[..n], j),
-                    Some(r) => (x, r),
-                };
-                for (p, (s, l)) in pred[..n].iter_mut().zip(base.iter().zip(&l0[..n])) {
-                    *p = shift(*s, cols(*l)[along], 1.0);
+        // `R+-_j`: path `i`'s states `2 nj i + 2 j` (plus) and `+ 1` (minus).
+        let per = 2 * nj;
+        for (i, (s, l)) in drift[..n].iter().zip(&l0[..n]).enumerate() {
+            let b = cols(*l);
+            for j in 0..nj {
+                support[per * i + 2 * j] = shift(*s, b[j], 1.0);
+                support[per * i + 2 * j + 1] = shift(*s, b[j], -1.0);
+            }
+        }
+        self.chol_per(
+            ev,
+            &support[..per * n],
+            per,
+            true,
+            at,
+            d,
+            &mut ls[..per * n],
+        );
+        if nj == 2 {
+            // `U+-_r`: path `i`'s states `4 i + 2 r` and `+ 1`, the shift along column `r`.
+            for (i, (s, l)) in x.iter().zip(&l0[..n]).enumerate() {
+                let b = cols(*l);
+                for r in 0..2 {
+                    support[4 * i + 2 * r] = shift(*s, b[r], 1.0);
+                    support[4 * i + 2 * r + 1] = shift(*s, b[r], -1.0);
                 }
-                self.chol(ev, &pred[..n], true, at, d, &mut l1[..n]);
-                for (p, (s, l)) in pred[..n].iter_mut().zip(base.iter().zip(&l0[..n])) {
-                    *p = shift(*s, cols(*l)[along], -1.0);
+            }
+            self.chol_per(ev, &support[..4 * n], 4, true, at, d, &mut lu[..4 * n]);
+        }
+        for i in 0..n {
+            let (b, dw) = (cols(l0[i]), dw[i]);
+            let out = &mut noise[i];
+            *out = [0.0; 2];
+            for j in 0..nj {
+                // The pair `R+-_j`, then the pairs `U+-_r`, `r != j`.
+                let (p, m) = (
+                    cols(ls[per * i + 2 * j])[j],
+                    cols(ls[per * i + 2 * j + 1])[j],
+                );
+                for c in 0..2 {
+                    out[c] += 0.25 * (p[c] + m[c] + 2.0 * b[j][c]) * dw[j]
+                        + 0.25 * (p[c] - m[c]) * (dw[j] * dw[j] - h) / sq;
                 }
-                self.chol(ev, &pred[..n], true, at, d, &mut lm[..n]);
-                for i in 0..n {
-                    let b = cols(l0[i]);
-                    let (p, m, dw) = (cols(l1[i])[j], cols(lm[i])[j], dw[i]);
-                    let out = &mut noise[i];
-                    match pair {
-                        None => {
-                            for c in 0..2 {
-                                out[c] += 0.25 * (p[c] + m[c] + 2.0 * b[j][c]) * dw[j]
-                                    + 0.25 * (p[c] - m[c]) * (dw[j] * dw[j] - h) / sq;
-                            }
-                        }
-                        Some(r) => {
-                            let v12 = dr[i].sign * h;
-                            let v = if r < j { v12 } else { -v12 };
-                            for c in 0..2 {
-                                out[c] += 0.25 * (p[c] + m[c] - 2.0 * b[j][c]) * dw[j]
-                                    + 0.25 * (p[c] - m[c]) * (dw[j] * dw[r] + v) / sq;
-                            }
-                        }
+                for r in (0..nj).filter(|&r| r != j) {
+                    let (p, m) = (cols(lu[4 * i + 2 * r])[j], cols(lu[4 * i + 2 * r + 1])[j]);
+                    let v12 = dr[i].sign * h;
+                    let v = if r < j { v12 } else { -v12 };
+                    for c in 0..2 {
+                        out[c] += 0.25 * (p[c] + m[c] - 2.0 * b[j][c]) * dw[j]
+                            + 0.25 * (p[c] - m[c]) * (dw[j] * dw[r] + v) / sq;
                     }
                 }
             }
