@@ -19,8 +19,13 @@
 //! any state beyond the outer nodes. The weights are non-negative and sum to 1, so the
 //! interpolant lies between its corner values (no overshoot: the stability property of
 //! an interpolation), and `D~` is a convex combination of positive semi-definite
-//! matrices and stays positive semi-definite. The 16 products are summed in one fixed
-//! tree (`corner_tree`), so a value does not depend on the caller, the batch or the
+//! matrices and stays positive semi-definite. The 16 products of `c~` are summed in one
+//! fixed tree (`corner_tree`). `D~` is summed over the four angle corners first, for
+//! each velocity corner, and then over the velocity corners, each sum in one fixed order
+//! (`sum4_lanes`): the angle sums depend only on the angles and the cell, so a batch
+//! reuses them for the next state when it has the same angles in the same cell (the
+//! Monte Carlo's support states, side by side, and a velocity plane: 4 corner values
+//! instead of 16). Either way a value does not depend on the caller, the batch or the
 //! vector width.
 //!
 //! **Error.** Multilinear interpolation is second order in the node spacing `h_a`:
@@ -156,30 +161,47 @@ impl Lattice {
     }
 
     /// The lowest node of the cell holding `x` and the 16 corner weights, or `None`
-    /// when `x` is outside the box (or NaN): the four axes in one AVX2 register where it
-    /// is compiled in, bitwise the same as [`locate_portable`](Self::locate_portable).
+    /// when `x` is outside the box (or NaN): [`locate_axes`](Self::locate_axes), then
+    /// corner `c`'s weight `lo01[c & 3] lo23[c >> 2]`.
     #[inline(always)]
     fn locate(&self, x: [f64; 4]) -> Option<(usize, [f64; 16])> {
-        #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
-        {
-            self.locate_avx2(x)
+        let (base, lo01, lo23) = self.locate_axes(x)?;
+        let mut wc = [0.0; 16];
+        for (j, b) in lo23.iter().enumerate() {
+            for (a, l) in lo01.iter().enumerate() {
+                wc[4 * j + a] = l * b;
+            }
         }
-        #[cfg(not(all(target_arch = "x86_64", target_feature = "avx2")))]
-        self.locate_portable(x)
+        Some((base, wc))
     }
 
-    /// [`locate`](Self::locate) with the same operations on the four axes at once:
-    /// `s = (x - lo) inv`, the cell `min(trunc s, n - 2)`, `w = s - cell`, then the
+    /// The lowest node of the cell holding `x`, the products of the angle weights
+    /// `lo01 = ((1 - w0)(1 - w1), w0 (1 - w1), (1 - w0) w1, w0 w1)` and of the velocity
+    /// weights `lo23` (the same with `w2`, `w3`), or `None` when `x` is outside the box
+    /// (or NaN): the four axes in one AVX2 register where it is compiled in, bitwise the
+    /// same as [`locate_axes_portable`](Self::locate_axes_portable).
+    #[inline(always)]
+    fn locate_axes(&self, x: [f64; 4]) -> Option<(usize, [f64; 4], [f64; 4])> {
+        #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+        {
+            self.locate_axes_avx2(x)
+        }
+        #[cfg(not(all(target_arch = "x86_64", target_feature = "avx2")))]
+        self.locate_axes_portable(x)
+    }
+
+    /// [`locate_axes`](Self::locate_axes) with the same operations on the four axes at
+    /// once: `s = (x - lo) inv`, the cell `min(trunc s, n - 2)`, `w = s - cell`, then the
     /// products of `1 - w` and `w` (each the same IEEE operation on the same operands as
     /// the portable loop, so the same bits). The flat index is the dot product of the
     /// cells with the strides, exact in doubles.
     #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
     #[inline(always)]
-    fn locate_avx2(&self, x: [f64; 4]) -> Option<(usize, [f64; 16])> {
+    fn locate_axes_avx2(&self, x: [f64; 4]) -> Option<(usize, [f64; 4], [f64; 4])> {
         use std::arch::x86_64::*;
-        let mut wc = [0.0; 16];
+        let (mut l01, mut l23) = ([0.0; 4], [0.0; 4]);
         // SAFETY: AVX2 is compiled in (the `cfg` above); every load and store is of a
-        // four- or sixteen-double array.
+        // four-double array.
         let base = unsafe {
             let ld = |v: &[f64; 4]| _mm256_loadu_pd(v.as_ptr());
             let s = _mm256_mul_pd(_mm256_sub_pd(ld(&x), ld(&self.lo)), ld(&self.inv));
@@ -208,30 +230,24 @@ impl Lattice {
                 _mm256_permute2f128_pd::<0x11>(t, t),
                 _mm256_permute4x64_pd::<0b11_11_10_10>(u),
             );
-            let mut l23 = [0.0; 4];
+            _mm256_storeu_pd(l01.as_mut_ptr(), lo01);
             _mm256_storeu_pd(l23.as_mut_ptr(), lo23);
-            for (j, &b) in l23.iter().enumerate() {
-                _mm256_storeu_pd(
-                    wc.as_mut_ptr().add(4 * j),
-                    _mm256_mul_pd(lo01, _mm256_set1_pd(b)),
-                );
-            }
             let idx = _mm256_mul_pd(cell, ld(&self.stride_f));
             let pair = _mm_add_pd(_mm256_castpd256_pd128(idx), _mm256_extractf128_pd::<1>(idx));
             _mm_cvtsd_f64(_mm_add_sd(pair, _mm_unpackhi_pd(pair, pair)))
         };
         // SAFETY: `base` is the dot product of cells in `0..n - 1` with the strides: an
         // exact non-negative integer below the node count, which fits an `i64`.
-        Some((unsafe { base.to_int_unchecked::<i64>() } as usize, wc))
+        Some((unsafe { base.to_int_unchecked::<i64>() } as usize, l01, l23))
     }
 
-    /// The portable [`locate`](Self::locate).
+    /// The portable [`locate_axes`](Self::locate_axes).
     #[inline(always)]
     #[cfg_attr(
         all(target_arch = "x86_64", target_feature = "avx2", not(test)),
         allow(dead_code)
     )]
-    fn locate_portable(&self, x: [f64; 4]) -> Option<(usize, [f64; 16])> {
+    fn locate_axes_portable(&self, x: [f64; 4]) -> Option<(usize, [f64; 4], [f64; 4])> {
         let mut base = 0;
         let mut w = [0.0; 4];
         for a in 0..4 {
@@ -258,12 +274,24 @@ impl Lattice {
             (1.0 - w[2]) * w[3],
             w[2] * w[3],
         ];
-        // Corner `c`: bits 0, 1 (axes 0, 1) pick from `lo01`, bits 2, 3 from `lo23`.
-        let mut wc = [0.0; 16];
-        for (c, v) in wc.iter_mut().enumerate() {
-            *v = lo01[c & 3] * lo23[c >> 2];
+        Some((base, lo01, lo23))
+    }
+
+    /// The four-value table `f` at the cell with lowest node `base`, summed over the
+    /// angle corners first: for each velocity corner `v` (corner bits 2, 3),
+    /// `S_v = (lo01[0] f_(0,v) + lo01[1] f_(1,v)) + (lo01[2] f_(2,v) + lo01[3] f_(3,v))`.
+    /// One AVX register per corner where AVX is compiled in (the same products and sums
+    /// as the lane loops, so the same bits).
+    #[inline(always)]
+    fn angle_sums(&self, f: &[[f64; 4]], base: usize, lo01: &[f64; 4]) -> [[f64; 4]; 4] {
+        let cell = &f[base..=base + self.corners[15]];
+        // SAFETY: `corners[c] <= corners[15]` and `cell` has `corners[15] + 1` entries.
+        let at = |c: usize| unsafe { cell.get_unchecked(self.corners[c]) };
+        let mut out = [[0.0; 4]; 4];
+        for (v, o) in out.iter_mut().enumerate() {
+            *o = sum4_lanes(|a| (lo01[a], at(a + 4 * v)));
         }
-        Some((base, wc))
+        out
     }
 
     /// `sum_c w_c f(base + corner_c)` in [`corner_tree`]'s order, one corner's product
@@ -345,34 +373,6 @@ impl Lattice {
         #[cfg(not(target_arch = "x86_64"))]
         self.interp(f, base, w)
     }
-
-    /// [`interp`](Self::interp) of a four-value table in one AVX register where AVX is
-    /// compiled in (the x86-64-v3 baseline).
-    #[inline(always)]
-    fn interp4(&self, f: &[[f64; 4]], base: usize, w: &[f64; 16]) -> [f64; 4] {
-        #[cfg(all(target_arch = "x86_64", target_feature = "avx"))]
-        {
-            use std::arch::x86_64::{
-                _mm256_add_pd, _mm256_loadu_pd, _mm256_mul_pd, _mm256_set1_pd, _mm256_storeu_pd,
-            };
-            let mut out = [0.0; 4];
-            // SAFETY: AVX is compiled in (the `cfg` above); each load reads the four
-            // doubles of a `[f64; 4]`, the store writes the four of `out`.
-            unsafe {
-                let sum = self.corner_sum(
-                    f,
-                    base,
-                    w,
-                    |wc, v| _mm256_mul_pd(_mm256_set1_pd(wc), _mm256_loadu_pd(v.as_ptr())),
-                    |a, b| _mm256_add_pd(a, b),
-                );
-                _mm256_storeu_pd(out.as_mut_ptr(), sum);
-            }
-            out
-        }
-        #[cfg(not(all(target_arch = "x86_64", target_feature = "avx")))]
-        self.interp(f, base, w)
-    }
 }
 
 /// `sum_c p(c)` over the 16 corners as the balanced tree `c + (c + 8)`, then `+ 4`, `+ 2`,
@@ -385,6 +385,48 @@ fn corner_tree<T: Copy>(p: impl Fn(usize) -> T, add: impl Fn(T, T) -> T) -> T {
     let left = add(add(q(0), q(4)), add(q(2), q(6)));
     let right = add(add(q(1), q(5)), add(q(3), q(7)));
     add(left, right)
+}
+
+/// `(w0 f0 + w1 f1) + (w2 f2 + w3 f3)` over four lanes, `t(i) = (w_i, f_i)`: the order of
+/// both sums of the angle-first interpolation ([`Lattice::angle_sums`] and the velocity
+/// sum of [`TabulatedNeuralSde`]'s `D`). One AVX register where AVX is compiled in.
+#[inline(always)]
+fn sum4_lanes<'a>(t: impl Fn(usize) -> (f64, &'a [f64; 4])) -> [f64; 4] {
+    #[cfg(all(target_arch = "x86_64", target_feature = "avx"))]
+    {
+        use std::arch::x86_64::{
+            _mm256_add_pd, _mm256_loadu_pd, _mm256_mul_pd, _mm256_set1_pd, _mm256_storeu_pd,
+        };
+        let mut out = [0.0; 4];
+        // SAFETY: AVX is compiled in (the `cfg` above); each load reads the four doubles
+        // of a `[f64; 4]`, the store writes the four of `out`.
+        unsafe {
+            let p = |i: usize| {
+                let (w, f) = t(i);
+                _mm256_mul_pd(_mm256_set1_pd(w), _mm256_loadu_pd(f.as_ptr()))
+            };
+            let sum = _mm256_add_pd(_mm256_add_pd(p(0), p(1)), _mm256_add_pd(p(2), p(3)));
+            _mm256_storeu_pd(out.as_mut_ptr(), sum);
+        }
+        out
+    }
+    #[cfg(not(all(target_arch = "x86_64", target_feature = "avx")))]
+    sum4_portable(t)
+}
+
+/// The portable [`sum4_lanes`].
+#[inline(always)]
+#[cfg_attr(
+    all(target_arch = "x86_64", target_feature = "avx", not(test)),
+    allow(dead_code)
+)]
+fn sum4_portable<'a>(t: impl Fn(usize) -> (f64, &'a [f64; 4])) -> [f64; 4] {
+    let p = |i: usize| {
+        let (w, f) = t(i);
+        f.map(|v| w * v)
+    };
+    let (a, b, c, d) = (p(0), p(1), p(2), p(3));
+    std::array::from_fn(|k| (a[k] + b[k]) + (c[k] + d[k]))
 }
 
 /// The Neural SDE with tabulated networks (module docs).
@@ -529,7 +571,7 @@ impl TabulatedNeuralSde {
         for ((x, c), d) in xs.iter().zip(&c).zip(&d) {
             let inside = "the error points lie in the box, inside the lattice";
             let ct = self.table_correction(*x).expect(inside);
-            let dt = self.table_diffusion(*x).expect(inside);
+            let dt = self.table_diffusion(*x, &mut None).expect(inside);
             let (dt, de) = ([dt.d33, dt.d34, dt.d44], [d.d33, d.d34, d.d44]);
             for k in 0..2 {
                 r.max_accel_error = r.max_accel_error.max((ct[k] - c[k]).abs());
@@ -555,13 +597,32 @@ impl TabulatedNeuralSde {
         Some(self.lattice.interp2(&self.corr, base, &w))
     }
 
+    /// The interpolated `D~(x)`, or `None` outside the box: summed over the angle corners
+    /// first ([`Lattice::angle_sums`]), then over the velocity corners. `last` keeps the
+    /// angle sums of the previous state of a batch: a state with the same angles (bit for
+    /// bit) in the same cell uses them again (the same numbers, so the same bits), which
+    /// spares three quarters of the corners for the Monte Carlo's support states, side by
+    /// side with the same angles, and along a velocity plane.
     #[inline(always)]
-    fn table_diffusion(&self, x: [f64; 4]) -> Option<VelDiffusion> {
-        let (base, w) = self.lattice.locate(x)?;
-        let [d33, d34, d44, _] = self.lattice.interp4(&self.diff, base, &w);
+    fn table_diffusion(&self, x: [f64; 4], last: &mut Option<AngleSums>) -> Option<VelDiffusion> {
+        let (base, lo01, lo23) = self.lattice.locate_axes(x)?;
+        let key = [x[0].to_bits(), x[1].to_bits()];
+        let sums = match last {
+            Some((k, b, s)) if *k == key && *b == base => *s,
+            _ => {
+                let s = self.lattice.angle_sums(&self.diff, base, &lo01);
+                *last = Some((key, base, s));
+                s
+            }
+        };
+        let [d33, d34, d44, _] = sum4_lanes(|v| (lo23[v], &sums[v]));
         Some(VelDiffusion { d33, d34, d44 })
     }
 }
+
+/// The angle sums of `D~` at one state ([`Lattice::angle_sums`]), with the bits of its
+/// angles and its cell's lowest node: what a batch keeps for the next state.
+type AngleSums = ([u64; 2], usize, [[f64; 4]; 4]);
 
 /// Fill `out[p]` from the table where `x` is in the box, and hand the other states to
 /// the exact batched evaluation `exact` (gathered, then scattered back), so the batch
@@ -569,7 +630,7 @@ impl TabulatedNeuralSde {
 fn batch_with_fallback<T: Copy + Default>(
     xs: &[[f64; 4]],
     out: &mut [T],
-    table: impl Fn([f64; 4]) -> Option<T>,
+    mut table: impl FnMut([f64; 4]) -> Option<T>,
     exact: impl FnOnce(&[[f64; 4]], &mut [T]),
 ) {
     let mut outside = Vec::new();
@@ -604,7 +665,7 @@ impl Model for TabulatedNeuralSde {
     }
 
     fn diffusion(&self, x: [f64; 4]) -> VelDiffusion {
-        self.table_diffusion(x)
+        self.table_diffusion(x, &mut None)
             .unwrap_or_else(|| self.net.diffusion(x))
     }
 
@@ -619,10 +680,11 @@ impl Model for TabulatedNeuralSde {
     }
 
     fn diffusion_batch(&self, xs: &[[f64; 4]], out: &mut [VelDiffusion]) {
+        let mut last = None;
         batch_with_fallback(
             xs,
             out,
-            |x| self.table_diffusion(x),
+            |x| self.table_diffusion(x, &mut last),
             |s, o| self.net.diffusion_batch(s, o),
         );
     }
@@ -738,9 +800,16 @@ mod tests {
             [0.1, 0.5, 1.0, 8.5],  // above the wall, in the margin: tabulated
             [f64::NAN, 0.5, 1.0, 2.0],
             [-0.5, -0.3, -1.5, -6.5], // the lowest corner
+            // Side by side with the same angles: the same cell (angle sums used again),
+            // another velocity cell, the same cell again, other angles in that cell.
+            [0.3, 0.9, 2.0, 1.0],
+            [0.3, 0.9, 2.01, 1.02],
+            [0.3, 0.9, 4.9, -5.0],
+            [0.3, 0.9, 2.02, 0.99],
+            [0.3001, 0.9, 2.02, 0.99],
         ];
-        let mut a = [[0.0; 2]; 7];
-        let mut d = [VelDiffusion::default(); 7];
+        let mut a = [[0.0; 2]; 12];
+        let mut d = [VelDiffusion::default(); 12];
         t.accel_batch(&xs, &mut a);
         t.diffusion_batch(&xs, &mut d);
         for (i, x) in xs.iter().enumerate() {
@@ -773,12 +842,27 @@ mod tests {
                 t.lattice.interp(&t.corr, base, &w),
                 t.lattice.interp2(&t.corr, base, &w),
             );
-            let (d, d4) = (
-                t.lattice.interp(&t.diff, base, &w),
-                t.lattice.interp4(&t.diff, base, &w),
-            );
             assert_eq!(c.map(f64::to_bits), c2.map(f64::to_bits));
+            let (base, lo01, lo23) = t.lattice.locate_axes(*x).unwrap();
+            let sums = t.lattice.angle_sums(&t.diff, base, &lo01);
+            let cell = &t.diff[base..];
+            for v in 0..4 {
+                let portable = sum4_portable(|a| (lo01[a], &cell[t.lattice.corners[a + 4 * v]]));
+                assert_eq!(sums[v].map(f64::to_bits), portable.map(f64::to_bits));
+            }
+            let (d, d4) = (
+                sum4_portable(|v| (lo23[v], &sums[v])),
+                sum4_lanes(|v| (lo23[v], &sums[v])),
+            );
             assert_eq!(d.map(f64::to_bits), d4.map(f64::to_bits));
+            // The angle-first sum is the multilinear interpolant (to rounding).
+            let full = t.lattice.interp(&t.diff, base, &w);
+            for k in 0..3 {
+                assert!(
+                    (d[k] - full[k]).abs() <= 1e-15 * full[k].abs().max(1.0),
+                    "{x:?}"
+                );
+            }
         }
     }
 
@@ -807,12 +891,13 @@ mod tests {
         xs.extend((0..9).map(|k| t.lattice.node(k * 211)));
         let mut outside = 0;
         for x in xs {
-            let (a, b) = (t.lattice.locate(x), t.lattice.locate_portable(x));
+            let (a, b) = (t.lattice.locate_axes(x), t.lattice.locate_axes_portable(x));
             assert_eq!(a.is_some(), b.is_some(), "{x:?}");
             outside += usize::from(a.is_none());
-            if let (Some((ba, wa)), Some((bb, wb))) = (a, b) {
+            if let (Some((ba, a01, a23)), Some((bb, b01, b23))) = (a, b) {
                 assert_eq!(ba, bb, "{x:?}");
-                assert_eq!(wa.map(f64::to_bits), wb.map(f64::to_bits), "{x:?}");
+                assert_eq!(a01.map(f64::to_bits), b01.map(f64::to_bits), "{x:?}");
+                assert_eq!(a23.map(f64::to_bits), b23.map(f64::to_bits), "{x:?}");
             }
         }
         // The NaN and the eight points beyond the outer nodes.
