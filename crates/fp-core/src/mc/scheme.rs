@@ -139,6 +139,50 @@ fn chol(d: VelDiffusion) -> [f64; 3] {
     [l11, l21, l22]
 }
 
+/// [`chol`] of every `d` into `out`: four states at a time in AVX registers where AVX2 is
+/// compiled in, the rest one by one. The same IEEE operations in the same order (`max`
+/// with zero as `vmaxpd`, which is how `f64::max` with zero compiles; the division for
+/// `l11 = 0` computed and then replaced by 0), so the same bits as [`chol`]: the two
+/// square roots and the division of each factor are throughput-bound, and four lanes
+/// take about the time of one.
+fn chol_all(d: &[VelDiffusion], out: &mut [[f64; 3]]) {
+    #[cfg(not(all(target_arch = "x86_64", target_feature = "avx2")))]
+    let done = 0;
+    #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+    let done = {
+        use std::arch::x86_64::*;
+        let n4 = d.len().min(out.len()) / 4 * 4;
+        for (d, o) in d[..n4].chunks_exact(4).zip(out[..n4].chunks_exact_mut(4)) {
+            // SAFETY: AVX2 is compiled in (the `cfg` above); the stores write four-double
+            // arrays.
+            unsafe {
+                let lane = |f: fn(&VelDiffusion) -> f64| {
+                    _mm256_set_pd(f(&d[3]), f(&d[2]), f(&d[1]), f(&d[0]))
+                };
+                let (two, zero) = (_mm256_set1_pd(2.0), _mm256_setzero_pd());
+                let l11 = _mm256_sqrt_pd(_mm256_max_pd(_mm256_mul_pd(two, lane(|v| v.d33)), zero));
+                let q = _mm256_div_pd(_mm256_mul_pd(two, lane(|v| v.d34)), l11);
+                let l21 = _mm256_and_pd(q, _mm256_cmp_pd::<_CMP_GT_OQ>(l11, zero));
+                let l22 = _mm256_sqrt_pd(_mm256_max_pd(
+                    _mm256_sub_pd(_mm256_mul_pd(two, lane(|v| v.d44)), _mm256_mul_pd(l21, l21)),
+                    zero,
+                ));
+                let (mut a, mut b, mut c) = ([0.0; 4], [0.0; 4], [0.0; 4]);
+                _mm256_storeu_pd(a.as_mut_ptr(), l11);
+                _mm256_storeu_pd(b.as_mut_ptr(), l21);
+                _mm256_storeu_pd(c.as_mut_ptr(), l22);
+                for k in 0..4 {
+                    o[k] = [a[k], b[k], c[k]];
+                }
+            }
+        }
+        n4
+    };
+    for (o, d) in out[done..].iter_mut().zip(&d[done..]) {
+        *o = chol(*d);
+    }
+}
+
 /// The model a group of paths is stepped with: one for the open loop, one per path for
 /// the closed loop (the setting the policy chose for that path at the step's start).
 pub(super) enum Eval<'a> {
@@ -351,9 +395,7 @@ impl Step {
         } else {
             ev.diffusion(ys, per, d);
         }
-        for (o, d) in out.iter_mut().zip(d.iter()) {
-            *o = chol(*d);
-        }
+        chol_all(d, out);
     }
 
     /// The noise terms of Platen's scheme for a velocity-dependent `D`, into `w.noise`:
@@ -582,6 +624,56 @@ impl Step {
                     }
                     out[i] = y;
                 }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{chol, chol_all};
+    use crate::model::VelDiffusion;
+
+    /// The four-lane factorization is the one-state [`chol`] bit for bit: random `D`,
+    /// and the edge cases (a zero, negative, `-0.0` or NaN `D33`, a `D44` below
+    /// `D34^2 / D33`, infinities), over lengths that leave a tail of 0 to 3 states.
+    #[test]
+    fn four_lane_factors_are_the_one_state_ones() {
+        let mut state = 0x2545_f491_4f6c_dd1du64;
+        let mut uniform = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let mut ds: Vec<VelDiffusion> = (0..61)
+            .map(|_| {
+                let (a, b) = (4.0 * uniform(), 4.0 * uniform());
+                VelDiffusion {
+                    d33: a,
+                    d34: (2.0 * uniform() - 1.0) * (a * b).sqrt(),
+                    d44: b,
+                }
+            })
+            .collect();
+        for (k, d33) in [0.0, -1.0, -0.0, f64::NAN, f64::INFINITY, 1e-300]
+            .into_iter()
+            .enumerate()
+        {
+            ds[3 * k].d33 = d33;
+        }
+        ds[20] = VelDiffusion {
+            d33: 1.0,
+            d34: 2.0,
+            d44: 1.0,
+        };
+        ds[21].d34 = f64::NAN;
+        ds[22].d44 = f64::NEG_INFINITY;
+        for len in [61, 60, 59, 58, 3, 0] {
+            let mut out = vec![[0.0; 3]; len];
+            chol_all(&ds[..len], &mut out);
+            for (o, d) in out.iter().zip(&ds) {
+                assert_eq!(o.map(f64::to_bits), chol(*d).map(f64::to_bits), "{d:?}");
             }
         }
     }
