@@ -121,6 +121,30 @@ fn check(text: &str, stops: &[usize]) {
     );
 }
 
+/// The checkpoint written when a run of `p` stops after step `step`.
+fn checkpoint_at(p: &Problem, step: usize) -> Checkpoint {
+    let mut saved = None;
+    let mut save = |c: &Checkpoint| {
+        saved = Some(c.clone());
+        Ok(())
+    };
+    let ck = Checkpointing {
+        resume: None,
+        due: &mut |_| false,
+        save: &mut save,
+    };
+    let mut on_step = |s: &fp_core::solver::StepInfo| {
+        if s.step == step {
+            ControlFlow::Break(())
+        } else {
+            ControlFlow::Continue(())
+        }
+    };
+    let r = solve_checkpointed(p, None, &mut |_| Ok(()), &mut on_step, Some(ck));
+    assert!(matches!(r, Err(fp_core::FpError::Interrupted { .. })));
+    saved.expect("a stop writes a checkpoint")
+}
+
 /// Fixed grid, limit state over the swing: stops in the forward solve, on a save step,
 /// and in both barrier solves (30 steps each).
 #[test]
@@ -154,30 +178,6 @@ fn telegraph_resumes_bitwise() {
     check(&text, &[1, 2, 6]);
 }
 
-/// The checkpoint written when a run of `p` stops after step `step`.
-fn checkpoint_at(p: &Problem, step: usize) -> Checkpoint {
-    let mut saved = None;
-    let mut save = |c: &Checkpoint| {
-        saved = Some(c.clone());
-        Ok(())
-    };
-    let ck = Checkpointing {
-        resume: None,
-        due: &mut |_| false,
-        save: &mut save,
-    };
-    let mut on_step = |s: &fp_core::solver::StepInfo| {
-        if s.step == step {
-            ControlFlow::Break(())
-        } else {
-            ControlFlow::Continue(())
-        }
-    };
-    let r = solve_checkpointed(p, None, &mut |_| Ok(()), &mut on_step, Some(ck));
-    assert!(matches!(r, Err(fp_core::FpError::Interrupted { .. })));
-    saved.expect("a stop writes a checkpoint")
-}
-
 /// Joined Strang steps (`high_order`, a frame every 5 steps): a stop between two joined
 /// steps stores the owed angle half step, and the run goes on bitwise; a frame's step
 /// owes none. On a moving frame updated every 3 steps, each update first takes the
@@ -209,30 +209,7 @@ fn a_checkpoint_of_another_grid_is_refused() {
     let a = problem(&data("small_swing.toml"));
     let b =
         problem(&data("small_swing.toml").replace("n = [16, 16, 10, 10]", "n = [16, 16, 10, 12]"));
-    let mut saved = None;
-    let mut save = |c: &Checkpoint| {
-        saved = Some(c.clone());
-        Ok(())
-    };
-    let ck = Checkpointing {
-        resume: None,
-        due: &mut |_| false,
-        save: &mut save,
-    };
-    let r = solve_checkpointed(
-        &a,
-        None,
-        &mut |_| Ok(()),
-        &mut |s| {
-            if s.step == 2 {
-                ControlFlow::Break(())
-            } else {
-                ControlFlow::Continue(())
-            }
-        },
-        Some(ck),
-    );
-    assert!(matches!(r, Err(fp_core::FpError::Interrupted { .. })));
+    let saved = Some(checkpoint_at(&a, 2));
     let ck = Checkpointing {
         resume: saved,
         due: &mut |_| false,

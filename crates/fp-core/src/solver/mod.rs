@@ -426,16 +426,7 @@ impl Solver {
             let defer = defer && self.joins_steps();
             self.splitting_step(defer)
         };
-        if !(info.mass_before_renorm.is_finite() && info.mass_before_renorm > 0.0) {
-            return Err(FpError::NonFiniteDensity {
-                step: self.steps,
-                t: self.t,
-                detail: self.non_finite_detail(&info),
-            });
-        }
-        // Renormalization (to the surviving mass) is deferred to the next read.
-        self.scale = info.mass_expected / info.mass_before_renorm;
-        self.diag.record(&info);
+        self.close_step(&info)?;
         if let Some(o) = self.owed.as_mut() {
             o.step = info;
         }
@@ -657,16 +648,23 @@ impl Solver {
         info.exit_mass = exit_mass;
         info.mass_expected = self.survival;
         info.frame_leak = frame_leak;
+        self.diag = o.diag_before;
+        self.close_step(&info)
+    }
+
+    /// The end of a step with record `info`: the density must be finite with a positive
+    /// mass; its renormalization to the surviving mass is left to the next read, and the
+    /// step enters the diagnostics.
+    fn close_step(&mut self, info: &StepInfo) -> Result<()> {
         if !(info.mass_before_renorm.is_finite() && info.mass_before_renorm > 0.0) {
             return Err(FpError::NonFiniteDensity {
                 step: self.steps,
                 t: self.t,
-                detail: self.non_finite_detail(&info),
+                detail: self.non_finite_detail(info),
             });
         }
         self.scale = info.mass_expected / info.mass_before_renorm;
-        self.diag = o.diag_before;
-        self.diag.record(&info);
+        self.diag.record(info);
         Ok(())
     }
 
