@@ -80,6 +80,25 @@ def test_sigkill_at_random_steps_then_resume_is_bitwise(fpgait_bin, tmp_path):
     assert killed >= 3, "the runs were killed mid-solve"
 
 
+def test_kill_between_joined_strang_steps_then_resume_is_bitwise(fpgait_bin, tmp_path):
+    """`high_order` joins its Strang steps between the saved frames (one every 12 steps
+    here), so the checkpoints every 5 steps are mostly taken with the trailing angle
+    half step owed: a run killed after one and resumed gives bitwise the store and the
+    summary of a run that never stopped."""
+    cfg = _config(tmp_path, every="5")
+    cfg.write_text(cfg.read_text().replace("dt = 0.005", 'dt = 0.005\nscheme = "high_order"'))
+    ref = tmp_path / "ref"
+    subprocess.run([fpgait_bin, "solve", str(cfg), "--out", str(ref), "--quiet"], check=True)
+    out = tmp_path / "run"
+    proc = subprocess.Popen([fpgait_bin, "solve", str(cfg), "--out", str(out), "--quiet"])
+    assert _wait_for(out / "checkpoint" / "state.safetensors", proc)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    subprocess.run([fpgait_bin, "solve", str(cfg), "--out", str(out), "--quiet", "--resume"], check=True)
+    assert _files(out / "solution.zarr") == _files(ref / "solution.zarr")
+    assert _summary(out) == _summary(ref)
+
+
 def test_sigterm_stops_cleanly_with_a_partial_store_and_resumes(fpgait_bin, tmp_path):
     cfg = _config(tmp_path, every='"1 h"')  # no checkpoint but the one the stop writes
     ref = tmp_path / "ref"
