@@ -377,20 +377,7 @@ fn run_case_with(
         p0,
     );
     let n = (case.t_end / dt).round() as usize;
-    if joined {
-        let schedule = SaveSchedule {
-            n_steps: n,
-            every: n,
-            dt,
-        };
-        let mut on_step = |_: &fp_core::solver::StepInfo| std::ops::ControlFlow::Continue(());
-        s.run(schedule, None, &mut |_| Ok(()), &mut on_step)
-            .unwrap();
-    } else {
-        for _ in 0..n {
-            s.step().unwrap();
-        }
-    }
+    advance(&mut s, n, joined);
     let obs = s.observables();
     let (_, c) = case.exact_moments();
     let active = [0, 1, 2, 3].map(|a| grid.n[a] > 1);
@@ -400,6 +387,25 @@ fn run_case_with(
         diag.min_density,
         diag.max_abs_error_before_renorm,
     )
+}
+
+/// `n` steps of `s`: one [`Solver::run`] that reads the density only at the end (its
+/// Strang steps' angle half steps joined) when `joined`, else `n` whole steps.
+fn advance(s: &mut Solver, n: usize, joined: bool) {
+    if joined {
+        let schedule = SaveSchedule {
+            n_steps: n,
+            every: n,
+            dt: s.dt(),
+        };
+        let mut on_step = |_: &fp_core::solver::StepInfo| std::ops::ControlFlow::Continue(());
+        s.run(schedule, None, &mut |_| Ok(()), &mut on_step)
+            .unwrap();
+    } else {
+        for _ in 0..n {
+            s.step().unwrap();
+        }
+    }
 }
 
 /// Declared order of the `high_order` scheme in space ([`Scheme::space_order`]), and how far
@@ -455,9 +461,9 @@ fn high_order_strang_is_second_order_in_time() {
 }
 
 /// Joined half steps ([`Solver::run`] reading the density only at `t_end`): the same
-/// second order in `dt` as whole Strang steps, with errors within 1 % of
-/// theirs (measured values below), in 1-DOF (one angle axis: the joined pass is one remap of `dt` instead of
-/// two of `dt/2`) and in 4D (two angle axes, whose joined order relies on their
+/// second order in `dt` as whole Strang steps, with errors close to theirs (measured
+/// values below): in 1-DOF (one angle axis: the joined pass is one remap of `dt` instead
+/// of two of `dt/2`) and in 4D (two angle axes, whose joined order relies on their
 /// commuting).
 #[test]
 fn joined_strang_steps_keep_the_time_order_and_errors() {
@@ -486,6 +492,20 @@ fn joined_strang_steps_keep_the_time_order_and_errors() {
     assert!(
         o > Splitting::Strang.time_order() - 0.3,
         "joined time order {o}"
+    );
+    // Measured: 1-DOF within 5.5e-8 of the whole steps' errors (relative), 4D 0.55 %
+    // smaller (5.81 % against 5.85 %).
+    for (w, j) in ev[0].iter().zip(&ev[1]) {
+        assert!(
+            (j / w - 1.0).abs() < 2e-7,
+            "1-DOF joined {j} against whole {w}"
+        );
+    }
+    assert!(
+        (e4[1] / e4[0] - 1.0).abs() < 0.01,
+        "4D joined {} against whole {}",
+        e4[1],
+        e4[0]
     );
 }
 
@@ -532,20 +552,7 @@ fn window_exit_probability_matches_the_crossing_probability() {
             .unwrap();
         let p0 = initial_gaussian(&g, m, s, scheme);
         let mut sol = Solver::new(g, Arc::new(model.clone()), params(scheme), 0.01, p0);
-        if joined {
-            let schedule = SaveSchedule {
-                n_steps: 80,
-                every: 80,
-                dt: 0.01,
-            };
-            let mut on_step = |_: &fp_core::solver::StepInfo| std::ops::ControlFlow::Continue(());
-            sol.run(schedule, None, &mut |_| Ok(()), &mut on_step)
-                .unwrap();
-        } else {
-            for _ in 0..80 {
-                sol.step().unwrap();
-            }
-        }
+        advance(&mut sol, 80, joined);
         let e = sol.exit_probability();
         eprintln!("{scheme:?} (joined: {joined}): exits {e:?} vs exact [{exact_lo}, {exact_hi}]");
         assert!(

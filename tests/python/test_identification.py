@@ -266,8 +266,9 @@ def test_tabulated_network_runs_the_same_monte_carlo(trained):
     print(
         f"tabulation error: drift {rep['max_accel_error']:.3g} of {rep['accel_scale']:.3g} rad/s^2, D {rep['max_diffusion_error']:.3g} of {rep['diffusion_scale']:.3g}"
     )
-    assert rep["max_accel_error"] < 0.05 * rep["accel_scale"]
-    assert rep["max_diffusion_error"] < 0.05 * rep["diffusion_scale"]
+    # Measured: 0.76 of 59.6 rad/s^2 (1.3 %) in the drift, 0.014 of 4.3 (0.33 %) in D.
+    assert rep["max_accel_error"] < 0.025 * rep["accel_scale"]
+    assert rep["max_diffusion_error"] < 0.007 * rep["diffusion_scale"]
     med = [np.array(s["quantiles"]["theta_k_deg"]["p50"]) for s in (exact, tabulated)]
     gap = float(np.max(np.abs(med[0] - med[1])))
     print(f"knee median gap {gap:.4f} deg")

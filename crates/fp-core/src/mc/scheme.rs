@@ -402,7 +402,7 @@ impl Step {
     /// eight more diffusion evaluations per path and step (at `R+-_j` for each column
     /// `j`, at `U+-_r` for each pair `r != j`), in two batched calls for the group. Each
     /// call holds a path's states side by side (`R+-_1, R+-_2` around the drift
-    /// predictor, then `U+-_2, U+-_1` around `x`): they share their angles, which a
+    /// predictor, then `U+-_1, U+-_2` around `x`): they share their angles, which a
     /// tabulated model evaluates once ([`crate::model::tabulated`]).
     fn platen_noise(&self, ev: &Eval, x: &[[f64; 4]], dr: &[Draws], w: &mut Scratch) {
         let n = x.len();
@@ -631,6 +631,9 @@ impl Step {
 
 #[cfg(test)]
 mod tests {
+    use rand_chacha::ChaCha8Rng;
+    use rand_core::{RngCore, SeedableRng};
+
     use super::{chol, chol_all};
     use crate::model::VelDiffusion;
 
@@ -639,13 +642,8 @@ mod tests {
     /// `D34^2 / D33`, infinities), over lengths that leave a tail of 0 to 3 states.
     #[test]
     fn four_lane_factors_are_the_one_state_ones() {
-        let mut state = 0x2545_f491_4f6c_dd1du64;
-        let mut uniform = || {
-            state ^= state << 13;
-            state ^= state >> 7;
-            state ^= state << 17;
-            (state >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let mut uniform = || (rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64;
         let mut ds: Vec<VelDiffusion> = (0..61)
             .map(|_| {
                 let (a, b) = (4.0 * uniform(), 4.0 * uniform());

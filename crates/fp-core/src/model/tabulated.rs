@@ -38,7 +38,7 @@
 //! **Cost.** 48 bytes a node (the two correction values, and the three diffusion values
 //! padded to four for one vector load), so 32 nodes per axis (34^4 with the outer ones)
 //! take 64 MB, and one network evaluation per node at build (batched, in parallel);
-//! then an evaluation is 16 weighted corner values. For the Monte Carlo of a
+//! then an evaluation is at most 16 weighted corner values. For the Monte Carlo of a
 //! velocity-dependent diffusion (the weak order-2 step evaluates `D` at nine states per
 //! step) this replaces most of the networks' cost. Reference for the interpolation bound: C. de Boor, *A Practical Guide
 //! to Splines*, Springer 2001, ch. II and XVII (tensor-product linear interpolation).

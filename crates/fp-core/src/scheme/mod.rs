@@ -176,7 +176,7 @@ impl Default for SchemeParams {
 }
 
 /// Statistics of an angle pass.
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct AnglePassInfo {
     /// `sum p dV` entering the pass (after the pending renormalization).
     pub mass_in: f64,
@@ -192,7 +192,7 @@ pub struct AnglePassInfo {
 }
 
 /// Statistics of a velocity pass.
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct VelocityPassInfo {
     /// `sum p dV` after the Chang–Cooper stages (before cross diffusion).
     pub mass_after_drift_diffusion: f64,
@@ -351,7 +351,7 @@ pub(crate) struct Joins {
     /// angle pass takes `dt` (that half and this step's own).
     pub owed: bool,
     /// Leave this step's trailing angle half step to the next step (or to
-    /// [`angle_pass`] of `dt/2` in [`AngleOrder::Reverse`], which completes the step).
+    /// [`finish_strang`], which completes the step).
     pub defer: bool,
 }
 
@@ -381,18 +381,34 @@ pub(crate) fn split_step_with(
             let lead = if joins.owed { dt } else { h };
             let mut a = angle_pass(grid, blk, p, lead, AngleOrder::Forward, scale, params);
             let mut v = velocity_pass_with(grid, blk, model, p, h, dt, true, params, factors);
-            if joins.defer {
-                return (a, v);
+            if !joins.defer {
+                finish_strang(grid, blk, p, dt, params, &mut a, &mut v);
             }
-            let a2 = angle_pass(grid, blk, p, h, AngleOrder::Reverse, 1.0, params);
-            a.mass_out += a2.mass_out - a2.mass_in;
-            a.max_courant = a.max_courant.max(a2.max_courant);
-            a.max_substeps = a.max_substeps.max(a2.max_substeps);
-            for (x, y) in a.exit.iter_mut().zip(a2.exit) {
-                *x += y;
-            }
-            v.mass_out = a2.mass_out;
             (a, v)
         }
     }
+}
+
+/// The trailing angle half step of a Strang step (`theta_k`, then `theta_h`, for `dt/2`)
+/// after its velocity pass, folded into the step's records `a` (the leading angle pass:
+/// its exits, Courant numbers and change of mass) and `v` (`mass_out` = the mass after
+/// the whole step). [`split_step_with`] ends a whole step with it, and the solver a step
+/// that left it owed (docs/method.md, "Joined half steps").
+pub(crate) fn finish_strang(
+    grid: &Grid,
+    blk: &Blocking,
+    p: &mut [f64],
+    dt: f64,
+    params: &SchemeParams,
+    a: &mut AnglePassInfo,
+    v: &mut VelocityPassInfo,
+) {
+    let a2 = angle_pass(grid, blk, p, 0.5 * dt, AngleOrder::Reverse, 1.0, params);
+    a.mass_out += a2.mass_out - a2.mass_in;
+    a.max_courant = a.max_courant.max(a2.max_courant);
+    a.max_substeps = a.max_substeps.max(a2.max_substeps);
+    for (x, y) in a.exit.iter_mut().zip(a2.exit) {
+        *x += y;
+    }
+    v.mass_out = a2.mass_out;
 }

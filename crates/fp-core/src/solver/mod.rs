@@ -13,7 +13,8 @@ use crate::model::Model;
 use crate::observables::Observables;
 use crate::operator::telegraph::{telegraph_update, InitialRate};
 use crate::scheme::{
-    angle_pass, split_step_with, AngleOrder, Joins, SchemeParams, Splitting, VelocityFactors,
+    finish_strang, split_step_with, AnglePassInfo, Joins, SchemeParams, Splitting, VelocityFactors,
+    VelocityPassInfo,
 };
 
 mod initial;
@@ -199,13 +200,12 @@ pub struct Solver {
 /// What a Strang step that left its trailing angle half step to the next keeps (in the
 /// joined steps of [`Solver::run`] and of the solve driver; docs/method.md, "Joined half
 /// steps"), so that the owed half step can be finished exactly as the whole step would
-/// have been: its record, its leading angle pass's outflow, and the exits, surviving mass
-/// and diagnostics from before it. Part of a checkpoint's [`SolverScalars`].
+/// have been: the records of its angle and velocity passes, and the exits, surviving
+/// mass and diagnostics from before it. Part of a checkpoint's [`SolverScalars`].
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct OwedHalfStep {
-    pub step: StepInfo,
-    /// The leading angle pass's outflow per window edge.
-    pub lead_exit: [f64; 4],
+    pub angle: AnglePassInfo,
+    pub velocity: VelocityPassInfo,
     pub exit_before: [f64; 4],
     pub survival_before: f64,
     pub diag_before: Diagnostics,
@@ -389,20 +389,14 @@ impl Solver {
         self.step_joined(false)
     }
 
-    /// Whether [`step_joined`](Self::step_joined) can leave a step's trailing angle half
-    /// step to the next: a Strang step of the splitting solver (a telegraph step saves
-    /// the whole step's density for its rate update).
-    fn joins_steps(&self) -> bool {
-        self.params.splitting == Splitting::Strang && self.telegraph.is_none()
-    }
-
     /// [`step`](Self::step), leaving the trailing angle half step of a Strang step to
     /// the next step when `defer` (docs/method.md, "Joined half steps"): the next step's
     /// leading angle pass then takes `dt`, so a run that reads the density only at its
     /// saves takes one angle pass per step instead of two. Until [`settle`](Self::settle)
     /// (or a step without `defer`) the density is that of a step without its last half
     /// angle pass, so the callers here (the run loops) settle before anything reads it.
-    /// `defer` is ignored where steps are not joined (Lie, telegraph).
+    /// `defer` is ignored where steps are not joined: Lie (one angle pass a step) and
+    /// telegraph steps (which keep the whole step's density for the rate update).
     pub(crate) fn step_joined(&mut self, defer: bool) -> Result<StepInfo> {
         if self.frame_update_due() {
             // The frame is chosen from the moments of a whole step's density.
@@ -423,13 +417,9 @@ impl Solver {
         let info = if self.telegraph.is_some() {
             self.telegraph_step()
         } else {
-            let defer = defer && self.joins_steps();
-            self.splitting_step(defer)
+            self.splitting_step(defer && self.params.splitting == Splitting::Strang)
         };
         self.close_step(&info)?;
-        if let Some(o) = self.owed.as_mut() {
-            o.step = info;
-        }
         Ok(info)
     }
 
@@ -561,16 +551,21 @@ impl Solver {
             factors,
             joins,
         );
-        // The step's record is filled in by `step_joined` once it is complete.
         self.owed = defer.then_some(OwedHalfStep {
-            step: StepInfo::default(),
-            lead_exit: a.exit,
+            angle: a,
+            velocity: v,
             exit_before,
             survival_before,
             diag_before,
         });
         self.steps += 1;
         self.t = self.steps as f64 * dt;
+        self.step_record(&a, &v)
+    }
+
+    /// The record of the step just taken from its passes' records, with their outflow
+    /// counted into the exits ([`count_exits`](Self::count_exits)).
+    fn step_record(&mut self, a: &AnglePassInfo, v: &VelocityPassInfo) -> StepInfo {
         let (exit_mass, frame_leak) = self.count_exits(a.exit);
         StepInfo {
             step: self.steps,
@@ -622,33 +617,21 @@ impl Solver {
     /// # Errors
     /// [`FpError::NonFiniteDensity`] if the density stops being finite.
     pub(crate) fn settle(&mut self) -> Result<()> {
-        let Some(o) = self.owed.take() else {
+        let Some(mut o) = self.owed.take() else {
             return Ok(());
         };
-        let a2 = angle_pass(
+        let (a, v) = (&mut o.angle, &mut o.velocity);
+        finish_strang(
             &self.grid,
             &self.blk,
             &mut self.p,
-            0.5 * self.dt,
-            AngleOrder::Reverse,
-            1.0,
+            self.dt,
             &self.params,
+            a,
+            v,
         );
-        let mut exits = o.lead_exit;
-        for (x, y) in exits.iter_mut().zip(a2.exit) {
-            *x += y;
-        }
-        (self.exit, self.survival) = (o.exit_before, o.survival_before);
-        let (exit_mass, frame_leak) = self.count_exits(exits);
-        let mut info = o.step;
-        info.mass_after_advection += a2.mass_out - a2.mass_in;
-        info.max_courant = info.max_courant.max(a2.max_courant);
-        info.max_advection_substeps = info.max_advection_substeps.max(a2.max_substeps);
-        info.mass_before_renorm = a2.mass_out;
-        info.exit_mass = exit_mass;
-        info.mass_expected = self.survival;
-        info.frame_leak = frame_leak;
-        self.diag = o.diag_before;
+        (self.exit, self.survival, self.diag) = (o.exit_before, o.survival_before, o.diag_before);
+        let info = self.step_record(&o.angle, &o.velocity);
         self.close_step(&info)
     }
 
