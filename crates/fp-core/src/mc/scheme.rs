@@ -144,7 +144,8 @@ fn chol(d: VelDiffusion) -> [f64; 3] {
 /// with zero as `vmaxpd`, which is how `f64::max` with zero compiles; the division for
 /// `l11 = 0` computed and then replaced by 0), so the same bits as [`chol`]: the two
 /// square roots and the division of each factor are throughput-bound, and four lanes
-/// take about the time of one.
+/// take about the time of one. Four states' entries are twelve consecutive doubles in
+/// and out, moved as three vector loads and stores and transposed in registers.
 fn chol_all(d: &[VelDiffusion], out: &mut [[f64; 3]]) {
     #[cfg(not(all(target_arch = "x86_64", target_feature = "avx2")))]
     let done = 0;
@@ -153,27 +154,42 @@ fn chol_all(d: &[VelDiffusion], out: &mut [[f64; 3]]) {
         use std::arch::x86_64::*;
         let n4 = d.len().min(out.len()) / 4 * 4;
         for (d, o) in d[..n4].chunks_exact(4).zip(out[..n4].chunks_exact_mut(4)) {
-            // SAFETY: AVX2 is compiled in (the `cfg` above); the stores write four-double
-            // arrays.
+            // SAFETY: AVX2 is compiled in (the `cfg` above). `VelDiffusion` is `repr(C)`,
+            // three doubles, so the four states of `d` are twelve consecutive doubles,
+            // read as three four-double vectors; `o` is four `[f64; 3]`, twelve
+            // consecutive doubles written the same way.
             unsafe {
-                let lane = |f: fn(&VelDiffusion) -> f64| {
-                    _mm256_set_pd(f(&d[3]), f(&d[2]), f(&d[1]), f(&d[0]))
-                };
+                let src = d.as_ptr() as *const f64;
+                // States a, b, c, d, entries 0, 1, 2 (d33, d34, d44):
+                // v0 = (a0 a1 a2 b0), v1 = (b1 b2 c0 c1), v2 = (c2 d0 d1 d2).
+                let (v0, v1, v2) = (
+                    _mm256_loadu_pd(src),
+                    _mm256_loadu_pd(src.add(4)),
+                    _mm256_loadu_pd(src.add(8)),
+                );
+                // p = (a0 a1 c0 c1), q = (a2 b0 c2 d0), r = (b1 b2 d1 d2).
+                let p = _mm256_permute2f128_pd::<0x30>(v0, v1);
+                let q = _mm256_permute2f128_pd::<0x21>(v0, v2);
+                let r = _mm256_permute2f128_pd::<0x30>(v1, v2);
+                let d33 = _mm256_shuffle_pd::<0b1010>(p, q);
+                let d34 = _mm256_shuffle_pd::<0b0101>(p, r);
+                let d44 = _mm256_shuffle_pd::<0b1010>(q, r);
                 let (two, zero) = (_mm256_set1_pd(2.0), _mm256_setzero_pd());
-                let l11 = _mm256_sqrt_pd(_mm256_max_pd(_mm256_mul_pd(two, lane(|v| v.d33)), zero));
-                let q = _mm256_div_pd(_mm256_mul_pd(two, lane(|v| v.d34)), l11);
+                let l11 = _mm256_sqrt_pd(_mm256_max_pd(_mm256_mul_pd(two, d33), zero));
+                let q = _mm256_div_pd(_mm256_mul_pd(two, d34), l11);
                 let l21 = _mm256_and_pd(q, _mm256_cmp_pd::<_CMP_GT_OQ>(l11, zero));
                 let l22 = _mm256_sqrt_pd(_mm256_max_pd(
-                    _mm256_sub_pd(_mm256_mul_pd(two, lane(|v| v.d44)), _mm256_mul_pd(l21, l21)),
+                    _mm256_sub_pd(_mm256_mul_pd(two, d44), _mm256_mul_pd(l21, l21)),
                     zero,
                 ));
-                let (mut a, mut b, mut c) = ([0.0; 4], [0.0; 4], [0.0; 4]);
-                _mm256_storeu_pd(a.as_mut_ptr(), l11);
-                _mm256_storeu_pd(b.as_mut_ptr(), l21);
-                _mm256_storeu_pd(c.as_mut_ptr(), l22);
-                for k in 0..4 {
-                    o[k] = [a[k], b[k], c[k]];
-                }
+                // The inverse transpose: p, q, r again, then the three output vectors.
+                let p = _mm256_shuffle_pd::<0b0000>(l11, l21);
+                let q = _mm256_shuffle_pd::<0b1010>(l22, l11);
+                let r = _mm256_shuffle_pd::<0b1111>(l21, l22);
+                let dst = o.as_mut_ptr() as *mut f64;
+                _mm256_storeu_pd(dst, _mm256_permute2f128_pd::<0x20>(p, q));
+                _mm256_storeu_pd(dst.add(4), _mm256_permute2f128_pd::<0x30>(r, p));
+                _mm256_storeu_pd(dst.add(8), _mm256_permute2f128_pd::<0x31>(q, r));
             }
         }
         n4
@@ -323,6 +339,12 @@ impl Step {
         model.constant_diffusion().map(chol)
     }
 
+    /// Whether an angle is periodic: otherwise a state is evaluated where it is, not
+    /// copied first by [`wrap_into`](Self::wrap_into).
+    fn wraps(&self) -> bool {
+        self.periodic[0] || self.periodic[1]
+    }
+
     /// `at[i]` = `ys[i]` with the periodic angles wrapped (the state a model sees).
     fn wrap_into(&self, ys: &[[f64; 4]], at: &mut [[f64; 4]]) {
         for (a, y) in at.iter_mut().zip(ys) {
@@ -346,7 +368,7 @@ impl Step {
         out: &mut [[f64; 2]],
         ok: &mut [bool],
     ) {
-        if wrap {
+        if wrap && self.wraps() {
             let at = &mut at[..ys.len()];
             self.wrap_into(ys, at);
             ev.accel(at, out);
@@ -388,7 +410,7 @@ impl Step {
             return;
         }
         let d = &mut d[..ys.len()];
-        if wrap {
+        if wrap && self.wraps() {
             let at = &mut at[..ys.len()];
             self.wrap_into(ys, at);
             ev.diffusion(at, per, d);

@@ -28,8 +28,10 @@ pub mod two_link;
 use crate::grid::{Axis, Grid};
 
 /// Velocity block of the diffusion matrix, `D = 1/2 b b^T` restricted to
-/// `(omega_h, omega_k)`.
+/// `(omega_h, omega_k)`. `repr(C)`: three consecutive doubles, so a slice of them can be
+/// read as one (the Monte Carlo's four-lane factorization loads four at a time).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[repr(C)]
 pub struct VelDiffusion {
     pub d33: f64,
     pub d34: f64,

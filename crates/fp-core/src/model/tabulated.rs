@@ -20,7 +20,7 @@
 //! interpolant lies between its corner values (no overshoot: the stability property of
 //! an interpolation), and `D~` is a convex combination of positive semi-definite
 //! matrices and stays positive semi-definite. The 16 products of `c~` are summed in one
-//! fixed tree (`corner_tree`). `D~` is summed over the four angle corners first, for
+//! fixed tree (`corner_tree`; with AVX2 two corners a register, the same sums). `D~` is summed over the four angle corners first, for
 //! each velocity corner, and then over the velocity corners, each sum in one fixed order
 //! (`sum4_lanes`): the angle sums depend only on the angles and the cell, so a batch
 //! reuses them for the next state when it has the same angles in the same cell (the
@@ -164,6 +164,10 @@ impl Lattice {
     /// when `x` is outside the box (or NaN): [`locate_axes`](Self::locate_axes), then
     /// corner `c`'s weight `lo01[c & 3] lo23[c >> 2]`.
     #[inline(always)]
+    #[cfg_attr(
+        all(target_arch = "x86_64", target_feature = "avx2", not(test)),
+        allow(dead_code)
+    )]
     fn locate(&self, x: [f64; 4]) -> Option<(usize, [f64; 16])> {
         let (base, lo01, lo23) = self.locate_axes(x)?;
         let mut wc = [0.0; 16];
@@ -349,6 +353,10 @@ impl Lattice {
 
     /// [`interp`](Self::interp) of a two-value table in one SSE2 register on x86_64.
     #[inline(always)]
+    #[cfg_attr(
+        all(target_arch = "x86_64", target_feature = "avx2", not(test)),
+        allow(dead_code)
+    )]
     fn interp2(&self, f: &[[f64; 2]], base: usize, w: &[f64; 16]) -> [f64; 2] {
         #[cfg(target_arch = "x86_64")]
         {
@@ -372,6 +380,61 @@ impl Lattice {
         }
         #[cfg(not(target_arch = "x86_64"))]
         self.interp(f, base, w)
+    }
+
+    /// [`interp2`](Self::interp2) from the two weight products of
+    /// [`locate_axes`](Self::locate_axes), two corners per AVX register: corner `c` and
+    /// `c + 8` (its upper neighbour along the last axis, stride 1) are four consecutive
+    /// doubles, one load. Their weights `lo01[c & 3] lo23[c >> 2]` and
+    /// `lo01[c & 3] lo23[(c >> 2) + 2]` are the products [`locate`](Self::locate) forms,
+    /// and the sums are [`corner_tree`]'s (`q(c) = p(c) + p(c + 8)`, then
+    /// `(q0 + q4) + (q2 + q6)` and `(q1 + q5) + (q3 + q7)` side by side), so the same
+    /// bits as the portable [`interp`](Self::interp) with half the loads and products.
+    #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+    #[inline(always)]
+    fn interp2_pairs(
+        &self,
+        f: &[[f64; 2]],
+        base: usize,
+        lo01: &[f64; 4],
+        lo23: &[f64; 4],
+    ) -> [f64; 2] {
+        use std::arch::x86_64::*;
+        let cell = &f[base..=base + self.corners[15]];
+        let mut out = [0.0; 2];
+        // SAFETY: AVX2 is compiled in (the `cfg` above). `corners[c] + 1 = corners[c + 8]
+        // <= corners[15]` for `c < 8`, so each load reads the two `[f64; 2]` entries at
+        // `corners[c]` and `corners[c + 8]` of `cell`; the weight loads read four-double
+        // arrays and the store writes the two doubles of `out`.
+        unsafe {
+            let l23 = _mm256_loadu_pd(lo23.as_ptr());
+            // `(lo23[j], lo23[j], lo23[j + 2], lo23[j + 2])` for j = 0, 1.
+            let z = [
+                _mm256_permute4x64_pd::<0b10_10_00_00>(l23),
+                _mm256_permute4x64_pd::<0b11_11_01_01>(l23),
+            ];
+            // `(p(c), p(c + 8))` for c < 8.
+            let pair = |c: usize| {
+                let w = _mm256_mul_pd(_mm256_broadcast_sd(&lo01[c & 3]), z[c >> 2]);
+                let v = _mm256_loadu_pd(cell.get_unchecked(self.corners[c]).as_ptr());
+                _mm256_mul_pd(w, v)
+            };
+            // `(q(c), q(c + 1))`.
+            let q = |c: usize| {
+                let (a, b) = (pair(c), pair(c + 1));
+                _mm256_add_pd(
+                    _mm256_permute2f128_pd::<0x20>(a, b),
+                    _mm256_permute2f128_pd::<0x31>(a, b),
+                )
+            };
+            let halves = _mm256_add_pd(_mm256_add_pd(q(0), q(4)), _mm256_add_pd(q(2), q(6)));
+            let sum = _mm_add_pd(
+                _mm256_castpd256_pd128(halves),
+                _mm256_extractf128_pd::<1>(halves),
+            );
+            _mm_storeu_pd(out.as_mut_ptr(), sum);
+        }
+        out
     }
 }
 
@@ -593,8 +656,16 @@ impl TabulatedNeuralSde {
     /// The interpolated correction `c~(x)`, or `None` outside the box.
     #[inline(always)]
     fn table_correction(&self, x: [f64; 4]) -> Option<[f64; 2]> {
-        let (base, w) = self.lattice.locate(x)?;
-        Some(self.lattice.interp2(&self.corr, base, &w))
+        #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+        {
+            let (base, lo01, lo23) = self.lattice.locate_axes(x)?;
+            Some(self.lattice.interp2_pairs(&self.corr, base, &lo01, &lo23))
+        }
+        #[cfg(not(all(target_arch = "x86_64", target_feature = "avx2")))]
+        {
+            let (base, w) = self.lattice.locate(x)?;
+            Some(self.lattice.interp2(&self.corr, base, &w))
+        }
     }
 
     /// The interpolated `D~(x)`, or `None` outside the box: summed over the angle corners
@@ -844,6 +915,11 @@ mod tests {
             );
             assert_eq!(c.map(f64::to_bits), c2.map(f64::to_bits));
             let (base, lo01, lo23) = t.lattice.locate_axes(*x).unwrap();
+            #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+            {
+                let c4 = t.lattice.interp2_pairs(&t.corr, base, &lo01, &lo23);
+                assert_eq!(c.map(f64::to_bits), c4.map(f64::to_bits));
+            }
             let sums = t.lattice.angle_sums(&t.diff, base, &lo01);
             let cell = &t.diff[base..];
             for v in 0..4 {
