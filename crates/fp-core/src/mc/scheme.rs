@@ -427,10 +427,25 @@ impl Step {
     /// predictor, then `U+-_1, U+-_2` around `x`): they share their angles, which a
     /// tabulated model evaluates once ([`crate::model::tabulated`]).
     fn platen_noise(&self, ev: &Eval, x: &[[f64; 4]], dr: &[Draws], w: &mut Scratch) {
+        if self.two {
+            self.platen_noise_of::<2>(ev, x, dr, w)
+        } else {
+            self.platen_noise_of::<1>(ev, x, dr, w)
+        }
+    }
+
+    /// [`platen_noise`](Self::platen_noise) for `NJ` noises (a constant, so that the
+    /// loops over the noises are written out by the compiler).
+    fn platen_noise_of<const NJ: usize>(
+        &self,
+        ev: &Eval,
+        x: &[[f64; 4]],
+        dr: &[Draws],
+        w: &mut Scratch,
+    ) {
         let n = x.len();
         let h = self.dt;
         let sq = h.sqrt();
-        let nj = if self.two { 2 } else { 1 };
         let shift = |s: [f64; 4], v: [f64; 2], c: f64| {
             [s[0], s[1], s[2] + c * v[0] * sq, s[3] + c * v[1] * sq]
         };
@@ -446,11 +461,11 @@ impl Step {
             lu,
             ..
         } = w;
-        // `R+-_j`: path `i`'s states `2 nj i + 2 j` (plus) and `+ 1` (minus).
-        let per = 2 * nj;
+        // `R+-_j`: path `i`'s states `2 NJ i + 2 j` (plus) and `+ 1` (minus).
+        let per = 2 * NJ;
         for (i, (s, l)) in drift[..n].iter().zip(&l0[..n]).enumerate() {
             let b = cols(*l);
-            for j in 0..nj {
+            for j in 0..NJ {
                 support[per * i + 2 * j] = shift(*s, b[j], 1.0);
                 support[per * i + 2 * j + 1] = shift(*s, b[j], -1.0);
             }
@@ -464,7 +479,7 @@ impl Step {
             d,
             &mut ls[..per * n],
         );
-        if nj == 2 {
+        if NJ == 2 {
             // `U+-_r`: path `i`'s states `4 i + 2 r` and `+ 1`, the shift along column `r`.
             for (i, (s, l)) in x.iter().zip(&l0[..n]).enumerate() {
                 let b = cols(*l);
@@ -479,7 +494,7 @@ impl Step {
             let (b, dw) = (cols(l0[i]), dw[i]);
             let out = &mut noise[i];
             *out = [0.0; 2];
-            for j in 0..nj {
+            for j in 0..NJ {
                 // The pair `R+-_j`, then the pairs `U+-_r`, `r != j`.
                 let (p, m) = (
                     cols(ls[per * i + 2 * j])[j],
@@ -489,7 +504,7 @@ impl Step {
                     out[c] += 0.25 * (p[c] + m[c] + 2.0 * b[j][c]) * dw[j]
                         + 0.25 * (p[c] - m[c]) * (dw[j] * dw[j] - h) / sq;
                 }
-                for r in (0..nj).filter(|&r| r != j) {
+                for r in (0..NJ).filter(|&r| r != j) {
                     let (p, m) = (cols(lu[4 * i + 2 * r])[j], cols(lu[4 * i + 2 * r + 1])[j]);
                     let v12 = dr[i].sign * h;
                     let v = if r < j { v12 } else { -v12 };
