@@ -231,17 +231,19 @@ impl Eval<'_> {
     }
 }
 
+/// Support states of a weak2 step per path (`R+-_1`, `R+-_2`, `U+-_1`, `U+-_2`).
+const SUPPORT: usize = 8;
+
 /// Scratch arrays of one group's step (one entry per path of the group), allocated once
 /// per block.
 pub(super) struct Scratch {
-    /// The states a model is evaluated at (wrapped copies; four per path for the
+    /// The states a model is evaluated at (wrapped copies; [`SUPPORT`] per path for the
     /// support states of the weak2 scheme).
     at: Vec<[f64; 4]>,
-    /// Weak2 with a velocity-dependent `D`: its support states, four per path (`R+-_j`
-    /// or `U+-_r`), and the Cholesky factors there.
+    /// Weak2 with a velocity-dependent `D`: its support states, [`SUPPORT`] per path
+    /// (`R+-_j`, then `U+-_r`), and the Cholesky factors there.
     support: Vec<[f64; 4]>,
     ls: Vec<[f64; 3]>,
-    lu: Vec<[f64; 3]>,
     a0: Vec<[f64; 2]>,
     a1: Vec<[f64; 2]>,
     l0: Vec<[f64; 3]>,
@@ -260,15 +262,14 @@ pub(super) struct Scratch {
 impl Scratch {
     pub(super) fn new(n: usize) -> Self {
         Scratch {
-            at: vec![[0.0; 4]; 4 * n],
-            support: vec![[0.0; 4]; 4 * n],
-            ls: vec![[0.0; 3]; 4 * n],
-            lu: vec![[0.0; 3]; 4 * n],
+            at: vec![[0.0; 4]; SUPPORT * n],
+            support: vec![[0.0; 4]; SUPPORT * n],
+            ls: vec![[0.0; 3]; SUPPORT * n],
             a0: vec![[0.0; 2]; n],
             a1: vec![[0.0; 2]; n],
             l0: vec![[0.0; 3]; n],
             l1: vec![[0.0; 3]; n],
-            d: vec![VelDiffusion::default(); 4 * n],
+            d: vec![VelDiffusion::default(); SUPPORT * n],
             drift: vec![[0.0; 4]; n],
             pred: vec![[0.0; 4]; n],
             noise: vec![[0.0; 2]; n],
@@ -422,10 +423,10 @@ impl Step {
 
     /// The noise terms of Platen's scheme for a velocity-dependent `D`, into `w.noise`:
     /// eight more diffusion evaluations per path and step (at `R+-_j` for each column
-    /// `j`, at `U+-_r` for each pair `r != j`), in two batched calls for the group. Each
-    /// call holds a path's states side by side (`R+-_1, R+-_2` around the drift
-    /// predictor, then `U+-_1, U+-_2` around `x`): they share their angles, which a
-    /// tabulated model evaluates once ([`crate::model::tabulated`]).
+    /// `j`, at `U+-_r` for each pair `r != j`), in one batched call for the group. It
+    /// holds a path's states side by side (`R+-_1, R+-_2` around the drift predictor,
+    /// then `U+-_1, U+-_2` around `x`): each four share their angles, which a tabulated
+    /// model evaluates once ([`crate::model::tabulated`]).
     fn platen_noise(&self, ev: &Eval, x: &[[f64; 4]], dr: &[Draws], w: &mut Scratch) {
         if self.two {
             self.platen_noise_of::<2>(ev, x, dr, w)
@@ -458,16 +459,24 @@ impl Step {
             dw,
             support,
             ls,
-            lu,
             ..
         } = w;
-        // `R+-_j`: path `i`'s states `2 NJ i + 2 j` (plus) and `+ 1` (minus).
-        let per = 2 * NJ;
-        for (i, (s, l)) in drift[..n].iter().zip(&l0[..n]).enumerate() {
+        // Path `i`'s states from `per i`: `R+-_j` at `2 j` (plus) and `+ 1` (minus), then
+        // with two noises `U+-_r` at `2 NJ + 2 r` and `+ 1`, the shift along column `r`.
+        let per = if NJ == 2 { 2 * NJ + 4 } else { 2 * NJ };
+        let u0 = 2 * NJ;
+        for (i, ((s, l), xi)) in drift[..n].iter().zip(&l0[..n]).zip(x).enumerate() {
             let b = cols(*l);
+            let st = &mut support[per * i..per * (i + 1)];
             for j in 0..NJ {
-                support[per * i + 2 * j] = shift(*s, b[j], 1.0);
-                support[per * i + 2 * j + 1] = shift(*s, b[j], -1.0);
+                st[2 * j] = shift(*s, b[j], 1.0);
+                st[2 * j + 1] = shift(*s, b[j], -1.0);
+            }
+            if NJ == 2 {
+                for r in 0..2 {
+                    st[u0 + 2 * r] = shift(*xi, b[r], 1.0);
+                    st[u0 + 2 * r + 1] = shift(*xi, b[r], -1.0);
+                }
             }
         }
         self.chol_per(
@@ -479,17 +488,6 @@ impl Step {
             d,
             &mut ls[..per * n],
         );
-        if NJ == 2 {
-            // `U+-_r`: path `i`'s states `4 i + 2 r` and `+ 1`, the shift along column `r`.
-            for (i, (s, l)) in x.iter().zip(&l0[..n]).enumerate() {
-                let b = cols(*l);
-                for r in 0..2 {
-                    support[4 * i + 2 * r] = shift(*s, b[r], 1.0);
-                    support[4 * i + 2 * r + 1] = shift(*s, b[r], -1.0);
-                }
-            }
-            self.chol_per(ev, &support[..4 * n], 4, true, at, d, &mut lu[..4 * n]);
-        }
         for i in 0..n {
             let (b, dw) = (cols(l0[i]), dw[i]);
             let out = &mut noise[i];
@@ -505,7 +503,10 @@ impl Step {
                         + 0.25 * (p[c] - m[c]) * (dw[j] * dw[j] - h) / sq;
                 }
                 for r in (0..NJ).filter(|&r| r != j) {
-                    let (p, m) = (cols(lu[4 * i + 2 * r])[j], cols(lu[4 * i + 2 * r + 1])[j]);
+                    let (p, m) = (
+                        cols(ls[per * i + u0 + 2 * r])[j],
+                        cols(ls[per * i + u0 + 2 * r + 1])[j],
+                    );
                     let v12 = dr[i].sign * h;
                     let v = if r < j { v12 } else { -v12 };
                     for c in 0..2 {
