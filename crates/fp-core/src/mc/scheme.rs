@@ -231,7 +231,8 @@ impl Eval<'_> {
     }
 }
 
-/// Support states of a weak2 step per path (`R+-_1`, `R+-_2`, `U+-_1`, `U+-_2`).
+/// Support states of a weak2 step per path, at most (two noises: `R+-_1`, `R+-_2`,
+/// `U+-_1`, `U+-_2`).
 const SUPPORT: usize = 8;
 
 /// Scratch arrays of one group's step (one entry per path of the group), allocated once
@@ -462,9 +463,10 @@ impl Step {
             ..
         } = w;
         // Path `i`'s states from `per i`: `R+-_j` at `2 j` (plus) and `+ 1` (minus), then
-        // with two noises `U+-_r` at `2 NJ + 2 r` and `+ 1`, the shift along column `r`.
-        let per = if NJ == 2 { 2 * NJ + 4 } else { 2 * NJ };
-        let u0 = 2 * NJ;
+        // with two noises `U+-_r` at `2 NJ + 2 r` and `+ 1`, the shift along column `r`:
+        // `2 NJ` states `R` and `2 NJ (NJ - 1)` states `U`.
+        let (per, u0) = (2 * NJ * NJ, 2 * NJ);
+        debug_assert!(per <= SUPPORT);
         for (i, ((s, l), xi)) in drift[..n].iter().zip(&l0[..n]).zip(x).enumerate() {
             let b = cols(*l);
             let st = &mut support[per * i..per * (i + 1)];

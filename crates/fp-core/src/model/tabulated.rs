@@ -20,9 +20,10 @@
 //! interpolant lies between its corner values (no overshoot: the stability property of
 //! an interpolation), and `D~` is a convex combination of positive semi-definite
 //! matrices and stays positive semi-definite. The 16 products of `c~` are summed in one
-//! fixed tree (`corner_tree`; with AVX2 two corners a register, the same sums). `D~` is summed over the four angle corners first, for
-//! each velocity corner, and then over the velocity corners, each sum in one fixed order
-//! (`sum4_lanes`): the angle sums depend only on the angles and the cell, so a batch
+//! fixed tree (`corner_tree`; with AVX2 two corners to a register, the same sums). `D~`
+//! is summed over the four angle corners first, for each velocity corner, and then over
+//! the velocity corners, each sum in one fixed order (`sum4_lanes`): the angle sums
+//! depend only on the angles and the cell, so a batch
 //! reuses them for the next state when it has the same angles in the same cell (the
 //! Monte Carlo's support states, side by side, and a velocity plane: 4 corner values
 //! instead of 16). Either way a value does not depend on the caller, the batch or the
@@ -400,6 +401,7 @@ impl Lattice {
         lo23: &[f64; 4],
     ) -> [f64; 2] {
         use std::arch::x86_64::*;
+        debug_assert!((0..8).all(|c| self.corners[c] + 1 == self.corners[c + 8]));
         let cell = &f[base..=base + self.corners[15]];
         let mut out = [0.0; 2];
         // SAFETY: AVX2 is compiled in (the `cfg` above). `corners[c] + 1 = corners[c + 8]
@@ -907,6 +909,7 @@ mod tests {
     #[test]
     fn the_vector_interpolation_is_the_portable_one_bitwise() {
         let t = table(5);
+        let mut nonzero = 0;
         for x in t.error_points().iter().take(500) {
             let (base, w) = t.lattice.locate(*x).unwrap();
             let (c, c2) = (
@@ -920,6 +923,7 @@ mod tests {
                 let c4 = t.lattice.interp2_pairs(&t.corr, base, &lo01, &lo23);
                 assert_eq!(c.map(f64::to_bits), c4.map(f64::to_bits));
             }
+            nonzero += (c[0] != 0.0 && c[1] != 0.0) as usize;
             let sums = t.lattice.angle_sums(&t.diff, base, &lo01);
             let cell = &t.diff[base..];
             for v in 0..4 {
@@ -940,6 +944,8 @@ mod tests {
                 );
             }
         }
+        // The drift correction compared is not zero (measured: at all 500 points).
+        assert_eq!(nonzero, 500);
     }
 
     /// The vector `locate` finds the portable one's cell and weights bitwise, and the
