@@ -94,6 +94,8 @@ def test_kill_between_joined_strang_steps_then_resume_is_bitwise(fpgait_bin, tmp
     assert _wait_for(out / "checkpoint" / "state.safetensors", proc)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
+    assert proc.returncode == -signal.SIGKILL, "the run was killed mid-solve"
+    assert (out / "checkpoint" / "state.safetensors").exists()
     subprocess.run([fpgait_bin, "solve", str(cfg), "--out", str(out), "--quiet", "--resume"], check=True)
     assert _files(out / "solution.zarr") == _files(ref / "solution.zarr")
     assert _summary(out) == _summary(ref)

@@ -462,10 +462,11 @@ impl Step {
             ls,
             ..
         } = w;
-        // Path `i`'s states from `per i`: `R+-_j` at `2 j` (plus) and `+ 1` (minus), then
-        // with two noises `U+-_r` at `2 NJ + 2 r` and `+ 1`, the shift along column `r`:
-        // `2 NJ` states `R` and `2 NJ (NJ - 1)` states `U`.
-        let (per, u0) = (2 * NJ * NJ, 2 * NJ);
+        // Path `i`'s states from `per i`: `R+-_j` at `2 j` (plus) and `+ 1` (minus), then,
+        // with more than one noise, `U+-_r` at `u0 + 2 r` and `+ 1`, the shift along
+        // column `r`: `2 NJ` states `R` and `2 NJ` or no states `U`.
+        let u0 = 2 * NJ;
+        let per = if NJ > 1 { 2 * u0 } else { u0 };
         debug_assert!(per <= SUPPORT);
         for (i, ((s, l), xi)) in drift[..n].iter().zip(&l0[..n]).zip(x).enumerate() {
             let b = cols(*l);
@@ -474,8 +475,8 @@ impl Step {
                 st[2 * j] = shift(*s, b[j], 1.0);
                 st[2 * j + 1] = shift(*s, b[j], -1.0);
             }
-            if NJ == 2 {
-                for r in 0..2 {
+            if NJ > 1 {
+                for r in 0..NJ {
                     st[u0 + 2 * r] = shift(*xi, b[r], 1.0);
                     st[u0 + 2 * r + 1] = shift(*xi, b[r], -1.0);
                 }

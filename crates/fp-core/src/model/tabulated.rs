@@ -23,11 +23,10 @@
 //! fixed tree (`corner_tree`; with AVX2 two corners to a register, the same sums). `D~`
 //! is summed over the four angle corners first, for each velocity corner, and then over
 //! the velocity corners, each sum in one fixed order (`sum4_lanes`): the angle sums
-//! depend only on the angles and the cell, so a batch
-//! reuses them for the next state when it has the same angles in the same cell (the
-//! Monte Carlo's support states, side by side, and a velocity plane: 4 corner values
-//! instead of 16). Either way a value does not depend on the caller, the batch or the
-//! vector width.
+//! depend only on the angles and the cell, so a batch reuses them for the next state
+//! when it has the same angles in the same cell (the Monte Carlo's support states, side
+//! by side, and a velocity plane: 4 corner values instead of 16). Either way a value
+//! does not depend on the caller, the batch or the vector width.
 //!
 //! **Error.** Multilinear interpolation is second order in the node spacing `h_a`:
 //! `|f~ - f| <= 1/8 sum_a h_a^2 max |d^2 f / d x_a^2|` for a field with bounded second
@@ -41,8 +40,9 @@
 //! take 64 MB, and one network evaluation per node at build (batched, in parallel);
 //! then an evaluation is at most 16 weighted corner values. For the Monte Carlo of a
 //! velocity-dependent diffusion (the weak order-2 step evaluates `D` at nine states per
-//! step) this replaces most of the networks' cost. Reference for the interpolation bound: C. de Boor, *A Practical Guide
-//! to Splines*, Springer 2001, ch. II and XVII (tensor-product linear interpolation).
+//! step) this replaces most of the networks' cost. Reference for the interpolation
+//! bound: C. de Boor, *A Practical Guide to Splines*, Springer 2001, ch. II and XVII
+//! (tensor-product linear interpolation).
 
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -935,13 +935,14 @@ mod tests {
                 sum4_lanes(|v| (lo23[v], &sums[v])),
             );
             assert_eq!(d.map(f64::to_bits), d4.map(f64::to_bits));
-            // The angle-first sum is the multilinear interpolant (to rounding).
+            // The angle-first sum is the multilinear interpolant to rounding, relative to
+            // the sum of the products' magnitudes (measured: 4.2e-16 at most).
             let full = t.lattice.interp(&t.diff, base, &w);
             for k in 0..3 {
-                assert!(
-                    (d[k] - full[k]).abs() <= 1e-15 * full[k].abs().max(1.0),
-                    "{x:?}"
-                );
+                let scale: f64 = (0..16)
+                    .map(|c| w[c] * cell[t.lattice.corners[c]][k].abs())
+                    .sum();
+                assert!((d[k] - full[k]).abs() <= 1e-15 * scale, "{x:?}");
             }
         }
         // The drift correction compared is not zero (measured: at all 500 points).
