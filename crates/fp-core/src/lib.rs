@@ -49,6 +49,7 @@ pub mod first_passage;
 pub mod frame;
 pub mod grid;
 pub mod identify;
+mod lanes;
 pub mod layout;
 pub mod mc;
 pub mod model;

@@ -145,7 +145,8 @@ fn chol(d: VelDiffusion) -> [f64; 3] {
 /// `l11 = 0` computed and then replaced by 0), so the same bits as [`chol`]: the two
 /// square roots and the division of each factor are throughput-bound, and four lanes
 /// take about the time of one. Four states' entries are twelve consecutive doubles in
-/// and out, moved as three vector loads and stores and transposed in registers.
+/// and out, moved as three vector loads and stores and transposed in registers
+/// ([`crate::lanes`]).
 fn chol_all(d: &[VelDiffusion], out: &mut [[f64; 3]]) {
     #[cfg(not(all(target_arch = "x86_64", target_feature = "avx2")))]
     let done = 0;
@@ -159,21 +160,7 @@ fn chol_all(d: &[VelDiffusion], out: &mut [[f64; 3]]) {
             // read as three four-double vectors; `o` is four `[f64; 3]`, twelve
             // consecutive doubles written the same way.
             unsafe {
-                let src = d.as_ptr() as *const f64;
-                // States a, b, c, d, entries 0, 1, 2 (d33, d34, d44):
-                // v0 = (a0 a1 a2 b0), v1 = (b1 b2 c0 c1), v2 = (c2 d0 d1 d2).
-                let (v0, v1, v2) = (
-                    _mm256_loadu_pd(src),
-                    _mm256_loadu_pd(src.add(4)),
-                    _mm256_loadu_pd(src.add(8)),
-                );
-                // p = (a0 a1 c0 c1), q = (a2 b0 c2 d0), r = (b1 b2 d1 d2).
-                let p = _mm256_permute2f128_pd::<0x30>(v0, v1);
-                let q = _mm256_permute2f128_pd::<0x21>(v0, v2);
-                let r = _mm256_permute2f128_pd::<0x30>(v1, v2);
-                let d33 = _mm256_shuffle_pd::<0b1010>(p, q);
-                let d34 = _mm256_shuffle_pd::<0b0101>(p, r);
-                let d44 = _mm256_shuffle_pd::<0b1010>(q, r);
+                let [d33, d34, d44] = crate::lanes::load3x4(d.as_ptr() as *const f64);
                 let (two, zero) = (_mm256_set1_pd(2.0), _mm256_setzero_pd());
                 let l11 = _mm256_sqrt_pd(_mm256_max_pd(_mm256_mul_pd(two, d33), zero));
                 let q = _mm256_div_pd(_mm256_mul_pd(two, d34), l11);
@@ -182,14 +169,7 @@ fn chol_all(d: &[VelDiffusion], out: &mut [[f64; 3]]) {
                     _mm256_sub_pd(_mm256_mul_pd(two, d44), _mm256_mul_pd(l21, l21)),
                     zero,
                 ));
-                // The inverse transpose: p, q, r again, then the three output vectors.
-                let p = _mm256_shuffle_pd::<0b0000>(l11, l21);
-                let q = _mm256_shuffle_pd::<0b1010>(l22, l11);
-                let r = _mm256_shuffle_pd::<0b1111>(l21, l22);
-                let dst = o.as_mut_ptr() as *mut f64;
-                _mm256_storeu_pd(dst, _mm256_permute2f128_pd::<0x20>(p, q));
-                _mm256_storeu_pd(dst.add(4), _mm256_permute2f128_pd::<0x30>(r, p));
-                _mm256_storeu_pd(dst.add(8), _mm256_permute2f128_pd::<0x31>(q, r));
+                crate::lanes::store3x4(o.as_mut_ptr() as *mut f64, [l11, l21, l22]);
             }
         }
         n4
@@ -214,6 +194,17 @@ impl Eval<'_> {
                 for ((o, x), m) in out.iter_mut().zip(xs).zip(ms.iter()) {
                     *o = m.accel(*x);
                 }
+            }
+        }
+    }
+
+    /// The drift into `a` and `D` into `d`, both at `xs` (one state per path).
+    fn accel_diffusion(&self, xs: &[[f64; 4]], a: &mut [[f64; 2]], d: &mut [VelDiffusion]) {
+        match self {
+            Eval::One(m) => m.accel_diffusion_batch(xs, a, d),
+            Eval::PerPath(_) => {
+                self.accel(xs, a);
+                self.diffusion(xs, 1, d);
             }
         }
     }
@@ -377,7 +368,12 @@ impl Step {
         } else {
             ev.accel(ys, out);
         }
-        for (o, a) in ok.iter_mut().zip(out.iter()) {
+        Self::check_finite(out, ok);
+    }
+
+    /// `ok[i]` cleared where the drift `a[i]` is not finite.
+    fn check_finite(a: &[[f64; 2]], ok: &mut [bool]) {
+        for (o, a) in ok.iter_mut().zip(a) {
             *o &= a[0].is_finite() && a[1].is_finite();
         }
     }
@@ -619,8 +615,15 @@ impl Step {
                 for (d, r) in w.dw[..n].iter_mut().zip(dr) {
                     *d = [sq * r.n[0], if two { sq * r.n[1] } else { 0.0 }];
                 }
-                self.accel(ev, x, true, &mut w.at, &mut w.a0[..n], ok);
-                self.chol(ev, x, false, &mut w.at, &mut w.d[..n], &mut w.l0[..n]);
+                if self.factor.is_none() && !self.wraps() {
+                    // The drift and `D` at the same (unwrapped) states: one call.
+                    ev.accel_diffusion(x, &mut w.a0[..n], &mut w.d[..n]);
+                    Self::check_finite(&w.a0[..n], ok);
+                    chol_all(&w.d[..n], &mut w.l0[..n]);
+                } else {
+                    self.accel(ev, x, true, &mut w.at, &mut w.a0[..n], ok);
+                    self.chol(ev, x, false, &mut w.at, &mut w.d[..n], &mut w.l0[..n]);
+                }
                 for i in 0..n {
                     let (xi, a0, b, dw) = (x[i], w.a0[i], cols(w.l0[i]), w.dw[i]);
                     let g0 = [b[0][0] * dw[0], b[0][1] * dw[0] + b[1][1] * dw[1]];

@@ -92,6 +92,10 @@ impl Model for CachedModel {
         self.inner.diffusion_batch(xs, out)
     }
 
+    fn accel_diffusion_batch(&self, xs: &[[f64; 4]], a: &mut [[f64; 2]], d: &mut [VelDiffusion]) {
+        self.inner.accel_diffusion_batch(xs, a, d)
+    }
+
     fn diffusion_varies_with_velocity(&self) -> bool {
         self.inner.diffusion_varies_with_velocity()
     }

@@ -109,6 +109,16 @@ pub trait Model: Sync + Send {
         }
     }
 
+    /// [`accel_batch`](Self::accel_batch) into `a` and
+    /// [`diffusion_batch`](Self::diffusion_batch) into `d` at the same states, for a
+    /// model that shares work between the two (a tabulated model locates each state's
+    /// cell once). The default makes the two calls; an override must return bitwise what
+    /// they return. `xs`, `a` and `d` have the same length.
+    fn accel_diffusion_batch(&self, xs: &[[f64; 4]], a: &mut [[f64; 2]], d: &mut [VelDiffusion]) {
+        self.accel_batch(xs, a);
+        self.diffusion_batch(xs, d);
+    }
+
     /// `false` when `D` depends on the angles only; then the default plane routine
     /// evaluates it once per plane and the `-dD/d omega` drift correction vanishes.
     fn diffusion_varies_with_velocity(&self) -> bool {

@@ -171,13 +171,7 @@ impl Lattice {
     )]
     fn locate(&self, x: [f64; 4]) -> Option<(usize, [f64; 16])> {
         let (base, lo01, lo23) = self.locate_axes(x)?;
-        let mut wc = [0.0; 16];
-        for (j, b) in lo23.iter().enumerate() {
-            for (a, l) in lo01.iter().enumerate() {
-                wc[4 * j + a] = l * b;
-            }
-        }
-        Some((base, wc))
+        Some((base, corner_weights(&lo01, &lo23)))
     }
 
     /// The lowest node of the cell holding `x`, the products of the angle weights
@@ -440,6 +434,23 @@ impl Lattice {
     }
 }
 
+/// The 16 corner weights `lo01[c & 3] lo23[c >> 2]` from the axis products of
+/// [`Lattice::locate_axes`].
+#[inline(always)]
+#[cfg_attr(
+    all(target_arch = "x86_64", target_feature = "avx2", not(test)),
+    allow(dead_code)
+)]
+fn corner_weights(lo01: &[f64; 4], lo23: &[f64; 4]) -> [f64; 16] {
+    let mut wc = [0.0; 16];
+    for (j, b) in lo23.iter().enumerate() {
+        for (a, l) in lo01.iter().enumerate() {
+            wc[4 * j + a] = l * b;
+        }
+    }
+    wc
+}
+
 /// `sum_c p(c)` over the 16 corners as the balanced tree `c + (c + 8)`, then `+ 4`, `+ 2`,
 /// `+ 1`, written out so that at most a few partial sums are live at a time (a vector of
 /// sixteen products would not fit in the registers). Every interpolation routine sums in
@@ -658,15 +669,24 @@ impl TabulatedNeuralSde {
     /// The interpolated correction `c~(x)`, or `None` outside the box.
     #[inline(always)]
     fn table_correction(&self, x: [f64; 4]) -> Option<[f64; 2]> {
+        let (base, lo01, lo23) = self.lattice.locate_axes(x)?;
+        Some(self.correction_in(base, &lo01, &lo23))
+    }
+
+    /// `c~` in the cell with lowest node `base` from the axis products of
+    /// [`Lattice::locate_axes`]: two corners a register with AVX2
+    /// ([`Lattice::interp2_pairs`]), else the 16 weights and [`Lattice::interp2`] (the
+    /// same bits).
+    #[inline(always)]
+    fn correction_in(&self, base: usize, lo01: &[f64; 4], lo23: &[f64; 4]) -> [f64; 2] {
         #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
         {
-            let (base, lo01, lo23) = self.lattice.locate_axes(x)?;
-            Some(self.lattice.interp2_pairs(&self.corr, base, &lo01, &lo23))
+            self.lattice.interp2_pairs(&self.corr, base, lo01, lo23)
         }
         #[cfg(not(all(target_arch = "x86_64", target_feature = "avx2")))]
         {
-            let (base, w) = self.lattice.locate(x)?;
-            Some(self.lattice.interp2(&self.corr, base, &w))
+            self.lattice
+                .interp2(&self.corr, base, &corner_weights(lo01, lo23))
         }
     }
 
@@ -679,17 +699,140 @@ impl TabulatedNeuralSde {
     #[inline(always)]
     fn table_diffusion(&self, x: [f64; 4], last: &mut Option<AngleSums>) -> Option<VelDiffusion> {
         let (base, lo01, lo23) = self.lattice.locate_axes(x)?;
-        let key = [x[0].to_bits(), x[1].to_bits()];
-        let sums = match last {
+        Some(self.diffusion_in(x, base, &lo01, &lo23, last))
+    }
+
+    /// `D~` at `x` in the cell with lowest node `base` from the axis products of
+    /// [`Lattice::locate_axes`] ([`table_diffusion`](Self::table_diffusion)).
+    #[inline(always)]
+    fn diffusion_in(
+        &self,
+        x: [f64; 4],
+        base: usize,
+        lo01: &[f64; 4],
+        lo23: &[f64; 4],
+        last: &mut Option<AngleSums>,
+    ) -> VelDiffusion {
+        let sums = self.angle_sums_at([x[0].to_bits(), x[1].to_bits()], base, lo01, last);
+        let [d33, d34, d44, _] = sum4_lanes(|v| (lo23[v], &sums[v]));
+        VelDiffusion { d33, d34, d44 }
+    }
+
+    /// The angle sums of `D~` in the cell with lowest node `base` at the angles whose bits
+    /// are `key`: `last`'s when it holds that key and cell, otherwise formed
+    /// ([`Lattice::angle_sums`]) and kept in `last`.
+    #[inline(always)]
+    fn angle_sums_at(
+        &self,
+        key: [u64; 2],
+        base: usize,
+        lo01: &[f64; 4],
+        last: &mut Option<AngleSums>,
+    ) -> [[f64; 4]; 4] {
+        match last {
             Some((k, b, s)) if *k == key && *b == base => *s,
             _ => {
-                let s = self.lattice.angle_sums(&self.diff, base, &lo01);
+                let s = self.lattice.angle_sums(&self.diff, base, lo01);
                 *last = Some((key, base, s));
                 s
             }
+        }
+    }
+
+    /// [`table_diffusion`](Self::table_diffusion) at four states at once, into `out`,
+    /// when they share their angles (bit for bit), lie in the box and have their
+    /// velocities in one cell (the Monte Carlo's four support states around one point);
+    /// otherwise `false`, `out` untouched. The angle sums are formed once (or taken from
+    /// `last`); the velocity weights and the velocity sum run with one state per lane:
+    /// per lane the same IEEE operations on the same operands, in the same order, as
+    /// [`Lattice::locate_axes`] and [`sum4_lanes`] on that state, so the same bits,
+    /// without a locate, a velocity sum and a store per state.
+    #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+    #[inline(always)]
+    fn table_diffusion4(
+        &self,
+        xs: &[[f64; 4]],
+        out: &mut [VelDiffusion],
+        last: &mut Option<AngleSums>,
+    ) -> bool {
+        use std::arch::x86_64::*;
+        assert!(xs.len() == 4 && out.len() == 4);
+        let key = [xs[0][0].to_bits(), xs[0][1].to_bits()];
+        if xs[1..]
+            .iter()
+            .any(|x| [x[0].to_bits(), x[1].to_bits()] != key)
+        {
+            return false;
+        }
+        let Some((base, lo01, _)) = self.lattice.locate_axes(xs[0]) else {
+            return false;
         };
-        let [d33, d34, d44, _] = sum4_lanes(|v| (lo23[v], &sums[v]));
-        Some(VelDiffusion { d33, d34, d44 })
+        let l = &self.lattice;
+        // SAFETY: AVX2 is compiled in (the `cfg` above); `xs` is four `[f64; 4]`, sixteen
+        // consecutive doubles, read as four vectors, and `out` four `repr(C)`
+        // `VelDiffusion`s, twelve consecutive doubles ([`crate::lanes::store3x4`]).
+        unsafe {
+            let p = xs.as_ptr() as *const f64;
+            let (r0, r1, r2, r3) = (
+                _mm256_loadu_pd(p),
+                _mm256_loadu_pd(p.add(4)),
+                _mm256_loadu_pd(p.add(8)),
+                _mm256_loadu_pd(p.add(12)),
+            );
+            // The two velocities of the four states, one state per lane.
+            let v = [
+                _mm256_permute2f128_pd::<0x31>(
+                    _mm256_unpacklo_pd(r0, r1),
+                    _mm256_unpacklo_pd(r2, r3),
+                ),
+                _mm256_permute2f128_pd::<0x31>(
+                    _mm256_unpackhi_pd(r0, r1),
+                    _mm256_unpackhi_pd(r2, r3),
+                ),
+            ];
+            // `locate_axes` along the two velocity axes: `(om, w)` and the cell.
+            let mut ok = _mm256_castsi256_pd(_mm256_set1_epi64x(-1));
+            let mut om = [_mm256_setzero_pd(); 2];
+            let mut w = [_mm256_setzero_pd(); 2];
+            for k in 0..2 {
+                let a = 2 + k;
+                let s = _mm256_mul_pd(
+                    _mm256_sub_pd(v[k], _mm256_set1_pd(l.lo[a])),
+                    _mm256_set1_pd(l.inv[a]),
+                );
+                let cell = _mm256_min_pd(
+                    _mm256_round_pd::<{ _MM_FROUND_TO_ZERO | _MM_FROUND_NO_EXC }>(s),
+                    _mm256_set1_pd(l.last_cell[a]),
+                );
+                // In the box, and in the first state's cell (the one `base` is of).
+                let same = _mm256_cmp_pd::<_CMP_EQ_OQ>(cell, _mm256_permute4x64_pd::<0>(cell));
+                let inside = _mm256_and_pd(
+                    _mm256_cmp_pd::<_CMP_GE_OQ>(s, _mm256_setzero_pd()),
+                    _mm256_cmp_pd::<_CMP_LE_OQ>(s, _mm256_set1_pd(l.top[a])),
+                );
+                ok = _mm256_and_pd(ok, _mm256_and_pd(same, inside));
+                w[k] = _mm256_sub_pd(s, cell);
+                om[k] = _mm256_sub_pd(_mm256_set1_pd(1.0), w[k]);
+            }
+            if _mm256_movemask_pd(ok) != 0b1111 {
+                return false;
+            }
+            // `lo23` of each state: `(om2 om3, w2 om3, om2 w3, w2 w3)`.
+            let lo23 = [
+                _mm256_mul_pd(om[0], om[1]),
+                _mm256_mul_pd(w[0], om[1]),
+                _mm256_mul_pd(om[0], w[1]),
+                _mm256_mul_pd(w[0], w[1]),
+            ];
+            let sums = self.angle_sums_at(key, base, &lo01, last);
+            // Entry `e` of each state: `(lo23_0 S_0e + lo23_1 S_1e) + (lo23_2 S_2e + lo23_3 S_3e)`.
+            let entry = |e: usize| {
+                let t = |c: usize| _mm256_mul_pd(lo23[c], _mm256_set1_pd(sums[c][e]));
+                _mm256_add_pd(_mm256_add_pd(t(0), t(1)), _mm256_add_pd(t(2), t(3)))
+            };
+            crate::lanes::store3x4(out.as_mut_ptr() as *mut f64, [entry(0), entry(1), entry(2)]);
+        }
+        true
     }
 }
 
@@ -698,8 +841,8 @@ impl TabulatedNeuralSde {
 type AngleSums = ([u64; 2], usize, [[f64; 4]; 4]);
 
 /// Fill `out[p]` from the table where `x` is in the box, and hand the other states to
-/// the exact batched evaluation `exact` (gathered, then scattered back), so the batch
-/// gives bitwise what the pointwise methods give.
+/// the exact batched evaluation `exact` ([`fill_outside`]), so the batch gives bitwise
+/// what the pointwise methods give.
 fn batch_with_fallback<T: Copy + Default>(
     xs: &[[f64; 4]],
     out: &mut [T],
@@ -713,6 +856,17 @@ fn batch_with_fallback<T: Copy + Default>(
             None => outside.push(p),
         }
     }
+    fill_outside(xs, out, &outside, exact);
+}
+
+/// `out[p]` for the states `p` of `outside` by the exact batched evaluation `exact`
+/// (gathered, then scattered back).
+fn fill_outside<T: Copy + Default>(
+    xs: &[[f64; 4]],
+    out: &mut [T],
+    outside: &[usize],
+    exact: impl FnOnce(&[[f64; 4]], &mut [T]),
+) {
     if outside.is_empty() {
         return;
     }
@@ -752,14 +906,43 @@ impl Model for TabulatedNeuralSde {
         self.net.add_prior_batch(xs, out);
     }
 
+    /// Four states at a time where they share their angles and velocity cell
+    /// (`table_diffusion4`, with AVX2), the others one by one: the same values either way.
     fn diffusion_batch(&self, xs: &[[f64; 4]], out: &mut [VelDiffusion]) {
         let mut last = None;
-        batch_with_fallback(
-            xs,
-            out,
-            |x| self.table_diffusion(x, &mut last),
-            |s, o| self.net.diffusion_batch(s, o),
-        );
+        let mut outside = Vec::new();
+        for (c, (xc, oc)) in xs.chunks(4).zip(out.chunks_mut(4)).enumerate() {
+            #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+            if xc.len() == 4 && self.table_diffusion4(xc, oc, &mut last) {
+                continue;
+            }
+            for (k, (x, o)) in xc.iter().zip(oc.iter_mut()).enumerate() {
+                match self.table_diffusion(*x, &mut last) {
+                    Some(v) => *o = v,
+                    None => outside.push(4 * c + k),
+                }
+            }
+        }
+        fill_outside(xs, out, &outside, |s, o| self.net.diffusion_batch(s, o));
+    }
+
+    /// One locate per state for both tables (the Monte Carlo asks for both at a path's
+    /// state); the same values as the two calls.
+    fn accel_diffusion_batch(&self, xs: &[[f64; 4]], a: &mut [[f64; 2]], d: &mut [VelDiffusion]) {
+        let mut last = None;
+        let mut outside = Vec::new();
+        for (p, ((x, a), d)) in xs.iter().zip(a.iter_mut()).zip(d.iter_mut()).enumerate() {
+            match self.lattice.locate_axes(*x) {
+                Some((base, lo01, lo23)) => {
+                    *a = self.correction_in(base, &lo01, &lo23);
+                    *d = self.diffusion_in(*x, base, &lo01, &lo23, &mut last);
+                }
+                None => outside.push(p),
+            }
+        }
+        fill_outside(xs, a, &outside, |s, o| self.net.correction_batch(s, o));
+        fill_outside(xs, d, &outside, |s, o| self.net.diffusion_batch(s, o));
+        self.net.add_prior_batch(xs, a);
     }
 
     fn tabulation(&self) -> Option<TabulationReport> {
@@ -903,6 +1086,92 @@ mod tests {
         // Inside, the table differs from the network (it is an approximation).
         assert_ne!(t.accel(xs[0]), exact.accel(xs[0]));
         assert_ne!(t.accel(xs[4]), exact.accel(xs[4]));
+    }
+
+    /// Four states side by side with the same angles take the four-lane path when their
+    /// velocities share a cell, and give bitwise the one-by-one values either way: in one
+    /// cell, straddling a velocity node, with one state beyond the box (the network's
+    /// value), with a NaN velocity, with angles that differ in the last bit, and a batch
+    /// whose length is not a multiple of four.
+    #[test]
+    fn four_states_side_by_side_are_the_pointwise_ones_bitwise() {
+        let t = table(6);
+        let x = [0.3, 0.9, 2.0, 1.0];
+        let with = |dv: [[f64; 2]; 4]| dv.map(|[a, b]| [x[0], x[1], x[2] + a, x[3] + b]);
+        // The velocity node between cells nearest above `x`'s omega_h.
+        let l = &t.lattice;
+        let node = l.lo[2] + ((x[2] - l.lo[2]) * l.inv[2]).ceil() / l.inv[2];
+        let groups: Vec<([[f64; 4]; 4], bool)> = vec![
+            (
+                with([[0.01, 0.02], [-0.01, -0.02], [0.0, 0.015], [0.0, -0.015]]),
+                true,
+            ),
+            (
+                with([
+                    [0.0, 0.0],
+                    [node - x[2] + 1e-9, 0.0],
+                    [0.01, 0.0],
+                    [-0.01, 0.0],
+                ]),
+                false,
+            ),
+            (
+                with([[0.0, 0.0], [0.0, 20.0], [0.01, 0.0], [-0.01, 0.0]]),
+                false,
+            ),
+            (
+                with([[0.0, 0.0], [f64::NAN, 0.0], [0.01, 0.0], [-0.01, 0.0]]),
+                false,
+            ),
+            (
+                {
+                    let mut g = with([[0.01, 0.0], [-0.01, 0.0], [0.0, 0.01], [0.0, -0.01]]);
+                    g[3][1] = f64::from_bits(g[3][1].to_bits() + 1);
+                    g
+                },
+                false,
+            ),
+        ];
+        let mut xs: Vec<[f64; 4]> = groups.iter().flat_map(|(g, _)| *g).collect();
+        xs.extend(&groups[0].0[..3]);
+        let mut d = vec![VelDiffusion::default(); xs.len()];
+        t.diffusion_batch(&xs, &mut d);
+        for (x, d) in xs.iter().zip(&d) {
+            assert_eq!(bits(*d), bits(t.diffusion(*x)), "{x:?}");
+        }
+        #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+        for (g, four) in &groups {
+            let mut out = [VelDiffusion::default(); 4];
+            assert_eq!(t.table_diffusion4(g, &mut out, &mut None), *four, "{g:?}");
+        }
+    }
+
+    /// One call for the drift and `D` at the same states gives bitwise the two calls, in
+    /// the box and outside it.
+    #[test]
+    fn the_joint_batch_is_the_two_batches_bitwise() {
+        let t = table(6);
+        let mut xs = t.error_points()[..40].to_vec();
+        xs.extend([
+            [-0.9, 0.5, 1.0, 2.0],
+            [0.1, 0.5, 1.0, 11.0],
+            [f64::NAN, 0.5, 1.0, 2.0],
+        ]);
+        let n = xs.len();
+        let (mut a, mut d) = (vec![[0.0; 2]; n], vec![VelDiffusion::default(); n]);
+        let (mut a2, mut d2) = (a.clone(), d.clone());
+        t.accel_diffusion_batch(&xs, &mut a, &mut d);
+        t.accel_batch(&xs, &mut a2);
+        t.diffusion_batch(&xs, &mut d2);
+        for i in 0..n {
+            assert_eq!(
+                a[i].map(f64::to_bits),
+                a2[i].map(f64::to_bits),
+                "{:?}",
+                xs[i]
+            );
+            assert_eq!(bits(d[i]), bits(d2[i]), "{:?}", xs[i]);
+        }
     }
 
     /// The vector paths sum the same products in the same tree as the portable loop.
