@@ -4,13 +4,14 @@ to a verdict whose step bias is below a third of its standard error (the step co
 and the cost of a step with a Neural SDE (`model.kind = "mlp"`, the trainer's default
 networks) against the two-link model it corrects.
 
-    python benches/mc_schemes.py [--paths 20000] [--threads 2]
+    python benches/mc_schemes.py [--paths 20000] [--threads 2] [--rounds 3]
 
 The reference is weak2 at dt/20. Both schemes run in the same process on the same
 threads.
 """
 
 import argparse
+import statistics
 import tempfile
 import time
 import tomllib
@@ -25,6 +26,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--paths", type=int, default=20_000)
     ap.add_argument("--threads", type=int, default=None)
+    ap.add_argument("--rounds", type=int, default=3, help="interleaved rounds of the model-cost table")
     a = ap.parse_args()
 
     def run(**kw):
@@ -81,29 +83,40 @@ def mlp_cost(a) -> None:
         cfg["grid"] = {k: v for k, v in base["grid"].items() if not k.startswith("frame")}
         cfg["model"] = {"kind": "mlp", "file": str(weights)}
         tab = {**cfg, "model": {**cfg["model"], "tabulate": [24, 24, 24, 24]}}
-        print("\n| model | paths | path steps/s | x two_link step cost | P(max knee outside) |\n|---|---|---|---|---|")
-        rates = {}
+        # This machine's speed drifts by tens of percent between minutes: the models run
+        # in interleaved rounds, and each ratio is taken within a round (the exact network,
+        # about a hundred times slower, runs once).
         cases = (
             ("two_link", {**cfg, "model": base["model"], "noise": base["noise"]}),
             ("mlp", cfg),
             ("mlp, tabulate = 24^4", tab),
         )
-        for name, c in cases:
-            # Paths go to the threads in blocks of 2048: eight blocks keep both cores busy
-            # (the same paths for every model).
-            paths = 16384
-            mc = fpgait.monte_carlo(c, paths=paths, seed=0, threads=a.threads, scheme="weak2", substeps=10)
-            rates[name] = mc.summary["timing"]["path_steps_per_s"]
-            ratio = rates["two_link"] / rates[name]
-            p_out = mc.summary["max_knee"]["probability_outside"]
-            print(f"| {name} | {paths} | {rates[name]:.3e} | {ratio:.1f} | {p_out:.4f} |")
-            if "model_tabulation" in mc.summary:
-                r = mc.summary["model_tabulation"]
-                print(
-                    f"\n(tabulation error at {r['samples']} points: drift correction {r['max_accel_error']:.3g}"
-                    f" of {r['accel_scale']:.3g} rad/s^2, D {r['max_diffusion_error']:.3g} of"
-                    f" {r['diffusion_scale']:.3g} rad^2/s^3)"
-                )
+        rates = {name: [] for name, _ in cases}
+        report = {}
+        for r in range(a.rounds):
+            for name, c in cases:
+                if name == "mlp" and r > 0:
+                    continue
+                # Paths go to the threads in blocks of 2048: eight blocks keep both cores
+                # busy (the same paths for every model).
+                mc = fpgait.monte_carlo(c, paths=16384, seed=0, threads=a.threads, scheme="weak2", substeps=10)
+                rates[name].append(mc.summary["timing"]["path_steps_per_s"])
+                report[name] = mc.summary
+        print(
+            f"\n16 384 paths, {a.rounds} interleaved rounds (median rate; the two-link cost ratio per round)\n"
+            "\n| model | path steps/s | x two_link step cost | P(max knee outside) |\n|---|---|---|---|"
+        )
+        for name, _ in cases:
+            ratios = [t / m for t, m in zip(rates["two_link"], rates[name])]
+            p_out = report[name]["max_knee"]["probability_outside"]
+            per_round = ", ".join(f"{v:.2f}" for v in ratios)
+            print(f"| {name} | {statistics.median(rates[name]):.3e} | {per_round} | {p_out:.4f} |")
+        r = report["mlp, tabulate = 24^4"]["model_tabulation"]
+        print(
+            f"\n(tabulation error at {r['samples']} points: drift correction {r['max_accel_error']:.3g}"
+            f" of {r['accel_scale']:.3g} rad/s^2, D {r['max_diffusion_error']:.3g} of"
+            f" {r['diffusion_scale']:.3g} rad^2/s^3)"
+        )
 
 
 if __name__ == "__main__":

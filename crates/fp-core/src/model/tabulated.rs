@@ -25,8 +25,10 @@
 //! the velocity corners, each sum in one fixed order (`sum4_lanes`): the angle sums
 //! depend only on the angles and the cell, so a batch reuses them for the next state
 //! when it has the same angles in the same cell (the Monte Carlo's support states, side
-//! by side, and a velocity plane: 4 corner values instead of 16). Either way a value
-//! does not depend on the caller, the batch or the vector width.
+//! by side, and a velocity plane: 4 corner values instead of 16). Four such states with
+//! their velocities in one cell are interpolated together with AVX2, one state per lane
+//! (the support states around one point). Either way a value does not depend on the
+//! caller, the batch or the vector width.
 //!
 //! **Error.** Multilinear interpolation is second order in the node spacing `h_a`:
 //! `|f~ - f| <= 1/8 sum_a h_a^2 max |d^2 f / d x_a^2|` for a field with bounded second
