@@ -117,9 +117,17 @@ struct Lattice {
     /// the upper node along axis `a`.
     corners: [usize; 16],
     /// `n - 1`, `n - 2` and the flat-index strides, as doubles (exact integers), for the
-    /// vector [`locate`](Self::locate).
+    /// vector [`locate_axes`](Self::locate_axes).
     top: [f64; 4],
+    #[cfg_attr(
+        not(all(target_arch = "x86_64", target_feature = "avx2")),
+        allow(dead_code)
+    )]
     last_cell: [f64; 4],
+    #[cfg_attr(
+        not(all(target_arch = "x86_64", target_feature = "avx2")),
+        allow(dead_code)
+    )]
     stride_f: [f64; 4],
 }
 
@@ -165,12 +173,9 @@ impl Lattice {
 
     /// The lowest node of the cell holding `x` and the 16 corner weights, or `None`
     /// when `x` is outside the box (or NaN): [`locate_axes`](Self::locate_axes), then
-    /// corner `c`'s weight `lo01[c & 3] lo23[c >> 2]`.
-    #[inline(always)]
-    #[cfg_attr(
-        all(target_arch = "x86_64", target_feature = "avx2", not(test)),
-        allow(dead_code)
-    )]
+    /// corner `c`'s weight `lo01[c & 3] lo23[c >> 2]` (the tests' reference for the
+    /// interpolation routines).
+    #[cfg(test)]
     fn locate(&self, x: [f64; 4]) -> Option<(usize, [f64; 16])> {
         let (base, lo01, lo23) = self.locate_axes(x)?;
         Some((base, corner_weights(&lo01, &lo23)))
@@ -298,7 +303,8 @@ impl Lattice {
     /// `sum_c w_c f(base + corner_c)` in [`corner_tree`]'s order, one corner's product
     /// `scaled(w_c, f_corner)` in the caller's representation (an array, or a vector
     /// register of the same lanes: the same products and sums, so the same bits). `f` has
-    /// one entry per node and `base` is a cell's lowest node from [`locate`](Self::locate).
+    /// one entry per node and `base` is a cell's lowest node from
+    /// [`locate_axes`](Self::locate_axes).
     #[inline(always)]
     fn corner_sum<const K: usize, V: Copy>(
         &self,
@@ -321,12 +327,10 @@ impl Lattice {
         )
     }
 
-    /// [`corner_sum`](Self::corner_sum) lane by lane: the portable interpolation.
+    /// [`corner_sum`](Self::corner_sum) lane by lane: the portable interpolation (x86_64
+    /// builds use [`interp2`](Self::interp2)'s SSE2 form).
     #[inline(always)]
-    #[cfg_attr(
-        all(target_arch = "x86_64", target_feature = "avx", not(test)),
-        allow(dead_code)
-    )]
+    #[cfg_attr(all(target_arch = "x86_64", not(test)), allow(dead_code))]
     fn interp<const K: usize>(&self, f: &[[f64; K]], base: usize, w: &[f64; 16]) -> [f64; K] {
         self.corner_sum(
             f,
@@ -383,7 +387,7 @@ impl Lattice {
     /// [`locate_axes`](Self::locate_axes), two corners per AVX register: corner `c` and
     /// `c + 8` (its upper neighbour along the last axis, stride 1) are four consecutive
     /// doubles, one load. Their weights `lo01[c & 3] lo23[c >> 2]` and
-    /// `lo01[c & 3] lo23[(c >> 2) + 2]` are the products [`locate`](Self::locate) forms,
+    /// `lo01[c & 3] lo23[(c >> 2) + 2]` are the corner weights ([`corner_weights`]),
     /// and the sums are [`corner_tree`]'s (`q(c) = p(c) + p(c + 8)`, then
     /// `(q0 + q4) + (q2 + q6)` and `(q1 + q5) + (q3 + q7)` side by side), so the same
     /// bits as the portable [`interp`](Self::interp) with half the loads and products.
