@@ -197,10 +197,10 @@ impl Lattice {
     }
 
     /// [`locate_axes`](Self::locate_axes) with the same operations on the four axes at
-    /// once: `s = (x - lo) inv`, the cell `min(trunc s, n - 2)`, `w = s - cell`, then the
-    /// products of `1 - w` and `w` (each the same IEEE operation on the same operands as
-    /// the portable loop, so the same bits). The flat index is the dot product of the
-    /// cells with the strides, exact in doubles.
+    /// once ([`cell_lanes`], one axis a lane), then the products of `1 - w` and `w` (each
+    /// the same IEEE operation on the same operands as the portable loop, so the same
+    /// bits). The flat index is the dot product of the cells with the strides, exact in
+    /// doubles.
     #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
     #[inline(always)]
     fn locate_axes_avx2(&self, x: [f64; 4]) -> Option<(usize, [f64; 4], [f64; 4])> {
@@ -210,20 +210,21 @@ impl Lattice {
         // four-double array.
         let base = unsafe {
             let ld = |v: &[f64; 4]| _mm256_loadu_pd(v.as_ptr());
-            let s = _mm256_mul_pd(_mm256_sub_pd(ld(&x), ld(&self.lo)), ld(&self.inv));
-            let inside = _mm256_and_pd(
-                _mm256_cmp_pd::<_CMP_GE_OQ>(s, _mm256_setzero_pd()),
-                _mm256_cmp_pd::<_CMP_LE_OQ>(s, ld(&self.top)),
+            let CellLanes {
+                inside,
+                cell,
+                w,
+                om,
+            } = cell_lanes(
+                ld(&x),
+                ld(&self.lo),
+                ld(&self.inv),
+                ld(&self.top),
+                ld(&self.last_cell),
             );
             if _mm256_movemask_pd(inside) != 0b1111 {
                 return None;
             }
-            let cell = _mm256_min_pd(
-                _mm256_round_pd::<{ _MM_FROUND_TO_ZERO | _MM_FROUND_NO_EXC }>(s),
-                ld(&self.last_cell),
-            );
-            let w = _mm256_sub_pd(s, cell);
-            let om = _mm256_sub_pd(_mm256_set1_pd(1.0), w);
             // t = (om0, w0, om2, w2), u = (om1, w1, om3, w3).
             let t = _mm256_unpacklo_pd(om, w);
             let u = _mm256_unpackhi_pd(om, w);
@@ -437,6 +438,52 @@ impl Lattice {
             _mm_storeu_pd(out.as_mut_ptr(), sum);
         }
         out
+    }
+}
+
+/// The steps of a locate along each lane: `s = (x - lo) inv`, whether `0 <= s <= top`
+/// (all bits of the lane set), the cell `min(trunc s, last_cell)`, `w = s - cell` and
+/// `om = 1 - w`. One axis a lane in [`Lattice::locate_axes_avx2`], one state a lane along
+/// one velocity axis in [`TabulatedNeuralSde::table_diffusion4`]: the same operations
+/// either way, so the same bits.
+#[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+struct CellLanes {
+    inside: std::arch::x86_64::__m256d,
+    cell: std::arch::x86_64::__m256d,
+    w: std::arch::x86_64::__m256d,
+    om: std::arch::x86_64::__m256d,
+}
+
+/// [`CellLanes`] of `x`.
+///
+/// # Safety
+/// AVX2 must be available (it is compiled in where this exists).
+#[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+#[inline(always)]
+unsafe fn cell_lanes(
+    x: std::arch::x86_64::__m256d,
+    lo: std::arch::x86_64::__m256d,
+    inv: std::arch::x86_64::__m256d,
+    top: std::arch::x86_64::__m256d,
+    last_cell: std::arch::x86_64::__m256d,
+) -> CellLanes {
+    use std::arch::x86_64::*;
+    let s = _mm256_mul_pd(_mm256_sub_pd(x, lo), inv);
+    let inside = _mm256_and_pd(
+        _mm256_cmp_pd::<_CMP_GE_OQ>(s, _mm256_setzero_pd()),
+        _mm256_cmp_pd::<_CMP_LE_OQ>(s, top),
+    );
+    let cell = _mm256_min_pd(
+        _mm256_round_pd::<{ _MM_FROUND_TO_ZERO | _MM_FROUND_NO_EXC }>(s),
+        last_cell,
+    );
+    let w = _mm256_sub_pd(s, cell);
+    let om = _mm256_sub_pd(_mm256_set1_pd(1.0), w);
+    CellLanes {
+        inside,
+        cell,
+        w,
+        om,
     }
 }
 
@@ -751,18 +798,17 @@ impl TabulatedNeuralSde {
     /// otherwise `false`, `out` untouched. The angle sums are formed once (or taken from
     /// `last`); the velocity weights and the velocity sum run with one state per lane:
     /// per lane the same IEEE operations on the same operands, in the same order, as
-    /// [`Lattice::locate_axes`] and [`sum4_lanes`] on that state, so the same bits,
-    /// without a locate, a velocity sum and a store per state.
+    /// [`Lattice::locate_axes`] (both through [`cell_lanes`]) and [`sum4_lanes`] on that
+    /// state, so the same bits, without a locate, a velocity sum and a store per state.
     #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
     #[inline(always)]
     fn table_diffusion4(
         &self,
-        xs: &[[f64; 4]],
-        out: &mut [VelDiffusion],
+        xs: &[[f64; 4]; 4],
+        out: &mut [VelDiffusion; 4],
         last: &mut Option<AngleSums>,
     ) -> bool {
         use std::arch::x86_64::*;
-        assert!(xs.len() == 4 && out.len() == 4);
         let key = [xs[0][0].to_bits(), xs[0][1].to_bits()];
         if xs[1..]
             .iter()
@@ -774,9 +820,9 @@ impl TabulatedNeuralSde {
             return false;
         };
         let l = &self.lattice;
-        // SAFETY: AVX2 is compiled in (the `cfg` above); `xs` is four `[f64; 4]`, sixteen
-        // consecutive doubles, read as four vectors, and `out` four `repr(C)`
-        // `VelDiffusion`s, twelve consecutive doubles ([`crate::lanes::store3x4`]).
+        // SAFETY: AVX2 is compiled in (the `cfg` above); `xs` is `[[f64; 4]; 4]`, sixteen
+        // consecutive doubles, read as four vectors, and `out` `[VelDiffusion; 4]`, four
+        // `repr(C)` records of three doubles ([`crate::lanes::store3x4`]).
         unsafe {
             let p = xs.as_ptr() as *const f64;
             let (r0, r1, r2, r3) = (
@@ -796,29 +842,23 @@ impl TabulatedNeuralSde {
                     _mm256_unpackhi_pd(r2, r3),
                 ),
             ];
-            // `locate_axes` along the two velocity axes: `(om, w)` and the cell.
+            // The locate along the two velocity axes, one state a lane.
             let mut ok = _mm256_castsi256_pd(_mm256_set1_epi64x(-1));
             let mut om = [_mm256_setzero_pd(); 2];
             let mut w = [_mm256_setzero_pd(); 2];
             for k in 0..2 {
                 let a = 2 + k;
-                let s = _mm256_mul_pd(
-                    _mm256_sub_pd(v[k], _mm256_set1_pd(l.lo[a])),
+                let c = cell_lanes(
+                    v[k],
+                    _mm256_set1_pd(l.lo[a]),
                     _mm256_set1_pd(l.inv[a]),
-                );
-                let cell = _mm256_min_pd(
-                    _mm256_round_pd::<{ _MM_FROUND_TO_ZERO | _MM_FROUND_NO_EXC }>(s),
+                    _mm256_set1_pd(l.top[a]),
                     _mm256_set1_pd(l.last_cell[a]),
                 );
                 // In the box, and in the first state's cell (the one `base` is of).
-                let same = _mm256_cmp_pd::<_CMP_EQ_OQ>(cell, _mm256_permute4x64_pd::<0>(cell));
-                let inside = _mm256_and_pd(
-                    _mm256_cmp_pd::<_CMP_GE_OQ>(s, _mm256_setzero_pd()),
-                    _mm256_cmp_pd::<_CMP_LE_OQ>(s, _mm256_set1_pd(l.top[a])),
-                );
-                ok = _mm256_and_pd(ok, _mm256_and_pd(same, inside));
-                w[k] = _mm256_sub_pd(s, cell);
-                om[k] = _mm256_sub_pd(_mm256_set1_pd(1.0), w[k]);
+                let same = _mm256_cmp_pd::<_CMP_EQ_OQ>(c.cell, _mm256_permute4x64_pd::<0>(c.cell));
+                ok = _mm256_and_pd(ok, _mm256_and_pd(same, c.inside));
+                (w[k], om[k]) = (c.w, c.om);
             }
             if _mm256_movemask_pd(ok) != 0b1111 {
                 return false;
@@ -919,8 +959,10 @@ impl Model for TabulatedNeuralSde {
         let mut outside = Vec::new();
         for (c, (xc, oc)) in xs.chunks(4).zip(out.chunks_mut(4)).enumerate() {
             #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
-            if xc.len() == 4 && self.table_diffusion4(xc, oc, &mut last) {
-                continue;
+            if let (Ok(x4), Ok(o4)) = (xc.try_into(), (&mut *oc).try_into()) {
+                if self.table_diffusion4(x4, o4, &mut last) {
+                    continue;
+                }
             }
             for (k, (x, o)) in xc.iter().zip(oc.iter_mut()).enumerate() {
                 match self.table_diffusion(*x, &mut last) {
