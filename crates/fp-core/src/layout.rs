@@ -305,9 +305,8 @@ fn transpose_with(
     transpose_edges(src, dst, rows, cols);
 }
 
-/// The 4 x 4 block at `(i0, j0)` of [`transpose`]: rows `a, b, c, d` are unpacked into
-/// `(a0 b0 a2 b2)`, `(a1 b1 a3 b3)`, `(c0 d0 c2 d2)`, `(c1 d1 c3 d3)`, whose 128-bit
-/// halves are then recombined into the columns.
+/// The 4 x 4 block at `(i0, j0)` of [`transpose`]: four row loads, the register
+/// transpose [`crate::lanes::transpose4`], four column stores.
 ///
 /// # Safety
 /// `(i0 + 4) <= rows`, `(j0 + 4) <= cols`, both slices at least `rows * cols` long, and
@@ -322,24 +321,13 @@ unsafe fn transpose_4x4_avx(
     i0: usize,
     j0: usize,
 ) {
-    use std::arch::x86_64::{
-        _mm256_loadu_pd, _mm256_permute2f128_pd, _mm256_storeu_pd, _mm256_unpackhi_pd,
-        _mm256_unpacklo_pd,
-    };
+    use std::arch::x86_64::{_mm256_loadu_pd, _mm256_storeu_pd};
     let s = src.as_ptr().add(i0 * cols + j0);
-    let r0 = _mm256_loadu_pd(s);
-    let r1 = _mm256_loadu_pd(s.add(cols));
-    let r2 = _mm256_loadu_pd(s.add(2 * cols));
-    let r3 = _mm256_loadu_pd(s.add(3 * cols));
-    let t0 = _mm256_unpacklo_pd(r0, r1);
-    let t1 = _mm256_unpackhi_pd(r0, r1);
-    let t2 = _mm256_unpacklo_pd(r2, r3);
-    let t3 = _mm256_unpackhi_pd(r2, r3);
+    let rows4 = [0, 1, 2, 3].map(|k| _mm256_loadu_pd(s.add(k * cols)));
     let d = dst.as_mut_ptr().add(j0 * rows + i0);
-    _mm256_storeu_pd(d, _mm256_permute2f128_pd(t0, t2, 0x20));
-    _mm256_storeu_pd(d.add(rows), _mm256_permute2f128_pd(t1, t3, 0x20));
-    _mm256_storeu_pd(d.add(2 * rows), _mm256_permute2f128_pd(t0, t2, 0x31));
-    _mm256_storeu_pd(d.add(3 * rows), _mm256_permute2f128_pd(t1, t3, 0x31));
+    for (k, c) in crate::lanes::transpose4(rows4).into_iter().enumerate() {
+        _mm256_storeu_pd(d.add(k * rows), c);
+    }
 }
 
 /// The portable 4 x 4 block of [`transpose`], through a local array.

@@ -278,49 +278,73 @@ impl Bounds {
         self.inside_angle(x[0], 0) & (!self.two | self.inside_angle(x[1], 1))
     }
 
-    /// The end of one step with the crossing correction, for a group whose drifts were
-    /// all finite: each path still alive takes its settled end state from `x1[i]` (the
-    /// step of length `dt` from `t0` to `t`), the step's interpolants decide whether it
-    /// left ([`Bounds::cross`]), and a path that stays raises its knee and hip maxima.
+    /// The end of one step, for a group whose drifts were all finite: each path still
+    /// alive takes its settled end state from `x1[i]` (the step of length `dt` from `t0`
+    /// to `t`), leaves when that state is outside a window or, with the crossing
+    /// correction (`crossing`), when the step's interpolants say so ([`Bounds::cross`]),
+    /// and a path that stays raises its knee and hip maxima.
     ///
     /// Two passes. The first settles, for every path at once, the steps that are
-    /// decided without the correction: those whose interpolants' bounds lie inside both
-    /// windows and below the maxima, or are monotone (exactly the early returns of
-    /// [`Hermite::first_exit`] and [`Hermite::max_above`]), and that need at most one
-    /// mirror image at a wall. It has no branch and no call (selects only, loop-invariant
-    /// choices only), so the events that change from path to path cost no
-    /// misprediction. (The compiler keeps it scalar, the states being stored path by
-    /// path; gathering them into one array per component to vectorize it was slower.)
-    /// The rare other steps (an interpolant near an edge or above a maximum, a second wall
-    /// image) are left as they were and marked; the second pass gives each of them to
-    /// the path-by-path [`settle_path`](Self::settle_path), the reference this method
-    /// must equal bitwise.
+    /// decided without a branch: those that need at most one mirror image at a wall
+    /// and whose end state is inside both windows or, with the correction, whose
+    /// interpolants' bounds lie inside both windows and below the maxima, or are
+    /// monotone (exactly the early returns of [`Hermite::first_exit`] and
+    /// [`Hermite::max_above`]). It has no branch and no call (selects only,
+    /// loop-invariant choices only), so the events that change from path to path cost
+    /// no misprediction; on windowed angles (no wrap) it takes four paths at a time in
+    /// AVX registers ([`settle_quick4`](Self::settle_quick4)). The rare other steps (an
+    /// exit, an interpolant near an edge or above a maximum, a second wall image) are
+    /// left as they were and marked; the second pass gives each of them to the
+    /// path-by-path [`settle_path`](Self::settle_path), the reference this method must
+    /// equal bitwise.
     ///
-    /// Without the correction the path-by-path loop is as fast (its branches follow
-    /// the exits, which are rare), so it is used there.
+    /// Without the correction on a periodic angle the path-by-path loop is as fast (its
+    /// branches follow the exits, which are rare), so it is used there
+    /// ([`vector_settle`](Self::vector_settle)).
     #[inline(always)]
-    fn settle_group(&self, g: &mut Group, x1: &[[f64; 4]], knee: usize, [t0, t, dt]: [f64; 3]) {
+    fn settle_group(
+        &self,
+        g: &mut Group,
+        x1: &[[f64; 4]],
+        knee: usize,
+        [t0, t, dt]: [f64; 3],
+        crossing: bool,
+    ) {
         let mut slow = [false; GROUP];
         let slow = &mut slow[..x1.len()];
         // Compiled for each case (measured: 15-20 % faster than one loop that tests
         // them): a windowed problem has no wrap in the first pass at all, and the
-        // knee's choices are constants.
-        match (self.wrap, knee) {
-            ([false, false], 0) => self.settle_quick::<false, 0>(g, x1, t, dt, slow),
-            ([false, false], _) => self.settle_quick::<false, 1>(g, x1, t, dt, slow),
-            (_, 0) => self.settle_quick::<true, 0>(g, x1, t, dt, slow),
-            (_, _) => self.settle_quick::<true, 1>(g, x1, t, dt, slow),
+        // knee's and the correction's choices are constants.
+        let wrap = self.wrap != [false, false];
+        match (wrap, knee, crossing) {
+            (false, 0, true) => self.settle_quick::<false, 0, true>(g, x1, t, dt, slow),
+            (false, _, true) => self.settle_quick::<false, 1, true>(g, x1, t, dt, slow),
+            (true, 0, true) => self.settle_quick::<true, 0, true>(g, x1, t, dt, slow),
+            (true, _, true) => self.settle_quick::<true, 1, true>(g, x1, t, dt, slow),
+            (false, 0, false) => self.settle_quick::<false, 0, false>(g, x1, t, dt, slow),
+            (false, _, false) => self.settle_quick::<false, 1, false>(g, x1, t, dt, slow),
+            (true, 0, false) => self.settle_quick::<true, 0, false>(g, x1, t, dt, slow),
+            (true, _, false) => self.settle_quick::<true, 1, false>(g, x1, t, dt, slow),
         }
+        let crossing = crossing.then_some((dt, t0));
         for (i, _) in slow.iter().enumerate().filter(|(_, &s)| s) {
-            self.settle_slow(g, i, &x1[i], knee, [t0, t, dt]);
+            self.settle_slow(g, i, &x1[i], knee, t, crossing);
         }
+    }
+
+    /// Whether [`settle_group`](Self::settle_group) is the faster end of a step: with
+    /// the crossing correction always, without it on windowed angles (four paths at a
+    /// time).
+    fn vector_settle(&self, crossing: bool) -> bool {
+        crossing || (self.wrap == [false, false] && cfg!(target_feature = "avx2"))
     }
 
     /// The first pass of [`settle_group`](Self::settle_group): the steps of paths still
     /// alive that it decides are settled, the others marked in `slow` (and left as
-    /// they were); `WRAP`: some angle is periodic; `KNEE`: the knee's angle index.
+    /// they were); `WRAP`: some angle is periodic; `KNEE`: the knee's angle index;
+    /// `CROSS`: the crossing correction.
     #[inline(always)]
-    fn settle_quick<const WRAP: bool, const KNEE: usize>(
+    fn settle_quick<const WRAP: bool, const KNEE: usize, const CROSS: bool>(
         &self,
         g: &mut Group,
         x1: &[[f64; 4]],
@@ -328,13 +352,21 @@ impl Bounds {
         dt: f64,
         slow: &mut [bool],
     ) {
+        #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+        let done = if WRAP {
+            0
+        } else {
+            self.settle_quick4::<KNEE, CROSS>(g, x1, t, dt, slow)
+        };
+        #[cfg(not(all(target_arch = "x86_64", target_feature = "avx2")))]
+        let done = 0;
         let n = x1.len();
         let (xs, alive) = (&mut g.x[..n], &g.alive[..n]);
         let (kmax, hmax) = (&mut g.kmax[..n], &mut g.hmax[..n]);
         let pick = |c: bool, a: f64, b: f64| if c { a } else { b };
         let within =
             |c: &Hermite, a: usize| !self.windowed[a] | c.bounds_inside(self.alo[a], self.ahi[a]);
-        for i in 0..n {
+        for i in done..n {
             let was = alive[i];
             let y = &x1[i];
             let angle = |a: usize| {
@@ -347,14 +379,18 @@ impl Bounds {
             let (s0, s1) = (angle(0), angle(1));
             let (s2, more0) = self.velocity_once(0, y[2]);
             let (s3, more1) = self.velocity_once(1, y[3]);
-            let x0 = xs[i];
-            let cubic = |a: usize, v: f64| Hermite::new(x0[a], y[a], dt * x0[2 + a], dt * v);
-            let (c0, c1) = (cubic(0, s2), cubic(1, s3));
-            let ck = if KNEE == 0 { &c0 } else { &c1 };
-            let quick = within(&c0, 0)
-                & (!self.two | within(&c1, 1))
-                & ck.no_max_above(kmax[i].0)
-                & ((KNEE == 0) | c0.no_max_above(hmax[i].0));
+            let quick = if CROSS {
+                let x0 = xs[i];
+                let cubic = |a: usize, v: f64| Hermite::new(x0[a], y[a], dt * x0[2 + a], dt * v);
+                let (c0, c1) = (cubic(0, s2), cubic(1, s3));
+                let ck = if KNEE == 0 { &c0 } else { &c1 };
+                within(&c0, 0)
+                    & (!self.two | within(&c1, 1))
+                    & ck.no_max_above(kmax[i][0])
+                    & ((KNEE == 0) | c0.no_max_above(hmax[i][0]))
+            } else {
+                self.inside_angle(s0, 0) & (!self.two | self.inside_angle(s1, 1))
+            };
             // A path that stays: alive, its exit time and the window test unchanged.
             let stays = was & quick & !more0 & !more1;
             slow[i] = was & !stays;
@@ -368,16 +404,109 @@ impl Bounds {
             xi[3] = pick(stays, s3, xi[3]);
             let sk = if KNEE == 0 { s0 } else { s1 };
             let (k, h) = (&mut kmax[i], &mut hmax[i]);
-            let (up_k, up_h) = (stays & (sk > k.0), stays & (s0 > h.0));
-            k.1 = pick(up_k, t, k.1);
-            k.0 = pick(up_k, sk, k.0);
-            h.1 = pick(up_h, t, h.1);
-            h.0 = pick(up_h, s0, h.0);
+            let (up_k, up_h) = (stays & (sk > k[0]), stays & (s0 > h[0]));
+            k[1] = pick(up_k, t, k[1]);
+            k[0] = pick(up_k, sk, k[0]);
+            h[1] = pick(up_h, t, h[1]);
+            h[0] = pick(up_h, s0, h[0]);
         }
     }
 
-    /// [`settle_path`](Self::settle_path) with the crossing correction, out of line: the
-    /// second pass of [`settle_group`](Self::settle_group), for its rare paths.
+    /// The loop of [`settle_quick`](Self::settle_quick) on windowed angles (no wrap),
+    /// four paths at a time, one per lane of an AVX register; returns how many paths it
+    /// took (the group's length rounded down to a multiple of four; the scalar loop
+    /// takes the rest). Each lane does the scalar loop's IEEE operations in the same
+    /// order, and its comparisons are the ordered ones (false with NaN), as Rust's are;
+    /// `f64::max` and `f64::min`, which return the other operand of a NaN, are
+    /// [`max_num`] and [`min_num`]. So it gives the scalar loop's bits, NaN included.
+    /// The states, the maxima and the alive flags are moved in and out by register
+    /// transposes ([`crate::lanes`]).
+    #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+    #[inline(always)]
+    fn settle_quick4<const KNEE: usize, const CROSS: bool>(
+        &self,
+        g: &mut Group,
+        x1: &[[f64; 4]],
+        t: f64,
+        dt: f64,
+        slow: &mut [bool],
+    ) -> usize {
+        use crate::lanes::{load2x4, load4x4, store2x4, store4x4};
+        use std::arch::x86_64::*;
+        let n4 = x1.len() / 4 * 4;
+        assert!(g.x.len() >= n4 && g.alive.len() >= n4 && slow.len() >= n4);
+        assert!(g.kmax.len() >= n4 && g.hmax.len() >= n4);
+        // SAFETY: AVX2 is compiled in (the `cfg` above). Paths `i..i + 4` are in bounds
+        // of every array (asserted): `[f64; 4]` states are sixteen consecutive doubles,
+        // `[f64; 2]` maxima eight, and `bool`s are bytes of value 0 or 1, read as one
+        // `u32`.
+        unsafe {
+            let v = Lanes::new(self);
+            let (ts, dts) = (_mm256_set1_pd(t), _mm256_set1_pd(dt));
+            for i in (0..n4).step_by(4) {
+                let xp = g.x.as_mut_ptr().add(i) as *mut f64;
+                let (kp, hp) = (
+                    g.kmax.as_mut_ptr().add(i) as *mut f64,
+                    g.hmax.as_mut_ptr().add(i) as *mut f64,
+                );
+                let [a0, a1, w0, w1] = load4x4(xp);
+                let [y0, y1, y2, y3] = load4x4(x1.as_ptr().add(i) as *const f64);
+                let ([kv, kt], [hv, ht]) = (load2x4(kp), load2x4(hp));
+                let (s2, more0) = v.velocity_once(0, y2);
+                let (s3, more1) = v.velocity_once(1, y3);
+                let quick = if CROSS {
+                    let c0 = Bounds4::new(a0, y0, _mm256_mul_pd(dts, w0), _mm256_mul_pd(dts, s2));
+                    let c1 = Bounds4::new(a1, y1, _mm256_mul_pd(dts, w1), _mm256_mul_pd(dts, s3));
+                    let ck = if KNEE == 0 { &c0 } else { &c1 };
+                    let mut q = _mm256_and_pd(v.within(&c0, 0), ck.no_max_above(kv));
+                    if self.two {
+                        q = _mm256_and_pd(q, v.within(&c1, 1));
+                    }
+                    if KNEE != 0 {
+                        q = _mm256_and_pd(q, c0.no_max_above(hv));
+                    }
+                    q
+                } else if self.two {
+                    _mm256_and_pd(v.inside(0, y0), v.inside(1, y1))
+                } else {
+                    v.inside(0, y0)
+                };
+                let alive = std::ptr::read_unaligned(g.alive.as_ptr().add(i) as *const u32);
+                let was = _mm256_castsi256_pd(_mm256_cmpgt_epi64(
+                    _mm256_cvtepu8_epi64(_mm_cvtsi32_si128(alive as i32)),
+                    _mm256_setzero_si256(),
+                ));
+                let stays = _mm256_andnot_pd(_mm256_or_pd(more0, more1), _mm256_and_pd(was, quick));
+                let marked = _mm256_movemask_pd(_mm256_andnot_pd(stays, was));
+                for (k, s) in slow[i..i + 4].iter_mut().enumerate() {
+                    *s = (marked >> k) & 1 == 1;
+                }
+                let pick = |new, old| _mm256_blendv_pd(old, new, stays);
+                store4x4(xp, [pick(y0, a0), pick(y1, a1), pick(s2, w0), pick(s3, w1)]);
+                let sk = if KNEE == 0 { y0 } else { y1 };
+                let up_k = _mm256_and_pd(stays, _mm256_cmp_pd::<_CMP_GT_OQ>(sk, kv));
+                let up_h = _mm256_and_pd(stays, _mm256_cmp_pd::<_CMP_GT_OQ>(y0, hv));
+                store2x4(
+                    kp,
+                    [
+                        _mm256_blendv_pd(kv, sk, up_k),
+                        _mm256_blendv_pd(kt, ts, up_k),
+                    ],
+                );
+                store2x4(
+                    hp,
+                    [
+                        _mm256_blendv_pd(hv, y0, up_h),
+                        _mm256_blendv_pd(ht, ts, up_h),
+                    ],
+                );
+            }
+        }
+        n4
+    }
+
+    /// [`settle_path`](Self::settle_path), out of line: the second pass of
+    /// [`settle_group`](Self::settle_group), for its rare paths.
     #[inline(never)]
     fn settle_slow(
         &self,
@@ -385,9 +514,10 @@ impl Bounds {
         i: usize,
         x1: &[f64; 4],
         knee: usize,
-        [t0, t, dt]: [f64; 3],
+        t: f64,
+        crossing: Option<(f64, f64)>,
     ) {
-        self.settle_path(g, i, x1, knee, t, Some((dt, t0)));
+        self.settle_path(g, i, x1, knee, t, crossing);
     }
 
     /// The end of one step for path `i` alone, with branches: the crossing correction
@@ -436,11 +566,11 @@ impl Bounds {
             g.exit_time[i] = t;
             return;
         }
-        if x[knee] > kmax.0 {
-            *kmax = (x[knee], t);
+        if x[knee] > kmax[0] {
+            *kmax = [x[knee], t];
         }
-        if x[0] > hmax.0 {
-            *hmax = (x[0], t);
+        if x[0] > hmax[0] {
+            *hmax = [x[0], t];
         }
     }
 
@@ -456,8 +586,8 @@ impl Bounds {
         ends: &[f64; 4],
         x: &[f64; 4],
         dt: f64,
-        kmax: &mut (f64, f64),
-        hmax: &mut (f64, f64),
+        kmax: &mut Peak,
+        hmax: &mut Peak,
         t0: f64,
     ) -> Option<f64> {
         let cubic = |a: usize| Hermite::new(x0[a], ends[a], dt * x0[2 + a], dt * x[2 + a]);
@@ -476,17 +606,179 @@ impl Bounds {
         if first.is_some() {
             return first;
         }
-        if let Some((v, s)) = cubics[knee].max_above(kmax.0) {
-            *kmax = (v, t0 + s * dt);
+        if let Some((v, s)) = cubics[knee].max_above(kmax[0]) {
+            *kmax = [v, t0 + s * dt];
         }
         if knee != 0 {
-            if let Some((v, s)) = cubics[0].max_above(hmax.0) {
-                *hmax = (v, t0 + s * dt);
+            if let Some((v, s)) = cubics[0].max_above(hmax[0]) {
+                *hmax = [v, t0 + s * dt];
             }
         } else {
             *hmax = *kmax;
         }
         None
+    }
+}
+
+/// A path's maximum of an angle and the time it was reached.
+type Peak = [f64; 2];
+
+/// `f64::max` on four lanes: the other operand where one is NaN (`vmaxpd` alone returns
+/// its second operand then).
+#[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+#[inline(always)]
+unsafe fn max_num(
+    a: std::arch::x86_64::__m256d,
+    b: std::arch::x86_64::__m256d,
+) -> std::arch::x86_64::__m256d {
+    use std::arch::x86_64::*;
+    _mm256_blendv_pd(_mm256_max_pd(a, b), a, _mm256_cmp_pd::<_CMP_UNORD_Q>(b, b))
+}
+
+/// `f64::min` on four lanes, as [`max_num`].
+#[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+#[inline(always)]
+unsafe fn min_num(
+    a: std::arch::x86_64::__m256d,
+    b: std::arch::x86_64::__m256d,
+) -> std::arch::x86_64::__m256d {
+    use std::arch::x86_64::*;
+    _mm256_blendv_pd(_mm256_min_pd(a, b), a, _mm256_cmp_pd::<_CMP_UNORD_Q>(b, b))
+}
+
+/// The bounds and the monotonicity test of [`Hermite`] for four steps, one per lane
+/// (masks: all bits set for true), with [`Hermite::new`]'s operations in its order.
+#[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+struct Bounds4 {
+    lo: std::arch::x86_64::__m256d,
+    hi: std::arch::x86_64::__m256d,
+    monotone: std::arch::x86_64::__m256d,
+}
+
+#[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+impl Bounds4 {
+    #[inline(always)]
+    unsafe fn new(
+        t0: std::arch::x86_64::__m256d,
+        t1: std::arch::x86_64::__m256d,
+        m0: std::arch::x86_64::__m256d,
+        m1: std::arch::x86_64::__m256d,
+    ) -> Self {
+        use std::arch::x86_64::*;
+        let zero = _mm256_setzero_pd();
+        let abs = |v| _mm256_andnot_pd(_mm256_set1_pd(-0.0), v);
+        let d = _mm256_sub_pd(t1, t0);
+        let slack = _mm256_mul_pd(
+            _mm256_set1_pd(0.25),
+            max_num(abs(_mm256_sub_pd(m0, d)), abs(_mm256_sub_pd(m1, d))),
+        );
+        let and3 = |a, b, c| _mm256_and_pd(_mm256_and_pd(a, b), c);
+        let rising = and3(
+            _mm256_cmp_pd::<_CMP_GT_OQ>(d, zero),
+            _mm256_cmp_pd::<_CMP_GE_OQ>(m0, zero),
+            _mm256_cmp_pd::<_CMP_GE_OQ>(m1, zero),
+        );
+        let falling = and3(
+            _mm256_cmp_pd::<_CMP_LT_OQ>(d, zero),
+            _mm256_cmp_pd::<_CMP_LE_OQ>(m0, zero),
+            _mm256_cmp_pd::<_CMP_LE_OQ>(m1, zero),
+        );
+        let squares = _mm256_add_pd(_mm256_mul_pd(m0, m0), _mm256_mul_pd(m1, m1));
+        let chord = _mm256_mul_pd(_mm256_mul_pd(_mm256_set1_pd(9.0), d), d);
+        Bounds4 {
+            lo: _mm256_sub_pd(min_num(t0, t1), slack),
+            hi: _mm256_add_pd(max_num(t0, t1), slack),
+            monotone: _mm256_and_pd(
+                _mm256_or_pd(rising, falling),
+                _mm256_cmp_pd::<_CMP_LE_OQ>(squares, chord),
+            ),
+        }
+    }
+
+    /// [`Hermite::no_max_above`] of each lane.
+    #[inline(always)]
+    unsafe fn no_max_above(&self, floor: std::arch::x86_64::__m256d) -> std::arch::x86_64::__m256d {
+        use std::arch::x86_64::*;
+        _mm256_or_pd(self.monotone, _mm256_cmp_pd::<_CMP_LE_OQ>(self.hi, floor))
+    }
+}
+
+/// The walls and windows of [`Bounds`] as four-lane registers, for
+/// [`Bounds::settle_quick4`]; its methods are [`Bounds`]'s of the same names on four
+/// values (masks: all bits set for true).
+#[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+struct Lanes {
+    walls: [bool; 2],
+    wlo: [std::arch::x86_64::__m256d; 2],
+    whi: [std::arch::x86_64::__m256d; 2],
+    windowed: [bool; 2],
+    alo: [std::arch::x86_64::__m256d; 2],
+    ahi: [std::arch::x86_64::__m256d; 2],
+}
+
+#[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+impl Lanes {
+    #[inline(always)]
+    unsafe fn new(b: &Bounds) -> Self {
+        use std::arch::x86_64::_mm256_set1_pd;
+        let splat = |v: [f64; 2]| v.map(|x| _mm256_set1_pd(x));
+        Lanes {
+            walls: b.walls,
+            wlo: splat(b.wlo),
+            whi: splat(b.whi),
+            windowed: b.windowed,
+            alo: splat(b.alo),
+            ahi: splat(b.ahi),
+        }
+    }
+
+    /// [`Bounds::velocity_once`]: [`reflect_once`]'s selects and [`outside`].
+    #[inline(always)]
+    unsafe fn velocity_once(
+        &self,
+        a: usize,
+        w: std::arch::x86_64::__m256d,
+    ) -> (std::arch::x86_64::__m256d, std::arch::x86_64::__m256d) {
+        use std::arch::x86_64::*;
+        if !self.walls[a] {
+            return (w, _mm256_setzero_pd());
+        }
+        let (lo, hi, two) = (self.wlo[a], self.whi[a], _mm256_set1_pd(2.0));
+        let above = _mm256_sub_pd(_mm256_mul_pd(two, hi), w);
+        let below = _mm256_sub_pd(_mm256_mul_pd(two, lo), w);
+        let r = _mm256_blendv_pd(w, below, _mm256_cmp_pd::<_CMP_LT_OQ>(w, lo));
+        let r = _mm256_blendv_pd(r, above, _mm256_cmp_pd::<_CMP_GT_OQ>(w, hi));
+        let out = _mm256_or_pd(
+            _mm256_cmp_pd::<_CMP_GT_OQ>(r, hi),
+            _mm256_cmp_pd::<_CMP_LT_OQ>(r, lo),
+        );
+        (r, out)
+    }
+
+    /// [`Bounds::inside_angle`].
+    #[inline(always)]
+    unsafe fn inside(&self, a: usize, x: std::arch::x86_64::__m256d) -> std::arch::x86_64::__m256d {
+        use std::arch::x86_64::*;
+        if !self.windowed[a] {
+            return _mm256_castsi256_pd(_mm256_set1_epi64x(-1));
+        }
+        _mm256_and_pd(
+            _mm256_cmp_pd::<_CMP_GE_OQ>(x, self.alo[a]),
+            _mm256_cmp_pd::<_CMP_LT_OQ>(x, self.ahi[a]),
+        )
+    }
+
+    /// [`Hermite::bounds_inside`] of angle `a`'s window, where it has one.
+    #[inline(always)]
+    unsafe fn within(&self, c: &Bounds4, a: usize) -> std::arch::x86_64::__m256d {
+        use std::arch::x86_64::*;
+        if !self.windowed[a] {
+            return _mm256_castsi256_pd(_mm256_set1_epi64x(-1));
+        }
+        _mm256_and_pd(
+            _mm256_cmp_pd::<_CMP_GE_OQ>(c.lo, self.alo[a]),
+            _mm256_cmp_pd::<_CMP_LT_OQ>(c.hi, self.ahi[a]),
+        )
     }
 }
 
@@ -505,8 +797,8 @@ struct Group {
     alive: Vec<bool>,
     exit_time: Vec<f64>,
     /// `(max, time)` of the knee and of the hip angle.
-    kmax: Vec<(f64, f64)>,
-    hmax: Vec<(f64, f64)>,
+    kmax: Vec<Peak>,
+    hmax: Vec<Peak>,
     /// `record_knee`: the knee angle at every saved time, frame-major within the group.
     knee: Vec<f32>,
     /// The first path (in index order) on which the model returned a non-finite drift.
@@ -596,8 +888,8 @@ pub(super) fn run_block(
             g.eta.push(eta);
             g.alive.push(alive);
             g.exit_time.push(if alive { f64::NAN } else { 0.0 });
-            g.kmax.push((x[knee], 0.0));
-            g.hmax.push((x[0], 0.0));
+            g.kmax.push([x[knee], 0.0]);
+            g.hmax.push([x[0], 0.0]);
         }
         let record = |out: &mut BlockOut, g: &mut Group, frame: usize| {
             for i in 0..n {
@@ -628,7 +920,7 @@ pub(super) fn run_block(
                     if g.alive[i] {
                         draws[i] = noise.draw(&mut g.rng[i], needs_sign);
                         if let Some(c) = closed {
-                            models[i] = &*c.models[c.policy.valve_index(t0, &g.x[i], g.kmax[i].0)];
+                            models[i] = &*c.models[c.policy.valve_index(t0, &g.x[i], g.kmax[i][0])];
                         }
                     }
                 }
@@ -646,8 +938,8 @@ pub(super) fn run_block(
                     &mut ok[..n],
                     &mut scratch,
                 );
-                if how.crossing && ok[..n].iter().all(|&o| o) {
-                    bounds.settle_group(&mut g, &x1[..n], knee, [t0, t, dt]);
+                if bounds.vector_settle(how.crossing) && ok[..n].iter().all(|&o| o) {
+                    bounds.settle_group(&mut g, &x1[..n], knee, [t0, t, dt], how.crossing);
                     continue;
                 }
                 let crossing = how.crossing.then_some((dt, t0));
@@ -673,10 +965,10 @@ pub(super) fn run_block(
             return Err(FpError::NonFinitePath { path, t, state });
         }
         for i in 0..n {
-            out.func.theta_k_max.push(g.kmax[i].0);
-            out.func.t_theta_k_max.push(g.kmax[i].1);
-            out.func.theta_h_max.push(g.hmax[i].0);
-            out.func.t_theta_h_max.push(g.hmax[i].1);
+            out.func.theta_k_max.push(g.kmax[i][0]);
+            out.func.t_theta_k_max.push(g.kmax[i][1]);
+            out.func.theta_h_max.push(g.hmax[i][0]);
+            out.func.t_theta_h_max.push(g.hmax[i][1]);
             out.func.exit_time.push(g.exit_time[i]);
         }
         if how.record_knee {
@@ -694,7 +986,7 @@ pub(super) fn run_block(
 
 #[cfg(test)]
 mod tests {
-    use super::{Bounds, Group, Hermite};
+    use super::{Bounds, Group, Hermite, Peak};
     use rand_chacha::ChaCha8Rng;
     use rand_core::{RngCore, SeedableRng};
 
@@ -768,18 +1060,24 @@ mod tests {
     /// The group's end of step (selects, the crossing decided by the interpolants'
     /// bounds where they suffice) equals the path-by-path one bitwise: states, exits,
     /// exit times and both maxima, on one and two degrees of freedom, windowed and
-    /// periodic angles. The draws cover paths that stay, leave with the end outside,
+    /// periodic angles, with and without the crossing correction, and on groups whose
+    /// length is a multiple of four and not (the four-lane pass on windowed angles and
+    /// the scalar rest). The draws cover paths that stay, leave with the end outside,
     /// leave inside the step only, bounce off a wall once and several times, set new
     /// maxima at the end and inside the step, are already dead, or hold NaN.
     #[test]
     fn group_end_of_step_is_the_path_by_path_one() {
         let mut rng = ChaCha8Rng::seed_from_u64(11);
-        let n = 64;
         let mut exits = [0usize; 2];
         let mut interior = 0;
+        let mut plain_exits = 0;
         for case in 0..12 {
             let two = case % 2 == 0;
             let periodic = case % 3 == 2;
+            // Cases 0-5 and 6-11 each take every pair of `two` and `periodic`.
+            let crossing = case < 6;
+            // Not a multiple of four: the four-lane pass leaves the last paths.
+            let n = if case % 4 == 1 { 63 } else { 64 };
             let b = Bounds {
                 wrap: [periodic, two && periodic],
                 walls: [true, two],
@@ -837,8 +1135,9 @@ mod tests {
                 g.alive.push(i % 9 != 4);
                 g.exit_time.push(if i % 9 == 4 { 0.1 } else { f64::NAN });
                 let mut m = |v: f64| v + uniform(&mut rng, -0.03, 0.01);
-                g.kmax.push((m(x0[knee]), 0.2));
-                g.hmax.push((if two { m(x0[0]) } else { g.kmax[i].0 }, 0.2));
+                g.kmax.push([m(x0[knee]), 0.2]);
+                g.hmax
+                    .push([if two { m(x0[0]) } else { g.kmax[i][0] }, 0.2]);
             }
             let mut want = Group {
                 x: g.x.clone(),
@@ -853,28 +1152,30 @@ mod tests {
                 failed: None,
             };
             for (i, e) in x1.iter().enumerate() {
-                b.settle_path(&mut want, i, e, knee, t, Some((dt, t0)));
+                b.settle_path(&mut want, i, e, knee, t, crossing.then_some((dt, t0)));
             }
-            b.settle_group(&mut g, &x1, knee, [t0, t, dt]);
+            b.settle_group(&mut g, &x1, knee, [t0, t, dt], crossing);
             let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
             for i in 0..n {
                 assert_eq!(bits(&g.x[i]), bits(&want.x[i]), "case {case} path {i}");
                 assert_eq!(g.alive[i], want.alive[i], "case {case} path {i}");
                 assert_eq!(g.exit_time[i].to_bits(), want.exit_time[i].to_bits());
-                let pair = |p: (f64, f64)| [p.0.to_bits(), p.1.to_bits()];
+                let pair = |p: Peak| [p[0].to_bits(), p[1].to_bits()];
                 assert_eq!(pair(g.kmax[i]), pair(want.kmax[i]), "case {case} path {i}");
                 assert_eq!(pair(g.hmax[i]), pair(want.hmax[i]), "case {case} path {i}");
                 if g.alive[i] != (i % 9 != 4) {
                     // Left with the end state inside: crossed within the step only.
                     let inside_step = b.inside(&want.x[i]);
                     exits[usize::from(inside_step)] += 1;
+                    plain_exits += usize::from(!crossing);
                 }
-                interior += usize::from(want.kmax[i].1 > t0 && want.kmax[i].1 < t);
+                interior += usize::from(want.kmax[i][1] > t0 && want.kmax[i][1] < t);
             }
         }
         assert!(
-            exits[0] > 20 && exits[1] > 20 && interior > 20,
-            "exits at the end {}, inside a step {}, interior maxima {interior}",
+            exits[0] > 20 && exits[1] > 20 && interior > 20 && plain_exits > 10,
+            "exits at the end {}, inside a step {}, interior maxima {interior}, \
+             without the correction {plain_exits}",
             exits[0],
             exits[1]
         );
