@@ -1138,6 +1138,11 @@ mod tests {
                 g.kmax.push([m(x0[knee]), 0.2]);
                 g.hmax
                     .push([if two { m(x0[0]) } else { g.kmax[i][0] }, 0.2]);
+                if i % 16 == 5 {
+                    // A maximum the step's end only equals: not raised, its time kept.
+                    let e = x1[i];
+                    (g.kmax[i], g.hmax[i]) = ([e[knee], 0.2], [e[0], 0.2]);
+                }
             }
             let mut want = Group {
                 x: g.x.clone(),
