@@ -42,8 +42,10 @@ use crate::model::{Model, VelDiffusion};
 use super::streams::normal_pair;
 use super::McScheme;
 
-/// The random input of one step.
+/// The random input of one step (`repr(C)`: three consecutive doubles, which the
+/// four-lane step reads as such).
 #[derive(Debug, Clone, Copy, Default)]
+#[repr(C)]
 pub(super) struct Draws {
     /// White noise: standard normals of the step's Brownian increments (`dW = sqrt(h) n`).
     /// Coloured noise: the innovations of `eta` over the step.
@@ -305,6 +307,67 @@ fn em_white(
     }
 }
 
+/// [`em_white`] with one factor `f` for every path: four paths at a time in AVX
+/// registers where AVX2 is compiled in, the rest by [`em_white`]. Each lane does
+/// [`em_white`]'s IEEE operations in its order (`sqrt(h) l11` formed once, as the
+/// scalar loop hoists it), so the same bits. States, drifts and draws are moved by
+/// register transposes ([`crate::lanes`]).
+#[inline(always)]
+fn em_white_one(
+    x: &[[f64; 4]],
+    a: &[[f64; 2]],
+    dr: &[Draws],
+    h: f64,
+    two: bool,
+    f: [f64; 3],
+    out: &mut [[f64; 4]],
+) {
+    #[cfg(not(all(target_arch = "x86_64", target_feature = "avx2")))]
+    let done = 0;
+    #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+    let done = {
+        use crate::lanes::{load2x4, load3x4, load4x4, store4x4};
+        use std::arch::x86_64::*;
+        let n4 = x.len().min(a.len()).min(dr.len()).min(out.len()) / 4 * 4;
+        let sq = h.sqrt();
+        // SAFETY: AVX2 is compiled in (the `cfg` above); paths `i..i + 4` are within
+        // every slice (`n4`): four states are sixteen consecutive doubles, four drifts
+        // eight, four `Draws` (`repr(C)`) twelve.
+        unsafe {
+            let (hv, sqv) = (_mm256_set1_pd(h), _mm256_set1_pd(sq));
+            let (s11, l21, l22) = (
+                _mm256_set1_pd(sq * f[0]),
+                _mm256_set1_pd(f[1]),
+                _mm256_set1_pd(f[2]),
+            );
+            for i in (0..n4).step_by(4) {
+                let [x0, x1, x2, x3] = load4x4(x.as_ptr().add(i) as *const f64);
+                let [a0, a1] = load2x4(a.as_ptr().add(i) as *const f64);
+                let [n1, n2, _] = load3x4(dr.as_ptr().add(i) as *const f64);
+                let f1 = _mm256_mul_pd(s11, n1);
+                let y0 = _mm256_add_pd(x0, _mm256_mul_pd(x2, hv));
+                let y2 = _mm256_add_pd(x2, _mm256_add_pd(_mm256_mul_pd(a0, hv), f1));
+                let (y1, y3) = if two {
+                    let f2 = _mm256_mul_pd(
+                        sqv,
+                        _mm256_add_pd(_mm256_mul_pd(l21, n1), _mm256_mul_pd(l22, n2)),
+                    );
+                    (
+                        _mm256_add_pd(x1, _mm256_mul_pd(x3, hv)),
+                        _mm256_add_pd(x3, _mm256_add_pd(_mm256_mul_pd(a1, hv), f2)),
+                    )
+                } else {
+                    (x1, x3)
+                };
+                store4x4(out.as_mut_ptr().add(i) as *mut f64, [y0, y1, y2, y3]);
+            }
+        }
+        n4
+    };
+    let (x, a, dr) = (&x[done..], &a[done..], &dr[done..]);
+    em_white(x, a, dr, h, two, |_| f, &mut out[done..]);
+}
+
 /// One step of the chosen scheme, for a group of paths at once: every model evaluation
 /// of the step is one batched call for the whole group ([`Model::accel_batch`]), and
 /// each path's arithmetic is exactly that of the one-path map written out in the module
@@ -544,7 +607,7 @@ impl Step {
                 let a = &w.a0[..n];
                 match self.factor {
                     // A constant factor is read as it is, not copied per path.
-                    Some(f) => em_white(x, a, dr, h, two, |_| f, out),
+                    Some(f) => em_white_one(x, a, dr, h, two, f, out),
                     None => {
                         self.chol(ev, x, false, &mut w.at, &mut w.d[..n], &mut w.l0[..n]);
                         let l0 = &w.l0;
@@ -678,8 +741,45 @@ mod tests {
     use rand_chacha::ChaCha8Rng;
     use rand_core::{RngCore, SeedableRng};
 
-    use super::{chol, chol_all};
+    use super::{chol, chol_all, em_white, em_white_one, Draws};
     use crate::model::VelDiffusion;
+
+    /// The four-lane Euler–Maruyama step with one factor is the scalar step bit for
+    /// bit, on one and two degrees of freedom, over lengths that leave a tail of 0 to
+    /// 3 paths, with a NaN and an infinite draw among them.
+    #[test]
+    fn four_lane_em_step_is_the_scalar_one() {
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let mut u = || 2.0 * ((rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64) - 1.0;
+        let n = 67;
+        let x: Vec<[f64; 4]> = (0..n).map(|_| [u(), u(), 5.0 * u(), 5.0 * u()]).collect();
+        let a: Vec<[f64; 2]> = (0..n).map(|_| [30.0 * u(), 30.0 * u()]).collect();
+        let mut dr: Vec<Draws> = (0..n)
+            .map(|_| Draws {
+                n: [3.0 * u(), 3.0 * u()],
+                sign: 1.0,
+            })
+            .collect();
+        dr[5].n[0] = f64::NAN;
+        dr[10].n[1] = f64::INFINITY;
+        let (h, f) = (
+            0.05 / 3.0,
+            chol(VelDiffusion {
+                d33: 0.4,
+                d34: 0.1,
+                d44: 0.3,
+            }),
+        );
+        let bits = |v: &[[f64; 4]]| v.iter().flatten().map(|x| x.to_bits()).collect::<Vec<_>>();
+        for two in [true, false] {
+            for len in [n, n - 1, n - 2, n - 3] {
+                let (mut one, mut each) = (vec![[0.0; 4]; len], vec![[0.0; 4]; len]);
+                em_white_one(&x[..len], &a[..len], &dr[..len], h, two, f, &mut one);
+                em_white(&x[..len], &a[..len], &dr[..len], h, two, |_| f, &mut each);
+                assert_eq!(bits(&one), bits(&each), "two {two}, {len} paths");
+            }
+        }
+    }
 
     /// The four-lane factorization is the one-state [`chol`] bit for bit: random `D`,
     /// and the edge cases (a zero, negative, `-0.0` or NaN `D33`, a `D44` below
