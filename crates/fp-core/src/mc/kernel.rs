@@ -291,15 +291,15 @@ impl Bounds {
     /// monotone (exactly the early returns of [`Hermite::first_exit`] and
     /// [`Hermite::max_above`]). It has no branch and no call (selects only,
     /// loop-invariant choices only), so the events that change from path to path cost
-    /// no misprediction; on windowed angles (no wrap) it takes four paths at a time in
-    /// AVX registers ([`settle_quick4`](Self::settle_quick4)). The rare other steps (an
+    /// no misprediction; on AVX2 builds it takes four paths at a time in AVX registers
+    /// ([`settle_quick4`](Self::settle_quick4)). The rare other steps (an
     /// exit, an interpolant near an edge or above a maximum, a second wall image) are
     /// left as they were and marked; the second pass gives each of them to the
     /// path-by-path [`settle_path`](Self::settle_path), the reference this method must
     /// equal bitwise.
     ///
-    /// Without the correction on a periodic angle the path-by-path loop is as fast (its
-    /// branches follow the exits, which are rare), so it is used there
+    /// Without the correction on a build without AVX2 the path-by-path loop is as fast
+    /// (its branches follow the exits, which are rare), so it is used there
     /// ([`vector_settle`](Self::vector_settle)).
     #[inline(always)]
     fn settle_group(
@@ -333,10 +333,10 @@ impl Bounds {
     }
 
     /// Whether [`settle_group`](Self::settle_group) is the faster end of a step: with
-    /// the crossing correction always, without it on windowed angles (four paths at a
-    /// time).
+    /// the crossing correction always, without it where it takes four paths at a time
+    /// (AVX2 builds).
     fn vector_settle(&self, crossing: bool) -> bool {
-        crossing || (self.wrap == [false, false] && cfg!(target_feature = "avx2"))
+        crossing || cfg!(all(target_arch = "x86_64", target_feature = "avx2"))
     }
 
     /// The first pass of [`settle_group`](Self::settle_group): the steps of paths still
@@ -353,11 +353,7 @@ impl Bounds {
         slow: &mut [bool],
     ) {
         #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
-        let done = if WRAP {
-            0
-        } else {
-            self.settle_quick4::<KNEE, CROSS>(g, x1, t, dt, slow)
-        };
+        let done = self.settle_quick4::<WRAP, KNEE, CROSS>(g, x1, t, dt, slow);
         #[cfg(not(all(target_arch = "x86_64", target_feature = "avx2")))]
         let done = 0;
         let n = x1.len();
@@ -412,10 +408,11 @@ impl Bounds {
         }
     }
 
-    /// The loop of [`settle_quick`](Self::settle_quick) on windowed angles (no wrap),
-    /// four paths at a time, one per lane of an AVX register; returns how many paths it
-    /// took (the group's length rounded down to a multiple of four; the scalar loop
-    /// takes the rest). Each lane does the scalar loop's IEEE operations in the same
+    /// The loop of [`settle_quick`](Self::settle_quick), four paths at a time, one per
+    /// lane of an AVX register; returns how many paths it took (the group's length
+    /// rounded down to a multiple of four; the scalar loop takes the rest). A periodic
+    /// angle is wrapped by [`Lanes::wrap`], [`wrap_angle`]'s branch-free range; a lane
+    /// beyond it is left to the path-by-path pass. Each lane does the scalar loop's IEEE operations in the same
     /// order, and its comparisons are the ordered ones (false with NaN), as Rust's are;
     /// `f64::max` and `f64::min`, which return the other operand of a NaN, are
     /// [`max_num`] and [`min_num`]. So it gives the scalar loop's bits, NaN included.
@@ -423,7 +420,7 @@ impl Bounds {
     /// transposes ([`crate::lanes`]).
     #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
     #[inline(always)]
-    fn settle_quick4<const KNEE: usize, const CROSS: bool>(
+    fn settle_quick4<const WRAP: bool, const KNEE: usize, const CROSS: bool>(
         &self,
         g: &mut Group,
         x1: &[[f64; 4]],
@@ -454,6 +451,13 @@ impl Bounds {
                 let ([kv, kt], [hv, ht]) = (load2x4(kp), load2x4(hp));
                 let (s2, more0) = v.velocity_once(0, y2);
                 let (s3, more1) = v.velocity_once(1, y3);
+                let ((s0, far0), (s1, far1)) = if WRAP {
+                    (v.wrap(0, y0), v.wrap(1, y1))
+                } else {
+                    let none = _mm256_setzero_pd();
+                    ((y0, none), (y1, none))
+                };
+                let (more0, more1) = (_mm256_or_pd(more0, far0), _mm256_or_pd(more1, far1));
                 let quick = if CROSS {
                     let c0 = Bounds4::new(a0, y0, _mm256_mul_pd(dts, w0), _mm256_mul_pd(dts, s2));
                     let c1 = Bounds4::new(a1, y1, _mm256_mul_pd(dts, w1), _mm256_mul_pd(dts, s3));
@@ -467,9 +471,9 @@ impl Bounds {
                     }
                     q
                 } else if self.two {
-                    _mm256_and_pd(v.inside(0, y0), v.inside(1, y1))
+                    _mm256_and_pd(v.inside(0, s0), v.inside(1, s1))
                 } else {
-                    v.inside(0, y0)
+                    v.inside(0, s0)
                 };
                 let alive = std::ptr::read_unaligned(g.alive.as_ptr().add(i) as *const u32);
                 let was = _mm256_castsi256_pd(_mm256_cmpgt_epi64(
@@ -482,10 +486,10 @@ impl Bounds {
                     *s = (marked >> k) & 1 == 1;
                 }
                 let pick = |new, old| _mm256_blendv_pd(old, new, stays);
-                store4x4(xp, [pick(y0, a0), pick(y1, a1), pick(s2, w0), pick(s3, w1)]);
-                let sk = if KNEE == 0 { y0 } else { y1 };
+                store4x4(xp, [pick(s0, a0), pick(s1, a1), pick(s2, w0), pick(s3, w1)]);
+                let sk = if KNEE == 0 { s0 } else { s1 };
                 let up_k = _mm256_and_pd(stays, _mm256_cmp_pd::<_CMP_GT_OQ>(sk, kv));
-                let up_h = _mm256_and_pd(stays, _mm256_cmp_pd::<_CMP_GT_OQ>(y0, hv));
+                let up_h = _mm256_and_pd(stays, _mm256_cmp_pd::<_CMP_GT_OQ>(s0, hv));
                 store2x4(
                     kp,
                     [
@@ -496,7 +500,7 @@ impl Bounds {
                 store2x4(
                     hp,
                     [
-                        _mm256_blendv_pd(hv, y0, up_h),
+                        _mm256_blendv_pd(hv, s0, up_h),
                         _mm256_blendv_pd(ht, ts, up_h),
                     ],
                 );
@@ -708,6 +712,7 @@ impl Bounds4 {
 /// values (masks: all bits set for true).
 #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
 struct Lanes {
+    wrap: [bool; 2],
     walls: [bool; 2],
     wlo: [std::arch::x86_64::__m256d; 2],
     whi: [std::arch::x86_64::__m256d; 2],
@@ -723,6 +728,7 @@ impl Lanes {
         use std::arch::x86_64::_mm256_set1_pd;
         let splat = |v: [f64; 2]| v.map(|x| _mm256_set1_pd(x));
         Lanes {
+            wrap: b.wrap,
             walls: b.walls,
             wlo: splat(b.wlo),
             whi: splat(b.whi),
@@ -753,6 +759,45 @@ impl Lanes {
             _mm256_cmp_pd::<_CMP_LT_OQ>(r, lo),
         );
         (r, out)
+    }
+
+    /// [`Bounds::settled_angle`] of angle `a` where [`wrap_angle`] needs no `fmod`
+    /// (`-3 pi < x < 3 pi`), with its operations in its order, and a mask of the lanes
+    /// beyond that range (whose value is not the wrapped angle). The angle as it is
+    /// where it is not periodic.
+    #[inline(always)]
+    unsafe fn wrap(
+        &self,
+        a: usize,
+        x: std::arch::x86_64::__m256d,
+    ) -> (std::arch::x86_64::__m256d, std::arch::x86_64::__m256d) {
+        use std::arch::x86_64::*;
+        use std::f64::consts::PI;
+        if !self.wrap[a] {
+            return (x, _mm256_setzero_pd());
+        }
+        const TAU: f64 = 2.0 * PI;
+        let (pi, tau) = (_mm256_set1_pd(PI), _mm256_set1_pd(TAU));
+        let v = _mm256_add_pd(x, pi);
+        let near = _mm256_and_pd(
+            _mm256_cmp_pd::<_CMP_GT_OQ>(v, _mm256_set1_pd(-TAU)),
+            _mm256_cmp_pd::<_CMP_LT_OQ>(v, _mm256_set1_pd(2.0 * TAU)),
+        );
+        let r = _mm256_blendv_pd(
+            v,
+            _mm256_sub_pd(v, tau),
+            _mm256_cmp_pd::<_CMP_GE_OQ>(v, tau),
+        );
+        let zero = _mm256_setzero_pd();
+        let r = _mm256_blendv_pd(
+            r,
+            _mm256_add_pd(r, tau),
+            _mm256_cmp_pd::<_CMP_LT_OQ>(r, zero),
+        );
+        let y = _mm256_sub_pd(r, pi);
+        let y = _mm256_blendv_pd(y, _mm256_set1_pd(-PI), _mm256_cmp_pd::<_CMP_GE_OQ>(y, pi));
+        let all = _mm256_castsi256_pd(_mm256_set1_epi64x(-1));
+        (y, _mm256_xor_pd(near, all))
     }
 
     /// [`Bounds::inside_angle`].
@@ -989,6 +1034,7 @@ mod tests {
     use super::{Bounds, Group, Hermite, Peak};
     use rand_chacha::ChaCha8Rng;
     use rand_core::{RngCore, SeedableRng};
+    use std::f64::consts::PI;
 
     /// One mirror image of `w` at the wall it is beyond (`Ok`), or `w` itself when it is
     /// inside `[lo, hi]` (`Err`).
@@ -1060,7 +1106,8 @@ mod tests {
     /// The group's end of step (selects, the crossing decided by the interpolants'
     /// bounds where they suffice) equals the path-by-path one bitwise: states, exits,
     /// exit times and both maxima, on one and two degrees of freedom, windowed and
-    /// periodic angles, with and without the crossing correction, and on groups whose
+    /// periodic angles (states across the seam and beyond a turn among them), with and
+    /// without the crossing correction, and on groups whose
     /// length is a multiple of four and not (the four-lane pass on windowed angles and
     /// the scalar rest). The draws cover paths that stay, leave with the end outside,
     /// leave inside the step only, bounce off a wall once and several times, set new
@@ -1071,6 +1118,7 @@ mod tests {
         let mut exits = [0usize; 2];
         let mut interior = 0;
         let mut plain_exits = 0;
+        let mut seam = 0;
         for case in 0..12 {
             let two = case % 2 == 0;
             let periodic = case % 3 == 2;
@@ -1130,6 +1178,16 @@ mod tests {
                     x0[a] = b.ahi[a] - 0.004;
                     (x0[2 + a], e[2 + a], e[a]) = (3.0, -3.0, x0[a] - 0.001);
                 }
+                if periodic && i % 8 == 6 {
+                    // Across the seam at pi (wrapped to near -pi), or far beyond a turn
+                    // (`rem_euclid`, the path-by-path pass).
+                    let a = (i / 8) % 2 * knee;
+                    let far = i % 16 == 14;
+                    x0[a] = PI - 0.01;
+                    (x0[2 + a], e[2 + a]) = (1.5, 1.5);
+                    e[a] = if far { 10.0 } else { PI + 0.015 };
+                    seam += 1;
+                }
                 x1.push(e);
                 g.x.push(x0);
                 g.alive.push(i % 9 != 4);
@@ -1178,7 +1236,7 @@ mod tests {
             }
         }
         assert!(
-            exits[0] > 20 && exits[1] > 20 && interior > 20 && plain_exits > 10,
+            exits[0] > 20 && exits[1] > 20 && interior > 20 && plain_exits > 10 && seam > 10,
             "exits at the end {}, inside a step {}, interior maxima {interior}, \
              without the correction {plain_exits}",
             exits[0],
