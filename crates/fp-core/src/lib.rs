@@ -38,6 +38,12 @@
 //! println!("knee median at the end: {:?}", summary.quantiles["theta_k_deg"].p50.last());
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
+//!
+//! **Build for x86-64-v3** (AVX2 and FMA; `RUSTFLAGS="-C target-cpu=x86-64-v3"` or a
+//! `.cargo/config.toml` in the depending project): the fpgait repository sets it for its
+//! own builds, which Cargo does not pass on to dependents. Results are bitwise the same
+//! on any baseline; without FMA each `mul_add` becomes a library call and the AVX2 paths
+//! scalar loops, several times slower (the README's "Using `fp-core` from Rust").
 #![warn(rustdoc::broken_intra_doc_links)]
 
 pub mod config;
