@@ -408,16 +408,16 @@ impl Bounds {
         }
     }
 
-    /// The loop of [`settle_quick`](Self::settle_quick), four paths at a time, one per
-    /// lane of an AVX register; returns how many paths it took (the group's length
-    /// rounded down to a multiple of four; the scalar loop takes the rest). A periodic
-    /// angle is wrapped by [`Lanes::wrap`], [`wrap_angle`]'s branch-free range; a lane
-    /// beyond it is left to the path-by-path pass. Each lane does the scalar loop's IEEE operations in the same
-    /// order, and its comparisons are the ordered ones (false with NaN), as Rust's are;
-    /// `f64::max` and `f64::min`, which return the other operand of a NaN, are
-    /// [`max_num`] and [`min_num`]. So it gives the scalar loop's bits, NaN included.
-    /// The states, the maxima and the alive flags are moved in and out by register
-    /// transposes ([`crate::lanes`]).
+    /// The loop of [`settle_quick`](Self::settle_quick), four paths at a time, one per lane
+    /// of an AVX register; returns how many paths it took (the group's length rounded down
+    /// to a multiple of four; the scalar loop takes the rest). A periodic angle is wrapped
+    /// by [`four::Lanes::wrap`], [`wrap_angle`]'s branch-free range; a lane beyond it is
+    /// left to the path-by-path pass. Each lane does the scalar loop's IEEE operations in
+    /// the same order, and its comparisons are the ordered ones (false with NaN), as
+    /// Rust's are; `f64::max` and `f64::min`, which return the other operand of a NaN, are
+    /// [`four::max_num`] and [`four::min_num`]. So it gives the scalar loop's bits, NaN
+    /// included. The states, the maxima and the alive flags are moved in and out by
+    /// register transposes ([`crate::lanes`]).
     #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
     #[inline(always)]
     fn settle_quick4<const WRAP: bool, const KNEE: usize, const CROSS: bool>(
@@ -438,7 +438,7 @@ impl Bounds {
         // `[f64; 2]` maxima eight, and `bool`s are bytes of value 0 or 1, read as one
         // `u32`.
         unsafe {
-            let v = Lanes::new(self);
+            let v = four::Lanes::new(self);
             let (ts, dts) = (_mm256_set1_pd(t), _mm256_set1_pd(dt));
             for i in (0..n4).step_by(4) {
                 let xp = g.x.as_mut_ptr().add(i) as *mut f64;
@@ -459,8 +459,10 @@ impl Bounds {
                 };
                 let (more0, more1) = (_mm256_or_pd(more0, far0), _mm256_or_pd(more1, far1));
                 let quick = if CROSS {
-                    let c0 = Bounds4::new(a0, y0, _mm256_mul_pd(dts, w0), _mm256_mul_pd(dts, s2));
-                    let c1 = Bounds4::new(a1, y1, _mm256_mul_pd(dts, w1), _mm256_mul_pd(dts, s3));
+                    let c0 =
+                        four::Bounds4::new(a0, y0, _mm256_mul_pd(dts, w0), _mm256_mul_pd(dts, s2));
+                    let c1 =
+                        four::Bounds4::new(a1, y1, _mm256_mul_pd(dts, w1), _mm256_mul_pd(dts, s3));
                     let ck = if KNEE == 0 { &c0 } else { &c1 };
                     let mut q = _mm256_and_pd(v.within(&c0, 0), ck.no_max_above(kv));
                     if self.two {
@@ -627,203 +629,188 @@ impl Bounds {
 /// A path's maximum of an angle and the time it was reached.
 type Peak = [f64; 2];
 
-/// `f64::max` on four lanes: the other operand where one is NaN (`vmaxpd` alone returns
-/// its second operand then).
+/// The four-lane pieces of [`Bounds::settle_quick4`]: [`Bounds`]'s walls and windows and
+/// [`Hermite`]'s bounds on AVX registers, one path per lane (masks: all bits set for
+/// true).
 #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
-#[inline(always)]
-unsafe fn max_num(
-    a: std::arch::x86_64::__m256d,
-    b: std::arch::x86_64::__m256d,
-) -> std::arch::x86_64::__m256d {
+mod four {
     use std::arch::x86_64::*;
-    _mm256_blendv_pd(_mm256_max_pd(a, b), a, _mm256_cmp_pd::<_CMP_UNORD_Q>(b, b))
-}
 
-/// `f64::min` on four lanes, as [`max_num`].
-#[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
-#[inline(always)]
-unsafe fn min_num(
-    a: std::arch::x86_64::__m256d,
-    b: std::arch::x86_64::__m256d,
-) -> std::arch::x86_64::__m256d {
-    use std::arch::x86_64::*;
-    _mm256_blendv_pd(_mm256_min_pd(a, b), a, _mm256_cmp_pd::<_CMP_UNORD_Q>(b, b))
-}
+    use super::Bounds;
 
-/// The bounds and the monotonicity test of [`Hermite`] for four steps, one per lane
-/// (masks: all bits set for true), with [`Hermite::new`]'s operations in its order.
-#[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
-struct Bounds4 {
-    lo: std::arch::x86_64::__m256d,
-    hi: std::arch::x86_64::__m256d,
-    monotone: std::arch::x86_64::__m256d,
-}
-
-#[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
-impl Bounds4 {
+    /// `f64::max` on four lanes: `a` where `b` is NaN (`vmaxpd` alone returns its second
+    /// operand when either is NaN, so `b` where `a` is).
     #[inline(always)]
-    unsafe fn new(
-        t0: std::arch::x86_64::__m256d,
-        t1: std::arch::x86_64::__m256d,
-        m0: std::arch::x86_64::__m256d,
-        m1: std::arch::x86_64::__m256d,
-    ) -> Self {
-        use std::arch::x86_64::*;
-        let zero = _mm256_setzero_pd();
-        let abs = |v| _mm256_andnot_pd(_mm256_set1_pd(-0.0), v);
-        let d = _mm256_sub_pd(t1, t0);
-        let slack = _mm256_mul_pd(
-            _mm256_set1_pd(0.25),
-            max_num(abs(_mm256_sub_pd(m0, d)), abs(_mm256_sub_pd(m1, d))),
-        );
-        let and3 = |a, b, c| _mm256_and_pd(_mm256_and_pd(a, b), c);
-        let rising = and3(
-            _mm256_cmp_pd::<_CMP_GT_OQ>(d, zero),
-            _mm256_cmp_pd::<_CMP_GE_OQ>(m0, zero),
-            _mm256_cmp_pd::<_CMP_GE_OQ>(m1, zero),
-        );
-        let falling = and3(
-            _mm256_cmp_pd::<_CMP_LT_OQ>(d, zero),
-            _mm256_cmp_pd::<_CMP_LE_OQ>(m0, zero),
-            _mm256_cmp_pd::<_CMP_LE_OQ>(m1, zero),
-        );
-        let squares = _mm256_add_pd(_mm256_mul_pd(m0, m0), _mm256_mul_pd(m1, m1));
-        let chord = _mm256_mul_pd(_mm256_mul_pd(_mm256_set1_pd(9.0), d), d);
-        Bounds4 {
-            lo: _mm256_sub_pd(min_num(t0, t1), slack),
-            hi: _mm256_add_pd(max_num(t0, t1), slack),
-            monotone: _mm256_and_pd(
-                _mm256_or_pd(rising, falling),
-                _mm256_cmp_pd::<_CMP_LE_OQ>(squares, chord),
-            ),
+    pub(super) unsafe fn max_num(a: __m256d, b: __m256d) -> __m256d {
+        unless_nan(_mm256_max_pd(a, b), a, b)
+    }
+
+    /// `f64::min` on four lanes, as [`max_num`].
+    #[inline(always)]
+    pub(super) unsafe fn min_num(a: __m256d, b: __m256d) -> __m256d {
+        unless_nan(_mm256_min_pd(a, b), a, b)
+    }
+
+    /// `m`, with `a` in the lanes where `b` is NaN.
+    #[inline(always)]
+    unsafe fn unless_nan(m: __m256d, a: __m256d, b: __m256d) -> __m256d {
+        _mm256_blendv_pd(m, a, _mm256_cmp_pd::<_CMP_UNORD_Q>(b, b))
+    }
+
+    /// The bounds and the monotonicity test of [`Hermite`](super::Hermite) for four steps,
+    /// one per lane (masks: all bits set for true), with
+    /// [`Hermite::new`](super::Hermite::new)'s operations in its order.
+    pub(super) struct Bounds4 {
+        lo: __m256d,
+        hi: __m256d,
+        monotone: __m256d,
+    }
+
+    impl Bounds4 {
+        #[inline(always)]
+        pub(super) unsafe fn new(t0: __m256d, t1: __m256d, m0: __m256d, m1: __m256d) -> Self {
+            let zero = _mm256_setzero_pd();
+            let abs = |v| _mm256_andnot_pd(_mm256_set1_pd(-0.0), v);
+            let d = _mm256_sub_pd(t1, t0);
+            let slack = _mm256_mul_pd(
+                _mm256_set1_pd(0.25),
+                max_num(abs(_mm256_sub_pd(m0, d)), abs(_mm256_sub_pd(m1, d))),
+            );
+            let and3 = |a, b, c| _mm256_and_pd(_mm256_and_pd(a, b), c);
+            let rising = and3(
+                _mm256_cmp_pd::<_CMP_GT_OQ>(d, zero),
+                _mm256_cmp_pd::<_CMP_GE_OQ>(m0, zero),
+                _mm256_cmp_pd::<_CMP_GE_OQ>(m1, zero),
+            );
+            let falling = and3(
+                _mm256_cmp_pd::<_CMP_LT_OQ>(d, zero),
+                _mm256_cmp_pd::<_CMP_LE_OQ>(m0, zero),
+                _mm256_cmp_pd::<_CMP_LE_OQ>(m1, zero),
+            );
+            let squares = _mm256_add_pd(_mm256_mul_pd(m0, m0), _mm256_mul_pd(m1, m1));
+            let chord = _mm256_mul_pd(_mm256_mul_pd(_mm256_set1_pd(9.0), d), d);
+            Bounds4 {
+                lo: _mm256_sub_pd(min_num(t0, t1), slack),
+                hi: _mm256_add_pd(max_num(t0, t1), slack),
+                monotone: _mm256_and_pd(
+                    _mm256_or_pd(rising, falling),
+                    _mm256_cmp_pd::<_CMP_LE_OQ>(squares, chord),
+                ),
+            }
+        }
+
+        /// [`Hermite::no_max_above`](super::Hermite::no_max_above) of each lane.
+        #[inline(always)]
+        pub(super) unsafe fn no_max_above(&self, floor: __m256d) -> __m256d {
+            _mm256_or_pd(self.monotone, _mm256_cmp_pd::<_CMP_LE_OQ>(self.hi, floor))
         }
     }
 
-    /// [`Hermite::no_max_above`] of each lane.
-    #[inline(always)]
-    unsafe fn no_max_above(&self, floor: std::arch::x86_64::__m256d) -> std::arch::x86_64::__m256d {
-        use std::arch::x86_64::*;
-        _mm256_or_pd(self.monotone, _mm256_cmp_pd::<_CMP_LE_OQ>(self.hi, floor))
-    }
-}
-
-/// The walls and windows of [`Bounds`] as four-lane registers, for
-/// [`Bounds::settle_quick4`]; its methods are [`Bounds`]'s of the same names on four
-/// values (masks: all bits set for true).
-#[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
-struct Lanes {
-    wrap: [bool; 2],
-    walls: [bool; 2],
-    wlo: [std::arch::x86_64::__m256d; 2],
-    whi: [std::arch::x86_64::__m256d; 2],
-    windowed: [bool; 2],
-    alo: [std::arch::x86_64::__m256d; 2],
-    ahi: [std::arch::x86_64::__m256d; 2],
-}
-
-#[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
-impl Lanes {
-    #[inline(always)]
-    unsafe fn new(b: &Bounds) -> Self {
-        use std::arch::x86_64::_mm256_set1_pd;
-        let splat = |v: [f64; 2]| v.map(|x| _mm256_set1_pd(x));
-        Lanes {
-            wrap: b.wrap,
-            walls: b.walls,
-            wlo: splat(b.wlo),
-            whi: splat(b.whi),
-            windowed: b.windowed,
-            alo: splat(b.alo),
-            ahi: splat(b.ahi),
-        }
+    /// The walls and windows of [`Bounds`] as four-lane registers, for
+    /// [`Bounds::settle_quick4`]; its methods are [`Bounds`]'s of the same names on four
+    /// values (masks: all bits set for true).
+    pub(super) struct Lanes {
+        wrap: [bool; 2],
+        walls: [bool; 2],
+        wlo: [__m256d; 2],
+        whi: [__m256d; 2],
+        windowed: [bool; 2],
+        alo: [__m256d; 2],
+        ahi: [__m256d; 2],
     }
 
-    /// [`Bounds::velocity_once`]: [`reflect_once`]'s selects and [`outside`].
-    #[inline(always)]
-    unsafe fn velocity_once(
-        &self,
-        a: usize,
-        w: std::arch::x86_64::__m256d,
-    ) -> (std::arch::x86_64::__m256d, std::arch::x86_64::__m256d) {
-        use std::arch::x86_64::*;
-        if !self.walls[a] {
-            return (w, _mm256_setzero_pd());
+    impl Lanes {
+        #[inline(always)]
+        pub(super) unsafe fn new(b: &Bounds) -> Self {
+            let splat = |v: [f64; 2]| v.map(|x| _mm256_set1_pd(x));
+            Lanes {
+                wrap: b.wrap,
+                walls: b.walls,
+                wlo: splat(b.wlo),
+                whi: splat(b.whi),
+                windowed: b.windowed,
+                alo: splat(b.alo),
+                ahi: splat(b.ahi),
+            }
         }
-        let (lo, hi, two) = (self.wlo[a], self.whi[a], _mm256_set1_pd(2.0));
-        let above = _mm256_sub_pd(_mm256_mul_pd(two, hi), w);
-        let below = _mm256_sub_pd(_mm256_mul_pd(two, lo), w);
-        let r = _mm256_blendv_pd(w, below, _mm256_cmp_pd::<_CMP_LT_OQ>(w, lo));
-        let r = _mm256_blendv_pd(r, above, _mm256_cmp_pd::<_CMP_GT_OQ>(w, hi));
-        let out = _mm256_or_pd(
-            _mm256_cmp_pd::<_CMP_GT_OQ>(r, hi),
-            _mm256_cmp_pd::<_CMP_LT_OQ>(r, lo),
-        );
-        (r, out)
-    }
 
-    /// [`Bounds::settled_angle`] of angle `a` where [`wrap_angle`] needs no `fmod`
-    /// (`-3 pi < x < 3 pi`), with its operations in its order, and a mask of the lanes
-    /// beyond that range (whose value is not the wrapped angle). The angle as it is
-    /// where it is not periodic.
-    #[inline(always)]
-    unsafe fn wrap(
-        &self,
-        a: usize,
-        x: std::arch::x86_64::__m256d,
-    ) -> (std::arch::x86_64::__m256d, std::arch::x86_64::__m256d) {
-        use std::arch::x86_64::*;
-        use std::f64::consts::PI;
-        if !self.wrap[a] {
-            return (x, _mm256_setzero_pd());
+        /// [`Bounds::velocity_once`]: [`reflect_once`](super::reflect_once)'s selects and
+        /// [`outside`](super::outside).
+        #[inline(always)]
+        pub(super) unsafe fn velocity_once(&self, a: usize, w: __m256d) -> (__m256d, __m256d) {
+            if !self.walls[a] {
+                return (w, _mm256_setzero_pd());
+            }
+            let (lo, hi, two) = (self.wlo[a], self.whi[a], _mm256_set1_pd(2.0));
+            let above = _mm256_sub_pd(_mm256_mul_pd(two, hi), w);
+            let below = _mm256_sub_pd(_mm256_mul_pd(two, lo), w);
+            let r = _mm256_blendv_pd(w, below, _mm256_cmp_pd::<_CMP_LT_OQ>(w, lo));
+            let r = _mm256_blendv_pd(r, above, _mm256_cmp_pd::<_CMP_GT_OQ>(w, hi));
+            let out = _mm256_or_pd(
+                _mm256_cmp_pd::<_CMP_GT_OQ>(r, hi),
+                _mm256_cmp_pd::<_CMP_LT_OQ>(r, lo),
+            );
+            (r, out)
         }
-        const TAU: f64 = 2.0 * PI;
-        let (pi, tau) = (_mm256_set1_pd(PI), _mm256_set1_pd(TAU));
-        let v = _mm256_add_pd(x, pi);
-        let near = _mm256_and_pd(
-            _mm256_cmp_pd::<_CMP_GT_OQ>(v, _mm256_set1_pd(-TAU)),
-            _mm256_cmp_pd::<_CMP_LT_OQ>(v, _mm256_set1_pd(2.0 * TAU)),
-        );
-        let r = _mm256_blendv_pd(
-            v,
-            _mm256_sub_pd(v, tau),
-            _mm256_cmp_pd::<_CMP_GE_OQ>(v, tau),
-        );
-        let zero = _mm256_setzero_pd();
-        let r = _mm256_blendv_pd(
-            r,
-            _mm256_add_pd(r, tau),
-            _mm256_cmp_pd::<_CMP_LT_OQ>(r, zero),
-        );
-        let y = _mm256_sub_pd(r, pi);
-        let y = _mm256_blendv_pd(y, _mm256_set1_pd(-PI), _mm256_cmp_pd::<_CMP_GE_OQ>(y, pi));
-        let all = _mm256_castsi256_pd(_mm256_set1_epi64x(-1));
-        (y, _mm256_xor_pd(near, all))
-    }
 
-    /// [`Bounds::inside_angle`].
-    #[inline(always)]
-    unsafe fn inside(&self, a: usize, x: std::arch::x86_64::__m256d) -> std::arch::x86_64::__m256d {
-        use std::arch::x86_64::*;
-        if !self.windowed[a] {
-            return _mm256_castsi256_pd(_mm256_set1_epi64x(-1));
+        /// [`Bounds::settled_angle`] of angle `a` where [`wrap_angle`](super::wrap_angle)
+        /// needs no `fmod` (`-3 pi < x < 3 pi`), with its operations in its order, and a
+        /// mask of the lanes beyond that range (whose value is not the wrapped angle). The
+        /// angle as it is where it is not periodic.
+        #[inline(always)]
+        pub(super) unsafe fn wrap(&self, a: usize, x: __m256d) -> (__m256d, __m256d) {
+            use std::f64::consts::PI;
+            if !self.wrap[a] {
+                return (x, _mm256_setzero_pd());
+            }
+            const TAU: f64 = 2.0 * PI;
+            let (pi, tau) = (_mm256_set1_pd(PI), _mm256_set1_pd(TAU));
+            let v = _mm256_add_pd(x, pi);
+            let near = _mm256_and_pd(
+                _mm256_cmp_pd::<_CMP_GT_OQ>(v, _mm256_set1_pd(-TAU)),
+                _mm256_cmp_pd::<_CMP_LT_OQ>(v, _mm256_set1_pd(2.0 * TAU)),
+            );
+            let r = _mm256_blendv_pd(
+                v,
+                _mm256_sub_pd(v, tau),
+                _mm256_cmp_pd::<_CMP_GE_OQ>(v, tau),
+            );
+            let zero = _mm256_setzero_pd();
+            let r = _mm256_blendv_pd(
+                r,
+                _mm256_add_pd(r, tau),
+                _mm256_cmp_pd::<_CMP_LT_OQ>(r, zero),
+            );
+            let y = _mm256_sub_pd(r, pi);
+            let y = _mm256_blendv_pd(y, _mm256_set1_pd(-PI), _mm256_cmp_pd::<_CMP_GE_OQ>(y, pi));
+            let all = _mm256_castsi256_pd(_mm256_set1_epi64x(-1));
+            (y, _mm256_xor_pd(near, all))
         }
-        _mm256_and_pd(
-            _mm256_cmp_pd::<_CMP_GE_OQ>(x, self.alo[a]),
-            _mm256_cmp_pd::<_CMP_LT_OQ>(x, self.ahi[a]),
-        )
-    }
 
-    /// [`Hermite::bounds_inside`] of angle `a`'s window, where it has one.
-    #[inline(always)]
-    unsafe fn within(&self, c: &Bounds4, a: usize) -> std::arch::x86_64::__m256d {
-        use std::arch::x86_64::*;
-        if !self.windowed[a] {
-            return _mm256_castsi256_pd(_mm256_set1_epi64x(-1));
+        /// [`Bounds::inside_angle`].
+        #[inline(always)]
+        pub(super) unsafe fn inside(&self, a: usize, x: __m256d) -> __m256d {
+            if !self.windowed[a] {
+                return _mm256_castsi256_pd(_mm256_set1_epi64x(-1));
+            }
+            _mm256_and_pd(
+                _mm256_cmp_pd::<_CMP_GE_OQ>(x, self.alo[a]),
+                _mm256_cmp_pd::<_CMP_LT_OQ>(x, self.ahi[a]),
+            )
         }
-        _mm256_and_pd(
-            _mm256_cmp_pd::<_CMP_GE_OQ>(c.lo, self.alo[a]),
-            _mm256_cmp_pd::<_CMP_LT_OQ>(c.hi, self.ahi[a]),
-        )
+
+        /// [`Hermite::bounds_inside`](super::Hermite::bounds_inside) of angle `a`'s window,
+        /// where it has one.
+        #[inline(always)]
+        pub(super) unsafe fn within(&self, c: &Bounds4, a: usize) -> __m256d {
+            if !self.windowed[a] {
+                return _mm256_castsi256_pd(_mm256_set1_epi64x(-1));
+            }
+            _mm256_and_pd(
+                _mm256_cmp_pd::<_CMP_GE_OQ>(c.lo, self.alo[a]),
+                _mm256_cmp_pd::<_CMP_LT_OQ>(c.hi, self.ahi[a]),
+            )
+        }
     }
 }
 
@@ -1046,8 +1033,8 @@ mod tests {
         }
     }
 
-    /// The definition of the velocity walls: up to eight mirror images, stopping at the first
-    /// inside `[lo, hi]`, then a clamp.
+    /// The definition of the velocity walls: up to eight mirror images, stopping at the
+    /// first inside `[lo, hi]`, then a clamp.
     fn reflect_loop(w: f64, lo: f64, hi: f64) -> f64 {
         match (0..8).try_fold(w, |w, _| mirror(w, lo, hi)) {
             Ok(w) => w.clamp(lo, hi),
