@@ -6,7 +6,7 @@
 //! `make fuzz` runs many more.
 
 use std::io::Write;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use fp_core::config::Config;
 use fp_core::grid::Grid;
@@ -27,10 +27,9 @@ fn cases(default: u32) -> ProptestConfig {
     }
 }
 
-fn scratch(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("fpgait-fuzz-{}-{name}", std::process::id()));
-    std::fs::create_dir_all(&d).unwrap();
-    d
+/// A case's scratch directory, removed when the case ends (kept when it fails).
+fn scratch(name: &str) -> crate::common::Scratch {
+    crate::common::Scratch::new(&format!("fuzz-{name}"))
 }
 
 const BASE: &str = r#"
@@ -275,9 +274,7 @@ proptest! {
     ) {
         let d = scratch("npz");
         let good = d.join("good.npz");
-        if !good.exists() {
-            valid_npz(&good);
-        }
+        valid_npz(&good);
         let mut b = std::fs::read(&good).unwrap();
         for (at, kind, val) in &muts {
             b = mutate(&b, *at, *kind, *val);

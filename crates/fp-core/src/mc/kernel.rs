@@ -10,11 +10,11 @@
 //! dynamic call per path and evaluation and lets a network evaluate as matrix products.
 //! Each path draws from its own stream and follows its own arithmetic, and the
 //! histograms and moment sums are filled in path order at each saved time, so the
-//! results are bitwise those of one path at a time. With the crossing correction the
-//! end of the step is one pass over the group ([`Bounds::settle_group`]) that decides
-//! most steps from the interpolants' bounds; its path-by-path reference
-//! ([`Bounds::settle_path`]) serves the case without the correction and a group with a
-//! failed drift evaluation.
+//! results are bitwise those of one path at a time. The end of the step is one pass over
+//! the group ([`Bounds::settle_group`], four paths a register on AVX2 builds) that decides
+//! most steps by selects, with the crossing correction from the interpolants' bounds;
+//! its path-by-path reference ([`Bounds::settle_path`]) serves the rest, a group with a
+//! failed drift evaluation and, on builds without AVX2, the steps without the correction.
 //!
 //! **Exit-time correction** (`crossing`): between two steps the angle is a `C^1` path
 //! (the noise enters the velocity), so a window edge or the knee maximum can be crossed
