@@ -353,7 +353,7 @@ impl Bounds {
         slow: &mut [bool],
     ) {
         #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
-        let done = self.settle_quick4::<WRAP, KNEE, CROSS>(g, x1, t, dt, slow);
+        let done = self.settle_quick4::<KNEE, CROSS>(g, x1, t, dt, slow);
         #[cfg(not(all(target_arch = "x86_64", target_feature = "avx2")))]
         let done = 0;
         let n = x1.len();
@@ -385,7 +385,7 @@ impl Bounds {
                     & ck.no_max_above(kmax[i][0])
                     & ((KNEE == 0) | c0.no_max_above(hmax[i][0]))
             } else {
-                self.inside_angle(s0, 0) & (!self.two | self.inside_angle(s1, 1))
+                self.inside(&[s0, s1, s2, s3])
             };
             // A path that stays: alive, its exit time and the window test unchanged.
             let stays = was & quick & !more0 & !more1;
@@ -420,7 +420,7 @@ impl Bounds {
     /// register transposes ([`crate::lanes`]).
     #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
     #[inline(always)]
-    fn settle_quick4<const WRAP: bool, const KNEE: usize, const CROSS: bool>(
+    fn settle_quick4<const KNEE: usize, const CROSS: bool>(
         &self,
         g: &mut Group,
         x1: &[[f64; 4]],
@@ -451,12 +451,9 @@ impl Bounds {
                 let ([kv, kt], [hv, ht]) = (load2x4(kp), load2x4(hp));
                 let (s2, more0) = v.velocity_once(0, y2);
                 let (s3, more1) = v.velocity_once(1, y3);
-                let ((s0, far0), (s1, far1)) = if WRAP {
-                    (v.wrap(0, y0), v.wrap(1, y1))
-                } else {
-                    let none = _mm256_setzero_pd();
-                    ((y0, none), (y1, none))
-                };
+                // A periodic angle beyond a turn goes to the path-by-path pass, as a second
+                // wall image does.
+                let ((s0, far0), (s1, far1)) = (v.wrap(0, y0), v.wrap(1, y1));
                 let (more0, more1) = (_mm256_or_pd(more0, far0), _mm256_or_pd(more1, far1));
                 let quick = if CROSS {
                     let c0 =

@@ -821,27 +821,12 @@ impl TabulatedNeuralSde {
         };
         let l = &self.lattice;
         // SAFETY: AVX2 is compiled in (the `cfg` above); `xs` is `[[f64; 4]; 4]`, sixteen
-        // consecutive doubles, read as four vectors, and `out` `[VelDiffusion; 4]`, four
-        // `repr(C)` records of three doubles ([`crate::lanes::store3x4`]).
+        // consecutive doubles ([`crate::lanes::load4x4`]), and `out` `[VelDiffusion; 4]`,
+        // four `repr(C)` records of three doubles ([`crate::lanes::store3x4`]).
         unsafe {
-            let p = xs.as_ptr() as *const f64;
-            let (r0, r1, r2, r3) = (
-                _mm256_loadu_pd(p),
-                _mm256_loadu_pd(p.add(4)),
-                _mm256_loadu_pd(p.add(8)),
-                _mm256_loadu_pd(p.add(12)),
-            );
             // The two velocities of the four states, one state per lane.
-            let v = [
-                _mm256_permute2f128_pd::<0x31>(
-                    _mm256_unpacklo_pd(r0, r1),
-                    _mm256_unpacklo_pd(r2, r3),
-                ),
-                _mm256_permute2f128_pd::<0x31>(
-                    _mm256_unpackhi_pd(r0, r1),
-                    _mm256_unpackhi_pd(r2, r3),
-                ),
-            ];
+            let [_, _, v2, v3] = crate::lanes::load4x4(xs.as_ptr() as *const f64);
+            let v = [v2, v3];
             // The locate along the two velocity axes, one state a lane.
             let mut ok = _mm256_castsi256_pd(_mm256_set1_epi64x(-1));
             let mut om = [_mm256_setzero_pd(); 2];
