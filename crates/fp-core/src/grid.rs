@@ -336,9 +336,11 @@ pub fn wrap_angle(x: f64) -> f64 {
     }
 }
 
-/// A zeroed density buffer of `len` values. On Linux the pages are advised as huge pages
-/// (`madvise(MADV_HUGEPAGE)`): the angle pass reads the density with a stride of one
-/// velocity plane, and 4 KiB pages would cost one TLB miss per cache line.
+/// A zeroed buffer of `len` values for the density or another array a step streams (the
+/// kept Chang–Cooper factorizations). On Linux the pages are advised as huge pages
+/// (`madvise(MADV_HUGEPAGE)`; buffers of 4 MiB and more): a step walks hundreds of MB,
+/// which with 4 KiB pages is one TLB miss per 64 cache lines at best, and the angle pass
+/// reads the density with a stride of one velocity plane.
 pub fn alloc_density(len: usize) -> Vec<f64> {
     let v = vec![0.0f64; len];
     #[cfg(target_os = "linux")]

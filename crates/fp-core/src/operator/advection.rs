@@ -222,6 +222,47 @@ fn step_dispatch(
     }
 }
 
+/// The sign of a strip's Courant numbers: every lane `> 0`, every lane `<= 0`, or both
+/// (they are finite: [`step_dispatch`] checks `|c| <= 1`).
+#[derive(Clone, Copy)]
+enum Sign {
+    Positive,
+    Negative,
+    Mixed,
+}
+
+/// The face fluxes `g` of one face over a strip's lanes (`DIR`: 1 every lane `c > 0`, 2
+/// every lane `c <= 0`, 0 either, per lane). The fixed directions take the upwind cells
+/// without a per-lane select (in a mixed strip the compiler makes that select masked
+/// loads); each lane's arithmetic is that of the mixed case, so the bits are too.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn face_fluxes<L: LimitFn, const DIR: u8>(
+    g: &mut [f64],
+    c: &[f64],
+    corr: &[f64],
+    pm2: &[f64],
+    pm1: &[f64],
+    p0: &[f64],
+    pp1: &[f64],
+) {
+    let lanes = g
+        .iter_mut()
+        .zip(c.iter().zip(corr.iter()))
+        .zip(pm2.iter().zip(pm1))
+        .zip(p0.iter().zip(pp1));
+    for (((g, (&c, &corr)), (&pm2, &pm1)), (&p0, &pp1)) in lanes {
+        let pos = match DIR {
+            1 => true,
+            2 => false,
+            _ => c > 0.0,
+        };
+        let up = if pos { pm1 - pm2 } else { pp1 - p0 };
+        let donor = if pos { pm1 } else { p0 };
+        *g = c * donor + corr * L::limited(up, p0 - pm1);
+    }
+}
+
 /// Lanes per strip of [`step_impl`]: the strip's ghost-extended copy, `(n + 4) x STRIP`
 /// values, stays in L1 for lines of up to ~100 cells.
 const STRIP: usize = 32;
@@ -264,6 +305,15 @@ fn step_impl<L: LimitFn>(
             ext[(n + 3) * w..(n + 3) * w + wl].fill(0.0);
         }
         let c = &courant[l0..l0 + wl];
+        // Most strips move one way: a strip's lanes are cells of one velocity block,
+        // which straddles zero speed only where a block holds cells of both signs.
+        let sign = if c.iter().all(|&c| c > 0.0) {
+            Sign::Positive
+        } else if c.iter().all(|&c| c <= 0.0) {
+            Sign::Negative
+        } else {
+            Sign::Mixed
+        };
         // The Lax–Wendroff weight `|c| (1 - |c|) / 2` of each lane, once per strip.
         let (corr, g) = flux.split_at_mut(w);
         let corr = &mut corr[..wl];
@@ -280,15 +330,11 @@ fn step_impl<L: LimitFn>(
             let (pm2, rest) = e.split_at(w);
             let (pm1, rest) = rest.split_at(w);
             let (p0, pp1) = rest.split_at(w);
-            let lanes = g_cur[..wl]
-                .iter_mut()
-                .zip(c.iter().zip(corr.iter()))
-                .zip(pm2.iter().zip(pm1))
-                .zip(p0.iter().zip(pp1));
-            for (((g, (&c, &corr)), (&pm2, &pm1)), (&p0, &pp1)) in lanes {
-                let up = if c > 0.0 { pm1 - pm2 } else { pp1 - p0 };
-                let donor = if c > 0.0 { pm1 } else { p0 };
-                *g = c * donor + corr * L::limited(up, p0 - pm1);
+            let g = &mut g_cur[..wl];
+            match sign {
+                Sign::Positive => face_fluxes::<L, 1>(g, c, corr, pm2, pm1, p0, pp1),
+                Sign::Negative => face_fluxes::<L, 2>(g, c, corr, pm2, pm1, p0, pp1),
+                Sign::Mixed => face_fluxes::<L, 0>(g, c, corr, pm2, pm1, p0, pp1),
             }
             if f == 0 {
                 if !periodic {
@@ -312,4 +358,76 @@ fn step_impl<L: LimitFn>(
         l0 += wl;
     }
     exit
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{advect_lanes, AdvectionWork};
+    use crate::operator::limiter::Limiter;
+
+    /// A strip whose lanes all move one way (every Courant number `> 0`, or none) takes
+    /// the upwind cells without a per-lane select. Lanes are independent, so each lane
+    /// must come out bitwise as it does in a strip where one more lane moves the other
+    /// way (the per-lane path): every limiter, on the circle and on a window, with a
+    /// zero Courant number among the non-positive ones, over three sub-steps.
+    #[test]
+    fn one_way_strips_are_the_per_lane_path() {
+        let n = 23;
+        let limiters = [
+            Limiter::VanLeer,
+            Limiter::Minmod,
+            Limiter::Superbee,
+            Limiter::Mc,
+            Limiter::Upwind,
+        ];
+        // A bump, a plateau and a zero run, so that every limiter branch is taken.
+        let cell = |j: usize, l: usize| -> f64 {
+            match (j + 3 * l) % n {
+                0..=3 => 0.0,
+                4..=8 => 1.5,
+                j => 1.0 + ((j * 7 + l) % 5) as f64 * 0.3,
+            }
+        };
+        for limiter in limiters {
+            for periodic in [true, false] {
+                for sign in [1.0, -1.0] {
+                    let c: Vec<f64> = [0.1, 0.35, 1.9, 0.55, 0.2, 0.0]
+                        .iter()
+                        .map(|&v| sign * v)
+                        .filter(|&v| sign < 0.0 || v > 0.0)
+                        .collect();
+                    let k = c.len();
+                    let mut one_way: Vec<f64> = (0..n * k).map(|i| cell(i / k, i % k)).collect();
+                    let mut mixed_c = c.clone();
+                    mixed_c.push(-sign * 0.3);
+                    let mut mixed: Vec<f64> = (0..n * (k + 1))
+                        .map(|i| cell(i / (k + 1), i % (k + 1)))
+                        .collect();
+                    let mut wk = AdvectionWork::default();
+                    let cfl = 0.8;
+                    advect_lanes(&mut one_way, n, k, &c, cfl, limiter, periodic, &mut wk);
+                    advect_lanes(
+                        &mut mixed,
+                        n,
+                        k + 1,
+                        &mixed_c,
+                        cfl,
+                        limiter,
+                        periodic,
+                        &mut wk,
+                    );
+                    for j in 0..n {
+                        for l in 0..k {
+                            let (a, b) = (one_way[j * k + l], mixed[j * (k + 1) + l]);
+                            assert_eq!(
+                                a.to_bits(),
+                                b.to_bits(),
+                                "{limiter:?} periodic {periodic} sign {sign}: cell {j} lane {l}: {a} vs {b}"
+                            );
+                        }
+                    }
+                }
+            }
+        }
+    }
 }

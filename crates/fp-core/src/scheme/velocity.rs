@@ -51,8 +51,11 @@ thread_local! {
 pub(crate) struct VelocityFactors {
     /// The drift–diffusion step the factorizations are for (`None`: not computed yet).
     dt: Option<f64>,
-    /// One buffer per angle block: its planes in order, each `[omega_h | omega_k]`.
-    blocks: Vec<Vec<f64>>,
+    /// Every angle block's planes in block order, each plane `[omega_h | omega_k]`, in one
+    /// buffer advised as huge pages ([`crate::grid::alloc_density`]).
+    buf: Vec<f64>,
+    /// Where each block starts in `buf`, and the end.
+    starts: Vec<usize>,
 }
 
 impl VelocityFactors {
@@ -73,7 +76,8 @@ impl VelocityFactors {
     pub fn new() -> Self {
         VelocityFactors {
             dt: None,
-            blocks: Vec::new(),
+            buf: Vec::new(),
+            starts: Vec::new(),
         }
     }
 }
@@ -125,9 +129,23 @@ pub(crate) fn velocity_pass_with(
     let ptr = SyncPtr(p.as_mut_ptr());
     let n_blocks = blk.n_blocks(0) * nbk;
     let (fh, fk) = (matrix_len(nwh, nwk), matrix_len(nwk, nwh));
-    let factors = factors.filter(|_| params.scheme.keeps_factorizations());
+    let mut factors = factors.filter(|_| params.scheme.keeps_factorizations());
+    if let Some(f) = factors.as_deref_mut() {
+        // Where each block's planes start, and the end; a new layout starts afresh.
+        let starts: Vec<usize> = std::iter::once(0)
+            .chain((0..n_blocks).scan(0, |end, u| {
+                *end += blk.ext(0, u / nbk) * blk.ext(1, u % nbk) * (fh + fk);
+                Some(*end)
+            }))
+            .collect();
+        if f.starts != starts {
+            f.buf = crate::grid::alloc_density(starts[n_blocks]);
+            f.starts = starts;
+            f.dt = None;
+        }
+    }
     let ready = factors.as_ref().is_some_and(|f| f.dt == Some(dt_dd));
-    let block = |u: usize, mut lu: Option<&mut Vec<f64>>| {
+    let block = |u: usize, mut lu: Option<&mut [f64]>| {
         PLANE_WORK.with_borrow_mut(|wk| {
             let (ib, jb) = (u / nbk, u % nbk);
             let (e0, e1) = (blk.ext(0, ib), blk.ext(1, jb));
@@ -204,14 +222,16 @@ pub(crate) fn velocity_pass_with(
     };
     let results: Vec<BlockAcc> = match factors {
         Some(f) => {
-            if f.blocks.len() != n_blocks {
-                f.blocks = (0..n_blocks)
-                    .map(|u| vec![0.0; blk.ext(0, u / nbk) * blk.ext(1, u % nbk) * (fh + fk)])
-                    .collect();
-            }
             f.dt = Some(dt_dd);
-            f.blocks
-                .par_iter_mut()
+            let mut parts = Vec::with_capacity(n_blocks);
+            let mut rest = &mut f.buf[..];
+            for w in f.starts.windows(2) {
+                let (part, tail) = rest.split_at_mut(w[1] - w[0]);
+                parts.push(part);
+                rest = tail;
+            }
+            parts
+                .into_par_iter()
                 .enumerate()
                 .map(|(u, lu)| block(u, Some(lu)))
                 .collect()
