@@ -337,33 +337,115 @@ pub fn wrap_angle(x: f64) -> f64 {
 }
 
 /// A zeroed buffer of `len` values for the density or another array a step streams (the
-/// kept Chang–Cooper factorizations). On Linux the pages are advised as huge pages
-/// (`madvise(MADV_HUGEPAGE)`; buffers of 4 MiB and more): a step walks hundreds of MB,
-/// which with 4 KiB pages is one TLB miss per 64 cache lines at best, and the angle pass
-/// reads the density with a stride of one velocity plane.
+/// kept Chang–Cooper factorizations). On Linux the whole 2 MiB pages inside a buffer of
+/// 4 MiB or more are advised as huge pages (`madvise(MADV_HUGEPAGE)`): a step walks
+/// hundreds of MB, which on 4 KiB pages is a TLB miss per 64 cache lines at best, and the
+/// angle pass reads the density with a stride of one velocity plane.
 pub fn alloc_density(len: usize) -> Vec<f64> {
     let v = vec![0.0f64; len];
-    #[cfg(target_os = "linux")]
-    {
-        let bytes = len * std::mem::size_of::<f64>();
-        if bytes >= 1 << 22 {
-            let page = 1usize << 21;
-            let start = (v.as_ptr() as usize).div_ceil(page) * page;
-            let end = (v.as_ptr() as usize + bytes) / page * page;
-            if end > start {
-                // SAFETY: the range lies inside `v`'s allocation; the advice changes no data.
-                unsafe {
-                    libc::madvise(start as *mut libc::c_void, end - start, libc::MADV_HUGEPAGE);
-                }
-            }
-        }
+    let bytes = len * std::mem::size_of::<f64>();
+    if bytes >= 2 * HUGE_PAGE {
+        let start = (v.as_ptr() as usize).div_ceil(HUGE_PAGE) * HUGE_PAGE;
+        let end = (v.as_ptr() as usize + bytes) / HUGE_PAGE * HUGE_PAGE;
+        // SAFETY: the range lies inside `v`'s allocation.
+        unsafe { advise_huge(start, end.saturating_sub(start)) };
     }
     v
 }
 
+/// The huge page size [`alloc_density`] and [`PageBuf`] align to (x86-64's 2 MiB).
+const HUGE_PAGE: usize = 1 << 21;
+
+/// Advise the `bytes` at `start` (a multiple of [`HUGE_PAGE`]) as huge pages, on Linux;
+/// elsewhere, and where the kernel declines, nothing happens.
+///
+/// # Safety
+/// The range must lie inside one live allocation. The advice changes no data.
+unsafe fn advise_huge(start: usize, bytes: usize) {
+    #[cfg(target_os = "linux")]
+    if bytes > 0 {
+        libc::madvise(start as *mut libc::c_void, bytes, libc::MADV_HUGEPAGE);
+    }
+    #[cfg(not(target_os = "linux"))]
+    let _ = (start, bytes);
+}
+
+/// A pass task's scratch (the angle pass's block tile, 1 MiB at 64^4, and the velocity
+/// pass's planes) whose values start on a huge page boundary, advised as huge pages: the
+/// angle pass walks its tile with a stride of one `theta_h` row (16 KiB at 64^4), so on
+/// 4 KiB pages every row of a strip is another TLB entry. Dereferences to its values.
+#[derive(Debug, Default)]
+pub(crate) struct PageBuf {
+    raw: Vec<f64>,
+    off: usize,
+    len: usize,
+}
+
+impl PageBuf {
+    /// Make it `len` values long: new values are zero, kept ones keep their values.
+    pub(crate) fn resize(&mut self, len: usize) {
+        if self.off + len > self.raw.len() {
+            // Room to align the start and to round the advised range up to whole pages;
+            // the pages outside the values are never touched, so never backed.
+            let raw = vec![0.0f64; len + 2 * HUGE_PAGE / std::mem::size_of::<f64>()];
+            let base = raw.as_ptr() as usize;
+            let start = base.div_ceil(HUGE_PAGE) * HUGE_PAGE;
+            let bytes = (len * std::mem::size_of::<f64>()).div_ceil(HUGE_PAGE) * HUGE_PAGE;
+            // SAFETY: `start - base < HUGE_PAGE` and `bytes < len * 8 + HUGE_PAGE`, so the
+            // range ends inside `raw`.
+            unsafe { advise_huge(start, bytes) };
+            let kept = self.len.min(len);
+            let off = (start - base) / std::mem::size_of::<f64>();
+            let mut raw = raw;
+            raw[off..off + kept].copy_from_slice(&self.raw[self.off..self.off + kept]);
+            self.raw = raw;
+            self.off = off;
+        } else if len > self.len {
+            self.raw[self.off + self.len..self.off + len].fill(0.0);
+        }
+        self.len = len;
+    }
+}
+
+impl std::ops::Deref for PageBuf {
+    type Target = [f64];
+    fn deref(&self) -> &[f64] {
+        &self.raw[self.off..self.off + self.len]
+    }
+}
+
+impl std::ops::DerefMut for PageBuf {
+    fn deref_mut(&mut self) -> &mut [f64] {
+        &mut self.raw[self.off..self.off + self.len]
+    }
+}
+
 #[cfg(test)]
 mod tests {
-    use super::{cgroup_room, wrap_angle};
+    use super::{cgroup_room, wrap_angle, PageBuf, HUGE_PAGE};
+
+    /// A `PageBuf` starts its values on a huge page, keeps them when it grows or shrinks,
+    /// and zeroes the values it adds.
+    #[test]
+    fn page_buf_is_aligned_and_keeps_its_values() {
+        let mut b = PageBuf::default();
+        b.resize(1000);
+        assert_eq!(b.as_ptr() as usize % HUGE_PAGE, 0);
+        assert!(b.iter().all(|&v| v == 0.0));
+        for (i, v) in b.iter_mut().enumerate() {
+            *v = i as f64;
+        }
+        b.resize(300_000);
+        assert_eq!(b.len(), 300_000);
+        assert_eq!(b.as_ptr() as usize % HUGE_PAGE, 0);
+        assert!((0..1000).all(|i| b[i] == i as f64));
+        assert!(b[1000..].iter().all(|&v| v == 0.0));
+        b[299_999] = 7.0;
+        b.resize(10);
+        b.resize(20);
+        assert!((0..10).all(|i| b[i] == i as f64));
+        assert!(b[10..].iter().all(|&v| v == 0.0));
+    }
     use std::f64::consts::PI;
 
     /// The definition: the Euclidean remainder by the library, `pi` taken as `-pi`.

@@ -5,7 +5,7 @@
 
 use rayon::prelude::*;
 
-use crate::grid::{Axis, Grid};
+use crate::grid::{Axis, Grid, PageBuf};
 use crate::layout::{copy_velocity_block, sum_fixed, Blocking, SyncPtr};
 use crate::operator::advection::{n_substeps, AdvectionWork};
 use crate::operator::remap::RemapWork;
@@ -15,7 +15,7 @@ use super::{AnglePassInfo, SchemeParams};
 /// Per-thread scratch of the angle pass.
 #[derive(Default)]
 pub(crate) struct AngleWork {
-    tile: Vec<f64>,
+    tile: PageBuf,
     ch: Vec<f64>,
     ck: Vec<f64>,
     pub(super) adv: AdvectionWork,
@@ -66,7 +66,7 @@ pub fn angle_pass(
                 let (kb, lb) = (u / nbwk, u % nbwk);
                 let (e2, e3) = (blk.ext(2, kb), blk.ext(3, lb));
                 let nl = e2 * e3;
-                wk.tile.resize(nh * nk * nl, 0.0);
+                wk.tile.resize(nh * nk * nl);
                 let tile = &mut wk.tile;
                 // SAFETY: this task alone owns the tiles of velocity block (kb, lb).
                 unsafe { copy_velocity_block(blk, ptr.get(), kb, lb, tile, scale, false) };

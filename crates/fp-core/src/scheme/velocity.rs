@@ -5,7 +5,7 @@
 
 use rayon::prelude::*;
 
-use crate::grid::Grid;
+use crate::grid::{Grid, PageBuf};
 use crate::layout::{copy_angle_block, sum_fixed, sum_fixed_by, sum_min_fixed, Blocking, SyncPtr};
 use crate::model::{Model, PlaneCoeffs};
 
@@ -31,7 +31,7 @@ struct BlockAcc {
 #[derive(Default)]
 struct PlaneWork {
     grid_n: [usize; 4],
-    planes: Vec<f64>,
+    planes: PageBuf,
     coeffs: PlaneCoeffs,
     scratch: PlaneScratch,
 }
@@ -153,7 +153,7 @@ pub(crate) fn velocity_pass_with(
                 wk.coeffs = PlaneCoeffs::new(grid);
                 wk.grid_n = grid.n;
             }
-            wk.planes.resize(e0 * e1 * pl, 0.0);
+            wk.planes.resize(e0 * e1 * pl);
             // SAFETY: this task alone owns the tiles of angle block (ib, jb).
             unsafe { copy_angle_block(blk, ptr.get(), ib, jb, &mut wk.planes, false) };
             let mut acc = BlockAcc {
