@@ -343,14 +343,20 @@ pub fn wrap_angle(x: f64) -> f64 {
 /// angle pass reads the density with a stride of one velocity plane.
 pub fn alloc_density(len: usize) -> Vec<f64> {
     let v = vec![0.0f64; len];
-    let bytes = len * std::mem::size_of::<f64>();
+    advise_huge_inside(&v);
+    v
+}
+
+/// Advise the whole huge pages inside `v` as huge pages ([`alloc_density`]); only pages
+/// not yet touched can become huge ones, so call it on a fresh zeroed buffer.
+pub(crate) fn advise_huge_inside<T>(v: &[T]) {
+    let bytes = std::mem::size_of_val(v);
     if bytes >= 2 * HUGE_PAGE {
         let start = (v.as_ptr() as usize).div_ceil(HUGE_PAGE) * HUGE_PAGE;
         let end = (v.as_ptr() as usize + bytes) / HUGE_PAGE * HUGE_PAGE;
         // SAFETY: the range lies inside `v`'s allocation.
         unsafe { advise_huge(start, end.saturating_sub(start)) };
     }
-    v
 }
 
 /// The huge page size [`alloc_density`] and [`PageBuf`] align to (x86-64's 2 MiB).

@@ -638,6 +638,10 @@ impl TabulatedNeuralSde {
         let len = lattice.len();
         let mut corr = vec![[0.0; 2]; len];
         let mut diff = vec![[0.0; 4]; len];
+        // Every step looks the tables up at scattered states: on huge pages, 22 MB at
+        // 24^4 nodes are a dozen TLB entries instead of five thousand.
+        crate::grid::advise_huge_inside(&corr);
+        crate::grid::advise_huge_inside(&diff);
         corr.par_chunks_mut(BUILD_BATCH)
             .zip(diff.par_chunks_mut(BUILD_BATCH))
             .enumerate()
