@@ -429,6 +429,7 @@ impl std::ops::DerefMut for PageBuf {
 #[cfg(test)]
 mod tests {
     use super::{cgroup_room, wrap_angle, PageBuf, HUGE_PAGE};
+    use std::f64::consts::PI;
 
     /// A `PageBuf` starts its values on a huge page, keeps them when it grows or shrinks,
     /// and zeroes the values it adds.
@@ -452,7 +453,6 @@ mod tests {
         assert!((0..10).all(|i| b[i] == i as f64));
         assert!(b[10..].iter().all(|&v| v == 0.0));
     }
-    use std::f64::consts::PI;
 
     /// The definition: the Euclidean remainder by the library, `pi` taken as `-pi`.
     fn wrap_by_rem_euclid(x: f64) -> f64 {
