@@ -393,7 +393,7 @@ impl PageBuf {
         if self.off + len > self.raw.len() {
             // Room to align the start and to round the advised range up to whole pages;
             // the pages outside the values are never touched, so never backed.
-            let raw = vec![0.0f64; len + 2 * HUGE_PAGE / std::mem::size_of::<f64>()];
+            let mut raw = vec![0.0f64; len + 2 * HUGE_PAGE / std::mem::size_of::<f64>()];
             let base = raw.as_ptr() as usize;
             let start = base.div_ceil(HUGE_PAGE) * HUGE_PAGE;
             let bytes = (len * std::mem::size_of::<f64>()).div_ceil(HUGE_PAGE) * HUGE_PAGE;
@@ -402,7 +402,6 @@ impl PageBuf {
             unsafe { advise_huge(start, bytes) };
             let kept = self.len.min(len);
             let off = (start - base) / std::mem::size_of::<f64>();
-            let mut raw = raw;
             raw[off..off + kept].copy_from_slice(&self.raw[self.off..self.off + kept]);
             self.raw = raw;
             self.off = off;

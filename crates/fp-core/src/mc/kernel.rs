@@ -703,29 +703,26 @@ mod four {
         }
     }
 
-    /// The walls and windows of [`Bounds`] as four-lane registers, for
+    /// [`Bounds`] with its walls' and windows' limits as four-lane registers, for
     /// [`Bounds::settle_quick4`]; its methods are [`Bounds`]'s of the same names on four
-    /// values (masks: all bits set for true).
-    pub(super) struct Lanes {
-        wrap: [bool; 2],
-        walls: [bool; 2],
+    /// values (masks: all bits set for true). Which axes have walls, windows or wrap is
+    /// read from `b`.
+    pub(super) struct Lanes<'a> {
+        b: &'a Bounds,
         wlo: [__m256d; 2],
         whi: [__m256d; 2],
-        windowed: [bool; 2],
         alo: [__m256d; 2],
         ahi: [__m256d; 2],
     }
 
-    impl Lanes {
+    impl<'a> Lanes<'a> {
         #[inline(always)]
-        pub(super) unsafe fn new(b: &Bounds) -> Self {
+        pub(super) unsafe fn new(b: &'a Bounds) -> Self {
             let splat = |v: [f64; 2]| v.map(|x| _mm256_set1_pd(x));
             Lanes {
-                wrap: b.wrap,
-                walls: b.walls,
+                b,
                 wlo: splat(b.wlo),
                 whi: splat(b.whi),
-                windowed: b.windowed,
                 alo: splat(b.alo),
                 ahi: splat(b.ahi),
             }
@@ -735,7 +732,7 @@ mod four {
         /// [`outside`](super::outside).
         #[inline(always)]
         pub(super) unsafe fn velocity_once(&self, a: usize, w: __m256d) -> (__m256d, __m256d) {
-            if !self.walls[a] {
+            if !self.b.walls[a] {
                 return (w, _mm256_setzero_pd());
             }
             let (lo, hi, two) = (self.wlo[a], self.whi[a], _mm256_set1_pd(2.0));
@@ -757,7 +754,7 @@ mod four {
         #[inline(always)]
         pub(super) unsafe fn wrap(&self, a: usize, x: __m256d) -> (__m256d, __m256d) {
             use std::f64::consts::PI;
-            if !self.wrap[a] {
+            if !self.b.wrap[a] {
                 return (x, _mm256_setzero_pd());
             }
             const TAU: f64 = 2.0 * PI;
@@ -787,7 +784,7 @@ mod four {
         /// [`Bounds::inside_angle`].
         #[inline(always)]
         pub(super) unsafe fn inside(&self, a: usize, x: __m256d) -> __m256d {
-            if !self.windowed[a] {
+            if !self.b.windowed[a] {
                 return _mm256_castsi256_pd(_mm256_set1_epi64x(-1));
             }
             _mm256_and_pd(
@@ -800,7 +797,7 @@ mod four {
         /// where it has one.
         #[inline(always)]
         pub(super) unsafe fn within(&self, c: &Bounds4, a: usize) -> __m256d {
-            if !self.windowed[a] {
+            if !self.b.windowed[a] {
                 return _mm256_castsi256_pd(_mm256_set1_epi64x(-1));
             }
             _mm256_and_pd(

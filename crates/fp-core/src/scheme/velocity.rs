@@ -56,6 +56,9 @@ pub(crate) struct VelocityFactors {
     buf: Vec<f64>,
     /// Where each block starts in `buf`, and the end.
     starts: Vec<usize>,
+    /// The blocking and the plane length (`omega_h` and `omega_k` matrices) `starts` are
+    /// for.
+    layout: Option<(Blocking, usize)>,
 }
 
 impl VelocityFactors {
@@ -78,6 +81,7 @@ impl VelocityFactors {
             dt: None,
             buf: Vec::new(),
             starts: Vec::new(),
+            layout: None,
         }
     }
 }
@@ -131,16 +135,16 @@ pub(crate) fn velocity_pass_with(
     let (fh, fk) = (matrix_len(nwh, nwk), matrix_len(nwk, nwh));
     let mut factors = factors.filter(|_| params.scheme.keeps_factorizations());
     if let Some(f) = factors.as_deref_mut() {
-        // Where each block's planes start, and the end; a new layout starts afresh.
-        let starts: Vec<usize> = std::iter::once(0)
-            .chain((0..n_blocks).scan(0, |end, u| {
-                *end += blk.ext(0, u / nbk) * blk.ext(1, u % nbk) * (fh + fk);
-                Some(*end)
-            }))
-            .collect();
-        if f.starts != starts {
-            f.buf = crate::grid::alloc_density(starts[n_blocks]);
-            f.starts = starts;
+        // A new layout starts afresh: where each block's planes start, and the end.
+        if f.layout != Some((*blk, fh + fk)) {
+            f.starts = std::iter::once(0)
+                .chain((0..n_blocks).scan(0, |end, u| {
+                    *end += blk.ext(0, u / nbk) * blk.ext(1, u % nbk) * (fh + fk);
+                    Some(*end)
+                }))
+                .collect();
+            f.buf = crate::grid::alloc_density(f.starts[n_blocks]);
+            f.layout = Some((*blk, fh + fk));
             f.dt = None;
         }
     }
