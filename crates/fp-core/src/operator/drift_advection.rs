@@ -56,9 +56,8 @@ pub struct DriftWork {
     ga: Vec<f64>,
     /// The limiter's ratio per cell, with a zero ghost row at each wall.
     ratio: Vec<f64>,
-    /// Per face, the Courant number `c = dt_sub b / dw` and the weight `|c| / 2` (two
-    /// rows per face; the same for every stage of the call).
-    courant: Vec<f64>,
+    /// Per row of `ratio`, whether any of its ratios is not 1.
+    limited: Vec<bool>,
 }
 
 /// Number of sub-steps the stage takes for `dt` on an `(n x nb)` block with face drifts
@@ -98,16 +97,13 @@ pub fn advect_drift(
     dt: f64,
     work: &mut DriftWork,
 ) -> usize {
-    let mut courant = std::mem::take(&mut work.courant);
-    let ns = advect_drift_kept(p, n, nb, b, dw, dt, &mut courant, &mut None, work);
-    work.courant = courant;
-    ns
+    advect_drift_kept(p, n, nb, b, dw, dt, &mut None, work)
 }
 
-/// [`advect_drift`] with the Courant rows and sub-step count kept by the caller: formed
-/// into `courant` when `substeps` is `None`, reused as they are otherwise. A caller that
-/// advects twice with the same drifts and step (the two halves of a Strang step) forms
-/// them once; bitwise the same as two calls of `advect_drift`.
+/// [`advect_drift`] with the sub-step count kept by the caller: formed from the drifts
+/// ([`drift_substeps`]) when `substeps` is `None`, reused as it is otherwise. A caller
+/// that advects twice with the same drifts and step (the two halves of a Strang step)
+/// forms it once; bitwise the same as two calls of `advect_drift`.
 ///
 /// # Panics
 /// If the slices do not match `n`, `nb`.
@@ -120,7 +116,6 @@ pub(crate) fn advect_drift_kept(
     b: &[f64],
     dw: f64,
     dt: f64,
-    courant: &mut Vec<f64>,
     substeps: &mut Option<usize>,
     work: &mut DriftWork,
 ) -> usize {
@@ -129,82 +124,54 @@ pub(crate) fn advect_drift_kept(
     if n < 2 || dt == 0.0 {
         return 0;
     }
-    let ns = *substeps.get_or_insert_with(|| drift_courant(b, n, nb, dw, dt, courant));
-    advect_drift_with(p, n, nb, ns, courant, work);
-    ns
-}
-
-/// What [`advect_drift`] forms from the face drifts before it steps: the sub-step count
-/// (returned) and, per interior face, the sub-step's Courant number `c = dt_sub b / dw`
-/// and the weight `|c| / 2` (two rows per face, in `courant`). The same for every call
-/// with the same drifts and step ([`advect_drift_kept`]).
-fn drift_courant(
-    b: &[f64],
-    n: usize,
-    nb: usize,
-    dw: f64,
-    dt: f64,
-    courant: &mut Vec<f64>,
-) -> usize {
-    let ns = drift_substeps(b, n, nb, dw, dt);
+    let ns = *substeps.get_or_insert_with(|| drift_substeps(b, n, nb, dw, dt));
+    // The sub-step's Courant number at a face is `c = lam b`, its weight `|c| / 2`;
+    // formed where they are used, from the drifts.
     let lam = dt / ns as f64 / dw;
-    courant.resize(2 * (n + 1) * nb, 0.0);
-    for f in 1..n {
-        let (c, h) = courant[2 * f * nb..2 * (f + 1) * nb].split_at_mut(nb);
-        for ((c, h), &b) in c.iter_mut().zip(h).zip(&b[f * nb..(f + 1) * nb]) {
-            *c = lam * b;
-            *h = 0.5 * c.abs();
-        }
-    }
-    ns
-}
-
-/// [`advect_drift`]'s `ns` sub-steps with the Courant rows of [`drift_courant`]
-/// (`n >= 2`).
-fn advect_drift_with(
-    p: &mut [f64],
-    n: usize,
-    nb: usize,
-    ns: usize,
-    courant: &[f64],
-    work: &mut DriftWork,
-) {
-    debug_assert!(n >= 2 && courant.len() >= 2 * (n + 1) * nb);
     let DriftWork {
         p1,
         q,
         gl,
         ga,
         ratio,
-        courant: _,
+        limited,
     } = work;
     p1.resize(n * nb, 0.0);
     q.resize(n * nb, 0.0);
     for _ in 0..ns {
         // p1 = E(p); p = (p + E(p1)) / 2.
-        euler_stage(p, p1, n, nb, courant, gl, ga, ratio);
-        super::fct::limit_then_apply(p1, ga, ratio, n, nb, None);
-        euler_stage(p1, q, n, nb, courant, gl, ga, ratio);
-        super::fct::limit_then_apply(q, ga, ratio, n, nb, Some(p));
+        euler_stage(p, p1, n, nb, b, lam, gl, ga, ratio, limited);
+        super::fct::limit_then_apply(p1, ga, ratio, n, nb, None, Some(limited));
+        euler_stage(p1, q, n, nb, b, lam, gl, ga, ratio, limited);
+        super::fct::limit_then_apply(q, ga, ratio, n, nb, Some(p), Some(limited));
     }
+    ns
 }
 
 /// The first pass of one limited forward-Euler stage `E(p)`, face by face: the donor-cell
 /// and anti-diffusive fluxes of face `f`, then cell `f - 1` (both its faces known): its
 /// donor-cell value into `out` and its limiter ratio into `ratio` row `f`. The second
 /// pass, [`super::fct::limit_then_apply`], limits the fluxes `ga` and applies them.
+/// The Courant numbers `c = lam b` and weights `|c| / 2` are formed from the face drifts
+/// where they are used. `limited[f]` tells whether any ratio of row `f` is below 1; on a
+/// row where none is, the ratios are set to 1 without the division (in a smooth density
+/// most rows), and the second pass leaves the faces between two such rows as they are.
 #[allow(clippy::too_many_arguments)]
 fn euler_stage(
     p: &[f64],
     out: &mut [f64],
     n: usize,
     nb: usize,
-    courant: &[f64],
+    b: &[f64],
+    lam: f64,
     gl: &mut Vec<f64>,
     ga: &mut Vec<f64>,
     ratio: &mut Vec<f64>,
+    limited: &mut Vec<bool>,
 ) {
     // The wall faces carry no flux and the cells beyond them drain nothing (ratio 0).
+    limited.clear();
+    limited.resize(n + 2, true);
     gl.resize(3 * nb, 0.0);
     gl.fill(0.0);
     ga.resize((n + 1) * nb, 0.0);
@@ -224,7 +191,7 @@ fn euler_stage(
         let a_prev = &a_lo[(f - 1) * nb..];
         let a_cur = &mut a_hi[..nb];
         let g_cur: &[f64] = if f < n {
-            let (cf, hf) = courant[2 * f * nb..2 * (f + 1) * nb].split_at(nb);
+            let bf = &b[f * nb..(f + 1) * nb];
             let pm1 = &p[(f - 1) * nb..f * nb];
             let p0 = &p[f * nb..(f + 1) * nb];
             let pm2 = if f >= 2 {
@@ -240,16 +207,18 @@ fn euler_stage(
             let (g, a) = (&mut g_cur[..nb], &mut *a_cur);
             let (pm2, pp1) = (&pm2[..nb], &pp1[..nb]);
             for l in 0..nb {
-                let c = cf[l];
-                // All four cells are loaded and the upwind side is picked afterwards (a
-                // blend): written as a choice of which cells to load, the loop compiled to
-                // masked loads.
+                let c = lam * bf[l];
+                // All four cells are loaded and the upwind side is picked afterwards by a
+                // bit mask (a blend): written as a choice, even of values, the loop
+                // compiled to masked loads.
                 let (xm2, xm1, x0, xp1) = (pm2[l], pm1[l], p0[l], pp1[l]);
-                let pos = c > 0.0;
-                let donor = if pos { xm1 } else { x0 };
-                let up = if pos { xm1 - xm2 } else { xp1 - x0 };
+                let pos = 0u64.wrapping_sub(u64::from(c > 0.0));
+                let pick =
+                    |a: f64, b: f64| f64::from_bits((a.to_bits() & pos) | (b.to_bits() & !pos));
+                let donor = pick(xm1, x0);
+                let up = pick(xm1 - xm2, xp1 - x0);
                 g[l] = c * donor;
-                a[l] = hf[l] * (A3 * (x0 - xm1) + B3 * up);
+                a[l] = (0.5 * c.abs()) * (A3 * (x0 - xm1) + B3 * up);
             }
             g
         } else {
@@ -259,17 +228,111 @@ fn euler_stage(
         let y = &mut out[(f - 1) * nb..f * nb];
         let r = &mut ratio[f * nb..(f + 1) * nb];
         let (g_prev, a_prev, a_cur) = (&g_prev[..nb], &a_prev[..nb], &a_cur[..nb]);
+        // The limiter's division only on rows where some cell needs it (most rows of a
+        // smooth density need none): the first loop finds them.
+        let mut any = false;
         for l in 0..nb {
             let v = x[l] - (g_cur[l] - g_prev[l]);
             y[l] = v;
-            r[l] = super::fct::drain_ratio(v, a_prev[l], a_cur[l]);
+            any |= super::fct::drains_more(v, a_prev[l], a_cur[l]);
         }
+        if any {
+            for l in 0..nb {
+                r[l] = super::fct::drain_ratio(y[l], a_prev[l], a_cur[l]);
+            }
+        } else {
+            r.fill(1.0);
+        }
+        limited[f] = any;
     }
 }
 
 #[cfg(test)]
 mod tests {
-    use super::{drift_substeps, DRIFT_CFL};
+    use super::{advect_drift, drift_substeps, DriftWork, DRIFT_CFL};
+    use crate::operator::fct::drain_ratio;
+
+    /// One limited Euler stage of one lane in the textbook order (all fluxes, all
+    /// ratios, all limits, then the cells), `u` the lane's cells, `b` its face drifts.
+    fn reference_stage(u: &[f64], b: &[f64], lam: f64) -> Vec<f64> {
+        let n = u.len();
+        let (mut g, mut a) = (vec![0.0; n + 1], vec![0.0; n + 1]);
+        for f in 1..n {
+            let c = lam * b[f];
+            let (xm1, x0) = (u[f - 1], u[f]);
+            let xm2 = if f >= 2 { u[f - 2] } else { xm1 };
+            let xp1 = if f + 1 < n { u[f + 1] } else { x0 };
+            let (donor, up) = if c > 0.0 {
+                (xm1, xm1 - xm2)
+            } else {
+                (x0, xp1 - x0)
+            };
+            g[f] = c * donor;
+            a[f] = (0.5 * c.abs()) * (2.0 / 3.0 * (x0 - xm1) + 1.0 / 3.0 * up);
+        }
+        let v: Vec<f64> = (0..n).map(|i| u[i] - (g[i + 1] - g[i])).collect();
+        // Ratio of cell i at r[i + 1]; the cells beyond the walls drain nothing.
+        let mut r = vec![0.0; n + 2];
+        for i in 0..n {
+            r[i + 1] = drain_ratio(v[i], a[i], a[i + 1]);
+        }
+        for f in 0..=n {
+            a[f] *= if a[f] > 0.0 { r[f] } else { r[f + 1] };
+        }
+        (0..n)
+            .map(|i| (v[i] - (a[i + 1] - a[i])).max(0.0))
+            .collect()
+    }
+
+    /// The row-by-row kernel (fluxes and Courant numbers formed where they are used,
+    /// the limiter skipped on rows that need none) is bitwise the textbook SSP-RK2 Zalesak
+    /// stage, lane by lane: a density with a smooth bump and an empty region (rows the
+    /// limiter works on and rows it leaves alone), drifts of both signs, one and several
+    /// sub-steps.
+    #[test]
+    fn kernel_is_the_textbook_limited_scheme_bitwise() {
+        let (n, nb, dw) = (24, 11, 0.25);
+        let p0: Vec<f64> = (0..n * nb)
+            .map(|c| {
+                let (i, l) = ((c / nb) as f64, (c % nb) as f64);
+                let r2 = ((i - 9.0) / 3.0).powi(2) + ((l - 5.0) / 2.5).powi(2);
+                if i < 16.0 {
+                    (-r2).exp()
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        let b: Vec<f64> = (0..(n + 1) * nb)
+            .map(|f| 2.0 * ((f / nb) as f64 * 0.37 + (f % nb) as f64).sin())
+            .collect();
+        for dt in [0.02, 0.3] {
+            let mut p = p0.clone();
+            let mut w = DriftWork::default();
+            let ns = advect_drift(&mut p, n, nb, &b, dw, dt, &mut w);
+            assert_eq!(ns, drift_substeps(&b, n, nb, dw, dt));
+            let lam = dt / ns as f64 / dw;
+            for l in 0..nb {
+                let bl: Vec<f64> = (0..=n).map(|f| b[f * nb + l]).collect();
+                let mut u: Vec<f64> = (0..n).map(|i| p0[i * nb + l]).collect();
+                for _ in 0..ns {
+                    let q = reference_stage(&reference_stage(&u, &bl, lam), &bl, lam);
+                    u = u.iter().zip(&q).map(|(&x, &y)| 0.5 * (x + y)).collect();
+                }
+                for i in 0..n {
+                    let got = p[i * nb + l];
+                    assert_eq!(got.to_bits(), u[i].to_bits(), "dt {dt} lane {l} cell {i}");
+                }
+            }
+            // The last stage met both kinds of rows.
+            let rows = &w.limited[1..=n];
+            assert!(
+                rows.iter().any(|&x| x) && rows.iter().any(|&x| !x),
+                "dt {dt}"
+            );
+        }
+        assert!(drift_substeps(&b, n, nb, dw, 0.3) > 1);
+    }
 
     /// The sub-step count is that of the largest cell outflow, cell by cell, whatever
     /// the wall rows hold (NaN here) and for rows that are not a multiple of eight long.

@@ -46,7 +46,7 @@ pub fn limit_and_apply(
         ratio[..nb].fill(0.0);
         ratio[(n + 1) * nb..(n + 2) * nb].fill(0.0);
     }
-    limit_then_apply(p, ga, ratio, n, nb, None);
+    limit_then_apply(p, ga, ratio, n, nb, None, None);
 }
 
 /// The ratio `R_i` of a cell holding `pl` after the donor-cell update, with anti-diffusive
@@ -54,12 +54,18 @@ pub fn limit_and_apply(
 /// at most `pl`, else the fraction of them that leaves it at 0.
 #[inline(always)]
 pub(crate) fn drain_ratio(pl: f64, a0: f64, a1: f64) -> f64 {
-    let drain = a1.max(0.0) + (-a0).max(0.0);
-    if drain > pl {
-        pl.max(0.0) / drain
+    if drains_more(pl, a0, a1) {
+        pl.max(0.0) / (a1.max(0.0) + (-a0).max(0.0))
     } else {
         1.0
     }
+}
+
+/// Whether the anti-diffusive fluxes `a0`, `a1` would drain more than `pl` from a cell
+/// ([`drain_ratio`] below 1 or a cell already negative).
+#[inline(always)]
+pub(crate) fn drains_more(pl: f64, a0: f64, a1: f64) -> bool {
+    a1.max(0.0) + (-a0).max(0.0) > pl
 }
 
 /// The second half of [`limit_and_apply`], one pass over the faces: face `f`'s flux is
@@ -67,6 +73,8 @@ pub(crate) fn drain_ratio(pl: f64, a0: f64, a1: f64) -> f64 {
 /// cell `f - 1`, whose two faces are final, is updated, `q = max(p - (A_f - A_{f-1}), 0)`.
 /// With `average`, `q` is not stored in `p`: `average_i = (average_i + q_i) / 2` (the last
 /// stage of Heun's method in Shu–Osher form), and `p` is left holding the donor values.
+/// With `limited`, a flag per ratio row, false where every ratio of the row is 1: a face
+/// between two such rows keeps its fluxes as they are (a product by 1 is exact).
 pub(crate) fn limit_then_apply(
     p: &mut [f64],
     ga: &mut [f64],
@@ -74,6 +82,7 @@ pub(crate) fn limit_then_apply(
     n: usize,
     nb: usize,
     mut average: Option<&mut [f64]>,
+    limited: Option<&[bool]>,
 ) {
     for f in 0..=n {
         let (rm, r0) = (
@@ -84,9 +93,12 @@ pub(crate) fn limit_then_apply(
         let a = &mut upper[..nb];
         // Both ratios are loaded and one is picked by a bit mask (a blend): written as
         // a choice of which one to load, the loop compiled to per-lane scalar loads.
-        for ((a, &m), &z) in a.iter_mut().zip(rm).zip(r0) {
-            let take_m = 0u64.wrapping_sub(u64::from(*a > 0.0));
-            *a *= f64::from_bits((m.to_bits() & take_m) | (z.to_bits() & !take_m));
+        // Between two rows of ratio 1 the fluxes stay as they are.
+        if limited.is_none_or(|r| r[f] || r[f + 1]) {
+            for ((a, &m), &z) in a.iter_mut().zip(rm).zip(r0) {
+                let take_m = 0u64.wrapping_sub(u64::from(*a > 0.0));
+                *a *= f64::from_bits((m.to_bits() & take_m) | (z.to_bits() & !take_m));
+            }
         }
         if f == 0 {
             continue;

@@ -61,11 +61,9 @@ impl Stages for HighOrder {
             CrossScheme::Lattice => &mut wk.lattice,
         };
         cross.split(c, nwh, nwk, dwh, dwk);
-        let [courant_h, courant_k] = &mut wk.courant;
         let mut ho = HoWork {
             drift: PlaneDrift {
                 work: &mut wk.drift,
-                courant: [courant_h, courant_k],
                 substeps: [None; 2],
             },
             diff: &mut wk.diff,
@@ -188,10 +186,9 @@ struct HoWork<'a> {
 /// The drift advection of one velocity plane.
 struct PlaneDrift<'a> {
     work: &'a mut DriftWork,
-    /// Per velocity axis, the Courant rows and sub-step count of the plane's drifts
+    /// Per velocity axis, the sub-step count of the plane's drifts
     /// ([`advect_drift_kept`]): formed by the first drift advection along the axis, reused
     /// by the second (the reverse half of a Strang step has the same drifts and step).
-    courant: [&'a mut Vec<f64>; 2],
     substeps: [Option<usize>; 2],
 }
 
@@ -209,17 +206,7 @@ impl PlaneDrift<'_> {
         dw: f64,
         dt: f64,
     ) -> usize {
-        advect_drift_kept(
-            p,
-            n,
-            nb,
-            b,
-            dw,
-            dt,
-            self.courant[axis],
-            &mut self.substeps[axis],
-            self.work,
-        )
+        advect_drift_kept(p, n, nb, b, dw, dt, &mut self.substeps[axis], self.work)
     }
 }
 

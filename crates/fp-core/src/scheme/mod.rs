@@ -287,8 +287,6 @@ pub(crate) struct PlaneScratch {
     trans: Vec<f64>,
     q: Vec<f64>,
     drift: DriftWork,
-    /// `high_order`: the Courant rows of the plane's drifts along `omega_h`, `omega_k`.
-    courant: [Vec<f64>; 2],
     diff: DiffusionWork,
     split: CrossSplit,
     lattice: LatticeSplit,
