@@ -142,37 +142,35 @@ fn diffuse_lanes(
             &d[f * nb..(f + 1) * nb]
         }
     };
-    // Explicit half: rhs = p + (1 - theta) dt L p.
+    // Explicit half: rhs = p + (1 - theta) dt L p. Implicit half:
+    // -t lo p_{i-1} + (1 + t (lo + hi)) p_i - t hi p_{i+1} = rhs_i, forward sweep
+    // g_i = t hi / m_i, y_i = (rhs_i + t lo y_{i-1}) / m_i. Both in one pass over the rows
+    // (the sweep of row i needs row i - 1 of the sweep and row i of the explicit half).
     for i in 0..n {
         let (lo, hi) = (face(i), face(i + 1));
         let (pm, x, pp) = row_and_neighbours(p, n, nb, i);
-        let r = &mut rhs[i * nb..(i + 1) * nb];
-        for l in 0..nb {
+        let ex = |l: usize| {
             let e = lam * (1.0 - theta[l]);
-            r[l] = x[l] + e * (hi[l] * (pp[l] - x[l]) - lo[l] * (x[l] - pm[l]));
-        }
-    }
-    // Implicit half: -t lo p_{i-1} + (1 + t (lo + hi)) p_i - t hi p_{i+1} = rhs_i,
-    // forward sweep g_i = t hi / m_i, y_i = (rhs_i + t lo y_{i-1}) / m_i.
-    {
-        let hi = face(1);
-        for l in 0..nb {
-            let th = lam * theta[l] * hi[l];
-            let inv = 1.0 / (1.0 + th);
-            g[l] = th * inv;
-            rhs[l] *= inv;
-        }
-    }
-    for i in 1..n {
-        let (lo, hi) = (face(i), face(i + 1));
-        let (gp, gc) = g[(i - 1) * nb..(i + 1) * nb].split_at_mut(nb);
-        let (yp, yc) = rhs[(i - 1) * nb..(i + 1) * nb].split_at_mut(nb);
-        for l in 0..nb {
-            let t = lam * theta[l];
-            let (a, c) = (t * lo[l], t * hi[l]);
-            let inv = 1.0 / (1.0 + a + c - a * gp[l]);
-            gc[l] = c * inv;
-            yc[l] = (yc[l] + a * yp[l]) * inv;
+            x[l] + e * (hi[l] * (pp[l] - x[l]) - lo[l] * (x[l] - pm[l]))
+        };
+        if i == 0 {
+            let (gc, yc) = (&mut g[..nb], &mut rhs[..nb]);
+            for l in 0..nb {
+                let th = lam * theta[l] * hi[l];
+                let inv = 1.0 / (1.0 + th);
+                gc[l] = th * inv;
+                yc[l] = ex(l) * inv;
+            }
+        } else {
+            let (gp, gc) = g[(i - 1) * nb..(i + 1) * nb].split_at_mut(nb);
+            let (yp, yc) = rhs[(i - 1) * nb..(i + 1) * nb].split_at_mut(nb);
+            for l in 0..nb {
+                let t = lam * theta[l];
+                let (a, c) = (t * lo[l], t * hi[l]);
+                let inv = 1.0 / (1.0 + a + c - a * gp[l]);
+                gc[l] = c * inv;
+                yc[l] = (ex(l) + a * yp[l]) * inv;
+            }
         }
     }
     // Back substitution straight into `p`: p_i = y_i + g_i p_{i+1}.
@@ -217,31 +215,33 @@ fn diffuse_uniform(
     let t = lam * theta;
     let face = |f: usize| if f == 0 || f == n { 0.0 } else { d0 };
     rhs.resize(n * nb, 0.0);
-    // One factor per row here.
+    // One factor per row here. Each row's explicit half and its forward sweep in one
+    // pass (the sweep of row i needs rows i - 1 of the sweep and i of the explicit half).
     g.resize(n, 0.0);
     for i in 0..n {
         let (lo, hi) = (face(i), face(i + 1));
         let (pm, x, pp) = row_and_neighbours(p, n, nb, i);
-        let r = &mut rhs[i * nb..(i + 1) * nb];
-        for (((r, &x), &pm), &pp) in r.iter_mut().zip(x).zip(pm).zip(pp) {
-            *r = x + e * (hi * (pp - x) - lo * (x - pm));
-        }
-    }
-    {
-        let th = t * face(1);
-        let inv = 1.0 / (1.0 + th);
-        g[0] = th * inv;
-        for y in &mut rhs[..nb] {
-            *y *= inv;
-        }
-    }
-    for i in 1..n {
-        let (a, c) = (t * face(i), t * face(i + 1));
-        let inv = 1.0 / (1.0 + a + c - a * g[i - 1]);
-        g[i] = c * inv;
-        let (yp, yc) = rhs[(i - 1) * nb..(i + 1) * nb].split_at_mut(nb);
-        for (yc, &yp) in yc.iter_mut().zip(yp.iter()) {
-            *yc = (*yc + a * yp) * inv;
+        let (yp, r) = if i == 0 {
+            (&[][..], &mut rhs[..nb])
+        } else {
+            let (yp, yc) = rhs[(i - 1) * nb..(i + 1) * nb].split_at_mut(nb);
+            (&*yp, yc)
+        };
+        if i == 0 {
+            let th = t * face(1);
+            let inv = 1.0 / (1.0 + th);
+            g[0] = th * inv;
+            for (((r, &x), &pm), &pp) in r.iter_mut().zip(x).zip(pm).zip(pp) {
+                *r = (x + e * (hi * (pp - x) - lo * (x - pm))) * inv;
+            }
+        } else {
+            let (a, c) = (t * face(i), t * face(i + 1));
+            let inv = 1.0 / (1.0 + a + c - a * g[i - 1]);
+            g[i] = c * inv;
+            let yp = &yp[..nb];
+            for ((((r, &x), &pm), &pp), &yp) in r.iter_mut().zip(x).zip(pm).zip(pp).zip(yp) {
+                *r = (x + e * (hi * (pp - x) - lo * (x - pm)) + a * yp) * inv;
+            }
         }
     }
     p[(n - 1) * nb..].copy_from_slice(&rhs[(n - 1) * nb..]);
