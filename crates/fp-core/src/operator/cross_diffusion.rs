@@ -410,9 +410,8 @@ pub fn cross_diffusion_diagonal(
     let k = dt / ns as f64 / (dwh * dwk);
     let pl = nwh * nwk;
     // Every value is written before it is read.
-    work.resize(3 * pl, 0.0);
-    let (p0, rest) = work.split_at_mut(pl);
-    let (p1, p2) = rest.split_at_mut(pl);
+    work.resize(2 * pl, 0.0);
+    let (p1, p2) = work.split_at_mut(pl);
     let (bpp, bpm) = (&split.beta_pp, &split.beta_pm);
     let euler = |src: &[f64], dst: &mut [f64]| {
         dst.copy_from_slice(src);
@@ -443,12 +442,12 @@ pub fn cross_diffusion_diagonal(
             }
         }
     };
+    // Heun in Shu–Osher form, p <- (p + E(E(p))) / 2; `p` is only read until the average.
     for _ in 0..ns {
-        p0.copy_from_slice(p);
-        euler(p0, p1);
+        euler(p, p1);
         euler(p1, p2);
-        for ((x, &a), &c) in p.iter_mut().zip(p0.iter()).zip(p2.iter()) {
-            *x = 0.5 * (a + c);
+        for (x, &c) in p.iter_mut().zip(p2.iter()) {
+            *x = 0.5 * (*x + c);
         }
     }
     ns

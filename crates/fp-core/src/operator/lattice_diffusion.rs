@@ -317,9 +317,8 @@ pub fn lattice_diffusion(
     let ns = ((rate * dt).ceil() as usize).max(1);
     let k = dt / ns as f64;
     work.clear();
-    work.resize(3 * pl, 0.0);
-    let (p0, rest) = work.split_at_mut(pl);
-    let (p1, p2) = rest.split_at_mut(pl);
+    work.resize(2 * pl, 0.0);
+    let (p1, p2) = work.split_at_mut(pl);
     let euler = |src: &[f64], dst: &mut [f64]| {
         dst.copy_from_slice(src);
         for (m, &(a, b)) in split.dirs.iter().enumerate() {
@@ -347,12 +346,12 @@ pub fn lattice_diffusion(
             }
         }
     };
+    // Heun in Shu–Osher form, p <- (p + E(E(p))) / 2; `p` is only read until the average.
     for _ in 0..ns {
-        p0.copy_from_slice(p);
-        euler(p0, p1);
+        euler(p, p1);
         euler(p1, p2);
-        for ((x, &a), &c) in p.iter_mut().zip(p0.iter()).zip(p2.iter()) {
-            *x = 0.5 * (a + c);
+        for (x, &c) in p.iter_mut().zip(p2.iter()) {
+            *x = 0.5 * (*x + c);
         }
     }
     ns
