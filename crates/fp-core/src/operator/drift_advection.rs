@@ -52,7 +52,8 @@ pub struct DriftWork {
     q: Vec<f64>,
     /// Donor-cell fluxes of the previous and the current face (two rows).
     gl: Vec<f64>,
-    /// Anti-diffusive face fluxes, all faces (limited in place).
+    /// Anti-diffusive face fluxes, all faces (limited in place, a face once both its cells'
+    /// ratios are known).
     ga: Vec<f64>,
     /// The limiter's ratio per cell, with a zero ghost row at each wall.
     ratio: Vec<f64>,
@@ -140,26 +141,31 @@ pub(crate) fn advect_drift_kept(
     q.resize(n * nb, 0.0);
     for _ in 0..ns {
         // p1 = E(p); p = (p + E(p1)) / 2.
-        euler_stage(p, p1, n, nb, b, lam, gl, ga, ratio, limited);
-        super::fct::limit_then_apply(p1, ga, ratio, n, nb, None, Some(limited));
-        euler_stage(p1, q, n, nb, b, lam, gl, ga, ratio, limited);
-        super::fct::limit_then_apply(q, ga, ratio, n, nb, Some(p), Some(limited));
+        euler_stage(p, p1, None, n, nb, b, lam, gl, ga, ratio, limited);
+        euler_stage(p1, q, Some(p), n, nb, b, lam, gl, ga, ratio, limited);
     }
     ns
 }
 
-/// The first pass of one limited forward-Euler stage `E(p)`, face by face: the donor-cell
-/// and anti-diffusive fluxes of face `f`, then cell `f - 1` (both its faces known): its
-/// donor-cell value into `out` and its limiter ratio into `ratio` row `f`. The second
-/// pass, [`super::fct::limit_then_apply`], limits the fluxes `ga` and applies them.
+/// One limited forward-Euler stage `E(p)` (Zalesak, lower bound 0) in one pass over the
+/// faces. At face `f`: its donor-cell and anti-diffusive fluxes, then cell `f - 1` (both
+/// its faces known): its donor-cell value into `out` and its limiter ratio into `ratio`
+/// row `f`; then face `f - 1`, whose two cells' ratios are known, is limited, and cell
+/// `f - 2`, both of whose faces are, updated ([`limit_and_finish`]): into `out`, or with
+/// `average` into Heun's average (`out` then keeps the donor values). Each value gets the
+/// operations, in the order, of the textbook two-pass stage (all fluxes and ratios, then
+/// all limits and updates; tested bitwise), while the rows passed between them are still
+/// in the first-level cache.
+///
 /// The Courant numbers `c = lam b` and weights `|c| / 2` are formed from the face drifts
 /// where they are used. `limited[f]` tells whether any ratio of row `f` is below 1; on a
 /// row where none is, the ratios are set to 1 without the division (in a smooth density
-/// most rows), and the second pass leaves the faces between two such rows as they are.
+/// most rows), and a face between two such rows is left as it is (a product by 1).
 #[allow(clippy::too_many_arguments)]
 fn euler_stage(
     p: &[f64],
     out: &mut [f64],
+    mut average: Option<&mut [f64]>,
     n: usize,
     nb: usize,
     b: &[f64],
@@ -244,6 +250,34 @@ fn euler_stage(
             r.fill(1.0);
         }
         limited[f] = any;
+        // Face f - 1 has both its cells' ratios now, and cell f - 2 both its faces.
+        limit_and_finish(out, average.as_deref_mut(), ga, ratio, limited, nb, f - 1);
+    }
+    limit_and_finish(out, average, ga, ratio, limited, nb, n);
+}
+
+/// Face `f` of [`euler_stage`] limited by the ratios of its two cells (rows `f` and
+/// `f + 1`; left as it is when neither row is limited; [`super::fct::limit_face`]), then
+/// cell `f - 1`, both of whose faces are final, updated ([`super::fct::apply_cell`]).
+#[inline(always)]
+fn limit_and_finish(
+    out: &mut [f64],
+    average: Option<&mut [f64]>,
+    ga: &mut [f64],
+    ratio: &[f64],
+    limited: &[bool],
+    nb: usize,
+    f: usize,
+) {
+    let (lower, upper) = ga.split_at_mut(f * nb);
+    let a = &mut upper[..nb];
+    if limited[f] || limited[f + 1] {
+        let (rm, r0) = ratio[f * nb..(f + 2) * nb].split_at(nb);
+        super::fct::limit_face(a, rm, r0);
+    }
+    if f >= 1 {
+        let y = average.map(|avg| &mut avg[(f - 1) * nb..f * nb]);
+        super::fct::apply_cell(&mut out[(f - 1) * nb..f * nb], &lower[(f - 1) * nb..], a, y);
     }
 }
 

@@ -46,7 +46,22 @@ pub fn limit_and_apply(
         ratio[..nb].fill(0.0);
         ratio[(n + 1) * nb..(n + 2) * nb].fill(0.0);
     }
-    limit_then_apply(p, ga, ratio, n, nb, None, None);
+    // Face `f`'s flux scaled by the ratio of the cell it drains (`ratio` row `f` holds
+    // cell `f - 1`), then cell `f - 1`, whose two faces are final, updated.
+    for f in 0..=n {
+        let (rm, r0) = ratio[f * nb..(f + 2) * nb].split_at(nb);
+        let (lower, upper) = ga.split_at_mut(f * nb);
+        let a = &mut upper[..nb];
+        limit_face(a, rm, r0);
+        if f > 0 {
+            apply_cell(
+                &mut p[(f - 1) * nb..f * nb],
+                &lower[(f - 1) * nb..],
+                a,
+                None,
+            );
+        }
+    }
 }
 
 /// The ratio `R_i` of a cell holding `pl` after the donor-cell update, with anti-diffusive
@@ -68,54 +83,37 @@ pub(crate) fn drains_more(pl: f64, a0: f64, a1: f64) -> bool {
     a1.max(0.0) + (-a0).max(0.0) > pl
 }
 
-/// The second half of [`limit_and_apply`], one pass over the faces: face `f`'s flux is
-/// scaled by the ratio of the cell it drains (`ratio` row `f` holds cell `f - 1`), then
-/// cell `f - 1`, whose two faces are final, is updated, `q = max(p - (A_f - A_{f-1}), 0)`.
-/// With `average`, `q` is not stored in `p`: `average_i = (average_i + q_i) / 2` (the last
-/// stage of Heun's method in Shu–Osher form), and `p` is left holding the donor values.
-/// With `limited`, a flag per ratio row, false where every ratio of the row is 1: a face
-/// between two such rows keeps its fluxes as they are (a product by 1 is exact).
-pub(crate) fn limit_then_apply(
-    p: &mut [f64],
-    ga: &mut [f64],
-    ratio: &[f64],
-    n: usize,
-    nb: usize,
-    mut average: Option<&mut [f64]>,
-    limited: Option<&[bool]>,
-) {
-    for f in 0..=n {
-        let (rm, r0) = (
-            &ratio[f * nb..(f + 1) * nb],
-            &ratio[(f + 1) * nb..(f + 2) * nb],
-        );
-        let (lower, upper) = ga.split_at_mut(f * nb);
-        let a = &mut upper[..nb];
-        // Both ratios are loaded and one is picked by a bit mask (a blend): written as
-        // a choice of which one to load, the loop compiled to per-lane scalar loads.
-        // Between two rows of ratio 1 the fluxes stay as they are.
-        if limited.is_none_or(|r| r[f] || r[f + 1]) {
-            for ((a, &m), &z) in a.iter_mut().zip(rm).zip(r0) {
-                let take_m = 0u64.wrapping_sub(u64::from(*a > 0.0));
-                *a *= f64::from_bits((m.to_bits() & take_m) | (z.to_bits() & !take_m));
+/// One face row of the limiting: each flux `a` scaled by the ratio of the cell it drains,
+/// `rm` (the cell below the face) where `a > 0`, else `r0` (the cell above).
+#[inline(always)]
+pub(crate) fn limit_face(a: &mut [f64], rm: &[f64], r0: &[f64]) {
+    let nb = a.len();
+    let (rm, r0) = (&rm[..nb], &r0[..nb]);
+    // Both ratios are loaded and one is picked by a bit mask (a blend): written as a
+    // choice of which one to load, the loop compiled to per-lane scalar loads.
+    for ((a, &m), &z) in a.iter_mut().zip(rm).zip(r0) {
+        let take_m = 0u64.wrapping_sub(u64::from(*a > 0.0));
+        *a *= f64::from_bits((m.to_bits() & take_m) | (z.to_bits() & !take_m));
+    }
+}
+
+/// One cell row's update by its two limited face fluxes (`a0` below, `a1` above):
+/// `x = max(x - (a1 - a0), 0)`, or with `average`, `average = (average + that) / 2` and `x`
+/// left holding the donor value.
+#[inline(always)]
+pub(crate) fn apply_cell(x: &mut [f64], a0: &[f64], a1: &[f64], average: Option<&mut [f64]>) {
+    let nb = x.len();
+    let (a0, a1) = (&a0[..nb], &a1[..nb]);
+    match average {
+        None => {
+            for ((x, &a0), &a1) in x.iter_mut().zip(a0).zip(a1) {
+                *x = (*x - (a1 - a0)).max(0.0);
             }
         }
-        if f == 0 {
-            continue;
-        }
-        let (a0, a1) = (&lower[(f - 1) * nb..], &*a);
-        let pi = &mut p[(f - 1) * nb..f * nb];
-        match average.as_deref_mut() {
-            None => {
-                for ((x, &a0), &a1) in pi.iter_mut().zip(a0).zip(a1) {
-                    *x = (*x - (a1 - a0)).max(0.0);
-                }
-            }
-            Some(avg) => {
-                let y = &mut avg[(f - 1) * nb..f * nb];
-                for (((y, &x), &a0), &a1) in y.iter_mut().zip(pi.iter()).zip(a0).zip(a1) {
-                    *y = 0.5 * (*y + (x - (a1 - a0)).max(0.0));
-                }
+        Some(avg) => {
+            let y = &mut avg[..nb];
+            for (((y, &x), &a0), &a1) in y.iter_mut().zip(x.iter()).zip(a0).zip(a1) {
+                *y = 0.5 * (*y + (x - (a1 - a0)).max(0.0));
             }
         }
     }
