@@ -158,9 +158,10 @@ pub(crate) fn advect_drift_kept(
 /// in the first-level cache.
 ///
 /// The Courant numbers `c = lam b` and weights `|c| / 2` are formed from the face drifts
-/// where they are used. `limited[f]` tells whether any ratio of row `f` is below 1; on a
-/// row where none is, the ratios are set to 1 without the division (in a smooth density
-/// most rows), and a face between two such rows is left as it is (a product by 1).
+/// where they are used. `limited[f]` tells whether any ratio of row `f` is below 1; a face
+/// between two rows where none is (in a smooth density most rows) is left as it is (a
+/// product by 1). The ratios themselves are always divided out: skipping the division on
+/// such rows took a second loop, which cost more than it saved where most rows are limited.
 #[allow(clippy::too_many_arguments)]
 fn euler_stage(
     p: &[f64],
@@ -234,20 +235,13 @@ fn euler_stage(
         let y = &mut out[(f - 1) * nb..f * nb];
         let r = &mut ratio[f * nb..(f + 1) * nb];
         let (g_prev, a_prev, a_cur) = (&g_prev[..nb], &a_prev[..nb], &a_cur[..nb]);
-        // The limiter's division only on rows where some cell needs it (most rows of a
-        // smooth density need none): the first loop finds them.
+        // Whether any ratio of the row is below 1, alongside the ratios.
         let mut any = false;
         for l in 0..nb {
             let v = x[l] - (g_cur[l] - g_prev[l]);
             y[l] = v;
+            r[l] = super::fct::drain_ratio(v, a_prev[l], a_cur[l]);
             any |= super::fct::drains_more(v, a_prev[l], a_cur[l]);
-        }
-        if any {
-            for l in 0..nb {
-                r[l] = super::fct::drain_ratio(y[l], a_prev[l], a_cur[l]);
-            }
-        } else {
-            r.fill(1.0);
         }
         limited[f] = any;
         // Face f - 1 has both its cells' ratios now, and cell f - 2 both its faces.
