@@ -221,25 +221,19 @@ fn diffuse_uniform(
     for i in 0..n {
         let (lo, hi) = (face(i), face(i + 1));
         let (pm, x, pp) = row_and_neighbours(p, n, nb, i);
-        let (yp, r) = if i == 0 {
-            (&[][..], &mut rhs[..nb])
-        } else {
-            let (yp, yc) = rhs[(i - 1) * nb..(i + 1) * nb].split_at_mut(nb);
-            (&*yp, yc)
-        };
         if i == 0 {
             let th = t * face(1);
             let inv = 1.0 / (1.0 + th);
             g[0] = th * inv;
-            for (((r, &x), &pm), &pp) in r.iter_mut().zip(x).zip(pm).zip(pp) {
+            for (((r, &x), &pm), &pp) in rhs[..nb].iter_mut().zip(x).zip(pm).zip(pp) {
                 *r = (x + e * (hi * (pp - x) - lo * (x - pm))) * inv;
             }
         } else {
             let (a, c) = (t * face(i), t * face(i + 1));
             let inv = 1.0 / (1.0 + a + c - a * g[i - 1]);
             g[i] = c * inv;
-            let yp = &yp[..nb];
-            for ((((r, &x), &pm), &pp), &yp) in r.iter_mut().zip(x).zip(pm).zip(pp).zip(yp) {
+            let (yp, yc) = rhs[(i - 1) * nb..(i + 1) * nb].split_at_mut(nb);
+            for ((((r, &x), &pm), &pp), &yp) in yc.iter_mut().zip(x).zip(pm).zip(pp).zip(&*yp) {
                 *r = (x + e * (hi * (pp - x) - lo * (x - pm)) + a * yp) * inv;
             }
         }

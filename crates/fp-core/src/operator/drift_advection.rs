@@ -30,6 +30,7 @@
 //! C.-W. Shu, S. Osher, J. Comput. Phys. 77 (1988) 439–471 (SSP Runge–Kutta);
 //! S. T. Zalesak, J. Comput. Phys. 31 (1979) 335–362.
 
+use super::fct::{drain_ratio, limit_face_then_cell};
 use crate::layout::max_into_by;
 
 /// Order in the cell size this operator is built for: the kappa = 1/3 reconstruction is
@@ -151,14 +152,15 @@ pub(crate) fn advect_drift_kept(
 /// faces. At face `f`: its donor-cell and anti-diffusive fluxes, then cell `f - 1` (both
 /// its faces known): its donor-cell value into `out` and its limiter ratio into `ratio`
 /// row `f`; then face `f - 1`, whose two cells' ratios are known, is limited, and cell
-/// `f - 2`, both of whose faces are, updated ([`limit_and_finish`]): into `out`, or with
+/// `f - 2`, both of whose faces are, updated ([`super::fct::limit_face_then_cell`]), the
+/// same step as the remap's limiter takes: into `out`, or with
 /// `average` into Heun's average (`out` then keeps the donor values). Each value gets the
 /// operations, in the order, of the textbook two-pass stage (all fluxes and ratios, then
 /// all limits and updates; tested bitwise), while the rows passed between them are still
 /// in the first-level cache.
 ///
 /// The Courant numbers `c = lam b` and weights `|c| / 2` are formed from the face drifts
-/// where they are used. `limited[f]` tells whether any ratio of row `f` is below 1; a face
+/// where they are used. `limited[f]` tells whether any ratio of row `f` is not 1; a face
 /// between two rows where none is (in a smooth density most rows) is left as it is (a
 /// product by 1). The ratios themselves are always divided out: skipping the division on
 /// such rows took a second loop, which cost more than it saved where most rows are limited.
@@ -235,44 +237,20 @@ fn euler_stage(
         let y = &mut out[(f - 1) * nb..f * nb];
         let r = &mut ratio[f * nb..(f + 1) * nb];
         let (g_prev, a_prev, a_cur) = (&g_prev[..nb], &a_prev[..nb], &a_cur[..nb]);
-        // Whether any ratio of the row is below 1, alongside the ratios.
+        // Whether any ratio of the row is not 1, alongside the ratios.
         let mut any = false;
         for l in 0..nb {
             let v = x[l] - (g_cur[l] - g_prev[l]);
             y[l] = v;
-            r[l] = super::fct::drain_ratio(v, a_prev[l], a_cur[l]);
-            any |= super::fct::drains_more(v, a_prev[l], a_cur[l]);
+            r[l] = drain_ratio(v, a_prev[l], a_cur[l]);
+            any |= r[l] != 1.0;
         }
         limited[f] = any;
         // Face f - 1 has both its cells' ratios now, and cell f - 2 both its faces.
-        limit_and_finish(out, average.as_deref_mut(), ga, ratio, limited, nb, f - 1);
+        let limit = limited[f - 1] || limited[f];
+        limit_face_then_cell(out, average.as_deref_mut(), ga, ratio, nb, f - 1, limit);
     }
-    limit_and_finish(out, average, ga, ratio, limited, nb, n);
-}
-
-/// Face `f` of [`euler_stage`] limited by the ratios of its two cells (rows `f` and
-/// `f + 1`; left as it is when neither row is limited; [`super::fct::limit_face`]), then
-/// cell `f - 1`, both of whose faces are final, updated ([`super::fct::apply_cell`]).
-#[inline(always)]
-fn limit_and_finish(
-    out: &mut [f64],
-    average: Option<&mut [f64]>,
-    ga: &mut [f64],
-    ratio: &[f64],
-    limited: &[bool],
-    nb: usize,
-    f: usize,
-) {
-    let (lower, upper) = ga.split_at_mut(f * nb);
-    let a = &mut upper[..nb];
-    if limited[f] || limited[f + 1] {
-        let (rm, r0) = ratio[f * nb..(f + 2) * nb].split_at(nb);
-        super::fct::limit_face(a, rm, r0);
-    }
-    if f >= 1 {
-        let y = average.map(|avg| &mut avg[(f - 1) * nb..f * nb]);
-        super::fct::apply_cell(&mut out[(f - 1) * nb..f * nb], &lower[(f - 1) * nb..], a, y);
-    }
+    limit_face_then_cell(out, average, ga, ratio, nb, n, true);
 }
 
 #[cfg(test)]
@@ -312,8 +290,8 @@ mod tests {
             .collect()
     }
 
-    /// The row-by-row kernel (fluxes and Courant numbers formed where they are used,
-    /// the limiter skipped on rows that need none) is bitwise the textbook SSP-RK2 Zalesak
+    /// The one-pass kernel (fluxes and Courant numbers formed where they are used, faces
+    /// between two rows of ratio 1 left unscaled) is bitwise the textbook SSP-RK2 Zalesak
     /// stage, lane by lane: a density with a smooth bump and an empty region (rows the
     /// limiter works on and rows it leaves alone), drifts of both signs, one and several
     /// sub-steps.

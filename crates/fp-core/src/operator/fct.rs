@@ -46,21 +46,8 @@ pub fn limit_and_apply(
         ratio[..nb].fill(0.0);
         ratio[(n + 1) * nb..(n + 2) * nb].fill(0.0);
     }
-    // Face `f`'s flux scaled by the ratio of the cell it drains (`ratio` row `f` holds
-    // cell `f - 1`), then cell `f - 1`, whose two faces are final, updated.
     for f in 0..=n {
-        let (rm, r0) = ratio[f * nb..(f + 2) * nb].split_at(nb);
-        let (lower, upper) = ga.split_at_mut(f * nb);
-        let a = &mut upper[..nb];
-        limit_face(a, rm, r0);
-        if f > 0 {
-            apply_cell(
-                &mut p[(f - 1) * nb..f * nb],
-                &lower[(f - 1) * nb..],
-                a,
-                None,
-            );
-        }
+        limit_face_then_cell(p, None, ga, ratio, nb, f, true);
     }
 }
 
@@ -69,41 +56,47 @@ pub fn limit_and_apply(
 /// at most `pl`, else the fraction of them that leaves it at 0.
 #[inline(always)]
 pub(crate) fn drain_ratio(pl: f64, a0: f64, a1: f64) -> f64 {
-    if drains_more(pl, a0, a1) {
-        pl.max(0.0) / (a1.max(0.0) + (-a0).max(0.0))
+    let drain = a1.max(0.0) + (-a0).max(0.0);
+    if drain > pl {
+        pl.max(0.0) / drain
     } else {
         1.0
     }
 }
 
-/// Whether the anti-diffusive fluxes `a0`, `a1` would drain more than `pl` from a cell
-/// ([`drain_ratio`] below 1 or a cell already negative).
+/// Face `f` of the limiting (rows of `ga` are faces, row `f` of `ratio` holds cell
+/// `f - 1`): with `limit`, its fluxes scaled by the ratio of the cell each drains (`f - 1`
+/// where the flux is positive, else `f`); then cell `f - 1`, both of whose faces are
+/// final, updated, `p = max(p - (A_f - A_{f-1}), 0)` (clamped at 0 against a last-ulp
+/// undershoot), or with `average`, `average = (average + that) / 2` with `p` left holding
+/// the donor values (the last stage of Heun's method in Shu–Osher form). A caller passes
+/// `limit = false` only where both ratios are 1 in every lane (a product by 1 is exact).
 #[inline(always)]
-pub(crate) fn drains_more(pl: f64, a0: f64, a1: f64) -> bool {
-    a1.max(0.0) + (-a0).max(0.0) > pl
-}
-
-/// One face row of the limiting: each flux `a` scaled by the ratio of the cell it drains,
-/// `rm` (the cell below the face) where `a > 0`, else `r0` (the cell above).
-#[inline(always)]
-pub(crate) fn limit_face(a: &mut [f64], rm: &[f64], r0: &[f64]) {
-    let nb = a.len();
-    let (rm, r0) = (&rm[..nb], &r0[..nb]);
-    // Both ratios are loaded and one is picked by a bit mask (a blend): written as a
-    // choice of which one to load, the loop compiled to per-lane scalar loads.
-    for ((a, &m), &z) in a.iter_mut().zip(rm).zip(r0) {
-        let take_m = 0u64.wrapping_sub(u64::from(*a > 0.0));
-        *a *= f64::from_bits((m.to_bits() & take_m) | (z.to_bits() & !take_m));
+pub(crate) fn limit_face_then_cell(
+    p: &mut [f64],
+    average: Option<&mut [f64]>,
+    ga: &mut [f64],
+    ratio: &[f64],
+    nb: usize,
+    f: usize,
+    limit: bool,
+) {
+    let (lower, upper) = ga.split_at_mut(f * nb);
+    let a = &mut upper[..nb];
+    if limit {
+        let (rm, r0) = ratio[f * nb..(f + 2) * nb].split_at(nb);
+        // Both ratios are loaded and one is picked by a bit mask (a blend): written as a
+        // choice of which one to load, the loop compiled to per-lane scalar loads.
+        for ((a, &m), &z) in a.iter_mut().zip(rm).zip(r0) {
+            let take_m = 0u64.wrapping_sub(u64::from(*a > 0.0));
+            *a *= f64::from_bits((m.to_bits() & take_m) | (z.to_bits() & !take_m));
+        }
     }
-}
-
-/// One cell row's update by its two limited face fluxes (`a0` below, `a1` above):
-/// `x = max(x - (a1 - a0), 0)`, or with `average`, `average = (average + that) / 2` and `x`
-/// left holding the donor value.
-#[inline(always)]
-pub(crate) fn apply_cell(x: &mut [f64], a0: &[f64], a1: &[f64], average: Option<&mut [f64]>) {
-    let nb = x.len();
-    let (a0, a1) = (&a0[..nb], &a1[..nb]);
+    if f == 0 {
+        return;
+    }
+    let (a0, a1) = (&lower[(f - 1) * nb..][..nb], &*a);
+    let x = &mut p[(f - 1) * nb..f * nb];
     match average {
         None => {
             for ((x, &a0), &a1) in x.iter_mut().zip(a0).zip(a1) {
@@ -111,7 +104,7 @@ pub(crate) fn apply_cell(x: &mut [f64], a0: &[f64], a1: &[f64], average: Option<
             }
         }
         Some(avg) => {
-            let y = &mut avg[..nb];
+            let y = &mut avg[(f - 1) * nb..f * nb];
             for (((y, &x), &a0), &a1) in y.iter_mut().zip(x.iter()).zip(a0).zip(a1) {
                 *y = 0.5 * (*y + (x - (a1 - a0)).max(0.0));
             }
