@@ -48,7 +48,8 @@ pub const TIME_ORDER: f64 = 2.0;
 pub struct AdvectionWork {
     /// A strip's rows with two ghost rows at each end.
     ext: Vec<f64>,
-    /// Per strip: each lane's Lax–Wendroff weight, then two face-flux rows.
+    /// Per strip: each lane's Lax–Wendroff weight, then its fluxes through the first and
+    /// the last face.
     flux: Vec<f64>,
     /// Each lane's Courant number for the current sub-step.
     courant: Vec<f64>,
@@ -231,36 +232,73 @@ enum Sign {
     Mixed,
 }
 
-/// The face fluxes `g` of one face over a strip's lanes (`DIR`: 1 every lane `c > 0`, 2
-/// every lane `c <= 0`, 0 either, per lane). The fixed directions take the upwind cells
-/// without a per-lane select (in a mixed strip the compiler makes that select masked
-/// loads); each lane's arithmetic is that of the mixed case, so the bits are too.
+/// Lanes a group of [`face_walk`] holds in registers (two AVX2 vectors: measured faster
+/// than one, whose faces wait on the division, and than four, which spill).
+const GROUP: usize = 8;
+
+/// Faces `0..=n` of the lanes `l..l + G` of a strip: `ext` is the strip with two ghost
+/// rows at each end (`w` lanes a row), `p` the block from the strip's first lane on (row
+/// stride `nb`). `G_f` is the flux through face `f`, between cells `f - 1` and `f` (on the
+/// circle `G_n = G_0`, computed from the same values). The lanes' four upwind cells and
+/// the previous face's flux stay in registers, so each cell is loaded once; cell `f - 1`
+/// of `p` is updated once `G_f` is known, and `G_0`, `G_n` go to `lo` and `hi`. `DIR`: 1 every lane `c > 0`, 2 every lane `c <= 0`,
+/// 0 either, per lane. The fixed directions take the upwind cells without a per-lane
+/// select; each lane's arithmetic is that of the mixed case, and of every other lane
+/// width, so the bits are too.
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
-fn face_fluxes<L: LimitFn, const DIR: u8>(
-    g: &mut [f64],
+#[allow(clippy::too_many_arguments, clippy::needless_range_loop)]
+fn face_walk<L: LimitFn, const DIR: u8, const G: usize>(
+    ext: &[f64],
+    w: usize,
+    n: usize,
+    l: usize,
     c: &[f64],
     corr: &[f64],
-    pm2: &[f64],
-    pm1: &[f64],
-    p0: &[f64],
-    pp1: &[f64],
+    p: &mut [f64],
+    nb: usize,
+    lo: &mut [f64],
+    hi: &mut [f64],
 ) {
-    let lanes = g
-        .iter_mut()
-        .zip(c.iter().zip(corr.iter()))
-        .zip(pm2.iter().zip(pm1))
-        .zip(p0.iter().zip(pp1));
-    for (((g, (&c, &corr)), (&pm2, &pm1)), (&p0, &pp1)) in lanes {
-        let pos = match DIR {
-            1 => true,
-            2 => false,
-            _ => c > 0.0,
-        };
-        let up = if pos { pm1 - pm2 } else { pp1 - p0 };
-        let donor = if pos { pm1 } else { p0 };
-        *g = c * donor + corr * L::limited(up, p0 - pm1);
+    let load = |r: usize| -> [f64; G] {
+        <[f64; G]>::try_from(&ext[r * w + l..r * w + l + G]).expect("a group of lanes")
+    };
+    let c: [f64; G] = load_from(c, l);
+    let corr: [f64; G] = load_from(corr, l);
+    let (mut pm2, mut pm1, mut p0) = (load(0), load(1), load(2));
+    let mut g_prev = [0.0; G];
+    for f in 0..=n {
+        let pp1 = load(f + 3);
+        let mut g = [0.0; G];
+        for k in 0..G {
+            let pos = match DIR {
+                1 => true,
+                2 => false,
+                _ => c[k] > 0.0,
+            };
+            let up = if pos { pm1[k] - pm2[k] } else { pp1[k] - p0[k] };
+            let donor = if pos { pm1[k] } else { p0[k] };
+            g[k] = c[k] * donor + corr[k] * L::limited(up, p0[k] - pm1[k]);
+        }
+        if f == 0 {
+            lo[l..l + G].copy_from_slice(&g);
+        } else {
+            let dst = &mut p[(f - 1) * nb + l..(f - 1) * nb + l + G];
+            for k in 0..G {
+                dst[k] -= g[k] - g_prev[k];
+            }
+        }
+        if f == n {
+            hi[l..l + G].copy_from_slice(&g);
+        }
+        g_prev = g;
+        (pm2, pm1, p0) = (pm1, p0, pp1);
     }
+}
+
+/// `G` values of `v` from `l` on.
+#[inline(always)]
+fn load_from<const G: usize>(v: &[f64], l: usize) -> [f64; G] {
+    <[f64; G]>::try_from(&v[l..l + G]).expect("a group of lanes")
 }
 
 /// Lanes per strip of [`step_impl`]: the strip's ghost-extended copy, `(n + 4) x STRIP`
@@ -316,44 +354,45 @@ fn step_impl<L: LimitFn>(
         };
         // The Lax–Wendroff weight `|c| (1 - |c|) / 2` of each lane, once per strip.
         let (corr, g) = flux.split_at_mut(w);
-        let corr = &mut corr[..wl];
-        for (k, &c) in corr.iter_mut().zip(c) {
+        for (k, &c) in corr[..wl].iter_mut().zip(c) {
             let ac = c.abs();
             *k = 0.5 * ac * (1.0 - ac);
         }
-        // Face fluxes in two rows used in turn: the previous face's and this one's.
-        let (mut g_prev, mut g_cur) = g.split_at_mut(w);
-        // G_f for face f (between cells f-1 and f), f = 0..=n (on the circle G_n = G_0,
-        // computed from the same values); cell f-1 is updated once G_f is known.
-        for f in 0..=n {
-            let e = &ext[f * w..(f + 4) * w];
-            let (pm2, rest) = e.split_at(w);
-            let (pm1, rest) = rest.split_at(w);
-            let (p0, pp1) = rest.split_at(w);
-            let g = &mut g_cur[..wl];
+        let (ext, corr) = (&ext[..], &corr[..wl]);
+        // The strip's lanes in groups, each walking down the faces (`face_walk`); the
+        // fluxes through the window edges are kept per lane and summed in lane order.
+        let (edge_lo, edge_hi) = g.split_at_mut(w);
+        let (edge_lo, edge_hi) = (&mut edge_lo[..wl], &mut edge_hi[..wl]);
+        let col = &mut p[l0..];
+        let mut l = 0;
+        macro_rules! lanes {
+            ($dir:literal, $g:expr) => {
+                face_walk::<L, $dir, $g>(ext, w, n, l, c, corr, col, nb, edge_lo, edge_hi)
+            };
+        }
+        while l + GROUP <= wl {
             match sign {
-                Sign::Positive => face_fluxes::<L, 1>(g, c, corr, pm2, pm1, p0, pp1),
-                Sign::Negative => face_fluxes::<L, 2>(g, c, corr, pm2, pm1, p0, pp1),
-                Sign::Mixed => face_fluxes::<L, 0>(g, c, corr, pm2, pm1, p0, pp1),
+                Sign::Positive => lanes!(1, GROUP),
+                Sign::Negative => lanes!(2, GROUP),
+                Sign::Mixed => lanes!(0, GROUP),
             }
-            if f == 0 {
-                if !periodic {
-                    for &g in &g_cur[..wl] {
-                        exit[0] += (-g).max(0.0);
-                    }
-                }
-            } else {
-                let dst = &mut p[row(f - 1)];
-                for ((d, &gc), &gp) in dst.iter_mut().zip(&g_cur[..wl]).zip(&g_prev[..wl]) {
-                    *d -= gc - gp;
-                }
+            l += GROUP;
+        }
+        while l < wl {
+            match sign {
+                Sign::Positive => lanes!(1, 1),
+                Sign::Negative => lanes!(2, 1),
+                Sign::Mixed => lanes!(0, 1),
             }
-            if f == n && !periodic {
-                for &g in &g_cur[..wl] {
-                    exit[1] += g.max(0.0);
-                }
+            l += 1;
+        }
+        if !periodic {
+            for &g in edge_lo.iter() {
+                exit[0] += (-g).max(0.0);
             }
-            std::mem::swap(&mut g_prev, &mut g_cur);
+            for &g in edge_hi.iter() {
+                exit[1] += g.max(0.0);
+            }
         }
         l0 += wl;
     }
@@ -364,6 +403,80 @@ fn step_impl<L: LimitFn>(
 mod tests {
     use super::{advect_lanes, AdvectionWork};
     use crate::operator::limiter::Limiter;
+
+    /// Lanes are independent lines: a block of 2 groups of [`super::GROUP`] lanes plus a
+    /// tail of 3, in strips of 32 (so the second strip is a group and a tail), must come
+    /// out lane by lane bitwise as each line advected alone (the one-lane path), with the
+    /// same exits: one-way and mixed speeds, on the circle and on a window, in one
+    /// sub-step and in up to three of varying count per lane. In one sub-step the exits
+    /// are summed over the lanes in the same order, so they agree bitwise; over several,
+    /// the block sums each sub-step over its lanes and the lines their sub-steps first.
+    #[test]
+    fn grouped_lanes_are_lines_advected_alone() {
+        let n = 17;
+        let nb = 2 * super::STRIP + 2 * super::GROUP + 3;
+        let cell = |j: usize, l: usize| -> f64 {
+            match (j * 5 + 3 * l) % n {
+                0..=2 => 0.0,
+                3..=6 => 1.5,
+                j => 1.0 + ((j * 7 + l) % 5) as f64 * 0.3,
+            }
+        };
+        let speeds: [&dyn Fn(usize) -> f64; 3] = [
+            &|l| 0.05 + 0.04 * (l % 23) as f64,
+            &|l| -(0.05 + 0.04 * (l % 23) as f64),
+            &|l| 0.9 * ((l as f64) * 0.7).sin(),
+        ];
+        for (limiter, cfl) in [
+            (Limiter::VanLeer, 1.0),
+            (Limiter::VanLeer, 0.4),
+            (Limiter::Superbee, 0.4),
+        ] {
+            for periodic in [true, false] {
+                for speed in speeds {
+                    let c: Vec<f64> = (0..nb).map(speed).collect();
+                    let mut block: Vec<f64> = (0..n * nb).map(|i| cell(i / nb, i % nb)).collect();
+                    let mut wk = AdvectionWork::default();
+                    let (_, exit) =
+                        advect_lanes(&mut block, n, nb, &c, cfl, limiter, periodic, &mut wk);
+                    let mut alone_exit = [0.0; 2];
+                    for l in 0..nb {
+                        let mut line: Vec<f64> = (0..n).map(|j| cell(j, l)).collect();
+                        let (_, e) = advect_lanes(
+                            &mut line,
+                            n,
+                            1,
+                            &c[l..=l],
+                            cfl,
+                            limiter,
+                            periodic,
+                            &mut wk,
+                        );
+                        alone_exit[0] += e[0];
+                        alone_exit[1] += e[1];
+                        for j in 0..n {
+                            let (a, b) = (block[j * nb + l], line[j]);
+                            assert_eq!(
+                                a.to_bits(),
+                                b.to_bits(),
+                                "{limiter:?} periodic {periodic}: cell {j} lane {l}: {a} vs {b}"
+                            );
+                        }
+                    }
+                    if cfl == 1.0 {
+                        assert_eq!(exit.map(f64::to_bits), alone_exit.map(f64::to_bits));
+                    } else {
+                        for (a, b) in exit.iter().zip(alone_exit) {
+                            assert!((a - b).abs() <= 1e-15 * b.abs(), "exit {a} vs {b}");
+                        }
+                    }
+                    if !periodic {
+                        assert!(exit[0] + exit[1] > 0.0, "mass leaves the window");
+                    }
+                }
+            }
+        }
+    }
 
     /// A strip whose lanes all move one way (every Courant number `> 0`, or none) takes
     /// the upwind cells without a per-lane select. Lanes are independent, so each lane
