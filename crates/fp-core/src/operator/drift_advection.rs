@@ -30,7 +30,7 @@
 //! C.-W. Shu, S. Osher, J. Comput. Phys. 77 (1988) 439–471 (SSP Runge–Kutta);
 //! S. T. Zalesak, J. Comput. Phys. 31 (1979) 335–362.
 
-use super::fct::{drain_ratio, limit_face_then_cell};
+use super::fct::{drain_ratio, pick_ratio};
 use crate::layout::max_into_by;
 
 /// Order in the cell size this operator is built for: the kappa = 1/3 reconstruction is
@@ -48,18 +48,6 @@ pub const DRIFT_CFL: f64 = 0.8;
 pub struct DriftWork {
     /// The first stage's result `E(p)`.
     p1: Vec<f64>,
-    /// The second stage's donor-cell values (its anti-diffusive fluxes go straight into
-    /// Heun's average in `p`).
-    q: Vec<f64>,
-    /// Donor-cell fluxes of the previous and the current face (two rows).
-    gl: Vec<f64>,
-    /// Anti-diffusive face fluxes, all faces (limited in place, a face once both its cells'
-    /// ratios are known).
-    ga: Vec<f64>,
-    /// The limiter's ratio per cell, with a zero ghost row at each wall.
-    ratio: Vec<f64>,
-    /// Per row of `ratio`, whether any of its ratios is not 1.
-    limited: Vec<bool>,
 }
 
 /// Number of sub-steps the stage takes for `dt` on an `(n x nb)` block with face drifts
@@ -130,127 +118,125 @@ pub(crate) fn advect_drift_kept(
     // The sub-step's Courant number at a face is `c = lam b`, its weight `|c| / 2`;
     // formed where they are used, from the drifts.
     let lam = dt / ns as f64 / dw;
-    let DriftWork {
-        p1,
-        q,
-        gl,
-        ga,
-        ratio,
-        limited,
-    } = work;
+    let p1 = &mut work.p1;
     p1.resize(n * nb, 0.0);
-    q.resize(n * nb, 0.0);
     for _ in 0..ns {
         // p1 = E(p); p = (p + E(p1)) / 2.
-        euler_stage(p, p1, None, n, nb, b, lam, gl, ga, ratio, limited);
-        euler_stage(p1, q, Some(p), n, nb, b, lam, gl, ga, ratio, limited);
+        euler_stage::<false>(p, p1, n, nb, b, lam);
+        euler_stage::<true>(p1, p, n, nb, b, lam);
     }
     ns
 }
 
-/// One limited forward-Euler stage `E(p)` (Zalesak, lower bound 0) in one pass over the
-/// faces. At face `f`: its donor-cell and anti-diffusive fluxes, then cell `f - 1` (both
-/// its faces known): its donor-cell value into `out` and its limiter ratio into `ratio`
-/// row `f`; then face `f - 1`, whose two cells' ratios are known, is limited, and cell
-/// `f - 2`, both of whose faces are, updated ([`super::fct::limit_face_then_cell`]), the
-/// same step as the remap's limiter takes: into `out`, or with
-/// `average` into Heun's average (`out` then keeps the donor values). Each value gets the
-/// operations, in the order, of the textbook two-pass stage (all fluxes and ratios, then
-/// all limits and updates; tested bitwise), while the rows passed between them are still
-/// in the first-level cache.
-///
-/// The Courant numbers `c = lam b` and weights `|c| / 2` are formed from the face drifts
-/// where they are used. `limited[f]` tells whether any ratio of row `f` is not 1; a face
-/// between two rows where none is (in a smooth density most rows) is left as it is (a
-/// product by 1). The ratios themselves are always divided out: skipping the division on
-/// such rows took a second loop, which cost more than it saved where most rows are limited.
-#[allow(clippy::too_many_arguments)]
-fn euler_stage(
+/// One limited forward-Euler stage `E(p)` (Zalesak, lower bound 0) into `dst`, or with
+/// `AVERAGE` into Heun's average `dst = (dst + E(p)) / 2`: the lanes in groups of
+/// [`GROUP`], each walking once down the faces ([`walk`]).
+fn euler_stage<const AVERAGE: bool>(
     p: &[f64],
-    out: &mut [f64],
-    mut average: Option<&mut [f64]>,
+    dst: &mut [f64],
     n: usize,
     nb: usize,
     b: &[f64],
     lam: f64,
-    gl: &mut Vec<f64>,
-    ga: &mut Vec<f64>,
-    ratio: &mut Vec<f64>,
-    limited: &mut Vec<bool>,
 ) {
-    // The wall faces carry no flux and the cells beyond them drain nothing (ratio 0).
-    limited.clear();
-    limited.resize(n + 2, true);
-    gl.resize(3 * nb, 0.0);
-    gl.fill(0.0);
-    ga.resize((n + 1) * nb, 0.0);
-    ga[..nb].fill(0.0);
-    ga[n * nb..].fill(0.0);
-    ratio.resize((n + 2) * nb, 0.0);
-    ratio[..nb].fill(0.0);
-    ratio[(n + 1) * nb..].fill(0.0);
+    let mut l = 0;
+    while l + GROUP <= nb {
+        walk::<GROUP, AVERAGE>(p, dst, n, nb, l, b, lam);
+        l += GROUP;
+    }
+    while l < nb {
+        walk::<1, AVERAGE>(p, dst, n, nb, l, b, lam);
+        l += 1;
+    }
+}
+
+/// Lanes a [`walk`] holds in registers: one AVX2 vector. Two spilled registers and were
+/// slower in a whole step; narrower groups wait on the division.
+const GROUP: usize = 4;
+
+/// The stage of [`euler_stage`] on lanes `l..l + G`, in one walk down the faces with
+/// everything passed between faces in registers. At face `f`: its donor-cell flux
+/// `g_f = c p_donor` and anti-diffusive flux `a_f` (`c = lam b_f`, formed here); then
+/// cell `f - 1`, both of whose faces are known: its donor value
+/// `v = p - (g_f - g_{f-1})` and limiter ratio `R` ([`drain_ratio`]); then face `f - 1`,
+/// whose cells' ratios are known: `A = a R` with the ratio of the cell it drains; then
+/// cell `f - 2`, both of whose faces are final: `max(v - (A_{f-1} - A_{f-2}), 0)`. The
+/// walls carry no flux and the cells beyond them drain nothing (ratio 0). Each value gets
+/// the operations, in the order, of the textbook two-pass stage (all fluxes and ratios,
+/// then all limits and updates; tested bitwise), and each lane those of every other group
+/// width.
+#[inline(always)]
+#[allow(clippy::needless_range_loop, clippy::too_many_arguments)]
+fn walk<const G: usize, const AVERAGE: bool>(
+    p: &[f64],
+    dst: &mut [f64],
+    n: usize,
+    nb: usize,
+    l: usize,
+    b: &[f64],
+    lam: f64,
+) {
     const A3: f64 = 2.0 / 3.0;
     const B3: f64 = 1.0 / 3.0;
-    // gl rows: 0 and 1 alternate as the previous and current face; 2 stays zero (face n).
+    let row = |r: usize| r * nb + l..r * nb + l + G;
+    let load = |v: &[f64], r: usize| -> [f64; G] {
+        <[f64; G]>::try_from(&v[row(r)]).expect("a group of lanes")
+    };
+    // Face f's cells f - 2 .. f + 1 (beside a wall the missing upwind neighbour is the
+    // wall cell): at face 1, cell 0 twice.
+    let (mut xm2, mut xm1, mut x0) = (load(p, 0), load(p, 0), load(p, 1));
+    let zero = [0.0f64; G];
+    // Face f - 1's fluxes, the ratios of cells f - 2 (a ghost at f = 1) and the donor
+    // value and limited flux of the cell and face before.
+    let (mut g_prev, mut a_prev, mut r_prev) = (zero, zero, zero);
+    let (mut v_prev, mut lim_prev) = (zero, zero);
+    // `a` scaled by the ratio of the cell it drains: `rm` below the face, `r0` above.
+    let limit = |a: [f64; G], rm: [f64; G], r0: [f64; G]| -> [f64; G] {
+        let mut out = zero;
+        for k in 0..G {
+            out[k] = a[k] * pick_ratio(a[k], rm[k], r0[k]);
+        }
+        out
+    };
+    let mut finish = |r: usize, v: [f64; G], lo: [f64; G], hi: [f64; G]| {
+        let d = &mut dst[row(r)];
+        for k in 0..G {
+            let x = (v[k] - (hi[k] - lo[k])).max(0.0);
+            d[k] = if AVERAGE { 0.5 * (d[k] + x) } else { x };
+        }
+    };
     for f in 1..=n {
-        let (g01, gz) = gl.split_at_mut(2 * nb);
-        let (g0, g1) = g01.split_at_mut(nb);
-        let (g_prev, g_cur) = if f % 2 == 1 { (&*g0, g1) } else { (&*g1, g0) };
-        let (a_lo, a_hi) = ga.split_at_mut(f * nb);
-        let a_prev = &a_lo[(f - 1) * nb..];
-        let a_cur = &mut a_hi[..nb];
-        let g_cur: &[f64] = if f < n {
-            let bf = &b[f * nb..(f + 1) * nb];
-            let pm1 = &p[(f - 1) * nb..f * nb];
-            let p0 = &p[f * nb..(f + 1) * nb];
-            let pm2 = if f >= 2 {
-                &p[(f - 2) * nb..(f - 1) * nb]
-            } else {
-                pm1
-            };
-            let pp1 = if f + 1 < n {
-                &p[(f + 1) * nb..(f + 2) * nb]
-            } else {
-                p0
-            };
-            let (g, a) = (&mut g_cur[..nb], &mut *a_cur);
-            let (pm2, pp1) = (&pm2[..nb], &pp1[..nb]);
-            for l in 0..nb {
-                let c = lam * bf[l];
-                // All four cells are loaded and the upwind side is picked afterwards by a
-                // bit mask (a blend): written as a choice, even of values, the loop
-                // compiled to masked loads.
-                let (xm2, xm1, x0, xp1) = (pm2[l], pm1[l], p0[l], pp1[l]);
+        let (mut g, mut a) = (zero, zero);
+        let xp1 = if f + 1 < n { load(p, f + 1) } else { x0 };
+        if f < n {
+            let bf = load(b, f);
+            for k in 0..G {
+                let c = lam * bf[k];
+                // All four cells are at hand and the upwind side is picked by a bit mask.
                 let pos = 0u64.wrapping_sub(u64::from(c > 0.0));
                 let pick =
                     |a: f64, b: f64| f64::from_bits((a.to_bits() & pos) | (b.to_bits() & !pos));
-                let donor = pick(xm1, x0);
-                let up = pick(xm1 - xm2, xp1 - x0);
-                g[l] = c * donor;
-                a[l] = (0.5 * c.abs()) * (A3 * (x0 - xm1) + B3 * up);
+                let donor = pick(xm1[k], x0[k]);
+                let up = pick(xm1[k] - xm2[k], xp1[k] - x0[k]);
+                g[k] = c * donor;
+                a[k] = (0.5 * c.abs()) * (A3 * (x0[k] - xm1[k]) + B3 * up);
             }
-            g
-        } else {
-            &gz[..nb]
-        };
-        let x = &p[(f - 1) * nb..f * nb];
-        let y = &mut out[(f - 1) * nb..f * nb];
-        let r = &mut ratio[f * nb..(f + 1) * nb];
-        let (g_prev, a_prev, a_cur) = (&g_prev[..nb], &a_prev[..nb], &a_cur[..nb]);
-        // Whether any ratio of the row is not 1, alongside the ratios.
-        let mut any = false;
-        for l in 0..nb {
-            let v = x[l] - (g_cur[l] - g_prev[l]);
-            y[l] = v;
-            r[l] = drain_ratio(v, a_prev[l], a_cur[l]);
-            any |= r[l] != 1.0;
         }
-        limited[f] = any;
-        // Face f - 1 has both its cells' ratios now, and cell f - 2 both its faces.
-        let limit = limited[f - 1] || limited[f];
-        limit_face_then_cell(out, average.as_deref_mut(), ga, ratio, nb, f - 1, limit);
+        let (mut v, mut r) = (zero, zero);
+        for k in 0..G {
+            v[k] = xm1[k] - (g[k] - g_prev[k]);
+            r[k] = drain_ratio(v[k], a_prev[k], a[k]);
+        }
+        let lim = limit(a_prev, r_prev, r);
+        if f >= 2 {
+            finish(f - 2, v_prev, lim_prev, lim);
+        }
+        (g_prev, a_prev, r_prev, v_prev, lim_prev) = (g, a, r, v, lim);
+        (xm2, xm1, x0) = (xm1, x0, xp1);
     }
-    limit_face_then_cell(out, average, ga, ratio, nb, n, true);
+    // Face n (a wall, its flux zero) against the ghost beyond it; then cell n - 1.
+    let lim = limit(a_prev, r_prev, zero);
+    finish(n - 1, v_prev, lim_prev, lim);
 }
 
 #[cfg(test)]
@@ -259,8 +245,9 @@ mod tests {
     use crate::operator::fct::drain_ratio;
 
     /// One limited Euler stage of one lane in the textbook order (all fluxes, all
-    /// ratios, all limits, then the cells), `u` the lane's cells, `b` its face drifts.
-    fn reference_stage(u: &[f64], b: &[f64], lam: f64) -> Vec<f64> {
+    /// ratios, all limits, then the cells), `u` the lane's cells, `b` its face drifts;
+    /// with the cells' limiter ratios.
+    fn reference_stage(u: &[f64], b: &[f64], lam: f64) -> (Vec<f64>, Vec<f64>) {
         let n = u.len();
         let (mut g, mut a) = (vec![0.0; n + 1], vec![0.0; n + 1]);
         for f in 1..n {
@@ -285,16 +272,18 @@ mod tests {
         for f in 0..=n {
             a[f] *= if a[f] > 0.0 { r[f] } else { r[f + 1] };
         }
-        (0..n)
+        let out = (0..n)
             .map(|i| (v[i] - (a[i + 1] - a[i])).max(0.0))
-            .collect()
+            .collect();
+        (out, r[1..=n].to_vec())
     }
 
-    /// The one-pass kernel (fluxes and Courant numbers formed where they are used, faces
-    /// between two rows of ratio 1 left unscaled) is bitwise the textbook SSP-RK2 Zalesak
-    /// stage, lane by lane: a density with a smooth bump and an empty region (rows the
-    /// limiter works on and rows it leaves alone), drifts of both signs, one and several
-    /// sub-steps.
+    /// The kernel (each group of lanes walking once down the faces, the Courant numbers
+    /// formed where they are used) is bitwise the textbook SSP-RK2 Zalesak stage, lane by
+    /// lane: 11 lanes (a group of four, another, and a tail of three), a density with a
+    /// smooth bump, an empty region (cells the limiter works on and cells it leaves
+    /// alone, asserted) and an uneven one against the upper wall (as the bump reaches the
+    /// lower one), drifts of both signs, one and several sub-steps.
     #[test]
     fn kernel_is_the_textbook_limited_scheme_bitwise() {
         let (n, nb, dw) = (24, 11, 0.25);
@@ -304,8 +293,10 @@ mod tests {
                 let r2 = ((i - 9.0) / 3.0).powi(2) + ((l - 5.0) / 2.5).powi(2);
                 if i < 16.0 {
                     (-r2).exp()
-                } else {
+                } else if i < 20.0 {
                     0.0
+                } else {
+                    0.3 + 0.2 * (l + i).sin()
                 }
             })
             .collect();
@@ -318,11 +309,16 @@ mod tests {
             let ns = advect_drift(&mut p, n, nb, &b, dw, dt, &mut w);
             assert_eq!(ns, drift_substeps(&b, n, nb, dw, dt));
             let lam = dt / ns as f64 / dw;
+            // Whether any cell was limited, and any not.
+            let mut kinds = [false; 2];
             for l in 0..nb {
                 let bl: Vec<f64> = (0..=n).map(|f| b[f * nb + l]).collect();
                 let mut u: Vec<f64> = (0..n).map(|i| p0[i * nb + l]).collect();
                 for _ in 0..ns {
-                    let q = reference_stage(&reference_stage(&u, &bl, lam), &bl, lam);
+                    let (u1, r) = reference_stage(&u, &bl, lam);
+                    kinds[0] |= r.iter().any(|&x| x < 1.0);
+                    kinds[1] |= r.contains(&1.0);
+                    let q = reference_stage(&u1, &bl, lam).0;
                     u = u.iter().zip(&q).map(|(&x, &y)| 0.5 * (x + y)).collect();
                 }
                 for i in 0..n {
@@ -330,12 +326,7 @@ mod tests {
                     assert_eq!(got.to_bits(), u[i].to_bits(), "dt {dt} lane {l} cell {i}");
                 }
             }
-            // The last stage met both kinds of rows.
-            let rows = &w.limited[1..=n];
-            assert!(
-                rows.iter().any(|&x| x) && rows.iter().any(|&x| !x),
-                "dt {dt}"
-            );
+            assert_eq!(kinds, [true, true], "dt {dt}: limited and unlimited cells");
         }
         assert!(drift_substeps(&b, n, nb, dw, 0.3) > 1);
     }

@@ -47,67 +47,55 @@ pub fn limit_and_apply(
         ratio[(n + 1) * nb..(n + 2) * nb].fill(0.0);
     }
     for f in 0..=n {
-        limit_face_then_cell(p, None, ga, ratio, nb, f, true);
+        limit_face_then_cell(p, ga, ratio, nb, f);
     }
 }
 
 /// The ratio `R_i` of a cell holding `pl` after the donor-cell update, with anti-diffusive
 /// fluxes `a0` through its lower face and `a1` through its upper face: 1 when they drain
-/// at most `pl`, else the fraction of them that leaves it at 0.
+/// at most `pl`, else the fraction of them that leaves it at 0. The quotient is formed
+/// either way (and dropped where unused), so that loops over lanes vectorize with a
+/// select rather than a branch per lane.
 #[inline(always)]
 pub(crate) fn drain_ratio(pl: f64, a0: f64, a1: f64) -> f64 {
     let drain = a1.max(0.0) + (-a0).max(0.0);
+    let q = pl.max(0.0) / drain;
     if drain > pl {
-        pl.max(0.0) / drain
+        q
     } else {
         1.0
     }
 }
 
 /// Face `f` of the limiting (rows of `ga` are faces, row `f` of `ratio` holds cell
-/// `f - 1`): with `limit`, its fluxes scaled by the ratio of the cell each drains (`f - 1`
-/// where the flux is positive, else `f`); then cell `f - 1`, both of whose faces are
-/// final, updated, `p = max(p - (A_f - A_{f-1}), 0)` (clamped at 0 against a last-ulp
-/// undershoot), or with `average`, `average = (average + that) / 2` with `p` left holding
-/// the donor values (the last stage of Heun's method in Shu–Osher form). A caller passes
-/// `limit = false` only where both ratios are 1 in every lane (a product by 1 is exact).
+/// `f - 1`): its fluxes scaled by the ratio of the cell each drains (`f - 1` where the
+/// flux is positive, else `f`); then cell `f - 1`, both of whose faces are final,
+/// updated, `p = max(p - (A_f - A_{f-1}), 0)` (clamped at 0 against a last-ulp
+/// undershoot).
 #[inline(always)]
-pub(crate) fn limit_face_then_cell(
-    p: &mut [f64],
-    average: Option<&mut [f64]>,
-    ga: &mut [f64],
-    ratio: &[f64],
-    nb: usize,
-    f: usize,
-    limit: bool,
-) {
+fn limit_face_then_cell(p: &mut [f64], ga: &mut [f64], ratio: &[f64], nb: usize, f: usize) {
     let (lower, upper) = ga.split_at_mut(f * nb);
     let a = &mut upper[..nb];
-    if limit {
-        let (rm, r0) = ratio[f * nb..(f + 2) * nb].split_at(nb);
-        // Both ratios are loaded and one is picked by a bit mask (a blend): written as a
-        // choice of which one to load, the loop compiled to per-lane scalar loads.
-        for ((a, &m), &z) in a.iter_mut().zip(rm).zip(r0) {
-            let take_m = 0u64.wrapping_sub(u64::from(*a > 0.0));
-            *a *= f64::from_bits((m.to_bits() & take_m) | (z.to_bits() & !take_m));
-        }
+    let (rm, r0) = ratio[f * nb..(f + 2) * nb].split_at(nb);
+    for ((a, &m), &z) in a.iter_mut().zip(rm).zip(r0) {
+        *a *= pick_ratio(*a, m, z);
     }
     if f == 0 {
         return;
     }
     let (a0, a1) = (&lower[(f - 1) * nb..][..nb], &*a);
     let x = &mut p[(f - 1) * nb..f * nb];
-    match average {
-        None => {
-            for ((x, &a0), &a1) in x.iter_mut().zip(a0).zip(a1) {
-                *x = (*x - (a1 - a0)).max(0.0);
-            }
-        }
-        Some(avg) => {
-            let y = &mut avg[(f - 1) * nb..f * nb];
-            for (((y, &x), &a0), &a1) in y.iter_mut().zip(x.iter()).zip(a0).zip(a1) {
-                *y = 0.5 * (*y + (x - (a1 - a0)).max(0.0));
-            }
-        }
+    for ((x, &a0), &a1) in x.iter_mut().zip(a0).zip(a1) {
+        *x = (*x - (a1 - a0)).max(0.0);
     }
+}
+
+/// The ratio a face flux `a` is scaled by: `rm`, that of the cell below the face, where
+/// the flux drains it (`a > 0`), else `r0`, that of the cell above. Both are at hand and
+/// one is picked by a bit mask (a blend): written as a choice of which one to load, the
+/// loops compiled to per-lane scalar loads.
+#[inline(always)]
+pub(crate) fn pick_ratio(a: f64, rm: f64, r0: f64) -> f64 {
+    let take_m = 0u64.wrapping_sub(u64::from(a > 0.0));
+    f64::from_bits((rm.to_bits() & take_m) | (r0.to_bits() & !take_m))
 }
