@@ -56,8 +56,8 @@ pub const TIME_ORDER: f64 = 3.0;
 #[derive(Debug, Default, Clone)]
 pub struct RemapWork {
     ext: Vec<f64>,
-    flux: Vec<f64>,
-    ratio: Vec<f64>,
+    /// Each lane's outflow through the first and the last face.
+    edges: Vec<f64>,
     shift: Vec<i64>,
     frac: Vec<f64>,
     strip: Vec<f64>,
@@ -189,7 +189,9 @@ fn shift_lanes(
 }
 
 /// Part 2: the fractional flux step with the positivity limiter (lanes as in
-/// [`shift_lanes`]).
+/// [`shift_lanes`]): the lanes in groups of [`GROUP`], each walking once down the faces
+/// ([`fractional_walk`]); the fluxes through a window's edges are kept per lane and
+/// summed in lane order.
 fn fractional_step(
     p: &mut [f64],
     n: usize,
@@ -200,11 +202,7 @@ fn fractional_step(
     exit: &mut [f64; 2],
 ) {
     let RemapWork {
-        ext,
-        flux,
-        ratio,
-        frac,
-        ..
+        ext, edges, frac, ..
     } = work;
     let frac = &frac[l0..l0 + nb];
     // ext row r holds cell r - 2; ghosts wrap (periodic) or are zero (window).
@@ -217,46 +215,243 @@ fn fractional_step(
         ext[..2 * nb].fill(0.0);
         ext[(n + 2) * nb..(n + 4) * nb].fill(0.0);
     }
-    // Donor fluxes G_L (stored in flux) and anti-diffusive fluxes A (stored after them),
-    // faces f = 0..=n (face f between cells f-1 and f).
-    let nf = n + 1;
-    // Every face of both halves is written below.
-    flux.resize(2 * nf * nb, 0.0);
-    let (gl, ga) = flux.split_at_mut(nf * nb);
-    for f in 0..nf {
-        let e = &ext[f * nb..(f + 4) * nb];
-        let (pm2, rest) = e.split_at(nb);
-        let (pm1, rest) = rest.split_at(nb);
-        let (p0, pp1) = rest.split_at(nb);
-        let (gl, ga) = (&mut gl[f * nb..(f + 1) * nb], &mut ga[f * nb..(f + 1) * nb]);
-        for l in 0..nb {
-            let s = frac[l];
-            let a = s.abs();
-            let (donor, up) = if s > 0.0 {
-                (pm1[l], pm1[l] - pm2[l])
+    edges.resize(2 * nb, 0.0);
+    let (lo, hi) = edges.split_at_mut(nb);
+    let mut l = 0;
+    while l + GROUP <= nb {
+        fractional_walk::<GROUP>(ext, p, n, nb, l, frac, periodic, lo, hi);
+        l += GROUP;
+    }
+    while l < nb {
+        fractional_walk::<1>(ext, p, n, nb, l, frac, periodic, lo, hi);
+        l += 1;
+    }
+    if !periodic {
+        for (&a, &b) in lo.iter().zip(hi.iter()) {
+            exit[0] += a;
+            exit[1] += b;
+        }
+    }
+}
+
+/// Lanes a [`fractional_walk`] holds in registers: one AVX2 vector.
+const GROUP: usize = 4;
+
+/// The fractional step of lanes `l..l + G` in one walk down the faces `0..=n`, with
+/// everything passed between faces in registers. At face `f`: the donor-cell flux
+/// `G_L = s p_m` and the anti-diffusive flux `A` of the parabola; then cell `f - 1`: its
+/// donor value `p^L = p - (G_L(f) - G_L(f - 1))` and limiter ratio
+/// ([`drain_ratio`](super::fct::drain_ratio)); then face `f - 1`: `A` scaled by the ratio
+/// of the cell it drains; then cell `f - 2`: `max(p^L - (A_{f-1} - A_{f-2}), 0)`. Face 0
+/// needs the ratio of the cell below it, on the circle cell `n - 1`'s, so it and cell 0
+/// are finished after the walk (face `n` is face 0 there, computed from the same values).
+/// `lo` and `hi` get each lane's outflow through face 0 and face `n`. Each value gets
+/// the operations, in the order, of the textbook stage (all fluxes, the donor update,
+/// all ratios, then all limits and updates; tested bitwise).
+#[inline(always)]
+#[allow(clippy::needless_range_loop, clippy::too_many_arguments)]
+fn fractional_walk<const G: usize>(
+    ext: &[f64],
+    p: &mut [f64],
+    n: usize,
+    nb: usize,
+    l: usize,
+    frac: &[f64],
+    periodic: bool,
+    lo: &mut [f64],
+    hi: &mut [f64],
+) {
+    use super::fct::{drain_ratio, pick_ratio};
+    let row = |r: usize| r * nb + l..r * nb + l + G;
+    let load =
+        |r: usize| -> [f64; G] { <[f64; G]>::try_from(&ext[row(r)]).expect("a group of lanes") };
+    let zero = [0.0f64; G];
+    let s: [f64; G] = <[f64; G]>::try_from(&frac[l..l + G]).expect("a group of lanes");
+    // The parabola's weights per lane: 1/2 a (1 - a), (2 - a)/3, (1 + a)/3.
+    let (mut k1, mut k2, mut k3) = (zero, zero, zero);
+    for k in 0..G {
+        let a = s[k].abs();
+        k1[k] = 0.5 * a * (1.0 - a);
+        k2[k] = (2.0 - a) * (1.0 / 3.0);
+        k3[k] = (1.0 + a) * (1.0 / 3.0);
+    }
+    let limit = |a: [f64; G], rm: [f64; G], r0: [f64; G]| -> [f64; G] {
+        let mut out = zero;
+        for k in 0..G {
+            out[k] = a[k] * pick_ratio(a[k], rm[k], r0[k]);
+        }
+        out
+    };
+    let mut finish = |cell: usize, v: [f64; G], a0: [f64; G], a1: [f64; G]| {
+        let d = &mut p[row(cell)];
+        for k in 0..G {
+            d[k] = (v[k] - (a1[k] - a0[k])).max(0.0);
+        }
+    };
+    // Face f's cells f - 2 .. f + 1 are ext rows f .. f + 3.
+    let (mut pm2, mut pm1, mut p0) = (load(0), load(1), load(2));
+    // Face f - 1's fluxes, cell f - 2's ratio, donor value and the limited flux below it.
+    let (mut g_prev, mut a_prev, mut r_prev, mut v_prev, mut lim_prev) =
+        (zero, zero, zero, zero, zero);
+    // Face 0's fluxes, cell 0's donor value and ratio, face 1's limited flux.
+    let (mut g0, mut a0, mut v0, mut r0, mut lim1) = (zero, zero, zero, zero, zero);
+    for f in 0..=n {
+        let pp1 = load(f + 3);
+        let (mut g, mut a) = (zero, zero);
+        for k in 0..G {
+            // Both sides are at hand and the upwind one is picked by a bit mask.
+            let pos = 0u64.wrapping_sub(u64::from(s[k] > 0.0));
+            let pick = |a: f64, b: f64| f64::from_bits((a.to_bits() & pos) | (b.to_bits() & !pos));
+            let (donor, up) = (pick(pm1[k], p0[k]), pick(pm1[k] - pm2[k], pp1[k] - p0[k]));
+            g[k] = s[k] * donor;
+            a[k] = k1[k] * (k2[k] * (p0[k] - pm1[k]) + k3[k] * up);
+        }
+        if f == 0 {
+            (g0, a0) = (g, a);
+        } else {
+            let (mut v, mut r) = (zero, zero);
+            for k in 0..G {
+                v[k] = pm1[k] - (g[k] - g_prev[k]);
+                r[k] = drain_ratio(v[k], a_prev[k], a[k]);
+            }
+            if f == 1 {
+                (v0, r0) = (v, r);
             } else {
-                (p0[l], pp1[l] - p0[l])
+                let lim = limit(a_prev, r_prev, r);
+                if f == 2 {
+                    lim1 = lim;
+                } else {
+                    finish(f - 2, v_prev, lim_prev, lim);
+                }
+                lim_prev = lim;
+            }
+            (r_prev, v_prev) = (r, v);
+        }
+        (g_prev, a_prev) = (g, a);
+        (pm2, pm1, p0) = (pm1, p0, pp1);
+    }
+    // The cells beyond the ends: wrapped on the circle, draining nothing on a window.
+    let (below, above) = if periodic { (r_prev, r0) } else { (zero, zero) };
+    let lim_n = limit(a_prev, r_prev, above);
+    let lim_0 = limit(a0, below, r0);
+    finish(n - 1, v_prev, lim_prev, lim_n);
+    finish(0, v0, lim_0, lim1);
+    for k in 0..G {
+        lo[l + k] = -(g0[k] + lim_0[k]).min(0.0);
+        hi[l + k] = (g_prev[k] + lim_n[k]).max(0.0);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{remap_lanes, RemapWork};
+    use crate::operator::fct::drain_ratio;
+
+    /// The fractional step of one lane in the textbook order (all fluxes, the donor
+    /// update, all ratios, all limits, then the cells), with its exits and whether any
+    /// cell was limited.
+    fn reference(u: &[f64], s: f64, periodic: bool) -> (Vec<f64>, [f64; 2], bool) {
+        let n = u.len() as i64;
+        let cell = |i: i64| -> f64 {
+            if periodic {
+                u[i.rem_euclid(n) as usize]
+            } else if (0..n).contains(&i) {
+                u[i as usize]
+            } else {
+                0.0
+            }
+        };
+        let a = s.abs();
+        let (mut g, mut q) = (vec![0.0; u.len() + 1], vec![0.0; u.len() + 1]);
+        for f in 0..=n {
+            let (pm2, pm1, p0, pp1) = (cell(f - 2), cell(f - 1), cell(f), cell(f + 1));
+            let (donor, up) = if s > 0.0 {
+                (pm1, pm1 - pm2)
+            } else {
+                (p0, pp1 - p0)
             };
-            gl[l] = s * donor;
-            ga[l] = 0.5
+            g[f as usize] = s * donor;
+            q[f as usize] = 0.5
                 * a
                 * (1.0 - a)
-                * ((2.0 - a) * (1.0 / 3.0) * (p0[l] - pm1[l]) + (1.0 + a) * (1.0 / 3.0) * up);
+                * ((2.0 - a) * (1.0 / 3.0) * (p0 - pm1) + (1.0 + a) * (1.0 / 3.0) * up);
         }
-    }
-    // Donor-cell update, then the positivity-limited anti-diffusive fluxes.
-    for i in 0..n {
-        let (gl0, gl1) = (&gl[i * nb..(i + 1) * nb], &gl[(i + 1) * nb..(i + 2) * nb]);
-        let pi = &mut p[i * nb..(i + 1) * nb];
-        for l in 0..nb {
-            pi[l] -= gl1[l] - gl0[l];
+        let n = u.len();
+        let v: Vec<f64> = (0..n).map(|i| u[i] - (g[i + 1] - g[i])).collect();
+        // r[i + 1] is cell i's ratio; the ends wrap or drain nothing.
+        let mut r = vec![0.0; n + 2];
+        for i in 0..n {
+            r[i + 1] = drain_ratio(v[i], q[i], q[i + 1]);
         }
+        if periodic {
+            (r[0], r[n + 1]) = (r[n], r[1]);
+        }
+        let limited = r[1..=n].iter().any(|&x| x < 1.0);
+        for f in 0..=n {
+            q[f] *= if q[f] > 0.0 { r[f] } else { r[f + 1] };
+        }
+        let out = (0..n)
+            .map(|i| (v[i] - (q[i + 1] - q[i])).max(0.0))
+            .collect();
+        let exit = if periodic {
+            [0.0, 0.0]
+        } else {
+            [-(g[0] + q[0]).min(0.0), (g[n] + q[n]).max(0.0)]
+        };
+        (out, exit, limited)
     }
-    super::fct::limit_and_apply(p, ga, n, nb, periodic, ratio);
-    if !periodic {
-        for l in 0..nb {
-            exit[0] += -(gl[l] + ga[l]).min(0.0);
-            exit[1] += (gl[n * nb + l] + ga[n * nb + l]).max(0.0);
+
+    /// The remap's fractional step (each group of lanes walking once down the faces,
+    /// face 0 and cell 0 finished last) is bitwise the textbook FCT stage, lane by lane,
+    /// with the same exits: 11 lanes (two groups of four and a tail), fractions of both
+    /// signs and zero, on the circle and on a window, lines of 2, 3 and 17 cells, a
+    /// density with a sharp edge and empty cells (on the longest line limited cells,
+    /// asserted) that reaches both ends.
+    #[test]
+    fn fractional_step_is_the_textbook_limited_stage_bitwise() {
+        let nb = 11;
+        let c: Vec<f64> = (0..nb)
+            .map(|l| [0.37, -0.81, 0.0, 0.93, -0.12, 0.55][l % 6] * if l > 6 { -1.0 } else { 1.0 })
+            .collect();
+        for n in [2usize, 3, 17] {
+            let u0 = |i: usize, l: usize| -> f64 {
+                match (i + 2 * l) % 7 {
+                    0 | 1 => 0.0,
+                    2 => 2.5,
+                    j => 0.2 + 0.1 * j as f64 + 0.01 * l as f64,
+                }
+            };
+            for periodic in [true, false] {
+                let mut p: Vec<f64> = (0..n * nb).map(|x| u0(x / nb, x % nb)).collect();
+                let exit = remap_lanes(&mut p, n, nb, &c, periodic, &mut RemapWork::default());
+                let (mut want_exit, mut limited) = ([0.0; 2], false);
+                for (l, &cl) in c.iter().enumerate() {
+                    let u: Vec<f64> = (0..n).map(|i| u0(i, l)).collect();
+                    let (want, e, lim) = reference(&u, cl, periodic);
+                    limited |= lim;
+                    want_exit[0] += e[0];
+                    want_exit[1] += e[1];
+                    for i in 0..n {
+                        let got = p[i * nb + l];
+                        assert_eq!(
+                            got.to_bits(),
+                            want[i].to_bits(),
+                            "n {n} periodic {periodic} lane {l} cell {i}: {got} vs {}",
+                            want[i]
+                        );
+                    }
+                }
+                assert_eq!(exit.map(f64::to_bits), want_exit.map(f64::to_bits), "n {n}");
+                if n > 3 {
+                    assert!(limited, "n {n} periodic {periodic}: the limiter acts");
+                }
+                if !periodic {
+                    assert!(
+                        exit[0] > 0.0 && exit[1] > 0.0,
+                        "n {n}: mass leaves both ends"
+                    );
+                }
+            }
         }
     }
 }
