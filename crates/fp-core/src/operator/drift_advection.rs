@@ -30,7 +30,7 @@
 //! C.-W. Shu, S. Osher, J. Comput. Phys. 77 (1988) 439–471 (SSP Runge–Kutta);
 //! S. T. Zalesak, J. Comput. Phys. 31 (1979) 335–362.
 
-use super::fct::{drain_ratio, pick_ratio};
+use super::fct::{blend, drain_ratio, limit};
 use crate::layout::max_into_by;
 
 /// Order in the cell size this operator is built for: the kappa = 1/3 reconstruction is
@@ -190,14 +190,6 @@ fn walk<const G: usize, const AVERAGE: bool>(
     // value and limited flux of the cell and face before.
     let (mut g_prev, mut a_prev, mut r_prev) = (zero, zero, zero);
     let (mut v_prev, mut lim_prev) = (zero, zero);
-    // `a` scaled by the ratio of the cell it drains: `rm` below the face, `r0` above.
-    let limit = |a: [f64; G], rm: [f64; G], r0: [f64; G]| -> [f64; G] {
-        let mut out = zero;
-        for k in 0..G {
-            out[k] = a[k] * pick_ratio(a[k], rm[k], r0[k]);
-        }
-        out
-    };
     let mut finish = |r: usize, v: [f64; G], lo: [f64; G], hi: [f64; G]| {
         let d = &mut dst[row(r)];
         for k in 0..G {
@@ -212,10 +204,8 @@ fn walk<const G: usize, const AVERAGE: bool>(
             let bf = load(b, f);
             for k in 0..G {
                 let c = lam * bf[k];
-                // All four cells are at hand and the upwind side is picked by a bit mask.
-                let pos = 0u64.wrapping_sub(u64::from(c > 0.0));
-                let pick =
-                    |a: f64, b: f64| f64::from_bits((a.to_bits() & pos) | (b.to_bits() & !pos));
+                // All four cells are at hand and the upwind side is picked by a blend.
+                let pick = |a: f64, b: f64| blend(c > 0.0, a, b);
                 let donor = pick(xm1[k], x0[k]);
                 let up = pick(xm1[k] - xm2[k], xp1[k] - x0[k]);
                 g[k] = c * donor;

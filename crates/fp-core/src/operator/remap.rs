@@ -261,7 +261,7 @@ fn fractional_walk<const G: usize>(
     lo: &mut [f64],
     hi: &mut [f64],
 ) {
-    use super::fct::{drain_ratio, pick_ratio};
+    use super::fct::{blend, drain_ratio, limit};
     let row = |r: usize| r * nb + l..r * nb + l + G;
     let load =
         |r: usize| -> [f64; G] { <[f64; G]>::try_from(&ext[row(r)]).expect("a group of lanes") };
@@ -275,13 +275,6 @@ fn fractional_walk<const G: usize>(
         k2[k] = (2.0 - a) * (1.0 / 3.0);
         k3[k] = (1.0 + a) * (1.0 / 3.0);
     }
-    let limit = |a: [f64; G], rm: [f64; G], r0: [f64; G]| -> [f64; G] {
-        let mut out = zero;
-        for k in 0..G {
-            out[k] = a[k] * pick_ratio(a[k], rm[k], r0[k]);
-        }
-        out
-    };
     let mut finish = |cell: usize, v: [f64; G], a0: [f64; G], a1: [f64; G]| {
         let d = &mut p[row(cell)];
         for k in 0..G {
@@ -299,9 +292,8 @@ fn fractional_walk<const G: usize>(
         let pp1 = load(f + 3);
         let (mut g, mut a) = (zero, zero);
         for k in 0..G {
-            // Both sides are at hand and the upwind one is picked by a bit mask.
-            let pos = 0u64.wrapping_sub(u64::from(s[k] > 0.0));
-            let pick = |a: f64, b: f64| f64::from_bits((a.to_bits() & pos) | (b.to_bits() & !pos));
+            // Both sides are at hand and the upwind one is picked by a blend.
+            let pick = |a: f64, b: f64| blend(s[k] > 0.0, a, b);
             let (donor, up) = (pick(pm1[k], p0[k]), pick(pm1[k] - pm2[k], pp1[k] - p0[k]));
             g[k] = s[k] * donor;
             a[k] = k1[k] * (k2[k] * (p0[k] - pm1[k]) + k3[k] * up);
