@@ -43,6 +43,7 @@
 //! (QUICKEST); S.-J. Lin, R. B. Rood, Mon. Weather Rev. 124 (1996) 2046–2070 (flux-form
 //! semi-Lagrangian transport); S. T. Zalesak, J. Comput. Phys. 31 (1979) 335–362 (FCT).
 
+use super::fct::{blend, drain_ratio, limit};
 use crate::layout::copy_short;
 
 /// Order in the cell size this operator is built for: the parabolic (QUICKEST) fractional
@@ -241,7 +242,7 @@ const GROUP: usize = 4;
 /// everything passed between faces in registers. At face `f`: the donor-cell flux
 /// `G_L = s p_m` and the anti-diffusive flux `A` of the parabola; then cell `f - 1`: its
 /// donor value `p^L = p - (G_L(f) - G_L(f - 1))` and limiter ratio
-/// ([`drain_ratio`](super::fct::drain_ratio)); then face `f - 1`: `A` scaled by the ratio
+/// ([`drain_ratio`]); then face `f - 1`: `A` scaled by the ratio
 /// of the cell it drains; then cell `f - 2`: `max(p^L - (A_{f-1} - A_{f-2}), 0)`. Face 0
 /// needs the ratio of the cell below it, on the circle cell `n - 1`'s, so it and cell 0
 /// are finished after the walk (face `n` is face 0 there, computed from the same values).
@@ -261,7 +262,6 @@ fn fractional_walk<const G: usize>(
     lo: &mut [f64],
     hi: &mut [f64],
 ) {
-    use super::fct::{blend, drain_ratio, limit};
     let row = |r: usize| r * nb + l..r * nb + l + G;
     let load =
         |r: usize| -> [f64; G] { <[f64; G]>::try_from(&ext[row(r)]).expect("a group of lanes") };
