@@ -190,6 +190,8 @@ fn walk<const G: usize, const AVERAGE: bool>(
     // value and limited flux of the cell and face before.
     let (mut g_prev, mut a_prev, mut r_prev) = (zero, zero, zero);
     let (mut v_prev, mut lim_prev) = (zero, zero);
+    // The same one face further back.
+    let (mut a_pp, mut r_pp, mut v_pp) = (zero, zero, zero);
     let mut finish = |r: usize, v: [f64; G], lo: [f64; G], hi: [f64; G]| {
         let d = &mut dst[row(r)];
         for k in 0..G {
@@ -217,16 +219,25 @@ fn walk<const G: usize, const AVERAGE: bool>(
             v[k] = xm1[k] - (g[k] - g_prev[k]);
             r[k] = drain_ratio(v[k], a_prev[k], a[k]);
         }
-        let lim = limit(a_prev, r_prev, r);
+        // One face behind: face f - 2, whose cells' ratios were formed at the faces
+        // before (so the division just issued is not waited on), and cell f - 3.
         if f >= 2 {
-            finish(f - 2, v_prev, lim_prev, lim);
+            let lim = limit(a_pp, r_pp, r_prev);
+            if f >= 3 {
+                finish(f - 3, v_pp, lim_prev, lim);
+            }
+            lim_prev = lim;
         }
-        (g_prev, a_prev, r_prev, v_prev, lim_prev) = (g, a, r, v, lim);
+        (a_pp, r_pp, v_pp) = (a_prev, r_prev, v_prev);
+        (g_prev, a_prev, r_prev, v_prev) = (g, a, r, v);
         (xm2, xm1, x0) = (xm1, x0, xp1);
     }
-    // Face n (a wall, its flux zero) against the ghost beyond it; then cell n - 1.
-    let lim = limit(a_prev, r_prev, zero);
-    finish(n - 1, v_prev, lim_prev, lim);
+    // Face n - 1 and cell n - 2; face n (a wall, its flux zero) against the ghost beyond
+    // it, and cell n - 1.
+    let lim = limit(a_pp, r_pp, r_prev);
+    finish(n - 2, v_pp, lim_prev, lim);
+    let last = limit(a_prev, r_prev, zero);
+    finish(n - 1, v_prev, lim, last);
 }
 
 #[cfg(test)]
