@@ -158,9 +158,10 @@ const GROUP: usize = 4;
 /// everything passed between faces in registers. At face `f`: its donor-cell flux
 /// `g_f = c p_donor` and anti-diffusive flux `a_f` (`c = lam b_f`, formed here); then
 /// cell `f - 1`, both of whose faces are known: its donor value
-/// `v = p - (g_f - g_{f-1})` and limiter ratio `R` ([`drain_ratio`]); then face `f - 1`,
-/// whose cells' ratios are known: `A = a R` with the ratio of the cell it drains; then
-/// cell `f - 2`, both of whose faces are final: `max(v - (A_{f-1} - A_{f-2}), 0)`. The
+/// `v = p - (g_f - g_{f-1})` and limiter ratio `R` ([`drain_ratio`]); then, one face
+/// behind (so that the division just issued is not waited on), face `f - 2`, whose cells'
+/// ratios are known: `A = a R` with the ratio of the cell it drains; then cell `f - 3`,
+/// both of whose faces are final: `max(v - (A_{f-2} - A_{f-3}), 0)`. The
 /// walls carry no flux and the cells beyond them drain nothing (ratio 0). Each value gets
 /// the operations, in the order, of the textbook two-pass stage (all fluxes and ratios,
 /// then all limits and updates; tested bitwise), and each lane those of every other group
