@@ -241,10 +241,10 @@ const GROUP: usize = 8;
 /// stride `nb`). `G_f` is the flux through face `f`, between cells `f - 1` and `f` (on the
 /// circle `G_n = G_0`, computed from the same values). The lanes' four upwind cells and
 /// the previous face's flux stay in registers, so each cell is loaded once; cell `f - 1`
-/// of `p` is updated once `G_f` is known, and `G_0`, `G_n` go to `lo` and `hi`. `DIR`: 1 every lane `c > 0`, 2 every lane `c <= 0`,
-/// 0 either, per lane. The fixed directions take the upwind cells without a per-lane
-/// select; each lane's arithmetic is that of the mixed case, and of every other lane
-/// width, so the bits are too.
+/// of `p` is updated once `G_f` is known, and `G_0`, `G_n` go to `lo` and `hi`. `DIR`: 1
+/// every lane `c > 0`, 2 every lane `c <= 0`, 0 either, per lane. The fixed directions
+/// take the upwind cells without a per-lane select; each lane's arithmetic is that of the
+/// mixed case, and of every other lane width, so the bits are too.
 #[inline(always)]
 #[allow(clippy::too_many_arguments, clippy::needless_range_loop)]
 fn face_walk<L: LimitFn, const DIR: u8, const G: usize>(
