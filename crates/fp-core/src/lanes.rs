@@ -7,6 +7,13 @@
 #[cfg(all(target_arch = "x86_64", target_feature = "avx"))]
 use std::arch::x86_64::*;
 
+/// The `G` values of `v` from `at` on, as the array a walk down the faces keeps in
+/// registers (the transport kernels' lane groups).
+#[inline(always)]
+pub(crate) fn group<const G: usize>(v: &[f64], at: usize) -> [f64; G] {
+    <[f64; G]>::try_from(&v[at..at + G]).expect("a group of lanes")
+}
+
 /// The records `a, b, c, d` at `src` (`a0 a1 a2 b0 ... d2`) as
 /// `(a0 b0 c0 d0), (a1 b1 c1 d1), (a2 b2 c2 d2)`.
 ///

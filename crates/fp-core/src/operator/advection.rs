@@ -35,6 +35,7 @@
 //! Problems*, CUP 2002, §6.
 
 use super::limiter::Limiter;
+use crate::lanes::group;
 use crate::layout::copy_short;
 
 /// Order in the cell size this operator is built for: TVD flux-limited Lax–Wendroff: second
@@ -259,11 +260,8 @@ fn face_walk<L: LimitFn, const DIR: u8, const G: usize>(
     lo: &mut [f64],
     hi: &mut [f64],
 ) {
-    let load = |r: usize| -> [f64; G] {
-        <[f64; G]>::try_from(&ext[r * w + l..r * w + l + G]).expect("a group of lanes")
-    };
-    let c: [f64; G] = load_from(c, l);
-    let corr: [f64; G] = load_from(corr, l);
+    let load = |r: usize| -> [f64; G] { group(ext, r * w + l) };
+    let (c, corr): ([f64; G], [f64; G]) = (group(c, l), group(corr, l));
     let (mut pm2, mut pm1, mut p0) = (load(0), load(1), load(2));
     let mut g_prev = [0.0; G];
     for f in 0..=n {
@@ -293,12 +291,6 @@ fn face_walk<L: LimitFn, const DIR: u8, const G: usize>(
         g_prev = g;
         (pm2, pm1, p0) = (pm1, p0, pp1);
     }
-}
-
-/// `G` values of `v` from `l` on.
-#[inline(always)]
-fn load_from<const G: usize>(v: &[f64], l: usize) -> [f64; G] {
-    <[f64; G]>::try_from(&v[l..l + G]).expect("a group of lanes")
 }
 
 /// Lanes per strip of [`step_impl`]: the strip's ghost-extended copy, `(n + 4) x STRIP`

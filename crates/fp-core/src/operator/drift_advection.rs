@@ -30,7 +30,8 @@
 //! C.-W. Shu, S. Osher, J. Comput. Phys. 77 (1988) 439–471 (SSP Runge–Kutta);
 //! S. T. Zalesak, J. Comput. Phys. 31 (1979) 335–362.
 
-use super::fct::{blend, drain_ratio, limit};
+use super::fct::{blend, drain_ratio, limit, settle};
+use crate::lanes::group;
 use crate::layout::max_into_by;
 
 /// Order in the cell size this operator is built for: the kappa = 1/3 reconstruction is
@@ -150,8 +151,8 @@ fn euler_stage<const AVERAGE: bool>(
     }
 }
 
-/// Lanes a [`walk`] holds in registers: one AVX2 vector. Two spilled registers and were
-/// slower in a whole step; narrower groups wait on the division.
+/// Lanes a [`walk`] holds in registers: one AVX2 vector. Groups of two vectors spilled
+/// registers and were slower in a whole step; narrower groups wait on the division.
 const GROUP: usize = 4;
 
 /// The stage of [`euler_stage`] on lanes `l..l + G`, in one walk down the faces with
@@ -179,10 +180,7 @@ fn walk<const G: usize, const AVERAGE: bool>(
 ) {
     const A3: f64 = 2.0 / 3.0;
     const B3: f64 = 1.0 / 3.0;
-    let row = |r: usize| r * nb + l..r * nb + l + G;
-    let load = |v: &[f64], r: usize| -> [f64; G] {
-        <[f64; G]>::try_from(&v[row(r)]).expect("a group of lanes")
-    };
+    let load = |v: &[f64], r: usize| -> [f64; G] { group(v, r * nb + l) };
     // Face f's cells f - 2 .. f + 1 (beside a wall the missing upwind neighbour is the
     // wall cell): at face 1, cell 0 twice.
     let (mut xm2, mut xm1, mut x0) = (load(p, 0), load(p, 0), load(p, 1));
@@ -194,10 +192,10 @@ fn walk<const G: usize, const AVERAGE: bool>(
     // The same one face further back.
     let (mut a_pp, mut r_pp, mut v_pp) = (zero, zero, zero);
     let mut finish = |r: usize, v: [f64; G], lo: [f64; G], hi: [f64; G]| {
-        let d = &mut dst[row(r)];
+        let x = settle(v, lo, hi);
+        let d = &mut dst[r * nb + l..r * nb + l + G];
         for k in 0..G {
-            let x = (v[k] - (hi[k] - lo[k])).max(0.0);
-            d[k] = if AVERAGE { 0.5 * (d[k] + x) } else { x };
+            d[k] = if AVERAGE { 0.5 * (d[k] + x[k]) } else { x[k] };
         }
     };
     for f in 1..=n {

@@ -45,6 +45,19 @@ pub(crate) fn limit<const G: usize>(a: [f64; G], rm: [f64; G], r0: [f64; G]) -> 
     out
 }
 
+/// The cells of a group of lanes from their donor values `v` and the limited fluxes
+/// through their lower (`lo`) and upper (`hi`) faces: `max(v - (hi - lo), 0)` (clamped at
+/// 0 against a last-ulp undershoot where a cell is emptied exactly).
+#[inline(always)]
+#[allow(clippy::needless_range_loop)]
+pub(crate) fn settle<const G: usize>(v: [f64; G], lo: [f64; G], hi: [f64; G]) -> [f64; G] {
+    let mut out = [0.0; G];
+    for k in 0..G {
+        out[k] = (v[k] - (hi[k] - lo[k])).max(0.0);
+    }
+    out
+}
+
 /// `a` if `take_a`, else `b`, by a bit mask (a blend), with both values at hand: written
 /// as a choice of which value to load, or even of values, lane loops compiled to masked
 /// or per-lane scalar loads.

@@ -43,7 +43,8 @@
 //! (QUICKEST); S.-J. Lin, R. B. Rood, Mon. Weather Rev. 124 (1996) 2046–2070 (flux-form
 //! semi-Lagrangian transport); S. T. Zalesak, J. Comput. Phys. 31 (1979) 335–362 (FCT).
 
-use super::fct::{blend, drain_ratio, limit};
+use super::fct::{blend, drain_ratio, limit, settle};
+use crate::lanes::group;
 use crate::layout::copy_short;
 
 /// Order in the cell size this operator is built for: the parabolic (QUICKEST) fractional
@@ -262,11 +263,9 @@ fn fractional_walk<const G: usize>(
     lo: &mut [f64],
     hi: &mut [f64],
 ) {
-    let row = |r: usize| r * nb + l..r * nb + l + G;
-    let load =
-        |r: usize| -> [f64; G] { <[f64; G]>::try_from(&ext[row(r)]).expect("a group of lanes") };
+    let load = |r: usize| -> [f64; G] { group(ext, r * nb + l) };
     let zero = [0.0f64; G];
-    let s: [f64; G] = <[f64; G]>::try_from(&frac[l..l + G]).expect("a group of lanes");
+    let s: [f64; G] = group(frac, l);
     // The parabola's weights per lane: 1/2 a (1 - a), (2 - a)/3, (1 + a)/3.
     let (mut k1, mut k2, mut k3) = (zero, zero, zero);
     for k in 0..G {
@@ -275,11 +274,8 @@ fn fractional_walk<const G: usize>(
         k2[k] = (2.0 - a) * (1.0 / 3.0);
         k3[k] = (1.0 + a) * (1.0 / 3.0);
     }
-    let mut finish = |cell: usize, v: [f64; G], a0: [f64; G], a1: [f64; G]| {
-        let d = &mut p[row(cell)];
-        for k in 0..G {
-            d[k] = (v[k] - (a1[k] - a0[k])).max(0.0);
-        }
+    let mut finish = |cell: usize, v: [f64; G], lo: [f64; G], hi: [f64; G]| {
+        p[cell * nb + l..cell * nb + l + G].copy_from_slice(&settle(v, lo, hi));
     };
     // Face f's cells f - 2 .. f + 1 are ext rows f .. f + 3.
     let (mut pm2, mut pm1, mut p0) = (load(0), load(1), load(2));
