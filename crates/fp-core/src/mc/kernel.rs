@@ -942,10 +942,10 @@ pub(super) fn run_block(
                 }
                 let t0 = (step - 1) as f64 * dt;
                 let t = step as f64 * dt;
-                for i in 0..n {
-                    if g.alive[i] {
-                        draws[i] = noise.draw(&mut g.rng[i], needs_sign);
-                        if let Some(c) = closed {
+                noise.draw_group(&mut g.rng, &g.alive, needs_sign, &mut draws[..n]);
+                if let Some(c) = closed {
+                    for i in 0..n {
+                        if g.alive[i] {
                             models[i] = &*c.models[c.policy.valve_index(t0, &g.x[i], g.kmax[i][0])];
                         }
                     }

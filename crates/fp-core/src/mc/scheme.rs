@@ -39,7 +39,7 @@ use rand_core::RngCore;
 
 use crate::model::{Model, VelDiffusion};
 
-use super::streams::normal_pair;
+use super::streams::{normal_pair, normal_pairs};
 use super::McScheme;
 
 /// The random input of one step (`repr(C)`: three consecutive doubles, which the
@@ -82,7 +82,7 @@ impl Noise {
     }
 
     /// The stationary start of `eta` (zero for white noise; no draws then).
-    pub(super) fn initial(&self, rng: &mut ChaCha8Rng) -> [f64; 2] {
+    pub(super) fn initial(&self, rng: &mut impl RngCore) -> [f64; 2] {
         match self.ou {
             Some((_, s0, _, _)) => {
                 let (e0, e1) = normal_pair(rng);
@@ -95,8 +95,8 @@ impl Noise {
     /// The draws of one step: per fine draw one normal pair (and one sign word when
     /// `sign`), combined so the step's increment is the sum of the fine ones.
     #[inline(always)]
-    pub(super) fn draw(&self, rng: &mut ChaCha8Rng, sign: bool) -> Draws {
-        if self.coarsen == 1 && !sign && self.ou.is_none() {
+    pub(super) fn draw(&self, rng: &mut impl RngCore, sign: bool) -> Draws {
+        if self.plain(sign) {
             let (a, b) = normal_pair(rng);
             return Draws {
                 n: [a, b],
@@ -129,6 +129,38 @@ impl Noise {
             n = [n[0] * r, n[1] * r];
         }
         Draws { n, sign: s }
+    }
+
+    /// Whether a step's draws are one normal pair: white noise, one fine draw, no sign.
+    #[inline(always)]
+    fn plain(&self, sign: bool) -> bool {
+        self.coarsen == 1 && !sign && self.ou.is_none()
+    }
+
+    /// [`Noise::draw`] for every path `i` of a group with `alive[i]`, into `out[i]`: the
+    /// same draws, made for the whole group at once where they are one normal pair
+    /// ([`normal_pairs`]).
+    pub(super) fn draw_group(
+        &self,
+        rngs: &mut [ChaCha8Rng],
+        alive: &[bool],
+        sign: bool,
+        out: &mut [Draws],
+    ) {
+        if self.plain(sign) {
+            normal_pairs(rngs, alive, |i, a, b| {
+                out[i] = Draws {
+                    n: [a, b],
+                    sign: 1.0,
+                }
+            });
+        } else {
+            for (i, rng) in rngs.iter_mut().enumerate() {
+                if alive[i] {
+                    out[i] = self.draw(rng, sign);
+                }
+            }
+        }
     }
 }
 
