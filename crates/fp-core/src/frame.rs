@@ -56,7 +56,7 @@ use crate::grid::{Axis, Dofs, Grid};
 use crate::layout::SyncPtr;
 use crate::model::{Model, VelDiffusion};
 use crate::observables::Observables;
-use crate::operator::regrid::{regrid_line, Line, RegridWork};
+use crate::operator::regrid::{regrid_lanes, Line, RegridWork};
 
 /// Settings of the moving frame (`[grid]` keys `frame_*`).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
@@ -393,8 +393,9 @@ impl Model for ShearedModel {
 /// degrees of freedom; any cell counts, boxes and shears), one axis at a time:
 /// `omega_h`, then the knee velocity (each `omega_h` line shifted by
 /// `(s_from - s_to) omega_h` at its cell centre, which is second order in the
-/// `omega_h` cell width), then `theta_h`, `theta_k` ([`regrid_line`]). Returns the new
-/// array and the mass (`sum p dV`) that fell outside `to`.
+/// `omega_h` cell width), then `theta_h`, `theta_k` (the one-axis remap
+/// [`regrid_lanes`](crate::operator::regrid::regrid_lanes)). Returns the new array and
+/// the mass (`sum p dV`) that fell outside `to`.
 pub fn remap_density(from: &Grid, to: &Grid, p: &[f64], positive: bool) -> (Vec<f64>, f64) {
     assert_eq!(p.len(), from.cells(), "remap_density: length");
     let mut cur = p.to_vec();
@@ -449,36 +450,62 @@ pub fn remap_density_in_place(
             n: to.n[a],
         };
         let (na, ma) = (n[a], to.n[a]);
+        // Lines whose `outer` indices differ by a multiple of `period` share their
+        // source line (the shear moves a knee-velocity line by its `omega_h`).
+        let period = if a == 3 && ds != 0.0 { n[2] } else { 1 };
         let src = &*cur;
         spare.clear();
         spare.resize(outer * ma * inner, 0.0);
         let dst = SyncPtr(spare.as_mut_ptr());
-        // Tasks of up to LANES lines each (lines of one `outer` index, consecutive lanes),
-        // every task writing its own lines: deterministic for any thread count.
+        // Tasks of up to LANES lines each (lines of one `outer` index, consecutive lanes,
+        // so on the same source and destination lines), every task writing its own
+        // lines: deterministic for any thread count. A task's lines are consecutive in the
+        // density cell by cell, so they are remapped together ([`regrid_lanes`]) in
+        // tiles `[cell][lane]` read and written a row of lanes at a time.
         const LANES: usize = 64;
         let chunks = inner.div_ceil(LANES);
-        let lost_per_task: Vec<f64> = (0..outer * chunks)
-            .into_par_iter()
-            .map_init(
-                || (RegridWork::default(), Vec::new(), Vec::new()),
-                |(w, buf, out), task| {
-                    let (o, c) = (task / chunks, task % chunks);
-                    let mut lost = 0.0;
-                    for i in c * LANES..((c + 1) * LANES).min(inner) {
-                        buf.clear();
-                        buf.extend((0..na).map(|j| src[(o * na + j) * inner + i]));
-                        out.clear();
-                        out.resize(ma, 0.0);
-                        lost += regrid_line(buf, src_line(o), out, to_line, positive, w);
-                        for (j, &v) in out.iter().enumerate() {
-                            // SAFETY: index (o, j, i) belongs to this task's line only.
-                            unsafe { *dst.get().add((o * ma + j) * inner + i) = v };
-                        }
-                    }
-                    lost
-                },
+        let lost_per_task: Vec<f64> = if inner == 1 {
+            remap_contiguous_lines(
+                src, outer, na, ma, &src_line, to_line, period, positive, dst,
             )
-            .collect();
+        } else {
+            (0..outer * chunks)
+                .into_par_iter()
+                .map_init(
+                    || (RegridWork::default(), Vec::new(), Vec::new(), Vec::new()),
+                    |(w, tile_in, tile_out, lost_l), task| {
+                        let (o, c) = (task / chunks, task % chunks);
+                        let (i0, i1) = (c * LANES, ((c + 1) * LANES).min(inner));
+                        let nl = i1 - i0;
+                        tile_in.clear();
+                        for j in 0..na {
+                            let at = (o * na + j) * inner + i0;
+                            tile_in.extend_from_slice(&src[at..at + nl]);
+                        }
+                        tile_out.clear();
+                        tile_out.resize(ma * nl, 0.0);
+                        lost_l.clear();
+                        lost_l.resize(nl, 0.0);
+                        let from = src_line(o);
+                        regrid_lanes(tile_in, nl, from, tile_out, to_line, positive, w, lost_l);
+                        for (j, row) in tile_out.chunks_exact(nl).enumerate() {
+                            // SAFETY: indices (o, j, i0..i1) belong to this task's lines only,
+                            // and lie inside `spare` (`outer * ma * inner` values).
+                            unsafe {
+                                let at = dst.get().add((o * ma + j) * inner + i0);
+                                std::ptr::copy_nonoverlapping(row.as_ptr(), at, nl);
+                            }
+                        }
+                        // The lines' losses in lane order, as they were added line by line.
+                        let mut lost = 0.0;
+                        for &v in lost_l.iter() {
+                            lost += v;
+                        }
+                        lost
+                    },
+                )
+                .collect()
+        };
         let lost_a: f64 = lost_per_task.iter().sum();
         let other: f64 = (0..4).filter(|&b| b != a).map(|b| d[b]).product();
         lost += lost_a * other;
@@ -487,6 +514,67 @@ pub fn remap_density_in_place(
         d[a] = to.d[a];
         std::mem::swap(cur, spare);
     }
+    lost
+}
+
+/// The remap of [`remap_density_in_place`] along the innermost axis, whose lines are
+/// contiguous: lines `o = b period + r` (one `r`, consecutive `b`) share their source
+/// line (`src_line(o)`) and are remapped together, up to 64 at a time, through tiles
+/// `[cell][lane]` ([`regrid_lanes`]). Returns each line's lost mass by `outer` index, as
+/// a task of that line alone would have returned it (`0.0 + lost`), so that their sum
+/// in index order is the one-line-per-task sum.
+#[allow(clippy::too_many_arguments)]
+fn remap_contiguous_lines(
+    src: &[f64],
+    outer: usize,
+    na: usize,
+    ma: usize,
+    src_line: &(dyn Fn(usize) -> Line + Sync),
+    to_line: Line,
+    period: usize,
+    positive: bool,
+    dst: SyncPtr,
+) -> Vec<f64> {
+    const LANES: usize = 64;
+    let per = outer / period;
+    let chunks = per.div_ceil(LANES);
+    let mut lost = vec![0.0; outer];
+    let lost_at = SyncPtr(lost.as_mut_ptr());
+    (0..period * chunks).into_par_iter().for_each_init(
+        || (RegridWork::default(), Vec::new(), Vec::new(), Vec::new()),
+        |(w, tile_in, tile_out, lost_l), task| {
+            let (r, c) = (task / chunks, task % chunks);
+            let (b0, b1) = (c * LANES, ((c + 1) * LANES).min(per));
+            let nl = b1 - b0;
+            let line = |l: usize| (b0 + l) * period + r;
+            tile_in.clear();
+            tile_in.resize(na * nl, 0.0);
+            for l in 0..nl {
+                let o = line(l);
+                for (j, &v) in src[o * na..(o + 1) * na].iter().enumerate() {
+                    tile_in[j * nl + l] = v;
+                }
+            }
+            tile_out.clear();
+            tile_out.resize(ma * nl, 0.0);
+            lost_l.clear();
+            lost_l.resize(nl, 0.0);
+            let from = src_line(line(0));
+            regrid_lanes(tile_in, nl, from, tile_out, to_line, positive, w, lost_l);
+            for (l, &v) in lost_l.iter().enumerate() {
+                let o = line(l);
+                // SAFETY: line `o` belongs to this task only: its `ma` values of `dst`
+                // (`outer * ma` long) and its entry of `lost` (`outer` long).
+                unsafe {
+                    let d = dst.get().add(o * ma);
+                    for j in 0..ma {
+                        *d.add(j) = tile_out[j * nl + l];
+                    }
+                    *lost_at.get().add(o) = 0.0 + v;
+                }
+            }
+        },
+    );
     lost
 }
 
@@ -559,4 +647,123 @@ pub fn cells_per_std(problem: &crate::problem::Problem) -> [f64; 4] {
         }
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::remap_density_in_place;
+    use crate::grid::{Axis, Grid};
+    use crate::operator::regrid::{regrid_line, Line, RegridWork};
+
+    /// The frame change written line by line: every line gathered on its own and remapped
+    /// by [`regrid_line`], the losses added per task of up to 64 consecutive lanes of one
+    /// `outer` index, then over the tasks in order. The reference the tiled and lane
+    /// remaps are held to.
+    fn reference(from: &Grid, to: &Grid, p: &[f64], positive: bool) -> (Vec<f64>, f64) {
+        let mut cur = p.to_vec();
+        let (mut n, mut lo, mut d) = (from.n, from.lo, from.d);
+        let ds = from.kshear - to.kshear;
+        let mut lost = 0.0;
+        let mut w = RegridWork::default();
+        for a in [2usize, 3, 0, 1] {
+            let same =
+                n[a] == to.n[a] && lo[a] == to.lo[a] && d[a] == to.d[a] && (a != 3 || ds == 0.0);
+            if same || (n[a] == 1 && to.n[a] == 1) {
+                continue;
+            }
+            let inner: usize = n[a + 1..].iter().product();
+            let outer: usize = n[..a].iter().product();
+            let (na, ma) = (n[a], to.n[a]);
+            let to_line = Line {
+                lo: to.lo[a],
+                d: to.d[a],
+                n: ma,
+            };
+            let mut next = vec![0.0; outer * ma * inner];
+            let mut tasks = Vec::new();
+            for o in 0..outer {
+                let mut from_line = Line {
+                    lo: lo[a],
+                    d: d[a],
+                    n: na,
+                };
+                if a == 3 && ds != 0.0 {
+                    let ih = o % n[2];
+                    from_line.lo += ds * (to.lo[2] + (ih as f64 + 0.5) * to.d[2]);
+                }
+                for c in 0..inner.div_ceil(64) {
+                    let mut task = 0.0;
+                    for i in c * 64..((c + 1) * 64).min(inner) {
+                        let line: Vec<f64> =
+                            (0..na).map(|j| cur[(o * na + j) * inner + i]).collect();
+                        let mut out = vec![0.0; ma];
+                        task += regrid_line(&line, from_line, &mut out, to_line, positive, &mut w);
+                        for (j, v) in out.into_iter().enumerate() {
+                            next[(o * ma + j) * inner + i] = v;
+                        }
+                    }
+                    tasks.push(task);
+                }
+            }
+            let lost_a: f64 = tasks.iter().sum();
+            let other: f64 = (0..4).filter(|&b| b != a).map(|b| d[b]).product();
+            lost += lost_a * other;
+            (n[a], lo[a], d[a]) = (ma, to.lo[a], to.d[a]);
+            cur = next;
+        }
+        (cur, lost)
+    }
+
+    /// The frame change is the line-by-line reference bit for bit, the lost mass too:
+    /// a shift of every axis by a fraction of a cell with new widths and cell counts,
+    /// a knee-velocity shear (its lines grouped by `omega_h` cell), more than 64 lanes
+    /// on the outer axes (several tiles), a whole-cell shift (the exact copies); positive
+    /// and signed remaps, with empty and negative cells.
+    #[test]
+    fn frame_change_is_the_line_by_line_remap() {
+        let from = Grid::two_dof([7, 6, 9, 11], [-1.5, 5.5], [-6.5, 8.0])
+            .unwrap()
+            .with_angle_window(Axis::ThetaH, [-0.5, 0.8], "h")
+            .unwrap()
+            .with_angle_window(Axis::ThetaK, [-0.3, 1.5], "k")
+            .unwrap();
+        let mut seed = 0x9e37_79b9_7f4a_7c15u64;
+        let p: Vec<f64> = (0..from.cells())
+            .map(|i| {
+                seed = seed.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1);
+                let u = (seed >> 11) as f64 / (1u64 << 53) as f64;
+                match i % 13 {
+                    0 => 0.0,
+                    5 => -0.05 * u,
+                    _ => u,
+                }
+            })
+            .collect();
+        let mut moved = from.clone();
+        for a in 0..4 {
+            moved.lo[a] += 0.37 * from.d[a];
+            moved.d[a] *= 0.97;
+        }
+        moved.n[1] = 7;
+        moved.kshear = 0.05;
+        let mut whole = from.clone();
+        whole.lo[2] += 2.0 * from.d[2];
+        whole.lo[0] -= from.d[0];
+        for to in [moved, whole] {
+            for positive in [true, false] {
+                let (want, want_lost) = reference(&from, &to, &p, positive);
+                let (mut got, mut spare) = (p.clone(), Vec::new());
+                let lost = remap_density_in_place(&from, &to, &mut got, &mut spare, positive);
+                assert_eq!(got.len(), want.len());
+                for (k, (g, w)) in got.iter().zip(&want).enumerate() {
+                    assert_eq!(g.to_bits(), w.to_bits(), "cell {k}, positive {positive}");
+                }
+                assert_eq!(
+                    lost.to_bits(),
+                    want_lost.to_bits(),
+                    "lost, positive {positive}"
+                );
+            }
+        }
+    }
 }

@@ -57,7 +57,9 @@ fn layers() -> Option<&'static [f64; 257]> {
             // first test decides, give the sampler's own draw.
             let mut w = 0x9e37_79b9_7f4a_7c15u64;
             for _ in 0..4096 {
-                w = w.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1_442_695_040_888_963_407);
+                w = w
+                    .wrapping_mul(6_364_136_223_846_793_005)
+                    .wrapping_add(1_442_695_040_888_963_407);
                 if let Some(z) = first_test(&x, w) {
                     let mut words = Words::new([w, 0]);
                     let s: f64 = StandardNormal.sample(&mut words);
@@ -124,7 +126,11 @@ struct Replay<'a> {
 impl<'a> Replay<'a> {
     fn new(w0: u64, w1: u64, rng: &'a mut ChaCha8Rng) -> Self {
         let words = [w0 as u32, (w0 >> 32) as u32, w1 as u32, (w1 >> 32) as u32];
-        Replay { words, next: 0, rng }
+        Replay {
+            words,
+            next: 0,
+            rng,
+        }
     }
 }
 
@@ -197,7 +203,12 @@ mod tests {
     /// straddle the replayed words and the generator's block boundaries.
     #[test]
     fn replay_reads_as_the_generator() {
-        for (seed, path, lead) in [(0, 0, 0), (1, 7, 1), (42, 1 << 33, 3), (u64::MAX, 12_345, 2)] {
+        for (seed, path, lead) in [
+            (0, 0, 0),
+            (1, 7, 1),
+            (42, 1 << 33, 3),
+            (u64::MAX, 12_345, 2),
+        ] {
             let mut rng = path_rng(seed, path);
             let mut theirs = path_rng(seed, path);
             let (w0, w1) = (rng.next_u64(), rng.next_u64());
@@ -240,7 +251,10 @@ mod tests {
                     slow += usize::from(!words.iter().all(|&w| first_test(x, w).is_some()));
                     let want = normal_pair(&mut theirs[p]);
                     let (a, b) = got[p].expect("a live path gets a pair");
-                    assert_eq!((a.to_bits(), b.to_bits()), (want.0.to_bits(), want.1.to_bits()));
+                    assert_eq!(
+                        (a.to_bits(), b.to_bits()),
+                        (want.0.to_bits(), want.1.to_bits())
+                    );
                 } else {
                     assert!(got[p].is_none());
                 }
@@ -249,7 +263,11 @@ mod tests {
         // About 3 % of the pairs took the sampler's branch.
         assert!(slow > 1000, "{slow} pairs not settled by the first test");
         for p in 0..n {
-            assert_eq!(ours[p].next_u64(), theirs[p].next_u64(), "path {p} after the run");
+            assert_eq!(
+                ours[p].next_u64(),
+                theirs[p].next_u64(),
+                "path {p} after the run"
+            );
         }
     }
 
@@ -288,4 +306,3 @@ mod tests {
         assert_eq!(a, normal_pair(&mut path_rng(1, 0)));
     }
 }
-

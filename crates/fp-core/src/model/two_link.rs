@@ -381,12 +381,15 @@ impl Model for TwoLinkModel {
             let wk = grid.centre(Axis::OmegaK, l);
             -self.knee.damping(wk) * wk
         }));
+        // The knee torques as a slice of their own, so that the row loop has no bounds
+        // check and vectorizes.
+        let knee_torque = &out.scratch[..nwk];
         for f in 1..nwh {
             let wh = grid.face(Axis::OmegaH, f);
             let row = &mut out.bh[f * nwk..(f + 1) * nwk];
-            for (l, b) in row.iter_mut().enumerate() {
+            for (l, (b, &tau)) in row.iter_mut().zip(knee_torque).enumerate() {
                 let wk = grid.centre(Axis::OmegaK, l);
-                let r = self.residual_torque([th, tk, wh, wk], grav, sk, out.scratch[l]);
+                let r = self.residual_torque([th, tk, wh, wk], grav, sk, tau);
                 *b = mi[0][0] * r[0] + mi[0][1] * r[1];
             }
         }
