@@ -394,8 +394,8 @@ impl Model for ShearedModel {
 /// `omega_h`, then the knee velocity (each `omega_h` line shifted by
 /// `(s_from - s_to) omega_h` at its cell centre, which is second order in the
 /// `omega_h` cell width), then `theta_h`, `theta_k` (the one-axis remap
-/// [`regrid_lanes`](crate::operator::regrid::regrid_lanes)). Returns the new array and
-/// the mass (`sum p dV`) that fell outside `to`.
+/// [`regrid_lanes`]). Returns the new array and the mass (`sum p dV`) that fell outside
+/// `to`.
 pub fn remap_density(from: &Grid, to: &Grid, p: &[f64], positive: bool) -> (Vec<f64>, f64) {
     assert_eq!(p.len(), from.cells(), "remap_density: length");
     let mut cur = p.to_vec();

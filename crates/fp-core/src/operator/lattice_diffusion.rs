@@ -338,11 +338,7 @@ pub fn lattice_diffusion(
                 let sy = &src[y0 + jy0..y0 + jy0 + len];
                 let lx = &lam[x0 + jx0..x0 + jx0 + len];
                 let ly = &lam[y0 + jy0..y0 + jy0 + len];
-                for j in 0..len {
-                    let g = k * (lx[j] * sx[j] - ly[j] * sy[j]);
-                    dx[j] -= g;
-                    dy[j] += g;
-                }
+                exchange(k, (lx, sx), (ly, sy), dx, dy);
             }
         }
     };
@@ -357,9 +353,78 @@ pub fn lattice_diffusion(
     ns
 }
 
+/// One direction's exchange along a row of pairs: `g = k (lx sx - ly sy)` leaves each
+/// `x` cell and enters its `y` partner. Groups of four pairs, each a short fixed loop
+/// that compiles to one vector operation per step (a row is a plane's width, about 32
+/// pairs, too short for the compiler's own wide unrolled loop, which left most of a row
+/// to its scalar remainder), then the remaining pairs one by one; each pair's arithmetic
+/// is the same either way.
+#[inline(always)]
+fn exchange(
+    k: f64,
+    (lx, sx): (&[f64], &[f64]),
+    (ly, sy): (&[f64], &[f64]),
+    dx: &mut [f64],
+    dy: &mut [f64],
+) {
+    let n = dx.len();
+    assert!(dy.len() == n && lx.len() == n && sx.len() == n && ly.len() == n && sy.len() == n);
+    let n4 = n / 4 * 4;
+    for j in (0..n4).step_by(4) {
+        let (lx, sx, ly, sy) = (
+            crate::lanes::group::<4>(lx, j),
+            crate::lanes::group::<4>(sx, j),
+            crate::lanes::group::<4>(ly, j),
+            crate::lanes::group::<4>(sy, j),
+        );
+        let mut g = [0.0; 4];
+        for q in 0..4 {
+            g[q] = k * (lx[q] * sx[q] - ly[q] * sy[q]);
+        }
+        for q in 0..4 {
+            dx[j + q] -= g[q];
+            dy[j + q] += g[q];
+        }
+    }
+    for j in n4..n {
+        let g = k * (lx[j] * sx[j] - ly[j] * sy[j]);
+        dx[j] -= g;
+        dy[j] += g;
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The grouped exchange is the pair-by-pair loop bit for bit, for rows of 0 to 9
+    /// pairs (no group, groups and tails of 1 to 3).
+    #[test]
+    fn grouped_exchange_is_the_pair_loop() {
+        let v = |j: usize, s: f64| ((j as f64 + 1.0) * s).sin().abs() + 0.1;
+        for n in 0..10 {
+            let (lx, sx, ly, sy): (Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>) = (
+                (0..n).map(|j| v(j, 0.7)).collect(),
+                (0..n).map(|j| v(j, 1.3)).collect(),
+                (0..n).map(|j| v(j, 2.1)).collect(),
+                (0..n).map(|j| v(j, 0.4)).collect(),
+            );
+            let (mut dx, mut dy): (Vec<f64>, Vec<f64>) = (
+                (0..n).map(|j| v(j, 3.3)).collect(),
+                (0..n).map(|j| v(j, 5.9)).collect(),
+            );
+            let (mut ex, mut ey) = (dx.clone(), dy.clone());
+            let k = 0.37;
+            super::exchange(k, (&lx, &sx), (&ly, &sy), &mut dx, &mut dy);
+            for j in 0..n {
+                let g = k * (lx[j] * sx[j] - ly[j] * sy[j]);
+                ex[j] -= g;
+                ey[j] += g;
+            }
+            let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!((bits(&dx), bits(&dy)), (bits(&ex), bits(&ey)), "{n} pairs");
+        }
+    }
 
     #[test]
     fn selling_reproduces_the_tensor_with_non_negative_weights() {
