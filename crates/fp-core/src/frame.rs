@@ -457,13 +457,12 @@ pub fn remap_density_in_place(
         spare.clear();
         spare.resize(outer * ma * inner, 0.0);
         let dst = SyncPtr(spare.as_mut_ptr());
-        // Tasks of up to LANES lines each (lines of one `outer` index, consecutive lanes,
-        // so on the same source and destination lines), every task writing its own
+        // Tasks of up to REMAP_LANES lines each (lines of one `outer` index, consecutive
+        // lanes, so on the same source and destination lines), every task writing its own
         // lines: deterministic for any thread count. A task's lines are consecutive in the
         // density cell by cell, so they are remapped together ([`regrid_lanes`]) in
         // tiles `[cell][lane]` read and written a row of lanes at a time.
-        const LANES: usize = 64;
-        let chunks = inner.div_ceil(LANES);
+        let chunks = inner.div_ceil(REMAP_LANES);
         let lost_per_task: Vec<f64> = if inner == 1 {
             remap_contiguous_lines(
                 src, outer, na, ma, &src_line, to_line, period, positive, dst,
@@ -471,39 +470,31 @@ pub fn remap_density_in_place(
         } else {
             (0..outer * chunks)
                 .into_par_iter()
-                .map_init(
-                    || (RegridWork::default(), Vec::new(), Vec::new(), Vec::new()),
-                    |(w, tile_in, tile_out, lost_l), task| {
-                        let (o, c) = (task / chunks, task % chunks);
-                        let (i0, i1) = (c * LANES, ((c + 1) * LANES).min(inner));
-                        let nl = i1 - i0;
-                        tile_in.clear();
-                        for j in 0..na {
-                            let at = (o * na + j) * inner + i0;
-                            tile_in.extend_from_slice(&src[at..at + nl]);
+                .map_init(Tiles::default, |t, task| {
+                    let (o, c) = (task / chunks, task % chunks);
+                    let (i0, i1) = (c * REMAP_LANES, ((c + 1) * REMAP_LANES).min(inner));
+                    let nl = i1 - i0;
+                    t.input.clear();
+                    for j in 0..na {
+                        let at = (o * na + j) * inner + i0;
+                        t.input.extend_from_slice(&src[at..at + nl]);
+                    }
+                    t.regrid(nl, ma, src_line(o), to_line, positive);
+                    for (j, row) in t.output.chunks_exact(nl).enumerate() {
+                        // SAFETY: indices (o, j, i0..i1) belong to this task's lines only,
+                        // and lie inside `spare` (`outer * ma * inner` values).
+                        unsafe {
+                            let at = dst.get().add((o * ma + j) * inner + i0);
+                            std::ptr::copy_nonoverlapping(row.as_ptr(), at, nl);
                         }
-                        tile_out.clear();
-                        tile_out.resize(ma * nl, 0.0);
-                        lost_l.clear();
-                        lost_l.resize(nl, 0.0);
-                        let from = src_line(o);
-                        regrid_lanes(tile_in, nl, from, tile_out, to_line, positive, w, lost_l);
-                        for (j, row) in tile_out.chunks_exact(nl).enumerate() {
-                            // SAFETY: indices (o, j, i0..i1) belong to this task's lines only,
-                            // and lie inside `spare` (`outer * ma * inner` values).
-                            unsafe {
-                                let at = dst.get().add((o * ma + j) * inner + i0);
-                                std::ptr::copy_nonoverlapping(row.as_ptr(), at, nl);
-                            }
-                        }
-                        // The lines' losses in lane order, as they were added line by line.
-                        let mut lost = 0.0;
-                        for &v in lost_l.iter() {
-                            lost += v;
-                        }
-                        lost
-                    },
-                )
+                    }
+                    // The lines' losses in lane order, as they were added line by line.
+                    let mut lost = 0.0;
+                    for &v in t.lost.iter() {
+                        lost += v;
+                    }
+                    lost
+                })
                 .collect()
         };
         let lost_a: f64 = lost_per_task.iter().sum();
@@ -517,12 +508,15 @@ pub fn remap_density_in_place(
     lost
 }
 
+/// Lines the frame change remaps together (one task's lanes).
+const REMAP_LANES: usize = 64;
+
 /// The remap of [`remap_density_in_place`] along the innermost axis, whose lines are
 /// contiguous: lines `o = b period + r` (one `r`, consecutive `b`) share their source
-/// line (`src_line(o)`) and are remapped together, up to 64 at a time, through tiles
-/// `[cell][lane]` ([`regrid_lanes`]). Returns each line's lost mass by `outer` index, as
-/// a task of that line alone would have returned it (`0.0 + lost`), so that their sum
-/// in index order is the one-line-per-task sum.
+/// line (`src_line(o)`) and are remapped together, [`REMAP_LANES`] at a time, through
+/// tiles `[cell][lane]` ([`regrid_lanes`]). Returns each line's lost mass by `outer`
+/// index, as a task of that line alone would have returned it (`0.0 + lost`), so that
+/// their sum in index order is the one-line-per-task sum.
 #[allow(clippy::too_many_arguments)]
 fn remap_contiguous_lines(
     src: &[f64],
@@ -535,47 +529,62 @@ fn remap_contiguous_lines(
     positive: bool,
     dst: SyncPtr,
 ) -> Vec<f64> {
-    const LANES: usize = 64;
     let per = outer / period;
-    let chunks = per.div_ceil(LANES);
+    let chunks = per.div_ceil(REMAP_LANES);
     let mut lost = vec![0.0; outer];
     let lost_at = SyncPtr(lost.as_mut_ptr());
-    (0..period * chunks).into_par_iter().for_each_init(
-        || (RegridWork::default(), Vec::new(), Vec::new(), Vec::new()),
-        |(w, tile_in, tile_out, lost_l), task| {
+    (0..period * chunks)
+        .into_par_iter()
+        .for_each_init(Tiles::default, |t, task| {
             let (r, c) = (task / chunks, task % chunks);
-            let (b0, b1) = (c * LANES, ((c + 1) * LANES).min(per));
+            let (b0, b1) = (c * REMAP_LANES, ((c + 1) * REMAP_LANES).min(per));
             let nl = b1 - b0;
             let line = |l: usize| (b0 + l) * period + r;
-            tile_in.clear();
-            tile_in.resize(na * nl, 0.0);
+            t.input.clear();
+            t.input.resize(na * nl, 0.0);
             for l in 0..nl {
                 let o = line(l);
                 for (j, &v) in src[o * na..(o + 1) * na].iter().enumerate() {
-                    tile_in[j * nl + l] = v;
+                    t.input[j * nl + l] = v;
                 }
             }
-            tile_out.clear();
-            tile_out.resize(ma * nl, 0.0);
-            lost_l.clear();
-            lost_l.resize(nl, 0.0);
-            let from = src_line(line(0));
-            regrid_lanes(tile_in, nl, from, tile_out, to_line, positive, w, lost_l);
-            for (l, &v) in lost_l.iter().enumerate() {
+            t.regrid(nl, ma, src_line(line(0)), to_line, positive);
+            for (l, &v) in t.lost.iter().enumerate() {
                 let o = line(l);
                 // SAFETY: line `o` belongs to this task only: its `ma` values of `dst`
                 // (`outer * ma` long) and its entry of `lost` (`outer` long).
                 unsafe {
                     let d = dst.get().add(o * ma);
                     for j in 0..ma {
-                        *d.add(j) = tile_out[j * nl + l];
+                        *d.add(j) = t.output[j * nl + l];
                     }
                     *lost_at.get().add(o) = 0.0 + v;
                 }
             }
-        },
-    );
+        });
     lost
+}
+
+/// Lines remapped together by one task of the frame change: read into `input`
+/// (`[cell][lane]`), remapped into `output` with their losses in `lost`.
+#[derive(Default)]
+struct Tiles {
+    work: RegridWork,
+    input: Vec<f64>,
+    output: Vec<f64>,
+    lost: Vec<f64>,
+}
+
+impl Tiles {
+    /// [`regrid_lanes`] of the `nl` lines in `input` onto `ma` cells of `to`.
+    fn regrid(&mut self, nl: usize, ma: usize, from: Line, to: Line, positive: bool) {
+        self.output.clear();
+        self.output.resize(ma * nl, 0.0);
+        self.lost.clear();
+        self.lost.resize(nl, 0.0);
+        let (input, output, lost) = (&self.input, &mut self.output, &mut self.lost);
+        regrid_lanes(input, nl, from, output, to, positive, &mut self.work, lost);
+    }
 }
 
 /// Marginals and moments of a frame's density as the lab sees them: moments taken in the
@@ -651,14 +660,14 @@ pub fn cells_per_std(problem: &crate::problem::Problem) -> [f64; 4] {
 
 #[cfg(test)]
 mod tests {
-    use super::remap_density_in_place;
+    use super::{remap_density_in_place, REMAP_LANES};
     use crate::grid::{Axis, Grid};
     use crate::operator::regrid::{regrid_line, Line, RegridWork};
 
     /// The frame change written line by line: every line gathered on its own and remapped
-    /// by [`regrid_line`], the losses added per task of up to 64 consecutive lanes of one
-    /// `outer` index, then over the tasks in order. The reference the tiled and lane
-    /// remaps are held to.
+    /// by [`regrid_line`], the losses added per task of up to `REMAP_LANES` consecutive
+    /// lanes of one `outer` index, then over the tasks in order. The reference the tiled
+    /// and lane remaps are held to.
     fn reference(from: &Grid, to: &Grid, p: &[f64], positive: bool) -> (Vec<f64>, f64) {
         let mut cur = p.to_vec();
         let (mut n, mut lo, mut d) = (from.n, from.lo, from.d);
@@ -691,9 +700,9 @@ mod tests {
                     let ih = o % n[2];
                     from_line.lo += ds * (to.lo[2] + (ih as f64 + 0.5) * to.d[2]);
                 }
-                for c in 0..inner.div_ceil(64) {
+                for c in 0..inner.div_ceil(REMAP_LANES) {
                     let mut task = 0.0;
-                    for i in c * 64..((c + 1) * 64).min(inner) {
+                    for i in c * REMAP_LANES..((c + 1) * REMAP_LANES).min(inner) {
                         let line: Vec<f64> =
                             (0..na).map(|j| cur[(o * na + j) * inner + i]).collect();
                         let mut out = vec![0.0; ma];

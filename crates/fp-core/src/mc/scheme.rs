@@ -82,7 +82,7 @@ impl Noise {
     }
 
     /// The stationary start of `eta` (zero for white noise; no draws then).
-    pub(super) fn initial(&self, rng: &mut impl RngCore) -> [f64; 2] {
+    pub(super) fn initial(&self, rng: &mut ChaCha8Rng) -> [f64; 2] {
         match self.ou {
             Some((_, s0, _, _)) => {
                 let (e0, e1) = normal_pair(rng);
@@ -95,7 +95,7 @@ impl Noise {
     /// The draws of one step: per fine draw one normal pair (and one sign word when
     /// `sign`), combined so the step's increment is the sum of the fine ones.
     #[inline(always)]
-    pub(super) fn draw(&self, rng: &mut impl RngCore, sign: bool) -> Draws {
+    pub(super) fn draw(&self, rng: &mut ChaCha8Rng, sign: bool) -> Draws {
         if self.plain(sign) {
             let (a, b) = normal_pair(rng);
             return Draws {

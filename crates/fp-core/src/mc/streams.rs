@@ -173,16 +173,15 @@ pub(super) fn normal_pairs(
     alive: &[bool],
     mut out: impl FnMut(usize, f64, f64),
 ) {
-    let layers = layers();
-    for (i, rng) in rngs.iter_mut().enumerate() {
-        if !alive[i] {
-            continue;
-        }
-        let Some(x) = layers else {
+    let live = rngs.iter_mut().enumerate().filter(|(i, _)| alive[*i]);
+    let Some(x) = layers() else {
+        for (i, rng) in live {
             let (a, b) = normal_pair(rng);
             out(i, a, b);
-            continue;
-        };
+        }
+        return;
+    };
+    for (i, rng) in live {
         let (w0, w1) = (rng.next_u64(), rng.next_u64());
         let (a, b) = match first_test(x, w0).zip(first_test(x, w1)) {
             Some(pair) => pair,
@@ -233,10 +232,10 @@ mod tests {
     /// need the sampler, and the streams end in the same place.
     #[test]
     fn group_pairs_are_the_samplers_pairs() {
-        assert!(layers().is_some(), "the sampler's table could not be read");
         let n = 37;
         let mut ours: Vec<ChaCha8Rng> = (0..n).map(|p| path_rng(9, p)).collect();
         let mut theirs: Vec<ChaCha8Rng> = (0..n).map(|p| path_rng(9, p)).collect();
+        let x = layers().expect("the sampler's table could be read");
         let mut slow = 0usize;
         for step in 0..3000 {
             let alive: Vec<bool> = (0..n).map(|p| (p + step) % 5 != 0 && p != 4).collect();
@@ -246,7 +245,6 @@ mod tests {
                 if alive[p] {
                     // Whether this pair's words settle it (read off a copy).
                     let mut peek = theirs[p].clone();
-                    let x = layers().expect("the table");
                     let words = [peek.next_u64(), peek.next_u64()];
                     slow += usize::from(!words.iter().all(|&w| first_test(x, w).is_some()));
                     let want = normal_pair(&mut theirs[p]);
