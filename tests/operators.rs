@@ -4,7 +4,9 @@
 
 use fp_core::operator::advection::{advect_periodic, advect_periodic_step, AdvectionWork};
 use fp_core::operator::chang_cooper::{
-    chang_cooper_implicit, chang_cooper_weights, ChangCooperWork,
+    chang_cooper_implicit, chang_cooper_matrix, chang_cooper_solve, chang_cooper_solve_shared,
+    chang_cooper_weights, lanes_share_weights, matrix_len, shared_matrix_len, shared_weights,
+    ChangCooperWork,
 };
 use fp_core::operator::cross_diffusion::{cross_diffusion_explicit, cross_substeps};
 use fp_core::operator::limiter::Limiter;
@@ -528,6 +530,49 @@ fn fused_chang_cooper_sweep_equals_the_assembled_tridiagonal_solve() {
             fused[i],
             x[i]
         );
+    }
+}
+
+/// A block whose lanes have the same drift and diffusion shares one matrix: found so,
+/// kept as one lane's weights, and solved with them bitwise as with the full matrix; a
+/// single lane's drift 1e-12 off at one face is not taken for shared.
+#[test]
+fn shared_chang_cooper_matrix_solves_bitwise_as_the_full_one() {
+    let mut rng = StdRng::seed_from_u64(11);
+    let mut work = ChangCooperWork::default();
+    for (n, nb) in [(2usize, 1usize), (2, 7), (9, 8), (37, 13)] {
+        let (dw, dt) = (0.3, 0.07);
+        let (mut b, mut d) = (vec![0.0; (n + 1) * nb], vec![0.0; (n + 1) * nb]);
+        for f in 0..=n {
+            let (bf, df) = (rng.random_range(-20.0..20.0), rng.random_range(0.0..2.0));
+            b[f * nb..(f + 1) * nb].fill(bf);
+            d[f * nb..(f + 1) * nb].fill(df);
+        }
+        let mut faces = vec![0.0; matrix_len(n, nb)];
+        chang_cooper_matrix(n, nb, &b, &d, dw, dt, &mut faces);
+        assert!(lanes_share_weights(&faces, nb), "n {n}, nb {nb}");
+        let mut one = vec![0.0; shared_matrix_len(n)];
+        shared_weights(&faces, n, nb, &mut one);
+        let p0: Vec<f64> = (0..n * nb).map(|_| rng.random::<f64>()).collect();
+        let (mut full, mut shared) = (p0.clone(), p0);
+        chang_cooper_solve(&mut full, n, nb, &faces, &mut work);
+        chang_cooper_solve_shared(&mut shared, n, nb, &one, &mut work);
+        assert!(
+            full.iter()
+                .zip(&shared)
+                .all(|(x, y)| x.to_bits() == y.to_bits()),
+            "n {n}, nb {nb}: the shared solve differs"
+        );
+        if nb > 1 {
+            // The last lane's drift 1e-12 off at an interior face.
+            let f = n / 2;
+            b[f * nb + nb - 1] *= 1.0 + 1e-12;
+            chang_cooper_matrix(n, nb, &b, &d, dw, dt, &mut faces);
+            assert!(
+                !lanes_share_weights(&faces, nb),
+                "n {n}, nb {nb}: one lane differs"
+            );
+        }
     }
 }
 

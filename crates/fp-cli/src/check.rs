@@ -105,9 +105,9 @@ pub fn run(path: &Path, threads: Option<usize>) -> miette::Result<()> {
     );
     if pf.factor_bytes > 0 {
         println!(
-            "         and {} more to keep the Chang–Cooper factorizations between steps, \
-             used when that fits in a quarter of the available memory (same results, \
-             faster steps)",
+            "         and up to {} more to keep the Chang–Cooper factorizations between \
+             steps, used when that fits in a quarter of the available memory (same \
+             results, faster steps; less where a plane's lines share one matrix)",
             human_bytes(pf.factor_bytes)
         );
     }

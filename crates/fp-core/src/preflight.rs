@@ -15,7 +15,9 @@ pub struct Preflight {
     pub memory_bytes: u64,
     /// Memory of the Chang–Cooper factorizations the solver keeps between steps when it
     /// fits in a quarter of the available memory (the paper scheme on a fixed grid; zero
-    /// otherwise); not part of `memory_bytes`, which is what the solve needs.
+    /// otherwise), in full: the first step computes them so, and matrices whose lines all
+    /// have the same weights are then kept as one line's. Not part of `memory_bytes`,
+    /// which is what the solve needs.
     pub factor_bytes: u64,
     /// Largest advection sub-step Courant number.
     pub max_courant: f64,

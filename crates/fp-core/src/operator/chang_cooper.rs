@@ -276,3 +276,93 @@ pub fn chang_cooper_solve(
         }
     }
 }
+
+/// Length of a kept matrix whose lanes all have the same face weights, kept as one lane's
+/// ([`shared_weights`]): `lambda A` and `lambda B` at the `n + 1` faces.
+pub const fn shared_matrix_len(n: usize) -> usize {
+    2 * (n + 1)
+}
+
+/// Whether every lane of the face weights `faces` ([`chang_cooper_matrix`], `nb` lanes)
+/// has lane 0's weights, bitwise: then the block's lines share one matrix, which
+/// [`shared_weights`] keeps in [`shared_matrix_len`] values. A drift and diffusion along
+/// one velocity that do not depend on the other velocity give such blocks (the linear
+/// oscillator's, a diffusion that depends on the angles alone).
+pub fn lanes_share_weights(faces: &[f64], nb: usize) -> bool {
+    faces
+        .chunks_exact(nb)
+        .all(|row| row.iter().all(|v| v.to_bits() == row[0].to_bits()))
+}
+
+/// Lane 0's face weights of `faces` (`[a | b]`, `n + 1` each, [`shared_matrix_len`]
+/// values) into `out`: the whole matrix of a block whose lanes share it
+/// ([`lanes_share_weights`]).
+///
+/// # Panics
+/// If the slices do not match `n`, `nb`.
+pub fn shared_weights(faces: &[f64], n: usize, nb: usize, out: &mut [f64]) {
+    assert_eq!(
+        faces.len(),
+        matrix_len(n, nb),
+        "chang_cooper: matrix length"
+    );
+    assert_eq!(
+        out.len(),
+        shared_matrix_len(n),
+        "chang_cooper: shared length"
+    );
+    for (o, row) in out.iter_mut().zip(faces.chunks_exact(nb)) {
+        *o = row[0];
+    }
+}
+
+/// [`chang_cooper_solve`] for a block whose lanes share one matrix, given as one lane's
+/// face weights ([`shared_weights`]). The pivots `m_j`, their reciprocals and the
+/// back-substitution factors `g_j` are then the same in every lane, so they are formed
+/// once per row and the lanes do two multiplications and two additions per cell: the same
+/// operations on the same values as [`chang_cooper_solve`] on the full matrix, so bitwise
+/// its result, without streaming a kept matrix (2 numbers per face and lane) from memory.
+///
+/// # Panics
+/// If the slices do not match `n`, `nb`.
+#[track_caller]
+pub fn chang_cooper_solve_shared(
+    p: &mut [f64],
+    n: usize,
+    nb: usize,
+    faces: &[f64],
+    work: &mut ChangCooperWork,
+) {
+    assert_eq!(p.len(), n * nb, "chang_cooper: block length");
+    assert_eq!(
+        faces.len(),
+        shared_matrix_len(n),
+        "chang_cooper: shared length"
+    );
+    let (wa, wb) = faces.split_at(n + 1);
+    let g = &mut work.g;
+    g.resize(n, 0.0);
+    // Row 0 (lower face is the wall: a_0 = b_0 = 0).
+    let r = 1.0 / (1.0 + wa[1]);
+    g[0] = wb[1] * r;
+    for pc in &mut p[..nb] {
+        *pc *= r;
+    }
+    for j in 1..n {
+        let (al, ah, bl, bh) = (wa[j], wa[j + 1], wb[j], wb[j + 1]);
+        let m = 1.0 + ah + bl - al * g[j - 1];
+        let r = 1.0 / m;
+        g[j] = bh * r;
+        let (pp, pc) = p[(j - 1) * nb..(j + 1) * nb].split_at_mut(nb);
+        for (pc, &pp) in pc.iter_mut().zip(pp.iter()) {
+            *pc = (*pc + al * pp) * r;
+        }
+    }
+    for j in (0..n - 1).rev() {
+        let gj = g[j];
+        let (pc, pn) = p[j * nb..(j + 2) * nb].split_at_mut(nb);
+        for (pc, &pn) in pc.iter_mut().zip(pn.iter()) {
+            *pc += gj * pn;
+        }
+    }
+}

@@ -278,6 +278,13 @@ pub(crate) struct PlaneLu<'a> {
     pub h: &'a mut [f64],
     pub k: &'a mut [f64],
     pub ready: bool,
+    /// Whether all lanes of the `omega_h` (`[0]`) and the `omega_k` (`[1]`) matrix have
+    /// the same weights
+    /// ([`lanes_share_weights`](crate::operator::chang_cooper::lanes_share_weights)):
+    /// found by the pass that computes them (into the full `h`, `k`), after which
+    /// [`VelocityFactors`] keeps such a matrix as one lane's weights, which `h` or `k`
+    /// then is.
+    pub shared: &'a mut [bool; 2],
 }
 
 /// Per-thread scratch of the velocity stages (both schemes).

@@ -10,7 +10,8 @@ use crate::layout::{sum_fixed, transpose};
 use crate::model::PlaneCoeffs;
 use crate::operator::advection::{advect_lanes, n_substeps};
 use crate::operator::chang_cooper::{
-    chang_cooper_implicit, chang_cooper_matrix, chang_cooper_solve, ChangCooperWork,
+    chang_cooper_implicit, chang_cooper_matrix, chang_cooper_solve, chang_cooper_solve_shared,
+    lanes_share_weights, matrix_len, ChangCooperWork,
 };
 use crate::operator::cross_diffusion::cross_diffusion_explicit;
 use crate::operator::limiter::Limiter;
@@ -97,7 +98,7 @@ fn drift_diffusion(
 ) {
     let (nwh, nwk) = (grid.n[2], grid.n[3]);
     let ready = lu.as_ref().is_some_and(|l| l.ready);
-    let do_h = |plane: &mut [f64], cc: &mut ChangCooperWork, f: Option<&mut [f64]>| {
+    let do_h = |plane: &mut [f64], cc: &mut ChangCooperWork, f: Option<Kept>| {
         if nwh > 1 {
             let (b, d) = (&coeffs.bh[..], &coeffs.dh[..]);
             line(plane, nwh, nwk, b, d, grid.d[2], dt, ready, f, cc);
@@ -115,7 +116,8 @@ fn drift_diffusion(
     let (fh, fk) = match lu {
         Some(l) => {
             l.ready = true;
-            (Some(&mut *l.h), Some(&mut *l.k))
+            let [sh, sk] = &mut *l.shared;
+            (Some((&mut *l.h, sh)), Some((&mut *l.k, sk)))
         }
         None => (None, None),
     };
@@ -128,9 +130,13 @@ fn drift_diffusion(
     }
 }
 
+/// A kept matrix of one axis and whether its lanes share their weights ([`PlaneLu`]).
+type Kept<'a> = (&'a mut [f64], &'a mut bool);
+
 /// One Chang–Cooper stage on the `n x nb` block `p`: with a kept matrix `f` (its face
-/// weights), compute it into `f` unless `ready`, then solve with it; without, the one-off
-/// [`chang_cooper_implicit`] (bitwise the same).
+/// weights), compute it into `f` unless `ready` (and record whether its lanes share
+/// them), then solve with it, with one lane's weights where they are kept so; without,
+/// the one-off [`chang_cooper_implicit`]. All bitwise the same.
 #[allow(clippy::too_many_arguments)]
 fn line(
     p: &mut [f64],
@@ -141,15 +147,22 @@ fn line(
     dw: f64,
     dt: f64,
     ready: bool,
-    f: Option<&mut [f64]>,
+    f: Option<Kept>,
     cc: &mut ChangCooperWork,
 ) {
     match f {
-        Some(f) => {
+        Some((f, shared)) => {
             if !ready {
                 chang_cooper_matrix(n, nb, b, d, dw, dt, f);
+                *shared = lanes_share_weights(f, nb);
             }
-            chang_cooper_solve(p, n, nb, f, cc);
+            // Until the pass that computed them ends, `f` is the full matrix even where
+            // its lanes share it (the second half of a Strang stage within that pass).
+            if *shared && f.len() != matrix_len(n, nb) {
+                chang_cooper_solve_shared(p, n, nb, f, cc);
+            } else {
+                chang_cooper_solve(p, n, nb, f, cc);
+            }
         }
         None => chang_cooper_implicit(p, n, nb, b, d, dw, dt, cc),
     }
