@@ -51,5 +51,6 @@ def test_numpy_reference_matches_rust(fpgait_bin, tmp_path):
     p = s.initial((0.3, -0.2, 0.0, 0.5), (0.45, 0.4, 0.6, 0.5))
     for _ in range(3):
         p = s.step(p)
+    p = s.density(p)
     peak = np.abs(rust).max()
     assert np.abs(p - rust).max() <= 1e-9 * peak
