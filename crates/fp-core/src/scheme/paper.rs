@@ -158,6 +158,7 @@ fn line(
             }
             // Until the pass that computed them ends, `f` is the full matrix even where
             // its lanes share it (the second half of a Strang stage within that pass).
+            // With one lane the two forms are the same numbers in the same places.
             if *shared && f.len() != matrix_len(n, nb) {
                 chang_cooper_solve_shared(p, n, nb, f, cc);
             } else {
