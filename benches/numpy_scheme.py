@@ -74,12 +74,14 @@ class Advection:
             for s in range(int(ns.max())):
                 cv = np.where(ns > s, cs / ns, 0.0).reshape(bshape)
                 av = np.abs(cv)
-                subs.append((cv, 0.5 * av * (1.0 - av)))
+                # The limited correction's factor, with van Leer's 2 folded in.
+                subs.append((cv, av * (1.0 - av)))
             sshape = list(shape)
             sshape[vel] = cs.size
-            pshape = list(sshape)
+            # The padded slab, its differences and the fluxes of its n + 1 faces.
+            pshape, dshape, fshape = list(sshape), list(sshape), list(sshape)
             pshape[angle] += 4
-            fshape = list(sshape)
+            dshape[angle] += 3
             fshape[angle] += 1
             self.slabs.append(
                 {
@@ -87,7 +89,7 @@ class Advection:
                     "positive": positive,
                     "subs": subs,
                     "q": np.empty(pshape),
-                    "d": np.empty(tuple(s - (a == angle) for a, s in enumerate(pshape))),
+                    "d": np.empty(dshape),
                     "f": np.empty(fshape),
                     "t": np.empty(fshape),
                     "m": np.empty(fshape, dtype=bool),
@@ -100,7 +102,7 @@ class Advection:
         for w in self.slabs:
             slab = p[w["sl"]]
             q, d, f, t, m = w["q"], w["d"], w["f"], w["t"], w["m"]
-            for cv, corr in w["subs"]:
+            for cv, corr2 in w["subs"]:
                 # q_k = p_{k-2}: images p_{n-2}, p_{n-1} below, p_0, p_1 above.
                 q[along(a, slice(2, n + 2))] = slab
                 q[along(a, slice(0, 2))] = slab[along(a, slice(n - 2, n))]
@@ -118,7 +120,7 @@ class Advection:
                 np.add(up, delta, out=f)
                 np.divide(t, f, out=t, where=m)
                 np.multiply(t, m, out=t)
-                t *= 2.0 * corr
+                t *= corr2
                 np.multiply(donor, cv, out=f)
                 f += t
                 slab -= f[along(a, slice(1, n + 1))]

@@ -156,10 +156,11 @@ fn line(
                 chang_cooper_matrix(n, nb, b, d, dw, dt, f);
                 *shared = lanes_share_weights(f, nb);
             }
-            // Until the pass that computed them ends, `f` is the full matrix even where
-            // its lanes share it (the second half of a Strang stage within that pass).
-            // With one lane the two forms are the same numbers in the same places.
-            if *shared && f.len() != matrix_len(n, nb) {
+            // The kept form says which solve: the full matrix until the pass that
+            // computed it ends (the second half of a Strang stage within that pass
+            // too), then one line's weights where the lanes share them. With one lane
+            // the two forms are the same numbers in the same places.
+            if f.len() != matrix_len(n, nb) {
                 chang_cooper_solve_shared(p, n, nb, f, cc);
             } else {
                 chang_cooper_solve(p, n, nb, f, cc);
