@@ -310,8 +310,9 @@ impl Bounds {
         [t0, t, dt]: [f64; 3],
         crossing: bool,
     ) {
-        let mut slow = [false; GROUP];
-        let slow = &mut slow[..x1.len()];
+        // One bit per path of the group (`GROUP <= 64`), set for the rare paths.
+        let mut slow = 0u64;
+        let slow = &mut slow;
         // Compiled for each case (measured: 15-20 % faster than one loop that tests
         // them): a windowed problem has no wrap in the first pass at all, and the
         // knee's and the correction's choices are constants.
@@ -327,7 +328,11 @@ impl Bounds {
             (true, _, false) => self.settle_quick::<true, 1, false>(g, x1, t, dt, slow),
         }
         let crossing = crossing.then_some((dt, t0));
-        for (i, _) in slow.iter().enumerate().filter(|(_, &s)| s) {
+        // The marked paths in index order, lowest bit first.
+        let mut rest = *slow;
+        while rest != 0 {
+            let i = rest.trailing_zeros() as usize;
+            rest &= rest - 1;
             self.settle_slow(g, i, &x1[i], knee, t, crossing);
         }
     }
@@ -340,8 +345,8 @@ impl Bounds {
     }
 
     /// The first pass of [`settle_group`](Self::settle_group): the steps of paths still
-    /// alive that it decides are settled, the others marked in `slow` (and left as
-    /// they were); `WRAP`: some angle is periodic; `KNEE`: the knee's angle index;
+    /// alive that it decides are settled, the others marked in `slow`, bit `i` for path
+    /// `i` (and left as they were); `WRAP`: some angle is periodic; `KNEE`: the knee's angle index;
     /// `CROSS`: the crossing correction.
     #[inline(always)]
     fn settle_quick<const WRAP: bool, const KNEE: usize, const CROSS: bool>(
@@ -350,7 +355,7 @@ impl Bounds {
         x1: &[[f64; 4]],
         t: f64,
         dt: f64,
-        slow: &mut [bool],
+        slow: &mut u64,
     ) {
         #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
         let done = self.settle_quick4::<KNEE, CROSS>(g, x1, t, dt, slow);
@@ -389,7 +394,7 @@ impl Bounds {
             };
             // A path that stays: alive, its exit time and the window test unchanged.
             let stays = was & quick & !more0 & !more1;
-            slow[i] = was & !stays;
+            *slow |= u64::from(was & !stays) << i;
             // Component by component: a state whose parts were stored one by one and
             // then moved as a whole is reloaded wider than it was written (a
             // store-forwarding stall that took a sixth of the kernel's time).
@@ -426,12 +431,12 @@ impl Bounds {
         x1: &[[f64; 4]],
         t: f64,
         dt: f64,
-        slow: &mut [bool],
+        slow: &mut u64,
     ) -> usize {
         use crate::lanes::{load2x4, load4x4, store2x4, store4x4};
         use std::arch::x86_64::*;
         let n4 = x1.len() / 4 * 4;
-        assert!(g.x.len() >= n4 && g.alive.len() >= n4 && slow.len() >= n4);
+        assert!(g.x.len() >= n4 && g.alive.len() >= n4 && n4 <= 64);
         assert!(g.kmax.len() >= n4 && g.hmax.len() >= n4);
         // SAFETY: AVX2 is compiled in (the `cfg` above). Paths `i..i + 4` are in bounds
         // of every array (asserted): `[f64; 4]` states are sixteen consecutive doubles,
@@ -481,9 +486,7 @@ impl Bounds {
                 ));
                 let stays = _mm256_andnot_pd(_mm256_or_pd(more0, more1), _mm256_and_pd(was, quick));
                 let marked = _mm256_movemask_pd(_mm256_andnot_pd(stays, was));
-                for (k, s) in slow[i..i + 4].iter_mut().enumerate() {
-                    *s = (marked >> k) & 1 == 1;
-                }
+                *slow |= (marked as u64) << i;
                 let pick = |new, old| _mm256_blendv_pd(old, new, stays);
                 store4x4(xp, [pick(s0, a0), pick(s1, a1), pick(s2, w0), pick(s3, w1)]);
                 let sk = if KNEE == 0 { s0 } else { s1 };
@@ -812,6 +815,8 @@ mod four {
 /// group ([`crate::model::Model::accel_batch`]). Every path keeps its own random stream
 /// and its own arithmetic, so a path's result does not depend on the group it is in.
 const GROUP: usize = 64;
+// [`Bounds::settle_group`] marks a group's paths as the bits of one `u64`.
+const _: () = assert!(GROUP <= 64);
 
 /// The state of one group of paths.
 struct Group {
