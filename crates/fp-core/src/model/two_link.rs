@@ -375,20 +375,24 @@ impl Model for TwoLinkModel {
         out.d34.fill(d.d34);
         out.dh.fill(d.d33);
         out.dk.fill(d.d44);
-        // Knee torque at the omega_k centres, once per plane.
+        // Once per plane: the omega_k centres, the knee torque there and the omega_h
+        // centres, each as a slice of its own, so that the row loops have no bounds
+        // check and no integer-to-float conversion per face, and vectorize.
         out.scratch.clear();
+        out.scratch
+            .extend((0..nwk).map(|l| grid.centre(Axis::OmegaK, l)));
         out.scratch.extend((0..nwk).map(|l| {
             let wk = grid.centre(Axis::OmegaK, l);
             -self.knee.damping(wk) * wk
         }));
-        // The knee torques as a slice of their own, so that the row loop has no bounds
-        // check and vectorizes.
-        let knee_torque = &out.scratch[..nwk];
+        out.scratch
+            .extend((0..nwh).map(|l| grid.centre(Axis::OmegaH, l)));
+        let (wk_centres, rest) = out.scratch.split_at(nwk);
+        let (knee_torque, wh_centres) = rest.split_at(nwk);
         for f in 1..nwh {
             let wh = grid.face(Axis::OmegaH, f);
             let row = &mut out.bh[f * nwk..(f + 1) * nwk];
-            for (l, (b, &tau)) in row.iter_mut().zip(knee_torque).enumerate() {
-                let wk = grid.centre(Axis::OmegaK, l);
+            for (b, (&wk, &tau)) in row.iter_mut().zip(wk_centres.iter().zip(knee_torque)) {
                 let r = self.residual_torque([th, tk, wh, wk], grav, sk, tau);
                 *b = mi[0][0] * r[0] + mi[0][1] * r[1];
             }
@@ -397,8 +401,7 @@ impl Model for TwoLinkModel {
             let wk = grid.face(Axis::OmegaK, f);
             let tau = -self.knee.damping(wk) * wk;
             let row = &mut out.bk[f * nwh..(f + 1) * nwh];
-            for (l, b) in row.iter_mut().enumerate() {
-                let wh = grid.centre(Axis::OmegaH, l);
+            for (b, &wh) in row.iter_mut().zip(wh_centres) {
                 let r = self.residual_torque([th, tk, wh, wk], grav, sk, tau);
                 *b = mi[1][0] * r[0] + mi[1][1] * r[1];
             }
