@@ -375,31 +375,41 @@ impl Model for TwoLinkModel {
         out.d34.fill(d.d34);
         out.dh.fill(d.d33);
         out.dk.fill(d.d44);
-        // Once per plane: the omega_k centres, the knee torque there and the omega_h
-        // centres, each as a slice of its own, so that the row loops have no bounds
-        // check and no integer-to-float conversion per face, and vectorize.
-        out.scratch.clear();
-        out.scratch
-            .extend((0..nwk).map(|l| grid.centre(Axis::OmegaK, l)));
-        out.scratch.extend((0..nwk).map(|l| {
-            let wk = grid.centre(Axis::OmegaK, l);
-            -self.knee.damping(wk) * wk
-        }));
-        out.scratch
-            .extend((0..nwh).map(|l| grid.centre(Axis::OmegaH, l)));
-        let (wk_centres, rest) = out.scratch.split_at(nwk);
-        let (knee_torque, wh_centres) = rest.split_at(nwk);
+        // Once per plane: the omega_k and omega_h centres, and the knee torques at the
+        // omega_k centres and inner faces, each as a slice of its own, so that the row
+        // loops have no bounds check and no integer-to-float conversion per face, and
+        // vectorize. The torques' `tanh`s are one slice ([`crate::special::tanh_in_place`],
+        // bitwise `Knee::damping`'s).
+        let knee = &self.knee;
+        let sc = &mut out.scratch;
+        sc.clear();
+        sc.extend((0..nwk).map(|l| grid.centre(Axis::OmegaK, l)));
+        sc.extend((0..nwh).map(|l| grid.centre(Axis::OmegaH, l)));
+        sc.extend((0..nwk).map(|l| grid.centre(Axis::OmegaK, l) / knee.blend_speed));
+        sc.extend((1..nwk).map(|f| grid.face(Axis::OmegaK, f) / knee.blend_speed));
+        let (centres, torques) = sc.split_at_mut(nwk + nwh);
+        crate::special::tanh_in_place(torques);
+        let (wk_centres, wh_centres) = centres.split_at(nwk);
+        let (centre_torque, face_torque) = torques.split_at_mut(nwk);
+        for (tau, &wk) in centre_torque.iter_mut().zip(wk_centres.iter()) {
+            *tau = -knee.damping_from_tanh(*tau) * wk;
+        }
+        for (f, tau) in (1..nwk).zip(face_torque.iter_mut()) {
+            *tau = -knee.damping_from_tanh(*tau) * grid.face(Axis::OmegaK, f);
+        }
         for f in 1..nwh {
             let wh = grid.face(Axis::OmegaH, f);
             let row = &mut out.bh[f * nwk..(f + 1) * nwk];
-            for (b, (&wk, &tau)) in row.iter_mut().zip(wk_centres.iter().zip(knee_torque)) {
+            for (b, (&wk, &tau)) in row
+                .iter_mut()
+                .zip(wk_centres.iter().zip(centre_torque.iter()))
+            {
                 let r = self.residual_torque([th, tk, wh, wk], grav, sk, tau);
                 *b = mi[0][0] * r[0] + mi[0][1] * r[1];
             }
         }
-        for f in 1..nwk {
+        for (f, &tau) in (1..nwk).zip(face_torque.iter()) {
             let wk = grid.face(Axis::OmegaK, f);
-            let tau = -self.knee.damping(wk) * wk;
             let row = &mut out.bk[f * nwh..(f + 1) * nwh];
             for (b, &wh) in row.iter_mut().zip(wh_centres) {
                 let r = self.residual_torque([th, tk, wh, wk], grav, sk, tau);
