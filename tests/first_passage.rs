@@ -228,6 +228,36 @@ fn backward_solution_is_the_exact_adjoint_of_the_forward_scheme() {
     assert!(worst < 1e-12, "adjoint mismatch {worst:e}");
 }
 
+/// The backward solve, whose products go by the stages' diagonals, is bitwise the
+/// same recursion written out with the compressed-column products.
+#[test]
+fn backward_solution_is_the_compressed_column_recursion_bitwise() {
+    use fp_core::risk::BarrierScheme;
+    let p = coupled_problem();
+    let s = BarrierScheme::new(&p, 0.4).unwrap();
+    let n = s.grid.cells();
+    let (mut u, mut w) = (vec![0.0; n], vec![0.0; n]);
+    for _ in 0..s.steps {
+        s.velocity.matvec_transpose(&u, &mut w);
+        for (a, b) in w.iter_mut().zip(&u) {
+            *a = b + s.h * *a;
+        }
+        s.angle_k.matvec_transpose(&w, &mut u);
+        for (a, f) in u.iter_mut().zip(&s.outflow) {
+            *a += s.h * f;
+        }
+        if let Some(ah) = &s.angle_h {
+            std::mem::swap(&mut u, &mut w);
+            ah.matvec_transpose(&w, &mut u);
+        }
+    }
+    let got = s.backward();
+    assert!(u.iter().any(|&v| v > 0.1), "the barrier is reached");
+    for (c, (a, b)) in got.iter().zip(&u).enumerate() {
+        assert_eq!(a.to_bits(), b.to_bits(), "cell {c}");
+    }
+}
+
 #[test]
 fn backward_risk_at_five_states_matches_forward_solves_and_mc() {
     use fp_core::risk::{dot, BarrierScheme};

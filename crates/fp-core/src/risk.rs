@@ -41,7 +41,7 @@ use crate::error::Result;
 use crate::first_passage::barrier_problem;
 use crate::grid::{Axis, Grid};
 use crate::problem::Problem;
-use crate::spectral::{assemble_velocity, Generator};
+use crate::spectral::{assemble_velocity, Diagonals, Generator};
 
 /// The linear barrier scheme of one level: the angle steps, the velocity generator on
 /// the cut grid, the barrier outflow rates and the sub-step.
@@ -191,23 +191,29 @@ impl BarrierScheme {
 
     /// The backward solution `u_0`: the probability, from each cell at `t = 0`, that the
     /// knee reaches the barrier by `t_end` (C order). Per step, the transposes of the
-    /// forward stages in reverse order: `u <- H^T (K^T (I + h L_v)^T u + h f)`.
+    /// forward stages in reverse order: `u <- H^T (K^T (I + h L_v)^T u + h f)`. The
+    /// products use the stages stored by their diagonals where they have few
+    /// ([`Diagonals`], bitwise the compressed-column products for the finite `u`), built
+    /// once here.
     pub fn backward(&self) -> Vec<f64> {
         let n = self.grid.cells();
+        let velocity = Transposed::of(&self.velocity);
+        let angle_k = Transposed::of(&self.angle_k);
+        let angle_h = self.angle_h.as_ref().map(Transposed::of);
         let mut u = vec![0.0; n];
         let mut w = vec![0.0; n];
         for _ in 0..self.steps {
-            self.velocity.matvec_transpose(&u, &mut w);
+            velocity.apply(&u, &mut w);
             w.par_iter_mut()
                 .zip(&u)
                 .for_each(|(a, b)| *a = b + self.h * *a);
-            self.angle_k.matvec_transpose(&w, &mut u);
+            angle_k.apply(&w, &mut u);
             u.par_iter_mut()
                 .zip(&self.outflow)
                 .for_each(|(a, f)| *a += self.h * f);
-            if let Some(ah) = &self.angle_h {
+            if let Some(ah) = &angle_h {
                 std::mem::swap(&mut u, &mut w);
-                ah.matvec_transpose(&w, &mut u);
+                ah.apply(&w, &mut u);
             }
         }
         u
@@ -234,6 +240,30 @@ impl BarrierScheme {
             }
         }
         hit
+    }
+}
+
+/// A stage's transposed product: by its diagonals where it has few, otherwise by its
+/// compressed columns (the same bits for a finite vector).
+enum Transposed<'a> {
+    Diagonals(Diagonals),
+    Columns(&'a Generator),
+}
+
+impl<'a> Transposed<'a> {
+    fn of(g: &'a Generator) -> Self {
+        match Diagonals::from_generator(g) {
+            Some(d) => Transposed::Diagonals(d),
+            None => Transposed::Columns(g),
+        }
+    }
+
+    /// `y = A^T x`.
+    fn apply(&self, x: &[f64], y: &mut [f64]) {
+        match self {
+            Transposed::Diagonals(d) => d.matvec_transpose(x, y),
+            Transposed::Columns(g) => g.matvec_transpose(x, y),
+        }
     }
 }
 

@@ -21,11 +21,13 @@
 //! §4 (shift-invert); H. Weyl, Math. Ann. 71 (1912) 441–479.
 
 pub mod assemble;
+pub mod diagonals;
 pub mod eigen;
 pub mod propagator;
 pub mod weyl;
 
 pub use assemble::{assemble, assemble_velocity, assemble_with, Generator, GeneratorScheme};
+pub use diagonals::Diagonals;
 
 use crate::grid::Axis;
 use crate::problem::Problem;
