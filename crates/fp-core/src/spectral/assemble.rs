@@ -182,7 +182,14 @@ fn assemble_parts(problem: &Problem, angles: Option<GeneratorScheme>) -> Generat
 impl Generator {
     /// The matrix of `(row, col, value)` entries (duplicates summed).
     pub fn from_triplets(n: usize, mut trip: Vec<(usize, usize, f64)>) -> Generator {
-        trip.par_sort_unstable_by_key(|&(r, c, _)| (c, r));
+        // By column, then row, as one `u64` where both fit in 32 bits: the same order of
+        // every pair as the `(c, r)` tuple, so the sort makes the same moves (and sums
+        // duplicates in the same order), with one comparison instead of two.
+        if n <= 1 << 32 {
+            trip.par_sort_unstable_by_key(|&(r, c, _)| ((c as u64) << 32) | r as u64);
+        } else {
+            trip.par_sort_unstable_by_key(|&(r, c, _)| (c, r));
+        }
         let mut col_ptr = vec![0usize; n + 1];
         let mut row_idx = Vec::with_capacity(trip.len());
         let mut val = Vec::with_capacity(trip.len());
