@@ -88,6 +88,9 @@ pub struct SemiLagrangian {
     /// Whether the knee window's upper face is the barrier.
     pub knee_barrier: bool,
     coef: Vec<Vec<Coef>>,
+    /// The state at each cell's centre ([`state`]), formed once: a step asks for it per
+    /// cell and control, and the multi-index costs three integer divisions.
+    centres: Vec<[f64; 4]>,
 }
 
 /// At most 2 nodes per axis, 4 axes: 16 per foot point.
@@ -96,12 +99,16 @@ pub type Nodes = Vec<(Node, f64)>;
 impl SemiLagrangian {
     pub fn new(sys: &dyn ControlledSystem, grid: &Grid, dt: f64, knee_barrier: bool) -> Self {
         let g = grid;
+        let centres: Vec<[f64; 4]> = (0..g.cells())
+            .into_par_iter()
+            .map(|c| state(g, c))
+            .collect();
         let coef = (0..sys.values().len())
             .map(|iu| {
                 let mut co: Vec<Coef> = (0..g.cells())
                     .into_par_iter()
                     .map(|c| {
-                        let x = state(g, c);
+                        let x = centres[c];
                         let d = sys.diffusion(iu, x);
                         let l11 = (2.0 * d.d33).max(0.0).sqrt();
                         let l21 = if l11 > 0.0 { 2.0 * d.d34 / l11 } else { 0.0 };
@@ -121,7 +128,7 @@ impl SemiLagrangian {
                     .into_par_iter()
                     .map(|c| {
                         let m = multi_index(g, c);
-                        let x = state(g, c);
+                        let x = centres[c];
                         let f = [x[2], x[3], co[c].a[0], co[c].a[1]];
                         let mut out = co[c].a;
                         for ax in 0..4 {
@@ -164,6 +171,7 @@ impl SemiLagrangian {
             dt,
             knee_barrier,
             coef,
+            centres,
         }
     }
 
@@ -177,7 +185,7 @@ impl SemiLagrangian {
     /// each with weight `1 / count`.
     pub fn feet(&self, iu: usize, c: usize) -> ([[f64; 4]; 4], usize) {
         let g = &self.grid;
-        let x = state(g, c);
+        let x = self.centres[c];
         let k = &self.coef[iu][c];
         let dt = self.dt;
         let (two_h, two_k) = (g.n[2] > 1, g.n[3] > 1);
