@@ -22,7 +22,7 @@ use super::Generator;
 
 /// Most diagonals a generator may have to be stored this way: the velocity generator's
 /// nine-point stencil, a Lax–Wendroff step's three (five on a periodic axis).
-const MAX_DIAGONALS: usize = 16;
+pub const MAX_DIAGONALS: usize = 16;
 
 /// Columns per task of a product: the task's sums (16 KiB) stay in L1 while the
 /// diagonals stream past them.
