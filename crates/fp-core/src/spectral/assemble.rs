@@ -185,7 +185,7 @@ impl Generator {
         // By column, then row, as one `u64` where both fit in 32 bits: the same order of
         // every pair as the `(c, r)` tuple, so the sort makes the same moves (and sums
         // duplicates in the same order), with one comparison instead of two.
-        if n <= 1 << 32 {
+        if n as u64 <= 1 << 32 {
             trip.par_sort_unstable_by_key(|&(r, c, _)| ((c as u64) << 32) | r as u64);
         } else {
             trip.par_sort_unstable_by_key(|&(r, c, _)| (c, r));
