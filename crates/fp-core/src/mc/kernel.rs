@@ -346,8 +346,8 @@ impl Bounds {
 
     /// The first pass of [`settle_group`](Self::settle_group): the steps of paths still
     /// alive that it decides are settled, the others marked in `slow`, bit `i` for path
-    /// `i` (and left as they were); `WRAP`: some angle is periodic; `KNEE`: the knee's angle index;
-    /// `CROSS`: the crossing correction.
+    /// `i` (and left as they were); `WRAP`: some angle is periodic; `KNEE`: the knee's
+    /// angle index; `CROSS`: the crossing correction.
     #[inline(always)]
     fn settle_quick<const WRAP: bool, const KNEE: usize, const CROSS: bool>(
         &self,
