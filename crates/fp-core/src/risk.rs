@@ -41,7 +41,7 @@ use crate::error::Result;
 use crate::first_passage::barrier_problem;
 use crate::grid::{Axis, Grid};
 use crate::problem::Problem;
-use crate::spectral::{assemble_velocity, Diagonals, Generator};
+use crate::spectral::{assemble_velocity, Generator, Transposed};
 
 /// The linear barrier scheme of one level: the angle steps, the velocity generator on
 /// the cut grid, the barrier outflow rates and the sub-step.
@@ -193,8 +193,8 @@ impl BarrierScheme {
     /// knee reaches the barrier by `t_end` (C order). Per step, the transposes of the
     /// forward stages in reverse order: `u <- H^T (K^T (I + h L_v)^T u + h f)`. The
     /// products use the stages stored by their diagonals where they have few
-    /// ([`Diagonals`], bitwise the compressed-column products for the finite `u`), built
-    /// once here.
+    /// ([`Transposed`], bitwise the compressed-column products for the finite `u`),
+    /// built once here.
     pub fn backward(&self) -> Vec<f64> {
         let n = self.grid.cells();
         let velocity = Transposed::of(&self.velocity);
@@ -240,30 +240,6 @@ impl BarrierScheme {
             }
         }
         hit
-    }
-}
-
-/// A stage's transposed product: by its diagonals where it has few, otherwise by its
-/// compressed columns (the same bits for a finite vector).
-enum Transposed<'a> {
-    Diagonals(Diagonals),
-    Columns(&'a Generator),
-}
-
-impl<'a> Transposed<'a> {
-    fn of(g: &'a Generator) -> Self {
-        match Diagonals::from_generator(g) {
-            Some(d) => Transposed::Diagonals(d),
-            None => Transposed::Columns(g),
-        }
-    }
-
-    /// `y = A^T x`.
-    fn apply(&self, x: &[f64], y: &mut [f64]) {
-        match self {
-            Transposed::Diagonals(d) => d.matvec_transpose(x, y),
-            Transposed::Columns(g) => g.matvec_transpose(x, y),
-        }
     }
 }
 

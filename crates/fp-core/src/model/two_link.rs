@@ -375,28 +375,31 @@ impl Model for TwoLinkModel {
         out.d34.fill(d.d34);
         out.dh.fill(d.d33);
         out.dk.fill(d.d44);
-        // Once per plane: the omega_k and omega_h centres, and the knee torques at the
-        // omega_k centres and inner faces, each as a slice of its own, so that the row
-        // loops have no bounds check and no integer-to-float conversion per face, and
-        // vectorize. The torques' `tanh`s are one slice ([`crate::special::tanh_in_place`],
-        // bitwise `Knee::damping`'s).
+        // Once per plane, each as a slice of its own so that the row loops have no
+        // bounds check and no integer-to-float conversion per face, and vectorize: the
+        // knee speeds where the torque is needed (the omega_k centres, then the inner
+        // omega_k faces), the omega_h centres, and the knee torques at those speeds,
+        // their `tanh`s as one slice ([`crate::special::tanh_in_place`], bitwise
+        // `Knee::damping`'s).
         let knee = &self.knee;
+        let m = 2 * nwk - 1;
         let sc = &mut out.scratch;
         sc.clear();
         sc.extend((0..nwk).map(|l| grid.centre(Axis::OmegaK, l)));
+        sc.extend((1..nwk).map(|f| grid.face(Axis::OmegaK, f)));
         sc.extend((0..nwh).map(|l| grid.centre(Axis::OmegaH, l)));
-        sc.extend((0..nwk).map(|l| grid.centre(Axis::OmegaK, l) / knee.blend_speed));
-        sc.extend((1..nwk).map(|f| grid.face(Axis::OmegaK, f) / knee.blend_speed));
-        let (centres, torques) = sc.split_at_mut(nwk + nwh);
+        sc.resize(m + nwh + m, 0.0);
+        let (speeds, torques) = sc.split_at_mut(m + nwh);
+        let (knee_speeds, wh_centres) = speeds.split_at(m);
+        for (t, &w) in torques.iter_mut().zip(knee_speeds) {
+            *t = w / knee.blend_speed;
+        }
         crate::special::tanh_in_place(torques);
-        let (wk_centres, wh_centres) = centres.split_at(nwk);
-        let (centre_torque, face_torque) = torques.split_at_mut(nwk);
-        for (tau, &wk) in centre_torque.iter_mut().zip(wk_centres.iter()) {
-            *tau = -knee.damping_from_tanh(*tau) * wk;
+        for (t, &w) in torques.iter_mut().zip(knee_speeds) {
+            *t = -knee.damping_from_tanh(*t) * w;
         }
-        for (f, tau) in (1..nwk).zip(face_torque.iter_mut()) {
-            *tau = -knee.damping_from_tanh(*tau) * grid.face(Axis::OmegaK, f);
-        }
+        let (wk_centres, wk_faces) = knee_speeds.split_at(nwk);
+        let (centre_torque, face_torque) = torques.split_at(nwk);
         for f in 1..nwh {
             let wh = grid.face(Axis::OmegaH, f);
             let row = &mut out.bh[f * nwk..(f + 1) * nwk];
@@ -408,8 +411,7 @@ impl Model for TwoLinkModel {
                 *b = mi[0][0] * r[0] + mi[0][1] * r[1];
             }
         }
-        for (f, &tau) in (1..nwk).zip(face_torque.iter()) {
-            let wk = grid.face(Axis::OmegaK, f);
+        for (f, (&wk, &tau)) in (1..nwk).zip(wk_faces.iter().zip(face_torque)) {
             let row = &mut out.bk[f * nwh..(f + 1) * nwh];
             for (b, &wh) in row.iter_mut().zip(wh_centres) {
                 let r = self.residual_torque([th, tk, wh, wk], grav, sk, tau);

@@ -99,9 +99,36 @@ impl Diagonals {
     }
 }
 
+/// A generator's transposed product `y = A^T x` in the faster of the two forms: by its
+/// diagonals where it has at most [`MAX_DIAGONALS`], otherwise by its compressed
+/// columns. Both give the same bits for a finite `x`.
+#[derive(Debug)]
+pub enum Transposed<'a> {
+    Diagonals(Diagonals),
+    Columns(&'a Generator),
+}
+
+impl<'a> Transposed<'a> {
+    /// `g`'s transposed product, converted to diagonals where it can be.
+    pub fn of(g: &'a Generator) -> Self {
+        match Diagonals::from_generator(g) {
+            Some(d) => Transposed::Diagonals(d),
+            None => Transposed::Columns(g),
+        }
+    }
+
+    /// `y = A^T x`.
+    pub fn apply(&self, x: &[f64], y: &mut [f64]) {
+        match self {
+            Transposed::Diagonals(d) => d.matvec_transpose(x, y),
+            Transposed::Columns(g) => g.matvec_transpose(x, y),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
-    use super::{Diagonals, Generator};
+    use super::{Diagonals, Generator, Transposed};
 
     /// A matrix with entries on a few diagonals, some missing on some columns, rows
     /// cut at both edges, a duplicate summed and a stored zero, against the
@@ -123,11 +150,20 @@ mod tests {
                 trip.push((r as usize, c, v));
             }
         }
+        // A duplicate of an entry, and a stored zero where column 400 has no entry on
+        // the -300 diagonal ((400 * 7 + 0) % 5 == 0 skipped it).
         trip.push((3, 3, 0.25));
-        trip.push((10, 10, 0.0));
+        trip.push((100, 400, 0.0));
         let g = Generator::from_triplets(n, trip);
+        let stored = (g.col_ptr[400]..g.col_ptr[401]).find(|&k| g.row_idx[k] == 100);
+        assert_eq!(
+            stored.map(|k| g.val[k]),
+            Some(0.0),
+            "the stored zero is kept"
+        );
         let d = Diagonals::from_generator(&g).expect("six diagonals");
         assert_eq!(d.offsets, offs);
+        assert!(matches!(Transposed::of(&g), Transposed::Diagonals(_)));
         let x: Vec<f64> = (0..n)
             .map(|i| match i % 11 {
                 0 => 0.0,
@@ -143,13 +179,16 @@ mod tests {
         }
     }
 
-    /// More diagonals than the form takes: `None`.
+    /// More diagonals than the form takes: `None`, and the transposed product keeps
+    /// the compressed columns.
     #[test]
     fn too_many_diagonals_are_refused() {
         let n = 64;
         let trip = (0..n)
             .flat_map(|c| (0..n).step_by(3).map(move |r| (r, c, 1.0)))
             .collect();
-        assert!(Diagonals::from_generator(&Generator::from_triplets(n, trip)).is_none());
+        let g = Generator::from_triplets(n, trip);
+        assert!(Diagonals::from_generator(&g).is_none());
+        assert!(matches!(Transposed::of(&g), Transposed::Columns(_)));
     }
 }

@@ -27,7 +27,7 @@ pub mod propagator;
 pub mod weyl;
 
 pub use assemble::{assemble, assemble_velocity, assemble_with, Generator, GeneratorScheme};
-pub use diagonals::Diagonals;
+pub use diagonals::{Diagonals, Transposed};
 
 use crate::grid::Axis;
 use crate::problem::Problem;
