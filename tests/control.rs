@@ -453,3 +453,64 @@ fn at_peak_objective_ends_at_the_noiseless_peak_and_keeps_the_comparison_princip
         assert!(sol.value[0].iter().all(|v| (0.0..=1.0).contains(v)));
     });
 }
+
+/// The expectation `(S_u V)(c)` is the sum of `w V(node)` over the step's nodes taken in
+/// their order, bitwise: for every cell and valve of a grid with all four axes resolved,
+/// so that foot points between centres in every direction (summed without the node
+/// list) and foot points at the window faces and velocity walls (summed node by node)
+/// both occur, with values of no pattern in `V` and distinct values of leaving.
+#[test]
+fn expectation_is_the_ordered_sum_over_the_step_nodes() {
+    use fp_core::control::semi_lagrangian::Node;
+    let here = std::path::Path::new(".");
+    let p = valve_knee_problem("");
+    let (lo, hi) = (35f64.to_radians(), 50f64.to_radians());
+    let g = fp_core::control::control_grid(&p, Some([4, 18, 5, 12]), lo, hi);
+    let models = fp_core::control::valve_models(&p, here, &[0.3, 0.8]).unwrap();
+    let sys = fp_core::control::ValveSystem {
+        values: vec![0.3, 0.8],
+        models,
+        effort_rate: 0.5,
+    };
+    let sl = SemiLagrangian::new(&sys, &g, p.dt, true);
+    let v: Vec<f64> = (0..g.cells())
+        .map(|i| ((i as f64 * 0.618_033_988_749_895).fract() * 0.9 + 0.05).sqrt())
+        .collect();
+    let (vb, ve) = (1.0, 0.375);
+    let (mut out, mut other) = (Vec::new(), Vec::new());
+    let (mut interior, mut edge) = (0usize, 0usize);
+    for iu in 0..2 {
+        for c in 0..g.cells() {
+            sl.step_nodes(iu, c, None, &mut out, &mut other);
+            assert!(other.is_empty());
+            let mut want = 0.0;
+            for &(n, w) in &out {
+                want += w * match n {
+                    Node::Cell(i) => v[i],
+                    Node::Barrier => vb,
+                    Node::Exit => ve,
+                    Node::Switch => unreachable!("no switch without one"),
+                };
+            }
+            let got = sl.expect(iu, c, &v, (vb, ve), None);
+            assert_eq!(
+                got.to_bits(),
+                want.to_bits(),
+                "valve {iu} cell {c}: {got} vs {want}"
+            );
+            // Four foot points; one with 16 cell nodes lies between centres throughout.
+            let (feet, nf) = sl.feet(iu, c);
+            for &y in feet.iter().take(nf) {
+                let mut nodes = Vec::new();
+                sl.nodes(y, [0.0; 2], 1.0, None, &mut nodes);
+                if nodes.len() == 16 && nodes.iter().all(|n| matches!(n.0, Node::Cell(_))) {
+                    interior += 1;
+                } else {
+                    edge += 1;
+                }
+            }
+        }
+    }
+    eprintln!("{interior} foot points between centres, {edge} at faces or walls");
+    assert!(interior > 1000 && edge > 1000, "{interior} {edge}");
+}

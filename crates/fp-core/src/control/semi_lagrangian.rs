@@ -258,11 +258,13 @@ impl SemiLagrangian {
         switch: Option<usize>,
         f: &mut impl FnMut(Node, f64),
     ) {
+        self.entries(y, acc, switch).visit(w0, f);
+    }
+
+    /// The per-axis interpolation entries of the point `y` (see [`nodes`](Self::nodes)).
+    #[inline]
+    fn entries(&self, y: [f64; 4], acc: [f64; 2], switch: Option<usize>) -> Entries {
         let g = &self.grid;
-        // Per axis: up to two (rank, offset, weight), rank 0 a cell (offset = index x
-        // stride), 1 an exit, 2 the barrier, 3 the switch; a combination's node is its
-        // highest rank (a barrier or switch crossing decides over an exit).
-        const EXIT: u8 = 1;
         let stride = [g.n[1] * g.n[2] * g.n[3], g.n[2] * g.n[3], g.n[3], 1];
         let mut ent = [[(0u8, 0usize, 1.0f64); 2]; 4];
         let mut cnt = [1usize; 4];
@@ -292,7 +294,7 @@ impl SemiLagrangian {
                     let last = n as isize - 1;
                     (i0.clamp(0, last) as usize, (i0 + 1).clamp(0, last) as usize)
                 };
-                ent[a] = [(0, j0 * st, 1.0 - f), (0, j1 * st, f)];
+                ent[a] = [(CELL, j0 * st, 1.0 - f), (CELL, j1 * st, f)];
                 cnt[a] = 2;
             };
             if a >= 2 {
@@ -301,9 +303,9 @@ impl SemiLagrangian {
                 pair(s, true);
             } else {
                 let top: u8 = if a == 1 && switch.is_some() {
-                    3
+                    SWITCH
                 } else if a == 1 && self.knee_barrier {
-                    2
+                    BARRIER
                 } else {
                     EXIT
                 };
@@ -321,43 +323,21 @@ impl SemiLagrangian {
                     ent[a][0] = if w > 0.0 && (acc[a] >= 0.0 || w * w >= 2.0 * -acc[a] * gap) {
                         (top, 0, 1.0)
                     } else {
-                        (0, (n - 1) * st, 1.0)
+                        (CELL, (n - 1) * st, 1.0)
                     };
                 } else if s < 0.0 {
                     let gap = (s + 0.5) * g.d[a];
                     ent[a][0] = if w < 0.0 && (acc[a] <= 0.0 || w * w >= 2.0 * acc[a] * gap) {
                         (EXIT, 0, 1.0)
                     } else {
-                        (0, 0, 1.0)
+                        (CELL, 0, 1.0)
                     };
                 } else {
                     pair(s, false);
                 }
             }
         }
-        let node_of = |rank: u8, off: usize| match rank {
-            0 => Node::Cell(off),
-            1 => Node::Exit,
-            2 => Node::Barrier,
-            _ => Node::Switch,
-        };
-        for &(r0, o0, w0a) in &ent[0][..cnt[0]] {
-            let wa = w0 * w0a;
-            for &(r1, o1, w1) in &ent[1][..cnt[1]] {
-                let wb = wa * w1;
-                let (rb, ob) = (r0.max(r1), o0 + o1);
-                for &(r2, o2, w2) in &ent[2][..cnt[2]] {
-                    let wc = wb * w2;
-                    let (rc, oc) = (rb.max(r2), ob + o2);
-                    for &(r3, o3, w3) in &ent[3][..cnt[3]] {
-                        let w = wc * w3;
-                        if w != 0.0 {
-                            f(node_of(rc.max(r3), oc + o3), w);
-                        }
-                    }
-                }
-            }
-        }
+        Entries { ent, cnt }
     }
 
     /// The nodes of one step from cell `c` under control `iu` (weights sum to 1). With
@@ -413,8 +393,14 @@ impl SemiLagrangian {
         let acc = self.coef[iu][c].a_mid;
         let mut s = 0.0;
         for &y in feet.iter().take(nf) {
+            let e = self.entries(y, acc, switch.map(|x| x.0));
+            if e.interior() {
+                // The same products and sums as the visit below, without the nodes.
+                s = e.interior_sum(s, w0, v);
+                continue;
+            }
             let mut ws = 0.0;
-            self.visit(y, acc, w0, switch.map(|x| x.0), &mut |n, w| match n {
+            e.visit(w0, &mut |n, w| match n {
                 Node::Cell(i) => s += w * v[i],
                 Node::Barrier => s += w * vb,
                 Node::Exit => s += w * ve,
@@ -428,6 +414,85 @@ impl SemiLagrangian {
                     Node::Cell(i) => s += w * va[i],
                     _ => s += w,
                 });
+            }
+        }
+        s
+    }
+}
+
+// The ranks of an axis entry: a cell, or a face of leaving; a combination of entries is
+// the node of its highest rank (a barrier or switch crossing decides over an exit).
+const CELL: u8 = 0;
+const EXIT: u8 = 1;
+const BARRIER: u8 = 2;
+const SWITCH: u8 = 3;
+
+/// The interpolation entries of one point: per axis up to two `(rank, offset, weight)`,
+/// `offset` the node's index along the axis times the axis's stride (the four offsets
+/// of a combination add up to its cell), `cnt[a]` of them on axis `a`.
+struct Entries {
+    ent: [[(u8, usize, f64); 2]; 4],
+    cnt: [usize; 4],
+}
+
+impl Entries {
+    /// Every node a cell: two entries of rank [`CELL`] on every axis (a foot point
+    /// between centres in every direction, the common case).
+    #[inline]
+    fn interior(&self) -> bool {
+        self.cnt == [2; 4] && self.ent.iter().all(|e| e[0].0 == CELL && e[1].0 == CELL)
+    }
+
+    /// The nodes and their weights, `w0` times the product of the axes' weights (taken
+    /// in axis order), in the nest's order, zero weights left out.
+    #[inline(always)]
+    fn visit(&self, w0: f64, f: &mut impl FnMut(Node, f64)) {
+        let (ent, cnt) = (&self.ent, &self.cnt);
+        let node_of = |rank: u8, off: usize| match rank {
+            CELL => Node::Cell(off),
+            EXIT => Node::Exit,
+            BARRIER => Node::Barrier,
+            _ => Node::Switch,
+        };
+        for &(r0, o0, w0a) in &ent[0][..cnt[0]] {
+            let wa = w0 * w0a;
+            for &(r1, o1, w1) in &ent[1][..cnt[1]] {
+                let wb = wa * w1;
+                let (rb, ob) = (r0.max(r1), o0 + o1);
+                for &(r2, o2, w2) in &ent[2][..cnt[2]] {
+                    let wc = wb * w2;
+                    let (rc, oc) = (rb.max(r2), ob + o2);
+                    for &(r3, o3, w3) in &ent[3][..cnt[3]] {
+                        let w = wc * w3;
+                        if w != 0.0 {
+                            f(node_of(rc.max(r3), oc + o3), w);
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// `s` plus the sum of `w v[node]` over an [`interior`](Self::interior) point's 16
+    /// nodes: the [`visit`](Self::visit) with `s += w * v[i]` at each node, the same
+    /// products and the same additions in the same order, so the same bits; without
+    /// the ranks, the node values and the call per node.
+    #[inline(always)]
+    fn interior_sum(&self, mut s: f64, w0: f64, v: &[f64]) -> f64 {
+        let [e0, e1, e2, e3] = &self.ent;
+        for &(_, o0, w0a) in e0 {
+            let wa = w0 * w0a;
+            for &(_, o1, w1) in e1 {
+                let (wb, ob) = (wa * w1, o0 + o1);
+                for &(_, o2, w2) in e2 {
+                    let (wc, oc) = (wb * w2, ob + o2);
+                    for &(_, o3, w3) in e3 {
+                        let w = wc * w3;
+                        if w != 0.0 {
+                            s += w * v[oc + o3];
+                        }
+                    }
+                }
             }
         }
         s
