@@ -258,18 +258,42 @@ impl SemiLagrangian {
         switch: Option<usize>,
         f: &mut impl FnMut(Node, f64),
     ) {
-        self.entries(y, acc, switch).visit(w0, f);
+        let mut e = Entries::default();
+        self.entries(y, self.coords(y), acc, switch, &mut e);
+        e.visit(w0, f);
     }
 
-    /// The per-axis interpolation entries of the point `y` (see [`nodes`](Self::nodes)).
+    /// The position of `y` in cell units from the first centre, `(y - lo) / d - 0.5`,
+    /// per axis. (The expectation forms those of its four foot points together, so that
+    /// the divisions overlap instead of each holding up the branches on its axis.)
+    #[inline(always)]
+    fn coords(&self, y: [f64; 4]) -> [f64; 4] {
+        let g = &self.grid;
+        std::array::from_fn(|a| (y[a] - g.lo[a]) / g.d[a] - 0.5)
+    }
+
+    /// The per-axis interpolation entries of the point `y` at `at` (its
+    /// [`coords`](Self::coords)) (see [`nodes`](Self::nodes)), written into `e`. (Written in place: an `Entries` returned by value is copied out
+    /// of the stack in wide loads that cannot take their data from the narrow stores
+    /// just made, a stall that took a fifth of the step.)
     #[inline]
-    fn entries(&self, y: [f64; 4], acc: [f64; 2], switch: Option<usize>) -> Entries {
+    fn entries(
+        &self,
+        y: [f64; 4],
+        at: [f64; 4],
+        acc: [f64; 2],
+        switch: Option<usize>,
+        e: &mut Entries,
+    ) {
         let g = &self.grid;
         let stride = [g.n[1] * g.n[2] * g.n[3], g.n[2] * g.n[3], g.n[3], 1];
-        let mut ent = [[(0u8, 0usize, 1.0f64); 2]; 4];
-        let mut cnt = [1usize; 4];
+        let Entries { ent, cnt, interior } = e;
+        *interior = true;
         for a in 0..4 {
+            ent[a] = [(CELL, 0, 1.0); 2];
+            cnt[a] = 1;
             if g.n[a] < 2 {
+                *interior = false;
                 continue;
             }
             let n = if a == 1 {
@@ -278,7 +302,7 @@ impl SemiLagrangian {
                 g.n[a]
             };
             let st = stride[a];
-            let s = (y[a] - g.lo[a]) / g.d[a] - 0.5;
+            let s = at[a];
             // Linear weights between centres floor(s) and floor(s) + 1 (wrapped or
             // clamped indices).
             let mut pair = |s: f64, wrap: bool| {
@@ -336,8 +360,9 @@ impl SemiLagrangian {
                     pair(s, false);
                 }
             }
+            // Two entries come only from `pair`, and are cells.
+            *interior &= cnt[a] == 2;
         }
-        Entries { ent, cnt }
     }
 
     /// The nodes of one step from cell `c` under control `iu` (weights sum to 1). With
@@ -392,9 +417,11 @@ impl SemiLagrangian {
         let w0 = 1.0 / nf as f64;
         let acc = self.coef[iu][c].a_mid;
         let mut s = 0.0;
-        for &y in feet.iter().take(nf) {
-            let e = self.entries(y, acc, switch.map(|x| x.0));
-            if e.interior() {
+        let mut e = Entries::default();
+        let at: [[f64; 4]; 4] = std::array::from_fn(|k| self.coords(feet[k]));
+        for (&y, &at) in feet.iter().zip(&at).take(nf) {
+            self.entries(y, at, acc, switch.map(|x| x.0), &mut e);
+            if e.interior {
                 // The same products and sums as the visit below, without the nodes.
                 s = e.interior_sum(s, w0, v);
                 continue;
@@ -430,19 +457,15 @@ const SWITCH: u8 = 3;
 /// The interpolation entries of one point: per axis up to two `(rank, offset, weight)`,
 /// `offset` the node's index along the axis times the axis's stride (the four offsets
 /// of a combination add up to its cell), `cnt[a]` of them on axis `a`.
+#[derive(Default)]
 struct Entries {
     ent: [[(u8, usize, f64); 2]; 4],
     cnt: [usize; 4],
+    /// Two entries on every axis, all cells (see [`interior_sum`](Self::interior_sum)).
+    interior: bool,
 }
 
 impl Entries {
-    /// Every node a cell: two entries of rank [`CELL`] on every axis (a foot point
-    /// between centres in every direction, the common case).
-    #[inline]
-    fn interior(&self) -> bool {
-        self.cnt == [2; 4] && self.ent.iter().all(|e| e[0].0 == CELL && e[1].0 == CELL)
-    }
-
     /// The nodes and their weights, `w0` times the product of the axes' weights (taken
     /// in axis order), in the nest's order, zero weights left out.
     #[inline(always)]
@@ -473,7 +496,7 @@ impl Entries {
         }
     }
 
-    /// `s` plus the sum of `w v[node]` over an [`interior`](Self::interior) point's 16
+    /// `s` plus the sum of `w v[node]` over an interior point's 16
     /// nodes: the [`visit`](Self::visit) with `s += w * v[i]` at each node, the same
     /// products and the same additions in the same order, so the same bits; without
     /// the ranks, the node values and the call per node.
