@@ -293,6 +293,23 @@ definition = "over_swing"
     .unwrap()
 }
 
+/// The semi-Lagrangian step of [`valve_knee_problem`] with two valve settings (0.3 and
+/// 0.8, effort rate 0.5) on its control grid of `cells`, with the band's lower edge (rad).
+fn valve_step(cells: Option<[usize; 4]>) -> (fp_core::problem::Problem, Grid, SemiLagrangian, f64) {
+    let p = valve_knee_problem("");
+    let (lo, hi) = (35f64.to_radians(), 50f64.to_radians());
+    let g = fp_core::control::control_grid(&p, cells, lo, hi);
+    let here = std::path::Path::new(".");
+    let models = fp_core::control::valve_models(&p, here, &[0.3, 0.8]).unwrap();
+    let sys = fp_core::control::ValveSystem {
+        values: vec![0.3, 0.8],
+        models,
+        effort_rate: 0.5,
+    };
+    let sl = SemiLagrangian::new(&sys, &g, p.dt, true);
+    (p, g, sl, lo)
+}
+
 /// The Monte Carlo's own over-the-swing probability (max above `hi` or below `lo`, or
 /// left the domain) and its standard error.
 fn mc_over_swing(p: &fp_core::problem::Problem, r: &fp_core::mc::McResult) -> (f64, f64) {
@@ -363,16 +380,7 @@ fn forward_step_is_the_exact_adjoint_and_the_schedule_sits_between_feedback_and_
     let cells = Some([1, 90, 1, 72]);
     pool().install(|| {
         // <p0, V0> of a fixed valve equals the forward pass's cost, both modes.
-        let p = valve_knee_problem("");
-        let (lo, hi) = (35f64.to_radians(), 50f64.to_radians());
-        let g = fp_core::control::control_grid(&p, cells, lo, hi);
-        let models = fp_core::control::valve_models(&p, here, &[0.3, 0.8]).unwrap();
-        let sys = fp_core::control::ValveSystem {
-            values: vec![0.3, 0.8],
-            models,
-            effort_rate: 0.5,
-        };
-        let sl = SemiLagrangian::new(&sys, &g, p.dt, true);
+        let (p, g, sl, lo) = valve_step(cells);
         let k_lo = ((lo - g.lo[1]) / g.d[1]).round() as usize;
         let dp = Dp {
             sl: &sl,
@@ -388,7 +396,7 @@ fn forward_step_is_the_exact_adjoint_and_the_schedule_sits_between_feedback_and_
             let fwd = acc + dp.pair(&pm, &dp.terminal());
             eprintln!(
                 "valve {}: backward {back:.12}, forward {fwd:.12}",
-                sys.values[iu]
+                sl.values[iu]
             );
             assert!(
                 (back - fwd).abs() < 1e-12,
@@ -462,17 +470,7 @@ fn at_peak_objective_ends_at_the_noiseless_peak_and_keeps_the_comparison_princip
 #[test]
 fn expectation_is_the_ordered_sum_over_the_step_nodes() {
     use fp_core::control::semi_lagrangian::Node;
-    let here = std::path::Path::new(".");
-    let p = valve_knee_problem("");
-    let (lo, hi) = (35f64.to_radians(), 50f64.to_radians());
-    let g = fp_core::control::control_grid(&p, Some([4, 18, 5, 12]), lo, hi);
-    let models = fp_core::control::valve_models(&p, here, &[0.3, 0.8]).unwrap();
-    let sys = fp_core::control::ValveSystem {
-        values: vec![0.3, 0.8],
-        models,
-        effort_rate: 0.5,
-    };
-    let sl = SemiLagrangian::new(&sys, &g, p.dt, true);
+    let (_, g, sl, _) = valve_step(Some([4, 18, 5, 12]));
     let v: Vec<f64> = (0..g.cells())
         .map(|i| ((i as f64 * 0.618_033_988_749_895).fract() * 0.9 + 0.05).sqrt())
         .collect();
