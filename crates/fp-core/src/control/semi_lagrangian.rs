@@ -272,10 +272,11 @@ impl SemiLagrangian {
         std::array::from_fn(|a| (y[a] - g.lo[a]) / g.d[a] - 0.5)
     }
 
-    /// The per-axis interpolation entries of the point `y` at `at` (its
-    /// [`coords`](Self::coords)) (see [`nodes`](Self::nodes)), written into `e`. (Written in place: an `Entries` returned by value is copied out
-    /// of the stack in wide loads that cannot take their data from the narrow stores
-    /// just made, a stall that took a fifth of the step.)
+    /// The per-axis interpolation entries (see [`nodes`](Self::nodes)) of the point `y`,
+    /// whose [`coords`](Self::coords) are `at`, written into `e`. (In place: an `Entries`
+    /// returned by value was copied out of the stack in wide loads that cannot take their
+    /// data from the narrow stores just made, a stall of about a fifth of the
+    /// expectation.)
     #[inline]
     fn entries(
         &self,
