@@ -466,49 +466,67 @@ fn at_peak_objective_ends_at_the_noiseless_peak_and_keeps_the_comparison_princip
 /// their order, bitwise: for every cell and valve of a grid with all four axes resolved,
 /// so that foot points between centres in every direction (summed without the node
 /// list) and foot points at the window faces and velocity walls (summed node by node)
-/// both occur, with values of no pattern in `V` and distinct values of leaving.
+/// both occur, with values of no pattern in `V` and distinct values of leaving. In both
+/// modes: without a switch, and with the knee window ending at the band's lower edge
+/// (where a step's nodes carry no switch weight; otherwise the expectation resolves it
+/// foot point by foot point, and the step's node lists in a different order).
 #[test]
 fn expectation_is_the_ordered_sum_over_the_step_nodes() {
     use fp_core::control::semi_lagrangian::Node;
-    let (_, g, sl, _) = valve_step(Some([4, 18, 5, 12]));
-    let v: Vec<f64> = (0..g.cells())
-        .map(|i| ((i as f64 * 0.618_033_988_749_895).fract() * 0.9 + 0.05).sqrt())
-        .collect();
+    let (_, g, sl, lo) = valve_step(Some([4, 18, 5, 12]));
+    let k_lo = ((lo - g.lo[1]) / g.d[1]).round() as usize;
+    let value = |i: usize, mode: usize| {
+        let x = (i + 7 * mode) as f64 * 0.618_033_988_749_895;
+        (x.fract() * 0.9 + 0.05).sqrt()
+    };
+    let v: Vec<f64> = (0..g.cells()).map(|i| value(i, 0)).collect();
+    let va: Vec<f64> = (0..g.cells()).map(|i| value(i, 1)).collect();
     let (vb, ve) = (1.0, 0.375);
     let (mut out, mut other) = (Vec::new(), Vec::new());
-    let (mut interior, mut edge) = (0usize, 0usize);
-    for iu in 0..2 {
-        for c in 0..g.cells() {
-            sl.step_nodes(iu, c, None, &mut out, &mut other);
-            assert!(other.is_empty());
-            let mut want = 0.0;
-            for &(n, w) in &out {
-                want += w * match n {
-                    Node::Cell(i) => v[i],
-                    Node::Barrier => vb,
-                    Node::Exit => ve,
-                    Node::Switch => unreachable!("no switch without one"),
-                };
-            }
-            let got = sl.expect(iu, c, &v, (vb, ve), None);
-            assert_eq!(
-                got.to_bits(),
-                want.to_bits(),
-                "valve {iu} cell {c}: {got} vs {want}"
-            );
-            // Four foot points; one with 16 cell nodes lies between centres throughout.
-            let (feet, nf) = sl.feet(iu, c);
-            for &y in feet.iter().take(nf) {
-                let mut nodes = Vec::new();
-                sl.nodes(y, [0.0; 2], 1.0, None, &mut nodes);
-                if nodes.len() == 16 && nodes.iter().all(|n| matches!(n.0, Node::Cell(_))) {
-                    interior += 1;
-                } else {
-                    edge += 1;
+    let (mut interior, mut edge, mut compared) = (0usize, 0usize, [0usize; 2]);
+    for (mode, switch) in [None, Some(k_lo)].into_iter().enumerate() {
+        for iu in 0..2 {
+            for c in 0..g.cells() {
+                sl.step_nodes(iu, c, switch, &mut out, &mut other);
+                if !other.is_empty() {
+                    assert!(switch.is_some(), "resolved switch nodes without a switch");
+                    continue;
+                }
+                let mut want = 0.0;
+                for &(n, w) in &out {
+                    want += w * match n {
+                        Node::Cell(i) => v[i],
+                        Node::Barrier => vb,
+                        Node::Exit => ve,
+                        Node::Switch => unreachable!("switch nodes are resolved"),
+                    };
+                }
+                let got = sl.expect(iu, c, &v, (vb, ve), switch.map(|k| (k, &va[..])));
+                assert_eq!(
+                    got.to_bits(),
+                    want.to_bits(),
+                    "mode {mode} valve {iu} cell {c}: {got} vs {want}"
+                );
+                compared[mode] += 1;
+                // Four foot points; one with 16 cell nodes lies between centres
+                // throughout.
+                let (feet, nf) = sl.feet(iu, c);
+                for &y in feet.iter().take(nf) {
+                    let mut nodes = Vec::new();
+                    sl.nodes(y, [0.0; 2], 1.0, switch, &mut nodes);
+                    if nodes.len() == 16 && nodes.iter().all(|n| matches!(n.0, Node::Cell(_))) {
+                        interior += 1;
+                    } else {
+                        edge += 1;
+                    }
                 }
             }
         }
     }
-    eprintln!("{interior} foot points between centres, {edge} at faces or walls");
+    eprintln!(
+        "{interior} foot points between centres, {edge} at faces or walls; \
+         {compared:?} cells compared without and with the switch"
+    );
     assert!(interior > 1000 && edge > 1000, "{interior} {edge}");
+    assert!(compared[1] > compared[0] / 2, "{compared:?}");
 }
