@@ -530,3 +530,101 @@ fn expectation_is_the_ordered_sum_over_the_step_nodes() {
     assert!(interior > 1000 && edge > 1000, "{interior} {edge}");
     assert!(compared[1] > compared[0] / 2, "{compared:?}");
 }
+
+/// The backward step forms the two modes of a cell together and leaves mode 1 out where
+/// the mode switch overwrites it: its values and controls must be those of one
+/// `expect` per mode, cell and control, bitwise, under the minimum (ties to the lowest
+/// control) and under given controls (the same for both modes, and different).
+#[test]
+fn backward_step_is_one_expectation_per_mode_cell_and_valve() {
+    use fp_core::control::dp::Pick;
+    let (p, g, sl, lo) = valve_step(Some([4, 18, 5, 12]));
+    let k_lo = ((lo - g.lo[1]) / g.d[1]).round() as usize;
+    let n = g.cells();
+    let value = |i: usize, mode: usize| {
+        let x = (i + 7 * mode) as f64 * 0.618_033_988_749_895;
+        (x.fract() * 0.9 + 0.05).sqrt()
+    };
+    let v: Vec<Vec<f64>> = (0..2)
+        .map(|m| (0..n).map(|i| value(i, m)).collect())
+        .collect();
+    let dp = Dp {
+        sl: &sl,
+        objective: Objective::OverSwing { k_lo },
+        timing: Timing::new(p.dt, 4, 1),
+    };
+    let plane = g.n[2] * g.n[3];
+    let above = |x: usize| (x / plane) % g.n[1] >= k_lo;
+    assert!((0..n).any(above) && !(0..n).all(above));
+    // The reference: each mode on every cell, then mode 1 := mode 0 at and above k_lo.
+    let reference = |pick: &dyn Fn(usize, usize, &dyn Fn(usize) -> f64) -> (f64, u8)| {
+        let mut o = vec![vec![0.0; n]; 2];
+        let mut a = vec![vec![0u8; n]; 2];
+        for m in 0..2 {
+            for x in 0..n {
+                let q = |iu: usize| {
+                    let sw = (m == 1).then_some((k_lo, &v[0][..]));
+                    sl.expect(iu, x, &v[m], (1.0, 1.0), sw) + p.dt * sl.cost(iu, x)
+                };
+                (o[m][x], a[m][x]) = pick(m, x, &q);
+            }
+        }
+        for x in (0..n).filter(|&x| above(x)) {
+            o[1][x] = o[0][x];
+            a[1][x] = a[0][x];
+        }
+        (o, a)
+    };
+    let min = |_: usize, _: usize, q: &dyn Fn(usize) -> f64| {
+        let (mut b, mut bi) = (f64::INFINITY, 0u8);
+        for iu in 0..sl.values.len() {
+            if q(iu) < b {
+                (b, bi) = (q(iu), iu as u8);
+            }
+        }
+        (b, bi)
+    };
+    let same = |_: usize, x: usize| (x * 7) % 3 % 2;
+    let differ = |m: usize, x: usize| (x + m) % 2;
+    let mut chosen = [0usize; 2];
+    for (name, pick) in [
+        ("min", None),
+        (
+            "same control",
+            Some(&same as &(dyn Fn(usize, usize) -> usize + Sync)),
+        ),
+        ("controls per mode", Some(&differ)),
+    ] {
+        let (want_o, want_a) = match pick {
+            None => reference(&min),
+            Some(f) => reference(&|m, x, q| (q(f(m, x)), f(m, x) as u8)),
+        };
+        let mut o = vec![vec![0.0; n]; 2];
+        let mut a = vec![vec![0u8; n]; 2];
+        let pk = match pick {
+            None => Pick::Min,
+            Some(f) => Pick::Fixed(f),
+        };
+        dp.step_back(&v, &mut o, &mut a, &pk, true);
+        for m in 0..2 {
+            for x in 0..n {
+                assert_eq!(
+                    o[m][x].to_bits(),
+                    want_o[m][x].to_bits(),
+                    "{name}: mode {m} cell {x}: {} vs {}",
+                    o[m][x],
+                    want_o[m][x]
+                );
+                assert_eq!(a[m][x], want_a[m][x], "{name}: mode {m} cell {x}");
+            }
+        }
+        if pick.is_none() {
+            for m in 0..2 {
+                chosen[m] = a[m].iter().filter(|&&u| u == 1).count();
+            }
+        }
+    }
+    // The minimum picks both valves in both modes somewhere.
+    eprintln!("cells choosing the second valve per mode: {chosen:?} of {n}");
+    assert!(chosen.iter().all(|&c| c > 0 && c < n), "{chosen:?}");
+}

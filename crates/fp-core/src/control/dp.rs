@@ -157,6 +157,11 @@ impl<'a> Dp<'a> {
     }
 
     /// One backward step `v -> out`; the chosen control per cell goes to `arg`.
+    ///
+    /// Over the swing, mode 1 is not formed on the cells at and above `k_lo` (the mode
+    /// switch overwrites them with mode 0), and below it both modes of a cell are formed
+    /// together wherever they take the same control ([`SemiLagrangian::expect_modes`]).
+    /// The values are those of one `expect` per mode, cell and control, bitwise.
     pub fn step_back(
         &self,
         v: &[Vec<f64>],
@@ -168,45 +173,99 @@ impl<'a> Dp<'a> {
         let sl = self.sl;
         let h = self.timing.h;
         let nu = sl.values.len();
-        for m in 0..v.len() {
-            let (vb, ve) = self.absorbed(m);
-            let vm = &v[m];
-            out[m]
-                .par_iter_mut()
-                .zip(arg[m].par_iter_mut())
-                .enumerate()
-                .for_each(|(x, (o, a))| {
-                    let sw = match self.objective {
-                        Objective::OverSwing { k_lo } if m == 1 => Some((k_lo, &v[0][..])),
-                        _ => None,
-                    };
-                    let val = |iu: usize| {
-                        let c = if with_cost { sl.cost(iu, x) } else { 0.0 };
-                        sl.expect(iu, x, vm, (vb, ve), sw) + h * c
-                    };
-                    match pick {
-                        Pick::Fixed(f) => {
-                            let iu = f(m, x);
-                            *a = iu as u8;
-                            *o = val(iu);
-                        }
-                        Pick::Min => {
-                            let (mut best, mut bi) = (f64::INFINITY, 0usize);
-                            for iu in 0..nu {
-                                let q = val(iu);
-                                if q < best {
-                                    best = q;
-                                    bi = iu;
+        let cost = |iu: usize, x: usize| if with_cost { h * sl.cost(iu, x) } else { 0.0 };
+        // The least of `q(iu)` over the controls, ties to the lowest index.
+        let best = |q: &mut dyn FnMut(usize) -> f64| {
+            let (mut best, mut bi) = (f64::INFINITY, 0usize);
+            for iu in 0..nu {
+                let q = q(iu);
+                if q < best {
+                    best = q;
+                    bi = iu;
+                }
+            }
+            (best, bi as u8)
+        };
+        match self.objective {
+            Objective::OverSwing { k_lo } => {
+                let g = &sl.grid;
+                let plane = g.n[2] * g.n[3];
+                let ends = [self.absorbed(0), self.absorbed(1)];
+                let vv = [&v[0][..], &v[1][..]];
+                let (o0, o1) = out.split_at_mut(1);
+                let (a0, a1) = arg.split_at_mut(1);
+                o0[0]
+                    .par_iter_mut()
+                    .zip(o1[0].par_iter_mut())
+                    .zip(a0[0].par_iter_mut().zip(a1[0].par_iter_mut()))
+                    .enumerate()
+                    .for_each(|(x, ((o0, o1), (a0, a1)))| {
+                        let one = |iu: usize, m: usize| {
+                            let sw = (m == 1).then_some((k_lo, vv[0]));
+                            sl.expect(iu, x, vv[m], ends[m], sw) + cost(iu, x)
+                        };
+                        let both = |iu: usize| {
+                            let [q0, q1] = sl.expect_modes(iu, x, vv, ends, k_lo);
+                            let c = cost(iu, x);
+                            [q0 + c, q1 + c]
+                        };
+                        // Knee cell at or above k_lo: mode 1 is mode 0 there.
+                        let above = (x / plane) % g.n[1] >= k_lo;
+                        match pick {
+                            Pick::Fixed(f) => {
+                                let iu0 = f(0, x);
+                                *a0 = iu0 as u8;
+                                if above {
+                                    *o0 = one(iu0, 0);
+                                    return;
+                                }
+                                let iu1 = f(1, x);
+                                *a1 = iu1 as u8;
+                                if iu0 == iu1 {
+                                    [*o0, *o1] = both(iu0);
+                                } else {
+                                    (*o0, *o1) = (one(iu0, 0), one(iu1, 1));
                                 }
                             }
-                            *a = bi as u8;
-                            *o = best;
+                            Pick::Min if above => (*o0, *a0) = best(&mut |iu| one(iu, 0)),
+                            Pick::Min => {
+                                let (mut b, mut bi) = ([f64::INFINITY; 2], [0u8; 2]);
+                                for iu in 0..nu {
+                                    let q = both(iu);
+                                    for m in 0..2 {
+                                        if q[m] < b[m] {
+                                            b[m] = q[m];
+                                            bi[m] = iu as u8;
+                                        }
+                                    }
+                                }
+                                [*o0, *o1] = b;
+                                [*a0, *a1] = bi;
+                            }
                         }
-                    }
-                });
+                    });
+                self.switch(out, false);
+                self.switch(arg, false);
+            }
+            Objective::Terminal { .. } => {
+                let ends = self.absorbed(0);
+                out[0]
+                    .par_iter_mut()
+                    .zip(arg[0].par_iter_mut())
+                    .enumerate()
+                    .for_each(|(x, (o, a))| {
+                        let val = |iu: usize| sl.expect(iu, x, &v[0], ends, None) + cost(iu, x);
+                        match pick {
+                            Pick::Fixed(f) => {
+                                let iu = f(0, x);
+                                *a = iu as u8;
+                                *o = val(iu);
+                            }
+                            Pick::Min => (*o, *a) = best(&mut |iu| val(iu)),
+                        }
+                    });
+            }
         }
-        self.switch(out, false);
-        self.switch(arg, false);
     }
 
     /// The minimizing backward pass from the horizon to `t = 0`.

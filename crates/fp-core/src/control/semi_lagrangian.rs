@@ -286,84 +286,105 @@ impl SemiLagrangian {
         switch: Option<usize>,
         e: &mut Entries,
     ) {
-        let g = &self.grid;
-        let stride = [g.n[1] * g.n[2] * g.n[3], g.n[2] * g.n[3], g.n[3], 1];
-        let Entries { ent, cnt, interior } = e;
-        *interior = true;
+        let mut interior = true;
         for a in 0..4 {
-            ent[a] = [(CELL, 0, 1.0); 2];
-            cnt[a] = 1;
-            if g.n[a] < 2 {
-                *interior = false;
-                continue;
-            }
-            let n = if a == 1 {
-                switch.unwrap_or(g.n[1])
-            } else {
-                g.n[a]
-            };
-            let st = stride[a];
-            let s = at[a];
-            // Linear weights between centres floor(s) and floor(s) + 1 (wrapped or
-            // clamped indices).
-            let mut pair = |s: f64, wrap: bool| {
-                let i0 = s.floor();
-                let f = s - i0;
-                let i0 = i0 as isize;
-                let (j0, j1) = if wrap {
-                    (
-                        i0.rem_euclid(n as isize) as usize,
-                        (i0 + 1).rem_euclid(n as isize) as usize,
-                    )
-                } else {
-                    let last = n as isize - 1;
-                    (i0.clamp(0, last) as usize, (i0 + 1).clamp(0, last) as usize)
-                };
-                ent[a] = [(CELL, j0 * st, 1.0 - f), (CELL, j1 * st, f)];
-                cnt[a] = 2;
-            };
-            if a >= 2 {
-                pair(s.clamp(0.0, (n - 1) as f64), false);
-            } else if g.periodic[a] {
-                pair(s, true);
-            } else {
-                let top: u8 = if a == 1 && switch.is_some() {
-                    SWITCH
-                } else if a == 1 && self.knee_barrier {
-                    BARRIER
-                } else {
-                    EXIT
-                };
-                let nf = n as f64;
-                let w = y[2 + a];
-                if s >= nf - 0.5 {
-                    ent[a][0] = (top, 0, 1.0);
-                } else if s <= -0.5 {
-                    ent[a][0] = (EXIT, 0, 1.0);
-                } else if s > nf - 1.0 {
-                    // Between the last centre and the face: the face's value if the
-                    // motion carries the point through it (rise w^2 / 2|acc| under the
-                    // braking acceleration), else the last centre's.
-                    let gap = (nf - 0.5 - s) * g.d[a];
-                    ent[a][0] = if w > 0.0 && (acc[a] >= 0.0 || w * w >= 2.0 * -acc[a] * gap) {
-                        (top, 0, 1.0)
-                    } else {
-                        (CELL, (n - 1) * st, 1.0)
-                    };
-                } else if s < 0.0 {
-                    let gap = (s + 0.5) * g.d[a];
-                    ent[a][0] = if w < 0.0 && (acc[a] <= 0.0 || w * w >= 2.0 * acc[a] * gap) {
-                        (EXIT, 0, 1.0)
-                    } else {
-                        (CELL, 0, 1.0)
-                    };
-                } else {
-                    pair(s, false);
-                }
-            }
-            // Two entries come only from `pair`, and are cells.
-            *interior &= cnt[a] == 2;
+            interior &= self.axis_entries(a, y, at, acc, switch, e);
         }
+        e.interior = interior;
+    }
+
+    /// The entries of axis `a` alone (see [`entries`](Self::entries)), written into
+    /// `e.ent[a]` and `e.cnt[a]`; whether they are two cells (`e.interior` is left as it
+    /// is). Only the knee axis depends on `switch`.
+    #[inline(always)]
+    fn axis_entries(
+        &self,
+        a: usize,
+        y: [f64; 4],
+        at: [f64; 4],
+        acc: [f64; 2],
+        switch: Option<usize>,
+        e: &mut Entries,
+    ) -> bool {
+        let g = &self.grid;
+        let Entries { ent, cnt, .. } = e;
+        ent[a] = [(CELL, 0, 1.0); 2];
+        cnt[a] = 1;
+        if g.n[a] < 2 {
+            return false;
+        }
+        let stride = match a {
+            0 => g.n[1] * g.n[2] * g.n[3],
+            1 => g.n[2] * g.n[3],
+            2 => g.n[3],
+            _ => 1,
+        };
+        let n = if a == 1 {
+            switch.unwrap_or(g.n[1])
+        } else {
+            g.n[a]
+        };
+        let st = stride;
+        let s = at[a];
+        // Linear weights between centres floor(s) and floor(s) + 1 (wrapped or
+        // clamped indices).
+        let mut pair = |s: f64, wrap: bool| {
+            let i0 = s.floor();
+            let f = s - i0;
+            let i0 = i0 as isize;
+            let (j0, j1) = if wrap {
+                (
+                    i0.rem_euclid(n as isize) as usize,
+                    (i0 + 1).rem_euclid(n as isize) as usize,
+                )
+            } else {
+                let last = n as isize - 1;
+                (i0.clamp(0, last) as usize, (i0 + 1).clamp(0, last) as usize)
+            };
+            ent[a] = [(CELL, j0 * st, 1.0 - f), (CELL, j1 * st, f)];
+            cnt[a] = 2;
+        };
+        if a >= 2 {
+            pair(s.clamp(0.0, (n - 1) as f64), false);
+        } else if g.periodic[a] {
+            pair(s, true);
+        } else {
+            let top: u8 = if a == 1 && switch.is_some() {
+                SWITCH
+            } else if a == 1 && self.knee_barrier {
+                BARRIER
+            } else {
+                EXIT
+            };
+            let nf = n as f64;
+            let w = y[2 + a];
+            if s >= nf - 0.5 {
+                ent[a][0] = (top, 0, 1.0);
+            } else if s <= -0.5 {
+                ent[a][0] = (EXIT, 0, 1.0);
+            } else if s > nf - 1.0 {
+                // Between the last centre and the face: the face's value if the
+                // motion carries the point through it (rise w^2 / 2|acc| under the
+                // braking acceleration), else the last centre's.
+                let gap = (nf - 0.5 - s) * g.d[a];
+                ent[a][0] = if w > 0.0 && (acc[a] >= 0.0 || w * w >= 2.0 * -acc[a] * gap) {
+                    (top, 0, 1.0)
+                } else {
+                    (CELL, (n - 1) * st, 1.0)
+                };
+            } else if s < 0.0 {
+                let gap = (s + 0.5) * g.d[a];
+                ent[a][0] = if w < 0.0 && (acc[a] <= 0.0 || w * w >= 2.0 * acc[a] * gap) {
+                    (EXIT, 0, 1.0)
+                } else {
+                    (CELL, 0, 1.0)
+                };
+            } else {
+                pair(s, false);
+            }
+        }
+        // Two entries come only from `pair`, and are cells.
+        cnt[a] == 2
     }
 
     /// The nodes of one step from cell `c` under control `iu` (weights sum to 1). With
@@ -422,27 +443,76 @@ impl SemiLagrangian {
         let at: [[f64; 4]; 4] = std::array::from_fn(|k| self.coords(feet[k]));
         for (&y, &at) in feet.iter().zip(&at).take(nf) {
             self.entries(y, at, acc, switch.map(|x| x.0), &mut e);
-            if e.interior {
-                // The same products and sums as the visit below, without the nodes.
-                s = e.interior_sum(s, w0, v);
-                continue;
+            s = self.add_point(s, &e, y, acc, w0, v, (vb, ve), switch);
+        }
+        s
+    }
+
+    /// The two modes of the band over the swing at once: `[expect(iu, c, v[0], ends[0],
+    /// None), expect(iu, c, v[1], ends[1], Some((k_lo, v[0])))]`, bitwise. The modes
+    /// share the foot points and the entries of every axis but the knee's, which are
+    /// formed once.
+    pub fn expect_modes(
+        &self,
+        iu: usize,
+        c: usize,
+        v: [&[f64]; 2],
+        ends: [(f64, f64); 2],
+        k_lo: usize,
+    ) -> [f64; 2] {
+        let (feet, nf) = self.feet(iu, c);
+        let w0 = 1.0 / nf as f64;
+        let acc = self.coef[iu][c].a_mid;
+        let mut s = [0.0; 2];
+        let mut e = Entries::default();
+        let at: [[f64; 4]; 4] = std::array::from_fn(|k| self.coords(feet[k]));
+        for (&y, &at) in feet.iter().zip(&at).take(nf) {
+            let mut rest = true;
+            for a in [0, 2, 3] {
+                rest &= self.axis_entries(a, y, at, acc, None, &mut e);
             }
-            let mut ws = 0.0;
-            e.visit(w0, &mut |n, w| match n {
-                Node::Cell(i) => s += w * v[i],
-                Node::Barrier => s += w * vb,
-                Node::Exit => s += w * ve,
-                Node::Switch => ws += w,
+            e.interior = rest & self.axis_entries(1, y, at, acc, None, &mut e);
+            s[0] = self.add_point(s[0], &e, y, acc, w0, v[0], ends[0], None);
+            e.interior = rest & self.axis_entries(1, y, at, acc, Some(k_lo), &mut e);
+            s[1] = self.add_point(s[1], &e, y, acc, w0, v[1], ends[1], Some((k_lo, v[0])));
+        }
+        s
+    }
+
+    /// `s` plus the weighted values of one foot point `y` whose entries are `e` (see
+    /// [`expect`](Self::expect)).
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    fn add_point(
+        &self,
+        mut s: f64,
+        e: &Entries,
+        y: [f64; 4],
+        acc: [f64; 2],
+        w0: f64,
+        v: &[f64],
+        (vb, ve): (f64, f64),
+        switch: Option<(usize, &[f64])>,
+    ) -> f64 {
+        if e.interior {
+            // The same products and sums as the visit below, without the nodes.
+            return e.interior_sum(s, w0, v);
+        }
+        let mut ws = 0.0;
+        e.visit(w0, &mut |n, w| match n {
+            Node::Cell(i) => s += w * v[i],
+            Node::Barrier => s += w * vb,
+            Node::Exit => s += w * ve,
+            Node::Switch => ws += w,
+        });
+        if ws > 0.0 {
+            let (k, va) = switch.expect("switch nodes only with a switch");
+            let mut z = y;
+            z[1] = z[1].max(self.grid.lo[1] + k as f64 * self.grid.d[1]);
+            self.visit(z, acc, ws, None, &mut |n, w| match n {
+                Node::Cell(i) => s += w * va[i],
+                _ => s += w,
             });
-            if ws > 0.0 {
-                let (k, va) = switch.expect("switch nodes only with a switch");
-                let mut z = y;
-                z[1] = z[1].max(self.grid.lo[1] + k as f64 * self.grid.d[1]);
-                self.visit(z, acc, ws, None, &mut |n, w| match n {
-                    Node::Cell(i) => s += w * va[i],
-                    _ => s += w,
-                });
-            }
         }
         s
     }
