@@ -473,7 +473,11 @@ impl SemiLagrangian {
             }
             e.interior = rest & self.axis_entries(1, y, at, acc, None, &mut e);
             s[0] = self.add_point(s[0], &e, y, acc, w0, v[0], ends[0], None);
-            e.interior = rest & self.axis_entries(1, y, at, acc, Some(k_lo), &mut e);
+            // Between two centres below the band's last one, the knee's entries are
+            // the same in both windows (`axis_entries` takes `pair` there in both).
+            if !(at[1] >= 0.0 && at[1] < k_lo as f64 - 1.0) {
+                e.interior = rest & self.axis_entries(1, y, at, acc, Some(k_lo), &mut e);
+            }
             s[1] = self.add_point(s[1], &e, y, acc, w0, v[1], ends[1], Some((k_lo, v[0])));
         }
         s
