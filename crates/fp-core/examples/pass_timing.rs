@@ -166,7 +166,8 @@ fn main() {
     let p0 = gaussian_density(&peer, [0.6, -0.4, 0.0, 1.0], [0.25, 0.25, 0.8, 0.8]);
     let mut s = Solver::new(peer, pm, SchemeParams::default(), 0.01, p0);
     let t = best_step(&mut s);
-    println!("solver step paper lie {n}^4 peer problem: {t:.4} s");
+    let hash = checksum(&s.density());
+    println!("solver step paper lie {n}^4 peer problem: {t:.4} s (density checksum {hash:016x})");
 }
 
 /// The fastest of four solver steps after one warm-up step (seconds).

@@ -54,6 +54,10 @@ pub struct AdvectionWork {
     flux: Vec<f64>,
     /// Each lane's Courant number for the current sub-step.
     courant: Vec<f64>,
+    /// The lanes still moving in a later sub-step, and their rows gathered side by side
+    /// ([`advect_lanes`]).
+    moving: Vec<usize>,
+    rows: Vec<f64>,
 }
 
 /// Number of equal sub-steps that keep `|c| <= cfl_max` on a line of total Courant
@@ -129,37 +133,85 @@ pub fn advect_lanes(
     periodic: bool,
     work: &mut AdvectionWork,
 ) -> (usize, [f64; 2]) {
+    advect_lanes_gathering(p, n, nb, c, cfl_max, limiter, periodic, work, 2)
+}
+
+/// [`advect_lanes`], which steps the lanes still moving in a sub-step by themselves
+/// (their rows gathered side by side, stepped, and put back) where at most `1 / gather`
+/// of the block's lanes move, and the whole block otherwise. A lane that has taken all
+/// its sub-steps has Courant number 0 in the later ones, where the step leaves it as it
+/// is and its fluxes are zero; lanes are independent lines, and the exits are summed over
+/// the lanes in lane order, so either way gives the same bits. Sub-step counts differ
+/// where a block's speeds straddle a multiple of `cfl_max` (the fastest lines of a wide
+/// velocity box).
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn advect_lanes_gathering(
+    p: &mut [f64],
+    n: usize,
+    nb: usize,
+    c: &[f64],
+    cfl_max: f64,
+    limiter: Limiter,
+    periodic: bool,
+    work: &mut AdvectionWork,
+    gather: usize,
+) -> (usize, [f64; 2]) {
     assert_eq!(c.len(), nb, "advection: one Courant number per lane");
-    let n_max = c
-        .iter()
-        .map(|&ci| {
-            if ci == 0.0 {
-                0
-            } else {
-                n_substeps(ci, cfl_max)
-            }
-        })
-        .max()
-        .unwrap_or(0);
+    let steps = |ci: f64| {
+        if ci == 0.0 {
+            0
+        } else {
+            n_substeps(ci, cfl_max)
+        }
+    };
+    let n_max = c.iter().map(|&ci| steps(ci)).max().unwrap_or(0);
     let mut exit = [0.0; 2];
+    let mut rows = std::mem::take(&mut work.rows);
     for s in 0..n_max {
+        work.moving.clear();
+        if s > 0 {
+            work.moving.extend((0..nb).filter(|&l| steps(c[l]) > s));
+        }
+        let k = work.moving.len();
+        let gathered = s > 0 && k * gather <= nb;
         work.courant.clear();
-        work.courant.extend(c.iter().map(|&ci| {
-            let nl = if ci == 0.0 {
-                0
-            } else {
-                n_substeps(ci, cfl_max)
-            };
-            if s < nl {
-                ci / nl as f64
-            } else {
-                0.0
+        if gathered {
+            // The moving lanes alone: their rows side by side, `k` lanes a row.
+            rows.clear();
+            for j in 0..n {
+                let row = &p[j * nb..(j + 1) * nb];
+                rows.extend(work.moving.iter().map(|&l| row[l]));
             }
-        }));
-        let e = step_dispatch(p, n, nb, limiter, periodic, work);
+            work.courant
+                .extend(work.moving.iter().map(|&l| c[l] / steps(c[l]) as f64));
+        } else {
+            work.courant.extend(c.iter().map(|&ci| {
+                let nl = steps(ci);
+                if s < nl {
+                    ci / nl as f64
+                } else {
+                    0.0
+                }
+            }));
+        }
+        let (block, lanes) = if gathered {
+            (&mut rows[..], k)
+        } else {
+            (&mut p[..], nb)
+        };
+        let e = step_dispatch(block, n, lanes, limiter, periodic, work);
+        if gathered {
+            for j in 0..n {
+                let row = &mut p[j * nb..(j + 1) * nb];
+                for (&l, &v) in work.moving.iter().zip(&rows[j * k..(j + 1) * k]) {
+                    row[l] = v;
+                }
+            }
+        }
         exit[0] += e[0];
         exit[1] += e[1];
     }
+    work.rows = rows;
     (n_max, exit)
 }
 
@@ -308,7 +360,9 @@ fn step_impl<L: LimitFn>(
     let w = nb.min(STRIP);
     work.ext.resize((n + 4) * w, 0.0);
     work.flux.resize(3 * w, 0.0);
-    let AdvectionWork { ext, flux, courant } = work;
+    let AdvectionWork {
+        ext, flux, courant, ..
+    } = work;
     let mut exit = [0.0; 2];
     // The lanes in strips of `w`: each strip is copied (with its ghost rows) into `ext`,
     // its face fluxes computed in order and each cell updated as soon as both of its
@@ -468,6 +522,87 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// The lanes still moving in a later sub-step, stepped by themselves
+    /// ([`super::advect_lanes_gathering`]), give the block and the exits bitwise as the
+    /// whole block stepped with zero Courant numbers on the lanes that have finished:
+    /// one to four sub-steps of varying count per lane, one-way and mixed speeds (a zero
+    /// among them), on the circle and on a window, every limiter.
+    #[test]
+    fn gathered_lanes_are_the_whole_block_stepped() {
+        use super::advect_lanes_gathering;
+        let n = 19;
+        let nb = super::STRIP + super::GROUP + 5;
+        let cell = |j: usize, l: usize| -> f64 {
+            match (j * 3 + 5 * l) % n {
+                0..=2 => 0.0,
+                3..=5 => 1.5,
+                j => 1.0 + ((j * 11 + l) % 7) as f64 * 0.2,
+            }
+        };
+        let speeds: [&dyn Fn(usize) -> f64; 3] = [
+            &|l| 0.05 + 0.07 * (l % 13) as f64,
+            &|l| -(0.05 + 0.07 * (l % 13) as f64),
+            &|l| {
+                if l == 7 {
+                    0.0
+                } else {
+                    0.95 * ((l as f64) * 0.9).sin()
+                }
+            },
+        ];
+        let mut gathered_steps = 0;
+        for limiter in [Limiter::VanLeer, Limiter::Superbee, Limiter::Minmod] {
+            for periodic in [true, false] {
+                for speed in speeds {
+                    let c: Vec<f64> = (0..nb).map(speed).collect();
+                    let cfl = 0.25;
+                    let start: Vec<f64> = (0..n * nb).map(|i| cell(i / nb, i % nb)).collect();
+                    let mut wk = AdvectionWork::default();
+                    let (mut whole, mut gathered) = (start.clone(), start);
+                    let (na, ea) = advect_lanes_gathering(
+                        &mut whole,
+                        n,
+                        nb,
+                        &c,
+                        cfl,
+                        limiter,
+                        periodic,
+                        &mut wk,
+                        nb + 1,
+                    );
+                    let (nb_, eb) = advect_lanes_gathering(
+                        &mut gathered,
+                        n,
+                        nb,
+                        &c,
+                        cfl,
+                        limiter,
+                        periodic,
+                        &mut wk,
+                        1,
+                    );
+                    assert_eq!(na, nb_);
+                    assert!(na >= 3, "{na} sub-steps");
+                    gathered_steps += na - 1;
+                    for (i, (a, b)) in whole.iter().zip(&gathered).enumerate() {
+                        assert_eq!(
+                            a.to_bits(),
+                            b.to_bits(),
+                            "{limiter:?} periodic {periodic}: cell {} lane {}: {a} vs {b}",
+                            i / nb,
+                            i % nb
+                        );
+                    }
+                    assert_eq!(ea.map(f64::to_bits), eb.map(f64::to_bits), "{ea:?} {eb:?}");
+                    if !periodic {
+                        assert!(ea[0] + ea[1] > 0.0, "mass leaves the window");
+                    }
+                }
+            }
+        }
+        assert!(gathered_steps > 10);
     }
 
     /// A strip whose lanes all move one way (every Courant number `> 0`, or none) takes
