@@ -58,6 +58,8 @@ pub struct AdvectionWork {
     /// ([`advect_lanes`]).
     moving: Vec<usize>,
     rows: Vec<f64>,
+    /// Each lane's sub-step count.
+    steps: Vec<u32>,
 }
 
 /// Number of equal sub-steps that keep `|c| <= cfl_max` on a line of total Courant
@@ -157,20 +159,23 @@ pub(crate) fn advect_lanes_gathering(
     gather: usize,
 ) -> (usize, [f64; 2]) {
     assert_eq!(c.len(), nb, "advection: one Courant number per lane");
-    let steps = |ci: f64| {
+    // Each lane's sub-step count, once (none for a lane at rest).
+    let mut steps = std::mem::take(&mut work.steps);
+    steps.clear();
+    steps.extend(c.iter().map(|&ci| {
         if ci == 0.0 {
             0
         } else {
-            n_substeps(ci, cfl_max)
+            n_substeps(ci, cfl_max) as u32
         }
-    };
-    let n_max = c.iter().map(|&ci| steps(ci)).max().unwrap_or(0);
+    }));
+    let n_max = steps.iter().copied().max().unwrap_or(0) as usize;
     let mut exit = [0.0; 2];
     let mut rows = std::mem::take(&mut work.rows);
-    for s in 0..n_max {
+    for s in 0..n_max as u32 {
         work.moving.clear();
         if s > 0 {
-            work.moving.extend((0..nb).filter(|&l| steps(c[l]) > s));
+            work.moving.extend((0..nb).filter(|&l| steps[l] > s));
         }
         let k = work.moving.len();
         let gathered = s > 0 && k * gather <= nb;
@@ -183,10 +188,9 @@ pub(crate) fn advect_lanes_gathering(
                 rows.extend(work.moving.iter().map(|&l| row[l]));
             }
             work.courant
-                .extend(work.moving.iter().map(|&l| c[l] / steps(c[l]) as f64));
+                .extend(work.moving.iter().map(|&l| c[l] / steps[l] as f64));
         } else {
-            work.courant.extend(c.iter().map(|&ci| {
-                let nl = steps(ci);
+            work.courant.extend(c.iter().zip(&steps).map(|(&ci, &nl)| {
                 if s < nl {
                     ci / nl as f64
                 } else {
@@ -212,6 +216,7 @@ pub(crate) fn advect_lanes_gathering(
         exit[1] += e[1];
     }
     work.rows = rows;
+    work.steps = steps;
     (n_max, exit)
 }
 
