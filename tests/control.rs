@@ -531,6 +531,10 @@ fn expectation_is_the_ordered_sum_over_the_step_nodes() {
     assert!(compared[1] > compared[0] / 2, "{compared:?}");
 }
 
+/// A control's choice at `(mode, cell)` given its value per control index: the value
+/// and the index chosen.
+type PickOne<'a> = dyn Fn(usize, usize, &dyn Fn(usize) -> f64) -> (f64, u8) + 'a;
+
 /// The backward step forms the two modes of a cell together and leaves mode 1 out where
 /// the mode switch overwrites it: its values and controls must be those of one
 /// `expect` per mode, cell and control, bitwise, under the minimum (ties to the lowest
@@ -557,7 +561,7 @@ fn backward_step_is_one_expectation_per_mode_cell_and_valve() {
     let above = |x: usize| (x / plane) % g.n[1] >= k_lo;
     assert!((0..n).any(above) && !(0..n).all(above));
     // The reference: each mode on every cell, then mode 1 := mode 0 at and above k_lo.
-    let reference = |pick: &dyn Fn(usize, usize, &dyn Fn(usize) -> f64) -> (f64, u8)| {
+    let reference = |pick: &PickOne<'_>| {
         let mut o = vec![vec![0.0; n]; 2];
         let mut a = vec![vec![0u8; n]; 2];
         for m in 0..2 {
