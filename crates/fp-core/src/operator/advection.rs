@@ -455,6 +455,24 @@ mod tests {
     use super::{advect_lanes, AdvectionWork};
     use crate::operator::limiter::Limiter;
 
+    /// Cell `j` of lane `l` of an `n`-cell block: a zero run, a plateau and a varying
+    /// part, shifted from lane to lane, so that every limiter branch is taken.
+    fn cell(n: usize, j: usize, l: usize) -> f64 {
+        match (j * 5 + 3 * l) % n {
+            0..=2 => 0.0,
+            3..=6 => 1.5,
+            j => 1.0 + ((j * 7 + l) % 5) as f64 * 0.3,
+        }
+    }
+
+    /// Courant numbers per lane: all positive, all negative, and mixed (zero at lane 0),
+    /// of magnitudes from 0.05 to 0.93.
+    const SPEEDS: [fn(usize) -> f64; 3] = [
+        |l| 0.05 + 0.04 * (l % 23) as f64,
+        |l| -(0.05 + 0.04 * (l % 23) as f64),
+        |l| 0.9 * ((l as f64) * 0.7).sin(),
+    ];
+
     /// Lanes are independent lines: a block of 2 groups of [`super::GROUP`] lanes plus a
     /// tail of 3, in strips of 32 (so the second strip is a group and a tail), must come
     /// out lane by lane bitwise as each line advected alone (the one-lane path), with the
@@ -466,25 +484,14 @@ mod tests {
     fn grouped_lanes_are_lines_advected_alone() {
         let n = 17;
         let nb = 2 * super::STRIP + 2 * super::GROUP + 3;
-        let cell = |j: usize, l: usize| -> f64 {
-            match (j * 5 + 3 * l) % n {
-                0..=2 => 0.0,
-                3..=6 => 1.5,
-                j => 1.0 + ((j * 7 + l) % 5) as f64 * 0.3,
-            }
-        };
-        let speeds: [&dyn Fn(usize) -> f64; 3] = [
-            &|l| 0.05 + 0.04 * (l % 23) as f64,
-            &|l| -(0.05 + 0.04 * (l % 23) as f64),
-            &|l| 0.9 * ((l as f64) * 0.7).sin(),
-        ];
+        let cell = |j: usize, l: usize| cell(n, j, l);
         for (limiter, cfl) in [
             (Limiter::VanLeer, 1.0),
             (Limiter::VanLeer, 0.4),
             (Limiter::Superbee, 0.4),
         ] {
             for periodic in [true, false] {
-                for speed in speeds {
+                for speed in SPEEDS {
                     let c: Vec<f64> = (0..nb).map(speed).collect();
                     let mut block: Vec<f64> = (0..n * nb).map(|i| cell(i / nb, i % nb)).collect();
                     let mut wk = AdvectionWork::default();
@@ -533,37 +540,19 @@ mod tests {
     /// ([`super::advect_lanes_gathering`]), give the block and the exits bitwise as the
     /// whole block stepped with zero Courant numbers on the lanes that have finished:
     /// one to four sub-steps of varying count per lane, one-way and mixed speeds (a zero
-    /// among them), on the circle and on a window, every limiter.
+    /// among them), on the circle and on a window, three limiters.
     #[test]
     fn gathered_lanes_are_the_whole_block_stepped() {
         use super::advect_lanes_gathering;
         let n = 19;
         let nb = super::STRIP + super::GROUP + 5;
-        let cell = |j: usize, l: usize| -> f64 {
-            match (j * 3 + 5 * l) % n {
-                0..=2 => 0.0,
-                3..=5 => 1.5,
-                j => 1.0 + ((j * 11 + l) % 7) as f64 * 0.2,
-            }
-        };
-        let speeds: [&dyn Fn(usize) -> f64; 3] = [
-            &|l| 0.05 + 0.07 * (l % 13) as f64,
-            &|l| -(0.05 + 0.07 * (l % 13) as f64),
-            &|l| {
-                if l == 7 {
-                    0.0
-                } else {
-                    0.95 * ((l as f64) * 0.9).sin()
-                }
-            },
-        ];
         let mut gathered_steps = 0;
         for limiter in [Limiter::VanLeer, Limiter::Superbee, Limiter::Minmod] {
             for periodic in [true, false] {
-                for speed in speeds {
+                for speed in SPEEDS {
                     let c: Vec<f64> = (0..nb).map(speed).collect();
                     let cfl = 0.25;
-                    let start: Vec<f64> = (0..n * nb).map(|i| cell(i / nb, i % nb)).collect();
+                    let start: Vec<f64> = (0..n * nb).map(|i| cell(n, i / nb, i % nb)).collect();
                     let mut wk = AdvectionWork::default();
                     let (mut whole, mut gathered) = (start.clone(), start);
                     let (na, ea) = advect_lanes_gathering(
