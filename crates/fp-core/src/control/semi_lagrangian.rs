@@ -313,7 +313,8 @@ impl SemiLagrangian {
         if g.n[a] < 2 {
             return false;
         }
-        let stride = match a {
+        // The axis's stride in the C-order cell index.
+        let st = match a {
             0 => g.n[1] * g.n[2] * g.n[3],
             1 => g.n[2] * g.n[3],
             2 => g.n[3],
@@ -324,7 +325,6 @@ impl SemiLagrangian {
         } else {
             g.n[a]
         };
-        let st = stride;
         let s = at[a];
         // Linear weights between centres floor(s) and floor(s) + 1 (wrapped or
         // clamped indices).
