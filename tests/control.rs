@@ -119,6 +119,7 @@ fn dp_matches_the_lqr_riccati_solution() {
                 exit_value: 9.0,
             },
             timing: Timing::new(0.01, 100, 1),
+            tick: None,
         };
         let opt = dp.optimum();
         let (mut ev, mut eu) = (0.0f64, 0.0f64);
@@ -224,6 +225,7 @@ fn small_noise_safe_set_matches_the_deterministic_reach_avoid_set() {
             sl: &sl,
             objective: Objective::OverSwing { k_lo: 0 },
             timing: Timing::new(0.01, 100, 1),
+            tick: None,
         };
         let opt = dp.optimum();
         let v = &opt.value[0];
@@ -386,6 +388,7 @@ fn forward_step_is_the_exact_adjoint_and_the_schedule_sits_between_feedback_and_
             sl: &sl,
             objective: Objective::OverSwing { k_lo },
             timing: Timing::new(p.dt, p.n_steps, 1),
+            tick: None,
         };
         let p0 = fp_core::solver::gaussian_density(&g, p.initial_mean, p.initial_std);
         for iu in 0..2 {
@@ -556,6 +559,7 @@ fn backward_step_is_one_expectation_per_mode_cell_and_valve() {
         sl: &sl,
         objective: Objective::OverSwing { k_lo },
         timing: Timing::new(p.dt, 4, 1),
+        tick: None,
     };
     let plane = g.n[2] * g.n[3];
     let above = |x: usize| (x / plane) % g.n[1] >= k_lo;
@@ -631,4 +635,69 @@ fn backward_step_is_one_expectation_per_mode_cell_and_valve() {
     // The minimum picks both valves in both modes somewhere.
     eprintln!("cells choosing the second valve per mode: {chosen:?} of {n}");
     assert!(chosen.iter().all(|&c| c > 0 && c < n), "{chosen:?}");
+}
+
+/// The progress count of a control solve: it rises after every backward step, by the
+/// number of settings the step evaluates (all of them when minimizing, one under a given
+/// control), and ends at the announced total for a feedback valve (each constant setting,
+/// the minimization, the policy's evaluation; twice each evaluation with an effort
+/// penalty); a schedule announces none. The solve's results are those of `solve`.
+#[test]
+fn control_progress_counts_every_backward_step_up_to_its_total() {
+    use fp_core::control::{solve, solve_with_progress, ControlProgress};
+    use std::sync::Mutex;
+    let here = std::path::Path::new(".");
+    let cells = Some([1, 30, 1, 24]);
+    for (extra, nu, effort, schedule) in [
+        ("[control]\nvalues = [0.2, 0.5, 0.9]", 3u64, false, false),
+        (
+            "[control]\nvalues = [0.2, 0.9]\neffort = 0.1",
+            2,
+            true,
+            false,
+        ),
+        (
+            "[control]\nkind = \"schedule\"\nphases = 3\nvalues = [0.2, 0.9]",
+            2,
+            false,
+            true,
+        ),
+    ] {
+        let p = valve_knee_problem(extra);
+        let seen = Mutex::new(Vec::<ControlProgress>::new());
+        let sol = pool().install(|| {
+            solve_with_progress(&p, here, cells, &|c| seen.lock().unwrap().push(c)).unwrap()
+        });
+        let seen = seen.into_inner().unwrap();
+        let steps = p.n_steps as u64;
+        let mut last = 0;
+        for c in &seen {
+            let step = c.done - last;
+            assert!(step == 1 || step == nu, "{extra}: a step counted {step}");
+            last = c.done;
+        }
+        if schedule {
+            assert!(seen.iter().all(|c| c.total.is_none()), "{extra}");
+            assert!(last > steps, "{extra}: {last}");
+        } else {
+            let twice = 1 + u64::from(effort);
+            let total = steps * (nu * twice + nu + twice);
+            assert!(seen.iter().all(|c| c.total == Some(total)), "{extra}");
+            assert_eq!(last, total, "{extra}");
+            // One count per backward step: the minimizing pass's `steps`, and the others.
+            assert_eq!(
+                seen.len() as u64,
+                steps + steps * (nu * twice + twice),
+                "{extra}"
+            );
+        }
+        let plain = pool().install(|| solve(&p, here, cells).unwrap());
+        let bits = |r: &fp_core::control::PolicyRisk| [r.probability.to_bits(), r.cost.to_bits()];
+        assert_eq!(
+            bits(&plain.report.optimal),
+            bits(&sol.report.optimal),
+            "{extra}"
+        );
+        assert_eq!(plain.value, sol.value, "{extra}");
+    }
 }

@@ -448,6 +448,7 @@ def control(
     *,
     cells: Sequence[int] | None = None,
     threads: int | None = None,
+    progress=None,
     out: str | os.PathLike | None = None,
     tables=None,
 ) -> Control:
@@ -458,18 +459,27 @@ def control(
     comparison. `cells`: cells per axis of the control grid over the config's domain
     (default `grid.n`). With `out`, `policy.zarr` and `control.json` are written there
     (simulate the closed loop with `monte_carlo(config, policy=out)`); otherwise into a
-    temporary directory read back into memory."""
+    temporary directory read back into memory. `progress`: as for `solve` (a feedback
+    valve reports after every backward step, a schedule only at its end)."""
     prob = _problem(config, tables=tables)
-    report, ds = _written(
-        out,
-        "control",
-        "policy.zarr",
-        lambda d: prob._inner.control(
-            d,
-            cells=None if cells is None else tuple(int(c) for c in cells),
-            threads=threads,
-        ),
-    )
+    meter = as_meter(progress)
+    if meter is not None:
+        meter.init()
+    try:
+        report, ds = _written(
+            out,
+            "control",
+            "policy.zarr",
+            lambda d: prob._inner.control(
+                d,
+                cells=None if cells is None else tuple(int(c) for c in cells),
+                threads=threads,
+                progress=meter.step if meter is not None else None,
+            ),
+        )
+    finally:
+        if meter is not None:
+            meter.close()
     return Control(report, ds)
 
 

@@ -66,6 +66,7 @@ class Problem:
         out: str,
         cells: tuple[int, int, int, int] | None = None,
         threads: int | None = None,
+        progress: Callable[[float], None] | None = None,
     ) -> str: ...
     def kernel_regression(
         self,

@@ -33,8 +33,13 @@ def test_cli_and_python_control_agree_and_the_closed_loop_runs(fpgait_bin, tmp_p
     # The comparison principle, over the whole grid and both modes.
     assert (ds["risk_optimal"].values <= ds["risk_constant"].values + 1e-12).all()
     assert 0.0 <= float(ds["risk_optimal"].min()) and float(ds["risk_optimal"].max()) <= 1.0
-    py = fpgait.control(CFG, cells=CELLS, threads=1)
+    fractions = []
+    py = fpgait.control(CFG, cells=CELLS, threads=1, progress=fractions.append)
     assert np.array_equal(py.to_xarray()["valve_index"].values, ds["valve_index"].values)
+    # Progress after every backward step (each constant setting, the minimization, the
+    # policy's evaluation, 60 intervals each), rising to 1, then 1 at the end.
+    assert len(fractions) > 3 * 60 and fractions[-2:] == [1.0, 1.0]
+    assert all(0.0 < a <= b for a, b in zip(fractions, fractions[1:]))
     assert py.report["optimal"] == rep["optimal"] and py.report["constant"] == rep["constant"]
 
     # The closed loop: the binary and Python give the same ensemble, and it is far safer
@@ -70,7 +75,10 @@ def test_cli_and_python_control_agree_and_the_closed_loop_runs(fpgait_bin, tmp_p
 def test_schedule_from_a_dict_config(tmp_path):
     cfg = _dict()
     cfg["control"] = {"kind": "schedule", "values": [0.0, 0.5, 1.0], "phases": 4, "rate": 0.01}
-    c = fpgait.control(cfg, cells=CELLS, out=tmp_path / "sched")
+    fractions = []
+    c = fpgait.control(cfg, cells=CELLS, out=tmp_path / "sched", progress=fractions.append)
+    # A schedule's sweeps end when no phase changes: no fraction before its end.
+    assert fractions == [1.0]
     s = c.report["schedule"]
     assert len(s["index"]) == 4 and s["edges_s"][0] == 0.0 and abs(s["edges_s"][-1] - 1.2) < 1e-12
     assert c.report["optimal"]["cost"] <= c.report["constant"]["cost"] + 1e-12

@@ -4,6 +4,7 @@
 use std::path::Path;
 
 use fp_io::load_config;
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use miette::{miette, IntoDiagnostic};
 
 use crate::init_threads;
@@ -19,7 +20,26 @@ pub fn run(
     let lc = load_config(path)?;
     let cells = crate::risk::parse_cells(cells)?;
     let base = path.parent().unwrap_or(Path::new("."));
-    let sol = fp_core::control::solve(&lc.problem, base, cells).map_err(|e| miette!("{e}"))?;
+    let bar = progress_bar(quiet);
+    let count_only = std::sync::Once::new();
+    let on_progress = |p: fp_core::control::ControlProgress| {
+        match p.total {
+            Some(t) => bar.set_length(t),
+            // A schedule: its sweeps end when no phase changes, so no total and no ETA.
+            None => count_only.call_once(|| {
+                bar.set_style(
+                    ProgressStyle::with_template(
+                        "{spinner} valve control (schedule sweeps) {pos} steps  {elapsed_precise}",
+                    )
+                    .unwrap(),
+                )
+            }),
+        }
+        bar.set_position(p.done);
+    };
+    let sol = fp_core::control::solve_with_progress(&lc.problem, base, cells, &on_progress)
+        .map_err(|e| miette!("{e}"))?;
+    bar.finish_and_clear();
     fp_io::policy::write_outputs(out, &lc.source, &lc.config, &lc.problem, &sol)
         .into_diagnostic()?;
     if !quiet {
@@ -85,4 +105,23 @@ pub fn run(
         );
     }
     Ok(())
+}
+
+/// The control solve's bar on stderr (hidden with `--quiet`, and where stderr is not a
+/// terminal): the share of the backward steps done (counted in settings evaluated per
+/// cell) with an ETA where their total is known (a feedback valve), a running count
+/// otherwise (a schedule).
+fn progress_bar(quiet: bool) -> ProgressBar {
+    if quiet {
+        return ProgressBar::hidden();
+    }
+    let b = ProgressBar::with_draw_target(None, ProgressDrawTarget::stderr());
+    b.set_style(
+        ProgressStyle::with_template(
+            "{spinner} valve control [{bar:25}] {percent:>3}%  {elapsed_precise} ETA {eta_precise}",
+        )
+        .unwrap()
+        .progress_chars("=> "),
+    );
+    b
 }

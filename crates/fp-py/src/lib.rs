@@ -263,16 +263,19 @@ impl Problem_ {
 
     /// Risk-optimal valve control (`fpgait control`): writes `policy.zarr` and
     /// `control.json` into `out` and returns the report as JSON text. `cells`: cells per
-    /// axis of the control grid over the config's domain. GIL released.
-    #[pyo3(signature = (out, cells=None, threads=None))]
+    /// axis of the control grid over the config's domain. GIL released; `progress(fraction)`
+    /// is called after every backward step of a feedback valve's solve, and with 1.0 at
+    /// the end.
+    #[pyo3(signature = (out, cells=None, threads=None, progress=None))]
     fn control(
         &self,
         py: Python<'_>,
         out: PathBuf,
         cells: Option<[usize; 4]>,
         threads: Option<usize>,
+        progress: Option<Py<PyAny>>,
     ) -> PyResult<String> {
-        control::control(self, py, out, cells, threads)
+        control::control(self, py, out, cells, threads, progress)
     }
 
     /// Local-linear kernel regression of the accelerations on the grid with this

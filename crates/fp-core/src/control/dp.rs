@@ -73,6 +73,9 @@ pub struct Dp<'a> {
     pub sl: &'a SemiLagrangian,
     pub objective: Objective,
     pub timing: Timing,
+    /// Told after every backward step how many settings it evaluated per cell (all of
+    /// them when minimizing, one for a given control): a progress count.
+    pub tick: Option<&'a (dyn Fn(u64) + Sync)>,
 }
 
 /// The control of one backward step: minimize, or a given control per (mode, cell).
@@ -265,6 +268,12 @@ impl<'a> Dp<'a> {
                         }
                     });
             }
+        }
+        if let Some(t) = self.tick {
+            t(match pick {
+                Pick::Min => nu as u64,
+                Pick::Fixed(_) => 1,
+            });
         }
     }
 

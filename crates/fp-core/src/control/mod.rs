@@ -364,12 +364,33 @@ pub struct ControlSolution {
     pub constant_value: Vec<Vec<f64>>,
 }
 
+/// How far a control solve has come ([`solve_with_progress`]): its backward steps so
+/// far, each counted once per setting it evaluates at every cell (a minimizing step
+/// counts all of them, a step under a given control one), and their total where it is
+/// known before the solve (a feedback valve; a schedule's sweeps stop when no phase
+/// changes).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ControlProgress {
+    pub done: u64,
+    pub total: Option<u64>,
+}
+
 /// Solve the control problem of `problem` (its `[control]`, limit state and initial
 /// Gaussian) on the grid of [`control_grid`].
 pub fn solve(
     problem: &Problem,
     base_dir: &Path,
     cells: Option<[usize; 4]>,
+) -> Result<ControlSolution> {
+    solve_with_progress(problem, base_dir, cells, &|_| {})
+}
+
+/// [`solve`], telling `on_progress` after every backward step how far it has come.
+pub fn solve_with_progress(
+    problem: &Problem,
+    base_dir: &Path,
+    cells: Option<[usize; 4]>,
+    on_progress: &(dyn Fn(ControlProgress) + Sync),
 ) -> Result<ControlSolution> {
     let start = std::time::Instant::now();
     let spec = ControlSpec::from_config(problem.config.control.as_ref())?;
@@ -417,10 +438,24 @@ pub fn solve(
         }
     };
     let timing = Timing::new(problem.dt, slices, 1);
+    // Backward steps in settings evaluated per cell: each constant setting (probability,
+    // and cost with an effort penalty), the minimization over all of them, and the
+    // recorded policy's evaluation (the same two).
+    let (nu, twice) = (spec.values.len() as u64, 1 + u64::from(spec.effort > 0.0));
+    let total = match spec.kind {
+        ControlKind::Feedback => Some(timing.steps() as u64 * (nu * twice + nu + twice)),
+        ControlKind::Schedule => None,
+    };
+    let done = std::sync::atomic::AtomicU64::new(0);
+    let tick = |units: u64| {
+        let d = done.fetch_add(units, std::sync::atomic::Ordering::Relaxed) + units;
+        on_progress(ControlProgress { done: d, total });
+    };
     let dp = Dp {
         sl: &sl,
         objective,
         timing,
+        tick: Some(&tick),
     };
     // The initial Gaussian: its mass above the grid has left the band already.
     let top = grid.hi(Axis::ThetaK);
