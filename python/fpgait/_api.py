@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from . import _core
-from .progress import as_meter
+from .progress import metered
 
 if TYPE_CHECKING:
     import fpgait
@@ -212,19 +212,13 @@ def solve(
     left in `out`).
     """
     prob = _problem(config, tables=tables, t_end=t_end, dt=dt, splitting=splitting)
-    meter = as_meter(progress)
-    if meter is not None:
-        meter.init()
-    try:
+    with metered(progress) as step:
         raw = prob._inner.solve(
             threads=threads,
-            progress=meter.step if meter is not None else None,
+            progress=step,
             out=None if out is None else str(out),
             full_density=full_density,
         )
-    finally:
-        if meter is not None:
-            meter.close()
     return Solution(_dataset(raw), json.loads(raw["summary"]))
 
 
@@ -462,10 +456,7 @@ def control(
     temporary directory read back into memory. `progress`: as for `solve` (a feedback
     valve reports after every backward step, a schedule only at its end)."""
     prob = _problem(config, tables=tables)
-    meter = as_meter(progress)
-    if meter is not None:
-        meter.init()
-    try:
+    with metered(progress) as step:
         report, ds = _written(
             out,
             "control",
@@ -474,12 +465,9 @@ def control(
                 d,
                 cells=None if cells is None else tuple(int(c) for c in cells),
                 threads=threads,
-                progress=meter.step if meter is not None else None,
+                progress=step,
             ),
         )
-    finally:
-        if meter is not None:
-            meter.close()
     return Control(report, ds)
 
 

@@ -7,6 +7,7 @@ notebooks too) and imports tqdm only when used.
 
 from __future__ import annotations
 
+from contextlib import contextmanager
 from typing import Protocol, runtime_checkable
 
 from ._extras import require
@@ -73,3 +74,18 @@ class _CallableMeter:
 
     def close(self) -> None:
         pass
+
+
+@contextmanager
+def metered(progress):
+    """`progress=` as a callable `f(fraction)` for the solver (None without one), the
+    meter opened before and closed after the block, also when it raises."""
+    meter = as_meter(progress)
+    if meter is None:
+        yield None
+        return
+    meter.init()
+    try:
+        yield meter.step
+    finally:
+        meter.close()
