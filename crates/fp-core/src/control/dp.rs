@@ -84,6 +84,22 @@ pub enum Pick<'a> {
     Fixed(&'a (dyn Fn(usize, usize) -> usize + Sync)),
 }
 
+/// Per mode, the least of `q(iu)[m]` over the controls `0..nu` and its control, ties to
+/// the lowest index (so the choice is the same on any thread count).
+fn least<const M: usize>(nu: usize, mut q: impl FnMut(usize) -> [f64; M]) -> ([f64; M], [u8; M]) {
+    let (mut best, mut arg) = ([f64::INFINITY; M], [0u8; M]);
+    for iu in 0..nu {
+        let q = q(iu);
+        for m in 0..M {
+            if q[m] < best[m] {
+                best[m] = q[m];
+                arg[m] = iu as u8;
+            }
+        }
+    }
+    (best, arg)
+}
+
 /// The result of the minimizing backward pass.
 pub struct Optimum {
     /// `V(0)` per mode.
@@ -177,18 +193,6 @@ impl<'a> Dp<'a> {
         let h = self.timing.h;
         let nu = sl.values.len();
         let cost = |iu: usize, x: usize| if with_cost { h * sl.cost(iu, x) } else { 0.0 };
-        // The least of `q(iu)` over the controls, ties to the lowest index.
-        let best = |q: &mut dyn FnMut(usize) -> f64| {
-            let (mut best, mut bi) = (f64::INFINITY, 0usize);
-            for iu in 0..nu {
-                let q = q(iu);
-                if q < best {
-                    best = q;
-                    bi = iu;
-                }
-            }
-            (best, bi as u8)
-        };
         match self.objective {
             Objective::OverSwing { k_lo } => {
                 let g = &sl.grid;
@@ -230,21 +234,10 @@ impl<'a> Dp<'a> {
                                     (*o0, *o1) = (one(iu0, 0), one(iu1, 1));
                                 }
                             }
-                            Pick::Min if above => (*o0, *a0) = best(&mut |iu| one(iu, 0)),
-                            Pick::Min => {
-                                let (mut b, mut bi) = ([f64::INFINITY; 2], [0u8; 2]);
-                                for iu in 0..nu {
-                                    let q = both(iu);
-                                    for m in 0..2 {
-                                        if q[m] < b[m] {
-                                            b[m] = q[m];
-                                            bi[m] = iu as u8;
-                                        }
-                                    }
-                                }
-                                [*o0, *o1] = b;
-                                [*a0, *a1] = bi;
+                            Pick::Min if above => {
+                                ([*o0], [*a0]) = least(nu, |iu| [one(iu, 0)]);
                             }
+                            Pick::Min => ([*o0, *o1], [*a0, *a1]) = least(nu, both),
                         }
                     });
                 self.switch(out, false);
@@ -264,7 +257,7 @@ impl<'a> Dp<'a> {
                                 *a = iu as u8;
                                 *o = val(iu);
                             }
-                            Pick::Min => (*o, *a) = best(&mut |iu| val(iu)),
+                            Pick::Min => ([*o], [*a]) = least(nu, |iu| [val(iu)]),
                         }
                     });
             }
