@@ -62,6 +62,10 @@ pub struct AdvectionWork {
     steps: Vec<u32>,
 }
 
+/// A later sub-step steps its moving lanes alone where at most `1 / GATHER` of a block's
+/// lanes move ([`advect_lanes`]).
+const GATHER: usize = 2;
+
 /// Number of equal sub-steps that keep `|c| <= cfl_max` on a line of total Courant
 /// number `c`.
 #[inline]
@@ -123,6 +127,14 @@ pub fn advect_periodic_lanes(
 /// correction of an inflow face vanishes with its zero upwind difference) and what the
 /// flux carries across an edge leaves. Returns the largest sub-step count and the mass
 /// (in units of `sum p`) that left through the lower and upper edge.
+///
+/// Each lane takes its own sub-steps. In a sub-step that at most `1 / GATHER` of the
+/// lanes still take, their rows are gathered side by side, stepped alone and put back;
+/// otherwise the whole block is stepped, the lanes that have taken all their sub-steps
+/// with Courant number 0, which leaves them as they are with zero fluxes. Lanes are
+/// independent lines and the exits are summed over the lanes in lane order, so either way
+/// gives the same bits. Sub-step counts differ where a block's speeds straddle a multiple
+/// of `cfl_max` (the fastest lines of a wide velocity box).
 #[allow(clippy::too_many_arguments)]
 #[track_caller]
 pub fn advect_lanes(
@@ -134,29 +146,6 @@ pub fn advect_lanes(
     limiter: Limiter,
     periodic: bool,
     work: &mut AdvectionWork,
-) -> (usize, [f64; 2]) {
-    advect_lanes_gathering(p, n, nb, c, cfl_max, limiter, periodic, work, 2)
-}
-
-/// [`advect_lanes`], which steps the lanes still moving in a sub-step by themselves
-/// (their rows gathered side by side, stepped, and put back) where at most `1 / gather`
-/// of the block's lanes move, and the whole block otherwise. A lane that has taken all
-/// its sub-steps has Courant number 0 in the later ones, where the step leaves it as it
-/// is and its fluxes are zero; lanes are independent lines, and the exits are summed over
-/// the lanes in lane order, so either way gives the same bits. Sub-step counts differ
-/// where a block's speeds straddle a multiple of `cfl_max` (the fastest lines of a wide
-/// velocity box).
-#[allow(clippy::too_many_arguments)]
-pub(crate) fn advect_lanes_gathering(
-    p: &mut [f64],
-    n: usize,
-    nb: usize,
-    c: &[f64],
-    cfl_max: f64,
-    limiter: Limiter,
-    periodic: bool,
-    work: &mut AdvectionWork,
-    gather: usize,
 ) -> (usize, [f64; 2]) {
     assert_eq!(c.len(), nb, "advection: one Courant number per lane");
     // Each lane's sub-step count, once (none for a lane at rest).
@@ -178,7 +167,7 @@ pub(crate) fn advect_lanes_gathering(
             work.moving.extend((0..nb).filter(|&l| steps[l] > s));
         }
         let k = work.moving.len();
-        let gathered = s > 0 && k * gather <= nb;
+        let gathered = s > 0 && k * GATHER <= nb;
         work.courant.clear();
         if gathered {
             // The moving lanes alone: their rows side by side, `k` lanes a row.
@@ -536,51 +525,54 @@ mod tests {
         }
     }
 
-    /// The lanes still moving in a later sub-step, stepped by themselves
-    /// ([`super::advect_lanes_gathering`]), give the block and the exits bitwise as the
-    /// whole block stepped with zero Courant numbers on the lanes that have finished:
-    /// one to four sub-steps of varying count per lane, one-way and mixed speeds (a zero
-    /// among them), on the circle and on a window, three limiters.
+    /// The lanes still moving in a later sub-step, stepped by themselves where few move
+    /// ([`super::GATHER`]), give the block and the exits bitwise as the whole block
+    /// stepped at every sub-step with zero Courant numbers on the lanes that have finished
+    /// (written out here with the one-step kernel): one to four sub-steps of varying count
+    /// per lane, one-way and mixed speeds (a zero among them), on the circle and on a
+    /// window, three limiters; later sub-steps of both kinds occur.
     #[test]
     fn gathered_lanes_are_the_whole_block_stepped() {
-        use super::advect_lanes_gathering;
+        use super::{n_substeps, step_dispatch, GATHER};
         let n = 19;
         let nb = super::STRIP + super::GROUP + 5;
-        let mut gathered_steps = 0;
+        let cfl = 0.25;
+        let mut kinds = [0usize; 2];
         for limiter in [Limiter::VanLeer, Limiter::Superbee, Limiter::Minmod] {
             for periodic in [true, false] {
                 for speed in SPEEDS {
                     let c: Vec<f64> = (0..nb).map(speed).collect();
-                    let cfl = 0.25;
+                    let steps: Vec<usize> = c
+                        .iter()
+                        .map(|&ci| if ci == 0.0 { 0 } else { n_substeps(ci, cfl) })
+                        .collect();
+                    let n_max = *steps.iter().max().unwrap();
+                    assert!(n_max >= 3, "{n_max} sub-steps");
                     let start: Vec<f64> = (0..n * nb).map(|i| cell(n, i / nb, i % nb)).collect();
                     let mut wk = AdvectionWork::default();
-                    let (mut whole, mut gathered) = (start.clone(), start);
-                    let (na, ea) = advect_lanes_gathering(
-                        &mut whole,
-                        n,
-                        nb,
-                        &c,
-                        cfl,
-                        limiter,
-                        periodic,
-                        &mut wk,
-                        nb + 1,
-                    );
-                    let (nb_, eb) = advect_lanes_gathering(
-                        &mut gathered,
-                        n,
-                        nb,
-                        &c,
-                        cfl,
-                        limiter,
-                        periodic,
-                        &mut wk,
-                        1,
-                    );
-                    assert_eq!(na, nb_);
-                    assert!(na >= 3, "{na} sub-steps");
-                    gathered_steps += na - 1;
-                    for (i, (a, b)) in whole.iter().zip(&gathered).enumerate() {
+                    let (mut whole, mut got) = (start.clone(), start);
+                    let mut want = [0.0; 2];
+                    for s in 0..n_max {
+                        let moving = steps.iter().filter(|&&k| k > s).count();
+                        if s > 0 {
+                            kinds[usize::from(moving * GATHER <= nb)] += 1;
+                        }
+                        wk.courant.clear();
+                        wk.courant.extend(c.iter().zip(&steps).map(|(&ci, &k)| {
+                            if s < k {
+                                ci / k as f64
+                            } else {
+                                0.0
+                            }
+                        }));
+                        let e = step_dispatch(&mut whole, n, nb, limiter, periodic, &mut wk);
+                        want[0] += e[0];
+                        want[1] += e[1];
+                    }
+                    let (ns, exit) =
+                        advect_lanes(&mut got, n, nb, &c, cfl, limiter, periodic, &mut wk);
+                    assert_eq!(ns, n_max);
+                    for (i, (a, b)) in whole.iter().zip(&got).enumerate() {
                         assert_eq!(
                             a.to_bits(),
                             b.to_bits(),
@@ -589,14 +581,19 @@ mod tests {
                             i % nb
                         );
                     }
-                    assert_eq!(ea.map(f64::to_bits), eb.map(f64::to_bits), "{ea:?} {eb:?}");
+                    assert_eq!(
+                        want.map(f64::to_bits),
+                        exit.map(f64::to_bits),
+                        "{want:?} {exit:?}"
+                    );
                     if !periodic {
-                        assert!(ea[0] + ea[1] > 0.0, "mass leaves the window");
+                        assert!(exit[0] + exit[1] > 0.0, "mass leaves the window");
                     }
                 }
             }
         }
-        assert!(gathered_steps > 10);
+        // Later sub-steps of the whole block and of the gathered lanes both occur.
+        assert!(kinds[0] > 0 && kinds[1] > 0, "{kinds:?}");
     }
 
     /// A strip whose lanes all move one way (every Courant number `> 0`, or none) takes
