@@ -37,9 +37,9 @@ def test_cli_and_python_control_agree_and_the_closed_loop_runs(fpgait_bin, tmp_p
     py = fpgait.control(CFG, cells=CELLS, threads=1, progress=fractions.append)
     assert np.array_equal(py.to_xarray()["valve_index"].values, ds["valve_index"].values)
     # Progress after every backward step (each constant setting, the minimization, the
-    # policy's evaluation, 60 intervals each), rising to 1, then 1 at the end.
-    assert len(fractions) > 3 * 60 and fractions[-2:] == [1.0, 1.0]
-    assert all(0.0 < a <= b for a, b in zip(fractions, fractions[1:]))
+    # policy's evaluation, 60 intervals each), rising to 1 at the last.
+    assert len(fractions) > 3 * 60 and fractions[-1] == 1.0 and fractions[-2] < 1.0
+    assert all(0.0 < a < b for a, b in zip(fractions, fractions[1:]))
     assert py.report["optimal"] == rep["optimal"] and py.report["constant"] == rep["constant"]
 
     # The closed loop: the binary and Python give the same ensemble, and it is far safer

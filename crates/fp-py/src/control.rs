@@ -23,11 +23,15 @@ pub(crate) fn control(
     let p = &this.problem;
     let base = &this.base;
     // `progress(fraction)` after every backward step where the total is known (a
-    // feedback valve), and 1.0 at the end; the first error it raises is kept (it is not
-    // called again) and raised after the solve.
+    // feedback valve, whose last step is 1.0), else once with 1.0 at the end (a
+    // schedule); the first error it raises is kept (it is not called again) and raised
+    // after the solve.
     let failed: Mutex<Option<PyErr>> = Mutex::new(None);
     let tell = |fraction: f64| {
-        let (Some(cb), Ok(mut f)) = (&progress, failed.lock()) else {
+        let Some(cb) = &progress else {
+            return;
+        };
+        let Ok(mut f) = failed.lock() else {
             return;
         };
         if f.is_none() {
@@ -48,7 +52,9 @@ pub(crate) fn control(
             pool.install(|| fp_core::control::solve_with_progress(p, base, cells, &on_progress))
         })
         .map_err(|e| to_py(e, None))?;
-    tell(1.0);
+    if sol.report.kind == fp_core::control::ControlKind::Schedule {
+        tell(1.0);
+    }
     if let Some(e) = failed.into_inner().ok().flatten() {
         return Err(e);
     }

@@ -264,8 +264,8 @@ impl Problem_ {
     /// Risk-optimal valve control (`fpgait control`): writes `policy.zarr` and
     /// `control.json` into `out` and returns the report as JSON text. `cells`: cells per
     /// axis of the control grid over the config's domain. GIL released; `progress(fraction)`
-    /// is called after every backward step of a feedback valve's solve, and with 1.0 at
-    /// the end.
+    /// is called after every backward step of a feedback valve's solve (the last with
+    /// 1.0), and once with 1.0 at the end of a schedule's.
     #[pyo3(signature = (out, cells=None, threads=None, progress=None))]
     fn control(
         &self,
