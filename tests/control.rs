@@ -478,12 +478,8 @@ fn expectation_is_the_ordered_sum_over_the_step_nodes() {
     use fp_core::control::semi_lagrangian::Node;
     let (_, g, sl, lo) = valve_step(Some([4, 18, 5, 12]));
     let k_lo = ((lo - g.lo[1]) / g.d[1]).round() as usize;
-    let value = |i: usize, mode: usize| {
-        let x = (i + 7 * mode) as f64 * 0.618_033_988_749_895;
-        (x.fract() * 0.9 + 0.05).sqrt()
-    };
-    let v: Vec<f64> = (0..g.cells()).map(|i| value(i, 0)).collect();
-    let va: Vec<f64> = (0..g.cells()).map(|i| value(i, 1)).collect();
+    let v: Vec<f64> = (0..g.cells()).map(|i| scattered_value(i, 0)).collect();
+    let va: Vec<f64> = (0..g.cells()).map(|i| scattered_value(i, 1)).collect();
     let (vb, ve) = (1.0, 0.375);
     let (mut out, mut other) = (Vec::new(), Vec::new());
     let (mut interior, mut edge, mut compared) = (0usize, 0usize, [0usize; 2]);
@@ -534,6 +530,13 @@ fn expectation_is_the_ordered_sum_over_the_step_nodes() {
     assert!(compared[1] > compared[0] / 2, "{compared:?}");
 }
 
+/// A value in `(0.2, 1)` of no pattern over the cells `i` (golden-ratio steps), distinct
+/// per `mode`: values of `V` for the expectation tests.
+fn scattered_value(i: usize, mode: usize) -> f64 {
+    let x = (i + 7 * mode) as f64 * 0.618_033_988_749_895;
+    (x.fract() * 0.9 + 0.05).sqrt()
+}
+
 /// A control's choice at `(mode, cell)` given its value per control index: the value
 /// and the index chosen.
 type PickOne<'a> = dyn Fn(usize, usize, &dyn Fn(usize) -> f64) -> (f64, u8) + 'a;
@@ -548,12 +551,8 @@ fn backward_step_is_one_expectation_per_mode_cell_and_valve() {
     let (p, g, sl, lo) = valve_step(Some([4, 18, 5, 12]));
     let k_lo = ((lo - g.lo[1]) / g.d[1]).round() as usize;
     let n = g.cells();
-    let value = |i: usize, mode: usize| {
-        let x = (i + 7 * mode) as f64 * 0.618_033_988_749_895;
-        (x.fract() * 0.9 + 0.05).sqrt()
-    };
     let v: Vec<Vec<f64>> = (0..2)
-        .map(|m| (0..n).map(|i| value(i, m)).collect())
+        .map(|m| (0..n).map(|i| scattered_value(i, m)).collect())
         .collect();
     let dp = Dp {
         sl: &sl,
